@@ -1,0 +1,211 @@
+"""Configs for every stage, presets and dotted overrides.
+
+Each stage package owns ``<package>/config.py`` with
+
+* ``default_config() -> ml_collections.ConfigDict`` (its section of the whole config),
+* ``PRESETS``: ``{"quick": {...}, "paper": {...}, "full": {...}}``, dotted overrides relative to
+  the section (``{"num_envs": 4096}``); presets are configs, not code paths,
+* ``validate(config)``: raises :class:`ConfigError` naming the field and what is allowed.
+
+:func:`get_config` assembles the sections under one locked ConfigDict, applies the preset and
+``--set key=value`` overrides and validates the result.
+"""
+
+from __future__ import annotations
+
+import ast
+import difflib
+import importlib
+import json
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import ml_collections
+
+PRESETS = ("quick", "paper", "full")
+# section name -> module holding default_config / PRESETS / validate
+SECTIONS = {
+    "sim": "mjxcoach.sim.config",
+    "rl": "mjxcoach.rl.config",
+    "skills": "mjxcoach.skills.config",
+    "teach": "mjxcoach.teach.config",
+    "imitation": "mjxcoach.imitation.config",
+}
+
+
+class ConfigError(ValueError):
+    """A configuration value is outside what is allowed; the message names the field."""
+
+
+def require(ok: Any, field: str, value: Any, allowed: str) -> None:
+    """Raise ``ConfigError("field=value is invalid: allowed")`` unless ``ok``."""
+    if not bool(ok):
+        raise ConfigError(f"{field}={value!r} is invalid: {allowed}")
+
+
+def require_positive(config: ml_collections.ConfigDict, prefix: str, *names: str) -> None:
+    """Every ``config.<name>`` must be > 0."""
+    for name in names:
+        value = _get(config, name)
+        require(value > 0, f"{prefix}.{name}", value, "must be > 0")
+
+
+def require_range(config, prefix: str, name: str, lo=None, hi=None) -> None:
+    """``config.<name>`` must lie in [lo, hi] (either bound may be None)."""
+    value = _get(config, name)
+    ok = (lo is None or value >= lo) and (hi is None or value <= hi)
+    lo_s = "-inf" if lo is None else repr(lo)
+    hi_s = "inf" if hi is None else repr(hi)
+    require(ok, f"{prefix}.{name}", value, f"must be in [{lo_s}, {hi_s}]")
+
+
+def require_choice(config, prefix: str, name: str, choices: Iterable[str]) -> None:
+    value = _get(config, name)
+    choices = tuple(choices)
+    require(value in choices, f"{prefix}.{name}", value, f"must be one of {', '.join(choices)}")
+
+
+def _get(config: ml_collections.ConfigDict, dotted: str) -> Any:
+    node = config
+    for part in dotted.split("."):
+        node = node[part]
+    return node
+
+
+def _section(name: str):
+    return importlib.import_module(SECTIONS[name])
+
+
+def default_config() -> ml_collections.ConfigDict:
+    """The whole config (quick preset values are applied by :func:`get_config`)."""
+    config = ml_collections.ConfigDict()
+    config.preset = "quick"
+    config.seed = 0
+    for name in SECTIONS:
+        config[name] = _section(name).default_config()
+    return config
+
+
+def preset_overrides(preset: str) -> dict[str, Any]:
+    """Flat dotted overrides that make ``preset`` from the defaults."""
+    if preset not in PRESETS:
+        raise ConfigError(f"preset={preset!r} is invalid: must be one of {', '.join(PRESETS)}")
+    out: dict[str, Any] = {}
+    for name in SECTIONS:
+        for key, value in getattr(_section(name), "PRESETS", {}).get(preset, {}).items():
+            out[f"{name}.{key}"] = value
+    return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"rl.learning_rate=3e-4"`` -> ``("rl.learning_rate", 3e-4)``."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} is invalid: must look like key=value")
+    key, raw = text.split("=", 1)
+    key, raw = key.strip(), raw.strip()
+    lowered = raw.lower()
+    if lowered in ("true", "false"):
+        return key, lowered == "true"
+    try:
+        return key, ast.literal_eval(raw)
+    except (ValueError, SyntaxError):
+        return key, raw
+
+
+def _all_keys(config: ml_collections.ConfigDict, prefix: str = "") -> list[str]:
+    keys = []
+    for k, v in config.items():
+        full = f"{prefix}{k}"
+        if isinstance(v, ml_collections.ConfigDict):
+            keys.extend(_all_keys(v, full + "."))
+        else:
+            keys.append(full)
+    return keys
+
+
+def set_value(config: ml_collections.ConfigDict, key: str, value: Any) -> None:
+    """Set a dotted key that must already exist, converting to the field's type."""
+    parts = key.split(".")
+    node = config
+    try:
+        for part in parts[:-1]:
+            node = node[part]
+        current = node[parts[-1]]
+    except (KeyError, AttributeError, TypeError):
+        close = difflib.get_close_matches(key, _all_keys(config), n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise ConfigError(f"unknown config key {key!r}{hint}") from None
+    if isinstance(current, ml_collections.ConfigDict):
+        named = getattr(_section(parts[0]), "NAMED", {}).get(".".join(parts[1:]), {})
+        if isinstance(value, str) and value in named:
+            for sub_key, sub_value in named[value].items():
+                set_value(config, f"{parts[0]}.{sub_key}", sub_value)
+            return
+        allowed = f"one of {', '.join(named)} or " if named else ""
+        raise ConfigError(f"config key {key!r} is a section: set {allowed}one of its fields")
+    if isinstance(current, bool) or isinstance(value, bool):
+        if not isinstance(current, bool) or not isinstance(value, bool):
+            raise ConfigError(f"{key}={value!r} is invalid: must be a {type(current).__name__}")
+    elif isinstance(current, float) and isinstance(value, int):
+        value = float(value)
+    elif isinstance(current, tuple) and isinstance(value, list | tuple):
+        value = _as_tuple(value)
+    elif current is not None and not isinstance(value, type(current)):
+        raise ConfigError(
+            f"{key}={value!r} is invalid: must be a {type(current).__name__} like {current!r}"
+        )
+    with node.unlocked():
+        node[parts[-1]] = value
+
+
+def _as_tuple(value):
+    """Nested lists (as JSON gives them back) -> nested tuples."""
+    if isinstance(value, list | tuple):
+        return tuple(_as_tuple(v) for v in value)
+    return value
+
+
+def validate(config: ml_collections.ConfigDict) -> None:
+    require(config.preset in PRESETS, "preset", config.preset, f"must be one of {PRESETS}")
+    for name in SECTIONS:
+        check = getattr(_section(name), "validate", None)
+        if check is not None:
+            check(config[name])
+
+
+def get_config(
+    preset: str = "quick", overrides: Mapping[str, Any] | Iterable[str] = ()
+) -> ml_collections.ConfigDict:
+    """The whole config for ``preset`` with overrides (a mapping or ``key=value`` strings)."""
+    config = default_config()
+    for key, value in preset_overrides(preset).items():
+        set_value(config, key, value)
+    config.preset = preset
+    items = overrides.items() if isinstance(overrides, Mapping) else map(parse_override, overrides)
+    for key, value in items:
+        set_value(config, key, value)
+    validate(config)
+    config.lock()
+    return config
+
+
+def to_json(config: ml_collections.ConfigDict) -> str:
+    return json.dumps(config.to_dict(), indent=2, sort_keys=True, default=list)
+
+
+def from_json(text: str) -> ml_collections.ConfigDict:
+    """Inverse of :func:`to_json` (JSON lists become tuples where the defaults hold tuples)."""
+    data = json.loads(text)
+    config = default_config()
+    for key in _all_keys(config):
+        node = data
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                node = None
+                break
+            node = node[part]
+        if node is not None:
+            set_value(config, key, node)
+    config.preset = data.get("preset", config.preset)
+    config.lock()
+    return config

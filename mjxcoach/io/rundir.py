@@ -1,0 +1,136 @@
+"""Run directories: ``runs/<name>/`` with config.json, metrics.jsonl, figures/, report.md.
+
+A run directory is never silently overwritten: opening an existing, non-empty one needs
+``resume=True`` (and then its stored config must match), otherwise :class:`RunDirError`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import tempfile
+from typing import Any
+
+import ml_collections
+
+from mjxcoach import config as config_lib
+
+
+class RunDirError(RuntimeError):
+    """The run directory cannot be used as asked (exists, or holds a different config)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunDir:
+    path: pathlib.Path
+
+    @property
+    def config_path(self) -> pathlib.Path:
+        return self.path / "config.json"
+
+    @property
+    def metrics_path(self) -> pathlib.Path:
+        return self.path / "metrics.jsonl"
+
+    @property
+    def figures(self) -> pathlib.Path:
+        return self.path / "figures"
+
+    @property
+    def report_path(self) -> pathlib.Path:
+        return self.path / "report.md"
+
+    def sub(self, name: str) -> pathlib.Path:
+        """A sub-folder (created) of the run directory, e.g. ``checkpoints``."""
+        out = self.path / name
+        out.mkdir(parents=True, exist_ok=True)
+        return out
+
+    def log(self, **metrics: Any) -> None:
+        append_jsonl(self.metrics_path, metrics)
+
+    def write_json(self, name: str, data: Any) -> pathlib.Path:
+        out = self.path / name
+        atomic_write_text(out, json.dumps(data, indent=2, sort_keys=True, default=_json_default))
+        return out
+
+
+def _json_default(x):
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def atomic_write_text(path: os.PathLike, text: str) -> None:
+    """Write via a temporary file + rename, so an interrupted write never leaves half a file."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def append_jsonl(path: os.PathLike, record: dict) -> None:
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        f.write(json.dumps(record, default=_json_default) + "\n")
+        f.flush()
+
+
+def read_jsonl(path: os.PathLike) -> list[dict]:
+    path = pathlib.Path(path)
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line:
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:  # a line cut by an interruption
+                continue
+    return out
+
+
+def open_run_dir(
+    path: os.PathLike, config: ml_collections.ConfigDict | None = None, resume: bool = False
+) -> RunDir:
+    """Create (or, with ``resume``, reopen) a run directory and write ``config.json``."""
+    run = RunDir(pathlib.Path(path))
+    exists = run.path.exists() and any(run.path.iterdir())
+    if exists and not resume:
+        raise RunDirError(
+            f"run directory {run.path} already exists; pass --resume to continue it "
+            "or --run-dir to write somewhere else"
+        )
+    run.path.mkdir(parents=True, exist_ok=True)
+    run.figures.mkdir(exist_ok=True)
+    if config is not None:
+        text = config_lib.to_json(config)
+        if exists and run.config_path.exists():
+            old = run.config_path.read_text()
+            if json.loads(old) != json.loads(text):
+                raise RunDirError(
+                    f"cannot resume {run.path}: its config.json differs from this run's config; "
+                    "resume with the same --preset/--set, or use a new --run-dir"
+                )
+        else:
+            atomic_write_text(run.config_path, text)
+    return run
+
+
+def fresh_run_path(base: os.PathLike) -> pathlib.Path:
+    """``base`` if unused, else ``base-1``, ``base-2``, ... (the first that is unused)."""
+    base = pathlib.Path(base)
+    if not base.exists() or not any(base.iterdir()):
+        return base
+    i = 1
+    while True:
+        cand = base.with_name(f"{base.name}-{i}")
+        if not cand.exists() or not any(cand.iterdir()):
+            return cand
+        i += 1

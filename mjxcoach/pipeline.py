@@ -1,0 +1,119 @@
+"""Stage wiring used by train.py and the notebooks.
+
+Each stage lives in its package as ``<package>/stage.py`` with
+``run(config, run: RunDir, options: StageOptions) -> str`` that writes its files into ``run``
+and returns the markdown section it adds to ``report.md``. ``all`` runs the stages in data-flow
+order (sim -> expert -> skills -> study; imitation beside them), each in a sub-folder of the run
+directory, and gives each stage the folders of the stages before it as inputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import importlib
+import pathlib
+import time
+
+import ml_collections
+
+from mjxcoach.io.rundir import RunDir, atomic_write_text, open_run_dir
+
+# stage -> (module, one sentence for --help: what it does and what it writes)
+STAGES = {
+    "sim": ("mjxcoach.sim.stage",
+            "serve pucks in the MJX air-hockey table, repel them with a scripted mallet, write "
+            "outcomes (sim.json), a rendered picture and a rollout GIF"),
+    "expert": ("mjxcoach.rl.stage",
+               "train the ATACOM + PPO expert, write the checkpoint, learning curve and eval.json"),
+    "skills": ("mjxcoach.skills.stage",
+               "roll the expert out over serves, fit the VQ-VAE, write skills.json and the "
+               "instruction pictures"),
+    "study": ("mjxcoach.teach.stage",
+              "simulate (or, with --data, analyse) a teaching study: rounds.csv, summary.csv, "
+              "anova.csv, tukey.csv, mastered.csv, figures"),
+    "imitation": ("mjxcoach.imitation.stage",
+                  "fit the RUBI direct and indirect teacher models to simulated (or --data) "
+                  "coded sessions: table1.csv, table2.csv, rhythm.json, figures"),
+}
+ALL_ORDER = ("sim", "expert", "skills", "study", "imitation")
+
+
+class StageNotReady(RuntimeError):
+    """The stage's package has no ``stage.py`` yet."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StageOptions:
+    resume: bool = False
+    from_checkpoint: bool = False
+    data: str | None = None
+    questionnaires: str | None = None
+    devices: int | None = None
+    # stage name -> run directory of an earlier stage of this run (for `all`)
+    inputs: dict = dataclasses.field(default_factory=dict)
+
+
+def _module(stage: str):
+    name = STAGES[stage][0]
+    try:
+        return importlib.import_module(name)
+    except ModuleNotFoundError as e:
+        if e.name == name:
+            raise StageNotReady(f"stage {stage!r} is not implemented yet ({name})") from None
+        raise
+
+
+def available_stages() -> list[str]:
+    return [s for s in ALL_ORDER if importlib.util.find_spec(STAGES[s][0]) is not None]
+
+
+def run_stage(stage: str, config: ml_collections.ConfigDict, path, options: StageOptions) -> str:
+    """Run one stage into run directory ``path``; returns its report section."""
+    module = _module(stage)
+    run = open_run_dir(path, config, resume=options.resume)
+    start = time.time()
+    section = module.run(config, run, options)
+    elapsed = time.time() - start
+    _write_report(run, [f"# {stage}", section], config, elapsed)
+    return section
+
+
+def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> str:
+    """Every implemented stage in order, each in ``path/<stage>``; one combined report."""
+    top = open_run_dir(path, config, resume=options.resume)
+    sections, inputs = [], {}
+    start = time.time()
+    for stage in ALL_ORDER:
+        try:
+            module = _module(stage)
+        except StageNotReady as e:
+            sections.append(f"## {stage}\n\nSkipped: {e}.")
+            print(f"[{stage}] skipped: {e}")
+            continue
+        sub = top.path / stage
+        stage_run = open_run_dir(sub, config, resume=options.resume)
+        stage_options = dataclasses.replace(options, inputs=dict(inputs))
+        print(f"[{stage}] {STAGES[stage][1]} -> {sub}")
+        t0 = time.time()
+        section = module.run(config, stage_run, stage_options)
+        _write_report(stage_run, [f"# {stage}", section], config, time.time() - t0)
+        sections.append(f"## {stage} ([folder]({stage}/))\n\n{_demote(section)}")
+        inputs[stage] = sub
+    _write_report(top, ["# mjxcoach run", *sections], config, time.time() - start)
+    return "\n\n".join(sections)
+
+
+def _demote(markdown: str) -> str:
+    """Push headings one level down so stage sections nest under the run's report."""
+    return "\n".join("#" + line if line.startswith("#") else line for line in markdown.splitlines())
+
+
+def _write_report(run: RunDir, sections, config, elapsed_s: float) -> pathlib.Path:
+    stamp = datetime.datetime.now().isoformat(timespec="seconds")
+    footer = (
+        f"\n\n---\npreset `{config.preset}`, seed {config.seed}, finished {stamp}, "
+        f"{elapsed_s:.1f} s. Full config: [config.json](config.json)."
+    )
+    atomic_write_text(run.report_path, "\n\n".join(sections) + footer + "\n")
+    return run.report_path

@@ -1,0 +1,153 @@
+"""Air-hockey simulator config: table spec, players, serves, physics, reward, tracking.
+
+Coordinates (DESIGN.md): origin at the table centre, x along the length toward the **coach**
+end, y across. The learner (expert arm or simulated hand) defends the ``-x`` end; the coach
+serves from ``serve.x`` toward ``-x``; the goal region is a rectangle the learner must repel
+the puck into.
+"""
+
+from __future__ import annotations
+
+import ml_collections
+
+from mjxcoach.config import require, require_positive, require_range
+
+# The Air Hockey Challenge (AHC) planar robot, at the AHC table scale (1.948 m long).
+AHC_TABLE_LENGTH = 1.948
+AHC_LINK_LENGTHS = (0.55, 0.44, 0.44)
+AHC_BASE_X = -1.51  # robot base, table frame
+AHC_JOINT_LIMITS = ((-2.967, 2.967), (-1.8, 1.8), (-2.094, 2.094))
+AHC_JOINT_VEL_LIMITS = (1.5708, 1.5708, 2.0944)
+AHC_INIT_QPOS = (-1.1564, 1.3004, 1.4432)
+
+
+def default_config() -> ml_collections.ConfigDict:
+    c = ml_collections.ConfigDict()
+
+    c.table = ml_collections.ConfigDict()
+    c.table.length = 1.6  # m, along x
+    c.table.width = 0.72  # m, along y
+    c.table.puck_radius = 0.03165
+    c.table.mallet_radius = 0.04815
+    c.table.puck_mass = 0.01651  # kg (AHC puck)
+    c.table.rim_restitution = 0.8  # normal restitution of puck-rim impacts, in (0, 1]
+    c.table.mallet_restitution = 0.7  # puck-mallet impacts, in (0, 1]
+    c.table.air_damping = 0.1  # 1/s: puck speed decays as exp(-air_damping * t) (air cushion)
+
+    # Goal region: an axis-aligned rectangle (centre, size) on the table.
+    c.goal = ml_collections.ConfigDict()
+    c.goal.center = (0.75, 0.0)  # m; default flush with the coach end wall
+    c.goal.size = (0.1, 0.25)  # m (depth along x, width along y)
+
+    # Serve s0: the coach strikes the puck from a fixed spot toward the learner.
+    c.serve = ml_collections.ConfigDict()
+    c.serve.distance_from_coach_end = 0.7  # m; puck starts at x = length/2 - this, y = 0
+    c.serve.speed_x = (0.5, 0.85)  # |v_x| range toward the learner, m/s
+    c.serve.vy = (-0.2, 0.2)  # m/s
+    c.serve.num_bins = 16  # the paper's Partition variant: 16 bins of the (v_x, v_y) range
+
+    # Players on the learner side; each can be switched off.
+    c.expert = ml_collections.ConfigDict()
+    c.expert.enabled = True
+    c.expert.link_lengths = tuple(round(x * 1.6 / AHC_TABLE_LENGTH, 5) for x in AHC_LINK_LENGTHS)
+    c.expert.base_x = round(AHC_BASE_X * 1.6 / AHC_TABLE_LENGTH, 5)
+    c.expert.joint_limits = AHC_JOINT_LIMITS
+    c.expert.joint_vel_limits = AHC_JOINT_VEL_LIMITS
+    c.expert.init_qpos = AHC_INIT_QPOS
+    c.expert.velocity_gain = 50.0  # actuator gain tracking joint-velocity commands
+
+    c.hand = ml_collections.ConfigDict()
+    c.hand.enabled = False
+    c.hand.max_speed = 3.0  # m/s, human range
+    c.hand.init_x_from_learner_end = 0.15  # m
+    c.hand.velocity_gain = 50.0
+
+    # Physics and episode.
+    c.physics = ml_collections.ConfigDict()
+    c.physics.dt = 0.002  # s, MuJoCo timestep
+    c.physics.control_dt = 0.02  # s, one env step (50 Hz)
+    c.physics.solver_iterations = 4
+    c.physics.ls_iterations = 4
+    c.physics.max_time_s = 5.0  # episode time limit
+    c.physics.stall_speed = 0.02  # m/s: a slower puck counts as stalled ...
+    c.physics.stall_time_s = 0.5  # ... after this long
+
+    # Repel reward: sum of named terms x scales; raw terms land in metrics.
+    c.reward = ml_collections.ConfigDict()
+    c.reward.goal = 10.0
+    c.reward.hit = 1.0
+    c.reward.puck_velocity_to_goal = 1.0  # after the hit: velocity component toward the goal
+    c.reward.approach = 0.5  # before the hit: mallet-puck distance shaping
+
+    # Optional overhead puck tracker (the paper's 240 Hz camera).
+    c.tracking = ml_collections.ConfigDict()
+    c.tracking.enabled = False
+    c.tracking.rate_hz = 240.0
+    c.tracking.noise_std = 0.002  # m
+    c.tracking.latency_s = 0.01
+
+    c.num_envs = 16  # batch for the sim stage and benchmark
+    return c
+
+
+def _scaled_arm(length: float) -> dict:
+    s = length / AHC_TABLE_LENGTH
+    return {
+        "expert.link_lengths": tuple(round(x * s, 5) for x in AHC_LINK_LENGTHS),
+        "expert.base_x": round(AHC_BASE_X * s, 5),
+    }
+
+
+# Named alternatives for whole sub-sections: `--set sim.table=ahc`, `--set sim.goal=mid_table`
+# (mjxcoach.config.set_value expands them into these dotted overrides).
+NAMED = {
+    "table": {
+        "paper": {"table.length": 1.6, "table.width": 0.72, "goal.center": (0.75, 0.0),
+                  **_scaled_arm(1.6)},
+        "ahc": {"table.length": 1.948, "table.width": 1.038, "goal.center": (0.924, 0.0),
+                **_scaled_arm(1.948)},
+    },
+    "goal": {
+        "coach_end": {"goal.center": (0.75, 0.0), "goal.size": (0.1, 0.25)},
+        "mid_table": {"goal.center": (0.4, 0.0), "goal.size": (0.2, 0.3)},
+    },
+}
+
+PRESETS = {
+    "quick": {"num_envs": 16},
+    "paper": {"num_envs": 1024},
+    "full": {"num_envs": 8192},
+}
+
+
+def validate(c: ml_collections.ConfigDict) -> None:
+    p = "sim"
+    require_positive(
+        c, p, "table.length", "table.width", "table.puck_radius", "table.mallet_radius",
+        "table.puck_mass", "physics.dt", "physics.control_dt", "physics.max_time_s",
+        "physics.solver_iterations", "num_envs", "hand.max_speed", "serve.num_bins",
+    )
+    require_range(c, p, "table.rim_restitution", 1e-3, 1.0)
+    require_range(c, p, "table.mallet_restitution", 1e-3, 1.0)
+    require_range(c, p, "table.air_damping", 0.0, None)
+    half_l, half_w = c.table.length / 2, c.table.width / 2
+    require(c.table.puck_radius < half_w, "sim.table.puck_radius", c.table.puck_radius,
+            f"must be < half the table width ({half_w})")
+    steps = c.physics.control_dt / c.physics.dt
+    require(abs(steps - round(steps)) < 1e-6 and round(steps) >= 1, "sim.physics.control_dt",
+            c.physics.control_dt, f"must be a positive multiple of sim.physics.dt={c.physics.dt}")
+    (gx, gy), (sx, sy) = c.goal.center, c.goal.size
+    require(sx > 0 and sy > 0, "sim.goal.size", c.goal.size, "both sides must be > 0")
+    inside = (abs(gx) + sx / 2 <= half_l + 1e-9) and (abs(gy) + sy / 2 <= half_w + 1e-9)
+    require(inside, "sim.goal.center", c.goal.center,
+            f"the goal rectangle must lie on the table (|x| <= {half_l}, |y| <= {half_w})")
+    x0 = half_l - c.serve.distance_from_coach_end
+    require(-half_l < x0 < half_l, "sim.serve.distance_from_coach_end",
+            c.serve.distance_from_coach_end, f"must be in (0, {c.table.length})")
+    lo, hi = c.serve.speed_x
+    require(0 < lo <= hi, "sim.serve.speed_x", c.serve.speed_x,
+            "must be (lo, hi) with 0 < lo <= hi")
+    lo, hi = c.serve.vy
+    require(lo <= hi, "sim.serve.vy", c.serve.vy, "must be (lo, hi) with lo <= hi")
+    require(len(c.expert.link_lengths) == 3 and min(c.expert.link_lengths) > 0,
+            "sim.expert.link_lengths", c.expert.link_lengths, "must be 3 positive lengths")

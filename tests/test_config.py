@@ -1,0 +1,59 @@
+"""Config assembly, presets, dotted overrides and the errors they give."""
+
+import pytest
+
+from mjxcoach import config as config_lib
+from mjxcoach.config import ConfigError
+
+
+def test_presets_build_and_validate():
+    for preset in config_lib.PRESETS:
+        c = config_lib.get_config(preset)
+        assert c.preset == preset
+    assert config_lib.get_config("paper").sim.num_envs > config_lib.get_config("quick").sim.num_envs
+
+
+def test_override_converts_types_and_locks():
+    c = config_lib.get_config("quick", ["sim.physics.dt=0.001", "sim.physics.control_dt=0.02",
+                                        "sim.serve.vy=[-0.1, 0.1]"])
+    assert c.sim.physics.dt == 0.001 and isinstance(c.sim.serve.vy, tuple)
+    with pytest.raises(AttributeError):
+        c.sim.new_field = 1  # locked
+
+
+def test_named_subsection_expands():
+    c = config_lib.get_config("quick", ["sim.table=ahc"])
+    assert (c.sim.table.length, c.sim.table.width) == (1.948, 1.038)
+    # the arm is the AHC planar robot at the AHC scale
+    assert c.sim.expert.link_lengths == (0.55, 0.44, 0.44)
+
+
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ("sim.table.length=0", "sim.table.length"),
+        ("sim.table.width=-1", "sim.table.width"),
+        ("sim.goal.center=(2.0, 0.0)", "sim.goal.center"),
+        ("sim.serve.speed_x=(0.0, 0.0)", "sim.serve.speed_x"),
+        ("sim.num_envs=0", "sim.num_envs"),
+        ("sim.physics.control_dt=0.003", "sim.physics.control_dt"),
+        ("sim.table.rim_restitution=1.5", "sim.table.rim_restitution"),
+    ],
+)
+def test_bad_values_name_the_field(override, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        config_lib.get_config("quick", [override])
+
+
+def test_unknown_key_and_preset():
+    with pytest.raises(ConfigError, match="unknown config key 'sim.num_env'.*sim.num_envs"):
+        config_lib.get_config("quick", ["sim.num_env=4"])
+    with pytest.raises(ConfigError, match="quick, paper, full"):
+        config_lib.get_config("fast")
+    with pytest.raises(ConfigError, match="must be a int"):
+        config_lib.get_config("quick", ["sim.num_envs=many"])
+
+
+def test_json_round_trip():
+    c = config_lib.get_config("paper", ["sim.table=ahc"])
+    assert config_lib.from_json(config_lib.to_json(c)) == c

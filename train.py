@@ -1,0 +1,96 @@
+"""mjxcoach entrypoint: `python train.py [STAGE] [--preset P] [--set key=value ...]`.
+
+Intentionally thin: parse flags, build the config, call mjxcoach.pipeline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+STAGE_CHOICES = ("sim", "expert", "skills", "study", "imitation", "all")
+
+
+def _parser() -> argparse.ArgumentParser:
+    from mjxcoach import pipeline
+
+    stages = "\n".join(f"  {name:<10} {text}" for name, (_, text) in pipeline.STAGES.items())
+    epilog = (
+        f"stages:\n{stages}\n  {'all':<10} every stage above in order (the default), each in a "
+        "sub-folder of the run directory, with one report.md\n\n"
+        "presets: quick (CPU, minutes; the default), paper (the papers' sizes), full (GPU scale)\n"
+        "every run directory holds config.json, metrics.jsonl, figures/ and report.md"
+    )
+    p = argparse.ArgumentParser(
+        prog="train.py", description=__doc__.splitlines()[0], epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("stage", nargs="?", default="all", help="one of: " + ", ".join(STAGE_CHOICES))
+    p.add_argument("--preset", default="quick", help="quick | paper | full (default quick)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set sim.physics.dt=0.001 (repeatable)")
+    p.add_argument("--run-dir", default=None,
+                   help="run directory (default runs/<stage>-<preset>, never overwritten)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run in --run-dir from its last checkpoint")
+    p.add_argument("--from-checkpoint", action="store_true",
+                   help="use the shipped checkpoints/ instead of training a stage")
+    p.add_argument("--data", default=None,
+                   help="real data: study rounds CSV, or imitation coded-sessions CSV")
+    p.add_argument("--questionnaires", default=None, help="study questionnaires CSV")
+    p.add_argument("--devices", type=int, default=None, help="number of devices (default all)")
+    return p
+
+
+def _fail(message: str) -> None:
+    print(f"train.py: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    parser.error = _fail  # one-line errors, exit code 2
+    args = parser.parse_args(argv)
+    if args.stage not in STAGE_CHOICES:
+        _fail(f"unknown stage {args.stage!r}; choose one of {', '.join(STAGE_CHOICES)}")
+
+    from mjxcoach import config as config_lib
+    from mjxcoach import pipeline
+    from mjxcoach.io.rundir import RunDirError, fresh_run_path
+
+    try:
+        config = config_lib.get_config(args.preset, args.overrides)
+    except config_lib.ConfigError as e:
+        _fail(str(e))
+
+    if args.run_dir is None:
+        default = pathlib.Path("runs") / f"{args.stage}-{args.preset}"
+        path = default if args.resume else fresh_run_path(default)
+        if path != default:
+            print(f"{default} exists; writing to {path} (use --resume --run-dir {default} "
+                  "to continue that run)")
+    else:
+        path = pathlib.Path(args.run_dir)
+    options = pipeline.StageOptions(
+        resume=args.resume, from_checkpoint=args.from_checkpoint, data=args.data,
+        questionnaires=args.questionnaires, devices=args.devices,
+    )
+    try:
+        if args.stage == "all":
+            pipeline.run_all(config, path, options)
+        else:
+            pipeline.run_stage(args.stage, config, path, options)
+    except (RunDirError, pipeline.StageNotReady, config_lib.ConfigError) as e:
+        _fail(str(e))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; finished work is kept in {path}. "
+              f"Continue with: python train.py {args.stage} --resume --run-dir {path}",
+              file=sys.stderr)
+        return 130
+    print(f"done: {path / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
