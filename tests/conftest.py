@@ -12,7 +12,10 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402
 
-_CACHE = pathlib.Path(__file__).resolve().parents[1] / ".jax_cache"
+# MJXCOACH_JAX_CACHE=/tmp/empty-dir times the suite on a cold cache.
+_CACHE = os.environ.get(
+    "MJXCOACH_JAX_CACHE", pathlib.Path(__file__).resolve().parents[1] / ".jax_cache"
+)
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
