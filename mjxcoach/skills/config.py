@@ -1,16 +1,59 @@
-"""Config of the `skills` section: default_config, PRESETS, validate."""
+"""Config of the `skills` section: expert rollouts -> (s0, s_h) -> VQ-VAE -> skill library."""
 
 from __future__ import annotations
 
 import ml_collections
 
+from mjxcoach.config import require, require_positive, require_range
+
 
 def default_config() -> ml_collections.ConfigDict:
-    return ml_collections.ConfigDict()
+    c = ml_collections.ConfigDict()
+    c.expert_checkpoint = ""  # "" = the expert stage of this run, else checkpoints/expert
+
+    c.collect = ml_collections.ConfigDict()
+    c.collect.n_serves = 256  # serves rolled out in one batched call
+    c.collect.grid = False  # True: a (sqrt n) x (sqrt n) grid of the serve range
+
+    c.vqvae = ml_collections.ConfigDict()
+    c.vqvae.num_codes = 64  # K
+    c.vqvae.code_dim = 8
+    c.vqvae.hidden = (64, 64)
+    c.vqvae.beta = 0.25  # commitment weight, eq. 5
+    c.vqvae.squared = False  # False: the paper's L2 norms (eqs. 3-5); True: squared errors
+    c.vqvae.ema = False  # EMA codebook updates instead of the quantisation loss
+    c.vqvae.ema_decay = 0.99
+    c.vqvae.dead_code_restart = True  # re-seed codes unused for a while from encoder outputs
+    c.vqvae.dead_code_threshold = 1e-3  # EMA usage share below which a code counts as dead
+    c.vqvae.learning_rate = 1e-3
+    c.vqvae.batch_size = 128
+    c.vqvae.num_steps = 2000
+    c.vqvae.steps_per_chunk = 500  # one jitted call, one checkpoint, one progress-bar tick
+
+    c.library = ml_collections.ConfigDict()
+    c.library.num_skills = 15  # the paper: "sample 15 sub-skills"
+    c.library.merge_threshold = 0.1  # normalised state distance under which codes merge
+    return c
 
 
-PRESETS: dict[str, dict] = {"quick": {}, "paper": {}, "full": {}}
+PRESETS = {
+    "quick": {"collect.n_serves": 256, "vqvae.num_steps": 1000},
+    "paper": {"collect.n_serves": 4096, "vqvae.num_steps": 5000},
+    "full": {"collect.n_serves": 65536, "vqvae.num_steps": 20000, "vqvae.num_codes": 128},
+}
 
 
 def validate(c: ml_collections.ConfigDict) -> None:
-    del c
+    p = "skills"
+    require_positive(c, p, "collect.n_serves", "vqvae.num_codes", "vqvae.code_dim",
+                     "vqvae.learning_rate", "vqvae.batch_size", "vqvae.num_steps",
+                     "vqvae.steps_per_chunk", "library.num_skills")
+    require_range(c, p, "vqvae.beta", 0.0, None)
+    require_range(c, p, "vqvae.ema_decay", 0.0, 0.99999)
+    require_range(c, p, "library.merge_threshold", 0.0, None)
+    require(all(h > 0 for h in c.vqvae.hidden), "skills.vqvae.hidden", c.vqvae.hidden,
+            "every layer width must be > 0")
+    require(c.vqvae.num_codes >= c.library.num_skills, "skills.vqvae.num_codes",
+            c.vqvae.num_codes,
+            f"must be >= skills.library.num_skills={c.library.num_skills} (K codes can give at "
+            "most K skills): raise num_codes or lower num_skills")
