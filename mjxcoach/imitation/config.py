@@ -1,16 +1,120 @@
-"""Config of the `imitation` section: default_config, PRESETS, validate."""
+"""Config of the `imitation` section (RUBI apprenticeship learning).
+
+* ``cohort``: the simulated teaching triads (8 children, about 4 minutes each, as in the paper).
+* ``child`` / ``teacher`` / ``robot``: the triad simulator's child model, the ground-truth teacher
+  policy (timing rules) and the robot's hand-made fixed-frequency reminder (the paper's baseline).
+* ``direct``: temporal-kernel features + multinomial ridge logistic regression.
+* ``indirect``: action-conditioned HMM (EM), eq. 2 reward, policy iteration.
+* ``evaluate``: Table I / II, Fig. 5, rhythm.
+* ``loop``: closing the loop (record, retrain, redeploy).
+"""
 
 from __future__ import annotations
 
 import ml_collections
 
+from mjxcoach.config import require, require_choice, require_positive, require_range
+
 
 def default_config() -> ml_collections.ConfigDict:
-    return ml_collections.ConfigDict()
+    c = ml_collections.ConfigDict()
+
+    c.cohort = ml_collections.ConfigDict()
+    c.cohort.num_children = 8
+    c.cohort.session_seconds = (210, 270)  # each child's session length is uniform in this range
+
+    # Child model (one draw per child: knowledge ~ uniform(knowledge range)).
+    c.child = ml_collections.ConfigDict()
+    c.child.knowledge = (0.35, 0.8)  # P(touch is right | touching, no hint), per child
+    c.child.touch_rate = 0.06  # P(touch) per second when not prompted
+    c.child.prompt_boost = 0.45  # extra P(touch) right after a prompt, decays with 3 s
+    c.child.hint_boost = 0.35  # extra P(right) right after a hint, decays with 5 s
+    c.child.wander = 0.01  # P(go far away) per second
+    c.child.come_back = 0.15  # P(come back) per second when far
+    c.child.after_right = 0.25  # P(touch again) per second after having answered right
+    c.child.learn = 0.05  # knowledge += learn * (1 - knowledge) after feedback
+
+    # Ground-truth teacher: the action she wants the triad to take, by a priority cascade.
+    c.teacher = ml_collections.ConfigDict()
+    c.teacher.feedback_prob = 0.85  # feedback the second after a correct touch
+    c.teacher.hint_after_s = 20  # hint when no correct answer for this long ...
+    c.teacher.hint_prob = 0.25  # ... with this probability per second ...
+    c.teacher.hint_gap_s = 6  # ... and no hint in the last hint_gap_s seconds
+    c.teacher.double_repeat_prob = 0.35  # repeat the name again right after a repeat
+    c.teacher.ask_after_wrong_prob = 0.4  # ask the question again after a wrong touch
+    c.teacher.repeat_prob = 0.03  # spontaneous repeat per second
+    c.teacher.ask_prob = 0.03  # spontaneous question per second
+
+    c.robot = ml_collections.ConfigDict()
+    c.robot.reminder_period_s = 10  # RUBI says the name every this many seconds (random phase)
+
+    c.direct = ml_collections.ConfigDict()
+    c.direct.num_scales = 16  # box kernels of 1..16 s over 8 channels -> 128 features
+    c.direct.ridge = 1.0  # lambda of sum(cross-entropy) + lambda/2 |W|^2 (sklearn C = 1/lambda)
+    c.direct.ridges = (0.1, 1.0, 10.0, 100.0)  # ridge sweep reported beside Table I
+    c.direct.max_iter = 300  # L-BFGS iterations (stops earlier at tol)
+    c.direct.tol = 1e-5  # gradient-norm tolerance of the per-sample objective
+
+    c.indirect = ml_collections.ConfigDict()
+    c.indirect.num_states = 4
+    c.indirect.emission = "bernoulli"  # bernoulli: independent per child channel; categorical: 2^4
+    c.indirect.em_iters = 60
+    c.indirect.restarts = 4
+    c.indirect.gamma = 0.9
+    c.indirect.reward = "eq2"  # eq2 (as printed: 1 - P(no action | s)) or no_intervention
+
+    c.evaluate = ml_collections.ConfigDict()
+    c.evaluate.smooth_sigma_s = 2.0  # Gaussian kernel width of Table I
+    c.evaluate.rhythm_window_s = 120  # non-overlapping 2-minute windows
+    c.evaluate.rhythm_samples = 32  # sampled action sequences per model for its spectrum
+    c.evaluate.selection_ridge = 1.0
+
+    c.loop = ml_collections.ConfigDict()
+    c.loop.iterations = 3
+    c.loop.models = ("direct", "indirect")
+    c.loop.aggregate = True  # retrain on all sessions recorded so far (else the latest only)
+    return c
 
 
-PRESETS: dict[str, dict] = {"quick": {}, "paper": {}, "full": {}}
+PRESETS: dict[str, dict] = {
+    "quick": {},
+    "paper": {"loop.iterations": 5},
+    "full": {"loop.iterations": 8, "indirect.restarts": 16, "indirect.em_iters": 200},
+}
 
 
 def validate(c: ml_collections.ConfigDict) -> None:
-    del c
+    p = "imitation"
+    require_positive(c, p, "cohort.num_children", "child.touch_rate", "direct.num_scales",
+                     "direct.max_iter", "direct.tol", "indirect.num_states", "indirect.em_iters",
+                     "indirect.restarts", "evaluate.smooth_sigma_s", "evaluate.rhythm_window_s",
+                     "evaluate.rhythm_samples", "evaluate.selection_ridge", "loop.iterations",
+                     "robot.reminder_period_s", "teacher.hint_after_s")
+    require(c.cohort.num_children >= 2, f"{p}.cohort.num_children", c.cohort.num_children,
+            "must be >= 2 (leave-one-child-out)")
+    lo, hi = c.cohort.session_seconds
+    require(0 < lo <= hi, f"{p}.cohort.session_seconds", c.cohort.session_seconds,
+            "must be (min, max) seconds with 0 < min <= max")
+    require(lo >= c.evaluate.rhythm_window_s, f"{p}.cohort.session_seconds",
+            c.cohort.session_seconds, f"min must be >= evaluate.rhythm_window_s "
+            f"({c.evaluate.rhythm_window_s})")
+    k_lo, k_hi = c.child.knowledge
+    require(0 <= k_lo <= k_hi <= 1, f"{p}.child.knowledge", c.child.knowledge,
+            "must be (lo, hi) with 0 <= lo <= hi <= 1")
+    for name in ("prompt_boost", "hint_boost", "wander", "come_back", "after_right", "learn"):
+        require_range(c, p, f"child.{name}", 0.0, 1.0)
+    require_range(c, p, "child.touch_rate", 0.0, 1.0)
+    for name in ("feedback_prob", "hint_prob", "double_repeat_prob", "ask_after_wrong_prob",
+                 "repeat_prob", "ask_prob"):
+        require_range(c, p, f"teacher.{name}", 0.0, 1.0)
+    require_range(c, p, "teacher.hint_gap_s", 0, None)
+    require_range(c, p, "direct.ridge", 0.0, None)
+    require(len(c.direct.ridges) > 0 and all(r >= 0 for r in c.direct.ridges),
+            f"{p}.direct.ridges", c.direct.ridges, "must be a non-empty tuple of ridges >= 0")
+    require_choice(c, p, "indirect.emission", ("bernoulli", "categorical"))
+    require_choice(c, p, "indirect.reward", ("eq2", "no_intervention"))
+    require_range(c, p, "indirect.gamma", 0.0, 0.999)
+    require(c.indirect.num_states >= 2, f"{p}.indirect.num_states", c.indirect.num_states,
+            "must be >= 2")
+    require(len(c.loop.models) > 0 and all(m in ("direct", "indirect") for m in c.loop.models),
+            f"{p}.loop.models", c.loop.models, "must be a tuple of direct, indirect")
