@@ -1,0 +1,61 @@
+"""Sharding of the batched axes (envs, participants, replications, cohorts) over devices.
+
+One 1-D mesh, axis ``"batch"``, over the visible devices (or the first ``n``). Arrays whose
+leading axis is a batch are placed with :func:`shard_batch`; everything else is replicated.
+Under ``jax.jit`` the computation then runs data-parallel (GSPMD): a vmapped rollout runs on each
+device's slice, and a mean over the batch (e.g. PPO's loss, hence its gradient) becomes an
+all-reduce, so gradients are averaged across devices with no change to the algorithm's code. With
+one device every function here is the identity, so the single-device path is the same code.
+Several hosts: call ``jax.distributed.initialize()`` before anything else (see README).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from mjxcoach.config import ConfigError
+
+AXIS = "batch"
+
+
+def make_mesh(n_devices: int | None = None) -> Mesh:
+    """A 1-D mesh over the first ``n_devices`` devices (default: all)."""
+    devices = jax.devices()
+    n = len(devices) if n_devices is None else int(n_devices)
+    if not 1 <= n <= len(devices):
+        raise ConfigError(
+            f"devices={n_devices!r} is invalid: must be in [1, {len(devices)}] "
+            f"(this machine has {len(devices)} {devices[0].platform} device(s))"
+        )
+    return Mesh(np.asarray(devices[:n]), (AXIS,))
+
+
+def check_divisible(batch: int, mesh: Mesh, field: str) -> None:
+    """The batch must split evenly over the mesh; the error names the config field."""
+    n = mesh.devices.size
+    if batch % n:
+        raise ConfigError(
+            f"{field}={batch} is invalid: must be a multiple of the number of devices ({n}); "
+            f"use {max(n, batch - batch % n)} or pass --devices"
+        )
+
+
+def batch_sharding(mesh: Mesh) -> NamedSharding:
+    return NamedSharding(mesh, PartitionSpec(AXIS))
+
+
+def replicated(mesh: Mesh) -> NamedSharding:
+    return NamedSharding(mesh, PartitionSpec())
+
+
+def shard_batch(tree: Any, mesh: Mesh) -> Any:
+    """Place every leaf of ``tree`` split along its leading axis over the mesh."""
+    return jax.device_put(tree, batch_sharding(mesh))
+
+
+def replicate(tree: Any, mesh: Mesh) -> Any:
+    return jax.device_put(tree, replicated(mesh))
