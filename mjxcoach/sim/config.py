@@ -55,12 +55,16 @@ def default_config() -> ml_collections.ConfigDict:
     c.expert.joint_vel_limits = AHC_JOINT_VEL_LIMITS
     c.expert.init_qpos = AHC_INIT_QPOS
     c.expert.velocity_gain = 50.0  # actuator gain tracking joint-velocity commands
+    c.expert.link_masses = (1.0, 0.6, 0.4)  # kg
+    c.expert.armature = 0.1  # kg m^2 reflected rotor inertia per joint (keeps Euler stable)
+    c.expert.mallet_mass = 0.1  # kg
 
     c.hand = ml_collections.ConfigDict()
     c.hand.enabled = False
     c.hand.max_speed = 3.0  # m/s, human range
     c.hand.init_x_from_learner_end = 0.15  # m
     c.hand.velocity_gain = 50.0
+    c.hand.mass = 0.5  # kg: mallet + the part of the arm behind it
 
     # Physics and episode.
     c.physics = ml_collections.ConfigDict()
@@ -71,6 +75,11 @@ def default_config() -> ml_collections.ConfigDict:
     c.physics.max_time_s = 5.0  # episode time limit
     c.physics.stall_speed = 0.02  # m/s: a slower puck counts as stalled ...
     c.physics.stall_time_s = 0.5  # ... after this long
+    c.physics.contact_time_s = 0.01  # duration of an impact (sets contact stiffness via solref)
+    c.physics.condim = 1  # 1: frictionless impacts (air hockey); 3: with friction
+    c.physics.friction = 0.1  # puck-rim / puck-mallet friction when condim = 3
+    c.physics.miss_line = 0.04  # m from the learner end: a puck centre past it is a miss
+    c.physics.touch_hysteresis = 0.001  # m: a touch ends once the gap exceeds this
 
     # Repel reward: sum of named terms x scales; raw terms land in metrics.
     c.reward = ml_collections.ConfigDict()
@@ -149,5 +158,13 @@ def validate(c: ml_collections.ConfigDict) -> None:
             "must be (lo, hi) with 0 < lo <= hi")
     lo, hi = c.serve.vy
     require(lo <= hi, "sim.serve.vy", c.serve.vy, "must be (lo, hi) with lo <= hi")
+    require_positive(c, p, "physics.contact_time_s", "hand.mass", "expert.mallet_mass",
+                     "physics.ls_iterations", "physics.stall_time_s")
+    require(c.physics.condim in (1, 3), "sim.physics.condim", c.physics.condim, "must be 1 or 3")
+    require(c.physics.contact_time_s >= 2 * c.physics.dt, "sim.physics.contact_time_s",
+            c.physics.contact_time_s, f"must be >= 2 * sim.physics.dt = {2 * c.physics.dt}")
+    require_range(c, p, "physics.miss_line", 0.0, c.table.length / 2)
+    require(len(c.expert.link_masses) == 3 and min(c.expert.link_masses) > 0,
+            "sim.expert.link_masses", c.expert.link_masses, "must be 3 positive masses")
     require(len(c.expert.link_lengths) == 3 and min(c.expert.link_lengths) > 0,
             "sim.expert.link_lengths", c.expert.link_lengths, "must be 3 positive lengths")

@@ -1,0 +1,262 @@
+"""The air-hockey table as a brax environment over MJX.
+
+One env step is one control period (``physics.control_dt``) of ``n_substeps`` MJX steps in a
+``lax.scan``. Inside the scan only what needs substep resolution is tracked (a touch lasts a few
+milliseconds): the learner-side touches, the puck state when the first touch ends (the hitting
+state s_h) and whether the hit puck entered the goal. Reward and termination are computed once per
+control step.
+
+Action, in [-1, 1]^action_size (clipped): the 3 arm joint-velocity commands scaled by
+``expert.joint_vel_limits`` (if the expert is on), then the 2 hand velocity commands scaled by
+``hand.max_speed`` (if the hand is on; the commanded speed is capped at ``max_speed``).
+
+Observation, in this order: puck ``(x, y, vx, vy)`` (through the tracking model when
+``tracking.enabled``), arm ``q`` (3) and ``qd`` (3) if the expert is on, hand ``(x, y, vx, vy)``
+if the hand is on.
+
+Episode bookkeeping lives in ``State.info`` and restarts whenever the physics time is 0, so brax's
+``AutoResetWrapper`` (which swaps in the first pipeline state) also restarts it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from jax import lax
+from mujoco import mjx
+
+from mjxcoach.sim import arm, mjcf, serves, tracking
+from mjxcoach.sim import config as sim_config
+
+METRIC_NAMES = ("goal", "hit", "puck_velocity_to_goal", "approach")
+
+
+def in_goal(xy: jax.Array, config) -> jax.Array:
+    """Whether the puck centre ``xy`` (..., 2) lies in the goal rectangle."""
+    (gx, gy), (sx, sy) = config.goal.center, config.goal.size
+    return (jnp.abs(xy[..., 0] - gx) <= sx / 2) & (jnp.abs(xy[..., 1] - gy) <= sy / 2)
+
+
+def _strong(x):
+    # MuJoCo issue #2306: make_data leaves some leaves (d.time) weakly typed, so the first
+    # mjx.step output has a different type and a jitted step would compile twice.
+    return jnp.asarray(x, dtype=x.dtype) if isinstance(x, jax.Array) else x
+
+
+def _index(adr: list[int]):
+    """A slice when the addresses are contiguous (cheaper than a gather), else an index array."""
+    if adr == list(range(adr[0], adr[0] + len(adr))):
+        return slice(adr[0], adr[0] + len(adr))
+    return np.asarray(adr)
+
+
+class AirHockeyEnv(Env):
+    """brax ``Env`` of the MJX air-hockey table; ``config`` is the sim section."""
+
+    def __init__(self, config):
+        sim_config.validate(config)
+        self.config = config
+        self.xml = mjcf.build_mjcf(config)
+        self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
+        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+        ph = config.physics
+        self.dt = float(ph.control_dt)
+        self.n_substeps = int(round(ph.control_dt / ph.dt))
+        self.expert_enabled = bool(config.expert.enabled)
+        self.hand_enabled = bool(config.hand.enabled)
+
+        def adr(names):
+            ids = [mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in names]
+            return (_index([int(self.mj_model.jnt_qposadr[i]) for i in ids]),
+                    _index([int(self.mj_model.jnt_dofadr[i]) for i in ids]))
+
+        self._puck_q, self._puck_v = adr(mjcf.PUCK_JOINTS[:2])
+        if self.expert_enabled:
+            self._arm_q, self._arm_v = adr(mjcf.ARM_JOINTS)
+        if self.hand_enabled:
+            self._hand_q, self._hand_v = adr(mjcf.HAND_JOINTS)
+        self._touch_dist = config.table.puck_radius + config.table.mallet_radius
+        self._half_l = config.table.length / 2
+
+    # --- accessors (use these instead of indexing qpos) -------------------------------------
+    def puck_state(self, data) -> jax.Array:
+        """Puck (x, y, vx, vy), shape (4,)."""
+        return jnp.concatenate([data.qpos[self._puck_q], data.qvel[self._puck_v]])
+
+    def arm_q(self, data) -> jax.Array:
+        return data.qpos[self._arm_q]
+
+    def arm_qd(self, data) -> jax.Array:
+        return data.qvel[self._arm_v]
+
+    def hand_state(self, data) -> jax.Array:
+        """Hand mallet (x, y, vx, vy), shape (4,)."""
+        return jnp.concatenate([data.qpos[self._hand_q], data.qvel[self._hand_v]])
+
+    def mallet_positions(self, data) -> jax.Array:
+        """Learner-side mallet centres (n_mallets, 2): the arm's first (if on), then the hand."""
+        out = []
+        if self.expert_enabled:
+            e = self.config.expert
+            out.append(arm.forward_kinematics(self.arm_q(data), e.link_lengths, e.base_x))
+        if self.hand_enabled:
+            out.append(data.qpos[self._hand_q])
+        return jnp.stack(out) if out else jnp.zeros((0, 2), jnp.float32)
+
+    # --- brax interface ---------------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        return 4 + 6 * self.expert_enabled + 4 * self.hand_enabled
+
+    @property
+    def action_size(self) -> int:
+        return 3 * self.expert_enabled + 2 * self.hand_enabled
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    def reset(self, rng: jax.Array) -> State:
+        rng, key = jax.random.split(rng)
+        serve = serves.sample_serves(key, 1, self.config)[0]
+        return self.reset_with_serve(rng, serve)
+
+    def reset_with_serve(self, rng: jax.Array, serve: jax.Array) -> State:
+        """Start a round with the explicit serve velocity ``serve = (vx, vy)``."""
+        c = self.config
+        s0 = serves.serve_state(serve, c)
+        qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
+        qvel = jnp.zeros(self.mj_model.nv, jnp.float32)
+        qpos = qpos.at[self._puck_q].set(s0[:2])
+        qvel = qvel.at[self._puck_v].set(s0[2:])
+        if self.expert_enabled:
+            qpos = qpos.at[self._arm_q].set(jnp.asarray(c.expert.init_qpos, jnp.float32))
+        if self.hand_enabled:
+            hand0 = jnp.array([-self._half_l + c.hand.init_x_from_learner_end, 0.0], jnp.float32)
+            qpos = qpos.at[self._hand_q].set(hand0)
+        data = mjx.make_data(self.mjx_model)
+        data = data.replace(qpos=qpos, qvel=qvel, time=jnp.zeros((), jnp.float32))
+        data = jax.tree.map(_strong, mjx.forward(self.mjx_model, data))
+        info = self._fresh_info(data, rng)
+        obs = self._obs(data, info)
+        zero = jnp.zeros((), jnp.float32)
+        metrics = {k: zero for k in METRIC_NAMES}
+        return State(data, obs, zero, zero, metrics, info)
+
+    def _fresh_info(self, data, rng) -> dict:
+        puck = self.puck_state(data)
+        info = {
+            "rng": rng,
+            "hit": jnp.zeros((), bool),
+            "n_touches": jnp.zeros((), jnp.int32),
+            "touching": jnp.zeros((), bool),
+            "hitting_state": jnp.zeros(4, jnp.float32),
+            "hitting_state_set": jnp.zeros((), bool),
+            "goal": jnp.zeros((), bool),
+            "time": data.time,
+            "serve": puck,
+            "stall_time": jnp.zeros((), jnp.float32),
+            "approach_dist": self._approach_dist(data, puck),
+        }
+        if self.config.tracking.enabled:
+            info["tracked_puck"] = puck
+        return info
+
+    def _approach_dist(self, data, puck) -> jax.Array:
+        mallets = self.mallet_positions(data)
+        if mallets.shape[0] == 0:
+            return jnp.zeros((), jnp.float32)
+        return jnp.min(jnp.linalg.norm(mallets - puck[:2], axis=-1))
+
+    def _obs(self, data, info) -> jax.Array:
+        puck = info["tracked_puck"] if self.config.tracking.enabled else self.puck_state(data)
+        parts = [puck]
+        if self.expert_enabled:
+            parts += [self.arm_q(data), self.arm_qd(data)]
+        if self.hand_enabled:
+            parts.append(self.hand_state(data))
+        return jnp.concatenate(parts)
+
+    def _ctrl(self, action: jax.Array) -> jax.Array:
+        a = jnp.clip(action, -1.0, 1.0)
+        parts = []
+        if self.expert_enabled:
+            parts.append(a[:3] * jnp.asarray(self.config.expert.joint_vel_limits, jnp.float32))
+        if self.hand_enabled:
+            v = a[-2:] * self.config.hand.max_speed
+            speed = jnp.linalg.norm(v)
+            parts.append(v * jnp.minimum(1.0, self.config.hand.max_speed / (speed + 1e-9)))
+        return jnp.concatenate(parts) if parts else jnp.zeros(0, jnp.float32)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        c = self.config
+        data0 = state.pipeline_state
+        # A physics time of 0 means a new round (reset, or brax's auto-reset): restart the books.
+        fresh = data0.time < 0.5 * c.physics.dt
+        info = dict(state.info)  # brax wrappers add their own keys; keep them
+        for key, value in self._fresh_info(data0, state.info["rng"]).items():
+            info[key] = jnp.where(fresh, value, info[key])
+        data = data0.replace(ctrl=self._ctrl(action))
+        track = c.tracking.enabled
+        hysteresis = c.physics.touch_hysteresis
+
+        def substep(carry, _):
+            data, touching, n_touches, hs, hs_set, goal = carry
+            data = mjx.step(self.mjx_model, data)
+            puck = self.puck_state(data)
+            if self.expert_enabled or self.hand_enabled:
+                gap = jnp.min(jnp.linalg.norm(self.mallet_positions(data) - puck[:2], axis=-1))
+                gap = gap - self._touch_dist
+                onset = (gap < 0) & ~touching
+                released = touching & (gap > hysteresis)
+                touching = (touching | onset) & ~released
+                n_touches = n_touches + onset.astype(jnp.int32)
+                record = released & ~hs_set & (n_touches == 1)
+                hs = jnp.where(record, puck, hs)
+                hs_set = hs_set | record
+            goal = goal | ((n_touches > 0) & in_goal(puck[:2], c))
+            return (data, touching, n_touches, hs, hs_set, goal), (puck if track else None)
+
+        carry0 = (data, info["touching"], info["n_touches"], info["hitting_state"],
+                  info["hitting_state_set"], info["goal"])
+        (data, touching, n_touches, hs, hs_set, goal), pucks = lax.scan(
+            substep, carry0, None, length=self.n_substeps)
+
+        puck = self.puck_state(data)
+        hit = n_touches > 0
+        hit_now = hit & ~info["hit"]
+        hs_now = hs_set & ~info["hitting_state_set"]
+        goal_now = goal & ~info["goal"]
+        to_goal = jnp.asarray(c.goal.center, jnp.float32) - hs[:2]
+        to_goal = to_goal / (jnp.linalg.norm(to_goal) + 1e-9)
+        dist = self._approach_dist(data, puck)
+        raw = {
+            "goal": goal_now.astype(jnp.float32),
+            "hit": hit_now.astype(jnp.float32),
+            "puck_velocity_to_goal": jnp.where(hs_now, jnp.dot(hs[2:], to_goal), 0.0),
+            "approach": jnp.where(info["hit"], 0.0, info["approach_dist"] - dist),  # potential
+        }
+        reward = sum(raw[k] * getattr(c.reward, k) for k in METRIC_NAMES)
+
+        speed = jnp.linalg.norm(puck[2:])
+        stall_time = jnp.where(speed < c.physics.stall_speed, info["stall_time"] + self.dt, 0.0)
+        missed = puck[0] < -self._half_l + c.physics.miss_line
+        done = (goal | missed | (stall_time >= c.physics.stall_time_s - 1e-6)
+                | (data.time >= c.physics.max_time_s - 1e-6) | (n_touches >= 2))
+
+        rng = info["rng"]
+        new_info = dict(info, hit=hit, n_touches=n_touches, touching=touching,
+                        hitting_state=hs, hitting_state_set=hs_set, goal=goal, time=data.time,
+                        stall_time=stall_time, approach_dist=dist)
+        if track:
+            rng, key = jax.random.split(rng)
+            times = data0.time + c.physics.dt * jnp.arange(1, self.n_substeps + 1)
+            new_info["tracked_puck"] = tracking.observe(
+                key, times, pucks, data.time, info["tracked_puck"], c)
+        new_info["rng"] = rng
+        obs = self._obs(data, new_info)
+        return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
+                             done=done.astype(jnp.float32), metrics=raw, info=new_info)

@@ -1,0 +1,154 @@
+"""MJCF of the air-hockey table, built from the sim config (the same text loads in C MuJoCo and
+MJX).
+
+Everything lives in the plane z = 0:
+
+* puck: slide x, slide y, hinge yaw; a sphere of the puck radius (its centre at z = 0, so
+  sphere-sphere and sphere-plane contacts are the exact disk-disk / disk-rim contacts in the
+  plane; MJX has no cylinder-box collision). The air cushion is joint damping
+  ``air_damping * puck_mass`` on the slides: the puck's speed decays as ``exp(-air_damping t)``.
+* rims: four planes at the table edges, normals pointing into the table (no goal mouth: the goal
+  is a region on the table).
+* expert: three hinge joints with the geometry of :mod:`mjxcoach.sim.arm` (base at
+  ``(base_x, 0)``, ``q = 0`` along +x, relative angles), joint ranges, velocity actuators
+  (``kv = velocity_gain``, ctrlrange = joint velocity limits) and a mallet sphere at the end of
+  link 3 that collides with the puck only. Links never collide.
+* hand: a free planar mallet (slide x, slide y) with velocity actuators limited to
+  ``hand.max_speed``. Its rims are the joint ranges (the mallet centre stays a radius away from
+  every rim: the same disk-rim contact, one limit row instead of a contact pair).
+
+Contacts are explicit ``<pair>``s only (all geoms ``contype=conaffinity=0``). Impacts are
+spring-dampers in the direct ``solref="-k -b"`` form: contact duration ``physics.contact_time_s``
+sets the stiffness, the restitution ``e`` the damping ratio ``zeta = -ln e / sqrt(pi^2 + ln^2 e)``
+(a linear spring-damper loses exactly that much normal speed in one half period).
+"""
+
+from __future__ import annotations
+
+import math
+
+PUCK_JOINTS = ("puck_x", "puck_y", "puck_yaw")
+ARM_JOINTS = ("arm_q1", "arm_q2", "arm_q3")
+HAND_JOINTS = ("hand_x", "hand_y")
+RIMS = ("rim_learner", "rim_coach", "rim_left", "rim_right")
+# solimp with dmin = dmax: a constant impedance, so the contact is the spring-damper it says.
+_SOLIMP = "0.99 0.99 0.001 0.5 2"
+
+
+def contact_solref(restitution: float, contact_time_s: float) -> tuple[float, float]:
+    """(-stiffness, -damping) of a unit-mass spring-damper with restitution ``e`` whose impact
+    lasts ``contact_time_s`` (half a damped period)."""
+    log_e = math.log(restitution)
+    zeta = -log_e / math.sqrt(math.pi**2 + log_e**2)
+    omega_d = math.pi / contact_time_s
+    omega_0 = omega_d / math.sqrt(1.0 - zeta**2)
+    return -(omega_0**2), -(2.0 * zeta * omega_0)
+
+
+def _f(x: float) -> str:
+    return f"{float(x):.6g}"
+
+
+def build_mjcf(config) -> str:
+    """MJCF text for the sim section ``config`` (``get_config().sim``)."""
+    t, ph = config.table, config.physics
+    half_l, half_w = t.length / 2, t.width / 2
+    r_p, r_m = t.puck_radius, t.mallet_radius
+    m_p = t.puck_mass
+    i_p = 0.5 * m_p * r_p**2  # disk about its axis
+    friction = "0 0 0 0 0" if ph.condim == 1 else f"{_f(ph.friction)} {_f(ph.friction)} 0 0 0"
+
+    def pair(geom: str, restitution: float) -> str:
+        k, b = contact_solref(restitution, ph.contact_time_s)
+        return (f'    <pair geom1="puck" geom2="{geom}" condim="{ph.condim}" friction="{friction}" '
+                f'solref="{_f(k)} {_f(b)}" solimp="{_SOLIMP}"/>')
+
+    rims = [
+        ("rim_learner", (-half_l, 0), (1, 0)),
+        ("rim_coach", (half_l, 0), (-1, 0)),
+        ("rim_left", (0, half_w), (0, -1)),
+        ("rim_right", (0, -half_w), (0, 1)),
+    ]
+    world = [
+        f'    <geom name="{n}" type="plane" pos="{_f(x)} {_f(y)} 0" zaxis="{nx} {ny} 0" '
+        f'size="{_f(max(half_l, half_w))} {_f(max(half_l, half_w))} 0.01" rgba="0.3 0.3 0.8 1"/>'
+        for n, (x, y), (nx, ny) in rims
+    ]
+    damping = _f(t.air_damping * m_p)
+    world += [
+        '    <body name="puck">',
+        f'      <joint name="puck_x" type="slide" axis="1 0 0" damping="{damping}"/>',
+        f'      <joint name="puck_y" type="slide" axis="0 1 0" damping="{damping}"/>',
+        '      <joint name="puck_yaw" type="hinge" axis="0 0 1"/>',
+        f'      <inertial pos="0 0 0" mass="{_f(m_p)}" '
+        f'diaginertia="{_f(i_p)} {_f(i_p)} {_f(i_p)}"/>',
+        f'      <geom name="puck" type="sphere" size="{_f(r_p)}" rgba="0.9 0.1 0.1 1"/>',
+        '    </body>',
+    ]
+    pairs = [pair(name, t.rim_restitution) for name in RIMS]
+    actuators = []
+
+    e = config.expert
+    if e.enabled:
+        lengths, masses = e.link_lengths, e.link_masses
+        lines, close = [], []
+        for i in range(3):
+            pos = f"{_f(e.base_x)} 0 0" if i == 0 else f"{_f(lengths[i - 1])} 0 0"
+            lo, hi = e.joint_limits[i]
+            ind = "    " + "  " * i
+            lines += [
+                f'{ind}<body name="arm_link{i + 1}" pos="{pos}">',
+                f'{ind}  <joint name="{ARM_JOINTS[i]}" type="hinge" axis="0 0 1" '
+                f'range="{_f(lo)} {_f(hi)}" armature="{_f(e.armature)}"/>',
+                f'{ind}  <geom type="capsule" fromto="0 0 0 {_f(lengths[i])} 0 0" size="0.02" '
+                f'mass="{_f(masses[i])}" rgba="0.6 0.6 0.6 1"/>',
+            ]
+            close.insert(0, f"{ind}</body>")
+            vmax = e.joint_vel_limits[i]
+            actuators.append(f'    <velocity name="{ARM_JOINTS[i]}" joint="{ARM_JOINTS[i]}" '
+                             f'kv="{_f(e.velocity_gain)}" ctrlrange="{_f(-vmax)} {_f(vmax)}"/>')
+        ind = "    " + "  " * 3
+        lines.append(f'{ind}<geom name="arm_mallet" type="sphere" pos="{_f(lengths[2])} 0 0" '
+                     f'size="{_f(r_m)}" mass="{_f(e.mallet_mass)}" rgba="0.1 0.6 0.1 1"/>')
+        world += lines + close
+        pairs.append(pair("arm_mallet", t.mallet_restitution))
+
+    h = config.hand
+    if h.enabled:
+        world += [
+            '    <body name="hand">',
+            f'      <joint name="hand_x" type="slide" axis="1 0 0" '
+            f'range="{_f(-half_l + r_m)} {_f(half_l - r_m)}"/>',
+            f'      <joint name="hand_y" type="slide" axis="0 1 0" '
+            f'range="{_f(-half_w + r_m)} {_f(half_w - r_m)}"/>',
+            f'      <geom name="hand" type="sphere" size="{_f(r_m)}" mass="{_f(h.mass)}" '
+            'rgba="0.9 0.6 0.1 1"/>',
+            '    </body>',
+        ]
+        pairs.append(pair("hand", t.mallet_restitution))
+        for name in HAND_JOINTS:
+            actuators.append(f'    <velocity name="{name}" joint="{name}" '
+                             f'kv="{_f(h.velocity_gain)}" '
+                             f'ctrlrange="{_f(-h.max_speed)} {_f(h.max_speed)}"/>')
+
+    actuator_block = ["  <actuator>", *actuators, "  </actuator>"] if actuators else []
+    return "\n".join([
+        '<mujoco model="air_hockey">',
+        '  <compiler angle="radian" autolimits="true"/>',
+        f'  <option timestep="{_f(ph.dt)}" gravity="0 0 0" integrator="Euler" solver="Newton" '
+        f'iterations="{int(ph.solver_iterations)}" ls_iterations="{int(ph.ls_iterations)}" '
+        'cone="pyramidal">',
+        '    <flag eulerdamp="disable"/>',
+        '  </option>',
+        '  <default>',
+        '    <geom contype="0" conaffinity="0"/>',
+        '  </default>',
+        '  <worldbody>',
+        *world,
+        '  </worldbody>',
+        '  <contact>',
+        *pairs,
+        '  </contact>',
+        *actuator_block,
+        '</mujoco>',
+    ]) + "\n"

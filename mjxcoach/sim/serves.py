@@ -1,0 +1,87 @@
+"""Serves s0: the coach strikes the puck from a fixed spot toward the learner.
+
+A serve is the puck velocity ``(vx, vy)`` with ``vx = -speed`` (toward the learner end, -x),
+``speed`` in ``serve.speed_x`` and ``vy`` in ``serve.vy``; the puck starts at
+``x = length/2 - serve.distance_from_coach_end``, ``y = 0``. The paper's Partition variant splits
+the (|vx|, vy) range into ``serve.num_bins`` = 16 bins (a 4 x 4 grid).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+
+def serve_start_x(config) -> float:
+    return config.table.length / 2 - config.serve.distance_from_coach_end
+
+
+def serve_state(serve: jax.Array, config) -> jax.Array:
+    """s0 = puck (x, y, vx, vy) for serve velocities ``serve`` (..., 2)."""
+    serve = jnp.asarray(serve, jnp.float32)
+    xy = jnp.broadcast_to(jnp.array([serve_start_x(config), 0.0], jnp.float32), serve.shape)
+    return jnp.concatenate([xy, serve], axis=-1)
+
+
+def sample_serves(rng: jax.Array, n: int, config) -> jax.Array:
+    """``n`` serves (n, 2) from the serve distribution: (-uniform(speed_x), uniform(vy))."""
+    k_speed, k_vy = jax.random.split(rng)
+    lo, hi = config.serve.speed_x
+    speed = jax.random.uniform(k_speed, (n,), jnp.float32, lo, hi)
+    vlo, vhi = config.serve.vy
+    vy = jax.random.uniform(k_vy, (n,), jnp.float32, vlo, vhi)
+    return jnp.stack([-speed, vy], axis=-1)
+
+
+def serve_grid(n_x: int, n_y: int, config) -> jax.Array:
+    """A regular grid of serves (n_x * n_y, 2) spanning the serve ranges (speed-major order)."""
+    speed = jnp.linspace(*config.serve.speed_x, n_x, dtype=jnp.float32)
+    vy = jnp.linspace(*config.serve.vy, n_y, dtype=jnp.float32)
+    s, v = jnp.meshgrid(speed, vy, indexing="ij")
+    return jnp.stack([-s.ravel(), v.ravel()], axis=-1)
+
+
+def _bin_shape(config) -> tuple[int, int]:
+    n = int(config.serve.num_bins)
+    side = int(math.isqrt(n))
+    if side * side == n:
+        return side, side
+    return n, 1  # not a square: bins along the speed axis only
+
+
+def partition_bins(config) -> jax.Array:
+    """Bin bounds (num_bins, 2, 2): ``bins[i] = [[speed_lo, speed_hi], [vy_lo, vy_hi]]``.
+
+    The paper's Partition variant: the (|vx|, vy) range cut into a 4 x 4 grid of 16 bins,
+    speed-major (bin ``i`` has speed index ``i // 4`` and vy index ``i % 4``).
+    """
+    n_s, n_v = _bin_shape(config)
+    s_edges = jnp.linspace(*config.serve.speed_x, n_s + 1, dtype=jnp.float32)
+    v_edges = jnp.linspace(*config.serve.vy, n_v + 1, dtype=jnp.float32)
+    i, j = jnp.meshgrid(jnp.arange(n_s), jnp.arange(n_v), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    speed = jnp.stack([s_edges[i], s_edges[i + 1]], axis=-1)
+    vy = jnp.stack([v_edges[j], v_edges[j + 1]], axis=-1)
+    return jnp.stack([speed, vy], axis=1)
+
+
+def sample_in_bin(rng: jax.Array, bin_index, config) -> jax.Array:
+    """One serve (2,) uniform in bin ``bin_index`` of :func:`partition_bins`."""
+    bounds = partition_bins(config)[bin_index]
+    u = jax.random.uniform(rng, (2,), jnp.float32)
+    speed, vy = bounds[:, 0] + u * (bounds[:, 1] - bounds[:, 0])
+    return jnp.stack([-speed, vy])
+
+
+def bin_of_serve(serve: jax.Array, config) -> jax.Array:
+    """Index of the partition bin holding ``serve`` (..., 2) (edges clipped into range)."""
+    n_s, n_v = _bin_shape(config)
+    lo, hi = config.serve.speed_x
+    vlo, vhi = config.serve.vy
+    fs = (-serve[..., 0] - lo) / max(hi - lo, 1e-12)
+    fv = (serve[..., 1] - vlo) / max(vhi - vlo, 1e-12)
+    i = jnp.clip(jnp.floor(fs * n_s), 0, n_s - 1).astype(jnp.int32)
+    j = jnp.clip(jnp.floor(fv * n_v), 0, n_v - 1).astype(jnp.int32)
+    return i * n_v + j
