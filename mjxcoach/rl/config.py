@@ -1,16 +1,122 @@
-"""Config of the `rl` section: default_config, PRESETS, validate."""
+"""Config of the `rl` section (the expert): constraints, ATACOM, networks, PPO, evaluation.
+
+Sizes (``num_envs``, ``rollout_length``, ``num_minibatches``, ``hidden_sizes``, ...) fix shapes and
+loop lengths; coefficients (``learning_rate``, ``gamma``, ``clip_eps``, ``atacom.gain``, ...)
+are passed to the compiled program as arrays.
+"""
 
 from __future__ import annotations
 
 import ml_collections
 
+from mjxcoach.config import require, require_positive, require_range
+
 
 def default_config() -> ml_collections.ConfigDict:
-    return ml_collections.ConfigDict()
+    c = ml_collections.ConfigDict()
+
+    # c(q, qd) <= 0 for the 3-DoF arm (mjxcoach.rl.constraints).
+    c.constraints = ml_collections.ConfigDict()
+    c.constraints.joint_margin = 0.05  # rad kept from each joint position limit
+    c.constraints.table_margin = 0.02  # m kept between the mallet edge and the rims / max-x line
+    c.constraints.max_x = 0.0  # m: the mallet edge stays behind this line (0 = the centre line)
+    c.constraints.max_mallet_speed = 3.0  # m/s: human-like bound on the mallet speed
+    c.constraints.tolerance = 0.01  # violation (rad, m or m/s) still counted as "no violation"
+
+    # Velocity-level ATACOM (mjxcoach.rl.atacom).
+    c.atacom = ml_collections.ConfigDict()
+    c.atacom.enabled = True
+    c.atacom.slack_beta = 10.0  # sharpness of the softplus slack alpha(mu) = softplus(beta mu)/beta
+    c.atacom.gain = 25.0  # K_c (1/s): pull back onto the manifold c(q) + alpha(mu) = 0
+    c.atacom.min_slope = 1e-3  # d_min: floor of alpha'(mu) in J_c (keeps it full rank)
+    c.atacom.damping = 1e-4  # damping of the pseudo-inverse and the null-space projector
+    c.atacom.action_scale = 2.0  # u in [-1, 1]^3 is multiplied by this before the projection
+
+    # Policy and value networks (mjxcoach.rl.networks).
+    c.network = ml_collections.ConfigDict()
+    c.network.policy_hidden = (64, 64)
+    c.network.value_hidden = (64, 64)
+    c.network.activation = "tanh"
+    c.network.init_log_std = -0.5
+
+    # PPO (mjxcoach.rl.ppo).
+    c.ppo = ml_collections.ConfigDict()
+    c.ppo.num_envs = 16
+    c.ppo.rollout_length = 32  # env steps per env per update
+    c.ppo.total_env_steps = 16 * 32 * 40
+    c.ppo.updates_per_chunk = 10  # one jitted call, one checkpoint, one metrics line
+    c.ppo.num_epochs = 4
+    c.ppo.num_minibatches = 4
+    c.ppo.learning_rate = 3e-4
+    c.ppo.anneal_lr = True
+    c.ppo.gamma = 0.99
+    c.ppo.gae_lambda = 0.95
+    c.ppo.clip_eps = 0.2
+    c.ppo.vf_coef = 0.5
+    c.ppo.ent_coef = 0.0
+    c.ppo.max_grad_norm = 0.5
+    c.ppo.normalize_advantages = True
+    c.ppo.reward_scale = 0.1
+    c.ppo.num_seeds = 1  # seeds trained side by side by vmap (the first one is evaluated/saved)
+
+    # Final evaluation on held-out serves (mjxcoach.rl.evaluate).
+    c.eval = ml_collections.ConfigDict()
+    c.eval.num_serves = 64
+    c.eval.seed = 12345  # held-out: never used for training serves
+    c.eval.gif_frames = 60
+    return c
 
 
-PRESETS: dict[str, dict] = {"quick": {}, "paper": {}, "full": {}}
+PRESETS: dict[str, dict] = {
+    # CPU, a few minutes, need not be good.
+    "quick": {"ppo.num_envs": 16, "ppo.rollout_length": 32, "ppo.total_env_steps": 16 * 32 * 20,
+              "ppo.updates_per_chunk": 5, "eval.num_serves": 16, "eval.gif_frames": 40},
+    # The shipped expert: one GPU, <= 10 minutes.
+    "paper": {"ppo.num_envs": 4096, "ppo.rollout_length": 32,
+              "ppo.total_env_steps": 4096 * 32 * 300, "ppo.updates_per_chunk": 25,
+              "ppo.num_minibatches": 16, "ppo.num_epochs": 4, "ppo.learning_rate": 3e-4,
+              "network.policy_hidden": (128, 128), "network.value_hidden": (256, 256),
+              "eval.num_serves": 1000},
+    # GPU scale.
+    "full": {"ppo.num_envs": 8192, "ppo.rollout_length": 32,
+             "ppo.total_env_steps": 8192 * 32 * 600, "ppo.updates_per_chunk": 50,
+             "ppo.num_minibatches": 32, "ppo.num_epochs": 4,
+             "network.policy_hidden": (256, 256), "network.value_hidden": (256, 256),
+             "eval.num_serves": 4096},
+}
+
+
+def updates_total(c: ml_collections.ConfigDict) -> int:
+    """Number of PPO updates of the run (total_env_steps rounded down to whole updates)."""
+    return c.ppo.total_env_steps // (c.ppo.num_envs * c.ppo.rollout_length)
 
 
 def validate(c: ml_collections.ConfigDict) -> None:
-    del c
+    p = "rl"
+    require_positive(
+        c, p, "constraints.max_mallet_speed", "atacom.slack_beta", "atacom.gain",
+        "atacom.damping", "atacom.action_scale", "atacom.min_slope", "ppo.num_envs",
+        "ppo.rollout_length",
+        "ppo.total_env_steps", "ppo.updates_per_chunk", "ppo.num_epochs", "ppo.num_minibatches",
+        "ppo.learning_rate", "ppo.max_grad_norm", "ppo.reward_scale", "ppo.num_seeds",
+        "eval.num_serves", "eval.gif_frames",
+    )
+    require_range(c, p, "constraints.joint_margin", 0.0, None)
+    require_range(c, p, "constraints.table_margin", 0.0, None)
+    require_range(c, p, "constraints.tolerance", 0.0, None)
+    require_range(c, p, "ppo.gamma", 0.0, 1.0)
+    require_range(c, p, "ppo.gae_lambda", 0.0, 1.0)
+    require_range(c, p, "ppo.clip_eps", 0.0, 1.0)
+    require_range(c, p, "ppo.vf_coef", 0.0, None)
+    require_range(c, p, "ppo.ent_coef", 0.0, None)
+    require(c.network.activation in ("tanh", "relu", "elu", "swish"), "rl.network.activation",
+            c.network.activation, "must be one of tanh, relu, elu, swish")
+    for name in ("policy_hidden", "value_hidden"):
+        sizes = c.network[name]
+        require(len(sizes) >= 1 and all(int(s) > 0 for s in sizes), f"rl.network.{name}", sizes,
+                "must be a non-empty tuple of positive layer sizes")
+    batch = c.ppo.num_envs * c.ppo.rollout_length
+    require(batch % c.ppo.num_minibatches == 0, "rl.ppo.num_minibatches", c.ppo.num_minibatches,
+            f"must divide rl.ppo.num_envs * rl.ppo.rollout_length = {batch}")
+    require(c.ppo.total_env_steps >= batch, "rl.ppo.total_env_steps", c.ppo.total_env_steps,
+            f"must be >= one update (rl.ppo.num_envs * rl.ppo.rollout_length = {batch})")

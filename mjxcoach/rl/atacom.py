@@ -1,0 +1,195 @@
+"""Velocity-level ATACOM: acting on the tangent space of the constraint manifold.
+
+Every position constraint c_i(q) <= 0 gets a slack mu_i with ``c(q) + alpha(mu) = 0`` and
+``alpha(mu) = softplus(beta mu) / beta > 0``, so staying on the manifold keeps c(q) < 0. In
+normalised joint velocities v = qd / qd_max the manifold's Jacobian is
+
+    J_c = [J_q diag(qd_max), diag(alpha'(mu))]            (m x (3 + m)),
+
+and the command is  [v; mu_dot] = -J_c^+ K_c c~ + N (s u),  c~ = c(q) + alpha(mu),
+with N an orthonormal basis of the null space of J_c, u in [-1, 1]^3 the policy's action and s
+``rl.atacom.action_scale``. The whole command is then scaled down (same factor for v and mu_dot,
+which keeps it tangent) to respect the joint velocity limits and the mallet speed bound.
+
+Numerics: alpha'(mu) vanishes on the boundary, which would make J_c rank-deficient and its null
+space contain pure-slack directions; J_c uses D = max(alpha'(mu), d_min) instead, so it always has
+full row rank and its null space is exactly the column space of B = [I; -D^-1 A] (A = the joint
+block). N is the QR of B with signs fixed so diag(R) > 0: B^T B = I + A^T D^-2 A >= I, so R is
+never singular, the basis is unique and smooth (Gram-Schmidt of B) and neither values nor
+gradients can be NaN, also where J_q loses rank (stretched arm). No SVD. J_c^+ is the damped
+pseudo-inverse J^T (J J^T + lambda I)^-1. Where alpha' < d_min the small mismatch lets c~ grow
+and the K_c term removes it. The slack mu lives in ``state.info["slack"]``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import Env, State, Wrapper
+
+from mjxcoach.rl import constraints as cons
+
+NUM_JOINTS = 3
+SLACK_EPS = 1e-4  # smallest slack given to a (numerically) active constraint at reset
+
+
+class AtacomParams(NamedTuple):
+    beta: jax.Array  # softplus sharpness
+    gain: jax.Array  # K_c, 1/s
+    damping: jax.Array  # lambda
+    action_scale: jax.Array
+    min_slope: jax.Array  # d_min: floor of alpha'(mu) in J_c
+
+
+def params_from_config(rl_config) -> AtacomParams:
+    a = rl_config.atacom
+    f = lambda x: jnp.asarray(x, jnp.float32)
+    return AtacomParams(f(a.slack_beta), f(a.gain), f(a.damping), f(a.action_scale),
+                        f(a.min_slope))
+
+
+def alpha(mu: jax.Array, beta: jax.Array) -> jax.Array:
+    """Slack function alpha(mu) = softplus(beta mu) / beta, > 0 and smooth."""
+    return jax.nn.softplus(beta * mu) / beta
+
+
+def alpha_prime(mu: jax.Array, beta: jax.Array) -> jax.Array:
+    return jax.nn.sigmoid(beta * mu)
+
+
+def alpha_inverse(s: jax.Array, beta: jax.Array) -> jax.Array:
+    """mu with alpha(mu) = s for s > 0 (clipped to SLACK_EPS), stable for large beta s."""
+    s = jnp.maximum(s, SLACK_EPS)
+    return s + jnp.log(-jnp.expm1(-beta * s)) / beta  # log(e^{bs} - 1) / b
+
+
+def init_slack(q: jax.Array, p: cons.ArmConstraints, beta: jax.Array) -> jax.Array:
+    """Slack putting (q, mu) on the manifold c(q) + alpha(mu) = 0 (q feasible)."""
+    return alpha_inverse(-cons.position_constraints(q, p), beta)
+
+
+def manifold_error(q, mu, p: cons.ArmConstraints, beta) -> jax.Array:
+    """c~ = c(q) + alpha(mu), zero on the manifold."""
+    return cons.position_constraints(q, p) + alpha(mu, beta)
+
+
+def joint_jacobian(q, p: cons.ArmConstraints) -> jax.Array:
+    """A = dc/dq diag(qd_max): the joint block of J_c in normalised velocities, (m, 3)."""
+    return cons.position_jacobian(q, p) * p.qd_max[None, :]
+
+
+def slack_slope(mu, a: AtacomParams) -> jax.Array:
+    """D = max(alpha'(mu), d_min): the slack block of J_c (its diagonal), (m,)."""
+    return jnp.maximum(alpha_prime(mu, a.beta), a.min_slope)
+
+
+def manifold_jacobian(q, mu, p: cons.ArmConstraints, a: AtacomParams) -> jax.Array:
+    """J_c = [A, diag(D)], shape (m, 3 + m)."""
+    return jnp.concatenate([joint_jacobian(q, p), jnp.diag(slack_slope(mu, a))], axis=1)
+
+
+def damped_pinv(jac: jax.Array, damping: jax.Array) -> jax.Array:
+    """J^T (J J^T + lambda I)^-1, shape (n, m) for J of shape (m, n)."""
+    m = jac.shape[0]
+    gram = jac @ jac.T + damping * jnp.eye(m, dtype=jac.dtype)
+    return jnp.linalg.solve(gram, jac).T  # gram is symmetric
+
+
+def null_space_basis(joint_block: jax.Array, slope: jax.Array) -> jax.Array:
+    """Orthonormal basis (3 + m, 3) of the null space of [A, diag(D)] (D > 0).
+
+    Columns of B = [I; -A / D] are in the null space and independent (top block I); the QR of B
+    with diag(R) > 0 is its Gram-Schmidt orthonormalisation, unique hence smooth.
+    """
+    k = joint_block.shape[1]
+    b = jnp.concatenate([jnp.eye(k, dtype=joint_block.dtype),
+                         -joint_block / slope[:, None]], axis=0)
+    q, r = jnp.linalg.qr(b)
+    return q * jnp.sign(jnp.diagonal(r))[None, :]  # |R_ii| >= 1: the sign is never 0
+
+
+class AtacomCommand(NamedTuple):
+    qd: jax.Array  # (3,) joint velocity command, rad/s, inside the velocity limits
+    mu_dot: jax.Array  # (m,) slack velocity
+    scale: jax.Array  # () factor (<= 1) applied to meet the velocity limits
+
+
+def command(q, mu, u, p: cons.ArmConstraints, a: AtacomParams) -> AtacomCommand:
+    """[qd; mu_dot] = -J_c^+ K_c c~ + N u, scaled into the velocity limits (one arm)."""
+    joint_block, slope = joint_jacobian(q, p), slack_slope(mu, a)
+    jac = jnp.concatenate([joint_block, jnp.diag(slope)], axis=1)
+    err = manifold_error(q, mu, p, a.beta)
+    basis = null_space_basis(joint_block, slope)
+    x_dot = -damped_pinv(jac, a.damping) @ (a.gain * err) + basis @ (a.action_scale * u)
+    qd = x_dot[:NUM_JOINTS] * p.qd_max
+    scale = cons.velocity_scale(q, qd, p)
+    return AtacomCommand(qd * scale, x_dot[NUM_JOINTS:] * scale, scale)
+
+
+class AtacomEnv(Wrapper):
+    """A brax env whose action is the tangent coordinate u in [-1, 1]^3.
+
+    The base env must take actions in [-1, 1]^action_size whose first 3 entries are the arm's
+    joint velocity commands normalised by ``sim.expert.joint_vel_limits`` (any further entries,
+    e.g. the hand, get 0), and expose ``arm_q(pipeline_state)`` and ``arm_qd(pipeline_state)``.
+    ``config`` is the whole config (sections ``sim`` and ``rl``).
+    """
+
+    def __init__(self, env: Env, config):
+        super().__init__(env)
+        self.limits = cons.from_config(config.sim, config.rl)
+        self.params = params_from_config(config.rl)
+        self.dt = float(config.sim.physics.control_dt)
+
+    @property
+    def action_size(self) -> int:
+        return NUM_JOINTS
+
+    def _arm(self, state: State):
+        return self.env.arm_q(state.pipeline_state), self.env.arm_qd(state.pipeline_state)
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        q, qd = self._arm(state)
+        info = dict(state.info, slack=init_slack(q, self.limits, self.params.beta))
+        metrics = dict(state.metrics, violation=cons.violation(q, qd, self.limits),
+                       atacom_scale=jnp.ones(()))
+        return state.replace(info=info, metrics=metrics)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        q, _ = self._arm(state)
+        mu = state.info["slack"]
+        u = jnp.clip(action, -1.0, 1.0)
+        cmd = command(q, mu, u, self.limits, self.params)
+        base = jnp.clip(cmd.qd / self.limits.qd_max, -1.0, 1.0)
+        pad = self.env.action_size - NUM_JOINTS
+        if pad:
+            base = jnp.concatenate([base, jnp.zeros((pad,), base.dtype)])
+        nstate = self.env.step(state, base)
+        q1, qd1 = self._arm(nstate)
+        info = dict(nstate.info, slack=mu + cmd.mu_dot * self.dt)
+        metrics = dict(nstate.metrics, violation=cons.violation(q1, qd1, self.limits),
+                       atacom_scale=cmd.scale)
+        return nstate.replace(info=info, metrics=metrics)
+
+
+class ConstraintMonitor(Wrapper):
+    """Adds ``metrics["violation"]`` to a base env without changing its actions (no ATACOM)."""
+
+    def __init__(self, env: Env, config):
+        super().__init__(env)
+        self.limits = cons.from_config(config.sim, config.rl)
+
+    def _violation(self, state: State) -> jax.Array:
+        ps = state.pipeline_state
+        return cons.violation(self.env.arm_q(ps), self.env.arm_qd(ps), self.limits)
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        return state.replace(metrics=dict(state.metrics, violation=self._violation(state)))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        nstate = self.env.step(state, action)
+        return nstate.replace(metrics=dict(nstate.metrics, violation=self._violation(nstate)))
