@@ -1,0 +1,167 @@
+"""Throughput of the MJX air-hockey env (jit + vmap) against C MuJoCo on all CPU cores.
+
+GPU machine (the numbers for BENCHMARKS.md):
+
+    python benchmarks/sim_throughput.py --batches 1024,4096,16384,65536,262144 --json \
+        --out benchmarks/results/sim_throughput.json
+
+CPU smoke run (small default batches):
+
+    python benchmarks/sim_throughput.py
+
+For each batch B it times ``steps`` env steps of a jitted ``lax.scan`` over the vmapped
+``AirHockeyEnv.step`` (each env step = ``n_substeps`` MJX physics steps), after a warm-up call
+that compiles it, with ``block_until_ready``; the median of ``--repeats`` runs is reported.
+Actions are a fixed random command per env (the arm sweeps, the puck bounces and hits). The C
+MuJoCo figure steps the same MJCF with ``mujoco.rollout`` on ``--threads`` threads (default: all
+cores) from the same kind of initial states, also the median of repeats.
+
+``--json`` prints one JSON object per line: device, batch, env_steps_per_s, physics_steps_per_s,
+cpu_mujoco_physics_steps_per_s, ratio_vs_cpu_mujoco, and the setup.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import pathlib
+import platform
+import statistics
+import sys
+import time
+
+import jax
+import mujoco
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from mjxcoach.config import get_config  # noqa: E402
+from mjxcoach.sim import AirHockeyEnv  # noqa: E402
+
+
+def _parse():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--batches", default="64,256", help="comma-separated batch sizes")
+    p.add_argument("--steps", type=int, default=50, help="env steps per timed run")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=os.cpu_count(), help="C MuJoCo threads")
+    p.add_argument("--cpu-batch", type=int, default=None,
+                   help="C MuJoCo rollouts (default: 64 per thread)")
+    p.add_argument("--cpu-steps", type=int, default=1000, help="physics steps per C rollout")
+    p.add_argument("--preset", default="quick")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="KEY=VALUE", help="config override, e.g. sim.hand.enabled=true")
+    p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
+    p.add_argument("--out", default=None, help="also write all rows to this JSON file")
+    return p.parse_args()
+
+
+def _device() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', d.platform)}"
+
+
+def mjx_throughput(env: AirHockeyEnv, batch: int, steps: int, repeats: int) -> dict:
+    keys = jax.random.split(jax.random.PRNGKey(0), batch)
+    state0 = jax.jit(jax.vmap(env.reset))(keys)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (batch, env.action_size),
+                                 minval=-1.0, maxval=1.0)
+    step = jax.vmap(env.step)
+
+    @jax.jit
+    def rollout(state):
+        def body(s, _):
+            return step(s, actions), ()
+        return jax.lax.scan(body, state, (), length=steps)[0]
+
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(rollout(state0))  # compile + warm-up
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(rollout(state))
+        times.append(time.perf_counter() - t0)
+    dt = statistics.median(times)
+    ok = bool(np.isfinite(np.asarray(state.obs)).all())
+    return {"env_steps_per_s": batch * steps / dt,
+            "physics_steps_per_s": batch * steps * env.n_substeps / dt,
+            "compile_s": compile_s, "finite": ok}
+
+
+def cpu_mujoco_throughput(env: AirHockeyEnv, threads: int, batch: int, nstep: int,
+                          repeats: int) -> float:
+    from mujoco import rollout
+
+    m = env.mj_model
+    rng = np.random.default_rng(0)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    d = mujoco.MjData(m)
+    state0 = np.empty((batch, mujoco.mj_stateSize(m, spec)))
+    state = jax.tree.map(np.asarray, env.reset(jax.random.PRNGKey(0)).pipeline_state)
+    for i in range(batch):
+        d.qpos[:] = state.qpos
+        d.qvel[:] = state.qvel
+        d.qvel[:2] = [-rng.uniform(*env.config.serve.speed_x), rng.uniform(*env.config.serve.vy)]
+        mujoco.mj_getState(m, d, state0[i], spec)
+    lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+    control = rng.uniform(lo, hi, size=(batch, 1, m.nu)) if m.nu else None
+    control = np.repeat(control, nstep, axis=1) if m.nu else None
+    datas = [mujoco.MjData(m) for _ in range(threads)]
+    out = np.empty((batch, nstep, state0.shape[1]))
+    kw = dict(nstep=nstep, state=out)
+    rollout.rollout(m, datas, state0, control, **kw)  # warm-up (thread pool, caches)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        rollout.rollout(m, datas, state0, control, **kw)
+        times.append(time.perf_counter() - t0)
+    return batch * nstep / statistics.median(times)
+
+
+def main():
+    args = _parse()
+    config = get_config(args.preset, args.overrides).sim
+    env = AirHockeyEnv(config)
+    threads = max(1, args.threads)
+    cpu_batch = args.cpu_batch or 64 * threads
+    cpu = cpu_mujoco_throughput(env, threads, cpu_batch, args.cpu_steps, args.repeats)
+    setup = {
+        "date": datetime.date.today().isoformat(), "jax": jax.__version__,
+        "mujoco": mujoco.__version__, "host": platform.node(), "cpu_threads": threads,
+        "n_substeps": env.n_substeps, "physics_dt": config.physics.dt,
+        "solver_iterations": config.physics.solver_iterations,
+        "ls_iterations": config.physics.ls_iterations, "npair": int(env.mj_model.npair),
+        "nv": int(env.mj_model.nv), "expert": env.expert_enabled, "hand": env.hand_enabled,
+        "steps": args.steps,
+    }
+    rows = []
+    if not args.json:
+        print(f"device {_device()}; C MuJoCo on {threads} threads: {cpu:,.0f} physics steps/s")
+        print(f"{'batch':>8} {'env steps/s':>14} {'physics steps/s':>16} {'x C MuJoCo':>11} "
+              f"{'compile s':>10}")
+    for batch in [int(b) for b in args.batches.split(",") if b]:
+        r = mjx_throughput(env, batch, args.steps, args.repeats)
+        row = {"device": _device(), "batch": batch, **r,
+               "cpu_mujoco_physics_steps_per_s": cpu,
+               "ratio_vs_cpu_mujoco": r["physics_steps_per_s"] / cpu, **setup}
+        rows.append(row)
+        if args.json:
+            print(json.dumps(row), flush=True)
+        else:
+            print(f"{batch:>8} {r['env_steps_per_s']:>14,.0f} {r['physics_steps_per_s']:>16,.0f} "
+                  f"{row['ratio_vs_cpu_mujoco']:>11.2f} {r['compile_s']:>10.1f}", flush=True)
+    if args.out:
+        out = pathlib.Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        best = max(rows, key=lambda r: r["physics_steps_per_s"]) if rows else None
+        out.write_text(json.dumps({"benchmark": "sim_throughput", "rows": rows, "best": best},
+                                  indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
