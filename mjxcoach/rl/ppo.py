@@ -1,0 +1,355 @@
+"""PPO as one compiled program (purejaxrl style): ``make_train(config, env) -> train(key)``.
+
+Nesting: update (``lax.scan`` over updates) -> rollout (``lax.scan`` over env steps of vmapped
+envs with auto-reset) -> GAE (reverse scan) -> epochs (scan) -> minibatches (scan). Sizes are
+Python ints fixed here; coefficients (learning rate, gamma, lambda, clip, loss weights, reward
+scale, grad-norm bound) live in :class:`Hyper` arrays inside the train state, so seeds and sweeps
+vmap. For chunked training, :func:`make_trainer` exposes ``init(key) -> TrainState`` and
+``train_chunk(state) -> (state, metrics)`` (``updates_per_chunk`` updates per call);
+:func:`fit` runs chunks with a progress bar, JSONL metrics and orbax checkpoints, and resumes.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from brax.envs.base import Env, State, Wrapper
+
+from mjxcoach.rl import networks
+
+
+class Hyper(NamedTuple):
+    """Traced PPO coefficients (vmappable)."""
+
+    learning_rate: jax.Array
+    gamma: jax.Array
+    gae_lambda: jax.Array
+    clip_eps: jax.Array
+    vf_coef: jax.Array
+    ent_coef: jax.Array
+    max_grad_norm: jax.Array
+    reward_scale: jax.Array
+
+
+def hyper_from_config(rl_config) -> Hyper:
+    p = rl_config.ppo
+    return Hyper(*(jnp.asarray(getattr(p, k), jnp.float32) for k in Hyper._fields))
+
+
+class Transition(NamedTuple):
+    obs: jax.Array  # normalised observation the policy saw
+    raw_obs: jax.Array
+    action: jax.Array  # unclipped Gaussian sample
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array  # scaled
+    done: jax.Array
+    # logging (unscaled, at episode ends)
+    episode_return: jax.Array
+    episode_length: jax.Array
+    success: jax.Array
+    violation: jax.Array
+
+
+class EpisodeBook(NamedTuple):
+    ret: jax.Array  # (num_envs,)
+    length: jax.Array
+    success: jax.Array
+
+
+@flax.struct.dataclass
+class TrainState:
+    params: Any
+    opt_state: Any
+    obs_stats: networks.RunningStats
+    env_state: State
+    book: EpisodeBook
+    key: jax.Array
+    update: jax.Array  # int32, updates done
+    hyper: Hyper
+
+
+class AutoResetEnv(Wrapper):
+    """Reset with a fresh key when done (brax's AutoResetWrapper replays the first state).
+
+    The returned state keeps the terminal step's reward, done and metrics; its pipeline state,
+    observation and info are those of the new episode.
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        rng, key = jax.random.split(rng)
+        state = self.env.reset(key)
+        return state.replace(info=dict(state.info, autoreset_key=rng))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        nstate = self.env.step(state, action)
+        rng, key = jax.random.split(state.info["autoreset_key"])
+        fresh = self.env.reset(key)
+        fresh = fresh.replace(info=dict(fresh.info, autoreset_key=rng))
+        done = nstate.done > 0.5
+        pick = lambda a, b: jnp.where(done, a, b)
+        info = jax.tree.map(pick, fresh.info, dict(nstate.info, autoreset_key=rng))
+        return nstate.replace(pipeline_state=jax.tree.map(pick, fresh.pipeline_state,
+                                                          nstate.pipeline_state),
+                              obs=pick(fresh.obs, nstate.obs), info=info)
+
+
+# --- losses -----------------------------------------------------------------------------------
+def gae(rewards, values, dones, last_value, gamma, gae_lambda):
+    """Generalised advantage estimates and returns; arrays (T, ...), last_value (...).
+
+    delta_t = r_t + gamma (1 - d_t) V_{t+1} - V_t,  A_t = delta_t + gamma lambda (1 - d_t) A_{t+1}.
+    """
+
+    def step(carry, x):
+        adv, next_value = carry
+        r, v, d = x
+        delta = r + gamma * (1.0 - d) * next_value - v
+        adv = delta + gamma * gae_lambda * (1.0 - d) * adv
+        return (adv, v), adv
+
+    _, adv = jax.lax.scan(step, (jnp.zeros_like(last_value), last_value),
+                          (rewards, values, dones), reverse=True)
+    return adv, adv + values
+
+
+def ppo_loss(log_prob, old_log_prob, advantages, value, old_value, returns, entropy,
+             clip_eps, vf_coef, ent_coef):
+    """Clipped surrogate + clipped value loss - entropy bonus; all arrays of shape (B,).
+
+    loss = -mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A))
+           + vf_coef * 0.5 * mean(max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2))
+           - ent_coef * mean(entropy),   rho = exp(log_prob - old_log_prob).
+    """
+    ratio = jnp.exp(log_prob - old_log_prob)
+    surr = jnp.minimum(ratio * advantages,
+                       jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages)
+    policy_loss = -jnp.mean(surr)
+    v_clipped = old_value + jnp.clip(value - old_value, -clip_eps, clip_eps)
+    value_loss = 0.5 * jnp.mean(jnp.maximum((value - returns) ** 2, (v_clipped - returns) ** 2))
+    ent = jnp.mean(entropy)
+    loss = policy_loss + vf_coef * value_loss - ent_coef * ent
+    metrics = {
+        "policy_loss": policy_loss, "value_loss": value_loss, "entropy": ent,
+        "approx_kl": jnp.mean((ratio - 1.0) - jnp.log(ratio)),
+        "clip_frac": jnp.mean((jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32)),
+    }
+    return loss, metrics
+
+
+# --- the trainer ------------------------------------------------------------------------------
+class Trainer(NamedTuple):
+    init: Callable  # key -> TrainState
+    train_chunk: Callable  # TrainState -> (TrainState, metrics (updates_per_chunk,))
+    train: Callable  # key -> (TrainState, metrics (num_updates,))
+    network: networks.ActorCritic
+    env: Env  # the training env (auto-reset, not vmapped)
+    num_updates: int
+    updates_per_chunk: int
+    num_chunks: int
+    steps_per_update: int
+
+
+def make_trainer(config, env: Env) -> Trainer:
+    """PPO for ``env`` (a single brax env whose actions live in [-1, 1]^action_size)."""
+    p = config.rl.ppo
+    num_envs, horizon = int(p.num_envs), int(p.rollout_length)
+    batch = num_envs * horizon
+    num_mb, num_epochs = int(p.num_minibatches), int(p.num_epochs)
+    if batch % num_mb:
+        raise ValueError(f"rl.ppo.num_minibatches={num_mb} must divide num_envs * rollout_length"
+                         f" = {batch}")
+    mb_size = batch // num_mb
+    total_updates = max(1, int(p.total_env_steps) // batch)
+    upc = min(int(p.updates_per_chunk), total_updates)
+    num_chunks = total_updates // upc
+    num_updates = num_chunks * upc
+    anneal = bool(p.anneal_lr)
+    normalize_adv = bool(p.normalize_advantages)
+
+    env = AutoResetEnv(env)
+    network = networks.make_network(config.rl, env.action_size)
+    adam = optax.scale_by_adam(eps=1e-5)
+    v_reset, v_step = jax.vmap(env.reset), jax.vmap(env.step)
+    obs_size = env.observation_size
+
+    def init(key: jax.Array) -> TrainState:
+        k_net, k_env, k_run = jax.random.split(key, 3)
+        params = network.init(k_net, jnp.zeros((obs_size,)))
+        env_state = v_reset(jax.random.split(k_env, num_envs))
+        zeros = jnp.zeros((num_envs,))
+        return TrainState(params=params, opt_state=adam.init(params),
+                          obs_stats=networks.stats_init(obs_size), env_state=env_state,
+                          book=EpisodeBook(zeros, zeros, zeros), key=k_run,
+                          update=jnp.zeros((), jnp.int32), hyper=hyper_from_config(config.rl))
+
+    def rollout(state: TrainState, key):
+        h = state.hyper
+
+        def env_step(carry, key):
+            env_state, book = carry
+            obs = networks.normalize(state.obs_stats, env_state.obs)
+            mean, log_std, value = network.apply(state.params, obs)
+            action = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+            log_prob = networks.gaussian_log_prob(action, mean, log_std)
+            nstate = v_step(env_state, jnp.clip(action, -1.0, 1.0))
+            r, d = nstate.reward, nstate.done
+            goal = nstate.metrics.get("goal", jnp.zeros_like(r))
+            ret, length = book.ret + r, book.length + 1.0
+            success = jnp.maximum(book.success, goal)
+            viol = nstate.metrics.get("violation", jnp.zeros_like(r))
+            t = Transition(obs, env_state.obs, action, log_prob, value, r * h.reward_scale, d,
+                           ret, length, success, viol)
+            keep = 1.0 - d
+            return (nstate, EpisodeBook(ret * keep, length * keep, success * keep)), t
+
+        (env_state, book), traj = jax.lax.scan(env_step, (state.env_state, state.book),
+                                               jax.random.split(key, horizon))
+        return env_state, book, traj
+
+    def loss_fn(params, mb, h: Hyper):
+        mean, log_std, value = network.apply(params, mb["obs"])
+        log_prob = networks.gaussian_log_prob(mb["action"], mean, log_std)
+        entropy = jnp.broadcast_to(networks.gaussian_entropy(log_std), log_prob.shape)
+        adv = mb["advantages"]
+        if normalize_adv:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        return ppo_loss(log_prob, mb["log_prob"], adv, value, mb["value"], mb["returns"],
+                        entropy, h.clip_eps, h.vf_coef, h.ent_coef)
+
+    def sgd_step(carry, mb):
+        params, opt_state, h, lr = carry
+        (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, mb, h)
+        norm = optax.tree.norm(grads)
+        grads = jax.tree.map(lambda g: g * jnp.minimum(1.0, h.max_grad_norm / (norm + 1e-12)),
+                             grads)
+        updates, opt_state = adam.update(grads, opt_state, params)
+        params = jax.tree.map(lambda w, u: w - lr * u, params, updates)
+        return (params, opt_state, h, lr), dict(metrics, grad_norm=norm)
+
+    def update(state: TrainState, _):
+        key, k_roll, k_perm = jax.random.split(state.key, 3)
+        h = state.hyper
+        env_state, book, traj = rollout(state, k_roll)
+        _, _, last_value = network.apply(
+            state.params, networks.normalize(state.obs_stats, env_state.obs))
+        adv, returns = gae(traj.reward, traj.value, traj.done, last_value, h.gamma, h.gae_lambda)
+        data = {"obs": traj.obs, "action": traj.action, "log_prob": traj.log_prob,
+                "value": traj.value, "advantages": adv, "returns": returns}
+        data = jax.tree.map(lambda x: x.reshape((batch,) + x.shape[2:]), data)
+        frac = 1.0 - state.update.astype(jnp.float32) / num_updates if anneal else 1.0
+        lr = h.learning_rate * frac
+
+        def epoch(carry, key):
+            params, opt_state = carry
+            perm = jax.random.permutation(key, batch)
+            mbs = jax.tree.map(lambda x: x[perm].reshape((num_mb, mb_size) + x.shape[1:]), data)
+            (params, opt_state, _, _), m = jax.lax.scan(sgd_step, (params, opt_state, h, lr), mbs)
+            return (params, opt_state), m
+
+        (params, opt_state), m = jax.lax.scan(epoch, (state.params, state.opt_state),
+                                              jax.random.split(k_perm, num_epochs))
+        ends = traj.done
+        n_ends = jnp.sum(ends)
+        per_end = lambda x: jnp.sum(x * ends) / jnp.maximum(n_ends, 1.0)
+        metrics = {k: jnp.mean(v) for k, v in m.items()}
+        metrics.update(
+            env_steps=(state.update + 1).astype(jnp.float32) * batch,
+            episodes=n_ends, episode_return=per_end(traj.episode_return),
+            episode_length=per_end(traj.episode_length), success_rate=per_end(traj.success),
+            max_violation=jnp.max(traj.violation), mean_violation=jnp.mean(traj.violation),
+            reward=jnp.mean(traj.reward) / h.reward_scale, learning_rate=lr,
+        )
+        new = state.replace(params=params, opt_state=opt_state,
+                            obs_stats=networks.stats_update(state.obs_stats, traj.raw_obs),
+                            env_state=env_state, book=book, key=key, update=state.update + 1)
+        return new, metrics
+
+    def train_chunk(state: TrainState):
+        return jax.lax.scan(update, state, None, length=upc)
+
+    def train(key: jax.Array):
+        return jax.lax.scan(update, init(key), None, length=num_updates)
+
+    return Trainer(init, train_chunk, train, network, env, num_updates, upc, num_chunks, batch)
+
+
+def make_train(config, env: Env) -> Callable:
+    """``train(key) -> (TrainState, metrics)``, pure; ``jax.vmap(train)(keys)`` for seeds."""
+    return make_trainer(config, env).train
+
+
+def expert_of(state: TrainState) -> networks.Expert:
+    return networks.Expert(state.params, state.obs_stats)
+
+
+def _select(tree, i):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: bool = False,
+        stop_after_chunks: int | None = None, progress: bool = True):
+    """Run the compiled chunks: progress bar, ``run.log`` per update, a checkpoint per chunk.
+
+    ``num_seeds > 1`` trains seeds side by side (vmap); metrics are logged for each seed with a
+    ``seed`` field. With ``resume`` (and a checkpoint under ``run.path/checkpoints``) training
+    continues from the latest chunk and ends where the uninterrupted run ends. Returns the final
+    (batched, if num_seeds > 1) TrainState and the list of logged records.
+    """
+    from tqdm.auto import tqdm
+
+    from mjxcoach.io.checkpoints import Checkpoints
+
+    batched = num_seeds > 1
+    init = jax.vmap(trainer.init) if batched else trainer.init
+    chunk = jax.vmap(trainer.train_chunk) if batched else trainer.train_chunk
+    donate = (0,) if jax.default_backend() != "cpu" else ()
+    chunk = jax.jit(chunk, donate_argnums=donate)
+    keys = jax.random.split(key, num_seeds) if batched else key
+    state = jax.jit(init)(keys)
+    ckpt = Checkpoints(run.sub("checkpoints")) if run is not None else None
+    start = 0
+    if resume and ckpt is not None and ckpt.latest_step() is not None:
+        start = int(ckpt.latest_step())
+        state = jax.tree.map(jnp.asarray, ckpt.restore(start, like=state))
+    records = []
+    bar = tqdm(total=trainer.num_updates * trainer.steps_per_update * num_seeds,
+               initial=start * trainer.updates_per_chunk * trainer.steps_per_update * num_seeds,
+               unit="step", unit_scale=True, disable=not progress, desc="expert")
+    done = 0
+    for c in range(start, trainer.num_chunks):
+        if stop_after_chunks is not None and done >= stop_after_chunks:
+            break
+        t0 = time.perf_counter()
+        state, metrics = chunk(state)
+        metrics = jax.tree.map(np.asarray, jax.device_get(metrics))
+        wall = time.perf_counter() - t0
+        sps = trainer.updates_per_chunk * trainer.steps_per_update * num_seeds / wall
+        for s in range(num_seeds):
+            m = _select(metrics, s) if batched else metrics
+            for i in range(trainer.updates_per_chunk):
+                rec = {k: float(v[i]) for k, v in m.items()}
+                rec.update(chunk=c, steps_per_s=sps, wall_s=wall / trainer.updates_per_chunk)
+                if batched:
+                    rec["seed"] = s
+                records.append(rec)
+                if run is not None:
+                    run.log(**rec)
+        if ckpt is not None:
+            ckpt.save(c + 1, state)
+        last = records[-1]
+        bar.update(trainer.updates_per_chunk * trainer.steps_per_update * num_seeds)
+        bar.set_postfix(ret=f"{last['episode_return']:.2f}", succ=f"{last['success_rate']:.2f}",
+                        viol=f"{last['max_violation']:.3g}", sps=f"{sps:.0f}")
+        done += 1
+    bar.close()
+    if ckpt is not None:
+        ckpt.close()
+    return state, records

@@ -1,0 +1,156 @@
+"""PPO pieces against hand-computed values, PPO solving a point mass, and bitwise resume."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs.base import Env, State
+
+from mjxcoach import config as config_lib
+from mjxcoach.io.rundir import open_run_dir
+from mjxcoach.rl import networks, ppo
+
+HORIZON = 10  # point-mass episode length
+
+
+class PointMass(Env):
+    """x_{t+1} = x_t + 0.1 a, reward -|x - target|, 10 steps; target ~ U[-0.5, 0.5], x_0 = 0.
+
+    The optimum moves at full speed to the target (<= 5 steps) and stays; success = ending
+    within 0.05 of the target.
+    """
+
+    def reset(self, rng):
+        target = jax.random.uniform(rng, (), minval=-0.5, maxval=0.5)
+        ps = jnp.array([0.0, target, 0.0])  # x, target, t
+        zero = jnp.zeros(())
+        return State(ps, ps[:2], zero, zero, {"goal": zero}, {})
+
+    def step(self, state, action):
+        x, target, t = state.pipeline_state
+        x = x + 0.1 * jnp.clip(action[0], -1, 1)
+        t = t + 1
+        dist = jnp.abs(x - target)
+        done = (t >= HORIZON).astype(jnp.float32)
+        ps = jnp.stack([x, target, t])
+        return state.replace(pipeline_state=ps, obs=ps[:2], reward=-dist, done=done,
+                             metrics={"goal": done * (dist < 0.05)})
+
+    @property
+    def observation_size(self):
+        return 2
+
+    @property
+    def action_size(self):
+        return 1
+
+    @property
+    def backend(self):
+        return "jax"
+
+
+def _config(**over):
+    base = {"rl.ppo.num_envs": 32, "rl.ppo.rollout_length": 20, "rl.ppo.num_minibatches": 4,
+            "rl.ppo.total_env_steps": 32 * 20 * 60, "rl.ppo.updates_per_chunk": 20,
+            "rl.ppo.reward_scale": 1.0, "rl.ppo.learning_rate": 3e-3, "rl.ppo.gamma": 0.95,
+            "rl.network.policy_hidden": (32, 32), "rl.network.value_hidden": (32, 32)}
+    base.update(over)
+    return config_lib.get_config("quick", base)
+
+
+def test_gae_matches_python_loop():
+    rng = np.random.default_rng(0)
+    r, v = rng.normal(size=(6, 2)), rng.normal(size=(6, 2))
+    d = np.zeros((6, 2))
+    d[2, 0] = d[4, 1] = 1.0
+    last = rng.normal(size=2)
+    gamma, lam = 0.9, 0.8
+    adv, ret = ppo.gae(jnp.asarray(r), jnp.asarray(v), jnp.asarray(d), jnp.asarray(last),
+                       gamma, lam)
+    want = np.zeros((6, 2))
+    a, nv = np.zeros(2), last
+    for t in reversed(range(6)):
+        delta = r[t] + gamma * (1 - d[t]) * nv - v[t]
+        a = delta + gamma * lam * (1 - d[t]) * a
+        want[t], nv = a, v[t]
+    np.testing.assert_allclose(adv, want, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(ret, want + v, rtol=1e-5, atol=1e-6)
+
+
+def test_ppo_loss_hand_computed():
+    # two samples, eps = 0.2:
+    #   ratio e^{0.5} = 1.6487, A = +1: min(1.6487, 1.2) = 1.2
+    #   ratio e^{-0.5} = 0.6065, A = -2: min(-1.2131, 0.8 * -2 = -1.6) = -1.6
+    #   policy loss = -(1.2 - 1.6) / 2 = 0.2
+    # value: V = (1.0, 0.0), V_old = (0.5, 0.5), R = (0.0, 1.0)
+    #   unclipped (1, 1); clipped V = (0.7, 0.3): (0.49, 0.49) -> max (1, 1): 0.5 * 1 = 0.5
+    # entropy mean (1.0 + 3.0) / 2 = 2; loss = 0.2 + 0.5 * 0.5 - 0.01 * 2 = 0.43
+    loss, m = ppo.ppo_loss(
+        log_prob=jnp.array([0.5, -0.5]), old_log_prob=jnp.zeros(2),
+        advantages=jnp.array([1.0, -2.0]), value=jnp.array([1.0, 0.0]),
+        old_value=jnp.array([0.5, 0.5]), returns=jnp.array([0.0, 1.0]),
+        entropy=jnp.array([1.0, 3.0]), clip_eps=0.2, vf_coef=0.5, ent_coef=0.01)
+    assert float(m["policy_loss"]) == pytest.approx(0.2, abs=1e-5)
+    assert float(m["value_loss"]) == pytest.approx(0.5, abs=1e-6)
+    assert float(m["entropy"]) == pytest.approx(2.0)
+    assert float(m["clip_frac"]) == pytest.approx(1.0)
+    assert float(loss) == pytest.approx(0.43, abs=1e-5)
+    # inside the clip range with V = returns only the surrogate is left: -mean(ratio * A)
+    loss, m = ppo.ppo_loss(jnp.array([0.1]), jnp.zeros(1), jnp.array([2.0]), jnp.ones(1),
+                           jnp.ones(1), jnp.ones(1), jnp.zeros(1), 0.2, 0.5, 0.0)
+    assert float(loss) == pytest.approx(-2.0 * np.exp(0.1), rel=1e-6)
+
+
+def test_gaussian_and_running_stats_match_references():
+    from scipy import stats as sps
+
+    x, mean, log_std = np.array([0.3, -1.0]), np.array([0.0, 0.5]), np.array([-0.5, 0.2])
+    want = sps.norm(mean, np.exp(log_std)).logpdf(x).sum()
+    assert float(networks.gaussian_log_prob(x, mean, log_std)) == pytest.approx(want, rel=1e-5)
+    assert float(networks.gaussian_entropy(log_std)) == pytest.approx(
+        sps.norm(mean, np.exp(log_std)).entropy().sum(), rel=1e-5)
+    data = np.random.default_rng(0).normal(3.0, 2.0, size=(3, 50, 4))
+    s = networks.stats_init(4)
+    for batch in data:
+        s = networks.stats_update(s, jnp.asarray(batch))
+    flat = data.reshape(-1, 4)
+    np.testing.assert_allclose(s.mean, flat.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(s.var, flat.var(0), rtol=1e-4)
+    assert float(s.count) == 150
+
+
+def _final_distance(trainer, state, targets):
+    act = networks.expert_policy(trainer.network, ppo.expert_of(state))
+    x = jnp.zeros_like(targets)
+    for _ in range(HORIZON):
+        x = x + 0.1 * act(jnp.stack([x, targets], -1))[:, 0]
+    return np.abs(np.asarray(x - targets))
+
+
+def test_ppo_solves_point_mass():
+    config = _config()
+    trainer = ppo.make_trainer(config, PointMass())
+    state, metrics = jax.jit(trainer.train)(jax.random.PRNGKey(0))
+    targets = jnp.linspace(-0.5, 0.5, 21)
+    untrained = _final_distance(trainer, trainer.init(jax.random.PRNGKey(0)), targets)
+    dist = _final_distance(trainer, state, targets)
+    assert untrained.mean() > 0.2  # the near-zero initial policy stays at x = 0
+    assert dist.max() < 0.05, dist
+    assert float(metrics["success_rate"][-5:].mean()) > 0.8
+    assert float(metrics["success_rate"][:3].mean()) < 0.3
+
+
+def test_resume_after_one_chunk_equals_uninterrupted(tmp_path):
+    config = _config(**{"rl.ppo.total_env_steps": 32 * 20 * 4, "rl.ppo.updates_per_chunk": 2})
+    trainer = ppo.make_trainer(config, PointMass())
+    key = jax.random.PRNGKey(3)
+    full, rec_full = ppo.fit(trainer, key, open_run_dir(tmp_path / "a", config), progress=False)
+    run = open_run_dir(tmp_path / "b", config)
+    _, rec_1 = ppo.fit(trainer, key, run, stop_after_chunks=1, progress=False)
+    assert len(rec_1) == 2 and trainer.num_chunks == 2
+    resumed, rec_2 = ppo.fit(trainer, key, run, resume=True, progress=False)
+    assert len(rec_2) == 2
+    for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(resumed)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert [r["episode_return"] for r in rec_full] == [
+        r["episode_return"] for r in rec_1 + rec_2]
