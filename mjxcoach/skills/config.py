@@ -25,6 +25,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.vqvae.ema_decay = 0.99
     c.vqvae.dead_code_restart = True  # re-seed codes unused for a while from encoder outputs
     c.vqvae.dead_code_threshold = 1e-3  # EMA usage share below which a code counts as dead
+    c.vqvae.min_std = 0.02  # m or m/s: features varying less are not scaled up to unit variance
     c.vqvae.learning_rate = 1e-3
     c.vqvae.batch_size = 128
     c.vqvae.num_steps = 2000
@@ -47,7 +48,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     p = "skills"
     require_positive(c, p, "collect.n_serves", "vqvae.num_codes", "vqvae.code_dim",
                      "vqvae.learning_rate", "vqvae.batch_size", "vqvae.num_steps",
-                     "vqvae.steps_per_chunk", "library.num_skills")
+                     "vqvae.steps_per_chunk", "library.num_skills", "vqvae.min_std")
     require_range(c, p, "vqvae.beta", 0.0, None)
     require_range(c, p, "vqvae.ema_decay", 0.0, 0.99999)
     require_range(c, p, "library.merge_threshold", 0.0, None)

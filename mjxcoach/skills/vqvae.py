@@ -51,9 +51,11 @@ class Normalizer(NamedTuple):
         return x * self.std + self.mean
 
 
-def fit_normalizer(data: jax.Array) -> Normalizer:
+def fit_normalizer(data: jax.Array, min_std: float = 1e-6) -> Normalizer:
+    """Per-feature mean/std; a std below ``min_std`` is raised to it, so a feature that hardly
+    varies (the serve spot, a hitting line) is not blown up into unit-variance noise."""
     data = jnp.asarray(data)
-    return Normalizer(data.mean(0), jnp.maximum(data.std(0), 1e-6))
+    return Normalizer(data.mean(0), jnp.maximum(data.std(0), min_std))
 
 
 def _norm(x: jax.Array, squared: bool) -> jax.Array:
@@ -243,7 +245,7 @@ def fit(config, data, key, run=None, resume: bool = False, progress: bool = True
     if data.ndim != 2 or data.shape[0] == 0:
         raise ValueError(f"VQ-VAE data must be a non-empty (N, 8) array of (s0, s_h); got "
                          f"shape {data.shape}")
-    normalizer = fit_normalizer(data)
+    normalizer = fit_normalizer(data, float(config.min_std))
     x = normalizer.normalize(jnp.asarray(data))
     model, init, train_chunk = make_train(config, data.shape[1])
     state = init(key)
