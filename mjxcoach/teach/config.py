@@ -1,16 +1,127 @@
-"""Config of the `teach` section: default_config, PRESETS, validate."""
+"""Config of the `teach` section: the teaching study (protocol, ZPDES, learners, statistics).
+
+The table, serve range, goal and time limit come from the ``sim`` section (``sim.table``,
+``sim.serve``, ``sim.goal``, ``sim.physics.max_time_s``); the simulated person intercepts the
+puck on the line ``x = -length/2 + sim.hand.init_x_from_learner_end``.
+
+Learner population (``teach.learner.*``): each field is ``(median, spread)``; a participant's
+value is drawn as ``median * exp(spread * N(0, 1))`` for positive quantities and
+``sigmoid(logit(median) + spread * N(0, 1))`` for the fractions in (0, 1) (``trust``,
+``naivety``); ``bias`` is ``(mean, sd)`` of a normal in radians. See ``mjxcoach.teach.learners``.
+"""
 
 from __future__ import annotations
 
 import ml_collections
 
+from mjxcoach.config import require, require_choice, require_positive, require_range
+
+GROUPS = ("random", "partition", "random_skill", "play_to_coach")
+STAGES = ("practice", "trial", "training", "evaluation")
+
+# learner field -> "positive" | "unit" | "normal" (how `(median, spread)` is drawn)
+LEARNER_FIELDS = {
+    "motor_noise": "positive",  # rad, angular sd of the strike at the reference serve speed
+    "speed_noise": "positive",  # log-sd of the strike speed
+    "learning_rate": "unit",  # step toward a successful strike, at the trained serve
+    "generalisation": "positive",  # kernel width over the normalised serve space
+    "trust": "unit",  # initial trust in the instruction (0 ignore, 1 copy the red arrow)
+    "trust_gain": "unit",  # trust += gain * (1 - trust) after a followed instruction succeeds
+    "trust_loss": "unit",  # trust -= loss * trust after it fails
+    "imitation": "unit",  # step toward the shown hitting state, times trust, success or not
+    "exploration": "positive",  # rad, deliberate angular exploration sd
+    "frustration": "unit",  # failures raise exploration: level += f * (1 - level)
+    "fatigue": "positive",  # motor noise grows by this fraction over the whole session
+    "naivety": "unit",  # initial strike: mix of 'aim at the goal' (0) and 'send it back' (1)
+    "bias": "normal",  # rad, personal offset of the initial aim
+    "preferred_speed": "positive",  # m/s, initial strike speed
+}
+
 
 def default_config() -> ml_collections.ConfigDict:
-    return ml_collections.ConfigDict()
+    c = ml_collections.ConfigDict()
+
+    c.protocol = ml_collections.ConfigDict()
+    c.protocol.practice = 5
+    c.protocol.trial = 30
+    c.protocol.training = 100
+    c.protocol.evaluation = 50
+    c.protocol.participants_per_group = 7
+
+    c.zpdes = ml_collections.ConfigDict()
+    c.zpdes.zone_size = 5  # |Z|
+    c.zpdes.window = 4  # d of eq. 6 (even)
+    c.zpdes.tau = 3  # exclusion threshold
+    c.zpdes.temperature = 1.0  # softmax temperature (the paper: 1)
+
+    c.library = ml_collections.ConfigDict()
+    c.library.num_synthetic = 15  # skills of the synthetic library (until the VQ-VAE exists)
+    c.library.bank_fraction = 0.4  # fraction of synthetic skills banked off a side rim
+
+    c.rounds = ml_collections.ConfigDict()
+    c.rounds.model = "analytic"  # analytic | mjx
+    c.rounds.max_bounces = 4  # rim reflections followed by the analytic model, per flight
+
+    c.learner = ml_collections.ConfigDict()
+    c.learner.kernel_grid = 5  # kernel centres per axis of the (|vx|, vy) serve space
+    c.learner.motor_noise = (0.05, 0.3)
+    c.learner.speed_noise = (0.1, 0.3)
+    c.learner.learning_rate = (0.35, 0.5)
+    c.learner.generalisation = (0.25, 0.3)
+    c.learner.trust = (0.7, 0.8)
+    c.learner.trust_gain = (0.1, 0.5)
+    c.learner.trust_loss = (0.05, 0.5)
+    c.learner.imitation = (0.3, 0.5)
+    c.learner.exploration = (0.04, 0.3)
+    c.learner.frustration = (0.2, 0.5)
+    c.learner.fatigue = (0.1, 0.5)
+    c.learner.naivety = (0.9, 0.5)
+    c.learner.bias = (0.0, 0.2)
+    c.learner.preferred_speed = (1.4, 0.2)
+
+    c.power = ml_collections.ConfigDict()
+    c.power.replications = 50  # whole studies in one batched call
+    c.power.per_group = (4, 7, 10, 15)  # participants per group to evaluate power at
+    c.power.alpha = 0.05
+
+    c.replications = 1  # studies written to rounds.csv (the first) and summarised
+    return c
 
 
-PRESETS: dict[str, dict] = {"quick": {}, "paper": {}, "full": {}}
+PRESETS: dict[str, dict] = {
+    "quick": {"power.replications": 50, "power.per_group": (4, 7, 10)},
+    "paper": {"power.replications": 1000, "power.per_group": (4, 7, 10, 15, 20)},
+    "full": {"power.replications": 10000, "power.per_group": (4, 7, 10, 15, 20, 30)},
+}
 
 
 def validate(c: ml_collections.ConfigDict) -> None:
-    del c
+    p = "teach"
+    require_positive(c, p, "protocol.training", "protocol.participants_per_group",
+                     "zpdes.zone_size", "zpdes.window", "zpdes.tau", "zpdes.temperature",
+                     "library.num_synthetic", "learner.kernel_grid", "power.replications",
+                     "replications")
+    for name in ("practice", "trial", "evaluation"):
+        require_range(c, p, f"protocol.{name}", 0, None)
+    require(c.protocol.trial > 0 and c.protocol.evaluation > 0, "teach.protocol.trial",
+            (c.protocol.trial, c.protocol.evaluation),
+            "trial and evaluation rounds must both be > 0 (improvement = evaluation - trial)")
+    require(c.zpdes.window % 2 == 0, "teach.zpdes.window", c.zpdes.window,
+            "must be even (eq. 6 compares two halves of d)")
+    require_range(c, p, "library.bank_fraction", 0.0, 1.0)
+    require_choice(c, p, "rounds.model", ("analytic", "mjx"))
+    require_range(c, p, "rounds.max_bounces", 1, 16)
+    require_range(c, p, "power.alpha", 1e-6, 0.5)
+    per_group = tuple(c.power.per_group)
+    require(len(per_group) > 0 and all(isinstance(n, int) and n >= 2 for n in per_group),
+            "teach.power.per_group", c.power.per_group, "must be integers >= 2")
+    for name, kind in LEARNER_FIELDS.items():
+        value = tuple(c.learner[name])
+        field = f"teach.learner.{name}"
+        require(len(value) == 2, field, value, "must be (median, spread)")
+        centre, spread = value
+        require(spread >= 0, field, value, "the spread (second number) must be >= 0")
+        if kind == "positive":
+            require(centre > 0, field, value, "the median (first number) must be > 0")
+        elif kind == "unit":
+            require(0 < centre < 1, field, value, "the median (first number) must be in (0, 1)")

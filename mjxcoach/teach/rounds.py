@@ -1,0 +1,178 @@
+"""Round models: does the learner's strike repel the served puck into the goal?
+
+A round: the coach serves the puck from ``(serve_x, 0)`` with velocity ``(vx, vy)`` (vx < 0,
+toward the learner); the puck glides with air damping and reflects off the side rims; the
+learner strikes it where it crosses the hitting line ``x = hit_x``, giving it the strike
+velocity; the struck puck glides and reflects again; the round succeeds when the puck's centre
+enters the goal rectangle within ``time_limit`` seconds of the serve.
+
+**Analytic model** (:func:`round_outcome`, pure JAX, vmappable). Air damping makes the velocity
+decay as ``v(t) = v_0 exp(-k t)`` and side-rim impacts flip ``vy`` and scale it by the
+restitution ``e``. Both are multiplicative, so in the "damped time"
+``sigma(t) = (1 - exp(-k t)) / k`` the puck moves in straight lines at its initial velocity
+between impacts: a flight is a few exact event steps (``max_bounces`` reflections, static), no
+time stepping. The puck centre is confined to ``|y| <= width/2 - puck_radius``; the end walls
+are not modelled except that the goal strip is clipped at the coach end (a puck that reaches
+the end wall inside the goal's y range has entered it). Inside the goal's x strip the path is
+taken as straight (a rim impact there would happen outside any goal that does not touch a side
+rim).
+
+**Physics model**: the learner's hand mallet in ``mjxcoach.sim.AirHockeyEnv`` strikes the puck
+(``mjxcoach.teach.mjx_rounds``, once the simulator is on main); the analytic model is checked
+against it for agreement on the outcome.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class TableSpec(NamedTuple):
+    """Geometry and physics of a round (floats; they may be traced)."""
+
+    wall_y: float  # |y| bound of the puck centre: width/2 - puck_radius
+    end_x: float  # x bound of the puck centre at the coach end: length/2 - puck_radius
+    restitution: float  # rim restitution e
+    damping: float  # k, 1/s
+    goal_lo: tuple  # (x, y) lower corner of the goal rectangle
+    goal_hi: tuple  # (x, y) upper corner
+    serve_x: float  # serve spot x (y = 0)
+    hit_x: float  # the learner's hitting line
+    time_limit: float  # s, from the serve
+    max_bounces: int = 4  # static
+
+
+class Hit(NamedTuple):
+    position: jax.Array  # (2,) where the puck crosses the hitting line
+    velocity: jax.Array  # (2,) its incoming velocity there
+    time: jax.Array  # () seconds after the serve (inf if it never arrives)
+
+
+def table_spec(sim_config, max_bounces: int = 4) -> TableSpec:
+    """TableSpec from the ``sim`` config section (``mjxcoach.sim.config``)."""
+    t = sim_config.table
+    (gx, gy), (sx, sy) = sim_config.goal.center, sim_config.goal.size
+    half_l = t.length / 2
+    return TableSpec(
+        wall_y=t.width / 2 - t.puck_radius,
+        end_x=half_l - t.puck_radius,
+        restitution=t.rim_restitution,
+        damping=t.air_damping,
+        goal_lo=(gx - sx / 2, gy - sy / 2),
+        goal_hi=(gx + sx / 2, gy + sy / 2),
+        serve_x=half_l - sim_config.serve.distance_from_coach_end,
+        hit_x=-half_l + sim_config.hand.init_x_from_learner_end,
+        time_limit=sim_config.physics.max_time_s,
+        max_bounces=max_bounces,
+    )
+
+
+def time_to_sigma(t, damping):
+    """Damped time sigma(t) = (1 - exp(-k t)) / k (sigma = t when k = 0)."""
+    k = jnp.asarray(damping)
+    safe = jnp.where(k > 0, k, 1.0)
+    return jnp.where(k > 0, -jnp.expm1(-safe * t) / safe, t)
+
+
+def sigma_to_time(sigma, damping):
+    """Inverse of :func:`time_to_sigma`; inf where the puck stops first (k sigma >= 1)."""
+    k = jnp.asarray(damping)
+    safe = jnp.where(k > 0, k, 1.0)
+    arg = 1.0 - safe * sigma
+    t = jnp.where(arg > 0, -jnp.log(jnp.where(arg > 0, arg, 1.0)) / safe, jnp.inf)
+    return jnp.where(k > 0, t, sigma)
+
+
+def fly(spec: TableSpec, position, velocity, sigma):
+    """Position and (sigma-)velocity after damped time ``sigma`` with side-rim reflections.
+
+    ``velocity`` is the velocity at the start of the flight; the returned velocity is the
+    direction-and-restitution-adjusted one (multiply by exp(-k t) for the physical velocity).
+    """
+    x, y = position[0], position[1]
+    vx, vy = velocity[0], velocity[1]
+    remaining = sigma
+    for _ in range(spec.max_bounces):
+        wall = jnp.where(vy >= 0, spec.wall_y, -spec.wall_y)
+        safe_vy = jnp.where(vy == 0, 1.0, vy)
+        to_wall = jnp.where(vy == 0, jnp.inf, (wall - y) / safe_vy)
+        to_wall = jnp.maximum(to_wall, 0.0)
+        bounce = to_wall < remaining
+        step = jnp.where(bounce, to_wall, remaining)
+        x = x + vx * step
+        y = jnp.where(bounce, wall, y + vy * step)
+        vy = jnp.where(bounce, -spec.restitution * vy, vy)
+        remaining = remaining - step
+    y = jnp.clip(y, -spec.wall_y, spec.wall_y)  # more reflections than followed: stay on table
+    return jnp.stack([x, y]), jnp.stack([vx, vy])
+
+
+def serve_to_hit(spec: TableSpec, serve_velocity) -> Hit:
+    """Where and when the served puck (from ``(serve_x, 0)``, vx < 0) crosses the hitting line."""
+    start = jnp.array([spec.serve_x, 0.0])
+    serve_velocity = jnp.asarray(serve_velocity, jnp.float32)
+    vx = serve_velocity[0]
+    safe = jnp.where(vx < 0, vx, -1.0)
+    sigma = jnp.where(vx < 0, (spec.hit_x - spec.serve_x) / safe, jnp.inf)
+    position, v = fly(spec, start, serve_velocity, jnp.where(jnp.isfinite(sigma), sigma, 0.0))
+    t = sigma_to_time(sigma, spec.damping)
+    decay = jnp.exp(-spec.damping * jnp.where(jnp.isfinite(t), t, 0.0))
+    return Hit(position, v * decay, t)
+
+
+def strike_outcome(spec: TableSpec, hit: Hit, strike_velocity):
+    """True when the puck struck at ``hit`` with ``strike_velocity`` enters the goal in time."""
+    strike_velocity = jnp.asarray(strike_velocity, jnp.float32)
+    vx = strike_velocity[0]
+    x_lo = spec.goal_lo[0]
+    x_hi = jnp.minimum(spec.goal_hi[0], spec.end_x)
+    y_lo, y_hi = spec.goal_lo[1], spec.goal_hi[1]
+    forward = vx > 0
+    safe_vx = jnp.where(forward, vx, 1.0)
+    sigma_in = jnp.maximum((x_lo - hit.position[0]) / safe_vx, 0.0)
+    sigma_out = (x_hi - hit.position[0]) / safe_vx
+    p_in, v_in = fly(spec, hit.position, strike_velocity, sigma_in)
+    y1, vy1 = p_in[1], v_in[1]
+    inside_now = (y1 >= y_lo) & (y1 <= y_hi)
+    border = jnp.where(y1 > y_hi, y_hi, y_lo)
+    safe_vy = jnp.where(vy1 == 0, 1.0, vy1)
+    to_border = jnp.where(vy1 == 0, jnp.inf, (border - y1) / safe_vy)
+    to_border = jnp.where(to_border >= 0, to_border, jnp.inf)  # moving away from the goal
+    sigma_enter = jnp.where(inside_now, sigma_in, sigma_in + to_border)
+    reaches = sigma_enter <= sigma_out
+    t_enter = hit.time + sigma_to_time(sigma_enter, spec.damping)
+    return forward & reaches & jnp.isfinite(t_enter) & (t_enter <= spec.time_limit)
+
+
+def round_outcome(spec: TableSpec, serve_velocity, strike_velocity):
+    """The analytic round: serve -> hit on the hitting line -> strike -> goal? (bool)."""
+    hit = serve_to_hit(spec, serve_velocity)
+    return strike_outcome(spec, hit, strike_velocity) & jnp.isfinite(hit.time)
+
+
+def direct_angle(spec: TableSpec, position):
+    """Strike angle (from +x) that sends a puck at ``position`` straight at the goal centre."""
+    gx = 0.5 * (spec.goal_lo[0] + min(spec.goal_hi[0], spec.end_x))
+    gy = 0.5 * (spec.goal_lo[1] + spec.goal_hi[1])
+    position = jnp.asarray(position)
+    return jnp.arctan2(gy - position[..., 1], gx - position[..., 0])
+
+
+def bank_angle(spec: TableSpec, position, side=None):
+    """Strike angle that reaches the goal centre after one reflection off a side rim.
+
+    ``side`` = +1 (the +y rim) or -1; default: the rim on the puck's side of the table. With
+    restitution e the puck leaves the rim at a flatter angle, so the x run is split as
+    ``dx = cot(theta) * ((w - |y|) + (w - |y_g|) / e)``.
+    """
+    position = jnp.asarray(position)
+    x, y = position[..., 0], position[..., 1]
+    side = jnp.where(y >= 0, 1.0, -1.0) if side is None else jnp.asarray(side, jnp.float32)
+    gx = 0.5 * (spec.goal_lo[0] + min(spec.goal_hi[0], spec.end_x))
+    gy = 0.5 * (spec.goal_lo[1] + spec.goal_hi[1])
+    w = spec.wall_y
+    run_y = (w - side * y) + (w - side * gy) / spec.restitution
+    return side * jnp.arctan2(run_y, gx - x)

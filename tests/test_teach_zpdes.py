@@ -1,0 +1,148 @@
+"""ZPDES (Algorithm 1, eq. 6) and the four curricula: hand-worked sequences and sampling checks."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxcoach.config import get_config
+from mjxcoach.skills.library import synthetic_library
+from mjxcoach.teach import curricula, zpdes
+
+
+@pytest.fixture(scope="module")
+def teacher7():
+    t = zpdes.make_zpdes(num_arms=7, zone_size=5, window=4, tau=3)
+    return t, jax.jit(t.init), jax.jit(t.select), jax.jit(t.update)
+
+
+def test_learning_progress_eq6_by_hand():
+    # d = 4: 2/4 * (newest two - the two before), newest last
+    h = jnp.array([[0, 0, 0, 1], [0, 0, 1, 1], [0, 1, 1, 0], [1, 1, 0, 0], [1, 1, 1, 1.0]])
+    np.testing.assert_allclose(zpdes.learning_progress(h, 4), [0.5, 1.0, 0.0, -1.0, 0.0])
+    # d = 2: newest minus previous
+    np.testing.assert_allclose(zpdes.learning_progress(jnp.array([1.0, 0.0]), 2), -1.0)
+
+
+def test_sequence_rewards_and_exclusion_by_hand(teacher7):
+    _, init, _, update = teacher7
+    state = init(jax.random.PRNGKey(0))
+    arm = int(state.zone[0])
+    # outcomes 1,1,0,1,1,1 -> histories (newest last, zero padded) and eq. 6 rewards:
+    # [0001] .5, [0011] 1, [0110] 0, [1101] -.5, [1011] .5, [0111] .5; only the 6th try has
+    # J > tau = 3 with the last three all successes -> excluded then.
+    expected_r = [0.5, 1.0, 0.0, -0.5, 0.5, 0.5]
+    excluded = [False, False, False, False, False, True]
+    keys = jax.random.split(jax.random.PRNGKey(1), 6)
+    zone_before = np.asarray(state.zone)
+    for c, r, ex, k in zip([1, 1, 0, 1, 1, 1], expected_r, excluded, keys):
+        state = update(state, jnp.int32(arm), jnp.float32(c), k)
+        assert float(state.reward[arm]) == pytest.approx(r)
+        assert bool(state.omega[arm]) == (not ex)
+    assert int(state.tries[arm]) == 6
+    zone = np.asarray(state.zone)
+    assert arm not in zone
+    replacement = zone[0]  # the slot of the excluded arm
+    assert replacement not in zone_before and 0 <= replacement < 7
+    np.testing.assert_array_equal(zone[1:], zone_before[1:])  # other slots untouched
+
+
+def test_three_successes_are_not_enough_four_are(teacher7):
+    _, init, _, update = teacher7
+    state = init(jax.random.PRNGKey(2))
+    arm = jnp.int32(state.zone[2])
+    for i in range(3):
+        state = update(state, arm, jnp.float32(1.0), jax.random.PRNGKey(i))
+    assert bool(state.omega[arm])  # J = 3 is not > tau
+    state = update(state, arm, jnp.float32(1.0), jax.random.PRNGKey(9))
+    assert not bool(state.omega[arm])
+
+
+def test_empty_outside_zone_shrinks_zone_then_empty_omega_stops():
+    t = zpdes.make_zpdes(num_arms=3, zone_size=3, window=4, tau=1)
+    state = t.init(jax.random.PRNGKey(0))
+    assert sorted(np.asarray(state.zone).tolist()) == [0, 1, 2]
+    for n, arm in enumerate([0, 0, 1, 1]):  # tau = 1: two successes exclude an arm
+        state = t.update(state, jnp.int32(arm), jnp.float32(1.0), jax.random.PRNGKey(n))
+    assert sorted(np.asarray(state.zone).tolist()) == [-1, -1, 2]  # nothing outside Z
+    draws = jax.vmap(lambda k: t.select(state, k))(jax.random.split(jax.random.PRNGKey(5), 50))
+    assert set(np.asarray(draws).tolist()) == {2}
+    for n in range(2):
+        state = t.update(state, jnp.int32(2), jnp.float32(1.0), jax.random.PRNGKey(10 + n))
+    assert not bool(state.omega.any())
+    assert int(t.select(state, jax.random.PRNGKey(0))) == -1  # Algorithm 1 breaks
+    same = t.update(state, jnp.int32(-1), jnp.float32(1.0), jax.random.PRNGKey(0))
+    assert int(same.tries.sum()) == int(state.tries.sum())  # arm -1 is a no-op
+
+
+def test_softmax_frequencies_match_and_never_leave_zone(teacher7):
+    t, init, _, _ = teacher7
+    state = init(jax.random.PRNGKey(3), temperature=0.5)
+    state = state._replace(reward=jnp.array([1.0, -0.5, 0.5, 0.0, 1.0, -1.0, 0.5]))
+    probs = np.asarray(zpdes.zone_probabilities(state))
+    logits = np.asarray(state.reward)[np.asarray(state.zone)] / 0.5
+    np.testing.assert_allclose(probs, np.exp(logits) / np.exp(logits).sum(), rtol=1e-5)
+    n = 20000
+    draws = np.asarray(jax.jit(jax.vmap(lambda k: t.select(state, k)))(
+        jax.random.split(jax.random.PRNGKey(4), n)))
+    zone = np.asarray(state.zone)
+    assert np.isin(draws, zone).all()
+    freq = np.array([(draws == a).mean() for a in zone])
+    sd = np.sqrt(probs * (1 - probs) / n)
+    assert np.all(np.abs(freq - probs) < 4.5 * sd + 1e-9), (freq, probs)
+
+
+def test_vmaps_over_participants_and_temperatures(teacher7):
+    t, _, _, _ = teacher7
+    temps = jnp.array([0.1, 1.0, 10.0])
+    states = jax.vmap(t.init)(jax.random.split(jax.random.PRNGKey(0), 3), temps)
+    assert states.zone.shape == (3, 5) and states.temperature.shape == (3,)
+    for zone in np.asarray(states.zone):
+        assert len(set(zone.tolist())) == 5  # distinct arms
+
+
+@pytest.fixture(scope="module")
+def setup():
+    config = get_config("quick")
+    library = synthetic_library(config, 6, jax.random.PRNGKey(0))
+    return config, library, curricula.serve_range(config.sim)
+
+
+def test_partition_bins_cover_the_serve_range(setup):
+    config, _, serves = setup
+    bins = curricula.partition_bins(serves, 16)
+    assert bins.shape == (16, 2) and len({tuple(b) for b in bins.round(6)}) == 16
+    lo, hi = config.sim.serve.speed_x
+    assert np.all((-bins[:, 0] > lo) & (-bins[:, 0] < hi))
+    np.testing.assert_array_equal(curricula.serve_bin(jnp.asarray(bins), serves, 16),
+                                  np.arange(16))
+    assert curricula.bin_grid(16) == (4, 4) and curricula.bin_grid(12) == (3, 4)
+
+
+@pytest.mark.parametrize("variant", ["random", "partition", "random_skill", "play_to_coach"])
+def test_variants_serve_and_instruct_as_the_paper_says(setup, variant):
+    config, library, serves = setup
+    t = curricula.make_teacher(variant, library, serves, 16)
+    state = t.init(jax.random.PRNGKey(0))
+
+    def step(state, key):
+        k1, k2 = jax.random.split(key)
+        lesson = t.select(state, k1)
+        return t.update(state, lesson, jnp.float32(0.0), k2), lesson
+
+    _, lessons = jax.lax.scan(step, state, jax.random.split(jax.random.PRNGKey(1), 40))
+    serve, arm = np.asarray(lessons.serve), np.asarray(lessons.arm)
+    decomposition, bandit = curricula.FACTORS[variant]
+    assert np.asarray(lessons.instruction).all() == decomposition
+    assert not np.asarray(lessons.instruction).any() or decomposition
+    if variant == "random":
+        assert (arm == -1).all() and len(np.unique(serve[:, 0])) == 40
+    elif variant == "partition":
+        np.testing.assert_allclose(serve, curricula.partition_bins(serves, 16)[arm])
+        assert (np.asarray(lessons.skill) == -1).all()
+    else:
+        assert ((arm >= 0) & (arm < 6)).all()
+        np.testing.assert_allclose(serve, np.asarray(library.s0)[arm, 2:4])
+        np.testing.assert_allclose(lessons.hitting_state, np.asarray(library.s_h)[arm])
+    if bandit:  # ZPDES: at most zone_size distinct arms while nothing is excluded
+        assert len(np.unique(arm)) <= 5
