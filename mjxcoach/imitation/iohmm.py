@@ -1,0 +1,234 @@
+"""Action-conditioned HMM of the indirect approach: one K x K transition matrix per action.
+
+Generative model (A actions, K states, the 4 child channels as observations)::
+
+    z_0 ~ initial,   z_t ~ transitions[a_t][z_{t-1}, :]  (t >= 1),   x_t ~ emission(z_t)
+
+so the joint (teacher or robot) action of second ``t`` moves the hidden state that the child's
+response in the same second reveals. Emissions: ``bernoulli`` (default; the 4 channels are
+independent Bernoulli given the state, 4 K parameters) or ``categorical`` (one categorical over the
+2^4 = 16 channel patterns, 15 K parameters; with one action this is hmmlearn's CategoricalHMM).
+
+Inference functions are dynamax-style free functions over log-likelihoods, scans inside:
+:func:`hmm_filter`, :func:`hmm_smoother`, :func:`hmm_viterbi`. They take per-step log transition
+matrices ``[T, K, K]`` (row ``t`` moves ``z_{t-1}`` to ``z_t``; row 0 unused) and a mask: masked
+(padding) seconds get an identity transition and zero log-likelihood, so they change nothing.
+EM (Baum-Welch) runs in log space; restarts are vmapped.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.special import logsumexp
+
+_NEG = -1e30  # log(0) that keeps arithmetic finite
+
+
+class HMMParams(NamedTuple):
+    log_initial: jax.Array  # [K]
+    log_transitions: jax.Array  # [A, K, K], rows sum to 1 in probability
+    emission: jax.Array  # bernoulli: [K, C] P(channel on); categorical: [K, 2^C] probabilities
+
+
+class Posterior(NamedTuple):
+    log_marginal: jax.Array  # scalar log p(x_{0:T-1} | a)
+    filtered: jax.Array  # [T, K] log p(z_t | x_{0:t})
+    smoothed: jax.Array  # [T, K] log p(z_t | x_{0:T-1})
+    transitions: jax.Array  # [T, K, K] p(z_{t-1}=i, z_t=j | all), zero at t=0 and padding
+
+
+def step_transitions(log_transitions, action, mask):
+    """[A, K, K], [T] int, [T] bool -> [T, K, K] per-step log transitions (identity on padding)."""
+    K = log_transitions.shape[-1]
+    eye = jnp.where(jnp.eye(K, dtype=bool), 0.0, _NEG)
+    return jnp.where(mask[:, None, None], log_transitions[action], eye)
+
+
+def emission_log_likelihoods(emission, observations, kind: str = "bernoulli"):
+    """[K, ...] emission, [T, C] 0/1 observations -> [T, K] log p(x_t | z_t = k)."""
+    if kind == "bernoulli":
+        p = jnp.clip(emission, 1e-6, 1 - 1e-6)
+        return observations @ jnp.log(p).T + (1 - observations) @ jnp.log1p(-p).T
+    pattern = pattern_index(observations)
+    return jnp.log(jnp.maximum(emission, 1e-30))[:, pattern].T
+
+
+def pattern_index(observations):
+    """[T, C] 0/1 -> [T] int in 0..2^C-1 (channel c is bit c)."""
+    C = observations.shape[-1]
+    return (observations.astype(jnp.int32) * (2 ** jnp.arange(C))).sum(-1)
+
+
+def hmm_filter(log_initial, log_trans_t, log_likelihoods, mask=None):
+    """Forward pass -> (log_marginal, filtered [T, K] log probs, log normalisers [T])."""
+    T = log_likelihoods.shape[0]
+    mask = jnp.ones(T, bool) if mask is None else mask
+    ll = jnp.where(mask[:, None], log_likelihoods, 0.0)
+    a0 = log_initial + ll[0]
+    c0 = logsumexp(a0)
+
+    def _step(prev, t):
+        a = logsumexp(prev[:, None] + log_trans_t[t], axis=0) + ll[t]
+        c = logsumexp(a)
+        return a - c, (a - c, c)
+
+    _, (filt, cs) = jax.lax.scan(_step, a0 - c0, jnp.arange(1, T))
+    filtered = jnp.concatenate([(a0 - c0)[None], filt], 0)
+    norms = jnp.concatenate([c0[None], cs], 0)
+    return jnp.sum(norms), filtered, norms
+
+
+def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None) -> Posterior:
+    """Forward-backward (log space) -> Posterior with smoothed marginals and pair marginals."""
+    T, K = log_likelihoods.shape
+    mask = jnp.ones(T, bool) if mask is None else mask
+    ll = jnp.where(mask[:, None], log_likelihoods, 0.0)
+    log_marginal, filtered, norms = hmm_filter(log_initial, log_trans_t, ll, mask)
+
+    def _step(beta_next, t):  # t = T-2 .. 0; beta_t from beta_{t+1}
+        m = log_trans_t[t + 1] + (ll[t + 1] + beta_next)[None, :]
+        beta = logsumexp(m, axis=1) - norms[t + 1]
+        return beta, beta
+
+    _, betas = jax.lax.scan(_step, jnp.zeros(K), jnp.arange(T - 2, -1, -1))
+    beta = jnp.concatenate([betas[::-1], jnp.zeros((1, K))], 0)
+    smoothed = filtered + beta
+    smoothed = smoothed - logsumexp(smoothed, axis=1, keepdims=True)
+    xi = (filtered[:-1, :, None] + log_trans_t[1:] + (ll[1:] + beta[1:])[:, None, :]
+          - norms[1:, None, None])
+    xi = jnp.exp(xi) * mask[1:, None, None]
+    xi = jnp.concatenate([jnp.zeros((1, K, K)), xi], 0)
+    return Posterior(log_marginal, filtered, smoothed, xi)
+
+
+def hmm_viterbi(log_initial, log_trans_t, log_likelihoods, mask=None):
+    """Most likely state path [T] int (max-product forward scan, backtracking scan)."""
+    T = log_likelihoods.shape[0]
+    mask = jnp.ones(T, bool) if mask is None else mask
+    ll = jnp.where(mask[:, None], log_likelihoods, 0.0)
+
+    def _fwd(delta, t):
+        scores = delta[:, None] + log_trans_t[t]
+        return jnp.max(scores, 0) + ll[t], jnp.argmax(scores, 0)
+
+    delta_last, back = jax.lax.scan(_fwd, log_initial + ll[0], jnp.arange(1, T))
+    last = jnp.argmax(delta_last)
+
+    def _bwd(state, bp):
+        prev = bp[state]
+        return prev, prev
+
+    _, path = jax.lax.scan(_bwd, last, back[::-1])
+    return jnp.concatenate([path[::-1], last[None]]).astype(jnp.int32)
+
+
+def sequence_log_likelihoods(params: HMMParams, observations, kind):
+    return emission_log_likelihoods(params.emission, observations, kind)
+
+
+def posteriors(params: HMMParams, observations, action, mask, kind: str = "bernoulli"):
+    """Batched over sessions: observations [N, T, C], action [N, T], mask [N, T] -> Posterior."""
+
+    def one(obs, act, m):
+        ll = emission_log_likelihoods(params.emission, obs, kind)
+        return hmm_smoother(params.log_initial, step_transitions(params.log_transitions, act, m),
+                            ll, m)
+
+    return jax.vmap(one)(observations, action, mask)
+
+
+def viterbi_paths(params: HMMParams, observations, action, mask, kind: str = "bernoulli"):
+    def one(obs, act, m):
+        ll = emission_log_likelihoods(params.emission, obs, kind)
+        return hmm_viterbi(params.log_initial, step_transitions(params.log_transitions, act, m),
+                           ll, m)
+
+    return jax.vmap(one)(observations, action, mask)
+
+
+def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "bernoulli"):
+    """One Baum-Welch step. weight [N] (0/1: the fold's training sessions) -> (params, loglik
+    of the *input* params). Rows of actions never taken keep their previous values."""
+    A, K, _ = params.log_transitions.shape
+    post = posteriors(params, observations, action, mask, kind)
+    w = weight[:, None] * mask  # [N, T]
+    loglik = jnp.sum(weight * post.log_marginal)
+    gamma = jnp.exp(post.smoothed) * w[..., None]  # [N, T, K]
+
+    init = jnp.sum(gamma[:, 0], 0)
+    log_initial = jnp.log(jnp.maximum(init / jnp.maximum(init.sum(), 1e-30), 1e-30))
+    onehot = jax.nn.one_hot(action, A) * weight[:, None, None]  # [N, T, A]
+    counts = jnp.einsum("nta,ntij->aij", onehot, post.transitions)
+    rows = counts.sum(-1, keepdims=True)
+    trans = jnp.where(rows > 0, counts / jnp.maximum(rows, 1e-30),
+                      jnp.exp(params.log_transitions))
+    log_transitions = jnp.log(jnp.maximum(trans, 1e-30))
+    occupancy = gamma.sum((0, 1))  # [K]
+    if kind == "bernoulli":
+        on = jnp.einsum("ntk,ntc->kc", gamma, observations)
+        emission = jnp.where(occupancy[:, None] > 0, on / jnp.maximum(occupancy[:, None], 1e-30),
+                             params.emission)
+    else:
+        P = params.emission.shape[-1]
+        pat = jax.nn.one_hot(pattern_index(observations), P)  # [N, T, P]
+        on = jnp.einsum("ntk,ntp->kp", gamma, pat)
+        emission = jnp.where(occupancy[:, None] > 0, on / jnp.maximum(occupancy[:, None], 1e-30),
+                             params.emission)
+    return HMMParams(log_initial, log_transitions, emission), loglik
+
+
+def random_params(key, num_states: int, num_actions: int, num_channels: int,
+                  kind: str = "bernoulli") -> HMMParams:
+    k1, k2, k3 = jax.random.split(key, 3)
+    init = jax.random.dirichlet(k1, jnp.ones(num_states) * 5.0)
+    # sticky random rows
+    trans = jax.random.dirichlet(k2, jnp.ones((num_actions, num_states, num_states)))
+    trans = 0.5 * trans + 0.5 * jnp.eye(num_states)
+    if kind == "bernoulli":
+        emission = jax.random.uniform(k3, (num_states, num_channels), minval=0.02, maxval=0.5)
+    else:
+        emission = jax.random.dirichlet(k3, jnp.ones((num_states, 2**num_channels)))
+    return HMMParams(jnp.log(init), jnp.log(trans), emission)
+
+
+def fit_em(key, observations, action, mask, weight, num_states: int, num_actions: int,
+           num_iters: int, num_restarts: int, kind: str = "bernoulli"):
+    """EM from ``num_restarts`` random starts (vmapped), ``num_iters`` steps each; returns
+    (best params, log-likelihood traces [restarts, iters + 1] (the start's first),
+    index of the best restart)."""
+    C = observations.shape[-1]
+
+    def run(k):
+        p0 = random_params(k, num_states, num_actions, C, kind)
+
+        def body(p, _):
+            p, ll = em_step(p, observations, action, mask, weight, kind)
+            return p, ll
+
+        p, trace = jax.lax.scan(body, p0, None, length=num_iters)
+        post = posteriors(p, observations, action, mask, kind)
+        return p, jnp.concatenate([trace, jnp.sum(weight * post.log_marginal)[None]])
+
+    params, traces = jax.vmap(run)(jax.random.split(key, num_restarts))
+    best = jnp.argmax(traces[:, -1])
+    return jax.tree.map(lambda x: x[best], params), traces, best
+
+
+def action_probabilities(params: HMMParams, policy, observations, action, mask,
+                         kind: str = "bernoulli"):
+    """P(model picks a at t) = sum_s p(z_{t-1} = s | history) [policy(s) = a] (initial
+    distribution at t = 0), batched over sessions -> [N, T, A]."""
+    A = params.log_transitions.shape[0]
+    onehot = jax.nn.one_hot(policy, A)  # [K, A]
+
+    def one(obs, act, m):
+        ll = emission_log_likelihoods(params.emission, obs, kind)
+        _, filt, _ = hmm_filter(params.log_initial,
+                                step_transitions(params.log_transitions, act, m), ll, m)
+        belief = jnp.concatenate([jnp.exp(params.log_initial)[None], jnp.exp(filt[:-1])], 0)
+        return belief @ onehot
+
+    return jax.vmap(one)(observations, action, mask)

@@ -1,0 +1,209 @@
+"""RUBI models against oracles: scikit-learn's LogisticRegression, hmmlearn's CategoricalHMM,
+brute-force enumeration of HMM paths and of deterministic MDP policies."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjxcoach.imitation import iohmm, logistic, planning
+
+# ---------------------------------------------------------------- logistic (direct approach)
+
+
+@pytest.fixture(scope="module")
+def logistic_problem():
+    rng = np.random.default_rng(0)
+    n, d, k = 300, 6, 5
+    x = rng.random((n, d)).astype(np.float32)  # features in [0, 1] like the box kernels
+    w_true = rng.normal(0, 1.5, (d, k))
+    logits = x @ w_true
+    y = np.argmax(logits + rng.gumbel(size=(n, k)), -1)  # a draw from softmax(logits)
+    assert len(set(y)) == k
+    return x, y
+
+
+@pytest.fixture(scope="module")
+def fit_jit():
+    return jax.jit(logistic.fit, static_argnames=("num_classes", "max_iter", "tol"))
+
+
+def test_logistic_matches_sklearn(logistic_problem, fit_jit):
+    from sklearn.linear_model import LogisticRegression
+
+    x, y = logistic_problem
+    ridge = 2.0
+    params, info = fit_jit(x, y, jnp.ones(len(y)), ridge, num_classes=5, max_iter=1000, tol=1e-7)
+    sk = LogisticRegression(C=1.0 / ridge, tol=1e-10, max_iter=10_000).fit(x, y)
+    # sklearn: sum CE + 1/(2C) |W|^2, intercept free; ours: same with lambda = 1/C
+    np.testing.assert_allclose(np.asarray(params.weights), sk.coef_.T, atol=2e-3)
+    np.testing.assert_allclose(np.asarray(params.bias) - params.bias.mean(),
+                               sk.intercept_ - sk.intercept_.mean(), atol=2e-3)
+    np.testing.assert_allclose(np.asarray(logistic.predict_proba(params, x)),
+                               sk.predict_proba(x), atol=2e-4)
+    assert float(info.grad_norm) < 1e-5
+
+
+def test_logistic_sample_weights_and_ridge(logistic_problem, fit_jit):
+    """0/1 sample weights (the folds) match sklearn's sample_weight; a larger ridge shrinks."""
+    from sklearn.linear_model import LogisticRegression
+
+    x, y = logistic_problem
+    w = (np.arange(len(y)) % 3 != 0).astype(np.float32)
+    ours, _ = fit_jit(x, y, w, 0.5, num_classes=5, max_iter=1000, tol=1e-7)
+    sk = LogisticRegression(C=2.0, tol=1e-10, max_iter=10_000).fit(x, y, sample_weight=w)
+    np.testing.assert_allclose(np.asarray(logistic.predict_proba(ours, x)), sk.predict_proba(x),
+                               atol=2e-4)
+    big, _ = fit_jit(x, y, w, 50.0, num_classes=5, max_iter=1000, tol=1e-7)
+    assert np.abs(big.weights).sum() < 0.5 * np.abs(ours.weights).sum()
+
+
+# ---------------------------------------------------------------- HMM inference
+
+
+def _tiny_hmm(seed, K=3, P=4, T=6, A=1):
+    rng = np.random.default_rng(seed)
+    init = rng.dirichlet(np.ones(K))
+    trans = rng.dirichlet(np.ones(K), size=(A, K))
+    emis = rng.dirichlet(np.ones(P), size=K)
+    obs = rng.integers(0, P, T)
+    act = rng.integers(0, A, T)
+    return init, trans, emis, obs, act
+
+
+def _brute_force(init, trans, emis, obs, act):
+    """Enumerate all K^T paths: log p(x), the best path, and p(z_t = k | x)."""
+    K, T = len(init), len(obs)
+    probs, paths = [], list(itertools.product(range(K), repeat=T))
+    for z in paths:
+        p = init[z[0]] * emis[z[0], obs[0]]
+        for t in range(1, T):
+            p *= trans[act[t], z[t - 1], z[t]] * emis[z[t], obs[t]]
+        probs.append(p)
+    probs = np.array(probs)
+    marg = np.zeros((T, K))
+    for p, z in zip(probs, paths):
+        marg[np.arange(T), z] += p
+    return np.log(probs.sum()), np.array(paths[int(np.argmax(probs))]), marg / probs.sum()
+
+
+@jax.jit
+def _infer(log_init, log_trans, log_emis, obs, act, mask):
+    ll = log_emis[:, obs].T
+    lt = iohmm.step_transitions(log_trans, act, mask)
+    return iohmm.hmm_smoother(log_init, lt, ll, mask), iohmm.hmm_viterbi(log_init, lt, ll, mask)
+
+
+def _ours(init, trans, emis, obs, act, mask=None):
+    mask = jnp.ones(len(obs), bool) if mask is None else mask
+    post, path = _infer(jnp.log(jnp.asarray(init, jnp.float32)),
+                        jnp.log(jnp.asarray(trans, jnp.float32)),
+                        jnp.log(jnp.asarray(emis, jnp.float32)), jnp.asarray(obs),
+                        jnp.asarray(act), mask)
+    return post, np.asarray(path)
+
+
+@pytest.mark.parametrize("seed, A", [(0, 1), (1, 1), (2, 3)])
+def test_inference_matches_brute_force(seed, A):
+    init, trans, emis, obs, act = _tiny_hmm(seed, A=A)
+    log_p, best, marg = _brute_force(init, trans, emis, obs, act)
+    post, path = _ours(init, trans, emis, obs, act)
+    np.testing.assert_allclose(float(post.log_marginal), log_p, rtol=1e-5)
+    np.testing.assert_array_equal(path, best)
+    np.testing.assert_allclose(np.exp(np.asarray(post.smoothed)), marg, atol=1e-5)
+    # pair marginals sum to the smoothed marginals
+    xi = np.asarray(post.transitions)
+    np.testing.assert_allclose(xi[1:].sum(-1), marg[:-1], atol=1e-5)
+
+
+def test_padding_changes_nothing():
+    init, trans, emis, obs, act = _tiny_hmm(3, A=2, T=6)
+    post, path = _ours(init, trans, emis, obs, act)
+    obs_p = np.concatenate([obs, [0, 1, 2]])
+    act_p = np.concatenate([act, [1, 0, 1]])
+    mask = jnp.arange(9) < 6
+    post_p, path_p = _ours(init, trans, emis, obs_p, act_p, mask)
+    np.testing.assert_allclose(float(post_p.log_marginal), float(post.log_marginal), rtol=1e-6)
+    np.testing.assert_array_equal(path_p[:6], path)
+
+
+def test_one_action_equals_hmmlearn():
+    from hmmlearn.hmm import CategoricalHMM
+
+    init, trans, emis, _, _ = _tiny_hmm(4, K=3, P=16, T=2)
+    rng = np.random.default_rng(5)
+    obs = rng.integers(0, 16, 80)
+    ref = CategoricalHMM(n_components=3, init_params="", params="")
+    ref.startprob_, ref.transmat_, ref.emissionprob_ = init, trans[0], emis
+    post, path = _ours(init, trans, emis, obs, np.zeros(80, int))
+    np.testing.assert_allclose(float(post.log_marginal), ref.score(obs[:, None]), rtol=1e-5)
+    np.testing.assert_array_equal(path, ref.decode(obs[:, None])[1])
+
+
+def test_em_step_equals_hmmlearn_and_never_decreases():
+    """Categorical emissions over the 2^4 patterns, one action: one EM step = hmmlearn's
+    Baum-Welch step; the log-likelihood trace of EM never decreases (both emission kinds)."""
+    from hmmlearn.hmm import CategoricalHMM
+
+    rng = np.random.default_rng(6)
+    N, T, K = 3, 40, 2
+    bits = (rng.random((N, T, 4)) < [0.3, 0.1, 0.2, 0.05]).astype(np.float32)
+    act = np.zeros((N, T), np.int32)
+    mask = np.ones((N, T), bool)
+    p0 = iohmm.random_params(jax.random.key(0), K, 1, 4, "categorical")
+    p1, ll0 = jax.jit(iohmm.em_step, static_argnames="kind")(p0, bits, act, mask, jnp.ones(N),
+                                                             kind="categorical")
+    ref = CategoricalHMM(n_components=K, n_features=16, n_iter=1, init_params="",
+                         params="ste", tol=0.0)
+    ref.startprob_ = np.exp(np.asarray(p0.log_initial, np.float64))
+    ref.transmat_ = np.exp(np.asarray(p0.log_transitions[0], np.float64))
+    ref.emissionprob_ = np.asarray(p0.emission, np.float64)
+    ref.startprob_ /= ref.startprob_.sum()
+    ref.transmat_ /= ref.transmat_.sum(1, keepdims=True)
+    ref.emissionprob_ /= ref.emissionprob_.sum(1, keepdims=True)
+    pat = np.asarray(iohmm.pattern_index(jnp.asarray(bits.reshape(-1, 4))))
+    ref.fit(pat[:, None], lengths=[T] * N)
+    np.testing.assert_allclose(np.exp(np.asarray(p1.log_transitions[0])), ref.transmat_,
+                               atol=1e-4)
+    np.testing.assert_allclose(np.asarray(p1.emission), ref.emissionprob_, atol=1e-4)
+    np.testing.assert_allclose(np.exp(np.asarray(p1.log_initial)), ref.startprob_, atol=1e-4)
+    np.testing.assert_allclose(float(ll0), ref.monitor_.history[0], rtol=1e-5)
+
+    act3 = rng.integers(0, 3, (N, T)).astype(np.int32)
+    fit = jax.jit(iohmm.fit_em, static_argnums=(5, 6, 7, 8, 9))
+    for kind in ("bernoulli", "categorical"):
+        _, traces, _ = fit(jax.random.key(1), bits, act3, mask, jnp.ones(N), 3, 3, 15, 2, kind)
+        traces = np.asarray(traces)
+        assert np.all(np.diff(traces, axis=1) >= -1e-3 * np.abs(traces[:, 1:])), kind
+
+
+# ---------------------------------------------------------------- planning
+
+
+def test_reward_eq2_hand_worked():
+    # state 0 visited 4 s, teacher idle in 3 of them -> R = 1 - 3/4; state 1: idle 1 of 2 -> 0.5
+    path = jnp.array([[0, 0, 0, 0, 1, 1]])
+    omega = jnp.array([[4, 4, 4, 2, 4, 3]])
+    r = planning.reward_eq2(path, omega, jnp.ones((1, 6)), 3)
+    np.testing.assert_allclose(np.asarray(r), [0.25, 0.5, 2 / 6])  # state 2: overall rate
+    r2 = planning.reward_eq2(path, omega, jnp.ones((1, 6)), 3, kind="no_intervention")
+    np.testing.assert_allclose(np.asarray(r2), [0.75, 0.5, 4 / 6])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_policy_iteration_is_optimal_by_enumeration(seed):
+    rng = np.random.default_rng(seed)
+    K, A, gamma = 3, 4, 0.9
+    P = jnp.asarray(rng.dirichlet(np.ones(K) * 0.5, size=(A, K)), jnp.float32)
+    R = planning.state_action_reward(P, jnp.asarray(rng.random(K), jnp.float32))
+    policy, v, _ = planning.policy_iteration(P, R, gamma)
+    values = [np.asarray(planning.policy_evaluation(P, R, jnp.array(pi), gamma))
+              for pi in itertools.product(range(A), repeat=K)]
+    best = np.max(values, axis=0)  # the optimal V is the pointwise max over policies
+    np.testing.assert_allclose(np.asarray(v), best, atol=1e-4)
+    vi_policy, vi_v = planning.value_iteration(P, R, gamma, tol=1e-7)
+    np.testing.assert_allclose(np.asarray(vi_v), best, atol=1e-3)
+    np.testing.assert_allclose(
+        np.asarray(planning.policy_evaluation(P, R, vi_policy, gamma)), best, atol=1e-4)
