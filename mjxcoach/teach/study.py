@@ -13,17 +13,31 @@ the analytic model by default, or the MJX one.
 
 Outcomes: improvement = evaluation success rate - trial success rate; skills mastered = arms
 (skills, or Partition bins) with 3 consecutive successes among the training rounds that taught
-that arm (the paper's Table I; for the Random group the bins of its random serves); learning
+that arm (the paper's Table I; 0 for the Random group, which is taught no arm); learning
 curves = success per round.
+
+Round logs (``rounds.csv``, also the format of a real study for ``train.py study --data``), one
+row per played round::
+
+    participant, group, stage, round, serve_vx, serve_vy, skill, instruction, outcome
+    [, strike_angle, strike_speed]
+
+``group`` in ``random, partition, random_skill, play_to_coach``; ``stage`` in ``practice,
+trial, training, evaluation``; ``round`` the 1-based round number of the participant's session;
+``skill`` the arm taught in a training round (``skill03`` for a skill of the library, ``bin07``
+for a Partition bin), empty where none; ``instruction`` 1 when the red arrow was shown;
+``outcome`` 1 for a success. Columns after ``outcome`` are optional.
 """
 
 from __future__ import annotations
 
+import os
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 
 from mjxcoach.teach import curricula, learners, rounds
 from mjxcoach.teach.config import GROUPS, STAGES
@@ -129,9 +143,8 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None)
             new_t = teacher.update(t_state, lesson, outcome, k_update)
             t_state = jax.tree.map(lambda n, o: jnp.where(training, n, o), new_t, t_state)
             arm = jnp.where(training, lesson.arm, -1)
-            mastery_arm = jnp.where(arm >= 0, arm, curricula.serve_bin(serve, serves, num_bins))
-            counted = training & played
-            a = mastery_arm
+            counted = training & played & (arm >= 0)
+            a = jnp.maximum(arm, 0)
             new_streak = jnp.where(outcome, streak[a] + 1, 0)
             streak = jnp.where(counted, streak.at[a].set(new_streak), streak)
             mastered = jnp.where(counted, mastered.at[a].max(new_streak >= MASTERY_STREAK),
@@ -184,3 +197,135 @@ def learning_curves(logs: StudyLogs) -> np.ndarray:
         count = m.sum(0)
         out[g] = np.where(count > 0, (s * m).sum(0) / np.maximum(count, 1), np.nan)
     return out
+
+
+ROUND_COLUMNS = ("participant", "group", "stage", "round", "serve_vx", "serve_vy", "skill",
+                 "instruction", "outcome")
+
+
+class DataError(ValueError):
+    """A data file is malformed; the message names the row and column."""
+
+
+def arm_name(arm: int, decomposition: bool) -> str:
+    return "" if arm < 0 else (f"skill{arm:02d}" if decomposition else f"bin{arm:02d}")
+
+
+def logs_to_frame(logs: StudyLogs) -> pd.DataFrame:
+    """One (unbatched) study's logs as the rounds.csv table (played rounds only)."""
+    group = np.asarray(logs.group)
+    stage = np.asarray(logs.stage)
+    num_p, num_t = np.asarray(logs.outcome).shape
+    played = np.asarray(logs.played)
+    arm = np.asarray(logs.arm)
+    decomposition = group >= 2
+    names = np.array([[arm_name(int(a), bool(d)) for a in row]
+                      for row, d in zip(arm, decomposition)], dtype=object)
+    serve = np.asarray(logs.serve)
+    strike = np.asarray(logs.strike)
+    width = len(str(num_p))
+    frame = pd.DataFrame({
+        "participant": np.repeat([f"p{i + 1:0{width}d}" for i in range(num_p)], num_t),
+        "group": np.repeat([GROUPS[g] for g in group], num_t),
+        "stage": np.tile([STAGES[s] for s in stage], num_p),
+        "round": np.tile(np.arange(1, num_t + 1), num_p),
+        "serve_vx": serve[..., 0].ravel(), "serve_vy": serve[..., 1].ravel(),
+        "skill": names.ravel(),
+        "instruction": np.asarray(logs.instruction).astype(int).ravel(),
+        "outcome": np.asarray(logs.outcome).astype(int).ravel(),
+        "strike_angle": strike[..., 0].ravel(), "strike_speed": strike[..., 1].ravel(),
+    })
+    return frame[played.ravel()].reset_index(drop=True)
+
+
+def load_rounds(path: os.PathLike) -> pd.DataFrame:
+    """Read and validate a rounds CSV (format above); errors name the row and column."""
+    frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
+    missing = [c for c in ROUND_COLUMNS if c not in frame.columns]
+    if missing:
+        raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
+                        f"{', '.join(ROUND_COLUMNS)}")
+    if frame.empty:
+        raise DataError(f"{path}: no data rows")
+    out = {c: [] for c in ROUND_COLUMNS}
+    group_of: dict[str, str] = {}
+    for i, rec in enumerate(frame.to_dict("records"), start=1):
+        def fail(column, why, row=i):
+            raise DataError(f"{path}: row {row}, column {column!r}: {why}")
+
+        participant = rec["participant"].strip()
+        if not participant:
+            fail("participant", "missing")
+        group = rec["group"].strip()
+        if group not in GROUPS:
+            fail("group", f"{group!r} is not one of {', '.join(GROUPS)}")
+        if group_of.setdefault(participant, group) != group:
+            fail("group", f"participant {participant!r} is already in group "
+                          f"{group_of[participant]!r}")
+        stage = rec["stage"].strip()
+        if stage not in STAGES:
+            fail("stage", f"{stage!r} is not one of {', '.join(STAGES)}")
+        try:
+            number = int(rec["round"])
+        except ValueError:
+            number = -1
+        if number < 1:
+            fail("round", f"{rec['round']!r} must be an integer >= 1")
+        values = {}
+        for column in ("serve_vx", "serve_vy"):
+            try:
+                values[column] = float(rec[column])
+            except ValueError:
+                fail(column, f"{rec[column]!r} is not a number")
+            if not np.isfinite(values[column]):
+                fail(column, "must be finite")
+        for column in ("instruction", "outcome"):
+            if rec[column].strip() not in ("0", "1"):
+                fail(column, f"{rec[column]!r} must be 0 or 1")
+            values[column] = int(rec[column])
+        skill = rec["skill"].strip()
+        if skill and stage != "training":
+            fail("skill", f"{skill!r} given in a {stage} round (only training rounds teach)")
+        out["participant"].append(participant)
+        out["group"].append(group)
+        out["stage"].append(stage)
+        out["round"].append(number)
+        out["skill"].append(skill)
+        for column, value in values.items():
+            out[column].append(value)
+    result = pd.DataFrame(out)
+    for participant, rows in result.groupby("participant"):
+        for stage in ("trial", "evaluation"):
+            if not (rows["stage"] == stage).any():
+                raise DataError(f"{path}: participant {participant!r} has no {stage} rounds "
+                                "(improvement = evaluation - trial)")
+        if rows["round"].duplicated().any():
+            dup = int(rows["round"][rows["round"].duplicated()].iloc[0])
+            raise DataError(f"{path}: participant {participant!r} has round {dup} twice")
+    return result
+
+
+def _mastered(rows: pd.DataFrame) -> tuple[int, int]:
+    training = rows[(rows["stage"] == "training") & (rows["skill"] != "")].sort_values("round")
+    mastered = 0
+    for _, taught in training.groupby("skill"):
+        streak, done = 0, False
+        for c in taught["outcome"]:
+            streak = streak + 1 if c else 0
+            done |= streak >= MASTERY_STREAK
+        mastered += done
+    return mastered, training["skill"].nunique()
+
+
+def participant_table(frame: pd.DataFrame) -> pd.DataFrame:
+    """Per participant: group, trial_rate, evaluation_rate, improvement, mastered, trained_arms."""
+    rows = []
+    for participant, r in frame.groupby("participant", sort=False):
+        trial = r.loc[r["stage"] == "trial", "outcome"].mean()
+        evaluation = r.loc[r["stage"] == "evaluation", "outcome"].mean()
+        mastered, trained = _mastered(r)
+        rows.append({"participant": participant, "group": r["group"].iloc[0],
+                     "trial_rate": trial, "evaluation_rate": evaluation,
+                     "improvement": evaluation - trial, "mastered": mastered,
+                     "trained_arms": trained})
+    return pd.DataFrame(rows)

@@ -1,0 +1,102 @@
+"""Questionnaire scoring for a real study (NASA-TLX raw, SUS, MDMT capability) and its ANOVA.
+
+CSV format (``train.py study --questionnaires answers.csv``), one row per participant::
+
+    participant, group, tlx_mental, tlx_physical, tlx_temporal, tlx_performance, tlx_effort,
+    tlx_frustration, sus_1, ..., sus_10, mdmt_capable, mdmt_skilled, mdmt_competent,
+    mdmt_meticulous
+
+* ``group``: one of ``random, partition, random_skill, play_to_coach``.
+* NASA-TLX: each of the six scales 0-100 (performance as on the official form: 0 = perfect,
+  100 = failure); the raw TLX is their mean, as the paper does (no pairwise weighting).
+* SUS: ten items 1-5 (strongly disagree .. strongly agree); standard score
+  ``2.5 * (sum over odd items of (x - 1) + sum over even items of (5 - x))``, 0-100.
+* MDMT capability subscale (Ullman & Malle): capable, skilled, competent, meticulous rated
+  0-7; the score is their mean.
+
+Every answer must be present and in range; an error names the row (1 = first data row) and
+the column. Extra columns are ignored.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pandas as pd
+
+from mjxcoach.teach import stats
+from mjxcoach.teach.config import GROUPS
+from mjxcoach.teach.study import DataError
+
+TLX = ("tlx_mental", "tlx_physical", "tlx_temporal", "tlx_performance", "tlx_effort",
+       "tlx_frustration")
+SUS = tuple(f"sus_{i}" for i in range(1, 11))
+MDMT_CAPABILITY = ("mdmt_capable", "mdmt_skilled", "mdmt_competent", "mdmt_meticulous")
+RANGES = {**{c: (0, 100) for c in TLX}, **{c: (1, 5) for c in SUS},
+          **{c: (0, 7) for c in MDMT_CAPABILITY}}
+COLUMNS = ("participant", "group", *TLX, *SUS, *MDMT_CAPABILITY)
+SCORES = ("nasa_tlx", "sus", "mdmt_capability")
+
+
+def _number(value, row, column):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise DataError(f"row {row}, column {column!r}: {value!r} is not a number") from None
+    if not np.isfinite(x):
+        raise DataError(f"row {row}, column {column!r}: missing answer")
+    return x
+
+
+def load(path: os.PathLike) -> pd.DataFrame:
+    """Read and validate the answers CSV; returns it with numeric answer columns."""
+    frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
+    missing = [c for c in COLUMNS if c not in frame.columns]
+    if missing:
+        raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
+                        f"{', '.join(COLUMNS)}")
+    out = {"participant": [], "group": []}
+    out.update({c: [] for c in RANGES})
+    for i, rec in enumerate(frame.to_dict("records"), start=1):
+        participant = rec["participant"].strip()
+        if not participant:
+            raise DataError(f"row {i}, column 'participant': missing")
+        group = rec["group"].strip()
+        if group not in GROUPS:
+            raise DataError(f"row {i}, column 'group': {group!r} is not one of "
+                            f"{', '.join(GROUPS)}")
+        out["participant"].append(participant)
+        out["group"].append(group)
+        for column, (lo, hi) in RANGES.items():
+            raw = rec[column].strip()
+            if raw == "":
+                raise DataError(f"row {i}, column {column!r}: missing answer")
+            x = _number(raw, i, column)
+            if not lo <= x <= hi:
+                raise DataError(f"row {i}, column {column!r}: {raw} is out of range "
+                                f"[{lo}, {hi}]")
+            out[column].append(x)
+    if not out["participant"]:
+        raise DataError(f"{path}: no data rows")
+    return pd.DataFrame(out)
+
+
+def score(answers: pd.DataFrame) -> pd.DataFrame:
+    """participant, group, nasa_tlx (0-100), sus (0-100), mdmt_capability (0-7)."""
+    tlx = answers[list(TLX)].to_numpy(float).mean(1)
+    sus_items = answers[list(SUS)].to_numpy(float)
+    sus = 2.5 * ((sus_items[:, 0::2] - 1).sum(1) + (5 - sus_items[:, 1::2]).sum(1))
+    mdmt = answers[list(MDMT_CAPABILITY)].to_numpy(float).mean(1)
+    return pd.DataFrame({"participant": answers["participant"], "group": answers["group"],
+                         "nasa_tlx": tlx, "sus": sus, "mdmt_capability": mdmt})
+
+
+def analyse(scores: pd.DataFrame) -> pd.DataFrame:
+    """The 2x2 ANOVA of each score: anova.csv columns with a leading ``measure`` column."""
+    frames = []
+    for measure in SCORES:
+        table = stats.anova_2x2(scores[measure].to_numpy(), scores["group"].to_numpy())
+        table.insert(0, "measure", measure)
+        frames.append(table)
+    return pd.concat(frames, ignore_index=True)

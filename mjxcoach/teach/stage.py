@@ -1,0 +1,221 @@
+"""`python train.py study`: simulate (or, with --data, analyse) a teaching study.
+
+Simulated: the skill library comes from the skills stage of this run
+(``options.inputs["skills"]/skills.json``), else the shipped ``checkpoints/skills/skills.json``,
+else the synthetic library (the report says which). One batched call simulates
+``teach.power.replications`` whole studies with ``max(teach.power.per_group,
+participants_per_group)`` participants per group (participants are independent given their
+group); the study written to ``rounds.csv`` is replication 0 restricted to the first
+``teach.protocol.participants_per_group`` of each group. The replications give the power table.
+
+Writes ``rounds.csv``, ``participants.csv``, ``summary.csv``, ``anova.csv``, ``tukey.csv``,
+``mastered.csv``, ``power.csv`` (simulated only), ``skills.json`` (the library used),
+``questionnaires.csv`` + ``questionnaire_anova.csv`` (with ``--questionnaires``), figures.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from mjxcoach.config import ConfigError
+from mjxcoach.io.figures import plt, save_figure
+from mjxcoach.skills import library as library_lib
+from mjxcoach.teach import questionnaires, stats, study
+from mjxcoach.teach.config import GROUPS
+
+SHIPPED_LIBRARY = pathlib.Path("checkpoints/skills/skills.json")
+LABELS = {"random": "Random", "partition": "Partition", "random_skill": "Random Skill",
+          "play_to_coach": "Play-to-Coach"}
+
+
+def find_library(config, options):
+    """(library, where it came from) following the order in the module docstring."""
+    skills_dir = options.inputs.get("skills")
+    candidates = ([pathlib.Path(skills_dir) / "skills.json"] if skills_dir else []) + [
+        SHIPPED_LIBRARY]
+    for path in candidates:
+        if path.exists():
+            return library_lib.load_json(path), f"`{path}`"
+    key = jax.random.PRNGKey(config.seed + 1)
+    lib = library_lib.synthetic_library(config, config.teach.library.num_synthetic, key,
+                                        config.teach.library.bank_fraction)
+    return lib, "the synthetic library (no skills.json found; `mjxcoach.skills.library`)"
+
+
+def round_function(config):
+    if config.teach.rounds.model == "mjx":
+        from mjxcoach.teach import mjx_rounds  # noqa: PLC0415 - heavy, only when asked
+
+        return mjx_rounds.make_round_fn(config)
+    return None
+
+
+def simulate_replications(config, library, per_group: int, replications: int,
+                          round_fn=None, chunk: int = 25, progress: bool = True):
+    """StudyLogs with a leading (replications,) axis, simulated in compiled chunks."""
+    protocol = study.protocol_from_config(config.teach, per_group)
+    simulate = jax.jit(jax.vmap(study.make_study(config, library, protocol, round_fn)))
+    chunk = max(1, min(chunk, replications))
+    keys = jax.random.split(jax.random.PRNGKey(config.seed), -(-replications // chunk) * chunk)
+    parts = []
+    for start in tqdm(range(0, replications, chunk), desc="study replications",
+                      disable=not progress, unit="chunk"):
+        parts.append(jax.device_get(simulate(keys[start:start + chunk])))
+    logs = jax.tree.map(lambda *x: np.concatenate(x)[:replications], *parts)
+    return logs, protocol
+
+
+def first_per_group(logs, per_group_max: int, n: int, replication: int = 0):
+    """One replication's logs restricted to the first ``n`` participants of each group."""
+    keep = np.concatenate([g * per_group_max + np.arange(n) for g in range(len(GROUPS))])
+    one = jax.tree.map(lambda x: np.asarray(x)[replication], logs)
+    participant_fields = ("group", "serve", "arm", "skill", "instruction", "outcome", "strike",
+                          "played", "mastered")
+    return one._replace(**{f: getattr(one, f)[keep] for f in participant_fields})
+
+
+def _figures(run, table, frame, curves_by_group, power_table):
+    figs = {}
+    summary = stats.group_summary(table["improvement"], table["group"])
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.bar([LABELS[g] for g in GROUPS], summary["improvement_mean"],
+           yerr=summary["improvement_sem"], capsize=4, color=["#999", "#69c", "#e96", "#c33"])
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_ylabel("success-rate improvement\n(evaluation - trial), mean +- sem")
+    ax.set_title("Improvement per group (cf. Fig. 6)")
+    figs["improvement"] = save_figure(fig, run.figures / "improvement.png")
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for g, curve in curves_by_group.items():
+        smooth = pd.Series(curve).rolling(10, min_periods=1, center=True).mean()
+        ax.plot(np.arange(1, len(curve) + 1), smooth, label=LABELS[g])
+    bounds = frame.groupby("stage")["round"].min().reindex(["trial", "training", "evaluation"])
+    for b in bounds.dropna():
+        ax.axvline(b - 0.5, color="k", lw=0.5, ls=":")
+    ax.set_xlabel("round")
+    ax.set_ylabel("success rate (10-round mean)")
+    ax.legend(fontsize=8)
+    ax.set_title("Learning curves")
+    figs["learning_curves"] = save_figure(fig, run.figures / "learning_curves.png")
+
+    training = frame[(frame["stage"] == "training") & (frame["skill"] != "")]
+    taught = [g for g in GROUPS if (training["group"] == g).any()]
+    if taught:
+        fig, axes = plt.subplots(1, len(taught), figsize=(3.2 * len(taught), 3), squeeze=False)
+        for ax, g in zip(axes[0], taught):
+            counts = training.loc[training["group"] == g, "skill"].value_counts().sort_index()
+            ax.bar(range(len(counts)), counts.to_numpy())
+            ax.set_xticks(range(len(counts)), [s[-2:] for s in counts.index], fontsize=6)
+            ax.set_title(LABELS[g], fontsize=9)
+            ax.set_xlabel("skill / bin")
+        axes[0][0].set_ylabel("training rounds")
+        figs["skill_selection"] = save_figure(fig, run.figures / "skill_selection.png")
+
+    if power_table is not None:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for effect, rows in power_table.groupby("effect", sort=False):
+            ax.plot(rows["per_group"], rows["power"], marker="o", label=effect)
+        ax.axhline(0.8, color="k", lw=0.5, ls=":")
+        ax.set_xlabel("participants per group")
+        ax.set_ylabel("power (p < alpha)")
+        ax.set_ylim(0, 1)
+        ax.legend(fontsize=8)
+        ax.set_title("Power of the 2x2 ANOVA")
+        figs["power"] = save_figure(fig, run.figures / "power.png")
+    return figs
+
+
+def _markdown_table(frame: pd.DataFrame, floatfmt: str = "{:.3g}") -> str:
+    cols = list(frame.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for rec in frame.itertuples(index=False):
+        cells = [floatfmt.format(v) if isinstance(v, float) else str(v) for v in rec]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def run(config, run, options) -> str:
+    teach = config.teach
+    power_table = None
+    if options.data:
+        path = pathlib.Path(options.data)
+        if not path.exists():
+            raise ConfigError(f"--data {path}: no such file")
+        try:
+            frame = study.load_rounds(path)
+        except study.DataError as e:
+            raise ConfigError(str(e)) from None
+        source = f"real study data `{path}` ({frame['participant'].nunique()} participants)"
+        curves = {g: frame[frame["group"] == g].groupby("round")["outcome"].mean().to_numpy()
+                  for g in GROUPS if (frame["group"] == g).any()}
+    else:
+        library, where = find_library(config, options)
+        library_lib.save_json(library, run.path / "skills.json")
+        n = teach.protocol.participants_per_group
+        n_max = max(n, *teach.power.per_group)
+        logs, _ = simulate_replications(config, library, n_max, teach.power.replications,
+                                        round_function(config))
+        one = first_per_group(logs, n_max, n)
+        frame = study.logs_to_frame(one)
+        curves = dict(zip(GROUPS, study.learning_curves(one)))
+        improvement = np.asarray(study.outcomes(logs).improvement)  # (R, 4 * n_max)
+        per_group_values = improvement.reshape(improvement.shape[0], len(GROUPS), n_max)
+        power_table = stats.power(per_group_values, teach.power.per_group, teach.power.alpha)
+        power_table.to_csv(run.path / "power.csv", index=False)
+        source = (f"simulated with {where}, {library.num_skills} skills, "
+                  f"{teach.rounds.model} round model; power from {teach.power.replications} "
+                  f"replications")
+    frame.to_csv(run.path / "rounds.csv", index=False)
+    table = study.participant_table(frame)
+    table.to_csv(run.path / "participants.csv", index=False)
+    summary = stats.group_summary(table["improvement"], table["group"])
+    for column in ("trial_rate", "evaluation_rate", "mastered"):
+        extra = stats.group_summary(table[column], table["group"], column)
+        summary = summary.merge(extra.drop(columns="n"), on="group")
+    summary.to_csv(run.path / "summary.csv", index=False)
+    anova = stats.anova_2x2(table["improvement"], table["group"])
+    anova.to_csv(run.path / "anova.csv", index=False)
+    tukey = stats.tukey_hsd(table["improvement"], table["group"])
+    tukey.to_csv(run.path / "tukey.csv", index=False)
+    mastered = table[["participant", "group", "mastered", "trained_arms"]]
+    mastered.to_csv(run.path / "mastered.csv", index=False)
+    figs = _figures(run, table, frame, curves, power_table)
+
+    for rec in anova.itertuples(index=False):
+        run.log(effect=rec.effect, F=rec.F, p=rec.p, eta2=rec.eta2)
+    lines = [f"Source: {source}.", "",
+             "Success-rate improvement (evaluation - trial) and skills mastered per group:", "",
+             _markdown_table(summary[["group", "n", "trial_rate_mean", "evaluation_rate_mean",
+                                      "improvement_mean", "improvement_sd", "mastered_mean",
+                                      "mastered_sd"]]),
+             "", "2x2 ANOVA on the improvement ([anova.csv](anova.csv)):", "",
+             _markdown_table(anova), "",
+             "Tukey HSD, factor levels ([tukey.csv](tukey.csv)):", "",
+             _markdown_table(tukey[tukey["comparison"] != "groups"]),
+             "", f"![improvement]({figs['improvement'].relative_to(run.path)})",
+             f"![learning curves]({figs['learning_curves'].relative_to(run.path)})"]
+    if "skill_selection" in figs:
+        lines.append(f"![skill selection]({figs['skill_selection'].relative_to(run.path)})")
+    if power_table is not None:
+        wide = power_table.pivot(index="per_group", columns="effect", values="power")
+        lines += ["", f"Power (fraction of {teach.power.replications} simulated studies with "
+                  f"p < {teach.power.alpha}; [power.csv](power.csv)):", "",
+                  _markdown_table(wide.reset_index()),
+                  f"![power]({figs['power'].relative_to(run.path)})"]
+    if options.questionnaires:
+        try:
+            scores = questionnaires.score(questionnaires.load(options.questionnaires))
+        except study.DataError as e:
+            raise ConfigError(str(e)) from None
+        scores.to_csv(run.path / "questionnaires.csv", index=False)
+        q_anova = questionnaires.analyse(scores)
+        q_anova.to_csv(run.path / "questionnaire_anova.csv", index=False)
+        lines += ["", f"Questionnaires `{options.questionnaires}` (NASA-TLX raw, SUS, MDMT "
+                  "capability), 2x2 ANOVA ([questionnaire_anova.csv](questionnaire_anova.csv)):",
+                  "", _markdown_table(q_anova)]
+    return "\n".join(lines)

@@ -1,0 +1,172 @@
+"""Statistics of a teaching study: 2x2 factorial ANOVA, Tukey HSD, Cohen's d, power.
+
+The design is the paper's: factor ``decomposition`` (skills + instruction: random_skill,
+play_to_coach) x factor ``bandit`` (ZPDES: partition, play_to_coach), one value per participant
+(the success-rate improvement, or a questionnaire score).
+
+* :func:`anova_2x2` - Type II sums of squares (equal to Types I and III for the balanced
+  design of a simulated study; Type II for an unbalanced real one), F, p and the paper's
+  eta^2 = SS_effect / SS_total (``anova.csv``: ``effect, F, df1, df2, p, eta2``).
+* :func:`anova_2x2_batch` - the same for a batch of balanced studies at once (power analysis):
+  arrays ``(R, 4, n)``, vectorised.
+* :func:`tukey_hsd` - Tukey-Kramer HSD between the 4 groups, plus the two factor-level
+  comparisons the paper reports (decomposition yes vs no, bandit yes vs no; with two levels
+  this is a t test), each with Cohen's d (pooled sd).
+* :func:`power` - the fraction of replications with p < alpha per effect.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from mjxcoach.teach.config import GROUPS
+
+EFFECTS = ("decomposition", "bandit", "decomposition:bandit")
+ANOVA_COLUMNS = ["effect", "F", "df1", "df2", "p", "eta2"]
+TUKEY_COLUMNS = ["comparison", "group1", "group2", "meandiff", "p_adj", "lower", "upper",
+                 "reject", "cohens_d"]
+FACTOR_LEVELS = {"decomposition": ("random", "partition"), "bandit": ("random", "random_skill")}
+
+
+def factors(groups) -> tuple[np.ndarray, np.ndarray]:
+    """(decomposition, bandit) 0/1 arrays for group names or indices into GROUPS."""
+    idx = np.array([GROUPS.index(g) if isinstance(g, str) else int(g) for g in groups])
+    return (idx >= 2).astype(float), (idx % 2 == 1).astype(float)
+
+
+def _rss(y, *columns):
+    x = np.column_stack([np.ones_like(y), *columns])
+    beta, *_ = np.linalg.lstsq(x, y, rcond=None)
+    r = y - x @ beta
+    return float(r @ r), x.shape[1]
+
+
+def anova_2x2(values, groups) -> pd.DataFrame:
+    """Type II 2x2 ANOVA of ``values`` (N,) by ``groups`` (N,) names/indices: anova.csv rows."""
+    y = np.asarray(values, np.float64)
+    a, b = factors(groups)
+    if len(y) != len(a):
+        raise ValueError(f"values ({len(y)}) and groups ({len(a)}) differ in length")
+    ca, cb = a - 0.5, b - 0.5  # centred codes: A and B are not confounded with AB
+    rss_a, _ = _rss(y, ca)
+    rss_b, _ = _rss(y, cb)
+    rss_ab, _ = _rss(y, ca, cb)
+    rss_full, k = _rss(y, ca, cb, ca * cb)
+    df2 = len(y) - k
+    ss = {"decomposition": rss_b - rss_ab, "bandit": rss_a - rss_ab,
+          "decomposition:bandit": rss_ab - rss_full}
+    ss_total = float(((y - y.mean()) ** 2).sum())
+    mse = rss_full / df2
+    rows = []
+    for effect in EFFECTS:
+        f = ss[effect] / mse if mse > 0 else np.inf
+        rows.append({"effect": effect, "F": f, "df1": 1, "df2": df2,
+                     "p": float(stats.f.sf(f, 1, df2)),
+                     "eta2": ss[effect] / ss_total if ss_total > 0 else np.nan})
+    return pd.DataFrame(rows, columns=ANOVA_COLUMNS)
+
+
+def anova_2x2_batch(values) -> dict[str, np.ndarray]:
+    """Balanced batch: ``values`` (..., 4, n) in GROUPS order -> {"F", "p", "eta2"} (..., 3).
+
+    Balanced closed form: SS_A = 2n sum_a (mean_a - mean)^2, SS_B likewise,
+    SS_AB = n sum_cells (cell - mean)^2 - SS_A - SS_B, SS_error = within-cell squares.
+    """
+    y = np.asarray(values, np.float64)
+    n = y.shape[-1]
+    cell = y.mean(-1)  # (..., 4) in GROUPS order: (d, b) = (0,0) (0,1) (1,0) (1,1)
+    grand = cell.mean(-1, keepdims=True)
+    cell2 = cell.reshape(cell.shape[:-1] + (2, 2))  # [decomposition, bandit]
+    a_means, b_means = cell2.mean(-1), cell2.mean(-2)
+    ss_a = 2 * n * ((a_means - grand) ** 2).sum(-1)
+    ss_b = 2 * n * ((b_means - grand) ** 2).sum(-1)
+    ss_ab = n * ((cell - grand) ** 2).sum(-1) - ss_a - ss_b
+    ss_e = ((y - cell[..., None]) ** 2).sum((-1, -2))
+    ss_t = ss_a + ss_b + ss_ab + ss_e
+    df2 = 4 * (n - 1)
+    ss = np.stack([ss_a, ss_b, ss_ab], -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = ss / (ss_e / df2)[..., None]
+        eta2 = ss / ss_t[..., None]
+    return {"F": f, "p": stats.f.sf(f, 1, df2), "eta2": eta2, "df2": df2}
+
+
+def cohens_d(x, y) -> float:
+    """(mean(y) - mean(x)) / pooled sd."""
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    nx, ny = len(x), len(y)
+    pooled = np.sqrt(((nx - 1) * x.var(ddof=1) + (ny - 1) * y.var(ddof=1)) / (nx + ny - 2))
+    return float((y.mean() - x.mean()) / pooled) if pooled > 0 else np.nan
+
+
+def _tukey_rows(values, labels, order, comparison, alpha):
+    values = np.asarray(values, np.float64)
+    labels = np.asarray(labels)
+    present = [g for g in order if (labels == g).any()]
+    groups = {g: values[labels == g] for g in present}
+    k = len(present)
+    df = len(values) - k
+    mse = sum(((v - v.mean()) ** 2).sum() for v in groups.values()) / df
+    rows = []
+    for g1, g2 in itertools.combinations(present, 2):
+        x, y = groups[g1], groups[g2]
+        diff = y.mean() - x.mean()
+        se = np.sqrt(mse / 2 * (1 / len(x) + 1 / len(y)))
+        q = abs(diff) / se if se > 0 else np.inf
+        p = float(stats.studentized_range.sf(q, k, df)) if k > 1 else np.nan
+        half = stats.studentized_range.ppf(1 - alpha, k, df) * se
+        rows.append({"comparison": comparison, "group1": g1, "group2": g2, "meandiff": diff,
+                     "p_adj": min(p, 1.0), "lower": diff - half, "upper": diff + half,
+                     "reject": bool(p < alpha), "cohens_d": cohens_d(x, y)})
+    return rows
+
+
+def tukey_hsd(values, groups, alpha: float = 0.05) -> pd.DataFrame:
+    """Tukey HSD between the groups, then decomposition and bandit (yes vs no): tukey.csv."""
+    names = np.array([g if isinstance(g, str) else GROUPS[int(g)] for g in groups])
+    rows = _tukey_rows(values, names, GROUPS, "groups", alpha)
+    a, b = factors(names)
+    rows += _tukey_rows(values, np.where(a > 0, "yes", "no"), ("no", "yes"), "decomposition",
+                        alpha)
+    rows += _tukey_rows(values, np.where(b > 0, "yes", "no"), ("no", "yes"), "bandit", alpha)
+    return pd.DataFrame(rows, columns=TUKEY_COLUMNS)
+
+
+def power(values, per_group=None, alpha: float = 0.05) -> pd.DataFrame:
+    """Power per effect from replicated studies ``values`` (R, 4, n_max).
+
+    For each ``n`` in ``per_group`` (default: n_max) the first n participants of every group
+    form a study of 4n; returns rows ``per_group, effect, power, mean_F, median_p``.
+    """
+    values = np.asarray(values, np.float64)
+    n_max = values.shape[-1]
+    per_group = (n_max,) if per_group is None else tuple(per_group)
+    rows = []
+    for n in per_group:
+        if not 2 <= n <= n_max:
+            raise ValueError(f"per_group={n} is invalid: must be in [2, {n_max}]")
+        res = anova_2x2_batch(values[..., :n])
+        for i, effect in enumerate(EFFECTS):
+            rows.append({"per_group": n, "effect": effect,
+                         "power": float((res["p"][..., i] < alpha).mean()),
+                         "mean_F": float(np.nanmean(res["F"][..., i])),
+                         "median_p": float(np.nanmedian(res["p"][..., i]))})
+    return pd.DataFrame(rows)
+
+
+def group_summary(values, groups, name: str = "improvement") -> pd.DataFrame:
+    """Mean, sd, sem, n per group (Fig. 6's bars and error bars)."""
+    names = np.array([g if isinstance(g, str) else GROUPS[int(g)] for g in groups])
+    values = np.asarray(values, np.float64)
+    rows = []
+    for g in GROUPS:
+        v = values[names == g]
+        sd = float(v.std(ddof=1)) if len(v) > 1 else np.nan
+        rows.append({"group": g, "n": len(v), f"{name}_mean": float(v.mean()) if len(v) else
+                     np.nan, f"{name}_sd": sd, f"{name}_sem": sd / np.sqrt(len(v)) if len(v)
+                     else np.nan})
+    return pd.DataFrame(rows)
