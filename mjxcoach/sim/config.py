@@ -75,7 +75,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.physics.max_time_s = 5.0  # episode time limit
     c.physics.stall_speed = 0.02  # m/s: a slower puck counts as stalled ...
     c.physics.stall_time_s = 0.5  # ... after this long
-    c.physics.contact_time_s = 0.01  # duration of an impact (sets contact stiffness via solref)
+    c.physics.contact_time_s = 0.014  # impact duration (7 steps): sets the contact stiffness
     c.physics.condim = 1  # 1: frictionless impacts (air hockey); 3: with friction
     c.physics.friction = 0.1  # puck-rim / puck-mallet friction when condim = 3
     c.physics.miss_line = 0.04  # m from the learner end: a puck centre past it is a miss

@@ -19,8 +19,8 @@ Everything lives in the plane z = 0:
 
 Contacts are explicit ``<pair>``s only (all geoms ``contype=conaffinity=0``). Impacts are
 spring-dampers in the direct ``solref="-k -b"`` form: contact duration ``physics.contact_time_s``
-sets the stiffness, the restitution ``e`` the damping ratio ``zeta = -ln e / sqrt(pi^2 + ln^2 e)``
-(a linear spring-damper loses exactly that much normal speed in one half period).
+sets the stiffness, the restitution ``e`` the damping ratio (inverting the restitution of a
+spring-damper that can push but not pull).
 """
 
 from __future__ import annotations
@@ -35,13 +35,23 @@ RIMS = ("rim_learner", "rim_coach", "rim_left", "rim_right")
 _SOLIMP = "0.99 0.99 0.001 0.5 2"
 
 
+def _unilateral(zeta: float) -> tuple[float, float]:
+    """Restitution and duration x omega of a spring-damper contact that can only push
+    (Schwager & Poeschel 2007): it lets go when the force reaches 0, before the overlap does."""
+    root = math.sqrt(1.0 - zeta**2)
+    phase = math.pi - math.atan2(2.0 * zeta * root, 1.0 - 2.0 * zeta**2)
+    return math.exp(-zeta / root * phase), phase / root
+
+
 def contact_solref(restitution: float, contact_time_s: float) -> tuple[float, float]:
-    """(-stiffness, -damping) of a unit-mass spring-damper with restitution ``e`` whose impact
-    lasts ``contact_time_s`` (half a damped period)."""
-    log_e = math.log(restitution)
-    zeta = -log_e / math.sqrt(math.pi**2 + log_e**2)
-    omega_d = math.pi / contact_time_s
-    omega_0 = omega_d / math.sqrt(1.0 - zeta**2)
+    """(-stiffness, -damping) per unit mass of a push-only spring-damper contact with
+    restitution ``restitution`` whose impact lasts ``contact_time_s``."""
+    lo, hi = 0.0, 1.0 / math.sqrt(2.0) - 1e-9  # e falls monotonically with zeta on this range
+    for _ in range(60):
+        zeta = 0.5 * (lo + hi)
+        lo, hi = (zeta, hi) if _unilateral(zeta)[0] > restitution else (lo, zeta)
+    zeta = 0.5 * (lo + hi)
+    omega_0 = _unilateral(zeta)[1] / contact_time_s
     return -(omega_0**2), -(2.0 * zeta * omega_0)
 
 
@@ -115,12 +125,14 @@ def build_mjcf(config) -> str:
 
     h = config.hand
     if h.enabled:
+        # the rims as stiff joint limits: the hardest the solver allows at this timestep
+        stiff = f'solreflimit="{_f(2 * ph.dt)} 1" solimplimit="{_SOLIMP}"'
         world += [
             '    <body name="hand">',
             f'      <joint name="hand_x" type="slide" axis="1 0 0" '
-            f'range="{_f(-half_l + r_m)} {_f(half_l - r_m)}"/>',
+            f'range="{_f(-half_l + r_m)} {_f(half_l - r_m)}" {stiff}/>',
             f'      <joint name="hand_y" type="slide" axis="0 1 0" '
-            f'range="{_f(-half_w + r_m)} {_f(half_w - r_m)}"/>',
+            f'range="{_f(-half_w + r_m)} {_f(half_w - r_m)}" {stiff}/>',
             f'      <geom name="hand" type="sphere" size="{_f(r_m)}" mass="{_f(h.mass)}" '
             'rgba="0.9 0.6 0.1 1"/>',
             '    </body>',
