@@ -151,7 +151,12 @@ class AtacomEnv(Wrapper):
         return self.env.arm_q(state.pipeline_state), self.env.arm_qd(state.pipeline_state)
 
     def reset(self, rng: jax.Array) -> State:
-        state = self.env.reset(rng)
+        return self._start(self.env.reset(rng))
+
+    def reset_with_serve(self, rng: jax.Array, serve: jax.Array) -> State:
+        return self._start(self.env.reset_with_serve(rng, serve))
+
+    def _start(self, state: State) -> State:
         q, qd = self._arm(state)
         info = dict(state.info, slack=init_slack(q, self.limits, self.params.beta))
         metrics = dict(state.metrics, violation=cons.violation(q, qd, self.limits),
@@ -187,7 +192,12 @@ class ConstraintMonitor(Wrapper):
         return cons.violation(self.env.arm_q(ps), self.env.arm_qd(ps), self.limits)
 
     def reset(self, rng: jax.Array) -> State:
-        state = self.env.reset(rng)
+        return self._start(self.env.reset(rng))
+
+    def reset_with_serve(self, rng: jax.Array, serve: jax.Array) -> State:
+        return self._start(self.env.reset_with_serve(rng, serve))
+
+    def _start(self, state: State) -> State:
         return state.replace(metrics=dict(state.metrics, violation=self._violation(state)))
 
     def step(self, state: State, action: jax.Array) -> State:

@@ -294,6 +294,17 @@ def _select(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
 
+def _pack(state) -> dict:
+    """Leaves by position minus zero-size ones (orbax cannot save those, e.g. mjx.Data.act)."""
+    return {f"{i:05d}": x for i, x in enumerate(jax.tree.leaves(state)) if np.size(x)}
+
+
+def _unpack(like, packed: dict):
+    leaves, treedef = jax.tree.flatten(like)
+    out = [jnp.asarray(packed[f"{i:05d}"]) if np.size(x) else x for i, x in enumerate(leaves)]
+    return jax.tree.unflatten(treedef, out)
+
+
 def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: bool = False,
         stop_after_chunks: int | None = None, progress: bool = True):
     """Run the compiled chunks: progress bar, ``run.log`` per update, a checkpoint per chunk.
@@ -318,7 +329,7 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
     start = 0
     if resume and ckpt is not None and ckpt.latest_step() is not None:
         start = int(ckpt.latest_step())
-        state = jax.tree.map(jnp.asarray, ckpt.restore(start, like=state))
+        state = _unpack(state, ckpt.restore(start, like=_pack(state)))
     records = []
     bar = tqdm(total=trainer.num_updates * trainer.steps_per_update * num_seeds,
                initial=start * trainer.updates_per_chunk * trainer.steps_per_update * num_seeds,
@@ -343,7 +354,7 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
                 if run is not None:
                     run.log(**rec)
         if ckpt is not None:
-            ckpt.save(c + 1, state)
+            ckpt.save(c + 1, _pack(state))
         last = records[-1]
         bar.update(trainer.updates_per_chunk * trainer.steps_per_update * num_seeds)
         bar.set_postfix(ret=f"{last['episode_return']:.2f}", succ=f"{last['success_rate']:.2f}",

@@ -1,0 +1,244 @@
+"""Evaluation of an expert on held-out serves: success, constraint violations, time to goal,
+hitting states; figures (learning curve, hitting-state scatter, constraint margins) and a
+rollout GIF.
+
+``eval.json`` holds exactly DESIGN.md's keys (``success_rate``, ``max_violation``,
+``mean_time_to_goal_s``, ``n_serves``); ``eval_details.json`` adds hit rate, violation rate and
+the constraint-wise worst values.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjxcoach.rl import constraints as cons
+from mjxcoach.sim import serves as serves_lib
+
+
+class EvalResult(NamedTuple):
+    """One entry per serve."""
+
+    serve: jax.Array  # (n, 2)
+    success: jax.Array  # (n,) puck in the goal after the single hit
+    hit: jax.Array  # (n,)
+    time_to_goal: jax.Array  # (n,) s, NaN where no goal
+    max_violation: jax.Array  # (n,) over the episode
+    worst_constraint: jax.Array  # (n, 14) max of each c_i over the episode
+    hitting_state: jax.Array  # (n, 4) puck right after the hit
+    episode_return: jax.Array  # (n,)
+    episode_length: jax.Array  # (n,) env steps until done
+
+
+class Trajectory(NamedTuple):
+    """One rollout, per env step (T, ...)."""
+
+    puck: jax.Array  # (T, 4)
+    q: jax.Array  # (T, 3)
+    qd: jax.Array  # (T, 3)
+    constraints: jax.Array  # (T, 14)
+    alive: jax.Array  # (T,) before or at the done step
+
+
+def held_out_serves(config, n: int | None = None) -> jax.Array:
+    """Serves from the paper's distribution drawn with ``rl.eval.seed`` (never used to train)."""
+    n = int(config.rl.eval.num_serves) if n is None else n
+    return serves_lib.sample_serves(jax.random.PRNGKey(config.rl.eval.seed), n, config.sim)
+
+
+def num_eval_steps(config) -> int:
+    return int(math.ceil(config.sim.physics.max_time_s / config.sim.physics.control_dt)) + 1
+
+
+def _episode(env, policy, limits, serve, key, num_steps):
+    state = env.reset_with_serve(key, serve)
+    base = env.unwrapped
+
+    def body(carry, _):
+        state, alive = carry
+        nstate = env.step(state, policy(state.obs))
+        ps = nstate.pipeline_state
+        c = cons.constraints(base.arm_q(ps), base.arm_qd(ps), limits)
+        out = (nstate, c, alive, base.puck_state(ps), base.arm_q(ps), base.arm_qd(ps))
+        return (nstate, alive & (nstate.done < 0.5)), out
+
+    (_, _), (states, c, alive, puck, q, qd) = jax.lax.scan(
+        body, (state, jnp.ones((), bool)), None, length=num_steps)
+    return states, Trajectory(puck, q, qd, c, alive)
+
+
+def make_evaluate(config, env, policy: Callable, num_steps: int | None = None):
+    """``evaluate(serves (n, 2), key) -> EvalResult`` for a deterministic ``policy(obs) -> u``.
+
+    ``env`` is the expert's env (ATACOM-wrapped :class:`AirHockeyEnv`, no auto-reset) with
+    ``reset_with_serve``; episodes run for ``num_steps`` and count until their first done.
+    """
+    num_steps = num_eval_steps(config) if num_steps is None else num_steps
+    limits = cons.from_config(config.sim, config.rl)
+
+    def one(serve, key):
+        states, traj = _episode(env, policy, limits, serve, key, num_steps)
+        alive = traj.alive
+        first_goal = states.metrics["goal"] * alive
+        goal = jnp.max(first_goal) > 0.5
+        t_goal = jnp.sum(first_goal * states.info["time"]) / jnp.maximum(jnp.sum(first_goal), 1)
+        worst = jnp.max(jnp.where(alive[:, None], traj.constraints, -jnp.inf), axis=0)
+        last = jnp.maximum(jnp.sum(alive) - 1, 0)
+        return EvalResult(
+            serve=serve, success=goal, hit=states.info["hit"][last],
+            time_to_goal=jnp.where(goal, t_goal, jnp.nan),
+            max_violation=jnp.maximum(jnp.max(worst), 0.0), worst_constraint=worst,
+            hitting_state=states.info["hitting_state"][last],
+            episode_return=jnp.sum(states.reward * alive), episode_length=jnp.sum(alive))
+
+    def evaluate(serves: jax.Array, key: jax.Array) -> EvalResult:
+        keys = jax.random.split(key, serves.shape[0])
+        return jax.vmap(one)(serves, keys)
+
+    return evaluate
+
+
+def make_rollout(config, env, policy: Callable, num_steps: int | None = None):
+    """``rollout(serve (2,), key) -> Trajectory`` of one episode (for figures and the GIF)."""
+    num_steps = num_eval_steps(config) if num_steps is None else num_steps
+    limits = cons.from_config(config.sim, config.rl)
+    return lambda serve, key: _episode(env, policy, limits, serve, key, num_steps)[1]
+
+
+def summary(result: EvalResult, tolerance: float) -> tuple[dict, dict]:
+    """-> (eval.json dict with DESIGN.md's keys, details dict)."""
+    r = jax.tree.map(np.asarray, result)
+    t = r.time_to_goal[r.success]
+    main = {
+        "success_rate": float(r.success.mean()),
+        "max_violation": float(r.max_violation.max()),
+        "mean_time_to_goal_s": float(t.mean()) if t.size else None,
+        "n_serves": int(r.success.shape[0]),
+    }
+    details = {
+        "hit_rate": float(r.hit.mean()),
+        "violation_rate": float((r.max_violation > tolerance).mean()),
+        "tolerance": tolerance,
+        "mean_return": float(r.episode_return.mean()),
+        "mean_episode_steps": float(r.episode_length.mean()),
+        "worst_constraint": {n: float(v) for n, v in zip(cons.NAMES, r.worst_constraint.max(0))},
+    }
+    return main, details
+
+
+# --- figures ----------------------------------------------------------------------------------
+def _table(ax, sim_config):
+    import matplotlib.patches as patches
+
+    t, g = sim_config.table, sim_config.goal
+    ax.add_patch(patches.Rectangle((-t.length / 2, -t.width / 2), t.length, t.width,
+                                   fill=False, lw=2, color="k"))
+    ax.add_patch(patches.Rectangle((g.center[0] - g.size[0] / 2, g.center[1] - g.size[1] / 2),
+                                   g.size[0], g.size[1], color="tab:green", alpha=0.3))
+    ax.axvline(0.0, color="0.7", lw=1, ls="--")
+    ax.set_aspect("equal")
+    ax.set_xlim(-t.length / 2 - 0.5, t.length / 2 + 0.05)
+    ax.set_ylim(-t.width / 2 - 0.05, t.width / 2 + 0.05)
+
+
+def plot_learning_curve(records: list[dict]):
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
+    seeds = sorted({r.get("seed", 0) for r in records})
+    for s in seeds:
+        rs = [r for r in records if r.get("seed", 0) == s]
+        x = [r["env_steps"] for r in rs]
+        for ax, key in zip(axes, ("episode_return", "success_rate", "max_violation")):
+            ax.plot(x, [r[key] for r in rs], label=f"seed {s}" if len(seeds) > 1 else None)
+    for ax, title in zip(axes, ("episode return", "success rate (training episodes)",
+                                "max constraint violation")):
+        ax.set_title(title)
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+    if len(seeds) > 1:
+        axes[0].legend()
+    fig.tight_layout()
+    return fig
+
+
+def plot_hitting_states(result: EvalResult, sim_config):
+    import matplotlib.pyplot as plt
+
+    r = jax.tree.map(np.asarray, result)
+    fig, ax = plt.subplots(figsize=(8, 4))
+    _table(ax, sim_config)
+    for ok, color, label in ((True, "tab:red", "goal"), (False, "tab:gray", "no goal")):
+        m = r.hit & (r.success == ok)
+        if m.any():
+            hs = r.hitting_state[m]
+            ax.quiver(hs[:, 0], hs[:, 1], hs[:, 2], hs[:, 3], color=color, angles="xy",
+                      scale_units="xy", scale=4.0, width=0.003, label=f"{label} ({m.sum()})")
+    ax.set_title(f"hitting states s_h on {r.success.shape[0]} held-out serves "
+                 f"(success {r.success.mean():.0%})")
+    ax.legend(loc="lower right", fontsize=8)
+    return fig
+
+
+def plot_margins(traj: Trajectory, control_dt: float):
+    import matplotlib.pyplot as plt
+
+    alive = np.asarray(traj.alive)
+    c = np.asarray(traj.constraints)[alive]
+    time = np.arange(c.shape[0]) * control_dt
+    fig, axes = plt.subplots(1, 2, figsize=(12, 3.6), sharex=True)
+    for i, name in enumerate(cons.NAMES):
+        ax = axes[0] if i < cons.NUM_POSITION else axes[1]
+        ax.plot(time, -c[:, i], label=name)
+    titles = ("position margins -c(q) (rad, m)", "velocity margins (rad/s, m/s)")
+    for ax, title in zip(axes, titles):
+        ax.axhline(0.0, color="k", lw=1)
+        ax.set_title(title)
+        ax.set_xlabel("time (s)")
+        ax.legend(fontsize=6, ncol=2)
+        ax.set_yscale("symlog", linthresh=0.05)
+    fig.tight_layout()
+    return fig
+
+
+def write_rollout_gif(path, traj: Trajectory, config, frames: int = 60, fps: int = 25):
+    """A top-down GIF of one rollout (table, goal, arm links, mallet, puck)."""
+    import io
+
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    from mjxcoach.sim import arm
+
+    alive = np.asarray(traj.alive)
+    n = int(alive.sum())
+    idx = np.unique(np.linspace(0, max(n - 1, 0), min(frames, max(n, 1))).astype(int))
+    e, t = config.sim.expert, config.sim.table
+    joints = np.asarray(arm.joint_positions(jnp.asarray(traj.q), e.link_lengths, e.base_x))
+    puck = np.asarray(traj.puck)
+    images = []
+    for i in idx:
+        fig, ax = plt.subplots(figsize=(6, 3))
+        _table(ax, config.sim)
+        ax.plot(joints[i, :, 0], joints[i, :, 1], "-o", color="tab:blue", lw=3, ms=4)
+        ax.add_patch(plt.Circle(joints[i, -1], t.mallet_radius, color="tab:blue", alpha=0.6))
+        ax.add_patch(plt.Circle(puck[i, :2], t.puck_radius, color="tab:red"))
+        ax.plot(puck[: i + 1, 0], puck[: i + 1, 1], color="tab:red", lw=1, alpha=0.5)
+        ax.set_title(f"t = {i * config.sim.physics.control_dt:.2f} s", fontsize=9)
+        ax.axis("off")
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=70)
+        plt.close(fig)
+        buf.seek(0)
+        images.append(Image.open(buf).convert("P"))
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps),
+                   loop=0)
+    return path

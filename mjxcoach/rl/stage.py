@@ -1,0 +1,139 @@
+"""`python train.py expert`: train the ATACOM + PPO expert (or load the shipped one), evaluate it.
+
+Writes into the run directory: ``metrics.jsonl`` (one line per PPO update), ``checkpoints/``
+(orbax, one per chunk, for ``--resume``), ``expert/`` (the policy: ``params/`` = orbax pytree of
+params + observation normaliser, ``config.json`` = the config it was trained with,
+``sizes.json``, plus copies of ``eval.json`` and ``metrics.jsonl``; copy this folder to
+``checkpoints/expert/`` to ship it), ``eval.json`` / ``eval_details.json`` and figures
+(learning curve, hitting states, constraint margins, rollout GIF).
+With ``--from-checkpoint`` it loads ``checkpoints/expert/`` instead of training.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import shutil
+
+import jax
+import numpy as np
+
+from mjxcoach.io.figures import save_figure
+from mjxcoach.io.rundir import read_jsonl
+from mjxcoach.rl import atacom, evaluate, networks, ppo
+from mjxcoach.rl import config as rl_config_lib
+
+SHIPPED = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "expert"
+
+
+def build_env(config):
+    """The expert's env (no auto-reset): AirHockeyEnv under ATACOM, or only monitored."""
+    from mjxcoach.sim import AirHockeyEnv
+
+    base = AirHockeyEnv(config.sim)
+    if config.rl.atacom.enabled:
+        return atacom.AtacomEnv(base, config)
+    return atacom.ConstraintMonitor(base, config)
+
+
+def _dedupe(records: list[dict]) -> list[dict]:
+    """Keep the last line per (seed, env_steps): a chunk logged before an interruption repeats."""
+    out = {}
+    for r in records:
+        if "env_steps" in r:
+            out[(r.get("seed", 0), r["env_steps"])] = r
+    return sorted(out.values(), key=lambda r: (r.get("seed", 0), r["env_steps"]))
+
+
+def _best_seed(records: list[dict], num_seeds: int) -> int:
+    if num_seeds == 1:
+        return 0
+    score = []
+    for s in range(num_seeds):
+        rs = [r["success_rate"] for r in records if r.get("seed", 0) == s][-5:]
+        score.append(np.mean(rs) if rs else -1.0)
+    return int(np.argmax(score))
+
+
+def train_expert(config, run, options):
+    """Train with chunks/resume; -> (Expert, network, records)."""
+    env = build_env(config)
+    trainer = ppo.make_trainer(config, env)
+    num_seeds = int(config.rl.ppo.num_seeds)
+    print(f"[expert] {trainer.num_updates} PPO updates x {trainer.steps_per_update} env steps "
+          f"({trainer.num_chunks} chunks), {num_seeds} seed(s), "
+          f"ATACOM {'on' if config.rl.atacom.enabled else 'off'}")
+    state, _ = ppo.fit(trainer, jax.random.PRNGKey(config.seed), run, num_seeds=num_seeds,
+                       resume=options.resume)
+    records = _dedupe(read_jsonl(run.metrics_path))
+    seed = _best_seed(records, num_seeds)
+    if num_seeds > 1:
+        state = jax.tree.map(lambda x: x[seed], state)
+    return ppo.expert_of(state), trainer.network, records, seed
+
+
+def run(config, run, options) -> str:
+    if options.from_checkpoint:
+        if not (SHIPPED / "config.json").exists():
+            raise FileNotFoundError(
+                f"no shipped expert at {SHIPPED}; train one with `python train.py expert "
+                "--preset paper` and copy its run's expert/ folder there")
+        expert, trained, network = networks.load_expert(SHIPPED)
+        config = trained  # evaluate in the env the expert was trained for
+        records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
+        seed, source = 0, f"shipped checkpoint `{SHIPPED.name}/`"
+    else:
+        expert, network, records, seed = train_expert(config, run, options)
+        source = f"trained here ({rl_config_lib.updates_total(config.rl)} updates)"
+
+    env = build_env(config)
+    policy = networks.expert_policy(network, expert)
+    serves = evaluate.held_out_serves(config)
+    result = jax.jit(evaluate.make_evaluate(config, env, policy))(
+        serves, jax.random.PRNGKey(config.rl.eval.seed + 1))
+    main, details = evaluate.summary(result, float(config.rl.constraints.tolerance))
+    run.write_json("eval.json", main)
+    run.write_json("eval_details.json", details)
+    run.log(**{f"eval/{k}": v for k, v in main.items()})
+
+    figs = {}
+    if records:
+        figs["learning_curve"] = save_figure(evaluate.plot_learning_curve(records),
+                                             run.figures / "learning_curve.png")
+    figs["hitting_states"] = save_figure(evaluate.plot_hitting_states(result, config.sim),
+                                         run.figures / "hitting_states.png")
+    rollout = jax.jit(evaluate.make_rollout(config, env, policy))
+    traj = rollout(serves[0], jax.random.PRNGKey(0))
+    figs["margins"] = save_figure(evaluate.plot_margins(traj, config.sim.physics.control_dt),
+                                  run.figures / "constraint_margins.png")
+    figs["rollout"] = evaluate.write_rollout_gif(run.figures / "rollout.gif", traj, config,
+                                                 frames=int(config.rl.eval.gif_frames))
+
+    if not options.from_checkpoint:
+        out = networks.save_expert(run.path / "expert", expert, config)
+        shutil.copy(run.path / "eval.json", out / "eval.json")
+        (out / "metrics.jsonl").write_text(
+            "".join(json.dumps(r) + "\n" for r in records if r.get("seed", 0) == seed))
+
+    last = records[-1] if records else {}
+    ttg = main["mean_time_to_goal_s"]
+    lines = [
+        f"Expert policy: {source}; ATACOM {'on' if config.rl.atacom.enabled else 'off'}.",
+        "",
+        "| held-out serves | success rate | max violation | violation rate "
+        f"(> {details['tolerance']}) | hit rate | mean time to goal |",
+        "|---|---|---|---|---|---|",
+        f"| {main['n_serves']} | {main['success_rate']:.1%} | {main['max_violation']:.4f} | "
+        f"{details['violation_rate']:.1%} | {details['hit_rate']:.1%} | "
+        f"{'n/a' if ttg is None else f'{ttg:.2f} s'} |",
+        "",
+    ]
+    if last:
+        lines += [f"Training: {int(last['env_steps'])} env steps, last update: return "
+                  f"{last['episode_return']:.2f}, success {last['success_rate']:.1%}, "
+                  f"{last['steps_per_s']:.0f} env steps/s.", ""]
+    lines += [f"![{k}](figures/{pathlib.Path(p).name})" for k, p in figs.items()]
+    if not options.from_checkpoint:
+        lines += ["", "The policy is in [expert/](expert/) (copy it to `checkpoints/expert/` "
+                  "to ship it)."]
+    return "\n".join(lines)
