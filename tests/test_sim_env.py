@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mjxcoach.config import get_config
-from mjxcoach.sim import AirHockeyEnv
+from mjxcoach.sim import AirHockeyEnv, in_goal, serves
 
 B = 8
 
@@ -79,3 +79,120 @@ def test_batched_shapes(sim):
     # reset(rng) draws a serve: check the shapes without compiling it again
     shapes = jax.eval_shape(jax.vmap(env.reset), jax.random.split(jax.random.PRNGKey(0), B))
     assert shapes.obs.shape == (B, env.observation_size)
+
+
+def _run(sim, state, policy, n_steps):
+    """Step the batch under ``policy(state) -> (B, A)`` (python callable) and record, per env,
+    the info at its first done (or at the end)."""
+    env, _, step = sim
+    rec = {k: np.asarray(state.info[k]).copy() for k in ("goal", "hit", "n_touches", "time")}
+    rec["hitting_state"] = np.asarray(state.info["hitting_state"]).copy()
+    done = np.zeros(B, bool)
+    for _ in range(n_steps):
+        state = step(state, policy(state))
+        assert np.isfinite(np.asarray(state.reward)).all()
+        np.testing.assert_allclose(  # reward = sum of raw terms x scales
+            np.asarray(state.reward),
+            sum(np.asarray(state.metrics[k]) * getattr(env.config.reward, k)
+                for k in state.metrics), rtol=1e-5, atol=1e-6)
+        new = (np.asarray(state.done) > 0) & ~done
+        for k in rec:
+            rec[k][new] = np.asarray(state.info[k])[new]
+        done |= new
+        if done.all():
+            break
+    rec["done"] = done
+    return rec
+
+
+def _action(env, hand=(0.0, 0.0)):
+    a = np.zeros((B, env.action_size), np.float32)
+    a[:, 3:] = hand
+    return jnp.asarray(a)
+
+
+def test_unhit_serves_never_score_and_end_past_the_learner(sim):
+    env, _, _ = sim
+    # serves toward -y while the hand parks at +y; the arm's mallet rests at (-0.71, 0), off
+    # these paths, so nothing touches the puck before it reaches the learner end
+    sv = np.stack([-np.linspace(0.5, 0.85, B), np.linspace(-0.2, -0.15, B)], -1)
+    state = _reset(sim, sv)
+    rec = _run(sim, state, lambda s: _action(env, (0.0, 1.0)), 150)
+    assert rec["done"].all() and not rec["hit"].any() and not rec["goal"].any()
+    # it ended when the puck crossed the miss line: x(t) = 0.1 - v t (1 - a t / 2) = -0.76
+    t_miss = 0.86 / -sv[:, 0] * (1 + 0.1 * 0.86 / -sv[:, 0] / 2)
+    np.testing.assert_allclose(rec["time"], t_miss, atol=0.05)
+
+
+def test_episode_ends_on_stall_and_time_limit(sim):
+    env, _, _ = sim
+    c = env.config
+    # row 0: a 1 cm/s serve stalls; row 1: a puck bouncing across the table (vy = 0.5, never
+    # slower than the stall speed within 5 s) runs into the time limit
+    state = _reset(sim, [[-0.01, 0.0], [0.0, 0.5]])
+    rec = _run(sim, state, lambda s: _action(env), int(c.physics.max_time_s / c.physics.dt) + 5)
+    assert rec["done"][:2].all()
+    assert rec["time"][0] == pytest.approx(c.physics.stall_time_s, abs=c.physics.control_dt + 1e-4)
+    assert rec["time"][1] == pytest.approx(c.physics.max_time_s, abs=1e-4)
+    assert not rec["goal"][:2].any()
+
+
+def test_second_touch_ends_the_round(sim):
+    env, _, _ = sim
+    # the hand retreats, the puck bounces off the learner-side mallets, then the hand chases it
+    state = _reset(sim, [[-0.5, 0.0]])
+
+    def policy(s):
+        chase = np.asarray(s.info["hit"])[:, None]
+        return _action(env, (0.0, 0.0)) + jnp.asarray(
+            np.where(chase, [0, 0, 0, 1.0, 0], [0, 0, 0, -1.0, 0]), jnp.float32)
+
+    rec = _run(sim, state, policy, 150)
+    assert rec["done"][0] and rec["n_touches"][0] == 2 and not rec["goal"][0]
+
+
+@pytest.fixture(scope="session")
+def hand_policy(sim):
+    from mjxcoach.sim import scripted
+
+    env = sim[0]
+    return jax.jit(jax.vmap(scripted.make_hand_policy(env, speed=1.5)))
+
+
+def test_scripted_hit_scores_and_records_the_hitting_state(sim, hand_policy):
+    env, _, _ = sim
+    c = env.config
+    sv = np.asarray(serves.serve_grid(4, 2, c))
+    state = _reset(sim, sv)
+    rec = _run(sim, state, hand_policy, int(c.physics.max_time_s / c.physics.control_dt))
+    assert rec["done"].all() and rec["goal"].mean() >= 0.75, rec["goal"]
+    assert (rec["n_touches"] == 1).all()
+    hs = rec["hitting_state"]
+    # s_h: the puck right after the hit, near the hitting line, moving toward the coach end
+    assert (np.abs(hs[:, 0] - (-c.table.length / 2 + 0.25)) < 0.03).all()
+    assert (hs[:, 2] > 0.8).all()
+    assert in_goal(jnp.asarray([c.goal.center]), c).all()
+
+
+def test_random_rollout_through_brax_wrappers_has_no_nans(sim):
+    from brax.envs.wrappers import training
+
+    env = sim[0]
+    wrapped = training.wrap(env, episode_length=100)
+    reset, step = jax.jit(wrapped.reset), jax.jit(wrapped.step)
+
+    @jax.jit
+    def rollout(state, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (4, env.action_size), minval=-1.0, maxval=1.0)
+            s = step(s, a)
+            return s, (s.obs, s.reward, s.done)
+        return jax.lax.scan(body, state, jax.random.split(key, 200))
+
+    state = reset(jax.random.split(jax.random.PRNGKey(3), 4))
+    state, (obs, reward, done) = rollout(state, jax.random.PRNGKey(4))  # 4 s of random play
+    assert obs.shape == (200, 4, env.observation_size)
+    assert np.isfinite(np.asarray(obs)).all() and np.isfinite(np.asarray(reward)).all()
+    assert np.asarray(done).sum() >= 4  # episodes ended and were auto-reset
+    # goal implies hit, on every auto-reset episode
+    assert not (np.asarray(state.info["goal"]) & ~np.asarray(state.info["hit"])).any()
