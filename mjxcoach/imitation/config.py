@@ -68,6 +68,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.evaluate.rhythm_window_s = 120  # non-overlapping 2-minute windows
     c.evaluate.rhythm_samples = 32  # sampled action sequences per model for its spectrum
     c.evaluate.selection_ridge = 1.0
+    c.evaluate.selection_newton_iters = 10  # Newton steps of each one-vs-rest group model
+    # fits run lax.map over folds/ridges/groups in vmapped batches of this size; 0 = one vmap
+    # over everything (the GPU choice)
+    c.evaluate.batch_size = 4
 
     c.loop = ml_collections.ConfigDict()
     c.loop.iterations = 3
@@ -88,7 +92,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_positive(c, p, "cohort.num_children", "child.touch_rate", "direct.num_scales",
                      "direct.max_iter", "direct.tol", "indirect.num_states", "indirect.em_iters",
                      "indirect.restarts", "evaluate.smooth_sigma_s", "evaluate.rhythm_window_s",
-                     "evaluate.rhythm_samples", "evaluate.selection_ridge", "loop.iterations",
+                     "evaluate.rhythm_samples", "evaluate.selection_ridge",
+                     "evaluate.selection_newton_iters", "loop.iterations",
                      "robot.reminder_period_s", "teacher.hint_after_s")
     require(c.cohort.num_children >= 2, f"{p}.cohort.num_children", c.cohort.num_children,
             "must be >= 2 (leave-one-child-out)")
@@ -111,6 +116,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_range(c, p, "direct.ridge", 0.0, None)
     require(len(c.direct.ridges) > 0 and all(r >= 0 for r in c.direct.ridges),
             f"{p}.direct.ridges", c.direct.ridges, "must be a non-empty tuple of ridges >= 0")
+    require_range(c, p, "evaluate.batch_size", 0, None)
     require_choice(c, p, "indirect.emission", ("bernoulli", "categorical"))
     require_choice(c, p, "indirect.reward", ("eq2", "no_intervention"))
     require_range(c, p, "indirect.gamma", 0.0, 0.999)

@@ -89,3 +89,27 @@ def fit(x, y, sample_weight, ridge, num_classes: int, max_iter: int = 300, tol: 
     info = FitInfo(otu.tree_get(state, "count"), otu.tree_norm(otu.tree_get(state, "grad")),
                    otu.tree_get(state, "value"))
     return params, info
+
+
+def fit_binary(x, y, sample_weight, ridge, num_iter: int = 10):
+    """Binary ridge logistic regression by Newton's method (IRLS), ``num_iter`` steps from zero.
+
+    P(y = 1 | x) = sigmoid(x beta + b); objective sum_n w_n CE_n + ridge/2 |beta|^2, i.e.
+    scikit-learn's binary ``LogisticRegression(C=1/ridge)``. Used for the many small one-vs-rest
+    fits of the feature selection (D <= 32), where a D x D Newton step is cheap and a fixed
+    step count vmaps without waste. x [N, D], y [N] 0/1 -> (beta [D], b scalar).
+    """
+    N, D = x.shape
+    xa = jnp.concatenate([x, jnp.ones((N, 1), x.dtype)], 1)
+    reg = ridge * jnp.diag(jnp.concatenate([jnp.ones(D), jnp.zeros(1)]))
+    yf = y.astype(x.dtype)
+
+    def step(theta, _):
+        p = jax.nn.sigmoid(xa @ theta)
+        g = xa.T @ (sample_weight * (p - yf)) + reg @ theta
+        h = (xa * (sample_weight * p * (1 - p))[:, None]).T @ xa + reg
+        h = h + 1e-6 * jnp.eye(D + 1)
+        return theta - jnp.linalg.solve(h, g), None
+
+    theta, _ = jax.lax.scan(step, jnp.zeros(D + 1, x.dtype), None, length=num_iter)
+    return theta[:D], theta[D]
