@@ -60,6 +60,7 @@ def test_three_successes_are_not_enough_four_are(teacher7):
 
 def test_empty_outside_zone_shrinks_zone_then_empty_omega_stops():
     t = zpdes.make_zpdes(num_arms=3, zone_size=3, window=4, tau=1)
+    t = zpdes.Teacher(jax.jit(t.init), jax.jit(t.select), jax.jit(t.update))
     state = t.init(jax.random.PRNGKey(0))
     assert sorted(np.asarray(state.zone).tolist()) == [0, 1, 2]
     for n, arm in enumerate([0, 0, 1, 1]):  # tau = 1: two successes exclude an arm

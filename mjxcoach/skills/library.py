@@ -12,6 +12,7 @@ then :func:`synthetic_library` makes a plausible one from the analytic round mod
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -103,14 +104,23 @@ def synthetic_library(config, n: int = 15, key: jax.Array | None = None,
 
     key = jax.random.PRNGKey(0) if key is None else key
     spec = rounds.table_spec(config.sim)
+    serve = (tuple(config.sim.serve.speed_x), tuple(config.sim.serve.vy))
+    s0, s_h, success = _synthetic(spec, serve, key, n, int(round(bank_fraction * n)), num_checks)
+    support = jnp.round(10 + 40 * success).astype(jnp.int32)
+    return SkillLibrary(s0.astype(jnp.float32), s_h.astype(jnp.float32), support,
+                        success.astype(jnp.float32))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 3, 4, 5))
+def _synthetic(spec, serve, key, n, num_bank, num_checks):
+    from mjxcoach.teach import rounds
+
+    (lo, hi), (vy_lo, vy_hi) = serve
     k_grid, k_bank, k_speed, k_noise = jax.random.split(key, 4)
-    lo, hi = config.sim.serve.speed_x
-    vy_lo, vy_hi = config.sim.serve.vy
     u = (jnp.arange(n) + jax.random.uniform(k_grid, (n,))) / n  # stratified in |vx|
     golden = jnp.mod(jnp.arange(n) * 0.618034 + 0.5 / n, 1.0)  # spread in vy
     serve_v = jnp.stack([-(lo + (hi - lo) * u), vy_lo + (vy_hi - vy_lo) * golden], -1)
     hit = jax.vmap(rounds.serve_to_hit, (None, 0))(spec, serve_v)
-    num_bank = int(round(bank_fraction * n))
     banked = jnp.zeros(n, bool).at[jax.random.permutation(k_bank, n)[:num_bank]].set(True)
     speed = 1.3 + 0.5 * jax.random.uniform(k_speed, (n,))
     angle = jnp.where(banked, rounds.bank_angle(spec, hit.position),
@@ -125,9 +135,6 @@ def synthetic_library(config, n: int = 15, key: jax.Array | None = None,
         return jnp.mean(jax.vmap(one)(eps).astype(jnp.float32))
 
     success = jax.vmap(success_rate)(hit, angle, speed, noise)
-    x0 = spec.serve_x
-    s0 = jnp.concatenate([jnp.tile(jnp.array([x0, 0.0]), (n, 1)), serve_v], -1)
+    s0 = jnp.concatenate([jnp.tile(jnp.array([spec.serve_x, 0.0]), (n, 1)), serve_v], -1)
     s_h = jnp.concatenate([hit.position, strike_v], -1)
-    support = jnp.round(10 + 40 * success).astype(jnp.int32)
-    return SkillLibrary(s0.astype(jnp.float32), s_h.astype(jnp.float32), support,
-                        success.astype(jnp.float32))
+    return s0, s_h, success

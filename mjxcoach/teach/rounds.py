@@ -92,20 +92,20 @@ def fly(spec: TableSpec, position, velocity, sigma):
     ``velocity`` is the velocity at the start of the flight; the returned velocity is the
     direction-and-restitution-adjusted one (multiply by exp(-k t) for the physical velocity).
     """
-    x, y = position[0], position[1]
-    vx, vy = velocity[0], velocity[1]
-    remaining = sigma
-    for _ in range(spec.max_bounces):
+    def reflect(_, carry):
+        x, y, vy, remaining = carry
         wall = jnp.where(vy >= 0, spec.wall_y, -spec.wall_y)
         safe_vy = jnp.where(vy == 0, 1.0, vy)
         to_wall = jnp.where(vy == 0, jnp.inf, (wall - y) / safe_vy)
         to_wall = jnp.maximum(to_wall, 0.0)
         bounce = to_wall < remaining
         step = jnp.where(bounce, to_wall, remaining)
-        x = x + vx * step
-        y = jnp.where(bounce, wall, y + vy * step)
-        vy = jnp.where(bounce, -spec.restitution * vy, vy)
-        remaining = remaining - step
+        return (x + vx * step, jnp.where(bounce, wall, y + vy * step),
+                jnp.where(bounce, -spec.restitution * vy, vy), remaining - step)
+
+    vx = velocity[0]
+    init = (position[0], position[1], velocity[1], jnp.asarray(sigma, position.dtype))
+    x, y, vy, _ = jax.lax.fori_loop(0, spec.max_bounces, reflect, init)
     y = jnp.clip(y, -spec.wall_y, spec.wall_y)  # more reflections than followed: stay on table
     return jnp.stack([x, y]), jnp.stack([vx, vy])
 

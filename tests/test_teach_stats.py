@@ -1,0 +1,141 @@
+"""Study statistics against statsmodels; questionnaire scoring by hand and its validation."""
+
+import itertools
+
+import numpy as np
+import pandas as pd
+import pytest
+import statsmodels.api as sm
+from statsmodels.formula.api import ols
+from statsmodels.stats.multicomp import pairwise_tukeyhsd
+
+from mjxcoach.teach import questionnaires as q
+from mjxcoach.teach import stats
+from mjxcoach.teach.config import GROUPS
+from mjxcoach.teach.study import DataError
+
+
+def _data(n_per_group, seed=0, effect=0.8):
+    rng = np.random.default_rng(seed)
+    groups = np.repeat(GROUPS, n_per_group)
+    d, b = stats.factors(groups)
+    y = rng.normal(0, 1, len(groups)) + effect * d + 0.3 * d * b
+    return y, groups, d, b
+
+
+@pytest.mark.parametrize("sizes", [(7, 7, 7, 7), (5, 8, 6, 9)])
+def test_anova_matches_statsmodels_type2(sizes):
+    y, groups, d, b = _data(list(sizes))
+    ours = stats.anova_2x2(y, groups)
+    frame = pd.DataFrame({"y": y, "d": d, "b": b})
+    ref = sm.stats.anova_lm(ols("y ~ C(d) * C(b)", frame).fit(), typ=2)
+    total = ((y - y.mean()) ** 2).sum()
+    for effect, name in zip(stats.EFFECTS, ["C(d)", "C(b)", "C(d):C(b)"]):
+        row = ours.set_index("effect").loc[effect]
+        assert row.F == pytest.approx(ref.loc[name, "F"], rel=1e-8)
+        assert row.p == pytest.approx(ref.loc[name, "PR(>F)"], rel=1e-7)
+        assert row.eta2 == pytest.approx(ref.loc[name, "sum_sq"] / total, rel=1e-8)
+        assert row.df2 == ref.loc["Residual", "df"]
+    assert list(ours.columns) == ["effect", "F", "df1", "df2", "p", "eta2"]
+
+
+def test_batched_anova_equals_one_at_a_time():
+    rng = np.random.default_rng(3)
+    values = rng.normal(size=(6, 4, 5)) + np.array([0, 0, 1, 1.5])[None, :, None]
+    batch = stats.anova_2x2_batch(values)
+    groups = np.repeat(GROUPS, 5)
+    for r in range(6):
+        one = stats.anova_2x2(values[r].ravel(), groups)
+        np.testing.assert_allclose(batch["F"][r], one["F"], rtol=1e-9)
+        np.testing.assert_allclose(batch["p"][r], one["p"], rtol=1e-7)
+        np.testing.assert_allclose(batch["eta2"][r], one["eta2"], rtol=1e-9)
+
+
+def test_tukey_matches_statsmodels_and_cohens_d():
+    y, groups, d, _ = _data(7, seed=1)
+    ours = stats.tukey_hsd(y, groups)
+    ref = pairwise_tukeyhsd(y, groups)
+    names = list(ref.groupsunique)  # statsmodels: combinations of the sorted groups
+    ref_rows = {pair: (m, p) for pair, m, p in zip(
+        itertools.combinations(names, 2), ref.meandiffs, ref.pvalues)}
+    pairs = ours[ours["comparison"] == "groups"]
+    assert len(pairs) == 6
+    for rec in pairs.itertuples():
+        key, sign = ((rec.group1, rec.group2), 1) if (rec.group1, rec.group2) in ref_rows else (
+            (rec.group2, rec.group1), -1)
+        m, p = ref_rows[key]
+        assert rec.meandiff == pytest.approx(sign * m, abs=1e-9)
+        assert rec.p_adj == pytest.approx(p, abs=2e-3)  # statsmodels interpolates its table
+    level = ours[ours["comparison"] == "decomposition"].iloc[0]
+    x, z = y[d == 0], y[d == 1]
+    pooled = np.sqrt(((len(x) - 1) * x.var(ddof=1) + (len(z) - 1) * z.var(ddof=1)) / 26)
+    assert level.cohens_d == pytest.approx((z.mean() - x.mean()) / pooled)
+    from scipy import stats as sps
+    assert level.p_adj == pytest.approx(sps.ttest_ind(z, x).pvalue, rel=1e-4)  # 2 levels: t test
+
+
+def test_power_is_alpha_under_the_null_and_one_for_a_huge_effect():
+    rng = np.random.default_rng(4)
+    null = rng.normal(size=(2000, 4, 7))
+    table = stats.power(null, (4, 7), alpha=0.05)
+    sd = np.sqrt(0.05 * 0.95 / 2000)
+    assert np.all(np.abs(table["power"] - 0.05) < 4 * sd)
+    huge = null + 5.0 * np.array([0, 0, 1, 1])[None, :, None]
+    table = stats.power(huge, (7,)).set_index("effect")
+    assert table.loc["decomposition", "power"] == 1.0
+    assert table.loc["bandit", "power"] < 0.2
+    with pytest.raises(ValueError, match="per_group=9"):
+        stats.power(null, (9,))
+
+
+def _answers(tmp_path, edit=None):
+    row = {"participant": "p1", "group": "play_to_coach"}
+    row.update({c: 50 for c in q.TLX})
+    row.update({f"sus_{i}": (5 if i % 2 else 1) for i in range(1, 11)})  # best possible SUS
+    row.update({c: 6 for c in q.MDMT_CAPABILITY})
+    second = dict(row, participant="p2", group="random", sus_1=3, sus_2=3, tlx_effort=80)
+    rows = [row, second]
+    if edit:
+        edit(rows)
+    path = tmp_path / "answers.csv"
+    pd.DataFrame(rows).to_csv(path, index=False)
+    return path
+
+
+def test_questionnaire_scores_by_hand(tmp_path):
+    scores = q.score(q.load(_answers(tmp_path)))
+    assert scores["sus"].tolist() == [100.0, 2.5 * (4 * 4 + 2 + 4 * 4 + 2)]  # 90
+    assert scores["nasa_tlx"].tolist() == [50.0, (5 * 50 + 80) / 6]
+    assert scores["mdmt_capability"].tolist() == [6.0, 6.0]
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda rows: rows[1].update(sus_3=6), "row 2, column 'sus_3': 6 is out of range"),
+    (lambda rows: rows[0].update(tlx_mental=""), "row 1, column 'tlx_mental': missing"),
+    (lambda rows: rows[1].update(group="control"), "row 2, column 'group': 'control'"),
+    (lambda rows: rows[0].update(mdmt_skilled="lots"), "row 1, column 'mdmt_skilled'"),
+    (lambda rows: [r.pop("sus_10") for r in rows], "missing column(s) sus_10"),
+])
+def test_questionnaire_errors_name_row_and_column(tmp_path, edit, needle):
+    with pytest.raises(DataError) as err:
+        q.load(_answers(tmp_path, edit))
+    assert needle in str(err.value)
+
+
+def test_questionnaire_anova_is_the_same_2x2(tmp_path):
+    rng = np.random.default_rng(5)
+    rows = []
+    for i, g in enumerate(np.repeat(GROUPS, 4)):
+        rec = {"participant": f"p{i}", "group": g}
+        rec.update({c: int(rng.integers(0, 101)) for c in q.TLX})
+        rec.update({c: int(rng.integers(1, 6)) for c in q.SUS})
+        rec.update({c: int(rng.integers(0, 8)) for c in q.MDMT_CAPABILITY})
+        rows.append(rec)
+    path = tmp_path / "a.csv"
+    pd.DataFrame(rows).to_csv(path, index=False)
+    scores = q.score(q.load(path))
+    table = q.analyse(scores)
+    assert set(table["measure"]) == set(q.SCORES) and len(table) == 9
+    sus = table[table["measure"] == "sus"].reset_index(drop=True)
+    pd.testing.assert_frame_equal(sus.drop(columns="measure"),
+                                  stats.anova_2x2(scores["sus"], scores["group"]))

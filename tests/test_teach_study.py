@@ -1,0 +1,175 @@
+"""The batched study rollout, its logs and rounds.csv, the learner, and `train.py study`."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjxcoach import pipeline
+from mjxcoach.config import ConfigError, get_config
+from mjxcoach.io.rundir import open_run_dir
+from mjxcoach.skills.library import synthetic_library
+from mjxcoach.teach import curricula, learners, rounds, stage, study
+from mjxcoach.teach.config import GROUPS
+
+TINY = {"teach.protocol.practice": 2, "teach.protocol.trial": 8, "teach.protocol.training": 24,
+        "teach.protocol.evaluation": 8, "teach.protocol.participants_per_group": 3,
+        "teach.power.replications": 2, "teach.power.per_group": (2, 3),
+        "teach.library.num_synthetic": 4}
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    config = get_config("quick", TINY)
+    library = synthetic_library(config, 4, jax.random.PRNGKey(config.seed + 1),
+                                config.teach.library.bank_fraction)
+    logs, protocol = stage.simulate_replications(config, library, 3, 2, progress=False)
+    return config, library, logs, protocol
+
+
+def test_logs_follow_the_protocol_and_variants(tiny):
+    config, library, logs, protocol = tiny
+    assert logs.outcome.shape == (2, 12, 42) and logs.mastered.shape == (2, 12, 16)
+    stage_ = np.asarray(logs.stage[0])
+    np.testing.assert_array_equal(np.bincount(stage_), [2, 8, 24, 8])
+    group = np.asarray(logs.group[0])
+    training = stage_ == 2
+    shown, arm = np.asarray(logs.instruction), np.asarray(logs.arm)
+    decomposition = group >= 2
+    assert not shown[..., ~training].any() and (arm[..., ~training] == -1).all()
+    played = np.asarray(logs.played)
+    taught = training & played  # P2C stops once ZPDES has excluded every skill
+    np.testing.assert_array_equal(shown[:, decomposition], taught[:, decomposition])
+    assert played[:, :, ~training].all() and played[:, group != 3].all()
+    assert not shown[:, ~decomposition].any()
+    assert (arm[:, group == 0][..., training] == -1).all()  # random: no arm
+    partition = arm[:, group == 1][..., training]
+    assert ((partition >= 0) & (partition < 16)).all()
+    skills = arm[:, group >= 2][taught[:, group >= 2]]
+    assert ((skills >= 0) & (skills < 4)).all()
+    lo, hi = config.sim.serve.speed_x
+    speed = -np.asarray(logs.serve)[..., 0]
+    assert ((speed >= lo - 1e-6) & (speed <= hi + 1e-6)).all()
+
+
+def test_logged_outcomes_are_the_round_model_of_the_logged_strikes(tiny):
+    config, _, logs, _ = tiny
+    spec = rounds.table_spec(config.sim)
+    strike = np.asarray(logs.strike).reshape(-1, 2)
+    velocity = strike[:, 1:2] * np.stack([np.cos(strike[:, 0]), np.sin(strike[:, 0])], -1)
+    again = jax.vmap(rounds.round_outcome, (None, 0, 0))(
+        spec, jnp.asarray(logs.serve).reshape(-1, 2), jnp.asarray(velocity))
+    played = np.asarray(logs.played).ravel()
+    np.testing.assert_array_equal(np.asarray(again)[played],
+                                  np.asarray(logs.outcome).ravel()[played])
+    assert 0.05 < np.asarray(logs.outcome).mean() < 0.95
+
+
+def test_rounds_csv_round_trip_reproduces_the_outcomes(tiny, tmp_path):
+    _, _, logs, _ = tiny
+    one = jax.tree.map(lambda x: np.asarray(x)[1], logs)
+    frame = study.logs_to_frame(one)
+    assert list(frame.columns[:9]) == list(study.ROUND_COLUMNS)
+    path = tmp_path / "rounds.csv"
+    frame.to_csv(path, index=False)
+    table = study.participant_table(study.load_rounds(path))
+    out = study.outcomes(one)
+    np.testing.assert_allclose(table["improvement"], out.improvement, atol=1e-6)
+    np.testing.assert_array_equal(table["mastered"], out.mastered)
+    np.testing.assert_array_equal(table["trained_arms"], out.trained_arms)
+    assert table["group"].tolist() == [GROUPS[g] for g in np.asarray(one.group)]
+
+
+def test_mastery_counts_three_in_a_row_per_arm():
+    rows = pd.DataFrame({
+        "participant": "p1", "group": "play_to_coach", "stage": "training",
+        "round": np.arange(1, 10),
+        "skill": ["skill00", "skill01", "skill00", "skill00", "skill01", "skill01", "skill02",
+                  "skill01", "skill02"],
+        "outcome": [1, 1, 1, 1, 0, 1, 1, 1, 1]})
+    # skill00: 1,1,1 -> mastered; skill01: 1,0,1,1 -> not; skill02: 1,1 -> not
+    assert study._mastered(rows) == (1, 3)
+
+
+@pytest.mark.parametrize("column, value, needle", [
+    ("group", "control", "row 3, column 'group': 'control'"),
+    ("stage", "warmup", "row 3, column 'stage': 'warmup'"),
+    ("outcome", "2", "row 3, column 'outcome': '2' must be 0 or 1"),
+    ("round", "x", "row 3, column 'round'"),
+    ("serve_vx", "fast", "row 3, column 'serve_vx'"),
+])
+def test_rounds_csv_errors_name_row_and_column(tiny, tmp_path, column, value, needle):
+    _, _, logs, _ = tiny
+    frame = study.logs_to_frame(jax.tree.map(lambda x: np.asarray(x)[0], logs)).astype(str)
+    frame.loc[2, column] = value
+    frame.to_csv(tmp_path / "r.csv", index=False)
+    with pytest.raises(study.DataError) as err:
+        study.load_rounds(tmp_path / "r.csv")
+    assert needle in str(err.value)
+    frame.drop(columns="outcome").to_csv(tmp_path / "r.csv", index=False)
+    with pytest.raises(study.DataError, match="missing column"):
+        study.load_rounds(tmp_path / "r.csv")
+
+
+def test_training_ends_when_zpdes_runs_out_of_skills(tiny):
+    config, library, _, _ = tiny
+    teacher = curricula.make_teacher("play_to_coach", library, curricula.serve_range(config.sim))
+
+    def step(state, key):  # always succeed: each of the 4 skills leaves Omega after 4 tries
+        k1, k2 = jax.random.split(key)
+        lesson = teacher.select(state, k1)
+        return teacher.update(state, lesson, jnp.float32(1.0), k2), lesson.played
+
+    _, played = jax.lax.scan(step, teacher.init(jax.random.PRNGKey(0)),
+                             jax.random.split(jax.random.PRNGKey(1), 20))
+    assert np.asarray(played).tolist() == [True] * 16 + [False] * 4
+
+
+def test_learner_follows_instruction_and_learns_from_success(tiny):
+    config, library, _, _ = tiny
+    spec = rounds.table_spec(config.sim)
+    inner = learners.make_learner(spec, curricula.serve_range(config.sim), 5, 100)
+    learner = learners.Learner(inner.init, jax.jit(inner.act), jax.jit(inner.update))
+    params = learners.sample_params(jax.random.PRNGKey(0), config.teach.learner, 1)
+    params = jax.tree.map(lambda x: x[0], params)._replace(
+        motor_noise=jnp.float32(1e-6), exploration=jnp.float32(1e-6),
+        speed_noise=jnp.float32(1e-6), trust=jnp.float32(1.0))
+    state = learner.init(params, jax.random.PRNGKey(1))
+    serve = library.s0[0, 2:4]
+    s_h = library.s_h[0]
+    shown = learners.Instruction(jnp.bool_(True), s_h)
+    strike = learner.act(state, serve, shown, jax.random.PRNGKey(2))
+    assert float(strike.angle) == pytest.approx(float(jnp.arctan2(s_h[3], s_h[2])), abs=1e-4)
+    assert float(strike.speed) == pytest.approx(float(jnp.linalg.norm(s_h[2:])), rel=1e-4)
+    hidden = learners.Instruction(jnp.bool_(False), s_h)
+    before = learner.act(state, serve, hidden, jax.random.PRNGKey(3))
+    target = learners.Strike(before.angle + 0.05, before.speed)
+    after_fail = learner.update(state, serve, target, jnp.bool_(False), hidden)
+    after_win = learner.update(state, serve, target, jnp.bool_(True), hidden)
+    a_fail = learner.act(after_fail, serve, hidden, jax.random.PRNGKey(3)).angle
+    a_win = learner.act(after_win, serve, hidden, jax.random.PRNGKey(3)).angle
+    assert float(a_fail) == pytest.approx(float(before.angle), abs=1e-5)
+    assert 0 < float(a_win - before.angle) <= 0.05 + 1e-6
+    trusted = learner.update(state, serve, strike, jnp.bool_(True), shown)
+    assert float(trusted.trust) == pytest.approx(1.0)
+
+
+def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
+    config = get_config("quick", TINY)
+    run = open_run_dir(tmp_path / "sim", config)
+    section = stage.run(config, run, pipeline.StageOptions())
+    for name in ("rounds.csv", "summary.csv", "anova.csv", "tukey.csv", "mastered.csv",
+                 "power.csv", "figures/improvement.png", "figures/learning_curves.png",
+                 "figures/skill_selection.png"):
+        assert (run.path / name).exists(), name
+    assert "synthetic library" in section and "figures/improvement.png" in section
+    anova = pd.read_csv(run.path / "anova.csv")
+    assert list(anova.columns) == ["effect", "F", "df1", "df2", "p", "eta2"]
+    assert anova["df2"].tolist() == [8, 8, 8]  # 12 participants, 4 cells
+    again = open_run_dir(tmp_path / "data", config)
+    stage.run(config, again, pipeline.StageOptions(data=str(run.path / "rounds.csv")))
+    pd.testing.assert_frame_equal(pd.read_csv(again.path / "anova.csv"), anova)
+    with pytest.raises(ConfigError, match="no such file"):
+        stage.run(config, open_run_dir(tmp_path / "x", config),
+                  pipeline.StageOptions(data=str(tmp_path / "nope.csv")))
