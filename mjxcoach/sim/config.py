@@ -164,6 +164,27 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require(c.physics.contact_time_s >= 2 * c.physics.dt, "sim.physics.contact_time_s",
             c.physics.contact_time_s, f"must be >= 2 * sim.physics.dt = {2 * c.physics.dt}")
     require_range(c, p, "physics.miss_line", 0.0, c.table.length / 2)
+    require_positive(c, p, "expert.velocity_gain", "hand.velocity_gain", "expert.armature")
+    require(len(c.expert.joint_vel_limits) == 3 and min(c.expert.joint_vel_limits) > 0,
+            "sim.expert.joint_vel_limits", c.expert.joint_vel_limits, "must be 3 values > 0")
+    limits = c.expert.joint_limits
+    require(len(limits) == 3 and all(lo < hi for lo, hi in limits), "sim.expert.joint_limits",
+            limits, "must be 3 (lo, hi) pairs with lo < hi")
+    require(len(c.expert.init_qpos) == 3
+            and all(lo <= q <= hi for q, (lo, hi) in zip(c.expert.init_qpos, limits)),
+            "sim.expert.init_qpos", c.expert.init_qpos, f"must lie within joint_limits {limits}")
+    hand_x = -half_l + c.hand.init_x_from_learner_end
+    require(-half_l + c.table.mallet_radius <= hand_x <= half_l - c.table.mallet_radius,
+            "sim.hand.init_x_from_learner_end", c.hand.init_x_from_learner_end,
+            f"must be in [{c.table.mallet_radius}, {c.table.length - c.table.mallet_radius}]")
+    if c.tracking.enabled:
+        require_positive(c, p, "tracking.rate_hz")
+        require_range(c, p, "tracking.noise_std", 0.0, None)
+        frame = c.tracking.latency_s + 1.0 / c.tracking.rate_hz
+        require(0 <= c.tracking.latency_s and frame < c.physics.control_dt,
+                "sim.tracking.latency_s", c.tracking.latency_s,
+                "latency + 1/rate_hz must be in [0, sim.physics.control_dt="
+                f"{c.physics.control_dt})")
     require(len(c.expert.link_masses) == 3 and min(c.expert.link_masses) > 0,
             "sim.expert.link_masses", c.expert.link_masses, "must be 3 positive masses")
     require(len(c.expert.link_lengths) == 3 and min(c.expert.link_lengths) > 0,

@@ -1,0 +1,150 @@
+"""Sim pieces without an MJX compilation: serves, partition bins, tracking, striker maths,
+rendering, and the sim-specific config errors."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjxcoach.config import ConfigError, get_config
+from mjxcoach.sim import build_mjcf, mjcf, render, scripted, serves, tracking
+
+
+@pytest.fixture(scope="module")
+def config():
+    return get_config("quick").sim
+
+
+def test_sample_serves_in_range(config):
+    s = np.asarray(serves.sample_serves(jax.random.PRNGKey(0), 2000, config))
+    assert s.shape == (2000, 2)
+    lo, hi = config.serve.speed_x
+    assert ((-s[:, 0] >= lo) & (-s[:, 0] <= hi)).all()  # toward the learner
+    assert ((s[:, 1] >= config.serve.vy[0]) & (s[:, 1] <= config.serve.vy[1])).all()
+    # uniform: the mean speed sits mid-range (std of the mean ~ 0.1 / sqrt(2000) = 0.002)
+    assert abs(-s[:, 0].mean() - (lo + hi) / 2) < 0.01
+    s0 = np.asarray(serves.serve_state(s[:3], config))
+    np.testing.assert_allclose(s0[:, 0], config.table.length / 2 - 0.7)
+    np.testing.assert_allclose(s0[:, 1], 0.0)
+    np.testing.assert_allclose(s0[:, 2:], s[:3])
+
+
+def test_partition_bins_tile_the_serve_range(config):
+    bins = np.asarray(serves.partition_bins(config))
+    assert bins.shape == (16, 2, 2)
+    area = np.prod(bins[:, :, 1] - bins[:, :, 0], axis=1)
+    total = np.diff(config.serve.speed_x)[0] * np.diff(config.serve.vy)[0]
+    np.testing.assert_allclose(area.sum(), total, rtol=1e-5)  # cover the range ...
+    # ... without overlap: every serve of a fine grid lies in exactly one bin
+    grid = np.asarray(serves.serve_grid(13, 11, config))
+    sp, vy = -grid[:, 0:1] + 1e-7, grid[:, 1:2] + 1e-7
+    inside = ((sp >= bins[:, 0, 0]) & (sp < bins[:, 0, 1]) | np.isclose(sp, bins[:, 0, 1])) & (
+        (vy >= bins[:, 1, 0]) & (vy < bins[:, 1, 1]) | np.isclose(vy, bins[:, 1, 1]))
+    assert (inside.sum(1) >= 1).all()
+    keys = jax.random.split(jax.random.PRNGKey(1), 16)
+    drawn = jax.vmap(lambda k, i: serves.sample_in_bin(k, i, config))(keys, jnp.arange(16))
+    np.testing.assert_array_equal(np.asarray(serves.bin_of_serve(drawn, config)), np.arange(16))
+
+
+def test_tracking_holds_frames_with_latency_and_noise():
+    c = get_config("quick", ["sim.tracking.enabled=true"]).sim
+    times = jnp.arange(1, 11) * 0.002  # one control period of substeps, 2..20 ms
+    states = jnp.stack([times, -times, jnp.ones(10), jnp.zeros(10)], -1)  # x = t, y = -t
+    t_now = jnp.float32(0.02)
+    # the latest 240 Hz frame at or before t - latency = 10 ms is 2/240 s = 8.33 ms; the latest
+    # substep at or before it is the one at 8 ms
+    frame = 8e-3
+    keys = jax.random.split(jax.random.PRNGKey(1), 4000)
+    many = jax.vmap(lambda k: tracking.observe(k, times, states, t_now, jnp.zeros(4), c))(keys)
+    assert many.shape == (4000, 4)
+    np.testing.assert_allclose(np.asarray(many[:, :2]).mean(0), [frame, -frame], atol=2e-4)
+    np.testing.assert_allclose(np.asarray(many[:, :2]).std(0), c.tracking.noise_std, rtol=0.05)
+    np.testing.assert_allclose(np.asarray(many[:, 2:]), [[1.0, 0.0]] * 4000)  # velocity held
+    # nothing old enough in the history: the previous observation is held
+    held = tracking.observe(jax.random.PRNGKey(0), times + 1.0, states, t_now,
+                            jnp.full(4, 7.0), c)
+    np.testing.assert_allclose(np.asarray(held), 7.0)
+
+
+def test_predict_crossing_matches_c_mujoco(config):
+    # the striker's puck model against the simulator: a free puck with one side-rim bounce
+    m = mujoco.MjModel.from_xml_string(build_mjcf(get_config("quick",
+                                                             ["sim.expert.enabled=false"]).sim))
+    d = mujoco.MjData(m)
+    d.qpos[:2] = [0.1, 0.0]
+    d.qvel[:2] = [-0.6, 0.45]
+    hit_x = -0.55
+    t_pred, s_pred = scripted.predict_crossing(jnp.array([0.1, 0.0, -0.6, 0.45]), hit_x, config)
+    while d.qpos[0] > hit_x:
+        mujoco.mj_step(m, d)
+    assert float(t_pred) == pytest.approx(d.time, abs=0.01)
+    np.testing.assert_allclose(np.asarray(s_pred[1]), d.qpos[1], atol=0.01)  # after the bounce
+    np.testing.assert_allclose(np.asarray(s_pred[2:]), d.qvel[:2], atol=0.03)
+    assert d.qvel[1] < 0  # it did bounce
+
+
+def test_strike_plan_hits_the_target_under_the_impact_model(config):
+    # closed form: v' = v + (1 + e)(s - v.n) n with the planned n, s must give the target
+    v = jnp.array([-0.7, 0.1])
+    target = 1.5 * scripted.aim_at_goal(jnp.array([-0.55, 0.05]), config)
+    delta = target - v
+    n = delta / jnp.linalg.norm(delta)
+    s = jnp.linalg.norm(delta) / (1 + config.table.mallet_restitution) + v @ n
+    after = v + (1 + config.table.mallet_restitution) * (s - v @ n) * n
+    np.testing.assert_allclose(np.asarray(after), np.asarray(target), atol=1e-6)
+    # banks aim at the goal mirrored in the rim line
+    up = scripted.aim_at_goal(jnp.array([0.0, 0.0]), config, bank=1)
+    assert up[1] > 0 and scripted.aim_at_goal(jnp.array([0.0, 0.0]), config, bank=-1)[1] < 0
+
+
+def test_render_writes_picture_and_gif(config, tmp_path):
+    import matplotlib.pyplot as plt
+
+    from mjxcoach.io.figures import save_figure
+
+    ax = render.render_state(config, [0.1, 0.0], arm_q=config.expert.init_qpos,
+                             hand_xy=[-0.6, 0.1])
+    render.draw_arrow(ax, [0.1, 0.0], [-0.6, 0.1], "tab:blue")
+    out = save_figure(ax.figure, tmp_path / "t.png")
+    assert out.stat().st_size > 1000
+    plt.close("all")
+    frames = {"puck": np.linspace([0.1, 0.0], [-0.5, 0.2], 6),
+              "arm_q": np.tile(config.expert.init_qpos, (6, 1))}
+    gif = render.render_rollout_gif(config, frames, tmp_path / "r.gif")
+    from PIL import Image
+
+    assert Image.open(gif).n_frames == 6
+
+
+@pytest.mark.parametrize("override, field", [
+    ("sim.physics.condim=2", "sim.physics.condim"),
+    ("sim.physics.contact_time_s=0.001", "sim.physics.contact_time_s"),
+    ("sim.hand.mass=0.0", "sim.hand.mass"),
+    ("sim.table.puck_radius=-0.01", "sim.table.puck_radius"),
+    ("sim.goal.size=(0.0, 0.1)", "sim.goal.size"),
+    ("sim.goal.center=(0.0, 0.35)", "sim.goal.center"),
+    ("sim.serve.speed_x=(0.9, 0.5)", "sim.serve.speed_x"),
+    ("sim.serve.distance_from_coach_end=2.0", "sim.serve.distance_from_coach_end"),
+    ("sim.expert.init_qpos=(3.5, 0.0, 0.0)", "sim.expert.init_qpos"),
+    ("sim.expert.link_lengths=(0.4, 0.0, 0.3)", "sim.expert.link_lengths"),
+    ("sim.physics.max_time_s=0.0", "sim.physics.max_time_s"),
+])
+def test_sim_specific_bad_values_name_the_field(override, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.") + ".*(must|both)"):
+        get_config("quick", [override])
+
+
+def test_tracking_latency_must_fit_a_control_period():
+    with pytest.raises(ConfigError, match=r"sim\.tracking\.latency_s"):
+        get_config("quick", ["sim.tracking.enabled=true", "sim.tracking.latency_s=0.05"])
+
+
+def test_ahc_table_and_mid_table_goal_build(config):
+    for over in (["sim.table=ahc", "sim.hand.enabled=true"], ["sim.goal=mid_table"]):
+        c = get_config("quick", over).sim
+        m = mujoco.MjModel.from_xml_string(build_mjcf(c))
+        rim = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "rim_coach")
+        assert m.geom_pos[rim][0] == pytest.approx(c.table.length / 2)
+    k, b = mjcf.contact_solref(0.8, 0.014)
+    assert k < 0 and b < 0
