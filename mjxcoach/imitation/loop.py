@@ -1,0 +1,181 @@
+"""Closing the loop (the paper's hope, section III): record -> retrain -> redeploy.
+
+Iteration 0 records a cohort with the robot's fixed-frequency reminder. Each later iteration
+fits the model (direct or indirect) on the recorded sessions (all so far with ``aggregate``, else
+the latest), deploys it as the robot's teaching module in the triad simulator and records a new
+cohort. The simulated teacher intervenes where she wants an action the robot is not taking
+(:mod:`mjxcoach.imitation.triad`). Reported per iteration: the intervention rate (fraction of
+seconds where the teacher acts herself), the robot's action rate, how often the robot's action is
+the one the teacher wanted, and the rhythm similarity (cosine of the action/no-action power
+spectra, 2-minute windows) between the robot's own actions and the teacher's wanted actions.
+
+Deployed policies: the direct robot keeps the last 16 s of the 8 channels and *samples* its action
+from the logistic model's probabilities (the argmax would nearly always be "no action"); the
+indirect robot filters the HMM state online and plays the policy-iteration action of a state
+drawn from its belief.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.special import logsumexp
+
+from mjxcoach.imitation import evaluate as evaluate_lib
+from mjxcoach.imitation import features as features_lib
+from mjxcoach.imitation import iohmm, logistic, planning, triad
+from mjxcoach.imitation.data import NONE, NUM_ACTIONS, Sessions
+
+
+def direct_robot(num_scales: int = 16) -> triad.Robot:
+    """params = LogisticParams over the 128 history features."""
+
+    def init(params, key):
+        del params, key
+        return jnp.zeros((num_scales, features_lib.NUM_CHANNELS))
+
+    def act(params, buffer, key):
+        f = features_lib.features_from_buffer(buffer, num_scales)
+        return jax.random.categorical(key, logistic.logits(params, f)).astype(jnp.int32)
+
+    def update(params, buffer, action, observation):
+        del params
+        x = jnp.concatenate([observation, jax.nn.one_hot(action, NUM_ACTIONS)[:4]])
+        return features_lib.push(buffer, x)
+
+    return triad.Robot(init, act, update)
+
+
+class IndirectRobotParams(NamedTuple):
+    hmm: iohmm.HMMParams
+    policy: jax.Array  # [K] action per hidden state
+
+
+def indirect_robot(kind: str = "bernoulli") -> triad.Robot:
+    """state = (log belief over the hidden state of the last second, started?)."""
+
+    def init(params, key):
+        del key
+        return (params.hmm.log_initial, jnp.bool_(False))
+
+    def act(params, state, key):
+        s = jax.random.categorical(key, state[0])
+        return params.policy[s].astype(jnp.int32)
+
+    def update(params, state, action, observation):
+        belief, started = state
+        ll = iohmm.emission_log_likelihoods(params.hmm.emission, observation[None], kind)[0]
+        pred = logsumexp(belief[:, None] + params.hmm.log_transitions[action], axis=0)
+        new = jnp.where(started, pred, params.hmm.log_initial) + ll
+        return (new - logsumexp(new), jnp.bool_(True))
+
+    return triad.Robot(init, act, update)
+
+
+@functools.cache
+def _fit_direct_fn(max_iter: int, tol: float):
+    @jax.jit
+    def fit(feats, action, weight, ridge):
+        N, T, D = feats.shape
+        params, _ = logistic.fit(feats.reshape(N * T, D), action.reshape(-1),
+                                 weight.reshape(-1), ridge, NUM_ACTIONS, max_iter, tol)
+        return params
+
+    return fit
+
+
+@functools.cache
+def _fit_indirect_fn(K: int, iters: int, restarts: int, kind: str, reward: str):
+    @jax.jit
+    def fit(key, obs, action, teacher_action, mask, weight, gamma):
+        params, _, _ = iohmm.fit_em(key, obs, action, mask, weight, K, NUM_ACTIONS, iters,
+                                    restarts, kind)
+        path = iohmm.viterbi_paths(params, obs, action, mask, kind)
+        r = planning.reward_eq2(path, teacher_action, mask * weight[:, None], K, reward)
+        P = jnp.exp(params.log_transitions)
+        P = P / P.sum(-1, keepdims=True)
+        policy, _, _ = planning.policy_iteration(P, planning.state_action_reward(P, r), gamma)
+        return IndirectRobotParams(params, policy)
+
+    return fit
+
+
+@functools.cache
+def _simulator(config_key, model: str, num_scales: int, kind: str):
+    config = _CONFIGS[config_key]
+    robot = direct_robot(num_scales) if model == "direct" else indirect_robot(kind)
+    return triad.make_simulate(config, robot)
+
+
+_CONFIGS: dict = {}
+
+
+def iteration_metrics(sessions: Sessions, desired, window: int) -> dict:
+    mask = np.asarray(sessions.mask)
+    t_act, r_act = np.asarray(sessions.teacher_action), np.asarray(sessions.robot_action)
+    desired = np.asarray(desired)
+    robot_spec = evaluate_lib.power_spectrum((r_act != NONE) & mask, mask, window)
+    want_spec = evaluate_lib.power_spectrum((desired != NONE) & mask, mask, window)
+    robot_dm = evaluate_lib.power_spectrum((r_act != NONE) & mask, mask, window, demean=True)
+    want_dm = evaluate_lib.power_spectrum((desired != NONE) & mask, mask, window, demean=True)
+    return dict(
+        intervention_rate=float((t_act != NONE)[mask].mean()),
+        robot_action_rate=float((r_act != NONE)[mask].mean()),
+        wanted_action_rate=float((desired != NONE)[mask].mean()),
+        robot_matches_wanted=float((r_act == desired)[mask].mean()),
+        rhythm_cosine=evaluate_lib.cosine(robot_spec, want_spec),
+        rhythm_cosine_demeaned=evaluate_lib.cosine(robot_dm, want_dm),
+    )
+
+
+def close_the_loop(config, key, model: str, baseline=None, progress=None) -> list[dict]:
+    """Run ``loop.iterations`` record-retrain-redeploy rounds for ``model`` (direct|indirect).
+    ``baseline``: the iteration-0 (Sessions, Truth) recorded with the fixed-frequency robot
+    (simulated if None). Returns one metrics dict per iteration, the baseline first."""
+    d, ind, lp = config.direct, config.indirect, config.loop
+    S = int(d.num_scales)
+    iters = int(lp.iterations)
+    key_cfg = config.to_json()
+    _CONFIGS[key_cfg] = config
+    if baseline is None:
+        key, k0 = jax.random.split(key)
+        baseline = triad.simulate_cohort(config, k0)
+    sessions, truth = baseline
+    C, T = np.asarray(sessions.mask).shape
+    window = int(config.evaluate.rhythm_window_s)
+    # a fixed-size store of every cohort recorded (zero weight until filled): one compile
+    store = [Sessions(*map(np.asarray, sessions))]
+    rows = [dict(iteration=0, model=model, robot="fixed_frequency",
+                 **iteration_metrics(sessions, truth.desired_action, window))]
+    sim = _simulator(key_cfg, model, S, ind.emission)
+    for it in range(1, iters + 1):
+        key, k_fit, k_sim = jax.random.split(key, 3)
+        recorded = store if lp.aggregate else store[-1:]
+        pad = iters - len(recorded)
+        blank = Sessions(*(np.zeros_like(x) for x in store[0]))
+        full = Sessions(*(np.concatenate(xs, 0) for xs in zip(*(recorded + [blank] * pad))))
+        filled = np.repeat(np.arange(iters) < len(recorded), C)
+        weight = full.mask & filled[:, None]
+        if model == "direct":
+            feats = features_lib.session_features(Sessions(*map(jnp.asarray, full)), S)
+            params = _fit_direct_fn(int(d.max_iter), float(d.tol))(
+                feats, jnp.asarray(full.action), jnp.asarray(weight, jnp.float32),
+                jnp.float32(d.ridge))
+        else:
+            params = _fit_indirect_fn(int(ind.num_states), int(ind.em_iters), int(ind.restarts),
+                                      ind.emission, ind.reward)(
+                k_fit, jnp.asarray(full.observations), jnp.asarray(full.action),
+                jnp.asarray(full.teacher_action), jnp.asarray(full.mask),
+                jnp.asarray(filled, jnp.float32), jnp.float32(ind.gamma))
+        new, new_truth = sim(k_sim, params)
+        new = Sessions(*map(np.asarray, new))
+        store.append(new)
+        rows.append(dict(iteration=it, model=model, robot=model,
+                         **iteration_metrics(new, np.asarray(new_truth.desired_action), window)))
+        if progress is not None:
+            progress.update(1)
+    return rows

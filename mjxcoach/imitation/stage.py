@@ -1,0 +1,256 @@
+"""``python train.py imitation``: learn a teaching policy from (simulated or coded) sessions.
+
+Default: a simulated cohort (8 children, about 4 minutes each, the ground-truth teacher of
+``imitation.teacher``), written as ``sessions.csv`` in the coded-sessions schema. ``--data FILE``
+analyses real coded sessions instead (the loader's counted fixes are reported).
+
+Writes ``table1.csv`` (``action, direct, indirect``), ``table2.csv`` (``action, first,
+second``), ``ridge_sweep.csv``, ``rhythm.json``, ``loop.csv`` (closing the loop, simulated teacher),
+``models/`` (direct and indirect models fitted on every session), figures
+(``fig4_kernels.png``, ``fig5_relationships.png``, ``spectra.png``, ``loop.png``) and returns the
+report section.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from mjxcoach.config import ConfigError
+from mjxcoach.imitation import data as data_lib
+from mjxcoach.imitation import evaluate as evaluate_lib
+from mjxcoach.imitation import features as features_lib
+from mjxcoach.imitation import loop as loop_lib
+from mjxcoach.imitation import triad
+from mjxcoach.io.checkpoints import save_pytree
+from mjxcoach.io.figures import save_figure
+
+
+def _md_table(df: pd.DataFrame, floatfmt: str = ".4f") -> str:
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, row in df.iterrows():
+        cells = [format(v, floatfmt) if isinstance(v, float) else str(v) for v in row]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def fig4_kernels(sessions, path, channel: int = 4, num_scales: int = 16, seconds: int = 120):
+    """One channel's binary series (stem plot) and its 16 box-kernel features (the paper's Fig. 4;
+    default channel: teacher or robot said the name)."""
+    import matplotlib.pyplot as plt
+
+    s = data_lib.Sessions(*map(jnp.asarray, sessions))
+    x = np.asarray(features_lib.channels(s.observations, s.action))[0, :seconds, channel]
+    f = np.asarray(features_lib.history_features(jnp.asarray(x)[:, None], num_scales))
+    fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    axes[0].stem(np.arange(seconds), x, basefmt=" ")
+    axes[0].set_ylabel(features_lib.GROUP_LABELS[channel], fontsize=8)
+    for w in range(num_scales):
+        axes[1].plot(f[:, w], color=plt.cm.viridis(w / num_scales), lw=1)
+    axes[1].set_ylabel("box kernels 1..16 s")
+    axes[1].set_xlabel("second")
+    return save_figure(fig, path)
+
+
+def fig5_relationships(rel: dict, path):
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(rel), figsize=(4 * len(rel), 3.2))
+    for ax, (_, r) in zip(np.atleast_1d(axes), rel.items()):
+        ax.plot(r["seconds"], r["model"], "o-", label="direct model (LOCO)")
+        ax.plot(r["seconds"], r["coded"], "s--", alpha=0.7, label="coded rate")
+        ax.set_title(r["title"])
+        ax.set_xlabel(r["xlabel"], fontsize=8)
+        ax.set_ylabel("P(action)")
+    np.atleast_1d(axes)[0].legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def fig_spectra(spectra: dict, window: int, path):
+    import matplotlib.pyplot as plt
+
+    freq = np.fft.rfftfreq(window, d=1.0)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.2))
+    for ax, sfx in zip(axes, ("", "_demeaned")):
+        for name in ("demonstrations", "direct", "indirect", "baseline"):
+            ax.semilogy(freq[1:], np.maximum(spectra[name + sfx][1:], 1e-6), label=name)
+        ax.set_xlabel("frequency (1/s)")
+        ax.set_title("power spectrum" + (" (window mean removed)" if sfx else ""))
+    axes[0].legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def fig_loop(df: pd.DataFrame, path):
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    for model, g in df.groupby("model"):
+        axes[0].plot(g.iteration, g.intervention_rate, "o-", label=model)
+        axes[1].plot(g.iteration, g.rhythm_cosine_demeaned, "o-", label=model)
+    axes[0].set_ylabel("teacher intervention rate")
+    axes[1].set_ylabel("rhythm cosine (robot vs wanted, demeaned)")
+    for ax in axes:
+        ax.set_xlabel("iteration (0 = fixed-frequency robot)")
+    axes[0].legend()
+    return save_figure(fig, path)
+
+
+def _fit_full(config, sessions, key):
+    """Direct and indirect models fitted on every session (the deployable models)."""
+    d, ind = config.direct, config.indirect
+    s = data_lib.Sessions(*map(jnp.asarray, sessions))
+    feats = features_lib.session_features(s, int(d.num_scales))
+    direct = loop_lib._fit_direct_fn(int(d.max_iter), float(d.tol))(
+        feats, s.action, s.mask.astype(jnp.float32), jnp.float32(d.ridge))
+    indirect = loop_lib._fit_indirect_fn(int(ind.num_states), int(ind.em_iters),
+                                         int(ind.restarts), ind.emission, ind.reward)(
+        key, s.observations, s.action, s.teacher_action, s.mask,
+        jnp.ones(s.mask.shape[0], jnp.float32), jnp.float32(ind.gamma))
+    return direct, indirect
+
+
+def run(config, run, options) -> str:
+    c = config.imitation
+    key = jax.random.key(int(config.seed))
+    k_data, k_eval, k_full, k_loop = jax.random.split(key, 4)
+    steps = 4 + len(c.loop.models) * int(c.loop.iterations)
+    bar = tqdm(total=steps, desc="imitation", unit="step")
+    notes = []
+    truth = None
+    if options.data:
+        try:
+            sessions, info = data_lib.load_sessions(options.data)
+        except data_lib.DataError as e:
+            raise ConfigError(f"--data: {e}") from None
+        if len(info.child_ids) < 2:
+            raise ConfigError(f"--data: {options.data} holds {len(info.child_ids)} child; "
+                              "leave-one-child-out needs at least 2")
+        source = (f"coded sessions `{options.data}`: {len(info.child_ids)} children, "
+                  f"{len(info.session_ids)} sessions, {info.num_rows} s")
+        notes.append(f"Seconds with more than one teacher action (kept the most specific, "
+                     f"feedback > hint > ask > repeat): {info.num_teacher_conflicts}; seconds "
+                     f"where the robot said the name during another teacher action: "
+                     f"{info.num_robot_overlaps}.")
+        child_ids = info.child_ids
+    else:
+        sessions, truth = triad.simulate_cohort(c, k_data)
+        child_ids = None
+        data_lib.write_sessions(run.path / "sessions.csv", sessions)
+        n_sec = int(np.asarray(sessions.mask).sum())
+        source = (f"simulated cohort: {c.cohort.num_children} children, {n_sec} s in all "
+                  f"([sessions.csv](sessions.csv)); ground-truth teacher `imitation.teacher`")
+    bar.set_postfix_str("evaluation (LOCO, selection)")
+    bar.update(1)
+    ev = evaluate_lib.evaluate(c, sessions, k_eval)
+    bar.update(1)
+
+    t1 = pd.DataFrame([dict(action=a, direct=ev.table1[a]["direct"],
+                            indirect=ev.table1[a]["indirect"])
+                       for a in (*data_lib.ACTIONS, "Average")])
+    t1.loc[t1.action == "Average", "action"] = "average"
+    t1.to_csv(run.path / "table1.csv", index=False)
+    labels = features_lib.GROUP_LABELS
+    t2 = pd.DataFrame([dict(action=a, first=labels[f], second=labels[s])
+                       for a, (f, s) in ev.table2.items()])
+    t2.to_csv(run.path / "table2.csv", index=False)
+    sweep = pd.DataFrame([dict(ridge=r, **dict(zip(data_lib.ACTIONS, v)), average=np.mean(v))
+                          for r, v in ev.ridge_sweep.items()])
+    sweep.to_csv(run.path / "ridge_sweep.csv", index=False)
+    rhythm = {k: v for k, v in ev.rhythm.items()}
+    run.write_json("rhythm.json", rhythm)
+    run.write_json("relationships.json", ev.relationships)
+    oracle = None
+    if truth is not None:
+        oracle = evaluate_lib.table1_correlations(truth.policy_probs, sessions,
+                                                  float(c.evaluate.smooth_sigma_s))
+    run.log(stage="imitation", **{f"table1_{r.action}_{m}": float(getattr(r, m))
+                                  for r in t1.itertuples() for m in ("direct", "indirect")},
+            rhythm_direct=rhythm["direct"], rhythm_indirect=rhythm["indirect"],
+            rhythm_baseline=rhythm["baseline"])
+
+    fig4_kernels(sessions, run.figures / "fig4_kernels.png", num_scales=int(c.direct.num_scales))
+    fig5_relationships(ev.relationships, run.figures / "fig5_relationships.png")
+    fig_spectra({k: np.asarray(v) for k, v in rhythm["spectra"].items()},
+                int(c.evaluate.rhythm_window_s), run.figures / "spectra.png")
+
+    bar.set_postfix_str("deployable models")
+    direct, indirect = _fit_full(c, sessions, k_full)
+    save_pytree(run.sub("models") / "direct", direct._asdict())
+    save_pytree(run.sub("models") / "indirect",
+                {"hmm": indirect.hmm._asdict(), "policy": indirect.policy})
+    bar.update(1)
+
+    bar.set_postfix_str("closing the loop")
+    baseline = (sessions, truth) if truth is not None else None
+    rows = []
+    for model in c.loop.models:
+        rows += loop_lib.close_the_loop(c, k_loop, model, baseline=baseline, progress=bar)
+    loop_df = pd.DataFrame(rows)
+    loop_df.to_csv(run.path / "loop.csv", index=False)
+    for r in rows:
+        run.log(stage="imitation_loop", **r)
+    fig_loop(loop_df, run.figures / "loop.png")
+    bar.update(1)
+    bar.close()
+
+    # ---------------------------------------------------------------- report section
+    md_t1 = t1.copy()
+    md_t1["action"] = list(data_lib.ACTION_LABELS) + ["Average"]
+    if oracle is not None:
+        md_t1["ground-truth policy"] = list(oracle) + [float(np.mean(oracle))]
+    md_t2 = t2.copy()
+    md_t2["action"] = list(data_lib.ACTION_LABELS)
+    loop_cols = ["model", "iteration", "intervention_rate", "robot_action_rate",
+                 "robot_matches_wanted", "rhythm_cosine", "rhythm_cosine_demeaned"]
+    sel = ev.selection_scores
+    lines = [
+        f"Data: {source}.", *notes, "",
+        "## Table I: leave-one-child-out correlation with the smoothed (2 s) actions", "",
+        _md_table(md_t1), "",
+        (f"Direct model ridge {c.direct.ridge} (sum of cross-entropy + ridge/2 |W|^2); sweep in "
+         "[ridge_sweep.csv](ridge_sweep.csv) (not used to pick the ridge). "
+         + ("The ground-truth column correlates the simulator's own teaching policy with the "
+            "same smoothed actions: the ceiling for any model." if oracle is not None else "")),
+        "",
+        "## Table II: sequential feature-group selection (action vs rest)", "",
+        _md_table(md_t2), "",
+        "First-round LOCO correlation of the chosen group: " + ", ".join(
+            f"{a} {np.nanmax(sel[i, 0]):.3f}" for i, a in enumerate(data_lib.ACTIONS)) + ".",
+        "",
+        "## Rhythm (cosine of action/no-action power spectra, 2-minute windows)", "",
+        f"direct {rhythm['direct']:.4f}, indirect {rhythm['indirect']:.4f}, fixed-frequency "
+        f"baseline {rhythm['baseline']:.4f} (paper: 0.9687, 0.9420, 0.9115); without each "
+        f"window's mean: direct {rhythm['direct_demeaned']:.4f}, indirect "
+        f"{rhythm['indirect_demeaned']:.4f}, baseline {rhythm['baseline_demeaned']:.4f}. "
+        f"{rhythm['num_windows']} windows. [rhythm.json](rhythm.json)", "",
+        "![spectra](figures/spectra.png)", "",
+        "## Learned relationships (Fig. 5) and the kernels (Fig. 4)", "",
+        "![fig5](figures/fig5_relationships.png)", "",
+        "![fig4](figures/fig4_kernels.png)", "",
+        f"Indirect policies per fold (action per HMM state): "
+        f"{json.dumps([[data_lib.ACTIONS[a] for a in p] for p in ev.indirect_policies[:3]])} "
+        f"... (reward `{c.indirect.reward}`).", "",
+        "## Closing the loop (simulated teacher intervenes where the robot departs)", "",
+        _md_table(loop_df[loop_cols], ".3f"), "",
+        "![loop](figures/loop.png)", "",
+    ]
+    first_int = loop_df[loop_df.iteration == 0].intervention_rate.iloc[0]
+    for model, g in loop_df.groupby("model"):
+        last = g.iloc[-1]
+        verdict = ("falls" + (" to zero" if last.intervention_rate == 0 else
+                              " but does not reach zero")
+                   if last.intervention_rate < first_int else "does not fall")
+        lines.append(f"{model}: the intervention rate {verdict}: {first_int:.3f} with the "
+                     f"fixed-frequency robot, {last.intervention_rate:.3f} after {len(g) - 1} "
+                     f"iteration(s), while the robot acts in {last.robot_action_rate:.0%} of "
+                     f"the seconds (the teacher wants an action in "
+                     f"{last.wanted_action_rate:.0%}) and takes her wanted action in "
+                     f"{last.robot_matches_wanted:.0%}.")
+    del child_ids
+    return "\n".join(lines)
