@@ -2,7 +2,7 @@
 
 The table, serve range, goal and time limit come from the ``sim`` section (``sim.table``,
 ``sim.serve``, ``sim.goal``, ``sim.physics.max_time_s``); the simulated person intercepts the
-puck on the line ``x = -length/2 + sim.hand.init_x_from_learner_end``.
+puck on the hitting line of the scripted striker (``mjxcoach.sim.scripted.default_striker``).
 
 Learner population (``teach.learner.*``): each field is ``(median, spread)``; a participant's
 value is drawn as ``median * exp(spread * N(0, 1))`` for positive quantities and

@@ -11,10 +11,10 @@ decay as ``v(t) = v_0 exp(-k t)`` and side-rim impacts flip ``vy`` and scale it 
 restitution ``e``. Both are multiplicative, so in the "damped time"
 ``sigma(t) = (1 - exp(-k t)) / k`` the puck moves in straight lines at its initial velocity
 between impacts: a flight is a few exact event steps (``max_bounces`` reflections, static), no
-time stepping. The puck centre is confined to ``|y| <= width/2 - puck_radius``; the end walls
-are not modelled except that the goal strip is clipped at the coach end (a puck that reaches
-the end wall inside the goal's y range has entered it). Inside the goal's x strip the path is
-taken as straight (a rim impact there would happen outside any goal that does not touch a side
+time stepping. The puck centre is confined to ``|y| <= width/2 - puck_radius``; of the end
+walls only the coach end's matters: the goal strip is clipped at it, and a puck reflected by it
+can still enter a goal flush with it on the way back. Inside the goal's x strip the path is
+taken as straight (a side-rim impact there happens outside any goal that does not touch a side
 rim).
 
 **Physics model**: the learner's hand mallet in ``mjxcoach.sim.AirHockeyEnv`` strikes the puck
@@ -28,6 +28,8 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from mjxcoach.sim import scripted
 
 
 class TableSpec(NamedTuple):
@@ -64,7 +66,7 @@ def table_spec(sim_config, max_bounces: int = 4) -> TableSpec:
         goal_lo=(gx - sx / 2, gy - sy / 2),
         goal_hi=(gx + sx / 2, gy + sy / 2),
         serve_x=half_l - sim_config.serve.distance_from_coach_end,
-        hit_x=-half_l + sim_config.hand.init_x_from_learner_end,
+        hit_x=scripted.default_striker(sim_config).hit_x,  # where the MJX striker hits too
         time_limit=sim_config.physics.max_time_s,
         max_bounces=max_bounces,
     )
@@ -123,28 +125,46 @@ def serve_to_hit(spec: TableSpec, serve_velocity) -> Hit:
     return Hit(position, v * decay, t)
 
 
+def _entry(y, vy, ylo, yhi):
+    """Damped time until a straight path at height ``y`` moving ``vy`` is in [ylo, yhi]."""
+    inside = (y >= ylo) & (y <= yhi)
+    border = jnp.where(y > yhi, yhi, ylo)
+    safe_vy = jnp.where(vy == 0, 1.0, vy)
+    to_border = jnp.where(vy == 0, jnp.inf, (border - y) / safe_vy)
+    return jnp.where(inside, 0.0, jnp.where(to_border >= 0, to_border, jnp.inf))
+
+
 def strike_outcome(spec: TableSpec, hit: Hit, strike_velocity):
-    """True when the puck struck at ``hit`` with ``strike_velocity`` enters the goal in time."""
+    """True when the puck struck at ``hit`` with ``strike_velocity`` enters the goal in time.
+
+    Two straight pieces inside the goal's x strip are checked: on the way in (from ``x_lo`` to
+    the coach-end wall or ``x_hi``), and, for a goal flush with the end wall, on the way back
+    after the end-wall reflection (restitution e) - a puck that hits the wall just beside the
+    goal can bounce back into it.
+    """
     strike_velocity = jnp.asarray(strike_velocity, jnp.float32)
     vx = strike_velocity[0]
     x_lo = spec.goal_lo[0]
     x_hi = jnp.minimum(spec.goal_hi[0], spec.end_x)
+    flush = spec.goal_hi[0] >= spec.end_x
     y_lo, y_hi = spec.goal_lo[1], spec.goal_hi[1]
     forward = vx > 0
     safe_vx = jnp.where(forward, vx, 1.0)
     sigma_in = jnp.maximum((x_lo - hit.position[0]) / safe_vx, 0.0)
-    sigma_out = (x_hi - hit.position[0]) / safe_vx
+    length_in = (x_hi - jnp.maximum(hit.position[0], x_lo)) / safe_vx
     p_in, v_in = fly(spec, hit.position, strike_velocity, sigma_in)
     y1, vy1 = p_in[1], v_in[1]
-    inside_now = (y1 >= y_lo) & (y1 <= y_hi)
-    border = jnp.where(y1 > y_hi, y_hi, y_lo)
-    safe_vy = jnp.where(vy1 == 0, 1.0, vy1)
-    to_border = jnp.where(vy1 == 0, jnp.inf, (border - y1) / safe_vy)
-    to_border = jnp.where(to_border >= 0, to_border, jnp.inf)  # moving away from the goal
-    sigma_enter = jnp.where(inside_now, sigma_in, sigma_in + to_border)
-    reaches = sigma_enter <= sigma_out
+    enter_in = _entry(y1, vy1, y_lo, y_hi)
+    # back from the end wall: starts at the wall height, x speed scaled by e
+    y_wall = y1 + vy1 * length_in
+    length_back = (x_hi - x_lo) / (spec.restitution * safe_vx)
+    enter_back = _entry(y_wall, vy1, y_lo, y_hi)
+    sigma_enter = jnp.where(
+        enter_in <= length_in, sigma_in + enter_in,
+        jnp.where(flush & (enter_back <= length_back) & (jnp.abs(y_wall) <= spec.wall_y),
+                  sigma_in + length_in + enter_back, jnp.inf))
     t_enter = hit.time + sigma_to_time(sigma_enter, spec.damping)
-    return forward & reaches & jnp.isfinite(t_enter) & (t_enter <= spec.time_limit)
+    return forward & jnp.isfinite(t_enter) & (t_enter <= spec.time_limit)
 
 
 def round_outcome(spec: TableSpec, serve_velocity, strike_velocity):

@@ -1,0 +1,107 @@
+"""The physics round model: the learner's hand mallet in ``AirHockeyEnv`` strikes the puck (MJX).
+
+``make_round_fn(config)(serve, strike_velocity) -> bool`` plays one round in MJX: the env is
+reset with the serve, the scripted striker (``mjxcoach.sim.scripted.hand_strike_action``) drives
+the hand mallet so that the struck puck leaves with ``strike_velocity`` (the learner's strike),
+and the round succeeds when the env reports the puck in the goal after the hit, before the
+episode ends (time limit ``sim.physics.max_time_s``, a miss, a stall or a second touch). The
+arm is switched off and the hand on. It is pure JAX and vmaps like the analytic model, so
+``make_study(..., round_fn=make_round_fn(config))`` runs a whole study on physics.
+
+The analytic model uses the same hitting line as the striker (``rounds.table_spec``), and
+:func:`agreement` measures how often the two give the same outcome.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mjxcoach.sim import scripted
+from mjxcoach.teach import rounds
+
+
+def learner_sim_config(sim_config):
+    """The sim section with the hand on and the arm off (a copy)."""
+    c = sim_config.copy_and_resolve_references()
+    with c.unlocked():
+        c.hand.enabled = True
+        c.expert.enabled = False
+    return c
+
+
+def make_round_fn(config, corrections: int = 1):
+    """``round_fn(serve (2,), strike_velocity (2,)) -> bool`` on MJX; ``config`` = whole config.
+
+    The scripted striker does not give the puck exactly the commanded velocity (the contact is
+    soft and its timing approximate). With ``corrections`` > 0 the round is first played up to
+    just after the hit, the command is corrected by the velocity error seen there
+    (``command += strike - achieved``), and so on; then the round is played for real with the
+    last command. Each correction costs a rollout of ``probe`` steps (up to the latest hit).
+    """
+    from mjxcoach.sim.env import AirHockeyEnv  # MJX is heavy: import only when asked
+
+    sim = learner_sim_config(config.sim)
+    env = AirHockeyEnv(sim)
+    params = scripted.default_striker(sim)
+    num_steps = int(round(sim.physics.max_time_s / sim.physics.control_dt))
+    spec = rounds.table_spec(config.sim)
+    slowest = jnp.array([-min(sim.serve.speed_x), max(abs(v) for v in sim.serve.vy)])
+    latest_hit = float(rounds.serve_to_hit(spec, slowest).time)
+    probe = min(num_steps, int(latest_hit / sim.physics.control_dt) + 15)
+
+    def play(serve, command, length):
+        state = env.reset_with_serve(jax.random.PRNGKey(0), jnp.asarray(serve, jnp.float32))
+
+        def step(carry, _):
+            state, done, success = carry
+            action = scripted.hand_strike_action(env, state, command, params)
+            new = env.step(state, action)
+            success = success | (new.info["goal"] & ~done)
+            return (new, done | (new.done > 0), success), None
+
+        (state, _, success), _ = jax.lax.scan(
+            step, (state, jnp.zeros((), bool), jnp.zeros((), bool)), None, length=length)
+        return state, success
+
+    def round_fn(serve, strike_velocity):
+        strike_velocity = jnp.asarray(strike_velocity, jnp.float32)
+        command = strike_velocity
+        for _ in range(corrections):
+            state, _ = play(serve, command, probe)
+            achieved = state.info["hitting_state"][2:]
+            ok = state.info["hitting_state_set"]
+            command = jnp.where(ok, command + (strike_velocity - achieved), command)
+        _, success = play(serve, command, num_steps)
+        return success
+
+    return round_fn
+
+
+def sample_rounds(key, config, n: int, angle_sd: float = 0.15):
+    """``n`` random (serve, strike velocity) pairs like a learner's: aimed near the goal
+    (direct or banked) with angular noise ``angle_sd``, speeds 0.8-2 m/s."""
+    spec = rounds.table_spec(config.sim)
+    k_serve, k_kind, k_noise, k_speed = jax.random.split(key, 4)
+    lo, hi = config.sim.serve.speed_x
+    vlo, vhi = config.sim.serve.vy
+    u = jax.random.uniform(k_serve, (n, 2))
+    serve = jnp.stack([-(lo + (hi - lo) * u[:, 0]), vlo + (vhi - vlo) * u[:, 1]], -1)
+    hit = jax.vmap(rounds.serve_to_hit, (None, 0))(spec, serve)
+    kind = jax.random.randint(k_kind, (n,), 0, 3)
+    ideal = jnp.stack([rounds.direct_angle(spec, hit.position),
+                       rounds.bank_angle(spec, hit.position, 1.0),
+                       rounds.bank_angle(spec, hit.position, -1.0)], -1)
+    angle = jnp.take_along_axis(ideal, kind[:, None], 1)[:, 0]
+    angle = angle + angle_sd * jax.random.normal(k_noise, (n,))
+    speed = 0.8 + 1.2 * jax.random.uniform(k_speed, (n,))
+    return serve, speed[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
+
+
+def agreement(config, serve, strike, mjx_round_fn=None):
+    """(fraction of equal outcomes, analytic outcomes, MJX outcomes) over a batch of rounds."""
+    spec = rounds.table_spec(config.sim, config.teach.rounds.max_bounces)
+    mjx_round_fn = make_round_fn(config) if mjx_round_fn is None else mjx_round_fn
+    analytic = jax.jit(jax.vmap(lambda s, v: rounds.round_outcome(spec, s, v)))(serve, strike)
+    physics = jax.jit(jax.vmap(mjx_round_fn))(serve, strike)
+    return jnp.mean((analytic == physics).astype(jnp.float32)), analytic, physics
