@@ -1,0 +1,187 @@
+"""`python train.py skills`: expert rollouts -> (s0, s_h) -> VQ-VAE -> 15 teachable skills.
+
+Writes ``repels.npz`` (every rolled-out serve: s0, s_h, success), ``regions.json`` (expert
+success per serve region), ``skills.json`` (DESIGN.md's fields), VQ-VAE checkpoints, figures
+(the dataset, codebook usage, one instruction picture per skill as in the paper's Fig. 2 and a
+sheet with all of them) and a report section.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import numpy as np
+
+from mjxcoach.io.figures import save_figure
+from mjxcoach.sim import AirHockeyEnv
+from mjxcoach.skills import collect, discover, vqvae
+from mjxcoach.skills.library import SkillLibrary, save_json
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+SHIPPED_EXPERT = ROOT / "checkpoints" / "expert"
+
+
+def _expert_policy(config, options):
+    """(description, env, policy(state, aux), aux_fn(key, n)) for the rollouts.
+
+    The expert named in ``skills.expert_checkpoint``, else this run's expert stage, else the
+    shipped ``checkpoints/expert/``; if no expert checkpoint exists yet, the scripted arm
+    striker stands in (and the report says so).
+    """
+    candidates = []
+    if config.skills.expert_checkpoint:
+        candidates.append(pathlib.Path(config.skills.expert_checkpoint))
+    if "expert" in options.inputs:
+        candidates.append(pathlib.Path(options.inputs["expert"]))
+    candidates.append(SHIPPED_EXPERT)
+    for path in candidates:
+        folder = path / "expert" if (path / "expert" / "config.json").exists() else path
+        if (folder / "config.json").exists():
+            env, policy = load_expert_policy(folder, config)
+            return f"the trained expert at `{folder}`", env, _ignore_aux(policy), None
+    if config.skills.expert_checkpoint:
+        raise FileNotFoundError(
+            f"skills.expert_checkpoint={config.skills.expert_checkpoint!r}: no expert there "
+            "(expected a folder with config.json and params/, as `train.py expert` writes)")
+    env = AirHockeyEnv(config.sim)
+    return ("the scripted arm striker (no trained expert checkpoint yet), with a random aim per "
+            "serve: direct or banked off either side rim, 1.0-1.6 m/s",
+            env, collect.scripted_expert(env), collect.random_aims)
+
+
+# fields of the sim config an expert must have been trained with to be used in this env
+_MUST_MATCH = ("table.length", "table.width", "goal.center", "goal.size",
+               "serve.distance_from_coach_end", "expert.link_lengths", "expert.base_x",
+               "physics.control_dt")
+
+
+def load_expert_policy(folder, config):
+    """(env, policy(state) -> action) of a saved expert; its sim config must match ours."""
+    from mjxcoach.rl import networks
+    from mjxcoach.rl.stage import build_env
+
+    expert, trained, network = networks.load_expert(folder)
+    for key in _MUST_MATCH:
+        ours, theirs = config.sim, trained.sim
+        for part in key.split("."):
+            ours, theirs = ours[part], theirs[part]
+        if ours != theirs:
+            raise discover.SkillDiscoveryError(
+                f"the expert at {folder} was trained with sim.{key}={theirs!r} but this run has "
+                f"sim.{key}={ours!r}: train an expert for this table (python train.py expert "
+                f"--set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
+    act = networks.expert_policy(network, expert)
+    env = build_env(trained)
+    return env, lambda state: act(state.obs)
+
+
+def _ignore_aux(policy):
+    return lambda state, _aux: policy(state)
+
+
+def run(config, run, options) -> str:
+    c = config.skills
+    key = jax.random.PRNGKey(config.seed)
+    k_serve, k_aim, k_roll, k_vq = jax.random.split(key, 4)
+    source, env, policy, aux_fn = _expert_policy(config, options)
+    print(f"[skills] rolling out {source}")
+    serves = collect.make_serves(config, k_serve)
+    aux = None if aux_fn is None else aux_fn(k_aim, serves.shape[0])
+    repels = jax.device_get(collect.make_collect(env, policy)(serves, k_roll, aux))
+    np.savez(run.path / "repels.npz", **repels._asdict())
+    regions = collect.success_by_region(repels, config.sim)
+    run.write_json("regions.json", regions)
+    success = np.asarray(repels.success)
+    run.log(stage="collect", n_serves=len(success), success_rate=float(success.mean()))
+    if not success.any():
+        raise discover.SkillDiscoveryError(
+            f"the expert repelled none of the {len(success)} serves into the goal; train it "
+            "longer (python train.py expert --preset paper) or use --from-checkpoint")
+    data = np.concatenate([repels.s0, repels.s_h], axis=1)[success]
+    model, params, normalizer, history = vqvae.fit(c.vqvae, data, k_vq, run=run,
+                                                   resume=options.resume)
+    library = discover.build_library(c, model, params, normalizer, repels.s0, repels.s_h,
+                                     success)
+    save_json(library, run.path / "skills.json")
+    codes = np.asarray(vqvae.assign(model, params, normalizer.normalize(data)))
+    figs = _figures(config, run, library, repels, codes, c.vqvae.num_codes)
+    last = history[-1] if history else {}
+    lines = [
+        f"Rolled out {source} on {len(success)} serves: {success.mean():.1%} repelled into the "
+        f"goal; {int(success.sum())} successful repels train the VQ-VAE (K = {c.vqvae.num_codes}"
+        f", {'EMA' if c.vqvae.ema else 'gradient'} codebook, dead-code restart "
+        f"{'on' if c.vqvae.dead_code_restart else 'off'}).",
+        "",
+        f"VQ-VAE after {last.get('step', 0)} steps: reconstruction "
+        f"{last.get('reconstruction', 0):.3f} (eq. 3, normalised units), perplexity "
+        f"{last.get('perplexity', 0):.1f}, "
+        f"{int(last.get('codes_in_use', 0))} codes in use; {len(np.unique(codes))} codes hold "
+        f"the data.",
+        "",
+        f"Library: {library.num_skills} skills ([skills.json](skills.json)).",
+        "",
+        "| skill | serve (vx, vy) m/s | hit position (x, y) m | hit velocity (vx, vy) m/s | "
+        "support | expert success |",
+        "|---|---|---|---|---|---|",
+    ]
+    for k in range(library.num_skills):
+        s0, sh = np.asarray(library.s0[k]), np.asarray(library.s_h[k])
+        lines.append(f"| {k} | ({s0[2]:.2f}, {s0[3]:.2f}) | ({sh[0]:.2f}, {sh[1]:.2f}) | "
+                     f"({sh[2]:.2f}, {sh[3]:.2f}) | {int(library.support[k])} | "
+                     f"{float(library.expert_success[k]):.2f} |")
+    lines += ["", *(f"![{name}]({path})" for name, path in figs)]
+    return "\n".join(lines)
+
+
+def _figures(config, run, library: SkillLibrary, repels, codes, num_codes):
+    import matplotlib.pyplot as plt
+
+    from mjxcoach.sim import render
+
+    out = []
+    # one instruction picture per skill (Fig. 2: blue = serve s0, red = hitting state s_h)
+    skill_dir = run.figures / "skills"
+    for k in range(library.num_skills):
+        fig, ax = plt.subplots(figsize=(6, 3))
+        instruction_picture(config.sim, library, k, ax)
+        save_figure(fig, skill_dir / f"skill_{k:02d}.png")
+    n = library.num_skills
+    cols = 5
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.2 * rows))
+    for k, ax in enumerate(np.ravel(axes)):
+        if k < n:
+            instruction_picture(config.sim, library, k, ax)
+        else:
+            ax.axis("off")
+    out.append(("all skills", save_figure(fig, run.figures / "skills_sheet.png")
+                .relative_to(run.path)))
+    # the (s0, s_h) dataset
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
+    s0, sh, ok = np.asarray(repels.s0), np.asarray(repels.s_h), np.asarray(repels.success)
+    axes[0].scatter(-s0[:, 2], s0[:, 3], c=np.where(ok, "tab:green", "tab:red"), s=6)
+    axes[0].set(xlabel="serve speed toward the learner |vx| (m/s)", ylabel="serve vy (m/s)",
+                title="serves (green: repelled into the goal)")
+    axes[1].quiver(sh[ok, 0], sh[ok, 1], sh[ok, 2], sh[ok, 3], codes, cmap="tab20",
+                   angles="xy", scale_units="xy", scale=8, width=0.003)
+    render.render_state(config.sim, np.array([np.nan, np.nan]), ax=axes[1])
+    axes[1].set_title("hitting states s_h of successful repels (colour: code)")
+    out.append(("dataset", save_figure(fig, run.figures / "dataset.png").relative_to(run.path)))
+    fig, ax = plt.subplots(figsize=(6, 2.5))
+    ax.bar(np.arange(num_codes), np.bincount(codes, minlength=num_codes))
+    ax.set(xlabel="code", ylabel="successful repels", title="codebook usage")
+    out.append(("codebook usage", save_figure(fig, run.figures / "codebook_usage.png")
+                .relative_to(run.path)))
+    return out
+
+
+def instruction_picture(sim_config, library: SkillLibrary, k: int, ax):
+    """The paper's Fig. 2 instruction: table, serve s0 (blue arrow), hitting state s_h (red)."""
+    from mjxcoach.sim import render
+
+    s0, sh = np.asarray(library.s0[k]), np.asarray(library.s_h[k])
+    render.render_state(sim_config, s0[:2], ax=ax)
+    render.draw_arrow(ax, s0[:2], s0[2:], "tab:blue")
+    render.draw_arrow(ax, sh[:2], sh[2:], "tab:red")
+    ax.set_title(f"skill {k}: serve ({s0[2]:.2f}, {s0[3]:.2f}) m/s", fontsize=8)
