@@ -17,8 +17,9 @@ def spec():
     return rounds.table_spec(get_config("quick").sim)
 
 
-def _step_puck(spec, p, v, dt, steps):
-    """Brute force: tiny steps with exact damping per step, reflections with restitution."""
+def _step_puck(spec, p, v, dt, steps, end_wall=False):
+    """Brute force: tiny steps with exact damping per step, reflections with restitution
+    off the side rims (and the coach-end wall with ``end_wall``)."""
     p, v = p.copy(), v.copy()
     track = np.empty((steps + 1,) + p.shape)
     track[0] = p
@@ -31,6 +32,11 @@ def _step_puck(spec, p, v, dt, steps):
             p[..., 1] = np.where(out, sign * spec.wall_y - spec.restitution
                                  * (p[..., 1] - sign * spec.wall_y), p[..., 1])
             v[..., 1] = np.where(out, -spec.restitution * v[..., 1], v[..., 1])
+        if end_wall:
+            out = p[..., 0] > spec.end_x
+            p[..., 0] = np.where(out, spec.end_x - spec.restitution * (p[..., 0] - spec.end_x),
+                                 p[..., 0])
+            v[..., 0] = np.where(out, -spec.restitution * v[..., 0], v[..., 0])
         track[i + 1] = p
     return track
 
@@ -78,11 +84,9 @@ def test_outcome_agrees_with_brute_force_rounds(spec):
     dt = 2e-3
     t_left = spec.time_limit - np.asarray(hits.time)
     steps = int(np.ceil(t_left.max() / dt))
-    track = _step_puck(spec, np.asarray(hits.position, np.float64), strike, dt, steps)
+    track = _step_puck(spec, np.asarray(hits.position, np.float64), strike, dt, steps, True)
     x, y = track[..., 0], track[..., 1]
-    before_end_wall = np.maximum.accumulate(x, axis=0) <= spec.end_x
     in_goal = ((x >= spec.goal_lo[0]) & (y >= spec.goal_lo[1]) & (y <= spec.goal_hi[1])
-               & before_end_wall
                & (np.arange(steps + 1)[:, None] * dt <= t_left[None]))
     brute = in_goal.any(0)
     assert 0.1 < brute.mean() < 0.9  # a mix of successes and failures
