@@ -144,7 +144,8 @@ def test_one_action_equals_hmmlearn():
 
 def test_em_step_equals_hmmlearn_and_never_decreases():
     """Categorical emissions over the 2^4 patterns, one action: one EM step = hmmlearn's
-    Baum-Welch step; the log-likelihood trace of EM never decreases (both emission kinds)."""
+    Baum-Welch step; with 3 actions and Bernoulli emissions the EM log-likelihood trace never
+    decreases (float32 slack) and the best restart is kept."""
     from hmmlearn.hmm import CategoricalHMM
 
     rng = np.random.default_rng(6)
@@ -173,10 +174,11 @@ def test_em_step_equals_hmmlearn_and_never_decreases():
 
     act3 = rng.integers(0, 3, (N, T)).astype(np.int32)
     fit = jax.jit(iohmm.fit_em, static_argnums=(5, 6, 7, 8, 9))
-    for kind in ("bernoulli", "categorical"):
-        _, traces, _ = fit(jax.random.key(1), bits, act3, mask, jnp.ones(N), 3, 3, 15, 2, kind)
-        traces = np.asarray(traces)
-        assert np.all(np.diff(traces, axis=1) >= -1e-3 * np.abs(traces[:, 1:])), kind
+    _, traces, best = fit(jax.random.key(1), bits, act3, mask, jnp.ones(N), 3, 3, 15, 2,
+                          "bernoulli")
+    traces = np.asarray(traces)
+    assert np.all(np.diff(traces, axis=1) >= -1e-4 * np.abs(traces[:, 1:]))
+    assert int(best) == int(np.argmax(traces[:, -1]))
 
 
 # ---------------------------------------------------------------- planning

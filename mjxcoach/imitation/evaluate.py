@@ -44,6 +44,8 @@ class Evaluation(NamedTuple):
     relationships: dict  # Fig. 5 curves
     indirect_policies: np.ndarray  # [C, K] the policy fitted for each fold
     indirect_rewards: np.ndarray  # [C, K]
+    direct_model: logistic.LogisticParams  # fitted on every session (the deployable model)
+    indirect_model: tuple  # (HMMParams, policy [K]) fitted on every session
 
 
 def _batched_map(f, xs, batch_size: int):
@@ -78,6 +80,8 @@ def _held_out(per_fold, child):
 
 @functools.cache
 def _direct_loco_fn(C: int, max_iter: int, tol: float, batch_size: int):
+    """Folds 0..C-1 hold out that child; fold C holds out none (the deployable model)."""
+
     @jax.jit
     def run(feats, action, mask, child, ridges):
         N, T, D = feats.shape
@@ -88,14 +92,15 @@ def _direct_loco_fn(C: int, max_iter: int, tol: float, batch_size: int):
             fold, ridge = args
             w = (mask & (child[:, None] != fold)).reshape(-1).astype(x.dtype)
             params, info = logistic.fit(x, y, w, ridge, NUM_ACTIONS, max_iter, tol)
-            return logistic.predict_proba(params, feats), info.num_iter
+            return logistic.predict_proba(params, feats), params, info.num_iter
 
         R = ridges.shape[0]
-        folds = jnp.tile(jnp.arange(C), R)
-        rs = jnp.repeat(ridges, C)
-        probs, iters = _batched_map(one, (folds, rs), batch_size)
-        probs = probs.reshape(R, C, N, T, NUM_ACTIONS)
-        return jax.vmap(lambda p: _held_out(p, child))(probs), iters.reshape(R, C)
+        folds = jnp.tile(jnp.arange(C + 1), R)
+        rs = jnp.repeat(ridges, C + 1)
+        probs, params, iters = _batched_map(one, (folds, rs), batch_size)
+        probs = probs.reshape(R, C + 1, N, T, NUM_ACTIONS)[:, :C]
+        full = jax.tree.map(lambda a: a.reshape(R, C + 1, *a.shape[1:])[:, C], params)
+        return jax.vmap(lambda p: _held_out(p, child))(probs), full, iters.reshape(R, C + 1)
 
     return run
 
@@ -152,6 +157,8 @@ def _selection_fn(C: int, S: int, newton_iters: int, batch_size: int, sigma: flo
 @functools.cache
 def _indirect_loco_fn(C: int, K: int, iters: int, restarts: int, kind: str, reward: str,
                       batch_size: int):
+    """Folds 0..C-1 hold out that child; fold C holds out none (the deployable model)."""
+
     @jax.jit
     def run(key, obs, action, teacher_action, mask, child, gamma):
         def fold(args):
@@ -165,11 +172,13 @@ def _indirect_loco_fn(C: int, K: int, iters: int, restarts: int, kind: str, rewa
             P = P / P.sum(-1, keepdims=True)
             policy, _, _ = planning.policy_iteration(P, planning.state_action_reward(P, r), gamma)
             probs = iohmm.action_probabilities(params, policy, obs, action, mask, kind)
-            return probs, policy, r
+            return probs, params, policy, r
 
-        keys = jax.random.split(key, C)
-        probs, policies, rewards = _batched_map(fold, (jnp.arange(C), keys), batch_size)
-        return _held_out(probs, child), policies, rewards
+        keys = jax.random.split(key, C + 1)
+        probs, params, policies, rewards = _batched_map(fold, (jnp.arange(C + 1), keys),
+                                                        batch_size)
+        full = jax.tree.map(lambda a: a[C], (params, policies))
+        return _held_out(probs[:C], child), policies[:C], rewards[:C], full
 
     return run
 
@@ -282,12 +291,14 @@ def evaluate(config, sessions: Sessions, key) -> Evaluation:
     feats = features_lib.session_features(s, S)
     ridges = tuple(sorted(set(float(r) for r in d.ridges) | {float(d.ridge)}))
 
-    direct_all, _ = _direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)(
+    direct_all, direct_full, _ = _direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)(
         feats, s.action, s.mask, s.child, jnp.asarray(ridges, jnp.float32))
     direct_all = np.asarray(direct_all)
-    direct = direct_all[ridges.index(float(d.ridge))]
+    i_ridge = ridges.index(float(d.ridge))
+    direct = direct_all[i_ridge]
+    direct_model = jax.tree.map(lambda a: np.asarray(a[i_ridge]), direct_full)
     k_ind, _ = jax.random.split(key)
-    indirect, policies, rewards = _indirect_loco_fn(
+    indirect, policies, rewards, (hmm_full, policy_full) = _indirect_loco_fn(
         C, int(ind.num_states), int(ind.em_iters), int(ind.restarts), ind.emission, ind.reward,
         bs)(k_ind, s.observations, s.action, s.teacher_action, s.mask, s.child,
             jnp.float32(ind.gamma))
@@ -309,4 +320,5 @@ def evaluate(config, sessions: Sessions, key) -> Evaluation:
                          int(ev.rhythm_window_s), int(ev.rhythm_samples))
     rh["spectra"] = {k: v.tolist() for k, v in spectra.items()}
     return Evaluation(direct, indirect, table1, sweep, table2, np.asarray(scores), rh,
-                      relationships(direct, sessions), np.asarray(policies), np.asarray(rewards))
+                      relationships(direct, sessions), np.asarray(policies), np.asarray(rewards),
+                      direct_model, (jax.tree.map(np.asarray, hmm_full), np.asarray(policy_full)))

@@ -101,24 +101,10 @@ def fig_loop(df: pd.DataFrame, path):
     return save_figure(fig, path)
 
 
-def _fit_full(config, sessions, key):
-    """Direct and indirect models fitted on every session (the deployable models)."""
-    d, ind = config.direct, config.indirect
-    s = data_lib.Sessions(*map(jnp.asarray, sessions))
-    feats = features_lib.session_features(s, int(d.num_scales))
-    direct = loop_lib._fit_direct_fn(int(d.max_iter), float(d.tol))(
-        feats, s.action, s.mask.astype(jnp.float32), jnp.float32(d.ridge))
-    indirect = loop_lib._fit_indirect_fn(int(ind.num_states), int(ind.em_iters),
-                                         int(ind.restarts), ind.emission, ind.reward)(
-        key, s.observations, s.action, s.teacher_action, s.mask,
-        jnp.ones(s.mask.shape[0], jnp.float32), jnp.float32(ind.gamma))
-    return direct, indirect
-
-
 def run(config, run, options) -> str:
     c = config.imitation
     key = jax.random.key(int(config.seed))
-    k_data, k_eval, k_full, k_loop = jax.random.split(key, 4)
+    k_data, k_eval, k_loop = jax.random.split(key, 3)
     steps = 4 + len(c.loop.models) * int(c.loop.iterations)
     bar = tqdm(total=steps, desc="imitation", unit="step")
     notes = []
@@ -180,10 +166,9 @@ def run(config, run, options) -> str:
                 int(c.evaluate.rhythm_window_s), run.figures / "spectra.png")
 
     bar.set_postfix_str("deployable models")
-    direct, indirect = _fit_full(c, sessions, k_full)
-    save_pytree(run.sub("models") / "direct", direct._asdict())
-    save_pytree(run.sub("models") / "indirect",
-                {"hmm": indirect.hmm._asdict(), "policy": indirect.policy})
+    hmm, policy = ev.indirect_model
+    save_pytree(run.sub("models") / "direct", ev.direct_model._asdict())
+    save_pytree(run.sub("models") / "indirect", {"hmm": hmm._asdict(), "policy": policy})
     bar.update(1)
 
     bar.set_postfix_str("closing the loop")
