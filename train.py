@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
             pipeline.run_all(config, path, options)
         else:
             pipeline.run_stage(args.stage, config, path, options)
-    except (RunDirError, pipeline.StageNotReady, config_lib.ConfigError) as e:
+    except (RunDirError, pipeline.StageNotReady, config_lib.InputError, FileNotFoundError) as e:
         _fail(str(e))
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished work is kept in {path}. "

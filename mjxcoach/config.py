@@ -33,7 +33,12 @@ SECTIONS = {
 }
 
 
-class ConfigError(ValueError):
+class InputError(ValueError):
+    """Bad input from the user (a config value, a data file, a checkpoint): the message names
+    what is wrong and what is allowed; train.py prints it as one line and exits with code 2."""
+
+
+class ConfigError(InputError):
     """A configuration value is outside what is allowed; the message names the field."""
 
 

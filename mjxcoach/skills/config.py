@@ -10,6 +10,9 @@ from mjxcoach.config import require, require_positive, require_range
 def default_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     c.expert_checkpoint = ""  # "" = the expert stage of this run, else checkpoints/expert
+    # an expert trained in this run that scores less on held-out serves is passed over for the
+    # shipped one (or the scripted striker), e.g. the tiny CPU expert of the quick preset
+    c.min_expert_success = 0.5
 
     c.collect = ml_collections.ConfigDict()
     c.collect.n_serves = 256  # serves rolled out in one batched call
@@ -50,6 +53,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
                      "vqvae.learning_rate", "vqvae.batch_size", "vqvae.num_steps",
                      "vqvae.steps_per_chunk", "library.num_skills", "vqvae.min_std")
     require_range(c, p, "vqvae.beta", 0.0, None)
+    require_range(c, p, "min_expert_success", 0.0, 1.0)
     require_range(c, p, "vqvae.ema_decay", 0.0, 0.99999)
     require_range(c, p, "library.merge_threshold", 0.0, None)
     require(all(h > 0 for h in c.vqvae.hidden), "skills.vqvae.hidden", c.vqvae.hidden,

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mjxcoach.config import InputError
 from mjxcoach.skills import vqvae
 from mjxcoach.skills.library import SkillLibrary
 
@@ -24,7 +25,7 @@ STATE_DIM = 4  # (x, y, vx, vy)
 _SERVE_VEL = slice(2, 4)  # s0's (vx, vy): the serve varies only in velocity
 
 
-class SkillDiscoveryError(ValueError):
+class SkillDiscoveryError(InputError):
     """The data or settings cannot give the requested library; the message says what to change."""
 
 

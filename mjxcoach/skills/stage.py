@@ -8,6 +8,7 @@ sheet with all of them) and a report section.
 
 from __future__ import annotations
 
+import json
 import pathlib
 
 import jax
@@ -33,7 +34,14 @@ def _expert_policy(config, options):
     if config.skills.expert_checkpoint:
         candidates.append(pathlib.Path(config.skills.expert_checkpoint))
     if "expert" in options.inputs:
-        candidates.append(pathlib.Path(options.inputs["expert"]))
+        run_expert = pathlib.Path(options.inputs["expert"])
+        score = _eval_success(run_expert)
+        if score is not None and score < config.skills.min_expert_success:
+            print(f"[skills] this run's expert repels {score:.0%} of held-out serves (< "
+                  f"skills.min_expert_success={config.skills.min_expert_success:.0%}): using "
+                  "the shipped expert, or the scripted striker where none ships, instead")
+        else:
+            candidates.append(run_expert)
     candidates.append(SHIPPED_EXPERT)
     for path in candidates:
         folder = path / "expert" if (path / "expert" / "config.json").exists() else path
@@ -74,6 +82,11 @@ def load_expert_policy(folder, config):
     act = networks.expert_policy(network, expert)
     env = build_env(trained)
     return env, lambda state: act(state.obs)
+
+
+def _eval_success(run_dir: pathlib.Path) -> float | None:
+    path = run_dir / "eval.json"
+    return json.loads(path.read_text())["success_rate"] if path.exists() else None
 
 
 def _ignore_aux(policy):
