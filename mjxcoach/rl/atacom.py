@@ -175,8 +175,8 @@ class AtacomEnv(Wrapper):
         nstate = self.env.step(state, base)
         q1, qd1 = self._arm(nstate)
         info = dict(nstate.info, slack=mu + cmd.mu_dot * self.dt)
-        metrics = dict(nstate.metrics, violation=cons.violation(q1, qd1, self.limits),
-                       atacom_scale=cmd.scale)
+        metrics = {**state.metrics, **nstate.metrics,  # keep keys outer wrappers added
+                   "violation": cons.violation(q1, qd1, self.limits), "atacom_scale": cmd.scale}
         return nstate.replace(info=info, metrics=metrics)
 
 
@@ -202,4 +202,5 @@ class ConstraintMonitor(Wrapper):
 
     def step(self, state: State, action: jax.Array) -> State:
         nstate = self.env.step(state, action)
-        return nstate.replace(metrics=dict(nstate.metrics, violation=self._violation(nstate)))
+        metrics = {**state.metrics, **nstate.metrics, "violation": self._violation(nstate)}
+        return nstate.replace(metrics=metrics)

@@ -1,0 +1,197 @@
+"""Expert training, side by side at the same env and step budget:
+
+* ``ours``: mjxcoach PPO (``mjxcoach.rl.ppo``) on the ATACOM-wrapped ``AirHockeyEnv``;
+* ``brax``: ``brax.training.agents.ppo.train.train`` on the plain ``AirHockeyEnv`` (no ATACOM;
+  actions are the normalised joint velocities), with matched sizes (envs, unroll, minibatches,
+  epochs, learning rate, discount, network sizes);
+* ``raw_env`` / ``raw_atacom_env``: env steps/s of the vmapped env alone (random actions, the
+  same batch), the reference for the training-loop throughput.
+
+Both policies are then evaluated deterministically on the same held-out serves (success rate,
+max constraint violation, share of serves with a violation above ``rl.constraints.tolerance``).
+Steps/s exclude compilation (ours: chunks after the first; brax: between its progress calls).
+
+    python benchmarks/expert_vs_brax.py                       # small CPU defaults
+    python benchmarks/expert_vs_brax.py --num-envs 4096 --steps 40_000_000 --json   # GPU
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import functools
+import json
+import os
+import sys
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjxcoach import config as config_lib
+from mjxcoach.io.rundir import open_run_dir
+from mjxcoach.rl import atacom, evaluate, networks, ppo
+from mjxcoach.sim import AirHockeyEnv
+
+
+def _config(args):
+    p = config_lib.get_config(args.preset).rl.ppo
+    steps_per_update = args.num_envs * args.rollout_length
+    overrides = {
+        "rl.ppo.num_envs": args.num_envs, "rl.ppo.rollout_length": args.rollout_length,
+        "rl.ppo.num_minibatches": args.minibatches, "rl.ppo.num_epochs": args.epochs,
+        "rl.ppo.total_env_steps": max(args.steps, steps_per_update),
+        "rl.ppo.updates_per_chunk": args.updates_per_chunk or max(1, min(
+            p.updates_per_chunk, args.steps // steps_per_update // 4)),
+        "rl.eval.num_serves": args.eval_serves,
+    }
+    overrides.update(dict(config_lib.parse_override(s) for s in args.overrides))
+    return config_lib.get_config(args.preset, overrides)
+
+
+def raw_throughput(env, num_envs: int, steps: int = 100) -> float:
+    """Env steps/s of ``steps`` vmapped steps with random actions (compile excluded)."""
+
+    @jax.jit
+    def run(key):
+        state = jax.vmap(env.reset)(jax.random.split(key, num_envs))
+
+        def body(carry, k):
+            s = jax.vmap(env.step)(carry, jax.random.uniform(
+                k, (num_envs, env.action_size), minval=-1, maxval=1))
+            return s, s.reward
+
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
+
+    jax.block_until_ready(run(jax.random.PRNGKey(0)))
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(jax.random.PRNGKey(1)))
+    return num_envs * steps / (time.perf_counter() - t0)
+
+
+def _eval(config, env, policy):
+    serves = evaluate.held_out_serves(config)
+    result = jax.jit(evaluate.make_evaluate(config, env, policy))(
+        serves, jax.random.PRNGKey(config.rl.eval.seed + 1))
+    main, details = evaluate.summary(result, float(config.rl.constraints.tolerance))
+    return {**main, "violation_rate": details["violation_rate"], "hit_rate": details["hit_rate"]}
+
+
+def run_ours(config):
+    env = atacom.AtacomEnv(AirHockeyEnv(config.sim), config)
+    trainer = ppo.make_trainer(config, env)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        state, records = ppo.fit(trainer, jax.random.PRNGKey(config.seed),
+                                 open_run_dir(os.path.join(tmp, "run"), config), progress=False)
+        wall = time.perf_counter() - t0
+    per_chunk = [r for r in records if r["chunk"] > 0]
+    sps = (len(per_chunk) * trainer.steps_per_update / sum(r["wall_s"] for r in per_chunk)
+           if per_chunk else float("nan"))
+    policy = networks.expert_policy(trainer.network, ppo.expert_of(state))
+    return {"method": "ours_atacom", "env_steps": trainer.num_updates * trainer.steps_per_update,
+            "train_wall_s": wall, "steps_per_s": sps,
+            "train_max_violation": max(r["max_violation"] for r in records),
+            **_eval(config, env, policy)}
+
+
+def _device_put_replicated(x, devices):
+    """``jax.device_put_replicated`` (gone from jax's API in 0.10; brax 0.14 still calls it)."""
+    mesh = jax.sharding.Mesh(np.array(devices), ("d",))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d"))
+    return jax.tree.map(lambda a: jax.device_put(jnp.stack([a] * len(devices)), sharding), x)
+
+
+def run_brax(config):
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as brax_ppo
+
+    try:
+        jax.device_put_replicated  # noqa: B018
+    except AttributeError:
+        jax.device_put_replicated = _device_put_replicated
+
+    p, n = config.rl.ppo, config.rl.network
+    env = atacom.ConstraintMonitor(AirHockeyEnv(config.sim), config)
+    episode_length = evaluate.num_eval_steps(config)
+    calls = []
+
+    def progress(step, metrics):
+        calls.append((time.perf_counter(), int(step)))
+
+    factory = functools.partial(ppo_networks.make_ppo_networks,
+                                policy_hidden_layer_sizes=tuple(n.policy_hidden),
+                                value_hidden_layer_sizes=tuple(n.value_hidden))
+    t0 = time.perf_counter()
+    make_policy, params, _ = brax_ppo.train(
+        environment=env, num_timesteps=int(p.total_env_steps), episode_length=episode_length,
+        num_envs=int(p.num_envs), unroll_length=int(p.rollout_length),
+        batch_size=int(p.num_envs) // int(p.num_minibatches),
+        num_minibatches=int(p.num_minibatches), num_updates_per_batch=int(p.num_epochs),
+        learning_rate=float(p.learning_rate), entropy_cost=float(p.ent_coef),
+        discounting=float(p.gamma), gae_lambda=float(p.gae_lambda),
+        clipping_epsilon=float(p.clip_eps), max_grad_norm=float(p.max_grad_norm),
+        reward_scaling=float(p.reward_scale), normalize_observations=True,
+        network_factory=factory, num_evals=3, num_eval_envs=16, seed=int(config.seed),
+        progress_fn=progress)
+    wall = time.perf_counter() - t0
+    (t1, s1), (t2, s2) = calls[-2], calls[-1]
+    inference = make_policy(params, deterministic=True)
+    policy = lambda obs: inference(obs, jax.random.PRNGKey(0))[0]
+    return {"method": "brax_no_atacom", "env_steps": s2, "train_wall_s": wall,
+            "steps_per_s": (s2 - s1) / (t2 - t1), "train_max_violation": None,
+            **_eval(config, env, policy)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--num-envs", type=int, default=32)
+    ap.add_argument("--rollout-length", type=int, default=32)
+    ap.add_argument("--minibatches", type=int, default=4)
+    ap.add_argument("--epochs", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=32 * 32 * 40, help="env step budget per method")
+    ap.add_argument("--updates-per-chunk", type=int, default=0,
+                    help="0: about a quarter of the run")
+    ap.add_argument("--eval-serves", type=int, default=64)
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--skip", action="append", default=[], choices=["ours", "brax", "raw"])
+    ap.add_argument("--json", action="store_true", help="print JSON lines")
+    args = ap.parse_args(argv)
+    config = _config(args)
+    device = f"{jax.default_backend()}: {jax.devices()[0].device_kind}"
+    stamp = datetime.date.today().isoformat()
+    rows = []
+    if "raw" not in args.skip:
+        base = AirHockeyEnv(config.sim)
+        rows.append({"method": "raw_env", "steps_per_s": raw_throughput(base, args.num_envs)})
+        rows.append({"method": "raw_atacom_env", "steps_per_s": raw_throughput(
+            atacom.AtacomEnv(base, config), args.num_envs)})
+    if "ours" not in args.skip:
+        rows.append(run_ours(config))
+    if "brax" not in args.skip:
+        rows.append(run_brax(config))
+    for r in rows:
+        r.update(benchmark="expert_vs_brax", num_envs=args.num_envs, device=device, date=stamp)
+    if args.json:
+        for r in rows:
+            print(json.dumps(r))
+        return 0
+    cols = ("method", "env_steps", "steps_per_s", "train_wall_s", "success_rate",
+            "max_violation", "violation_rate", "hit_rate", "mean_time_to_goal_s")
+    print(f"expert_vs_brax on {device}, {args.num_envs} envs, {stamp}")
+    print(" | ".join(f"{c:>14}" for c in cols))
+    for r in rows:
+        cells = []
+        for c in cols:
+            v = r.get(c)
+            cells.append(f"{v:>14.4g}" if isinstance(v, float) else f"{str(v):>14}")
+        print(" | ".join(cells))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
