@@ -10,7 +10,6 @@ the constraint-wise worst values.
 from __future__ import annotations
 
 import math
-import pathlib
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -207,38 +206,12 @@ def plot_margins(traj: Trajectory, control_dt: float):
     return fig
 
 
-def write_rollout_gif(path, traj: Trajectory, config, frames: int = 60, fps: int = 25):
-    """A top-down GIF of one rollout (table, goal, arm links, mallet, puck)."""
-    import io
+def write_rollout_gif(path, traj: Trajectory, config, frames: int = 60):
+    """A top-down GIF of one rollout until its done step (``mjxcoach.sim.render``)."""
+    from mjxcoach.sim import render
 
-    import matplotlib.pyplot as plt
-    from PIL import Image
-
-    from mjxcoach.sim import arm
-
-    alive = np.asarray(traj.alive)
-    n = int(alive.sum())
-    idx = np.unique(np.linspace(0, max(n - 1, 0), min(frames, max(n, 1))).astype(int))
-    e, t = config.sim.expert, config.sim.table
-    joints = np.asarray(arm.joint_positions(jnp.asarray(traj.q), e.link_lengths, e.base_x))
-    puck = np.asarray(traj.puck)
-    images = []
-    for i in idx:
-        fig, ax = plt.subplots(figsize=(6, 3))
-        _table(ax, config.sim)
-        ax.plot(joints[i, :, 0], joints[i, :, 1], "-o", color="tab:blue", lw=3, ms=4)
-        ax.add_patch(plt.Circle(joints[i, -1], t.mallet_radius, color="tab:blue", alpha=0.6))
-        ax.add_patch(plt.Circle(puck[i, :2], t.puck_radius, color="tab:red"))
-        ax.plot(puck[: i + 1, 0], puck[: i + 1, 1], color="tab:red", lw=1, alpha=0.5)
-        ax.set_title(f"t = {i * config.sim.physics.control_dt:.2f} s", fontsize=9)
-        ax.axis("off")
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=70)
-        plt.close(fig)
-        buf.seek(0)
-        images.append(Image.open(buf).convert("P"))
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps),
-                   loop=0)
-    return path
+    n = max(int(np.asarray(traj.alive).sum()), 1)
+    every = max(1, math.ceil(n / frames))
+    return render.render_rollout_gif(
+        config.sim, {"puck": np.asarray(traj.puck)[:n], "arm_q": np.asarray(traj.q)[:n]},
+        path, every=every)
