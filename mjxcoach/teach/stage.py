@@ -9,7 +9,8 @@ group); the study written to ``rounds.csv`` is replication 0 restricted to the f
 ``teach.protocol.participants_per_group`` of each group. The replications give the power table.
 
 Writes ``rounds.csv``, ``participants.csv``, ``summary.csv``, ``anova.csv``, ``tukey.csv``,
-``mastered.csv``, ``power.csv`` (simulated only), ``skills.json`` (the library used),
+``mastered.csv``, ``power.csv`` and ``expected.csv`` (per-group means over all replications;
+simulated only), ``skills.json`` (the library used),
 ``questionnaires.csv`` + ``questionnaire_anova.csv`` (with ``--questionnaires``), figures.
 """
 
@@ -141,7 +142,7 @@ def _markdown_table(frame: pd.DataFrame, floatfmt: str = "{:.3g}") -> str:
 
 def run(config, run, options) -> str:
     teach = config.teach
-    power_table = None
+    power_table = expected = None
     if options.data:
         path = pathlib.Path(options.data)
         if not path.exists():
@@ -167,6 +168,15 @@ def run(config, run, options) -> str:
         per_group_values = improvement.reshape(improvement.shape[0], len(GROUPS), n_max)
         power_table = stats.power(per_group_values, teach.power.per_group, teach.power.alpha)
         power_table.to_csv(run.path / "power.csv", index=False)
+        all_out = study.outcomes(logs)
+        mastered_all = np.asarray(all_out.mastered).reshape(per_group_values.shape)
+        expected = pd.DataFrame({
+            "group": list(GROUPS),
+            "improvement_mean": per_group_values.mean((0, 2)),
+            "improvement_sd": per_group_values.std((0, 2), ddof=1),
+            "mastered_mean": mastered_all.mean((0, 2)),
+            "mastered_sd": mastered_all.std((0, 2), ddof=1)})
+        expected.to_csv(run.path / "expected.csv", index=False)
         source = (f"simulated with {where}, {library.num_skills} skills, "
                   f"{teach.rounds.model} round model; power from {teach.power.replications} "
                   f"replications")
@@ -201,6 +211,10 @@ def run(config, run, options) -> str:
              f"![learning curves]({figs['learning_curves'].relative_to(run.path)})"]
     if "skill_selection" in figs:
         lines.append(f"![skill selection]({figs['skill_selection'].relative_to(run.path)})")
+    if expected is not None:
+        lines += ["", f"Expected values over all {teach.power.replications} simulated studies "
+                  f"({n_max} per group; [expected.csv](expected.csv)):", "",
+                  _markdown_table(expected)]
     if power_table is not None:
         wide = power_table.pivot(index="per_group", columns="effect", values="power")
         lines += ["", f"Power (fraction of {teach.power.replications} simulated studies with "
