@@ -5,6 +5,12 @@ GPU machine (the numbers for BENCHMARKS.md):
     python benchmarks/sim_throughput.py --batches 1024,4096,16384,65536,262144 --json \
         --out benchmarks/results/sim_throughput.json
 
+Solver variants (the default is Newton, 1 iteration, 3 line-search steps; the MJX line search is
+a fixed-length scan and more Newton iterations add a while loop per physics step):
+
+    python benchmarks/sim_throughput.py --batches 65536,262144 --json \
+        --set sim.physics.solver_iterations=4 --set sim.physics.ls_iterations=4
+
 CPU smoke run (small default batches):
 
     python benchmarks/sim_throughput.py

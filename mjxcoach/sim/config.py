@@ -70,8 +70,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.physics = ml_collections.ConfigDict()
     c.physics.dt = 0.002  # s, MuJoCo timestep
     c.physics.control_dt = 0.02  # s, one env step (50 Hz)
-    c.physics.solver_iterations = 4
-    c.physics.ls_iterations = 4
+    c.physics.solver_iterations = 1  # Newton converges in one step on these few rows
+    c.physics.ls_iterations = 3
+    c.physics.tolerance = 1e-8  # solver early exit (MuJoCo's opt.tolerance)
     c.physics.max_time_s = 5.0  # episode time limit
     c.physics.stall_speed = 0.02  # m/s: a slower puck counts as stalled ...
     c.physics.stall_time_s = 0.5  # ... after this long
@@ -164,6 +165,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require(c.physics.contact_time_s >= 2 * c.physics.dt, "sim.physics.contact_time_s",
             c.physics.contact_time_s, f"must be >= 2 * sim.physics.dt = {2 * c.physics.dt}")
     require_range(c, p, "physics.miss_line", 0.0, c.table.length / 2)
+    require_range(c, p, "physics.tolerance", 0.0, 1.0)
     require_positive(c, p, "expert.velocity_gain", "hand.velocity_gain", "expert.armature")
     require(len(c.expert.joint_vel_limits) == 3 and min(c.expert.joint_vel_limits) > 0,
             "sim.expert.joint_vel_limits", c.expert.joint_vel_limits, "must be 3 values > 0")

@@ -149,7 +149,7 @@ def build_mjcf(config) -> str:
         '  <compiler angle="radian" autolimits="true"/>',
         f'  <option timestep="{_f(ph.dt)}" gravity="0 0 0" integrator="Euler" solver="Newton" '
         f'iterations="{int(ph.solver_iterations)}" ls_iterations="{int(ph.ls_iterations)}" '
-        'cone="pyramidal">',
+        f'tolerance="{_f(ph.tolerance)}" cone="pyramidal">',
         '    <flag eulerdamp="disable"/>',
         '  </option>',
         '  <default>',
