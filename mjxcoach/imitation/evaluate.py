@@ -187,15 +187,18 @@ def _num_children(sessions: Sessions) -> int:
     return int(np.max(np.asarray(sessions.child))) + 1
 
 
+def table1_jax(probs, action, mask, sigma: float):
+    """[N, T, 5] probabilities -> [5] pooled correlations with the smoothed actions (jittable)."""
+    targets = jax.nn.one_hot(action, NUM_ACTIONS)
+    w = mask.astype(jnp.float32)
+    return jnp.stack([weighted_corr(probs[..., a], gaussian_smooth(targets[..., a], mask, sigma), w)
+                      for a in range(NUM_ACTIONS)])
+
+
 def table1_correlations(probs, sessions: Sessions, sigma: float):
-    """[N, T, 5] probabilities -> [5] pooled correlations with the smoothed actions."""
-    mask = jnp.asarray(sessions.mask)
-    targets = jax.nn.one_hot(jnp.asarray(sessions.action), NUM_ACTIONS)
-    out = []
-    for a in range(NUM_ACTIONS):
-        sm = gaussian_smooth(targets[..., a], mask, sigma)
-        out.append(float(weighted_corr(jnp.asarray(probs[..., a]), sm, mask.astype(jnp.float32))))
-    return np.array(out)
+    """Table I column as numpy: [N, T, 5] probabilities -> [5]."""
+    return np.asarray(table1_jax(jnp.asarray(probs, jnp.float32), jnp.asarray(sessions.action),
+                                 jnp.asarray(sessions.mask), sigma), np.float64)
 
 
 def power_spectrum(binary, mask, window: int, demean: bool = False):
