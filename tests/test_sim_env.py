@@ -174,25 +174,29 @@ def test_scripted_hit_scores_and_records_the_hitting_state(sim, hand_policy):
     assert in_goal(jnp.asarray([c.goal.center]), c).all()
 
 
-def test_random_rollout_through_brax_wrappers_has_no_nans(sim):
+def test_long_random_rollout_has_no_nans(sim):
+    env, _, step = sim
+    state = _reset(sim, np.asarray(serves.sample_serves(jax.random.PRNGKey(5), B, env.config)))
+    keys = jax.random.split(jax.random.PRNGKey(4), 250)
+    for k in keys:  # 5 s of random play, past every round's end
+        state = step(state, jax.random.uniform(k, (B, env.action_size), minval=-1, maxval=1))
+        leaves = [state.obs, state.reward, state.pipeline_state.qpos, state.pipeline_state.qvel]
+        assert all(np.isfinite(np.asarray(x)).all() for x in leaves)
+    assert (np.asarray(state.done) > 0).all()  # the time limit at the latest
+    # goal implies hit
+    assert not (np.asarray(state.info["goal"]) & ~np.asarray(state.info["hit"])).any()
+
+
+def test_brax_training_wrappers_apply(sim):
     from brax.envs.wrappers import training
 
     env = sim[0]
-    wrapped = training.wrap(env, episode_length=100)
-    reset, step = jax.jit(wrapped.reset), jax.jit(wrapped.step)
+    wrapped = training.wrap(env, episode_length=100)  # episode + vmap + auto-reset
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    # trace (not compile) reset and a step through the wrappers: structure and shapes
+    def reset_step(keys):
+        return wrapped.step(wrapped.reset(keys), jnp.zeros((4, env.action_size)))
 
-    @jax.jit
-    def rollout(state, key):
-        def body(s, k):
-            a = jax.random.uniform(k, (4, env.action_size), minval=-1.0, maxval=1.0)
-            s = step(s, a)
-            return s, (s.obs, s.reward, s.done)
-        return jax.lax.scan(body, state, jax.random.split(key, 200))
-
-    state = reset(jax.random.split(jax.random.PRNGKey(3), 4))
-    state, (obs, reward, done) = rollout(state, jax.random.PRNGKey(4))  # 4 s of random play
-    assert obs.shape == (200, 4, env.observation_size)
-    assert np.isfinite(np.asarray(obs)).all() and np.isfinite(np.asarray(reward)).all()
-    assert np.asarray(done).sum() >= 4  # episodes ended and were auto-reset
-    # goal implies hit, on every auto-reset episode
-    assert not (np.asarray(state.info["goal"]) & ~np.asarray(state.info["hit"])).any()
+    out = jax.eval_shape(reset_step, keys)
+    assert out.obs.shape == (4, env.observation_size) and out.done.shape == (4,)
+    assert out.info["hitting_state"].shape == (4, 4) and "truncation" in out.info

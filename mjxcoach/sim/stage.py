@@ -99,7 +99,7 @@ def run(config, run, options) -> str:
 
     goal, hit = np.asarray(out.goal), np.asarray(out.hit)
     t_end = np.asarray(out.time)
-    env_sps = timed_steps / timed_s if timed_s > 0 else float("nan")
+    env_sps = timed_steps / timed_s if timed_s > 0 else None  # None: one (compiling) chunk only
     result = {
         "n_serves": n,
         "striker": striker,
@@ -107,7 +107,7 @@ def run(config, run, options) -> str:
         "hit_rate": float(hit.mean()),
         "mean_time_to_goal_s": float(t_end[goal].mean()) if goal.any() else None,
         "env_steps_per_s": env_sps,
-        "physics_steps_per_s": env_sps * env.n_substeps,
+        "physics_steps_per_s": None if env_sps is None else env_sps * env.n_substeps,
         "device": str(jax.devices()[0].platform),
     }
     run.write_json("sim.json", result)
@@ -120,6 +120,8 @@ def run(config, run, options) -> str:
 
     rate = f"{100 * result['success_rate']:.0f}%"
     ttg = result["mean_time_to_goal_s"]
+    speed = "- | -" if env_sps is None else (
+        f"{env_sps:,.0f} | {result['physics_steps_per_s']:,.0f}")
     return "\n".join([
         f"Served {n} pucks (|v_x| in {tuple(c.serve.speed_x)} m/s, v_y in {tuple(c.serve.vy)} "
         f"m/s) and repelled them with the scripted {striker} striker aimed at the goal.",
@@ -127,8 +129,7 @@ def run(config, run, options) -> str:
         "| serves | success | hit | mean time to goal | env steps/s | physics steps/s |",
         "|---|---|---|---|---|---|",
         f"| {n} | {rate} | {100 * result['hit_rate']:.0f}% | "
-        f"{'-' if ttg is None else f'{ttg:.2f} s'} | {env_sps:,.0f} | "
-        f"{result['physics_steps_per_s']:,.0f} ({result['device']}) |",
+        f"{'-' if ttg is None else f'{ttg:.2f} s'} | {speed} ({result['device']}) |",
         "",
         "![table](figures/table.png)",
         "",
