@@ -159,8 +159,8 @@ class AtacomEnv(Wrapper):
     def _start(self, state: State) -> State:
         q, qd = self._arm(state)
         info = dict(state.info, slack=init_slack(q, self.limits, self.params.beta))
-        metrics = dict(state.metrics, violation=cons.violation(q, qd, self.limits),
-                       atacom_scale=jnp.ones(()))
+        metrics = {**state.metrics, **cons.violations(q, qd, self.limits),
+                   "atacom_scale": jnp.ones(())}
         return state.replace(info=info, metrics=metrics)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -176,7 +176,7 @@ class AtacomEnv(Wrapper):
         q1, qd1 = self._arm(nstate)
         info = dict(nstate.info, slack=mu + cmd.mu_dot * self.dt)
         metrics = {**state.metrics, **nstate.metrics,  # keep keys outer wrappers added
-                   "violation": cons.violation(q1, qd1, self.limits), "atacom_scale": cmd.scale}
+                   **cons.violations(q1, qd1, self.limits), "atacom_scale": cmd.scale}
         return nstate.replace(info=info, metrics=metrics)
 
 
@@ -187,9 +187,9 @@ class ConstraintMonitor(Wrapper):
         super().__init__(env)
         self.limits = cons.from_config(config.sim, config.rl)
 
-    def _violation(self, state: State) -> jax.Array:
+    def _violations(self, state: State) -> dict:
         ps = state.pipeline_state
-        return cons.violation(self.env.arm_q(ps), self.env.arm_qd(ps), self.limits)
+        return cons.violations(self.env.arm_q(ps), self.env.arm_qd(ps), self.limits)
 
     def reset(self, rng: jax.Array) -> State:
         return self._start(self.env.reset(rng))
@@ -198,9 +198,9 @@ class ConstraintMonitor(Wrapper):
         return self._start(self.env.reset_with_serve(rng, serve))
 
     def _start(self, state: State) -> State:
-        return state.replace(metrics=dict(state.metrics, violation=self._violation(state)))
+        return state.replace(metrics={**state.metrics, **self._violations(state)})
 
     def step(self, state: State, action: jax.Array) -> State:
         nstate = self.env.step(state, action)
-        metrics = {**state.metrics, **nstate.metrics, "violation": self._violation(nstate)}
+        metrics = {**state.metrics, **nstate.metrics, **self._violations(nstate)}
         return nstate.replace(metrics=metrics)

@@ -21,6 +21,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.constraints.table_margin = 0.02  # m kept between the mallet edge and the rims / max-x line
     c.constraints.max_x = 0.0  # m: the mallet edge stays behind this line (0 = the centre line)
     c.constraints.max_mallet_speed = 3.0  # m/s: human-like bound on the mallet speed
+    c.constraints.velocity_margin = 0.05  # commands use (1 - this) of the velocity limits
     c.constraints.tolerance = 0.01  # violation (rad, m or m/s) still counted as "no violation"
 
     # Velocity-level ATACOM (mjxcoach.rl.atacom).
@@ -104,6 +105,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_range(c, p, "constraints.joint_margin", 0.0, None)
     require_range(c, p, "constraints.table_margin", 0.0, None)
     require_range(c, p, "constraints.tolerance", 0.0, None)
+    require_range(c, p, "constraints.velocity_margin", 0.0, 0.5)
     require_range(c, p, "ppo.gamma", 0.0, 1.0)
     require_range(c, p, "ppo.gae_lambda", 0.0, 1.0)
     require_range(c, p, "ppo.clip_eps", 0.0, 1.0)

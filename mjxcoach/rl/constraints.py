@@ -44,6 +44,7 @@ class ArmConstraints(NamedTuple):
     x_hi: jax.Array
     y_hi: jax.Array  # symmetric: |y| <= y_hi
     max_mallet_speed: jax.Array  # () m/s
+    command_fraction: jax.Array  # () commands are scaled into this fraction of the limits
 
 
 def from_config(sim_config, rl_config) -> ArmConstraints:
@@ -63,6 +64,7 @@ def from_config(sim_config, rl_config) -> ArmConstraints:
         x_hi=f(c.max_x - r),
         y_hi=f(t.width / 2 - r),
         max_mallet_speed=f(c.max_mallet_speed),
+        command_fraction=f(1.0 - c.velocity_margin),
     )
 
 
@@ -108,8 +110,17 @@ def violation(q: jax.Array, qd: jax.Array, p: ArmConstraints) -> jax.Array:
     return jnp.maximum(jnp.max(constraints(q, qd, p)), 0.0)
 
 
+def violations(q: jax.Array, qd: jax.Array, p: ArmConstraints) -> dict:
+    """Max positive part of all, of the position and of the velocity constraints."""
+    pos = jnp.maximum(jnp.max(position_constraints(q, p)), 0.0)
+    vel = jnp.maximum(jnp.max(velocity_constraints(q, qd, p)), 0.0)
+    return {"violation": jnp.maximum(pos, vel), "violation_position": pos,
+            "violation_velocity": vel}
+
+
 def velocity_scale(q: jax.Array, qd: jax.Array, p: ArmConstraints) -> jax.Array:
-    """The largest s in (0, 1] with s * qd inside the joint velocity and mallet speed limits."""
+    """The largest s in (0, 1] with s * qd inside ``command_fraction`` of the joint velocity and
+    mallet speed limits (the rest absorbs the velocity servo's overshoot)."""
     joint = jnp.max(jnp.abs(qd) / p.qd_max)
     speed = mallet_speed(q, qd, p) / p.max_mallet_speed
-    return 1.0 / jnp.maximum(1.0, jnp.maximum(joint, speed))
+    return p.command_fraction / jnp.maximum(p.command_fraction, jnp.maximum(joint, speed))

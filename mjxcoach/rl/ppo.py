@@ -55,7 +55,7 @@ class Transition(NamedTuple):
     episode_return: jax.Array
     episode_length: jax.Array
     success: jax.Array
-    violation: jax.Array
+    violation: dict  # "violation*" metrics of the env (max positive parts), if any
 
 
 class EpisodeBook(NamedTuple):
@@ -204,7 +204,8 @@ def make_trainer(config, env: Env) -> Trainer:
             goal = nstate.metrics.get("goal", jnp.zeros_like(r))
             ret, length = book.ret + r, book.length + 1.0
             success = jnp.maximum(book.success, goal)
-            viol = nstate.metrics.get("violation", jnp.zeros_like(r))
+            viol = {k: v for k, v in nstate.metrics.items() if k.startswith("violation")}
+            viol.setdefault("violation", jnp.zeros_like(r))
             t = Transition(obs, env_state.obs, action, log_prob, value, r * h.reward_scale, d,
                            ret, length, success, viol)
             keep = 1.0 - d
@@ -260,11 +261,12 @@ def make_trainer(config, env: Env) -> Trainer:
         n_ends = jnp.sum(ends)
         per_end = lambda x: jnp.sum(x * ends) / jnp.maximum(n_ends, 1.0)
         metrics = {k: jnp.mean(v) for k, v in m.items()}
+        metrics.update({f"max_{k}": jnp.max(v) for k, v in traj.violation.items()})
         metrics.update(
             env_steps=(state.update + 1).astype(jnp.float32) * batch,
             episodes=n_ends, episode_return=per_end(traj.episode_return),
             episode_length=per_end(traj.episode_length), success_rate=per_end(traj.success),
-            max_violation=jnp.max(traj.violation), mean_violation=jnp.mean(traj.violation),
+            mean_violation=jnp.mean(traj.violation["violation"]),
             reward=jnp.mean(traj.reward) / h.reward_scale, learning_rate=lr,
         )
         new = state.replace(params=params, opt_state=opt_state,
