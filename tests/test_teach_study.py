@@ -10,7 +10,7 @@ from mjxcoach import pipeline
 from mjxcoach.config import ConfigError, get_config
 from mjxcoach.io.rundir import open_run_dir
 from mjxcoach.skills.library import synthetic_library
-from mjxcoach.teach import curricula, learners, rounds, stage, study
+from mjxcoach.teach import curricula, learners, questionnaires, rounds, stage, study
 from mjxcoach.teach.config import GROUPS
 
 TINY = {"teach.protocol.practice": 2, "teach.protocol.trial": 8, "teach.protocol.training": 24,
@@ -167,9 +167,18 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
     anova = pd.read_csv(run.path / "anova.csv")
     assert list(anova.columns) == ["effect", "F", "df1", "df2", "p", "eta2"]
     assert anova["df2"].tolist() == [8, 8, 8]  # 12 participants, 4 cells
+    answers = pd.DataFrame({"participant": [f"p{i}" for i in range(8)],
+                            "group": np.repeat(GROUPS, 2)})
+    for column, (lo, hi) in questionnaires.RANGES.items():
+        answers[column] = np.random.default_rng(0).integers(lo, hi + 1, 8)
+    answers.to_csv(tmp_path / "answers.csv", index=False)
     again = open_run_dir(tmp_path / "data", config)
-    stage.run(config, again, pipeline.StageOptions(data=str(run.path / "rounds.csv")))
+    section = stage.run(config, again, pipeline.StageOptions(
+        data=str(run.path / "rounds.csv"), questionnaires=str(tmp_path / "answers.csv")))
     pd.testing.assert_frame_equal(pd.read_csv(again.path / "anova.csv"), anova)
+    assert "real study data" in section and "NASA-TLX" in section
+    q_anova = pd.read_csv(again.path / "questionnaire_anova.csv")
+    assert set(q_anova["measure"]) == {"nasa_tlx", "sus", "mdmt_capability"}
     with pytest.raises(ConfigError, match="no such file"):
         stage.run(config, open_run_dir(tmp_path / "x", config),
                   pipeline.StageOptions(data=str(tmp_path / "nope.csv")))

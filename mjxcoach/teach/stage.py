@@ -57,16 +57,30 @@ def round_function(config):
 
 
 def simulate_replications(config, library, per_group: int, replications: int,
-                          round_fn=None, chunk: int = 25, progress: bool = True):
-    """StudyLogs with a leading (replications,) axis, simulated in compiled chunks."""
+                          round_fn=None, chunk: int = 25, progress: bool = True,
+                          devices: int | None = None):
+    """StudyLogs with a leading (replications,) axis, simulated in compiled chunks.
+
+    With several devices the replication axis of each chunk is sharded over a 1-D mesh
+    (``devices``: how many, default all); the chunk is rounded up to a multiple of them.
+    """
     protocol = study.protocol_from_config(config.teach, per_group)
     simulate = jax.jit(jax.vmap(study.make_study(config, library, protocol, round_fn)))
+    used = jax.devices()[: devices or None]
     chunk = max(1, min(chunk, replications))
+    chunk = -(-chunk // len(used)) * len(used)
     keys = jax.random.split(jax.random.PRNGKey(config.seed), -(-replications // chunk) * chunk)
+    sharding = None
+    if len(used) > 1:
+        mesh = jax.sharding.Mesh(np.array(used), ("replication",))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("replication"))
     parts = []
     for start in tqdm(range(0, replications, chunk), desc="study replications",
                       disable=not progress, unit="chunk"):
-        parts.append(jax.device_get(simulate(keys[start:start + chunk])))
+        batch = keys[start:start + chunk]
+        if sharding is not None:
+            batch = jax.device_put(batch, sharding)
+        parts.append(jax.device_get(simulate(batch)))
     logs = jax.tree.map(lambda *x: np.concatenate(x)[:replications], *parts)
     return logs, protocol
 
@@ -160,7 +174,7 @@ def run(config, run, options) -> str:
         n = teach.protocol.participants_per_group
         n_max = max(n, *teach.power.per_group)
         logs, _ = simulate_replications(config, library, n_max, teach.power.replications,
-                                        round_function(config))
+                                        round_function(config), devices=options.devices)
         one = first_per_group(logs, n_max, n)
         frame = study.logs_to_frame(one)
         curves = dict(zip(GROUPS, study.learning_curves(one)))
