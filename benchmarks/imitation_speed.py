@@ -293,6 +293,11 @@ def main(argv=None):
                  table1_direct=E.table1_correlations(p_dir, sessions, sigma).tolist(),
                  table1_indirect=E.table1_correlations(p_ind, sessions, sigma).tolist(),
                  first=first.tolist(), second=second.tolist())]
+    try:
+        import sklearn  # noqa: F401
+    except ImportError:
+        print("scikit-learn is not installed: skipping the reference side")
+        args.no_reference = True
     if not args.no_reference:
         t0 = time.perf_counter()
         r_dir, r_ind, r_first, r_second = reference(c, sessions, key)
