@@ -28,6 +28,7 @@ import argparse
 import datetime
 import json
 import platform
+import sys
 import time
 
 import jax
@@ -296,7 +297,7 @@ def main(argv=None):
     try:
         import sklearn  # noqa: F401
     except ImportError:
-        print("scikit-learn is not installed: skipping the reference side")
+        print("scikit-learn is not installed: skipping the reference side", file=sys.stderr)
         args.no_reference = True
     if not args.no_reference:
         t0 = time.perf_counter()

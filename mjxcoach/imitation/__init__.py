@@ -1,1 +1,12 @@
+"""Teacher imitation (RUBI apprenticeship learning): learn a teaching policy from coded sessions.
 
+Modules: :mod:`~mjxcoach.imitation.data` (coded-sessions schema, the 5 actions, validating CSV
+loader), :mod:`~mjxcoach.imitation.triad` (teacher-child-robot simulator, ground-truth teacher),
+:mod:`~mjxcoach.imitation.features` (128 box-kernel history features, Fig. 4),
+:mod:`~mjxcoach.imitation.logistic` (direct approach: multinomial ridge logistic regression),
+:mod:`~mjxcoach.imitation.iohmm` (indirect approach: action-conditioned HMM, EM, Viterbi),
+:mod:`~mjxcoach.imitation.planning` (eq. 2 reward, policy / value iteration),
+:mod:`~mjxcoach.imitation.evaluate` (Table I, Table II, Fig. 5, rhythm),
+:mod:`~mjxcoach.imitation.loop` (closing the loop), :mod:`~mjxcoach.imitation.stage`
+(``python train.py imitation``).
+"""
