@@ -32,6 +32,7 @@ import pathlib
 import warnings
 from typing import NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
 
 TEACHER_CHANNELS = ("teacher_repeat", "teacher_ask", "teacher_hint", "teacher_feedback")
@@ -87,15 +88,9 @@ def padded_length(seconds: int) -> int:
 
 
 def joint_action(teacher_action, robot_action):
-    """The teacher's action where she acts, else the robot's (works on numpy and jax arrays)."""
-    return np.where(teacher_action != NONE, teacher_action, robot_action) if isinstance(
-        teacher_action, np.ndarray) else _jnp_where(teacher_action, robot_action)
-
-
-def _jnp_where(teacher_action, robot_action):
-    import jax.numpy as jnp
-
-    return jnp.where(teacher_action != NONE, teacher_action, robot_action)
+    """The teacher's action where she acts, else the robot's (numpy or jax arrays)."""
+    xp = np if isinstance(teacher_action, np.ndarray) else jnp
+    return xp.where(teacher_action != NONE, teacher_action, robot_action)
 
 
 def teacher_action_from_channels(channels: np.ndarray) -> np.ndarray:

@@ -105,8 +105,6 @@ def run(config, run, options) -> str:
     c = config.imitation
     key = jax.random.key(int(config.seed))
     k_data, k_eval, k_loop = jax.random.split(key, 3)
-    steps = 4 + len(c.loop.models) * int(c.loop.iterations)
-    bar = tqdm(total=steps, desc="imitation", unit="step")
     notes = []
     truth = None
     if options.data:
@@ -131,6 +129,8 @@ def run(config, run, options) -> str:
         n_sec = int(np.asarray(sessions.mask).sum())
         source = (f"simulated cohort: {c.cohort.num_children} children, {n_sec} s in all "
                   f"([sessions.csv](sessions.csv)); ground-truth teacher `imitation.teacher`")
+    steps = 4 + len(c.loop.models) * int(c.loop.iterations)
+    bar = tqdm(total=steps, desc="imitation", unit="step")
     bar.set_postfix_str("evaluation (LOCO, selection)")
     bar.update(1)
     ev = evaluate_lib.evaluate(c, sessions, k_eval)
