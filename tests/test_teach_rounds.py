@@ -106,8 +106,8 @@ def test_direct_and_bank_shots_score(spec):
 
 def test_library_json_round_trip_and_errors(tmp_path):
     config = get_config("quick")
-    library = lib.synthetic_library(config, 15, jax.random.PRNGKey(0))
-    assert library.s0.shape == (15, 4) and library.s_h.shape == (15, 4)
+    library = lib.synthetic_library(config, 6, jax.random.PRNGKey(0))  # as test_teach_zpdes
+    assert library.s0.shape == (6, 4) and library.s_h.shape == (6, 4)
     lo, hi = config.sim.serve.speed_x
     assert np.all((-library.s0[:, 2] >= lo) & (-library.s0[:, 2] <= hi))
     assert float(library.expert_success.mean()) > 0.9  # strikes aimed at the goal

@@ -120,30 +120,52 @@ def test_partition_bins_cover_the_serve_range(setup):
     assert curricula.bin_grid(16) == (4, 4) and curricula.bin_grid(12) == (3, 4)
 
 
+@pytest.fixture(scope="module")
+def lessons(setup):
+    """40 lessons of each variant (failures only), the four in one vmapped scan."""
+    _, library, serves = setup
+    t = curricula.make_factorial_teacher(library, serves, 16)
+    factors = jnp.asarray([curricula.FACTORS[g] for g in curricula.GROUPS])
+
+    def run(key, decomposition, bandit):
+        def step(state, key):
+            k1, k2 = jax.random.split(key)
+            lesson = t.select(state, k1)
+            return t.update(state, lesson, jnp.float32(0.0), k2), lesson
+
+        k_init, k_run = jax.random.split(key)
+        state = t.init(k_init, decomposition, bandit)
+        return jax.lax.scan(step, state, jax.random.split(k_run, 40))[1]
+
+    keys = jax.random.split(jax.random.PRNGKey(1), 4)
+    out = jax.jit(jax.vmap(run))(keys, factors[:, 0], factors[:, 1])
+    return {g: jax.tree.map(lambda x, i=i: np.asarray(x[i]), out)
+            for i, g in enumerate(curricula.GROUPS)}
+
+
 @pytest.mark.parametrize("variant", ["random", "partition", "random_skill", "play_to_coach"])
-def test_variants_serve_and_instruct_as_the_paper_says(setup, variant):
+def test_variants_serve_and_instruct_as_the_paper_says(setup, lessons, variant):
     config, library, serves = setup
-    t = curricula.make_teacher(variant, library, serves, 16)
-    state = t.init(jax.random.PRNGKey(0))
-
-    def step(state, key):
-        k1, k2 = jax.random.split(key)
-        lesson = t.select(state, k1)
-        return t.update(state, lesson, jnp.float32(0.0), k2), lesson
-
-    _, lessons = jax.lax.scan(step, state, jax.random.split(jax.random.PRNGKey(1), 40))
-    serve, arm = np.asarray(lessons.serve), np.asarray(lessons.arm)
+    lesson = lessons[variant]
+    serve, arm = lesson.serve, lesson.arm
     decomposition, bandit = curricula.FACTORS[variant]
-    assert np.asarray(lessons.instruction).all() == decomposition
-    assert not np.asarray(lessons.instruction).any() or decomposition
+    assert (lesson.instruction == decomposition).all()
     if variant == "random":
         assert (arm == -1).all() and len(np.unique(serve[:, 0])) == 40
     elif variant == "partition":
         np.testing.assert_allclose(serve, curricula.partition_bins(serves, 16)[arm])
-        assert (np.asarray(lessons.skill) == -1).all()
+        assert (lesson.skill == -1).all()
     else:
-        assert ((arm >= 0) & (arm < 6)).all()
+        assert ((arm >= 0) & (arm < 6)).all() and (lesson.skill == arm).all()
         np.testing.assert_allclose(serve, np.asarray(library.s0)[arm, 2:4])
-        np.testing.assert_allclose(lessons.hitting_state, np.asarray(library.s_h)[arm])
+        np.testing.assert_allclose(lesson.hitting_state, np.asarray(library.s_h)[arm])
     if bandit:  # ZPDES: at most zone_size distinct arms while nothing is excluded
         assert len(np.unique(arm)) <= 5
+    else:
+        assert len(np.unique(arm)) > 5 or variant == "random" or library.num_skills <= 5
+
+
+def test_make_teacher_rejects_unknown_variant(setup):
+    _, library, serves = setup
+    with pytest.raises(ValueError, match="random, partition, random_skill, play_to_coach"):
+        curricula.make_teacher("bandit", library, serves)
