@@ -180,17 +180,25 @@ def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "
     return HMMParams(log_initial, log_transitions, emission), loglik
 
 
+def _dirichlet_ones(key, shape):
+    """Dirichlet(1, ..., 1) over the last axis as normalised Exponential(1) draws (jax's
+    general Dirichlet sampler costs seconds of compile time)."""
+    e = jax.random.exponential(key, shape)
+    return e / e.sum(-1, keepdims=True)
+
+
 def random_params(key, num_states: int, num_actions: int, num_channels: int,
                   kind: str = "bernoulli") -> HMMParams:
+    """An EM start: near-uniform initial distribution, sticky random transition rows,
+    random emissions."""
     k1, k2, k3 = jax.random.split(key, 3)
-    init = jax.random.dirichlet(k1, jnp.ones(num_states) * 5.0)
-    # sticky random rows
-    trans = jax.random.dirichlet(k2, jnp.ones((num_actions, num_states, num_states)))
-    trans = 0.5 * trans + 0.5 * jnp.eye(num_states)
+    init = 0.5 / num_states + 0.5 * _dirichlet_ones(k1, (num_states,))
+    trans = 0.5 * _dirichlet_ones(k2, (num_actions, num_states, num_states))
+    trans = trans + 0.5 * jnp.eye(num_states)
     if kind == "bernoulli":
         emission = jax.random.uniform(k3, (num_states, num_channels), minval=0.02, maxval=0.5)
     else:
-        emission = jax.random.dirichlet(k3, jnp.ones((num_states, 2**num_channels)))
+        emission = _dirichlet_ones(k3, (num_states, 2**num_channels))
     return HMMParams(jnp.log(init), jnp.log(trans), emission)
 
 
