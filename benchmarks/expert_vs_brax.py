@@ -9,7 +9,8 @@
 
 Both policies are then evaluated deterministically on the same held-out serves (success rate,
 max constraint violation, share of serves with a violation above ``rl.constraints.tolerance``).
-Steps/s exclude compilation (ours: chunks after the first; brax: between its progress calls).
+Steps/s exclude compilation (ours: chunks after the first; brax: the fastest interval between
+its progress calls after the first, which includes one of its small evals).
 
     python benchmarks/expert_vs_brax.py                       # small CPU defaults
     python benchmarks/expert_vs_brax.py --num-envs 4096 --steps 40_000_000 --json   # GPU
@@ -66,9 +67,12 @@ def raw_throughput(env, num_envs: int, steps: int = 100) -> float:
         return jax.lax.scan(body, state, jax.random.split(key, steps))[1]
 
     jax.block_until_ready(run(jax.random.PRNGKey(0)))
-    t0 = time.perf_counter()
-    jax.block_until_ready(run(jax.random.PRNGKey(1)))
-    return num_envs * steps / (time.perf_counter() - t0)
+    best = float("inf")
+    for i in range(3):  # best of 3: the CPU machine is shared
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(jax.random.PRNGKey(i + 1)))
+        best = min(best, time.perf_counter() - t0)
+    return num_envs * steps / best
 
 
 def _eval(config, env, policy):
@@ -134,14 +138,16 @@ def run_brax(config):
         discounting=float(p.gamma), gae_lambda=float(p.gae_lambda),
         clipping_epsilon=float(p.clip_eps), max_grad_norm=float(p.max_grad_norm),
         reward_scaling=float(p.reward_scale), normalize_observations=True,
-        network_factory=factory, num_evals=3, num_eval_envs=16, seed=int(config.seed),
+        network_factory=factory, num_evals=5, num_eval_envs=16, seed=int(config.seed),
         progress_fn=progress)
     wall = time.perf_counter() - t0
-    (t1, s1), (t2, s2) = calls[-2], calls[-1]
+    # the fastest interval between progress calls after the first one (which compiles)
+    sps = max((b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(calls[1:], calls[2:]))
+    s2 = calls[-1][1]
     inference = make_policy(params, deterministic=True)
     policy = lambda obs: inference(obs, jax.random.PRNGKey(0))[0]
     return {"method": "brax_no_atacom", "env_steps": s2, "train_wall_s": wall,
-            "steps_per_s": (s2 - s1) / (t2 - t1), "train_max_violation": None,
+            "steps_per_s": sps, "train_max_violation": None,
             **_eval(config, env, policy)}
 
 
