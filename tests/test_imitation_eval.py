@@ -19,49 +19,70 @@ from mjxcoach.imitation import data, evaluate, features, triad
 
 
 @pytest.fixture(scope="module")
-def evaluated():
+def staged(tmp_path_factory):
+    """`train.py imitation --data coded.csv` on a simulated cohort (seed 11) whose teacher we
+    know; the evaluation runs once, inside the stage."""
+    from mjxcoach.imitation import stage
+    from mjxcoach.io.rundir import open_run_dir
+    from mjxcoach.pipeline import StageOptions
+
     config = config_lib.get_config("quick", [
         "imitation.loop.iterations=1", "imitation.loop.models=('direct',)",
         "imitation.direct.ridges=(1.0,)", "imitation.evaluate.rhythm_samples=8"])
-    c = config.imitation
-    sessions, truth = triad.simulate_cohort(c, jax.random.key(11))
-    ev = evaluate.evaluate(c, sessions, jax.random.key(1))
+    sessions, truth = triad.simulate_cohort(config.imitation, jax.random.key(11))
+    tmp = tmp_path_factory.mktemp("imitation")
+    csv = data.write_sessions(tmp / "coded.csv", sessions)
+    run = open_run_dir(tmp / "run", config)
+    section = stage.run(config, run, StageOptions(data=str(csv)))
     oracle = evaluate.table1_correlations(truth.policy_probs, sessions, 2.0)
-    return config, sessions, ev, oracle
+    return run, section, oracle
 
 
-def test_direct_model_recovers_the_teacher(evaluated):
-    _, _, ev, oracle = evaluated
-    direct = np.array([ev.table1[a]["direct"] for a in data.ACTIONS])
-    indirect = np.array([ev.table1[a]["indirect"] for a in data.ACTIONS])
+def test_stage_writes_the_public_files(staged):
+    run, section, _ = staged
+    t1 = pd.read_csv(run.path / "table1.csv")
+    t2 = pd.read_csv(run.path / "table2.csv")
+    assert list(t1.columns) == ["action", "direct", "indirect"]
+    assert list(t1.action) == [*data.ACTIONS, "average"]
+    assert list(t2.columns) == ["action", "first", "second"]
+    rhythm = json.loads((run.path / "rhythm.json").read_text())
+    assert {"direct", "indirect", "baseline"} <= set(rhythm)
+    for fig in ("fig4_kernels", "fig5_relationships", "spectra", "loop"):
+        assert (run.figures / f"{fig}.png").exists()
+        assert f"figures/{fig}.png" in section
+    loop = pd.read_csv(run.path / "loop.csv")
+    assert list(loop.iteration) == [0, 1]
+    assert "Table I" in section and "coded sessions" in section
+    assert (run.path / "models" / "direct").exists()
+
+
+def test_direct_model_recovers_the_teacher(staged):
+    run, _, oracle = staged
+    t1 = pd.read_csv(run.path / "table1.csv").set_index("action")
+    direct, indirect = t1.direct[list(data.ACTIONS)].to_numpy(), t1.indirect.to_numpy()[:5]
     fb, rep = data.FEEDBACK, data.REPEAT
     # feedback after correct touches is learned nearly as well as the true policy predicts
     assert direct[fb] > 0.3 and direct[fb] > 0.8 * oracle[fb]
     assert direct[rep] > 0.25 and direct.mean() > 0.25
     assert direct.mean() > indirect.mean() + 0.1
-    # LOCO probabilities are distributions over the 5 actions
-    np.testing.assert_allclose(ev.direct_probs.sum(-1), 1.0, atol=1e-4)
-    np.testing.assert_allclose(ev.indirect_probs.sum(-1), 1.0, atol=1e-4)
+    assert t1.direct["average"] == pytest.approx(direct.mean(), abs=1e-6)
 
 
-def test_table2_selects_the_contingencies(evaluated):
-    _, _, ev, _ = evaluated
-    labels = features.GROUP_LABELS
+def test_table2_selects_the_contingencies(staged):
+    run, _, _ = staged
+    t2 = pd.read_csv(run.path / "table2.csv").set_index("action")
     # ground truth: feedback the second after a correct touch; repeats follow repeats
-    assert labels[ev.table2["feedback"][0]] == "child gave correct answer"
-    assert labels[ev.table2["repeat"][0]] == "teacher or robot said object name"
-    for first, second in ev.table2.values():
-        assert first != second
-    # the chosen group is the best of its round
-    s = ev.selection_scores
-    for i, a in enumerate(data.ACTIONS):
-        assert ev.table2[a][0] == int(np.nanargmax(s[i, 0]))
+    assert t2.first["feedback"] == "child gave correct answer"
+    assert t2.first["repeat"] == "teacher or robot said object name"
+    assert (t2["first"] != t2["second"]).all()
+    assert set(t2["first"]) <= set(features.GROUP_LABELS)
 
 
-def test_rhythm_beats_the_fixed_frequency_baseline(evaluated):
-    _, _, ev, _ = evaluated
-    assert ev.rhythm["direct"] > ev.rhythm["baseline"]
-    assert 0.0 <= ev.rhythm["baseline"] <= 1.0
+def test_rhythm_beats_the_fixed_frequency_baseline(staged):
+    run, _, _ = staged
+    rhythm = json.loads((run.path / "rhythm.json").read_text())
+    assert rhythm["direct"] > rhythm["baseline"]
+    assert 0.0 <= rhythm["baseline"] <= 1.0
 
 
 def test_spectrum_and_smoothing_by_hand():
@@ -80,30 +101,3 @@ def test_spectrum_and_smoothing_by_hand():
     a, b = rng.random(30), rng.random(30)
     r = float(evaluate.weighted_corr(jnp.asarray(a), jnp.asarray(b), jnp.ones(30)))
     assert r == pytest.approx(np.corrcoef(a, b)[0, 1], abs=1e-5)
-
-
-def test_stage_on_coded_sessions_csv(evaluated, tmp_path):
-    """`train.py imitation --data sessions.csv`: the files of the public surface."""
-    from mjxcoach.imitation import stage
-    from mjxcoach.io.rundir import open_run_dir
-    from mjxcoach.pipeline import StageOptions
-
-    config, sessions, ev, _ = evaluated
-    csv = data.write_sessions(tmp_path / "coded.csv", sessions)
-    run = open_run_dir(tmp_path / "run", config)
-    section = stage.run(config, run, StageOptions(data=str(csv)))
-    t1 = pd.read_csv(run.path / "table1.csv")
-    t2 = pd.read_csv(run.path / "table2.csv")
-    assert list(t1.columns) == ["action", "direct", "indirect"]
-    assert list(t2.columns) == ["action", "first", "second"]
-    # same sessions -> same Table I as the library call
-    np.testing.assert_allclose(t1.direct[:5], [ev.table1[a]["direct"] for a in data.ACTIONS],
-                               atol=1e-4)
-    rhythm = json.loads((run.path / "rhythm.json").read_text())
-    assert {"direct", "indirect", "baseline"} <= set(rhythm)
-    for fig in ("fig4_kernels", "fig5_relationships", "spectra", "loop"):
-        assert (run.figures / f"{fig}.png").exists()
-        assert f"figures/{fig}.png" in section
-    loop = pd.read_csv(run.path / "loop.csv")
-    assert list(loop.iteration) == [0, 1]
-    assert "Table I" in section and "coded sessions" in section

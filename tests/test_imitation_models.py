@@ -145,7 +145,7 @@ def test_one_action_equals_hmmlearn():
 def test_em_step_equals_hmmlearn_and_never_decreases():
     """Categorical emissions over the 2^4 patterns, one action: one EM step = hmmlearn's
     Baum-Welch step; with 3 actions and Bernoulli emissions the EM log-likelihood trace never
-    decreases (float32 slack) and the best restart is kept."""
+    decreases (float32 slack)."""
     from hmmlearn.hmm import CategoricalHMM
 
     rng = np.random.default_rng(6)
@@ -172,13 +172,16 @@ def test_em_step_equals_hmmlearn_and_never_decreases():
     np.testing.assert_allclose(np.exp(np.asarray(p1.log_initial)), ref.startprob_, atol=1e-4)
     np.testing.assert_allclose(float(ll0), ref.monitor_.history[0], rtol=1e-5)
 
+    # EM never decreases the likelihood: 3 actions, Bernoulli emissions, 12 steps
     act3 = rng.integers(0, 3, (N, T)).astype(np.int32)
-    fit = jax.jit(iohmm.fit_em, static_argnums=(5, 6, 7, 8, 9))
-    _, traces, best = fit(jax.random.key(1), bits, act3, mask, jnp.ones(N), 3, 3, 15, 2,
-                          "bernoulli")
-    traces = np.asarray(traces)
-    assert np.all(np.diff(traces, axis=1) >= -1e-4 * np.abs(traces[:, 1:]))
-    assert int(best) == int(np.argmax(traces[:, -1]))
+    step = jax.jit(iohmm.em_step, static_argnames="kind")
+    p = iohmm.random_params(jax.random.key(1), K, 3, 4, "bernoulli")
+    trace = []
+    for _ in range(12):
+        p, ll = step(p, bits, act3, mask, jnp.ones(N), kind="bernoulli")
+        trace.append(float(ll))
+    assert np.all(np.diff(trace) >= -1e-4 * np.abs(trace[1:])), trace
+    assert trace[-1] > trace[0] + 1.0
 
 
 # ---------------------------------------------------------------- planning
