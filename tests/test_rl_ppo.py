@@ -154,3 +154,16 @@ def test_resume_after_one_chunk_equals_uninterrupted(tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert [r["episode_return"] for r in rec_full] == [
         r["episode_return"] for r in rec_1 + rec_2]
+
+
+@pytest.mark.parametrize("override, field", [
+    ("rl.ppo.num_minibatches=3", "rl.ppo.num_minibatches"),
+    ("rl.ppo.gamma=1.5", "rl.ppo.gamma"),
+    ("rl.atacom.gain=0", "rl.atacom.gain"),
+    ("rl.network.policy_hidden=()", "rl.network.policy_hidden"),
+    ("rl.network.activation='sigmoid'", "rl.network.activation"),
+    ("rl.ppo.total_env_steps=10", "rl.ppo.total_env_steps"),
+])
+def test_bad_rl_config_names_the_field(override, field):
+    with pytest.raises(config_lib.ConfigError, match=field.replace(".", r"\.")):
+        config_lib.get_config("quick", [override])
