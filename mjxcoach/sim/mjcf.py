@@ -150,7 +150,7 @@ def build_mjcf(config) -> str:
         f'  <option timestep="{_f(ph.dt)}" gravity="0 0 0" integrator="Euler" solver="Newton" '
         f'iterations="{int(ph.solver_iterations)}" ls_iterations="{int(ph.ls_iterations)}" '
         f'tolerance="{_f(ph.tolerance)}" cone="pyramidal">',
-        '    <flag eulerdamp="disable"/>',
+        '    <flag eulerdamp="disable" warmstart="disable"/>',
         '  </option>',
         '  <default>',
         '    <geom contype="0" conaffinity="0"/>',
