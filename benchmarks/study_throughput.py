@@ -37,8 +37,9 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from mjxcoach.config import get_config  # noqa: E402
+from mjxcoach.sim import analytic  # noqa: E402
 from mjxcoach.skills.library import synthetic_library  # noqa: E402
-from mjxcoach.teach import curricula, learners, rounds, study  # noqa: E402
+from mjxcoach.teach import curricula, learners, study  # noqa: E402
 from mjxcoach.teach.config import LEARNER_FIELDS  # noqa: E402
 
 # ---------------------------------------------------------------- NumPy + Python-loop reference
@@ -49,7 +50,7 @@ class NumpyStudy:
 
     def __init__(self, config, library, seed=0):
         self.c = config
-        self.spec = rounds.table_spec(config.sim, config.teach.rounds.max_bounces)
+        self.spec = analytic.table_spec(config.sim, config.teach.rounds.max_bounces)
         self.serves = curricula.serve_range(config.sim)
         self.num_bins = int(config.sim.serve.num_bins)
         self.bins = curricula.partition_bins(self.serves, self.num_bins)

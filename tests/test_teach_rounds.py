@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from mjxcoach.config import get_config
+from mjxcoach.sim import analytic
 from mjxcoach.skills import library as lib
-from mjxcoach.teach import rounds
 
 
 @pytest.fixture(scope="module")
 def spec():
-    return rounds.table_spec(get_config("quick").sim)
+    return analytic.table_spec(get_config("quick").sim)
 
 
 def _step_puck(spec, p, v, dt, steps, end_wall=False):
@@ -43,11 +43,11 @@ def _step_puck(spec, p, v, dt, steps, end_wall=False):
 
 def test_damped_time_closed_form(spec):
     t = jnp.array([0.0, 0.5, 2.0])
-    s = rounds.time_to_sigma(t, 0.1)
+    s = analytic.time_to_sigma(t, 0.1)
     np.testing.assert_allclose(s, (1 - np.exp(-0.1 * np.asarray(t))) / 0.1, rtol=1e-6)
-    np.testing.assert_allclose(rounds.sigma_to_time(s, 0.1), t, atol=1e-5)
-    assert np.isinf(rounds.sigma_to_time(10.5, 0.1))  # the puck stops before covering 1/k
-    np.testing.assert_allclose(rounds.time_to_sigma(t, 0.0), t)
+    np.testing.assert_allclose(analytic.sigma_to_time(s, 0.1), t, atol=1e-5)
+    assert np.isinf(analytic.sigma_to_time(10.5, 0.1))  # the puck stops before covering 1/k
+    np.testing.assert_allclose(analytic.time_to_sigma(t, 0.0), t)
 
 
 def test_fly_matches_time_stepping_with_reflections(spec):
@@ -56,13 +56,13 @@ def test_fly_matches_time_stepping_with_reflections(spec):
     v0 = np.stack([rng.uniform(-1, 1, 32), rng.uniform(-1.5, 1.5, 32)], -1)  # 0-3 bounces
     dt, steps = 1e-4, 15000
     track = _step_puck(spec, p0, v0, dt, steps)
-    sigma = float(rounds.time_to_sigma(steps * dt, spec.damping))
-    p, _ = jax.vmap(rounds.fly, (None, 0, 0, None))(spec, jnp.asarray(p0), jnp.asarray(v0), sigma)
+    sigma = float(analytic.time_to_sigma(steps * dt, spec.damping))
+    p, _ = jax.vmap(analytic.fly, (None, 0, 0, None))(spec, jnp.asarray(p0), jnp.asarray(v0), sigma)
     np.testing.assert_allclose(p, track[-1], atol=2e-3)
 
 
 def test_serve_reaches_hitting_line_closed_form(spec):
-    hit = rounds.serve_to_hit(spec, jnp.array([-0.6, 0.0]))
+    hit = analytic.serve_to_hit(spec, jnp.array([-0.6, 0.0]))
     # straight along x: x(t) = x0 + vx (1 - exp(-k t)) / k  =>  t = -ln(1 - k dx / |vx|) / k
     dx = spec.serve_x - spec.hit_x
     t = -np.log(1 - spec.damping * dx / 0.6) / spec.damping
@@ -75,11 +75,11 @@ def test_outcome_agrees_with_brute_force_rounds(spec):
     rng = np.random.default_rng(1)
     n = 300
     serve = np.stack([-rng.uniform(0.5, 0.85, n), rng.uniform(-0.2, 0.2, n)], -1)
-    hits = jax.vmap(rounds.serve_to_hit, (None, 0))(spec, jnp.asarray(serve))
-    aim = np.asarray(rounds.direct_angle(spec, hits.position)) + rng.normal(0, 0.25, n)
+    hits = jax.vmap(analytic.serve_to_hit, (None, 0))(spec, jnp.asarray(serve))
+    aim = np.asarray(analytic.direct_angle(spec, hits.position)) + rng.normal(0, 0.25, n)
     speed = rng.uniform(0.6, 2.0, n)
     strike = np.stack([speed * np.cos(aim), speed * np.sin(aim)], -1)
-    ours = np.asarray(jax.vmap(rounds.round_outcome, (None, 0, 0))(
+    ours = np.asarray(jax.vmap(analytic.round_outcome, (None, 0, 0))(
         spec, jnp.asarray(serve), jnp.asarray(strike)))
     dt = 2e-3
     t_left = spec.time_limit - np.asarray(hits.time)
@@ -95,13 +95,13 @@ def test_outcome_agrees_with_brute_force_rounds(spec):
 
 def test_direct_and_bank_shots_score(spec):
     for vy in (-0.15, 0.0, 0.18):
-        hit = rounds.serve_to_hit(spec, jnp.array([-0.7, vy]))
-        for angle in (rounds.direct_angle(spec, hit.position),
-                      rounds.bank_angle(spec, hit.position, 1.0),
-                      rounds.bank_angle(spec, hit.position, -1.0)):
+        hit = analytic.serve_to_hit(spec, jnp.array([-0.7, vy]))
+        for angle in (analytic.direct_angle(spec, hit.position),
+                      analytic.bank_angle(spec, hit.position, 1.0),
+                      analytic.bank_angle(spec, hit.position, -1.0)):
             v = 1.5 * jnp.array([jnp.cos(angle), jnp.sin(angle)])
-            assert bool(rounds.strike_outcome(spec, hit, v))
-            assert not bool(rounds.strike_outcome(spec, hit, -v))  # backwards never scores
+            assert bool(analytic.strike_outcome(spec, hit, v))
+            assert not bool(analytic.strike_outcome(spec, hit, -v))  # backwards never scores
 
 
 def test_library_json_round_trip_and_errors(tmp_path):

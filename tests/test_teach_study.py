@@ -9,8 +9,9 @@ import pytest
 from mjxcoach import pipeline
 from mjxcoach.config import ConfigError, get_config
 from mjxcoach.io.rundir import open_run_dir
+from mjxcoach.sim import analytic
 from mjxcoach.skills.library import synthetic_library
-from mjxcoach.teach import curricula, learners, questionnaires, rounds, stage, study
+from mjxcoach.teach import curricula, learners, questionnaires, stage, study
 from mjxcoach.teach.config import GROUPS
 
 TINY = {"teach.protocol.practice": 2, "teach.protocol.trial": 8, "teach.protocol.training": 24,
@@ -55,10 +56,10 @@ def test_logs_follow_the_protocol_and_variants(tiny):
 
 def test_logged_outcomes_are_the_round_model_of_the_logged_strikes(tiny):
     config, _, logs, _ = tiny
-    spec = rounds.table_spec(config.sim)
+    spec = analytic.table_spec(config.sim)
     strike = np.asarray(logs.strike).reshape(-1, 2)
     velocity = strike[:, 1:2] * np.stack([np.cos(strike[:, 0]), np.sin(strike[:, 0])], -1)
-    again = jax.vmap(rounds.round_outcome, (None, 0, 0))(
+    again = jax.vmap(analytic.round_outcome, (None, 0, 0))(
         spec, jnp.asarray(logs.serve).reshape(-1, 2), jnp.asarray(velocity))
     played = np.asarray(logs.played).ravel()
     np.testing.assert_array_equal(np.asarray(again)[played],
@@ -128,7 +129,7 @@ def test_training_ends_when_zpdes_runs_out_of_skills(tiny):
 
 def test_learner_follows_instruction_and_learns_from_success(tiny):
     config, library, _, _ = tiny
-    spec = rounds.table_spec(config.sim)
+    spec = analytic.table_spec(config.sim)
     inner = learners.make_learner(spec, curricula.serve_range(config.sim), 5, 100)
     learner = learners.Learner(inner.init, jax.jit(inner.act), jax.jit(inner.update))
     params = learners.sample_params(jax.random.PRNGKey(0), config.teach.learner, 1)

@@ -23,6 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxcoach.sim import analytic
+
 
 class SkillLibrary(NamedTuple):
     s0: jax.Array  # (K, 4) serve: x, y, vx, vy
@@ -100,10 +102,9 @@ def synthetic_library(config, n: int = 15, key: jax.Array | None = None,
     analytic success rate of that strike under a small angular noise (0.02 rad, ``num_checks``
     draws); ``support`` is a made-up count proportional to it. ``config`` is the whole config.
     """
-    from mjxcoach.teach import rounds  # teach builds on skills' data type; imported lazily
 
     key = jax.random.PRNGKey(0) if key is None else key
-    spec = rounds.table_spec(config.sim)
+    spec = analytic.table_spec(config.sim)
     serve = (tuple(config.sim.serve.speed_x), tuple(config.sim.serve.vy))
     s0, s_h, success = _synthetic(spec, serve, key, n, int(round(bank_fraction * n)), num_checks)
     support = jnp.round(10 + 40 * success).astype(jnp.int32)
@@ -113,25 +114,24 @@ def synthetic_library(config, n: int = 15, key: jax.Array | None = None,
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 3, 4, 5))
 def _synthetic(spec, serve, key, n, num_bank, num_checks):
-    from mjxcoach.teach import rounds
 
     (lo, hi), (vy_lo, vy_hi) = serve
     k_grid, k_bank, k_speed, k_noise = jax.random.split(key, 4)
     u = (jnp.arange(n) + jax.random.uniform(k_grid, (n,))) / n  # stratified in |vx|
     golden = jnp.mod(jnp.arange(n) * 0.618034 + 0.5 / n, 1.0)  # spread in vy
     serve_v = jnp.stack([-(lo + (hi - lo) * u), vy_lo + (vy_hi - vy_lo) * golden], -1)
-    hit = jax.vmap(rounds.serve_to_hit, (None, 0))(spec, serve_v)
+    hit = jax.vmap(analytic.serve_to_hit, (None, 0))(spec, serve_v)
     banked = jnp.zeros(n, bool).at[jax.random.permutation(k_bank, n)[:num_bank]].set(True)
     speed = 1.3 + 0.5 * jax.random.uniform(k_speed, (n,))
-    angle = jnp.where(banked, rounds.bank_angle(spec, hit.position),
-                      rounds.direct_angle(spec, hit.position))
+    angle = jnp.where(banked, analytic.bank_angle(spec, hit.position),
+                      analytic.direct_angle(spec, hit.position))
     strike_v = speed[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
     noise = 0.02 * jax.random.normal(k_noise, (n, num_checks))
 
     def success_rate(h, a, s, eps):
         def one(e):
             v = s * jnp.stack([jnp.cos(a + e), jnp.sin(a + e)])
-            return rounds.strike_outcome(spec, h, v)
+            return analytic.strike_outcome(spec, h, v)
         return jnp.mean(jax.vmap(one)(eps).astype(jnp.float32))
 
     success = jax.vmap(success_rate)(hit, angle, speed, noise)

@@ -50,7 +50,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxcoach.teach import rounds
+from mjxcoach.sim import analytic
 from mjxcoach.teach.config import LEARNER_FIELDS
 
 
@@ -131,13 +131,14 @@ DIRECT_PREFERENCE = 2.0  # initial logit of "direct" over the banks: novices rar
 FAILURE_AVERSION = 0.3  # a failure lowers the used strategy's logit by this x learning_rate
 
 
-def strategy_angles(spec: rounds.TableSpec, position) -> jax.Array:
+def strategy_angles(spec: analytic.TableSpec, position) -> jax.Array:
     """(..., S) geometric strike angles of the strategies from ``position`` to the goal centre."""
-    return jnp.stack([rounds.direct_angle(spec, position), rounds.bank_angle(spec, position, 1.0),
-                      rounds.bank_angle(spec, position, -1.0)], -1)
+    return jnp.stack([analytic.direct_angle(spec, position),
+                      analytic.bank_angle(spec, position, 1.0),
+                      analytic.bank_angle(spec, position, -1.0)], -1)
 
 
-def make_learner(spec: rounds.TableSpec, serves, kernel_grid: int = 5,
+def make_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,
                  total_rounds: int = 185) -> Learner:
     """The novice learner above on table ``spec`` and serve range ``serves`` (static sizes)."""
     g = (np.arange(kernel_grid) + 0.5) / kernel_grid
@@ -145,12 +146,12 @@ def make_learner(spec: rounds.TableSpec, serves, kernel_grid: int = 5,
     (lo, hi), (ylo, yhi) = serves.speed_x, serves.vy
     centre_serves = np.stack([-(lo + (hi - lo) * centres[:, 0]),
                               ylo + (yhi - ylo) * centres[:, 1]], -1)
-    hits = jax.vmap(rounds.serve_to_hit, (None, 0))(spec, jnp.asarray(centre_serves))
+    hits = jax.vmap(analytic.serve_to_hit, (None, 0))(spec, jnp.asarray(centre_serves))
     ideal = strategy_angles(spec, hits.position)  # (G, S)
     aim_back = jnp.arctan2(-hits.velocity[:, 1], -hits.velocity[:, 0])  # back along its path
     elastic = spec._replace(restitution=1.0)  # novices bank as if the rim were elastic
-    naive_bank = jnp.stack([rounds.bank_angle(elastic, hits.position, 1.0),
-                            rounds.bank_angle(elastic, hits.position, -1.0)], -1)
+    naive_bank = jnp.stack([analytic.bank_angle(elastic, hits.position, 1.0),
+                            analytic.bank_angle(elastic, hits.position, -1.0)], -1)
     ref_speed = float(np.mean(np.linalg.norm(centre_serves, axis=-1)))
     centres = jnp.asarray(centres)
     num_strategies = len(STRATEGIES)
@@ -179,7 +180,7 @@ def make_learner(spec: rounds.TableSpec, serves, kernel_grid: int = 5,
     def act(state: LearnerState, serve, instruction: Instruction, key) -> Strike:
         p = state.params
         _, w = kernel(state, serve)
-        angles = strategy_angles(spec, rounds.serve_to_hit(spec, serve).position)
+        angles = strategy_angles(spec, analytic.serve_to_hit(spec, serve).position)
         i_angle, i_log_speed, i_strategy = instructed(instruction, angles)
         k_follow, k_strategy, k_angle, k_speed = jax.random.split(key, 4)
         follow = instruction.shown & (jax.random.uniform(k_follow) < state.trust)
@@ -201,7 +202,7 @@ def make_learner(spec: rounds.TableSpec, serves, kernel_grid: int = 5,
                instruction: Instruction) -> LearnerState:
         p = state.params
         phi, w = kernel(state, serve)
-        angles = strategy_angles(spec, rounds.serve_to_hit(spec, serve).position)
+        angles = strategy_angles(spec, analytic.serve_to_hit(spec, serve).position)
         success = jnp.asarray(outcome, jnp.float32)
         shown = jnp.asarray(instruction.shown, jnp.float32)
         i_angle, i_log_speed, i_strategy = instructed(instruction, angles)

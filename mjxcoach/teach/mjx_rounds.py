@@ -8,7 +8,7 @@ episode ends (time limit ``sim.physics.max_time_s``, a miss, a stall or a second
 arm is switched off and the hand on. It is pure JAX and vmaps like the analytic model, so
 ``make_study(..., round_fn=make_round_fn(config))`` runs a whole study on physics.
 
-The analytic model uses the same hitting line as the striker (``rounds.table_spec``), and
+The analytic model uses the same hitting line as the striker (``analytic.table_spec``), and
 :func:`agreement` measures how often the two give the same outcome.
 """
 
@@ -17,8 +17,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mjxcoach.sim import scripted
-from mjxcoach.teach import rounds
+from mjxcoach.sim import analytic, scripted
 
 
 def learner_sim_config(sim_config):
@@ -45,9 +44,9 @@ def make_round_fn(config, corrections: int = 1):
     env = AirHockeyEnv(sim)
     params = scripted.default_striker(sim)
     num_steps = int(round(sim.physics.max_time_s / sim.physics.control_dt))
-    spec = rounds.table_spec(config.sim)
+    spec = analytic.table_spec(config.sim)
     slowest = jnp.array([-min(sim.serve.speed_x), max(abs(v) for v in sim.serve.vy)])
-    latest_hit = float(rounds.serve_to_hit(spec, slowest).time)
+    latest_hit = float(analytic.serve_to_hit(spec, slowest).time)
     probe = min(num_steps, int(latest_hit / sim.physics.control_dt) + 15)
 
     def play(serve, command, length):
@@ -81,17 +80,17 @@ def make_round_fn(config, corrections: int = 1):
 def sample_rounds(key, config, n: int, angle_sd: float = 0.15):
     """``n`` random (serve, strike velocity) pairs like a learner's: aimed near the goal
     (direct or banked) with angular noise ``angle_sd``, speeds 0.8-2 m/s."""
-    spec = rounds.table_spec(config.sim)
+    spec = analytic.table_spec(config.sim)
     k_serve, k_kind, k_noise, k_speed = jax.random.split(key, 4)
     lo, hi = config.sim.serve.speed_x
     vlo, vhi = config.sim.serve.vy
     u = jax.random.uniform(k_serve, (n, 2))
     serve = jnp.stack([-(lo + (hi - lo) * u[:, 0]), vlo + (vhi - vlo) * u[:, 1]], -1)
-    hit = jax.vmap(rounds.serve_to_hit, (None, 0))(spec, serve)
+    hit = jax.vmap(analytic.serve_to_hit, (None, 0))(spec, serve)
     kind = jax.random.randint(k_kind, (n,), 0, 3)
-    ideal = jnp.stack([rounds.direct_angle(spec, hit.position),
-                       rounds.bank_angle(spec, hit.position, 1.0),
-                       rounds.bank_angle(spec, hit.position, -1.0)], -1)
+    ideal = jnp.stack([analytic.direct_angle(spec, hit.position),
+                       analytic.bank_angle(spec, hit.position, 1.0),
+                       analytic.bank_angle(spec, hit.position, -1.0)], -1)
     angle = jnp.take_along_axis(ideal, kind[:, None], 1)[:, 0]
     angle = angle + angle_sd * jax.random.normal(k_noise, (n,))
     speed = 0.8 + 1.2 * jax.random.uniform(k_speed, (n,))
@@ -100,8 +99,8 @@ def sample_rounds(key, config, n: int, angle_sd: float = 0.15):
 
 def agreement(config, serve, strike, mjx_round_fn=None):
     """(fraction of equal outcomes, analytic outcomes, MJX outcomes) over a batch of rounds."""
-    spec = rounds.table_spec(config.sim, config.teach.rounds.max_bounces)
+    spec = analytic.table_spec(config.sim, config.teach.rounds.max_bounces)
     mjx_round_fn = make_round_fn(config) if mjx_round_fn is None else mjx_round_fn
-    analytic = jax.jit(jax.vmap(lambda s, v: rounds.round_outcome(spec, s, v)))(serve, strike)
+    analytic_out = jax.jit(jax.vmap(lambda s, v: analytic.round_outcome(spec, s, v)))(serve, strike)
     physics = jax.jit(jax.vmap(mjx_round_fn))(serve, strike)
-    return jnp.mean((analytic == physics).astype(jnp.float32)), analytic, physics
+    return jnp.mean((analytic_out == physics).astype(jnp.float32)), analytic_out, physics

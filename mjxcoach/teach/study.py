@@ -39,7 +39,8 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from mjxcoach.teach import curricula, learners, rounds
+from mjxcoach.sim import analytic
+from mjxcoach.teach import curricula, learners
 from mjxcoach.teach.config import GROUPS, STAGES
 
 MASTERY_STREAK = 3  # Table I: three consecutive successes when trained with that skill
@@ -102,7 +103,7 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None)
     """``simulate(key) -> StudyLogs`` for the whole config ``config`` and skill ``library``."""
     teach = config.teach
     protocol = protocol_from_config(teach) if protocol is None else protocol
-    spec = rounds.table_spec(config.sim, teach.rounds.max_bounces)
+    spec = analytic.table_spec(config.sim, teach.rounds.max_bounces)
     serves = curricula.serve_range(config.sim)
     num_bins = int(config.sim.serve.num_bins)
     z = teach.zpdes
@@ -111,7 +112,7 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None)
     learner = learners.make_learner(spec, serves, teach.learner.kernel_grid, protocol.num_rounds)
     num_arms = max(library.num_skills, num_bins)
     if round_fn is None:
-        round_fn = lambda serve, velocity: rounds.round_outcome(spec, serve, velocity)
+        round_fn = lambda serve, velocity: analytic.round_outcome(spec, serve, velocity)
     stages = jnp.asarray(protocol.stages())
     groups = jnp.asarray(protocol.groups())
     factors = jnp.asarray([curricula.FACTORS[g] for g in GROUPS])  # (4, 2)

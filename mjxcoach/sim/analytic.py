@@ -1,4 +1,4 @@
-"""Round models: does the learner's strike repel the served puck into the goal?
+"""Analytic round model: does a strike repel the served puck into the goal? (no MJX)
 
 A round: the coach serves the puck from ``(serve_x, 0)`` with velocity ``(vx, vy)`` (vx < 0,
 toward the learner); the puck glides with air damping and reflects off the side rims; the
@@ -18,8 +18,9 @@ taken as straight (a side-rim impact there happens outside any goal that does no
 rim).
 
 **Physics model**: the learner's hand mallet in ``mjxcoach.sim.AirHockeyEnv`` strikes the puck
-(``mjxcoach.teach.mjx_rounds``, once the simulator is on main); the analytic model is checked
-against it for agreement on the outcome.
+(``mjxcoach.teach.mjx_rounds``); the analytic model is checked against it for agreement on the
+outcome. It lives in ``sim`` (not ``teach``) because it is puck physics that both the skill
+library (``skills.library.synthetic_library``) and the teaching study use.
 """
 
 from __future__ import annotations
