@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import json
 import os
 import pathlib
@@ -39,6 +40,7 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -46,7 +48,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mjxcoach.config import get_config  # noqa: E402
-from mjxcoach.sim import AirHockeyEnv  # noqa: E402
+from mjxcoach.sim import AirHockeyEnv, mjcf, serves  # noqa: E402
 
 
 def _parse():
@@ -71,14 +73,25 @@ def _device() -> str:
     return f"{d.platform}:{getattr(d, 'device_kind', d.platform)}"
 
 
-def mjx_throughput(env: AirHockeyEnv, batch: int, steps: int, repeats: int) -> dict:
-    keys = jax.random.split(jax.random.PRNGKey(0), batch)
-    state0 = jax.jit(jax.vmap(env.reset))(keys)
+def batch_states(env: AirHockeyEnv, one, batch: int):
+    """``batch`` copies of the reset state ``one`` with serve velocities from the distribution
+    (a broadcast instead of a vmapped reset: no compilation per batch size)."""
+    m = env.mj_model
+    dofs = [int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)])
+            for n in mjcf.PUCK_JOINTS[:2]]
+    state = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), one)
+    serve = serves.sample_serves(jax.random.PRNGKey(2), batch, env.config)
+    qvel = state.pipeline_state.qvel.at[:, jnp.array(dofs)].set(serve)
+    return state.replace(pipeline_state=state.pipeline_state.replace(qvel=qvel))
+
+
+def mjx_throughput(env: AirHockeyEnv, one, batch: int, steps: int, repeats: int) -> dict:
+    state0 = batch_states(env, one, batch)
     actions = jax.random.uniform(jax.random.PRNGKey(1), (batch, env.action_size),
                                  minval=-1.0, maxval=1.0)
     step = jax.vmap(env.step)
 
-    @jax.jit
+    @functools.partial(jax.jit, donate_argnums=0)
     def rollout(state):
         def body(s, _):
             return step(s, actions), ()
@@ -99,7 +112,7 @@ def mjx_throughput(env: AirHockeyEnv, batch: int, steps: int, repeats: int) -> d
             "compile_s": compile_s, "finite": ok}
 
 
-def cpu_mujoco_throughput(env: AirHockeyEnv, threads: int, batch: int, nstep: int,
+def cpu_mujoco_throughput(env: AirHockeyEnv, one, threads: int, batch: int, nstep: int,
                           repeats: int) -> float:
     from mujoco import rollout
 
@@ -108,7 +121,7 @@ def cpu_mujoco_throughput(env: AirHockeyEnv, threads: int, batch: int, nstep: in
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
     d = mujoco.MjData(m)
     state0 = np.empty((batch, mujoco.mj_stateSize(m, spec)))
-    state = jax.tree.map(np.asarray, env.reset(jax.random.PRNGKey(0)).pipeline_state)
+    state = jax.tree.map(np.asarray, one.pipeline_state)
     for i in range(batch):
         d.qpos[:] = state.qpos
         d.qvel[:] = state.qvel
@@ -135,7 +148,8 @@ def main():
     env = AirHockeyEnv(config)
     threads = max(1, args.threads)
     cpu_batch = args.cpu_batch or 64 * threads
-    cpu = cpu_mujoco_throughput(env, threads, cpu_batch, args.cpu_steps, args.repeats)
+    one = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    cpu = cpu_mujoco_throughput(env, one, threads, cpu_batch, args.cpu_steps, args.repeats)
     setup = {
         "date": datetime.date.today().isoformat(), "jax": jax.__version__,
         "mujoco": mujoco.__version__, "host": platform.node(), "cpu_threads": threads,
@@ -151,7 +165,7 @@ def main():
         print(f"{'batch':>8} {'env steps/s':>14} {'physics steps/s':>16} {'x C MuJoCo':>11} "
               f"{'compile s':>10}")
     for batch in [int(b) for b in args.batches.split(",") if b]:
-        r = mjx_throughput(env, batch, args.steps, args.repeats)
+        r = mjx_throughput(env, one, batch, args.steps, args.repeats)
         row = {"device": _device(), "batch": batch, **r,
                "cpu_mujoco_physics_steps_per_s": cpu,
                "ratio_vs_cpu_mujoco": r["physics_steps_per_s"] / cpu, **setup}
