@@ -87,9 +87,15 @@ PRESETS: dict[str, dict] = {
 }
 
 
-def updates_total(c: ml_collections.ConfigDict) -> int:
-    """Number of PPO updates of the run (total_env_steps rounded down to whole updates)."""
-    return c.ppo.total_env_steps // (c.ppo.num_envs * c.ppo.rollout_length)
+def schedule(c: ml_collections.ConfigDict) -> tuple[int, int, int]:
+    """(num_updates, updates_per_chunk, num_chunks) of the `rl` section ``c``.
+
+    total_env_steps is rounded down to whole updates, then to whole chunks (at least one).
+    """
+    total = max(1, c.ppo.total_env_steps // (c.ppo.num_envs * c.ppo.rollout_length))
+    per_chunk = min(int(c.ppo.updates_per_chunk), total)
+    chunks = total // per_chunk
+    return chunks * per_chunk, per_chunk, chunks
 
 
 def validate(c: ml_collections.ConfigDict) -> None:

@@ -22,6 +22,7 @@ import numpy as np
 import optax
 from brax.envs.base import Env, State, Wrapper
 
+from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import networks
 
 
@@ -167,10 +168,7 @@ def make_trainer(config, env: Env) -> Trainer:
         raise ValueError(f"rl.ppo.num_minibatches={num_mb} must divide num_envs * rollout_length"
                          f" = {batch}")
     mb_size = batch // num_mb
-    total_updates = max(1, int(p.total_env_steps) // batch)
-    upc = min(int(p.updates_per_chunk), total_updates)
-    num_chunks = total_updates // upc
-    num_updates = num_chunks * upc
+    num_updates, upc, num_chunks = rl_config_lib.schedule(config.rl)
     anneal = bool(p.anneal_lr)
     normalize_adv = bool(p.normalize_advantages)
 

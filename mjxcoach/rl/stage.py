@@ -84,7 +84,7 @@ def run(config, run, options) -> str:
         seed, source = 0, f"shipped checkpoint `{SHIPPED.name}/`"
     else:
         expert, network, records, seed = train_expert(config, run, options)
-        source = f"trained here ({rl_config_lib.updates_total(config.rl)} updates)"
+        source = f"trained here ({rl_config_lib.schedule(config.rl)[0]} PPO updates)"
 
     env = build_env(config)
     policy = networks.expert_policy(network, expert)
