@@ -171,7 +171,9 @@ def test_scripted_hit_scores_and_records_the_hitting_state(sim, hand_policy):
     # s_h: the puck right after the hit, near the hitting line, moving toward the coach end
     assert (np.abs(hs[:, 0] - (-c.table.length / 2 + 0.25)) < 0.03).all()
     assert (hs[:, 2] > 0.8).all()
-    assert in_goal(jnp.asarray([c.goal.center]), c).all()
+    (gx, gy), (sx, sy) = c.goal.center, c.goal.size
+    edge = jnp.array([[gx - sx / 2 + 1e-3, gy], [gx - sx / 2 - 1e-3, gy], [gx, gy + sy / 2 + 1e-3]])
+    np.testing.assert_array_equal(np.asarray(in_goal(edge, c)), [True, False, False])
 
 
 def test_long_random_rollout_has_no_nans(sim):

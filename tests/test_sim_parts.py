@@ -36,7 +36,8 @@ def test_partition_bins_tile_the_serve_range(config):
     area = np.prod(bins[:, :, 1] - bins[:, :, 0], axis=1)
     total = np.diff(config.serve.speed_x)[0] * np.diff(config.serve.vy)[0]
     np.testing.assert_allclose(area.sum(), total, rtol=1e-5)  # cover the range ...
-    # ... without overlap: every serve of a fine grid lies in exactly one bin
+    # ... and every serve of a fine grid lies in a bin: with the areas summing to the range's,
+    # the bins cannot overlap
     grid = np.asarray(serves.serve_grid(13, 11, config))
     sp, vy = -grid[:, 0:1] + 1e-7, grid[:, 1:2] + 1e-7
     inside = ((sp >= bins[:, 0, 0]) & (sp < bins[:, 0, 1]) | np.isclose(sp, bins[:, 0, 1])) & (
