@@ -23,7 +23,9 @@ MuJoCo figure steps the same MJCF with ``mujoco.rollout`` on ``--threads`` threa
 cores) from the same kind of initial states, also the median of repeats.
 
 ``--json`` prints one JSON object per line: device, batch, env_steps_per_s, physics_steps_per_s,
-cpu_mujoco_physics_steps_per_s, ratio_vs_cpu_mujoco, and the setup.
+cpu_mujoco_physics_steps_per_s, ratio_vs_cpu_mujoco, and the setup, including XLA's estimate
+of flops and bytes accessed per physics step (memory traffic bounds the GPU figure:
+bandwidth / bytes per step). ``--profile DIR`` writes a jax.profiler trace per batch.
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ def _parse():
                    metavar="KEY=VALUE", help="config override, e.g. sim.hand.enabled=true")
     p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
     p.add_argument("--out", default=None, help="also write all rows to this JSON file")
+    p.add_argument("--profile", default=None,
+                   help="write a jax.profiler trace of one timed run per batch under this folder")
     return p.parse_args()
 
 
@@ -85,7 +89,8 @@ def batch_states(env: AirHockeyEnv, one, batch: int):
     return state.replace(pipeline_state=state.pipeline_state.replace(qvel=qvel))
 
 
-def mjx_throughput(env: AirHockeyEnv, one, batch: int, steps: int, repeats: int) -> dict:
+def mjx_throughput(env: AirHockeyEnv, one, batch: int, steps: int, repeats: int,
+                   profile_dir: str | None = None) -> dict:
     state0 = batch_states(env, one, batch)
     actions = jax.random.uniform(jax.random.PRNGKey(1), (batch, env.action_size),
                                  minval=-1.0, maxval=1.0)
@@ -105,11 +110,30 @@ def mjx_throughput(env: AirHockeyEnv, one, batch: int, steps: int, repeats: int)
         t0 = time.perf_counter()
         state = jax.block_until_ready(rollout(state))
         times.append(time.perf_counter() - t0)
+    if profile_dir:
+        with jax.profiler.trace(profile_dir):
+            state = jax.block_until_ready(rollout(state))
     dt = statistics.median(times)
     ok = bool(np.isfinite(np.asarray(state.obs)).all())
     return {"env_steps_per_s": batch * steps / dt,
             "physics_steps_per_s": batch * steps * env.n_substeps / dt,
             "compile_s": compile_s, "finite": ok}
+
+
+def physics_step_cost(env: AirHockeyEnv, one, batch: int = 1024) -> dict:
+    """XLA's estimate of flops and bytes accessed by one vmapped ``mjx.step``, per env (the
+    line-search scan body counted once): what bounds the GPU figure."""
+    from mujoco import mjx
+
+    data = batch_states(env, one, batch).pipeline_state
+    step = jax.jit(jax.vmap(lambda d: mjx.step(env.mjx_model, d)))
+    try:
+        c = step.lower(data).compile().cost_analysis()
+        c = c[0] if isinstance(c, list | tuple) else c
+        return {"xla_flops_per_physics_step": float(c.get("flops", 0.0)) / batch,
+                "xla_bytes_per_physics_step": float(c.get("bytes accessed", 0.0)) / batch}
+    except Exception:  # noqa: BLE001  (cost analysis is optional on some backends)
+        return {}
 
 
 def cpu_mujoco_throughput(env: AirHockeyEnv, one, threads: int, batch: int, nstep: int,
@@ -157,7 +181,7 @@ def main():
         "solver_iterations": config.physics.solver_iterations,
         "ls_iterations": config.physics.ls_iterations, "npair": int(env.mj_model.npair),
         "nv": int(env.mj_model.nv), "expert": env.expert_enabled, "hand": env.hand_enabled,
-        "steps": args.steps,
+        "steps": args.steps, **physics_step_cost(env, one),
     }
     rows = []
     if not args.json:
@@ -165,7 +189,8 @@ def main():
         print(f"{'batch':>8} {'env steps/s':>14} {'physics steps/s':>16} {'x C MuJoCo':>11} "
               f"{'compile s':>10}")
     for batch in [int(b) for b in args.batches.split(",") if b]:
-        r = mjx_throughput(env, one, batch, args.steps, args.repeats)
+        prof = None if not args.profile else str(pathlib.Path(args.profile) / f"batch{batch}")
+        r = mjx_throughput(env, one, batch, args.steps, args.repeats, prof)
         row = {"device": _device(), "batch": batch, **r,
                "cpu_mujoco_physics_steps_per_s": cpu,
                "ratio_vs_cpu_mujoco": r["physics_steps_per_s"] / cpu, **setup}
