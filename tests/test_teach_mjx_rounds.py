@@ -1,11 +1,9 @@
 """The MJX round model (hand mallet + scripted striker in AirHockeyEnv) against the analytic one.
 
-Compiling the MJX rollouts takes ~45 s on a loaded 2-core CPU, beyond the teach tests' share of
-the suite's budget, so this runs with ``MJXCOACH_SLOW=1`` (the GPU benchmark measures the
-agreement over 1,024 rounds).
+Compiling the MJX rollouts takes ~20-45 s on a 2-core CPU; the whole suite stays well inside
+its budget with it, so it runs by default (the benchmark measures the agreement over 1,024
+rounds).
 """
-
-import os
 
 import jax
 import numpy as np
@@ -16,7 +14,6 @@ from mjxcoach.teach import mjx_rounds
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("MJXCOACH_SLOW"), reason="set MJXCOACH_SLOW=1 (MJX compile)")
 def test_mjx_and_analytic_rounds_agree_on_outcomes():
     config = get_config("quick")
     serve, strike = mjx_rounds.sample_rounds(jax.random.PRNGKey(3), config, 16)

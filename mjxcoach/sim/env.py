@@ -259,4 +259,5 @@ class AirHockeyEnv(Env):
         new_info["rng"] = rng
         obs = self._obs(data, new_info)
         return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
-                             done=done.astype(jnp.float32), metrics=raw, info=new_info)
+                             done=done.astype(jnp.float32), metrics={**state.metrics, **raw},
+                             info=new_info)
