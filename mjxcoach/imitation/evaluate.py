@@ -154,6 +154,21 @@ def _selection_fn(C: int, S: int, newton_iters: int, batch_size: int, sigma: flo
     return run
 
 
+def fit_indirect(key, obs, action, teacher_action, mask, weight, gamma, K: int, iters: int,
+                 restarts: int, kind: str, reward: str):
+    """The indirect approach on weighted sessions: EM for the action-conditioned HMM, Viterbi
+    paths, the reward of eq. 2, the MDP of the learned transitions, policy iteration.
+    Returns (HMM params, policy (K,), reward (K,))."""
+    params, _, _ = iohmm.fit_em(key, obs, action, mask, weight, K, NUM_ACTIONS, iters, restarts,
+                                kind)
+    path = iohmm.viterbi_paths(params, obs, action, mask, kind)
+    r = planning.reward_eq2(path, teacher_action, mask * weight[:, None], K, reward)
+    P = jnp.exp(params.log_transitions)
+    P = P / P.sum(-1, keepdims=True)
+    policy, _, _ = planning.policy_iteration(P, planning.state_action_reward(P, r), gamma)
+    return params, policy, r
+
+
 @functools.cache
 def _indirect_loco_fn(C: int, K: int, iters: int, restarts: int, kind: str, reward: str,
                       batch_size: int):
@@ -164,13 +179,8 @@ def _indirect_loco_fn(C: int, K: int, iters: int, restarts: int, kind: str, rewa
         def fold(args):
             c, k = args
             weight = (child != c).astype(jnp.float32)
-            params, _, _ = iohmm.fit_em(k, obs, action, mask, weight, K, NUM_ACTIONS, iters,
-                                        restarts, kind)
-            path = iohmm.viterbi_paths(params, obs, action, mask, kind)
-            r = planning.reward_eq2(path, teacher_action, mask * weight[:, None], K, reward)
-            P = jnp.exp(params.log_transitions)
-            P = P / P.sum(-1, keepdims=True)
-            policy, _, _ = planning.policy_iteration(P, planning.state_action_reward(P, r), gamma)
+            params, policy, r = fit_indirect(k, obs, action, teacher_action, mask, weight, gamma,
+                                             K, iters, restarts, kind, reward)
             probs = iohmm.action_probabilities(params, policy, obs, action, mask, kind)
             return probs, params, policy, r
 

@@ -27,7 +27,7 @@ from jax.scipy.special import logsumexp
 
 from mjxcoach.imitation import evaluate as evaluate_lib
 from mjxcoach.imitation import features as features_lib
-from mjxcoach.imitation import iohmm, logistic, planning, triad
+from mjxcoach.imitation import iohmm, logistic, triad
 from mjxcoach.imitation.data import NONE, NUM_ACTIONS, Sessions
 
 
@@ -92,13 +92,9 @@ def _fit_direct_fn(max_iter: int, tol: float):
 def _fit_indirect_fn(K: int, iters: int, restarts: int, kind: str, reward: str):
     @jax.jit
     def fit(key, obs, action, teacher_action, mask, weight, gamma):
-        params, _, _ = iohmm.fit_em(key, obs, action, mask, weight, K, NUM_ACTIONS, iters,
-                                    restarts, kind)
-        path = iohmm.viterbi_paths(params, obs, action, mask, kind)
-        r = planning.reward_eq2(path, teacher_action, mask * weight[:, None], K, reward)
-        P = jnp.exp(params.log_transitions)
-        P = P / P.sum(-1, keepdims=True)
-        policy, _, _ = planning.policy_iteration(P, planning.state_action_reward(P, r), gamma)
+        params, policy, _ = evaluate_lib.fit_indirect(key, obs, action, teacher_action, mask,
+                                                      weight, gamma, K, iters, restarts, kind,
+                                                      reward)
         return IndirectRobotParams(params, policy)
 
     return fit

@@ -138,28 +138,25 @@ def arm_strike_action(env, state, target: jax.Array, params: StrikerParams | Non
     return jnp.concatenate([a, jnp.zeros(2 * env.hand_enabled)])
 
 
-def make_hand_policy(env, speed: float = 1.5, bank: int = 0, params: StrikerParams | None = None):
-    """``policy(state) -> action``: the hand strikes every puck toward the goal at ``speed``."""
+def _goal_policy(env, strike_action, speed: float, bank: int, params: StrikerParams | None):
     params = params or default_striker(env.config)
 
     def policy(state):
         _, p = predict_crossing(env.puck_state(state.pipeline_state), params.hit_x, env.config)
         target = speed * aim_at_goal(p[:2], env.config, bank)
-        return hand_strike_action(env, state, target, params)
+        return strike_action(env, state, target, params)
 
     return policy
+
+
+def make_hand_policy(env, speed: float = 1.5, bank: int = 0, params: StrikerParams | None = None):
+    """``policy(state) -> action``: the hand strikes every puck toward the goal at ``speed``."""
+    return _goal_policy(env, hand_strike_action, speed, bank, params)
 
 
 def make_arm_policy(env, speed: float = 1.2, bank: int = 0, params: StrikerParams | None = None):
     """``policy(state) -> action``: the arm strikes every puck toward the goal at ``speed``."""
-    params = params or default_striker(env.config)
-
-    def policy(state):
-        _, p = predict_crossing(env.puck_state(state.pipeline_state), params.hit_x, env.config)
-        target = speed * aim_at_goal(p[:2], env.config, bank)
-        return arm_strike_action(env, state, target, params)
-
-    return policy
+    return _goal_policy(env, arm_strike_action, speed, bank, params)
 
 
 def strike_targets(puck_xy: jax.Array, speed: float, config, bank: int = 0) -> jax.Array:
