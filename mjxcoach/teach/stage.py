@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import plt, save_figure
 from mjxcoach.skills import library as library_lib
@@ -66,20 +67,17 @@ def simulate_replications(config, library, per_group: int, replications: int,
     """
     protocol = study.protocol_from_config(config.teach, per_group)
     simulate = jax.jit(jax.vmap(study.make_study(config, library, protocol, round_fn)))
-    used = jax.devices()[: devices or None]
+    mesh = sharding_lib.make_mesh(devices)
+    n_devices = mesh.devices.size
     chunk = max(1, min(chunk, replications))
-    chunk = -(-chunk // len(used)) * len(used)
+    chunk = -(-chunk // n_devices) * n_devices
     keys = jax.random.split(jax.random.PRNGKey(config.seed), -(-replications // chunk) * chunk)
-    sharding = None
-    if len(used) > 1:
-        mesh = jax.sharding.Mesh(np.array(used), ("replication",))
-        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("replication"))
     parts = []
     for start in tqdm(range(0, replications, chunk), desc="study replications",
                       disable=not progress, unit="chunk"):
         batch = keys[start:start + chunk]
-        if sharding is not None:
-            batch = jax.device_put(batch, sharding)
+        if n_devices > 1:
+            batch = sharding_lib.shard_batch(batch, mesh)
         parts.append(jax.device_get(simulate(batch)))
     logs = jax.tree.map(lambda *x: np.concatenate(x)[:replications], *parts)
     return logs, protocol

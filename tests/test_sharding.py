@@ -1,0 +1,55 @@
+"""Sharded and unsharded runs give the same results: 4 forced CPU devices, in a subprocess (the
+device count is fixed when JAX starts)."""
+
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from mjxcoach import sharding
+from mjxcoach.config import ConfigError
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+SCRIPT = textwrap.dedent("""
+    import jax, numpy as np
+    assert len(jax.devices()) == 4, jax.devices()
+    from mjxcoach.config import get_config
+    from mjxcoach.skills.library import synthetic_library
+    from mjxcoach.teach.stage import simulate_replications
+    config = get_config("quick", {"teach.protocol.practice": 1, "teach.protocol.trial": 4,
+                                  "teach.protocol.training": 8, "teach.protocol.evaluation": 4})
+    lib = synthetic_library(config, n=6)
+    one, _ = simulate_replications(config, lib, 2, 8, chunk=8, progress=False, devices=1)
+    four, _ = simulate_replications(config, lib, 2, 8, chunk=8, progress=False, devices=4)
+    for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(four)):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.dtype.kind == "f":  # XLA may fuse the sharded program differently: float rounding
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        else:  # every serve, skill, instruction and outcome is identical
+            np.testing.assert_array_equal(a, b)
+    print("SHARDED_EQUALS_UNSHARDED", int(np.asarray(one.outcome).sum()))
+""")
+
+
+def test_study_sharded_over_4_devices_equals_one_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+               JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "SHARDED_EQUALS_UNSHARDED" in out.stdout
+
+
+def test_mesh_and_divisibility_errors_name_the_field():
+    mesh = sharding.make_mesh()
+    assert mesh.devices.size == len(__import__("jax").devices())
+    with pytest.raises(ConfigError, match="devices=99"):
+        sharding.make_mesh(99)
+    sharding.check_divisible(8 * mesh.devices.size, mesh, "rl.ppo.num_envs")
+    if mesh.devices.size > 1:
+        with pytest.raises(ConfigError, match="rl.ppo.num_envs"):
+            sharding.check_divisible(mesh.devices.size + 1, mesh, "rl.ppo.num_envs")
