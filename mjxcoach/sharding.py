@@ -44,17 +44,19 @@ def check_divisible(batch: int, mesh: Mesh, field: str) -> None:
         )
 
 
-def batch_sharding(mesh: Mesh) -> NamedSharding:
-    return NamedSharding(mesh, PartitionSpec(AXIS))
+def batch_sharding(mesh: Mesh, axis: int = 0) -> NamedSharding:
+    """Split along ``axis`` (e.g. 1 when a seed axis comes first), replicate the rest."""
+    return NamedSharding(mesh, PartitionSpec(*([None] * axis), AXIS))
 
 
 def replicated(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec())
 
 
-def shard_batch(tree: Any, mesh: Mesh) -> Any:
-    """Place every leaf of ``tree`` split along its leading axis over the mesh."""
-    return jax.device_put(tree, batch_sharding(mesh))
+def shard_batch(tree: Any, mesh: Mesh, axis: int = 0) -> Any:
+    """Place every leaf of ``tree`` split along ``axis`` over the mesh (0-d leaves replicated)."""
+    split, whole = batch_sharding(mesh, axis), replicated(mesh)
+    return jax.tree.map(lambda x: jax.device_put(x, split if np.ndim(x) > axis else whole), tree)
 
 
 def replicate(tree: Any, mesh: Mesh) -> Any:

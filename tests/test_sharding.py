@@ -35,13 +35,42 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
-def test_study_sharded_over_4_devices_equals_one_device():
+PPO_SCRIPT = textwrap.dedent("""
+    import jax, numpy as np
+    assert len(jax.devices()) == 4, jax.devices()
+    from test_rl_ppo import PointMass, _config
+    from mjxcoach.rl import ppo
+    config = _config(**{"rl.ppo.total_env_steps": 32 * 20 * 4, "rl.ppo.updates_per_chunk": 2})
+    trainer = ppo.make_trainer(config, PointMass())
+    key = jax.random.PRNGKey(0)
+    one, rec_one = ppo.fit(trainer, key, progress=False, devices=1)
+    four, rec_four = ppo.fit(trainer, key, progress=False, devices=4)
+    assert len(four.env_state.obs.sharding.device_set) == 4  # the env axis really is split
+    for a, b in zip(jax.tree.leaves(one.params), jax.tree.leaves(four.params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+    for r1, r4 in zip(rec_one, rec_four):
+        np.testing.assert_allclose(r1["episode_return"], r4["episode_return"], rtol=1e-4)
+    print("SHARDED_EQUALS_UNSHARDED")
+""")
+
+
+def _run_on_4_devices(script):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
-               JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT))
-    out = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True,
+               JAX_PLATFORMS="cpu",
+               PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "tests")]))
+    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, capture_output=True,
                          text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "SHARDED_EQUALS_UNSHARDED" in out.stdout
+
+
+def test_study_sharded_over_4_devices_equals_one_device():
+    _run_on_4_devices(SCRIPT)
+
+
+def test_ppo_sharded_over_4_devices_equals_one_device():
+    """The env axis split over 4 devices, gradients all-reduced: the same parameters."""
+    _run_on_4_devices(PPO_SCRIPT)
 
 
 def test_mesh_and_divisibility_errors_name_the_field():

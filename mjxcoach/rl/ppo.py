@@ -22,6 +22,7 @@ import numpy as np
 import optax
 from brax.envs.base import Env, State, Wrapper
 
+from mjxcoach import sharding as sharding_lib
 from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import networks
 
@@ -306,13 +307,18 @@ def _unpack(like, packed: dict):
 
 
 def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: bool = False,
-        stop_after_chunks: int | None = None, progress: bool = True):
+        stop_after_chunks: int | None = None, progress: bool = True,
+        devices: int | None = None):
     """Run the compiled chunks: progress bar, ``run.log`` per update, a checkpoint per chunk.
 
     ``num_seeds > 1`` trains seeds side by side (vmap); metrics are logged for each seed with a
     ``seed`` field. With ``resume`` (and a checkpoint under ``run.path/checkpoints``) training
     continues from the latest chunk and ends where the uninterrupted run ends. Returns the final
     (batched, if num_seeds > 1) TrainState and the list of logged records.
+
+    ``devices`` (default: all visible) shards the env axis of the rollout state over a 1-D mesh
+    (``mjxcoach.sharding``); parameters stay replicated, so the batch-mean loss and its gradient
+    are all-reduced by XLA: gradients averaged across devices, the same algorithm as on one.
     """
     from tqdm.auto import tqdm
 
@@ -330,6 +336,13 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
     if resume and ckpt is not None and ckpt.latest_step() is not None:
         start = int(ckpt.latest_step())
         state = _unpack(state, ckpt.restore(start, like=_pack(state)))
+    mesh = sharding_lib.make_mesh(devices)
+    if mesh.devices.size > 1:
+        env_axis = 1 if batched else 0
+        sharding_lib.check_divisible(int(state.book.ret.shape[env_axis]), mesh, "rl.ppo.num_envs")
+        state = state.replace(
+            env_state=sharding_lib.shard_batch(state.env_state, mesh, env_axis),
+            book=sharding_lib.shard_batch(state.book, mesh, env_axis))
     records = []
     bar = tqdm(total=trainer.num_updates * trainer.steps_per_update * num_seeds,
                initial=start * trainer.updates_per_chunk * trainer.steps_per_update * num_seeds,

@@ -64,7 +64,7 @@ def train_expert(config, run, options):
           f"({trainer.num_chunks} chunks), {num_seeds} seed(s), "
           f"ATACOM {'on' if config.rl.atacom.enabled else 'off'}")
     state, _ = ppo.fit(trainer, jax.random.PRNGKey(config.seed), run, num_seeds=num_seeds,
-                       resume=options.resume)
+                       resume=options.resume, devices=options.devices)
     records = _dedupe(read_jsonl(run.metrics_path))
     seed = _best_seed(records, num_seeds)
     if num_seeds > 1:
