@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Everything the GPU machine has to produce, in two calls of under 10 minutes each.
+# On this machine first: ../shared/gpu/download_wheels.sh .gpu-wheels (+ hmmlearn for the
+# imitation reference), then run `device` with carry [".gpu-wheels"] and the command
+#   source .gpu-wheels/install_wheels.sh .gpu-wheels && bash benchmarks/gpu_session.sh PART
+# PART 1: benchmarks (sim, study, imitation sweep) -> $OUT/*.json, logs
+# PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to checkpoints/expert/)
+set -uo pipefail
+export PYTHONUNBUFFERED=1
+OUT=${OUT:-/tmp/out}
+mkdir -p "$OUT"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/card.txt"
+quiet() { grep -v -i "warp"; }
+case "${1:-1}" in
+  1)
+    timeout 240 python3 benchmarks/sim_throughput.py --batches 1024,4096,16384,65536,262144 \
+      --json --out "$OUT/sim_throughput.json" 2>&1 | quiet | tee "$OUT/sim_log.txt"
+    timeout 200 python3 benchmarks/study_throughput.py --replications 1 100 1000 --json \
+      --out "$OUT/study_throughput.json" 2>&1 | quiet | tee "$OUT/study_log.txt"
+    timeout 120 python3 benchmarks/imitation_speed.py --no-reference --cohorts 1000 \
+      --cohort-batch 50 --json 2>&1 | quiet | tee "$OUT/imitation_log.txt"
+    ;;
+  2)
+    rm -rf runs/expert-paper
+    timeout 570 python3 train.py expert --preset paper --run-dir runs/expert-paper 2>&1 | quiet \
+      | tee "$OUT/expert_log.txt"
+    # an interrupted run continues with: python3 train.py expert --preset paper --resume \
+    #   --run-dir runs/expert-paper (same warm machine)
+    if [ -d runs/expert-paper/expert ]; then
+      tar -czf "$OUT/expert.tar.gz" -C runs/expert-paper expert eval.json eval_details.json \
+        report.md figures
+    fi
+    ;;
+esac
