@@ -326,9 +326,9 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
 
     batched = num_seeds > 1
     init = jax.vmap(trainer.init) if batched else trainer.init
-    chunk = jax.vmap(trainer.train_chunk) if batched else trainer.train_chunk
+    chunk_fn = jax.vmap(trainer.train_chunk) if batched else trainer.train_chunk
     donate = (0,) if jax.default_backend() != "cpu" else ()
-    chunk = jax.jit(chunk, donate_argnums=donate)
+    chunk = jax.jit(chunk_fn, donate_argnums=donate)
     keys = jax.random.split(key, num_seeds) if batched else key
     state = jax.jit(init)(keys)
     ckpt = Checkpoints(run.sub("checkpoints")) if run is not None else None
@@ -342,7 +342,13 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
         sharding_lib.check_divisible(int(state.book.ret.shape[env_axis]), mesh, "rl.ppo.num_envs")
         state = state.replace(
             env_state=sharding_lib.shard_batch(state.env_state, mesh, env_axis),
-            book=sharding_lib.shard_batch(state.book, mesh, env_axis))
+            book=sharding_lib.shard_batch(state.book, mesh, env_axis),
+            **{f: sharding_lib.replicate(getattr(state, f), mesh)
+               for f in ("params", "opt_state", "obs_stats", "key", "update", "hyper")})
+        # pin the layout: every chunk gets and returns the same shardings (no recompiles)
+        layout = jax.tree.map(lambda x: x.sharding, state)
+        chunk = jax.jit(chunk_fn, donate_argnums=donate, in_shardings=(layout,),
+                        out_shardings=(layout, sharding_lib.replicated(mesh)))
     records = []
     bar = tqdm(total=trainer.num_updates * trainer.steps_per_update * num_seeds,
                initial=start * trainer.updates_per_chunk * trainer.steps_per_update * num_seeds,
