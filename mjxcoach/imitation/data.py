@@ -35,6 +35,8 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
+from mjxcoach.config import InputError
+
 TEACHER_CHANNELS = ("teacher_repeat", "teacher_ask", "teacher_hint", "teacher_feedback")
 OBSERVATIONS = ("child_right", "child_wrong", "child_after_right", "child_far")
 CHANNELS = TEACHER_CHANNELS + OBSERVATIONS + ("robot_name",)
@@ -79,7 +81,7 @@ class LoadInfo(NamedTuple):
     num_robot_overlaps: int  # seconds where the robot's name and another teacher action coincide
 
 
-class DataError(ValueError):
+class DataError(InputError):
     """A coded-sessions file breaks the schema; the message names the line and column."""
 
 

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxcoach.config import InputError
 from mjxcoach.sim import analytic
 
 
@@ -37,7 +38,7 @@ class SkillLibrary(NamedTuple):
         return int(np.shape(self.s0)[0])
 
 
-class LibraryError(ValueError):
+class LibraryError(InputError):
     """A skills.json file is malformed; the message names the skill and field."""
 
 

@@ -27,7 +27,7 @@ import pandas as pd
 
 from mjxcoach.teach import stats
 from mjxcoach.teach.config import GROUPS
-from mjxcoach.teach.study import DataError
+from mjxcoach.teach.study import DataError, read_csv_columns
 
 TLX = ("tlx_mental", "tlx_physical", "tlx_temporal", "tlx_performance", "tlx_effort",
        "tlx_frustration")
@@ -51,11 +51,7 @@ def _number(value, row, column):
 
 def load(path: os.PathLike) -> pd.DataFrame:
     """Read and validate the answers CSV; returns it with numeric answer columns."""
-    frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
-    missing = [c for c in COLUMNS if c not in frame.columns]
-    if missing:
-        raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
-                        f"{', '.join(COLUMNS)}")
+    frame = read_csv_columns(path, COLUMNS)
     out = {"participant": [], "group": []}
     out.update({c: [] for c in RANGES})
     for i, rec in enumerate(frame.to_dict("records"), start=1):

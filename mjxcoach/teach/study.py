@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from mjxcoach.config import InputError
 from mjxcoach.sim import analytic
 from mjxcoach.teach import curricula, learners
 from mjxcoach.teach.config import GROUPS, STAGES
@@ -204,7 +205,7 @@ ROUND_COLUMNS = ("participant", "group", "stage", "round", "serve_vx", "serve_vy
                  "instruction", "outcome")
 
 
-class DataError(ValueError):
+class DataError(InputError):
     """A data file is malformed; the message names the row and column."""
 
 
@@ -239,13 +240,19 @@ def logs_to_frame(logs: StudyLogs) -> pd.DataFrame:
     return frame[played.ravel()].reset_index(drop=True)
 
 
-def load_rounds(path: os.PathLike) -> pd.DataFrame:
-    """Read and validate a rounds CSV (format above); errors name the row and column."""
+def read_csv_columns(path: os.PathLike, columns) -> pd.DataFrame:
+    """A CSV as strings (no NaN conversion); every one of ``columns`` must be present."""
     frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
-    missing = [c for c in ROUND_COLUMNS if c not in frame.columns]
+    missing = [c for c in columns if c not in frame.columns]
     if missing:
         raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
-                        f"{', '.join(ROUND_COLUMNS)}")
+                        f"{', '.join(columns)}")
+    return frame
+
+
+def load_rounds(path: os.PathLike) -> pd.DataFrame:
+    """Read and validate a rounds CSV (format above); errors name the row and column."""
+    frame = read_csv_columns(path, ROUND_COLUMNS)
     if frame.empty:
         raise DataError(f"{path}: no data rows")
     out = {c: [] for c in ROUND_COLUMNS}
