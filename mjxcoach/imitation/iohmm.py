@@ -129,24 +129,25 @@ def sequence_log_likelihoods(params: HMMParams, observations, kind):
     return emission_log_likelihoods(params.emission, observations, kind)
 
 
-def posteriors(params: HMMParams, observations, action, mask, kind: str = "bernoulli"):
-    """Batched over sessions: observations [N, T, C], action [N, T], mask [N, T] -> Posterior."""
+def _over_sessions(inference, params: HMMParams, observations, action, mask, kind: str):
+    """``inference(log_initial, transitions [T, K, K], log_likelihoods [T, K], mask [T])`` on
+    each session (the transitions follow that session's actions), vmapped over sessions."""
 
     def one(obs, act, m):
         ll = emission_log_likelihoods(params.emission, obs, kind)
-        return hmm_smoother(params.log_initial, step_transitions(params.log_transitions, act, m),
-                            ll, m)
+        return inference(params.log_initial, step_transitions(params.log_transitions, act, m),
+                         ll, m)
 
     return jax.vmap(one)(observations, action, mask)
+
+
+def posteriors(params: HMMParams, observations, action, mask, kind: str = "bernoulli"):
+    """Batched over sessions: observations [N, T, C], action [N, T], mask [N, T] -> Posterior."""
+    return _over_sessions(hmm_smoother, params, observations, action, mask, kind)
 
 
 def viterbi_paths(params: HMMParams, observations, action, mask, kind: str = "bernoulli"):
-    def one(obs, act, m):
-        ll = emission_log_likelihoods(params.emission, obs, kind)
-        return hmm_viterbi(params.log_initial, step_transitions(params.log_transitions, act, m),
-                           ll, m)
-
-    return jax.vmap(one)(observations, action, mask)
+    return _over_sessions(hmm_viterbi, params, observations, action, mask, kind)
 
 
 def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "bernoulli"):
@@ -232,11 +233,9 @@ def action_probabilities(params: HMMParams, policy, observations, action, mask,
     A = params.log_transitions.shape[0]
     onehot = jax.nn.one_hot(policy, A)  # [K, A]
 
-    def one(obs, act, m):
-        ll = emission_log_likelihoods(params.emission, obs, kind)
-        _, filt, _ = hmm_filter(params.log_initial,
-                                step_transitions(params.log_transitions, act, m), ll, m)
-        belief = jnp.concatenate([jnp.exp(params.log_initial)[None], jnp.exp(filt[:-1])], 0)
+    def one(log_initial, transitions, ll, m):
+        _, filt, _ = hmm_filter(log_initial, transitions, ll, m)
+        belief = jnp.concatenate([jnp.exp(log_initial)[None], jnp.exp(filt[:-1])], 0)
         return belief @ onehot
 
-    return jax.vmap(one)(observations, action, mask)
+    return _over_sessions(one, params, observations, action, mask, kind)
