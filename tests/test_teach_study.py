@@ -11,7 +11,7 @@ from mjxcoach.config import ConfigError, get_config
 from mjxcoach.io.rundir import open_run_dir
 from mjxcoach.sim import analytic
 from mjxcoach.skills.library import synthetic_library
-from mjxcoach.teach import curricula, learners, questionnaires, stage, study
+from mjxcoach.teach import curricula, learners, questionnaires, stage, study, zpdes
 from mjxcoach.teach.config import GROUPS
 
 TINY = {"teach.protocol.practice": 2, "teach.protocol.trial": 8, "teach.protocol.training": 24,
@@ -125,6 +125,32 @@ def test_training_ends_when_zpdes_runs_out_of_skills(tiny):
     _, played = jax.lax.scan(step, teacher.init(jax.random.PRNGKey(0)),
                              jax.random.split(jax.random.PRNGKey(1), 20))
     assert np.asarray(played).tolist() == [True] * 16 + [False] * 4
+
+
+def test_vmapped_zpdes_sweep_matches_separate_studies():
+    """One compiled call over two ZPDES settings = two studies built from those configs."""
+    protocol = study.Protocol(practice=1, trial=2, training=10, evaluation=2,
+                              participants_per_group=1)
+    maxima = dict(max_zone_size=5, max_window=4, max_tau=3)  # shapes (and random draws) agree
+    settings = [(5, 4, 3, 0.2), (3, 2, 2, 5.0)]  # (zone_size, window, tau, temperature)
+    configs = [get_config("quick", {**TINY, "teach.zpdes.zone_size": n, "teach.zpdes.window": d,
+                                    "teach.zpdes.tau": tau, "teach.zpdes.temperature": temp})
+               for n, d, tau, temp in settings]
+    library = synthetic_library(configs[0], 4, jax.random.PRNGKey(1))
+    key = jax.random.PRNGKey(2)
+    separate = [jax.jit(study.make_study(c, library, protocol, **maxima))(key) for c in configs]
+    sweep = zpdes.zpdes_params(*(jnp.asarray(col) for col in zip(*settings)))
+    simulate = study.make_study(configs[0], library, protocol, **maxima)
+    swept = jax.jit(jax.vmap(simulate, in_axes=(None, 0)))(key, sweep)
+    for i, one in enumerate(separate):
+        for field, want in one._asdict().items():
+            np.testing.assert_array_equal(np.asarray(getattr(swept, field))[i], want,
+                                          err_msg=f"setting {i}, {field}")
+    bandit = np.isin(np.asarray(separate[0].group), [1, 3])
+    assert not np.array_equal(np.asarray(separate[0].arm)[bandit],
+                              np.asarray(separate[1].arm)[bandit])  # the settings matter
+    with pytest.raises(ConfigError, match="teach.zpdes.zone_size=5 .* max_zone_size=3"):
+        study.make_study(configs[0], library, protocol, max_zone_size=3)
 
 
 def test_learner_follows_instruction_and_learns_from_success(tiny):

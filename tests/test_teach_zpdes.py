@@ -12,7 +12,7 @@ from mjxcoach.teach import curricula, zpdes
 
 @pytest.fixture(scope="module")
 def teacher7():
-    t = zpdes.make_zpdes(num_arms=7, zone_size=5, window=4, tau=3)
+    t = zpdes.make_zpdes(num_arms=7, max_zone_size=5, max_window=4, max_tau=3)
     return t, jax.jit(t.init), jax.jit(t.select), jax.jit(t.update)
 
 
@@ -59,7 +59,7 @@ def test_three_successes_are_not_enough_four_are(teacher7):
 
 
 def test_empty_outside_zone_shrinks_zone_then_empty_omega_stops():
-    t = zpdes.make_zpdes(num_arms=3, zone_size=3, window=4, tau=1)
+    t = zpdes.make_zpdes(num_arms=3, max_zone_size=3, max_window=4, max_tau=1)
     t = zpdes.Teacher(jax.jit(t.init), jax.jit(t.select), jax.jit(t.update))
     state = t.init(jax.random.PRNGKey(0))
     assert sorted(np.asarray(state.zone).tolist()) == [0, 1, 2]
@@ -78,7 +78,7 @@ def test_empty_outside_zone_shrinks_zone_then_empty_omega_stops():
 
 def test_softmax_frequencies_match_and_never_leave_zone(teacher7):
     t, init, _, _ = teacher7
-    state = init(jax.random.PRNGKey(3), temperature=0.5)
+    state = init(jax.random.PRNGKey(3), zpdes.zpdes_params(temperature=0.5))
     state = state._replace(reward=jnp.array([1.0, -0.5, 0.5, 0.0, 1.0, -1.0, 0.5]))
     probs = np.asarray(zpdes.zone_probabilities(state))
     logits = np.asarray(state.reward)[np.asarray(state.zone)] / 0.5
@@ -96,10 +96,130 @@ def test_softmax_frequencies_match_and_never_leave_zone(teacher7):
 def test_vmaps_over_participants_and_temperatures(teacher7):
     t, _, _, _ = teacher7
     temps = jnp.array([0.1, 1.0, 10.0])
-    states = jax.vmap(t.init)(jax.random.split(jax.random.PRNGKey(0), 3), temps)
-    assert states.zone.shape == (3, 5) and states.temperature.shape == (3,)
+    init = lambda key, temperature: t.init(key, zpdes.zpdes_params(temperature=temperature))
+    states = jax.vmap(init)(jax.random.split(jax.random.PRNGKey(0), 3), temps)
+    assert states.zone.shape == (3, 5) and states.params.temperature.shape == (3,)
     for zone in np.asarray(states.zone):
         assert len(set(zone.tolist())) == 5  # distinct arms
+
+
+def batch_params(*rows):
+    """ZPDESParams with a leading batch axis from (zone_size, window, tau, temperature) rows."""
+    cols = list(zip(*rows))
+    return zpdes.zpdes_params(*(jnp.asarray(c) for c in cols))
+
+
+def test_learning_progress_traced_window_on_one_buffer():
+    # one depth-4 buffer, newest last; d = 2: newest - previous; d = 4: as above
+    h = jnp.array([[0, 0, 0, 1], [0, 0, 1, 1], [0, 1, 1, 0], [1, 1, 0, 0], [1, 1, 1, 1.0]])
+    r = jax.jit(jax.vmap(zpdes.learning_progress, (None, 0)))(h, jnp.array([2, 4]))
+    np.testing.assert_allclose(r, [[1.0, 0.0, -1.0, 0.0, 0.0], [0.5, 1.0, 0.0, -1.0, 0.0]])
+
+
+def run_one_arm(teacher, params, outcomes):
+    """Vmapped over ``params``: feed ``outcomes`` to the arm of zone slot 0 -> (state, per-try
+    reward of that arm, per-try omega of that arm, the arm)."""
+    def one(p):
+        state = teacher.init(jax.random.PRNGKey(0), p)
+        arm = state.zone[0]
+
+        def step(state, xs):
+            c, key = xs
+            state = teacher.update(state, arm, c, key)
+            return state, (state.reward[arm], state.omega[arm])
+
+        keys = jax.random.split(jax.random.PRNGKey(1), len(outcomes))
+        state, (r, om) = jax.lax.scan(step, state, (outcomes, keys))
+        return state, r, om, arm
+
+    return jax.jit(jax.vmap(one))(params)
+
+
+def reference(outcomes, d, tau):
+    """Brute force: eq. 6 over the whole zero-padded history, exclusion as Algorithm 1."""
+    rewards, omega, alive = [], [], True
+    for j in range(1, len(outcomes) + 1):
+        past = [0.0] * d + list(outcomes[:j])
+        rewards.append(2 / d * (sum(past[-d // 2:]) - sum(past[-d:-d // 2])))
+        alive &= not (j > tau and all(c == 1 for c in outcomes[j - tau:j]))
+        omega.append(alive)
+    return rewards, omega
+
+
+def test_traced_window_and_tau_by_hand_on_one_buffer(teacher7):
+    t = teacher7[0]  # history of max(4, 3) = 4 outcomes for every (d, tau) below
+    params = batch_params((5, 4, 3, 1.0), (5, 2, 3, 1.0), (5, 4, 2, 1.0))
+    state, r, omega, arm = run_one_arm(t, params, jnp.array([1, 1, 0, 1, 1, 1.0]))
+    # d = 4 (as test_sequence_rewards_and_exclusion_by_hand): .5, 1, 0, -.5, .5, .5
+    # d = 2, newest - previous: [1]-[0] 1, [1]-[1] 0, [0]-[1] -1, 1, 0, 0
+    np.testing.assert_allclose(r, [[0.5, 1.0, 0.0, -0.5, 0.5, 0.5], [1, 0, -1, 1, 0, 0],
+                                   [0.5, 1.0, 0.0, -0.5, 0.5, 0.5]])
+    # tau = 3: J > 3 and 1,1,1 only at the 6th try; tau = 2: tries 3 (1,0) and 4 (0,1) fail,
+    # the 5th (J = 5 > 2, last two 1,1) excludes it
+    np.testing.assert_array_equal(omega, [[True] * 5 + [False], [True] * 5 + [False],
+                                          [True] * 4 + [False] * 2])
+    assert (np.asarray(state.tries)[np.arange(3), np.asarray(arm)] == 6).all()
+
+
+def test_traced_values_match_brute_force_reference(teacher7):
+    t = teacher7[0]
+    combos = [(d, tau) for d in (2, 4) for tau in (1, 2, 3)]
+    outcomes = np.random.default_rng(0).integers(0, 2, 14).astype(np.float32)
+    outcomes[5:9] = 1  # a streak, so every tau excludes somewhere
+    params = batch_params(*[(5, d, tau, 1.0) for d, tau in combos])
+    _, r, omega, _ = run_one_arm(t, params, jnp.asarray(outcomes))
+    for i, (d, tau) in enumerate(combos):
+        want_r, want_omega = reference(outcomes.tolist(), d, tau)
+        np.testing.assert_allclose(r[i], want_r, atol=1e-6, err_msg=f"d={d}, tau={tau}")
+        np.testing.assert_array_equal(omega[i], want_omega, err_msg=f"d={d}, tau={tau}")
+        assert not all(want_omega)
+
+
+def test_vmap_over_zone_sizes_stays_in_the_first_slots():
+    t = zpdes.make_zpdes(num_arms=8, max_zone_size=5, max_window=4, max_tau=2)
+    sizes = np.array([3, 5])
+    params = batch_params(*[(int(n), 2, 1, 1.0) for n in sizes])
+
+    def run(p):
+        def step(state, key):
+            k1, k2, k3 = jax.random.split(key, 3)
+            arm = t.select(state, k1)
+            c = jax.random.bernoulli(k3, 0.6).astype(jnp.float32)
+            return t.update(state, arm, c, k2), (state.zone, state.omega, arm)
+
+        state = t.init(jax.random.PRNGKey(0), p)
+        return jax.lax.scan(step, state, jax.random.split(jax.random.PRNGKey(1), 80))[1]
+
+    zones, omegas, arms = (np.asarray(x) for x in jax.jit(jax.vmap(run))(params))
+    for n, zone, omega, arm in zip(sizes, zones, omegas, arms):
+        assert (zone[:, n:] == -1).all()  # slots beyond the traced size stay empty
+        for z, om, a in zip(zone, omega, arm):
+            held = z[z >= 0]
+            assert len(set(held.tolist())) == len(held) and om[held].all()
+            assert len(held) == min(n, om.sum())  # full while Omega \ Z has arms, then shrinks
+            if len(held):
+                assert a in z[:n]  # selection never leaves the first n slots
+            else:
+                assert a == -1
+        assert len({tuple(sorted(z[z >= 0])) for z in zone}) > 2  # replacements happened
+        assert not omega[-1].any()  # ... down to the empty zone
+
+
+def test_params_checked_when_concrete_and_clipped_when_traced(teacher7):
+    t = teacher7[0]
+    key = jax.random.PRNGKey(0)
+    for bad, needle in [(dict(zone_size=6), "zone_size=6"), (dict(window=3), "window=3"),
+                        (dict(window=6), "window=6"), (dict(tau=0), "tau=0"),
+                        (dict(temperature=0.0), "temperature=0.0")]:
+        with pytest.raises(ValueError, match=needle):
+            t.init(key, zpdes.zpdes_params(**bad))
+    with pytest.raises(ValueError, match="window"):  # a whole concrete sweep, before vmap
+        zpdes.check_params(batch_params((5, 4, 3, 1.0), (5, 5, 3, 1.0)), 5, 4, 3)
+    with pytest.raises(ValueError, match="max_window=3"):
+        zpdes.make_zpdes(7, max_window=3)
+    state = jax.jit(t.init)(key, zpdes.zpdes_params(9, 3, 7, 1.0))  # traced: clipped
+    assert [int(x) for x in state.params[:3]] == [5, 2, 3]
+    assert (np.asarray(state.zone) >= 0).sum() == 5
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,10 @@ variant            skill decomposition    what the coach serves               in
 =================  =====================  ==================================  ===========
 
 The two factors (``decomposition``, ``bandit``) may be traced booleans, so all four groups of a
-study run in one vmapped program. The Partition bins form an ``nx x ny`` grid of the
-(|vx|, vy) serve range (16 = 4 x 4) and the coach serves the bin centre ("16 discrete values").
+study run in one vmapped program; the bandit's hyperparameters (``ZPDESParams``: zone size, d,
+tau, temperature) may be traced too, within the static maxima given here. The Partition bins
+form an ``nx x ny`` grid of the (|vx|, vy) serve range (16 = 4 x 4) and the coach serves the bin
+centre ("16 discrete values").
 A lesson's ``arm`` is what the bandit (or the uniform draw) chose: a skill index, a bin index,
 or -1 for a random serve.
 """
@@ -26,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxcoach.teach.config import GROUPS
-from mjxcoach.teach.zpdes import Teacher, ZPDESState, make_zpdes
+from mjxcoach.teach.zpdes import Teacher, ZPDESParams, ZPDESState, make_zpdes
 
 # group index -> (skill decomposition, bandit)
 FACTORS = {"random": (False, False), "partition": (False, True),
@@ -89,10 +91,13 @@ def serve_bin(serve, serves: ServeRange, num_bins: int = 16) -> jax.Array:
     return (ix * ny + iy).astype(jnp.int32)
 
 
-def make_factorial_teacher(library, serves: ServeRange, num_bins: int = 16, zone_size: int = 5,
-                           window: int = 4, tau: int = 3) -> Teacher:
-    """One teacher for the four variants: ``init(key, decomposition, bandit, temperature)``.
+def make_factorial_teacher(library, serves: ServeRange, num_bins: int = 16,
+                           max_zone_size: int = 5, max_window: int = 4,
+                           max_tau: int = 3) -> Teacher:
+    """One teacher for the four variants: ``init(key, decomposition, bandit, params=None)``.
 
+    ``params`` is the bandit's :class:`~mjxcoach.teach.zpdes.ZPDESParams` (traced; default: the
+    maxima and temperature 1), bounded by the static ``max_*`` (see ``make_zpdes``).
     ``select(state, key) -> Lesson``; ``update(state, lesson, outcome, key) -> state``.
     """
     num_skills = library.num_skills
@@ -101,13 +106,13 @@ def make_factorial_teacher(library, serves: ServeRange, num_bins: int = 16, zone
     skill_serve = pad(jnp.asarray(library.s0, jnp.float32)[:, 2:4])
     skill_s_h = pad(jnp.asarray(library.s_h, jnp.float32))
     bin_serve = pad(jnp.asarray(partition_bins(serves, num_bins)))
-    zpdes = make_zpdes(num_arms, zone_size, window, tau)
+    zpdes = make_zpdes(num_arms, max_zone_size, max_window, max_tau)
     arm_ids = jnp.arange(num_arms)
 
-    def init(key, decomposition, bandit, temperature=1.0) -> CurriculumState:
+    def init(key, decomposition, bandit, params: ZPDESParams | None = None) -> CurriculumState:
         decomposition = jnp.asarray(decomposition, bool)
         valid = arm_ids < jnp.where(decomposition, num_skills, num_bins)
-        return CurriculumState(zpdes.init(key, temperature, valid), decomposition,
+        return CurriculumState(zpdes.init(key, params, valid), decomposition,
                                jnp.asarray(bandit, bool))
 
     def select(state: CurriculumState, key) -> Lesson:
@@ -134,11 +139,11 @@ def make_factorial_teacher(library, serves: ServeRange, num_bins: int = 16, zone
 
 
 def make_teacher(variant: str, library, serves: ServeRange, num_bins: int = 16,
-                 zone_size: int = 5, window: int = 4, tau: int = 3) -> Teacher:
-    """One variant: ``init(key, temperature=1.0)``, ``select``, ``update`` as above."""
+                 max_zone_size: int = 5, max_window: int = 4, max_tau: int = 3) -> Teacher:
+    """One variant: ``init(key, params=None)``, ``select``, ``update`` as above."""
     if variant not in FACTORS:
         raise ValueError(f"variant={variant!r} is invalid: must be one of {', '.join(GROUPS)}")
     decomposition, bandit = FACTORS[variant]
-    inner = make_factorial_teacher(library, serves, num_bins, zone_size, window, tau)
-    init = lambda key, temperature=1.0: inner.init(key, decomposition, bandit, temperature)
+    inner = make_factorial_teacher(library, serves, num_bins, max_zone_size, max_window, max_tau)
+    init = lambda key, params=None: inner.init(key, decomposition, bandit, params)
     return Teacher(init, inner.select, inner.update)

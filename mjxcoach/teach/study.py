@@ -6,10 +6,13 @@ rounds with random serves; ``participants_per_group`` (7) in each of the four gr
 (``random, partition, random_skill, play_to_coach``). Participant ``p`` is in group
 ``p // participants_per_group``.
 
-:func:`make_study` returns ``simulate(key) -> StudyLogs`` for one study: a ``lax.scan`` over the
-rounds inside a ``vmap`` over participants; ``jax.vmap(simulate)`` over keys replicates it (one
-compiled call for R studies). A round's outcome comes from ``round_fn(serve, strike_velocity)``:
-the analytic model by default, or the MJX one.
+:func:`make_study` returns ``simulate(key, zpdes=None) -> StudyLogs`` for one study: a
+``lax.scan`` over the rounds inside a ``vmap`` over participants; ``jax.vmap(simulate)`` over keys
+replicates it (one compiled call for R studies). ``zpdes`` (a ``ZPDESParams``, default
+``teach.zpdes``) may be traced, so ``jax.vmap(simulate, in_axes=(None, 0))(key, params)`` sweeps
+the zone size, d, tau and the temperature in one compiled call (within the maxima given to
+:func:`make_study`; default the config values). A round's outcome comes from
+``round_fn(serve, strike_velocity)``: the analytic model by default, or the MJX one.
 
 Outcomes: improvement = evaluation success rate - trial success rate; skills mastered = arms
 (skills, or Partition bins) with 3 consecutive successes among the training rounds that taught
@@ -39,9 +42,10 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from mjxcoach.config import InputError
+from mjxcoach.config import InputError, require
 from mjxcoach.sim import analytic
 from mjxcoach.teach import curricula, learners
+from mjxcoach.teach import zpdes as zpdes_lib
 from mjxcoach.teach.config import GROUPS, STAGES
 
 MASTERY_STREAK = 3  # Table I: three consecutive successes when trained with that skill
@@ -100,16 +104,31 @@ def protocol_from_config(teach_config, participants_per_group: int | None = None
     return Protocol(p.practice, p.trial, p.training, p.evaluation, n)
 
 
-def make_study(config, library, protocol: Protocol | None = None, round_fn=None):
-    """``simulate(key) -> StudyLogs`` for the whole config ``config`` and skill ``library``."""
+def make_study(config, library, protocol: Protocol | None = None, round_fn=None, *,
+               max_zone_size: int | None = None, max_window: int | None = None,
+               max_tau: int | None = None):
+    """``simulate(key, zpdes=None) -> StudyLogs`` for the config ``config`` and skill ``library``.
+
+    ``zpdes``: :class:`~mjxcoach.teach.zpdes.ZPDESParams` (may be traced; default the config's
+    ``teach.zpdes``), each within the static maxima ``max_zone_size``, ``max_window`` and
+    ``max_tau`` (default the config's ``zone_size``, ``window`` and ``tau``). Traced values out
+    of range are clipped (see :mod:`~mjxcoach.teach.zpdes`); check a concrete sweep first with
+    ``zpdes.check_params``. Logs depend on ``max_zone_size`` (it shapes the random draws).
+    """
     teach = config.teach
     protocol = protocol_from_config(teach) if protocol is None else protocol
     spec = analytic.table_spec(config.sim, teach.rounds.max_bounces)
     serves = curricula.serve_range(config.sim)
     num_bins = int(config.sim.serve.num_bins)
     z = teach.zpdes
-    teacher = curricula.make_factorial_teacher(library, serves, num_bins, z.zone_size, z.window,
-                                               z.tau)
+    maxima = {}
+    for name, given in (("zone_size", max_zone_size), ("window", max_window), ("tau", max_tau)):
+        maxima[name] = int(z[name]) if given is None else int(given)
+        require(z[name] <= maxima[name], f"teach.zpdes.{name}", z[name],
+                f"must be <= max_{name}={maxima[name]} given to make_study")
+    teacher = curricula.make_factorial_teacher(library, serves, num_bins, maxima["zone_size"],
+                                               maxima["window"], maxima["tau"])
+    default_zpdes = zpdes_lib.zpdes_params(z.zone_size, z.window, z.tau, z.temperature)
     learner = learners.make_learner(spec, serves, teach.learner.kernel_grid, protocol.num_rounds)
     num_arms = max(library.num_skills, num_bins)
     if round_fn is None:
@@ -118,12 +137,11 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None)
     groups = jnp.asarray(protocol.groups())
     factors = jnp.asarray([curricula.FACTORS[g] for g in GROUPS])  # (4, 2)
     population = teach.learner
-    temperature = float(z.temperature)
 
-    def participant(key, group, params):
+    def participant(key, group, params, zpdes):
         k_teacher, k_learner, k_rounds = jax.random.split(key, 3)
         decomposition, bandit = factors[group, 0], factors[group, 1]
-        t_state = teacher.init(k_teacher, decomposition, bandit, temperature)
+        t_state = teacher.init(k_teacher, decomposition, bandit, zpdes)
         l_state = learner.init(params, k_learner)
         streak = jnp.zeros(num_arms, jnp.int32)
         mastered = jnp.zeros(num_arms, bool)
@@ -160,11 +178,12 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None)
                                    (stages, keys))
         return logs, carry[3]
 
-    def simulate(key) -> StudyLogs:
+    def simulate(key, zpdes: zpdes_lib.ZPDESParams | None = None) -> StudyLogs:
+        zpdes = default_zpdes if zpdes is None else zpdes
         k_params, k_people = jax.random.split(key)
         params = learners.sample_params(k_params, population, protocol.num_participants)
         keys = jax.random.split(k_people, protocol.num_participants)
-        logs, mastered = jax.vmap(participant)(keys, groups, params)
+        logs, mastered = jax.vmap(participant, (0, 0, 0, None))(keys, groups, params, zpdes)
         serve, arm, skill, shown, outcome, strike, played = logs
         return StudyLogs(groups, stages, serve, arm, skill, shown, outcome, strike, played,
                          mastered)
