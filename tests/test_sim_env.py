@@ -71,7 +71,7 @@ def test_jitted_step_compiles_once(sim):
 def test_batched_shapes(sim):
     env, _, step = sim
     state = step(_reset(sim, []), _zeros(env))
-    assert state.obs.shape == (B, env.observation_size) == (B, 4 + 6 + 4)
+    assert state.obs.shape == (B, env.observation_size) == (B, 4 + 10 + 4)
     assert env.action_size == 5
     assert state.reward.shape == state.done.shape == (B,)
     assert state.info["hitting_state"].shape == state.info["serve"].shape == (B, 4)
