@@ -15,11 +15,13 @@ from the same initial parameters as JAX. Both sides then compute Table I with th
 the benchmark prints their largest difference (a correctness check).
 
 ``--cohorts K`` also runs K simulated cohorts (simulation + direct LOCO + indirect LOCO + selection
-+ Table I) as one jitted call, vmapped over cohorts in batches of ``--cohort-batch`` (the GPU
-sweep).
++ Table I) as one jitted call: ``mjxcoach.imitation.sweep``, the cohort axis split over
+``--devices`` devices (default all; K must be a multiple), vmapped on each in batches of
+``--cohort-batch`` (the GPU sweep).
 
     python benchmarks/imitation_speed.py                      # CPU, side by side
     python benchmarks/imitation_speed.py --cohorts 1000 --json    # GPU machine
+    python benchmarks/imitation_speed.py --no-reference --cohorts 1000 --devices 8 --json
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from mjxcoach import config as config_lib
 from mjxcoach.imitation import evaluate as E
 from mjxcoach.imitation import features as F
 from mjxcoach.imitation import iohmm, planning, triad
+from mjxcoach.imitation import sweep as sweep_lib
 from mjxcoach.imitation.data import NUM_ACTIONS, Sessions
 
 
@@ -240,26 +243,6 @@ def reference(c, s: Sessions, key):
     return p_dir, p_ind, first, second
 
 
-def _sweep_fn(c, K: int, cohort_batch: int):
-    C = int(c.cohort.num_children)
-    sim = triad.make_simulate(c, triad.fixed_frequency_robot())
-    run = _jax_fns(c, C)
-    sigma = float(c.evaluate.smooth_sigma_s)
-
-    def one(key):
-        k_sim, k_eval = jax.random.split(key)
-        s, _ = sim(k_sim, jnp.float32(c.robot.reminder_period_s))
-        p_dir, p_ind, first, second = run(s, k_eval)
-        return (E.table1_jax(p_dir, s.action, s.mask, sigma),
-                E.table1_jax(p_ind, s.action, s.mask, sigma), first, second)
-
-    @jax.jit
-    def sweep(keys):
-        return jax.lax.map(one, keys, batch_size=cohort_batch)
-
-    return sweep
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="quick")
@@ -267,7 +250,10 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3, help="timed JAX runs (after compiling)")
     p.add_argument("--no-reference", action="store_true", help="skip the Python-loop side")
     p.add_argument("--cohorts", type=int, default=0, help="also sweep this many cohorts")
-    p.add_argument("--cohort-batch", type=int, default=50)
+    p.add_argument("--cohort-batch", type=int, default=50,
+                   help="cohorts vmapped at once per device (0 = all)")
+    p.add_argument("--devices", type=int, default=None,
+                   help="devices the cohort sweep is split over (default all)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     config = config_lib.get_config(args.preset, args.overrides)
@@ -315,7 +301,9 @@ def main(argv=None):
                          same_selection=bool(np.array_equal(r_first, first)
                                              and np.array_equal(r_second, second))))
     if args.cohorts:
-        sweep = _sweep_fn(c, args.cohorts, args.cohort_batch)
+        n_devices = sweep_lib.check_num_cohorts(args.cohorts, args.devices, "--cohorts").size
+        sweep = sweep_lib.make_sweep(c, args.cohorts, args.cohort_batch, args.devices,
+                                     field="--cohorts")
         keys = jax.random.split(jax.random.key(2), args.cohorts)
         t0 = time.perf_counter()
         res = jax.block_until_ready(sweep(keys))
@@ -323,10 +311,12 @@ def main(argv=None):
         t0 = time.perf_counter()
         res = jax.block_until_ready(sweep(keys))
         sweep_s = time.perf_counter() - t0
-        t_dir, t_ind, f1, _ = map(np.asarray, res)
+        t_dir, t_ind = np.asarray(res.table1_direct), np.asarray(res.table1_indirect)
+        f1 = np.asarray(res.table2_first)
         rows.append(dict(benchmark="imitation_speed", side=f"jax sweep x{args.cohorts}",
                          seconds=sweep_s, compile_and_first_s=first_sweep,
-                         cohorts_per_s=args.cohorts / sweep_s,
+                         cohorts_per_s=args.cohorts / sweep_s, devices=n_devices,
+                         cohort_batch=args.cohort_batch,
                          table1_direct_mean=t_dir.mean(0).tolist(),
                          table1_direct_sd=t_dir.std(0).tolist(),
                          table1_indirect_mean=t_ind.mean(0).tolist(),

@@ -7,6 +7,7 @@ loader), :mod:`~mjxcoach.imitation.triad` (teacher-child-robot simulator, ground
 :mod:`~mjxcoach.imitation.iohmm` (indirect approach: action-conditioned HMM, EM, Viterbi),
 :mod:`~mjxcoach.imitation.planning` (eq. 2 reward, policy / value iteration),
 :mod:`~mjxcoach.imitation.evaluate` (Table I, Table II, Fig. 5, rhythm),
-:mod:`~mjxcoach.imitation.loop` (closing the loop), :mod:`~mjxcoach.imitation.stage`
-(``python train.py imitation``).
+:mod:`~mjxcoach.imitation.loop` (closing the loop), :mod:`~mjxcoach.imitation.sweep` (Table I / II
+over many simulated cohorts, the cohort axis sharded over devices),
+:mod:`~mjxcoach.imitation.stage` (``python train.py imitation``).
 """

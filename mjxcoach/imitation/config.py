@@ -7,6 +7,8 @@
 * ``indirect``: action-conditioned HMM (EM), eq. 2 reward, policy iteration.
 * ``evaluate``: Table I / II, Fig. 5, rhythm.
 * ``loop``: closing the loop (record, retrain, redeploy).
+* ``sweep``: optionally, Table I / II over many simulated cohorts (a distribution, not one draw),
+  the cohort axis sharded over ``--devices``.
 """
 
 from __future__ import annotations
@@ -77,6 +79,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.loop.iterations = 3
     c.loop.models = ("direct", "indirect")
     c.loop.aggregate = True  # retrain on all sessions recorded so far (else the latest only)
+
+    c.sweep = ml_collections.ConfigDict()
+    c.sweep.num_cohorts = 0  # simulated cohorts (0 = no sweep); a multiple of the devices
+    c.sweep.cohort_batch = 10  # cohorts vmapped at once per device (lax.map); 0 = all at once
     return c
 
 
@@ -117,6 +123,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require(len(c.direct.ridges) > 0 and all(r >= 0 for r in c.direct.ridges),
             f"{p}.direct.ridges", c.direct.ridges, "must be a non-empty tuple of ridges >= 0")
     require_range(c, p, "evaluate.batch_size", 0, None)
+    require_range(c, p, "sweep.num_cohorts", 0, None)
+    require_range(c, p, "sweep.cohort_batch", 0, None)
     require_choice(c, p, "indirect.emission", ("bernoulli", "categorical"))
     require_choice(c, p, "indirect.reward", ("eq2", "no_intervention"))
     require_range(c, p, "indirect.gamma", 0.0, 0.999)

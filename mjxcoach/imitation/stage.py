@@ -8,7 +8,9 @@ Writes ``table1.csv`` (``action, direct, indirect``), ``table2.csv`` (``action, 
 second``), ``ridge_sweep.csv``, ``rhythm.json``, ``loop.csv`` (closing the loop, simulated teacher),
 ``models/`` (direct and indirect models fitted on every session), figures
 (``fig4_kernels.png``, ``fig5_relationships.png``, ``spectra.png``, ``loop.png``) and returns the
-report section.
+report section. With ``imitation.sweep.num_cohorts > 0`` it also sweeps that many simulated
+cohorts (cohort axis sharded over ``--devices``): ``sweep.csv`` (one row per cohort) and
+``sweep.json`` (mean and std across cohorts).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from mjxcoach.imitation import data as data_lib
 from mjxcoach.imitation import evaluate as evaluate_lib
 from mjxcoach.imitation import features as features_lib
 from mjxcoach.imitation import loop as loop_lib
+from mjxcoach.imitation import sweep as sweep_lib
 from mjxcoach.imitation import triad
 from mjxcoach.io.checkpoints import save_pytree
 from mjxcoach.io.figures import save_figure
@@ -47,6 +50,7 @@ def fig4_kernels(sessions, path, channel: int = 4, num_scales: int = 16, seconds
 
     s = data_lib.Sessions(*map(jnp.asarray, sessions))
     x = np.asarray(features_lib.channels(s.observations, s.action))[0, :seconds, channel]
+    seconds = x.shape[0]  # sessions shorter than the requested window (tiny test configs)
     f = np.asarray(features_lib.history_features(jnp.asarray(x)[:, None], num_scales))
     fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
     axes[0].stem(np.arange(seconds), x, basefmt=" ")
@@ -101,8 +105,53 @@ def fig_loop(df: pd.DataFrame, path):
     return save_figure(fig, path)
 
 
+def sweep_cohorts(c, key, run, devices: int | None = None) -> list[str]:
+    """``c.sweep.num_cohorts`` simulated cohorts (``c``: the imitation section): writes
+    ``sweep.csv`` and ``sweep.json``, logs the averages, returns the report lines."""
+    n = int(c.sweep.num_cohorts)
+    metrics = sweep_lib.run_sweep(c, n, key, devices=devices,
+                                  cohort_batch=int(c.sweep.cohort_batch))
+    summary = sweep_lib.summarize(metrics)
+    actions = data_lib.ACTIONS
+    labels = features_lib.GROUP_LABELS
+    columns = {"direct": metrics.table1_direct, "indirect": metrics.table1_indirect,
+               "truth": metrics.table1_truth, "first": metrics.table2_first,
+               "second": metrics.table2_second}
+    rows = pd.DataFrame({f"{name}_{a}": np.asarray(x)[:, i]
+                         for name, x in columns.items() for i, a in enumerate(actions)})
+    rows.insert(0, "cohort", np.arange(n))
+    rows.to_csv(run.path / "sweep.csv", index=False)
+    run.write_json("sweep.json", summary)
+    run.log(stage="imitation_sweep", num_cohorts=n,
+            **{f"{m}_average_{k}": summary[f"table1_{m}"][f"average_{k}"]
+               for m in ("direct", "indirect", "truth") for k in ("mean", "std")})
+
+    def cell(m, i=None):
+        t = summary[f"table1_{m}"]
+        mean, std = (t["average_mean"], t["average_std"]) if i is None else (t["mean"][i],
+                                                                            t["std"][i])
+        return f"{mean:.3f} ± {std:.3f}"
+
+    names = (("direct", "direct"), ("indirect", "indirect"), ("truth", "ground-truth policy"))
+    table = pd.DataFrame([{"action": label, **{title: cell(m, i) for m, title in names}}
+                          for i, label in enumerate(data_lib.ACTION_LABELS)]
+                         + [{"action": "Average", **{title: cell(m) for m, title in names}}])
+    modes = ", ".join(f"{a}: {labels[g]} ({share:.0%})" for a, g, share in zip(
+        actions, summary["table2_first_mode"], summary["table2_first_mode_share"]))
+    return [f"## Sweep over {n} simulated cohorts (Table I, mean ± std across cohorts)", "",
+            _md_table(table), "",
+            f"Each cohort: a fresh simulated cohort ({c.cohort.num_children} children, the "
+            f"fixed-frequency robot, the teacher `imitation.teacher`), direct and indirect LOCO "
+            f"as above. Table II, the most frequent first group per action (share of cohorts): "
+            f"{modes}. Per cohort: [sweep.csv](sweep.csv); summary: [sweep.json](sweep.json).",
+            ""]
+
+
 def run(config, run, options) -> str:
     c = config.imitation
+    num_cohorts = int(c.sweep.num_cohorts)
+    if num_cohorts:  # a cohort count that does not split over the devices fails now, not later
+        sweep_lib.check_num_cohorts(num_cohorts, options.devices)
     key = jax.random.key(int(config.seed))
     k_data, k_eval, k_loop = jax.random.split(key, 3)
     notes = []
@@ -129,7 +178,7 @@ def run(config, run, options) -> str:
         n_sec = int(np.asarray(sessions.mask).sum())
         source = (f"simulated cohort: {c.cohort.num_children} children, {n_sec} s in all "
                   f"([sessions.csv](sessions.csv)); ground-truth teacher `imitation.teacher`")
-    steps = 4 + len(c.loop.models) * int(c.loop.iterations)
+    steps = 4 + len(c.loop.models) * int(c.loop.iterations) + (num_cohorts > 0)
     bar = tqdm(total=steps, desc="imitation", unit="step")
     bar.set_postfix_str("evaluation (LOCO, selection)")
     bar.update(1)
@@ -164,6 +213,13 @@ def run(config, run, options) -> str:
     fig5_relationships(ev.relationships, run.figures / "fig5_relationships.png")
     fig_spectra({k: np.asarray(v) for k, v in rhythm["spectra"].items()},
                 int(c.evaluate.rhythm_window_s), run.figures / "spectra.png")
+
+    sweep_lines = []
+    if num_cohorts:
+        bar.set_postfix_str(f"sweep over {num_cohorts} cohorts")
+        # its own key stream, so the three above (and their results) stay as without a sweep
+        sweep_lines = sweep_cohorts(c, jax.random.fold_in(key, 3), run, options.devices)
+        bar.update(1)
 
     bar.set_postfix_str("deployable models")
     hmm, policy = ev.indirect_model
@@ -221,6 +277,7 @@ def run(config, run, options) -> str:
         f"Indirect policies per fold (action per HMM state): "
         f"{json.dumps([[data_lib.ACTIONS[a] for a in p] for p in ev.indirect_policies[:3]])} "
         f"... (reward `{c.indirect.reward}`).", "",
+        *sweep_lines,
         "## Closing the loop (simulated teacher intervenes where the robot departs)", "",
         _md_table(loop_df[loop_cols], ".3f"), "",
         "![loop](figures/loop.png)", "",
