@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import ml_collections
 
-from mjxcoach.config import require, require_positive, require_range
+from mjxcoach.config import require, require_choice, require_positive, require_range
 
 
 def default_config() -> ml_collections.ConfigDict:
@@ -65,6 +65,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.eval.num_serves = 64
     c.eval.seed = 12345  # held-out: never used for training serves
     c.eval.gif_frames = 60
+
+    # "auto": the quick preset on a machine without a GPU starts from the shipped
+    # checkpoints/expert/ when it exists; "never": always train; "always": --from-checkpoint.
+    c.shipped = "auto"
     return c
 
 
@@ -108,6 +112,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
         "ppo.learning_rate", "ppo.max_grad_norm", "ppo.reward_scale", "ppo.num_seeds",
         "eval.num_serves", "eval.gif_frames",
     )
+    require_choice(c, p, "shipped", ("auto", "never", "always"))
     require_range(c, p, "constraints.joint_margin", 0.0, None)
     require_range(c, p, "constraints.table_margin", 0.0, None)
     require_range(c, p, "constraints.tolerance", 0.0, None)

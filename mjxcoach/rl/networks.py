@@ -131,11 +131,24 @@ def save_expert(directory: os.PathLike, expert: Expert, config) -> pathlib.Path:
     return directory
 
 
+class ExpertError(config_lib.InputError):
+    """A saved expert that is missing or does not fit this version's env."""
+
+
+def check_fits(expert: Expert, env, directory: os.PathLike) -> None:
+    """Raise :class:`ExpertError` if ``expert`` was trained on another observation layout."""
+    obs_size = int(expert.obs_stats.mean.shape[0])
+    if obs_size != env.observation_size:
+        raise ExpertError(
+            f"the expert in {directory} observes {obs_size} values but this version's env "
+            f"observes {env.observation_size}: retrain it (python train.py expert --preset paper)")
+
+
 def load_expert(directory: os.PathLike):
     """-> (Expert, config, network) from a folder written by :func:`save_expert`."""
     directory = pathlib.Path(directory)
     if not (directory / "config.json").exists():
-        raise FileNotFoundError(f"no expert at {directory} (expected config.json and params/)")
+        raise ExpertError(f"no expert at {directory} (expected config.json and params/)")
     config = config_lib.from_json((directory / "config.json").read_text())
     sizes = json.loads((directory / "sizes.json").read_text())
     obs_size = sizes["obs_size"]

@@ -6,7 +6,10 @@ params + observation normaliser, ``config.json`` = the config it was trained wit
 ``sizes.json``, plus copies of ``eval.json`` and ``metrics.jsonl``; copy this folder to
 ``checkpoints/expert/`` to ship it), ``eval.json`` / ``eval_details.json`` and figures
 (learning curve, hitting states, constraint margins, rollout GIF).
-With ``--from-checkpoint`` it loads ``checkpoints/expert/`` instead of training.
+With ``--from-checkpoint`` it loads ``checkpoints/expert/`` instead of training. So does the
+quick preset on a machine without a GPU when the checkpoint ships (``rl.shipped = "auto"``, the
+default; one line says so): the quick PPO budget gives no usable expert on a CPU.
+``rl.shipped = "never"`` trains anyway, ``"always"`` is ``--from-checkpoint``.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import shutil
 import jax
 import numpy as np
 
+from mjxcoach import config as config_lib
 from mjxcoach.io.figures import save_figure
 from mjxcoach.io.rundir import read_jsonl
 from mjxcoach.rl import atacom, evaluate, networks, ppo
@@ -72,14 +76,41 @@ def train_expert(config, run, options):
     return ppo.expert_of(state), trainer.network, records, seed
 
 
+def use_shipped(config, options, shipped: pathlib.Path = SHIPPED) -> bool:
+    """Whether the stage loads ``shipped`` instead of training (see the module docstring)."""
+    mode = config.rl.shipped
+    if options.from_checkpoint or mode == "always":
+        return True
+    if mode == "never" or config.preset != "quick" or jax.default_backend() != "cpu":
+        return False
+    if not (shipped / "config.json").exists():
+        return False
+    print(f"[expert] quick preset on a CPU: using the shipped {shipped.name}/ checkpoint instead "
+          "of training (train here with --set rl.shipped=never)")
+    return True
+
+
+def load_shipped(config, shipped: pathlib.Path = SHIPPED):
+    """-> (Expert, network, config to evaluate in): the shipped expert, checked against the env.
+
+    The config is the one the expert was trained with (its env), with this run's ``rl.eval``.
+    """
+    if not (shipped / "config.json").exists():
+        raise networks.ExpertError(
+            f"no shipped expert at {shipped}; train one with `python train.py expert "
+            "--preset paper` and copy its run's expert/ folder there")
+    expert, trained, network = networks.load_expert(shipped)
+    networks.check_fits(expert, build_env(trained), shipped)
+    trained = config_lib.from_json(trained.to_json())
+    with trained.unlocked():
+        trained.rl.eval = config.rl.eval
+    return expert, network, trained
+
+
 def run(config, run, options) -> str:
-    if options.from_checkpoint:
-        if not (SHIPPED / "config.json").exists():
-            raise FileNotFoundError(
-                f"no shipped expert at {SHIPPED}; train one with `python train.py expert "
-                "--preset paper` and copy its run's expert/ folder there")
-        expert, trained, network = networks.load_expert(SHIPPED)
-        config = trained  # evaluate in the env the expert was trained for
+    shipped = use_shipped(config, options)
+    if shipped:
+        expert, network, config = load_shipped(config)  # evaluate in the expert's own env
         records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
         seed, source = 0, f"shipped checkpoint `{SHIPPED.name}/`"
     else:
@@ -109,7 +140,7 @@ def run(config, run, options) -> str:
     figs["rollout"] = evaluate.write_rollout_gif(run.figures / "rollout.gif", traj, config,
                                                  frames=int(config.rl.eval.gif_frames))
 
-    if not options.from_checkpoint:
+    if not shipped:
         out = networks.save_expert(run.path / "expert", expert, config)
         shutil.copy(run.path / "eval.json", out / "eval.json")
         (out / "metrics.jsonl").write_text(
@@ -133,7 +164,7 @@ def run(config, run, options) -> str:
                   f"{last['episode_return']:.2f}, success {last['success_rate']:.1%}, "
                   f"{last['steps_per_s']:.0f} env steps/s.", ""]
     lines += [f"![{k}](figures/{pathlib.Path(p).name})" for k, p in figs.items()]
-    if not options.from_checkpoint:
+    if not shipped:
         lines += ["", "The policy is in [expert/](expert/) (copy it to `checkpoints/expert/` "
                   "to ship it)."]
     return "\n".join(lines)

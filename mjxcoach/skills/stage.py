@@ -79,8 +79,9 @@ def load_expert_policy(folder, config):
                 f"the expert at {folder} was trained with sim.{key}={theirs!r} but this run has "
                 f"sim.{key}={ours!r}: train an expert for this table (python train.py expert "
                 f"--set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
-    act = networks.expert_policy(network, expert)
     env = build_env(trained)
+    networks.check_fits(expert, env, folder)
+    act = networks.expert_policy(network, expert)
     return env, lambda state: act(state.obs)
 
 
