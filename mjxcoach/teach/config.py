@@ -8,6 +8,8 @@ Learner population (``teach.learner.*``): each field is ``(median, spread)``; a 
 value is drawn as ``median * exp(spread * N(0, 1))`` for positive quantities and
 ``sigmoid(logit(median) + spread * N(0, 1))`` for the fractions in (0, 1) (``trust``,
 ``naivety``); ``bias`` is ``(mean, sd)`` of a normal in radians. See ``mjxcoach.teach.learners``.
+``--set teach.learner=paper_calibrated`` picks the population calibrated toward the paper's
+effects (``NAMED`` below; ``mjxcoach.teach.calibration``).
 """
 
 from __future__ import annotations
@@ -87,6 +89,29 @@ def default_config() -> ml_collections.ConfigDict:
     c.replications = 1  # studies written to rounds.csv (the first) and summarised
     return c
 
+
+# Named alternatives for whole sub-sections (mjxcoach.config.set_value expands them into these
+# dotted overrides): `--set teach.learner=paper_calibrated`.
+#
+# paper_calibrated: the default novice with slower, more serve-specific learning, whose expected
+# effects on the improvement match the paper's decomposition effect. Obtained with
+# mjxcoach.teach.calibration on the synthetic library (quick config, seed 0, 15 skills, 7 per
+# group, analytic rounds): an 8 x 8 grid of learning_rate (0.2 ... 0.55) x generalisation
+# (0.12 ... 0.28) medians, 150 replications each (common keys), loss = squared error of the
+# mean eta^2 (decomposition, bandit, interaction) against the paper's (0.146, 0.035, 0.100),
+# decomposition groups required to improve more, + 1e-3 x squared log/logit distance from the
+# default medians (the eta^2 targets alone leave a ridge of equally good candidates). Checked
+# on 500 fresh replications (default -> paper_calibrated; paper): mean eta^2 decomposition
+# 0.068 -> 0.148 (0.146), bandit 0.035 -> 0.034 (0.035), interaction 0.036 -> 0.032 (0.100:
+# no population median tried reaches it); Cohen's d decomposition 0.39 -> 0.75 (0.833); power
+# at p < 0.05 for decomposition 0.15 -> 0.45; skills mastered partition 10.8 -> 8.4, Play-to-
+# Coach 14.8 -> 14.6 (Table I: 5.0, 8.0).
+NAMED = {
+    "learner": {
+        "paper_calibrated": {"learner.learning_rate": (0.3, 0.5),
+                             "learner.generalisation": (0.18, 0.3)},
+    },
+}
 
 PRESETS: dict[str, dict] = {
     "quick": {"power.replications": 50, "power.per_group": (4, 7, 10)},

@@ -27,9 +27,25 @@ The model (a plausible novice; the default population in ``teach.learner``):
 * **Learning** (``update``): after a success the mean moves toward the executed strike by
   ``learning_rate`` times the kernel weight of the serve (reinforcing what worked, generalised
   by the kernel); when an instruction is shown the mean also moves toward it by ``imitation *
-  trust`` (success or not); a followed instruction that succeeds raises trust
-  (``trust_gain``), one that fails lowers it (``trust_loss``); failures raise a frustration
-  level that widens exploration (``frustration``), successes halve it.
+  trust`` (success or not); a round with the instruction shown raises trust after a success
+  (``trust_gain``) and lowers it after a failure (``trust_loss``), whether or not the learner
+  followed the arrow (so trust recovers from near 0 once instructed rounds succeed); failures
+  raise a frustration level that widens exploration (``frustration``), successes halve it.
+
+Populations. :func:`sample_params` draws participants from the ``teach.learner`` config;
+:class:`Population` holds the same ``(median, spread)`` as arrays (traced, vmappable: a batch of
+candidate populations in one call) for :func:`sample_population`. The default is the hand-set
+novice above; ``--set teach.learner=paper_calibrated`` changes its ``learning_rate`` (0.35 ->
+0.3) and ``generalisation`` (0.25 -> 0.18) medians, found by ``mjxcoach.teach.calibration`` so
+that the simulated study's expected eta^2 is closest to the paper's (decomposition 0.148 vs
+the paper's 0.146, default 0.068; bandit 0.034 vs 0.035; the interaction stays near its null
+value, 0.032 vs 0.100); how it was obtained is in ``teach.config`` next to ``NAMED``. What the
+medians influence (synthetic library, 100 replications, one median changed at a time): the
+decomposition eta^2 rises as ``learning_rate``, ``generalisation``, ``motor_noise`` or
+``exploration`` fall (0.07 -> 0.28, 0.15, 0.13, 0.12 at 0.1, 0.1, 0.02, 0.01); ``trust``
+(0.3 ... 0.97), ``imitation`` (0.1 ... 0.9), ``naivety`` and ``preferred_speed`` barely move it
+(trust adapts during training; only trust and imitation near 0 remove the effect); no median
+tried moves the interaction's eta^2 out of 0.03 ... 0.05 (its null expectation is about 0.04).
 
 What it can express of the paper's findings: skill decomposition helps (instructions point the
 learner at strikes that work, and cut wasted exploration); a bandit over serve bins without
@@ -104,20 +120,56 @@ class Learner(NamedTuple):
     update: Any
 
 
-def sample_params(key, population, n: int) -> LearnerParams:
-    """``n`` participants' parameters from ``population`` (the ``teach.learner`` config)."""
+class Population(NamedTuple):
+    """A learner population as arrays: ``(median, spread)`` of every field, like ``teach.learner``.
+
+    Each leaf is ``()`` for one population or ``(C,)`` for a batch of candidates; leaves may be
+    traced, so a whole study vmaps over populations (``mjxcoach.teach.calibration``).
+    """
+
+    median: LearnerParams
+    spread: LearnerParams
+
+
+def population_from_config(population) -> Population:
+    """The ``teach.learner`` config (``(median, spread)`` per field) as float32 scalars."""
+    pairs = {name: tuple(float(v) for v in population[name]) for name in LEARNER_FIELDS}
+    return Population(*(LearnerParams(**{n: jnp.float32(p[i]) for n, p in pairs.items()})
+                        for i in (0, 1)))
+
+
+def _logit(p):
+    return jnp.log(p / (1 - p))
+
+
+def sample_population(key, population: Population, n: int) -> LearnerParams:
+    """``n`` participants' parameters from ``population`` (scalar leaves; may be traced).
+
+    Draws as described in ``mjxcoach.teach.config``; the same key gives the same standard
+    normals whatever the medians, so populations compared with one key share their people.
+    """
     keys = jax.random.split(key, len(LEARNER_FIELDS))
     out = {}
     for k, (name, kind) in zip(keys, LEARNER_FIELDS.items()):
-        centre, spread = (float(v) for v in population[name])
+        centre, spread = getattr(population.median, name), getattr(population.spread, name)
         z = jax.random.normal(k, (n,))
         if kind == "positive":
             out[name] = centre * jnp.exp(spread * z)
         elif kind == "unit":
-            out[name] = jax.nn.sigmoid(jnp.log(centre / (1 - centre)) + spread * z)
+            out[name] = jax.nn.sigmoid(_logit(centre) + spread * z)
         else:
             out[name] = centre + spread * z
     return LearnerParams(**out)
+
+
+def sample_params(key, population, n: int) -> LearnerParams:
+    """``n`` participants' parameters from ``population``: the ``teach.learner`` config, or
+    anything indexed by field name giving ``(median, spread)`` (numbers, or arrays that may be
+    traced). Python numbers are used as such (the logit of a unit median in float64)."""
+    pairs = {name: tuple(v if isinstance(v, jax.Array) else float(v) for v in population[name])
+             for name in LEARNER_FIELDS}
+    medians, spreads = (LearnerParams(**{n_: p[i] for n_, p in pairs.items()}) for i in (0, 1))
+    return sample_population(key, Population(medians, spreads), n)
 
 
 def normalised_serve(serve, serves) -> jax.Array:

@@ -178,10 +178,17 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
                                    (stages, keys))
         return logs, carry[3]
 
-    def simulate(key, zpdes: zpdes_lib.ZPDESParams | None = None) -> StudyLogs:
+    def simulate(key, zpdes: zpdes_lib.ZPDESParams | None = None,
+                 learner_population: learners.Population | None = None) -> StudyLogs:
+        """One study; ``zpdes`` and ``learner_population`` (arrays, may be traced: vmapped
+        sweeps) replace ``teach.zpdes`` and the ``teach.learner`` population."""
         zpdes = default_zpdes if zpdes is None else zpdes
         k_params, k_people = jax.random.split(key)
-        params = learners.sample_params(k_params, population, protocol.num_participants)
+        if learner_population is None:
+            params = learners.sample_params(k_params, population, protocol.num_participants)
+        else:
+            params = learners.sample_population(k_params, learner_population,
+                                                protocol.num_participants)
         keys = jax.random.split(k_people, protocol.num_participants)
         logs, mastered = jax.vmap(participant, (0, 0, 0, None))(keys, groups, params, zpdes)
         serve, arm, skill, shown, outcome, strike, played = logs
