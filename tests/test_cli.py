@@ -1,5 +1,6 @@
 """train.py: errors are one line with exit code 2; run directories are never overwritten."""
 
+import json
 import pathlib
 import subprocess
 import sys
@@ -7,7 +8,7 @@ import sys
 import pytest
 
 from mjxcoach import config as config_lib
-from mjxcoach.io.rundir import RunDirError, fresh_run_path, open_run_dir
+from mjxcoach.io.rundir import RunDirError, config_changes, fresh_run_path, open_run_dir
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -50,6 +51,15 @@ def test_run_dir_never_silently_overwritten(tmp_path):
     assert (open_run_dir(tmp_path / "r", config, resume=True).path / "keep.txt").exists()
     # resuming with another config is refused
     other = config_lib.get_config("quick", ["seed=1"])
-    with pytest.raises(RunDirError, match="differs"):
+    with pytest.raises(RunDirError, match="differs from this run's config in seed;"):
         open_run_dir(tmp_path / "r", other, resume=True)
+    # a run saved by an older version (without a key added since) resumes; a removed or
+    # changed key does not
+    saved = json.loads((run.path / "config.json").read_text())
+    del saved["rl"]["shipped"]
+    (run.path / "config.json").write_text(json.dumps(saved))
+    open_run_dir(tmp_path / "r", config, resume=True)
+    assert json.loads((run.path / "config.json").read_text())["rl"]["shipped"] == "auto"
+    assert config_changes({"a": {"b": 1, "c": 2}}, {"a": {"b": 1}}) == ["a.c"]
+    assert config_changes({"a": {"b": 1}}, {"a": {"b": 2, "c": 3}}) == ["a.b"]
     assert fresh_run_path(tmp_path / "r") == tmp_path / "r-1"

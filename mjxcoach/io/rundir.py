@@ -96,6 +96,23 @@ def read_jsonl(path: os.PathLike) -> list[dict]:
     return out
 
 
+def _flatten(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_changes(old: dict, new: dict) -> list[str]:
+    """Dotted keys whose values differ between a run's saved config and ``new``; keys that only
+    ``new`` has (added by a newer version of the code) do not count."""
+    a, b = _flatten(old), _flatten(new)
+    return sorted(k for k in a if k not in b or a[k] != b[k])
+
+
 def open_run_dir(
     path: os.PathLike, config: ml_collections.ConfigDict | None = None, resume: bool = False
 ) -> RunDir:
@@ -112,12 +129,14 @@ def open_run_dir(
     if config is not None:
         text = config_lib.to_json(config)
         if exists and run.config_path.exists():
-            old = run.config_path.read_text()
-            if json.loads(old) != json.loads(text):
+            changed = config_changes(json.loads(run.config_path.read_text()), json.loads(text))
+            if changed:
+                shown = ", ".join(changed[:5]) + (" ..." if len(changed) > 5 else "")
                 raise RunDirError(
-                    f"cannot resume {run.path}: its config.json differs from this run's config; "
-                    "resume with the same --preset/--set, or use a new --run-dir"
+                    f"cannot resume {run.path}: its config.json differs from this run's config "
+                    f"in {shown}; resume with the same --preset/--set, or use a new --run-dir"
                 )
+            atomic_write_text(run.config_path, text)  # keys a newer version added
         else:
             atomic_write_text(run.config_path, text)
     return run

@@ -55,6 +55,16 @@ def num_eval_steps(config) -> int:
     return int(math.ceil(config.sim.physics.max_time_s / config.sim.physics.control_dt)) + 1
 
 
+class _Step(NamedTuple):
+    """What an evaluation keeps of each env step (not the whole state: MJX data is large)."""
+
+    goal: jax.Array
+    time: jax.Array
+    hit: jax.Array
+    hitting_state: jax.Array
+    reward: jax.Array
+
+
 def _episode(env, policy, limits, serve, key, num_steps):
     state = env.reset_with_serve(key, serve)
     base = env.unwrapped
@@ -64,41 +74,46 @@ def _episode(env, policy, limits, serve, key, num_steps):
         nstate = env.step(state, policy(state.obs))
         ps = nstate.pipeline_state
         c = cons.constraints(base.arm_q(ps), base.arm_qd(ps), limits)
-        out = (nstate, c, alive, base.puck_state(ps), base.arm_q(ps), base.arm_qd(ps))
+        step = _Step(nstate.metrics["goal"], nstate.info["time"], nstate.info["hit"],
+                     nstate.info["hitting_state"], nstate.reward)
+        out = (step, c, alive, base.puck_state(ps), base.arm_q(ps), base.arm_qd(ps))
         return (nstate, alive & (nstate.done < 0.5)), out
 
-    (_, _), (states, c, alive, puck, q, qd) = jax.lax.scan(
+    (_, _), (steps, c, alive, puck, q, qd) = jax.lax.scan(
         body, (state, jnp.ones((), bool)), None, length=num_steps)
-    return states, Trajectory(puck, q, qd, c, alive)
+    return steps, Trajectory(puck, q, qd, c, alive)
 
 
-def make_evaluate(config, env, policy: Callable, num_steps: int | None = None):
+def make_evaluate(config, env, policy: Callable, num_steps: int | None = None,
+                  batch_size: int = 256):
     """``evaluate(serves (n, 2), key) -> EvalResult`` for a deterministic ``policy(obs) -> u``.
 
     ``env`` is the expert's env (ATACOM-wrapped :class:`AirHockeyEnv`, no auto-reset) with
     ``reset_with_serve``; episodes run for ``num_steps`` and count until their first done.
+    Serves run in vmapped batches of ``batch_size`` (bounded memory for large evaluations).
     """
     num_steps = num_eval_steps(config) if num_steps is None else num_steps
     limits = cons.from_config(config.sim, config.rl)
 
     def one(serve, key):
-        states, traj = _episode(env, policy, limits, serve, key, num_steps)
+        steps, traj = _episode(env, policy, limits, serve, key, num_steps)
         alive = traj.alive
-        first_goal = states.metrics["goal"] * alive
+        first_goal = steps.goal * alive
         goal = jnp.max(first_goal) > 0.5
-        t_goal = jnp.sum(first_goal * states.info["time"]) / jnp.maximum(jnp.sum(first_goal), 1)
+        t_goal = jnp.sum(first_goal * steps.time) / jnp.maximum(jnp.sum(first_goal), 1)
         worst = jnp.max(jnp.where(alive[:, None], traj.constraints, -jnp.inf), axis=0)
         last = jnp.maximum(jnp.sum(alive) - 1, 0)
         return EvalResult(
-            serve=serve, success=goal, hit=states.info["hit"][last],
+            serve=serve, success=goal, hit=steps.hit[last],
             time_to_goal=jnp.where(goal, t_goal, jnp.nan),
             max_violation=jnp.maximum(jnp.max(worst), 0.0), worst_constraint=worst,
-            hitting_state=states.info["hitting_state"][last],
-            episode_return=jnp.sum(states.reward * alive), episode_length=jnp.sum(alive))
+            hitting_state=steps.hitting_state[last],
+            episode_return=jnp.sum(steps.reward * alive), episode_length=jnp.sum(alive))
 
     def evaluate(serves: jax.Array, key: jax.Array) -> EvalResult:
         keys = jax.random.split(key, serves.shape[0])
-        return jax.vmap(one)(serves, keys)
+        return jax.lax.map(lambda xs: one(*xs), (serves, keys),
+                           batch_size=min(batch_size, serves.shape[0]))
 
     return evaluate
 
