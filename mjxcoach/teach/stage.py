@@ -30,7 +30,8 @@ from mjxcoach.skills import library as library_lib
 from mjxcoach.teach import questionnaires, stats, study
 from mjxcoach.teach.config import GROUPS
 
-SHIPPED_LIBRARY = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "skills" / "skills.json"
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+SHIPPED_LIBRARY = ROOT / "checkpoints" / "skills" / "skills.json"
 LABELS = {"random": "Random", "partition": "Partition", "random_skill": "Random Skill",
           "play_to_coach": "Play-to-Coach"}
 
