@@ -5,6 +5,7 @@
 #   source .gpu-wheels/install_wheels.sh .gpu-wheels && bash benchmarks/gpu_session.sh PART
 # PART 1: benchmarks (sim, study, imitation sweep) -> $OUT/*.json, logs
 # PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to checkpoints/expert/)
+# PART 3: a short version of both (sim + study benchmarks, 230 s of paper-preset training)
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -26,6 +27,21 @@ case "${1:-1}" in
       | tee "$OUT/expert_log.txt"
     # an interrupted run continues with: python3 train.py expert --preset paper --resume \
     #   --run-dir runs/expert-paper (same warm machine)
+    if [ -d runs/expert-paper/expert ]; then
+      tar -czf "$OUT/expert.tar.gz" -C runs/expert-paper expert eval.json eval_details.json \
+        report.md figures
+    fi
+    ;;
+  3)
+    # everything at once in under 9 minutes, for a lease with little device time left
+    timeout 140 python3 benchmarks/sim_throughput.py --batches 4096,65536,262144 \
+      --json --out "$OUT/sim_throughput.json" 2>&1 | quiet | tee "$OUT/sim_log.txt"
+    timeout 140 python3 benchmarks/study_throughput.py --replications 1 1000 --json \
+      --out "$OUT/study_throughput.json" 2>&1 | quiet | tee "$OUT/study_log.txt"
+    rm -rf runs/expert-paper
+    timeout 230 python3 train.py expert --preset paper --run-dir runs/expert-paper 2>&1 | quiet \
+      | tr '\r' '\n' | grep -v "^$" | tail -n 40 | tee "$OUT/expert_log.txt"
+    cp runs/expert-paper/metrics.jsonl "$OUT/expert_metrics.jsonl" 2>/dev/null
     if [ -d runs/expert-paper/expert ]; then
       tar -czf "$OUT/expert.tar.gz" -C runs/expert-paper expert eval.json eval_details.json \
         report.md figures

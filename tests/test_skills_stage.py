@@ -48,5 +48,20 @@ def test_mismatched_expert_checkpoint_says_what_to_change(tmp_path):
     with pytest.raises(discover.SkillDiscoveryError, match=r"sim\.table\.length=1\.948.*1\.6"):
         skills_stage.load_expert_policy(tmp_path / "expert", ours)
     missing = config_lib.get_config("quick", [f"skills.expert_checkpoint={tmp_path / 'none'}"])
-    with pytest.raises(FileNotFoundError, match="skills.expert_checkpoint"):
+    with pytest.raises(networks.ExpertError, match="skills.expert_checkpoint"):
         skills_stage._expert_policy(missing, pipeline.StageOptions())
+
+
+def test_run_that_loaded_the_shipped_expert_falls_through_to_it(tmp_path):
+    # `all` on the quick preset on a CPU: the expert stage wrote eval.json and config.json but no
+    # expert/ folder (it loaded checkpoints/expert/); the skills stage must not read the run dir
+    run = tmp_path / "expert"
+    run.mkdir()
+    (run / "config.json").write_text("{}")
+    (run / "eval.json").write_text(json.dumps({"success_rate": 1.0}))
+    config = config_lib.get_config("quick")
+    source, *_ = skills_stage._expert_policy(config, pipeline.StageOptions(inputs={"expert": run}))
+    if (skills_stage.SHIPPED_EXPERT / "sizes.json").exists():
+        assert str(skills_stage.SHIPPED_EXPERT) in source
+    else:
+        assert "scripted" in source

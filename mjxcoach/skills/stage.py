@@ -15,6 +15,7 @@ import jax
 import numpy as np
 
 from mjxcoach.io.figures import save_figure
+from mjxcoach.rl.networks import ExpertError
 from mjxcoach.sim import AirHockeyEnv
 from mjxcoach.skills import collect, discover, vqvae
 from mjxcoach.skills.library import SkillLibrary, save_json
@@ -30,9 +31,21 @@ def _expert_policy(config, options):
     shipped ``checkpoints/expert/``; if no expert checkpoint exists yet, the scripted arm
     striker stands in (and the report says so).
     """
+    def expert_folder(path):
+        # an expert folder (as save_expert writes it), or a run directory holding one in
+        # expert/ (a run that loaded the shipped expert holds none and is skipped)
+        folder = path / "expert" if (path / "expert" / "sizes.json").exists() else path
+        return folder if (folder / "sizes.json").exists() else None
+
     candidates = []
     if config.skills.expert_checkpoint:
-        candidates.append(pathlib.Path(config.skills.expert_checkpoint))
+        named = pathlib.Path(config.skills.expert_checkpoint)
+        if expert_folder(named) is None:
+            raise ExpertError(
+                f"skills.expert_checkpoint={config.skills.expert_checkpoint!r}: no expert there "
+                "(expected a folder with sizes.json, config.json and params/, as `train.py "
+                "expert` writes)")
+        candidates.append(named)
     if "expert" in options.inputs:
         run_expert = pathlib.Path(options.inputs["expert"])
         score = _eval_success(run_expert)
@@ -44,14 +57,10 @@ def _expert_policy(config, options):
             candidates.append(run_expert)
     candidates.append(SHIPPED_EXPERT)
     for path in candidates:
-        folder = path / "expert" if (path / "expert" / "config.json").exists() else path
-        if (folder / "config.json").exists():
+        folder = expert_folder(path)
+        if folder is not None:
             env, policy = load_expert_policy(folder, config)
             return f"the trained expert at `{folder}`", env, _ignore_aux(policy), None
-    if config.skills.expert_checkpoint:
-        raise FileNotFoundError(
-            f"skills.expert_checkpoint={config.skills.expert_checkpoint!r}: no expert there "
-            "(expected a folder with config.json and params/, as `train.py expert` writes)")
     env = AirHockeyEnv(config.sim)
     return ("the scripted arm striker (no trained expert checkpoint yet), with a random aim per "
             "serve: direct or banked off either side rim, 1.0-1.6 m/s",
