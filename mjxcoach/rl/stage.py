@@ -112,7 +112,7 @@ def run(config, run, options) -> str:
     if shipped:
         expert, network, config = load_shipped(config)  # evaluate in the expert's own env
         records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
-        seed, source = 0, f"shipped checkpoint `{SHIPPED.name}/`"
+        seed, source = 0, "the shipped checkpoint `checkpoints/expert/`"
     else:
         expert, network, records, seed = train_expert(config, run, options)
         source = f"trained here ({rl_config_lib.schedule(config.rl)[0]} PPO updates)"
