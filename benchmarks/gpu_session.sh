@@ -34,12 +34,12 @@ case "${1:-1}" in
     ;;
   3)
     # everything at once in under 9 minutes, for a lease with little device time left
-    timeout 140 python3 benchmarks/sim_throughput.py --batches 4096,65536,262144 \
+    timeout 120 python3 benchmarks/sim_throughput.py --batches 4096,65536,262144 \
       --json --out "$OUT/sim_throughput.json" 2>&1 | quiet | tee "$OUT/sim_log.txt"
-    timeout 140 python3 benchmarks/study_throughput.py --replications 1 1000 --json \
+    timeout 120 python3 benchmarks/study_throughput.py --replications 1 1000 --json \
       --out "$OUT/study_throughput.json" 2>&1 | quiet | tee "$OUT/study_log.txt"
     rm -rf runs/expert-paper
-    timeout 230 python3 train.py expert --preset paper --run-dir runs/expert-paper 2>&1 | quiet \
+    timeout 200 python3 train.py expert --preset paper --run-dir runs/expert-paper 2>&1 | quiet \
       | tr '\r' '\n' | grep -v "^$" | tail -n 40 | tee "$OUT/expert_log.txt"
     cp runs/expert-paper/metrics.jsonl "$OUT/expert_metrics.jsonl" 2>/dev/null
     if [ -d runs/expert-paper/expert ]; then

@@ -190,7 +190,9 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
                  "power.csv", "figures/improvement.png", "figures/learning_curves.png",
                  "figures/skill_selection.png"):
         assert (run.path / name).exists(), name
-    assert "synthetic library" in section and "figures/improvement.png" in section
+    # the library: the shipped checkpoints/skills/ once it ships, else a synthetic one
+    expected = "skills/skills.json" if stage.SHIPPED_LIBRARY.exists() else "synthetic library"
+    assert expected in section and "figures/improvement.png" in section
     anova = pd.read_csv(run.path / "anova.csv")
     assert list(anova.columns) == ["effect", "F", "df1", "df2", "p", "eta2"]
     assert anova["df2"].tolist() == [8, 8, 8]  # 12 participants, 4 cells
