@@ -5,7 +5,7 @@
 #   source .gpu-wheels/install_wheels.sh .gpu-wheels && bash benchmarks/gpu_session.sh PART
 # PART 1: benchmarks (sim, study, imitation sweep) -> $OUT/*.json, logs
 # PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to checkpoints/expert/)
-# PART 3: a short version of both (sim + study benchmarks, 230 s of paper-preset training)
+# PART 3: a short version of both (sim + study benchmarks, 150 s of paper-preset training)
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -33,13 +33,13 @@ case "${1:-1}" in
     fi
     ;;
   3)
-    # everything at once in under 9 minutes, for a lease with little device time left
+    # everything at once in about 7 minutes, for a lease with little device time left
     timeout 120 python3 benchmarks/sim_throughput.py --batches 4096,65536,262144 \
       --json --out "$OUT/sim_throughput.json" 2>&1 | quiet | tee "$OUT/sim_log.txt"
     timeout 120 python3 benchmarks/study_throughput.py --replications 1 1000 --json \
       --out "$OUT/study_throughput.json" 2>&1 | quiet | tee "$OUT/study_log.txt"
     rm -rf runs/expert-paper
-    timeout 200 python3 train.py expert --preset paper --run-dir runs/expert-paper 2>&1 | quiet \
+    timeout 150 python3 train.py expert --preset paper --run-dir runs/expert-paper 2>&1 | quiet \
       | tr '\r' '\n' | grep -v "^$" | tail -n 40 | tee "$OUT/expert_log.txt"
     cp runs/expert-paper/metrics.jsonl "$OUT/expert_metrics.jsonl" 2>/dev/null
     if [ -d runs/expert-paper/expert ]; then
