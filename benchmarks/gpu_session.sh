@@ -6,6 +6,7 @@
 # PART 1: benchmarks (sim, study, imitation sweep) -> $OUT/*.json, logs
 # PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to checkpoints/expert/)
 # PART 3: a short version of both (sim + study benchmarks, 150 s of paper-preset training)
+# PART 4: the sim and study benchmarks only
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -46,5 +47,12 @@ case "${1:-1}" in
       tar -czf "$OUT/expert.tar.gz" -C runs/expert-paper expert eval.json eval_details.json \
         report.md figures
     fi
+    ;;
+  4)
+    # only the two benchmarks (about 4 minutes)
+    timeout 110 python3 benchmarks/sim_throughput.py --batches 4096,65536,262144 \
+      --json --out "$OUT/sim_throughput.json" 2>&1 | quiet | tee "$OUT/sim_log.txt"
+    timeout 110 python3 benchmarks/study_throughput.py --replications 1 1000 --json \
+      --out "$OUT/study_throughput.json" 2>&1 | quiet | tee "$OUT/study_log.txt"
     ;;
 esac
