@@ -15,13 +15,14 @@ import jax
 import numpy as np
 
 from mjxcoach.io.figures import save_figure
+from mjxcoach.rl import networks
+from mjxcoach.rl import stage as rl_stage
 from mjxcoach.rl.networks import ExpertError
 from mjxcoach.sim import AirHockeyEnv
 from mjxcoach.skills import collect, discover, vqvae
 from mjxcoach.skills.library import SkillLibrary, save_json
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-SHIPPED_EXPERT = ROOT / "checkpoints" / "expert"
+SHIPPED_EXPERT = rl_stage.SHIPPED  # checkpoints/expert/
 
 
 def _expert_policy(config, options):
@@ -75,9 +76,6 @@ _MUST_MATCH = ("table.length", "table.width", "goal.center", "goal.size",
 
 def load_expert_policy(folder, config):
     """(env, policy(state) -> action) of a saved expert; its sim config must match ours."""
-    from mjxcoach.rl import networks
-    from mjxcoach.rl.stage import build_env
-
     expert, trained, network = networks.load_expert(folder)
     for key in _MUST_MATCH:
         ours, theirs = config.sim, trained.sim
@@ -88,7 +86,7 @@ def load_expert_policy(folder, config):
                 f"the expert at {folder} was trained with sim.{key}={theirs!r} but this run has "
                 f"sim.{key}={ours!r}: train an expert for this table (python train.py expert "
                 f"--set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
-    env = build_env(trained)
+    env = rl_stage.build_env(trained)
     networks.check_fits(expert, env, folder)
     act = networks.expert_policy(network, expert)
     return env, lambda state: act(state.obs)
