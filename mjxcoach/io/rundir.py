@@ -136,9 +136,7 @@ def open_run_dir(
                     f"cannot resume {run.path}: its config.json differs from this run's config "
                     f"in {shown}; resume with the same --preset/--set, or use a new --run-dir"
                 )
-            atomic_write_text(run.config_path, text)  # keys a newer version added
-        else:
-            atomic_write_text(run.config_path, text)
+        atomic_write_text(run.config_path, text)  # on resume: adds keys a newer version added
     return run
 
 

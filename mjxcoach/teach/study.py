@@ -6,12 +6,14 @@ rounds with random serves; ``participants_per_group`` (7) in each of the four gr
 (``random, partition, random_skill, play_to_coach``). Participant ``p`` is in group
 ``p // participants_per_group``.
 
-:func:`make_study` returns ``simulate(key, zpdes=None) -> StudyLogs`` for one study: a
-``lax.scan`` over the rounds inside a ``vmap`` over participants; ``jax.vmap(simulate)`` over keys
-replicates it (one compiled call for R studies). ``zpdes`` (a ``ZPDESParams``, default
-``teach.zpdes``) may be traced, so ``jax.vmap(simulate, in_axes=(None, 0))(key, params)`` sweeps
-the zone size, d, tau and the temperature in one compiled call (within the maxima given to
-:func:`make_study`; default the config values). A round's outcome comes from
+:func:`make_study` returns ``simulate(key, zpdes=None, learner_population=None) -> StudyLogs``
+for one study: a ``lax.scan`` over the rounds inside a ``vmap`` over participants;
+``jax.vmap(simulate)`` over keys replicates it (one compiled call for R studies). ``zpdes`` (a
+``ZPDESParams``, default ``teach.zpdes``) may be traced, so
+``jax.vmap(simulate, in_axes=(None, 0))(key, params)`` sweeps the zone size, d, tau and the
+temperature in one compiled call (within the maxima given to :func:`make_study`; default the
+config values); ``learner_population`` (a ``learners.Population``, default ``teach.learner``)
+may be traced too (``teach.calibration``). A round's outcome comes from
 ``round_fn(serve, strike_velocity)``: the analytic model by default, or the MJX one.
 
 Outcomes: improvement = evaluation success rate - trial success rate; skills mastered = arms
@@ -107,7 +109,8 @@ def protocol_from_config(teach_config, participants_per_group: int | None = None
 def make_study(config, library, protocol: Protocol | None = None, round_fn=None, *,
                max_zone_size: int | None = None, max_window: int | None = None,
                max_tau: int | None = None):
-    """``simulate(key, zpdes=None) -> StudyLogs`` for the config ``config`` and skill ``library``.
+    """``simulate(key, zpdes=None, learner_population=None) -> StudyLogs`` for the config
+    ``config`` and skill ``library``.
 
     ``zpdes``: :class:`~mjxcoach.teach.zpdes.ZPDESParams` (may be traced; default the config's
     ``teach.zpdes``), each within the static maxima ``max_zone_size``, ``max_window`` and
