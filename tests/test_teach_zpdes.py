@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mjxcoach.config import get_config
+from mjxcoach.sim import serves as sim_serves
 from mjxcoach.skills.library import synthetic_library
 from mjxcoach.teach import curricula, zpdes
 
@@ -289,3 +290,22 @@ def test_make_teacher_rejects_unknown_variant(setup):
     _, library, serves = setup
     with pytest.raises(ValueError, match="random, partition, random_skill, play_to_coach"):
         curricula.make_teacher("bandit", library, serves)
+
+
+@pytest.mark.parametrize("num_bins", [12, 7])
+def test_study_and_skill_regions_share_one_partition(num_bins):
+    """The study's Partition bins (teach.curricula) and the skill regions' bins (sim.serves)
+    are the same grid for any bin count: each study bin centre falls in the sim bin of the same
+    index, and its bounds contain it."""
+    config = get_config("quick", [f"sim.serve.num_bins={num_bins}"])
+    ranges = curricula.serve_range(config.sim)
+    centres = curricula.partition_bins(ranges, num_bins)
+    assert centres.shape == (num_bins, 2)
+    index = np.asarray(sim_serves.bin_of_serve(jnp.asarray(centres), config.sim))
+    np.testing.assert_array_equal(index, np.arange(num_bins))
+    bounds = np.asarray(sim_serves.partition_bins(config.sim))
+    speed, vy = -centres[:, 0], centres[:, 1]
+    assert np.all((bounds[:, 0, 0] < speed) & (speed < bounds[:, 0, 1]))
+    assert np.all((bounds[:, 1, 0] < vy) & (vy < bounds[:, 1, 1]))
+    n_s, n_v = sim_serves.bin_shape(num_bins)
+    assert n_s * n_v == num_bins and n_s <= n_v

@@ -43,21 +43,38 @@ def serve_grid(n_x: int, n_y: int, config) -> jax.Array:
     return jnp.stack([-s.ravel(), v.ravel()], axis=-1)
 
 
-def _bin_shape(config) -> tuple[int, int]:
-    n = int(config.serve.num_bins)
-    side = int(math.isqrt(n))
-    if side * side == n:
-        return side, side
-    return n, 1  # not a square: bins along the speed axis only
+def bin_shape(num_bins: int) -> tuple[int, int]:
+    """(n_speed, n_vy) of the Partition grid: n_speed * n_vy = ``num_bins``, n_speed the largest
+    divisor <= sqrt(num_bins) (16 -> 4 x 4, 12 -> 3 x 4, a prime p -> 1 x p)."""
+    n = int(num_bins)
+    if n < 1:
+        raise ValueError(f"serve.num_bins must be a positive integer, got {num_bins!r}")
+    n_s = max(d for d in range(1, math.isqrt(n) + 1) if n % d == 0)
+    return n_s, n // n_s
+
+
+def bin_index(serve, speed_x, vy, num_bins: int) -> jax.Array:
+    """Index of the Partition bin (speed-major, :func:`bin_shape` grid of the ranges
+    ``speed_x`` = (lo, hi) of |vx| and ``vy``) holding serve velocities ``serve`` (..., 2);
+    serves outside the ranges go to the nearest edge bin."""
+    n_s, n_v = bin_shape(num_bins)
+    lo, hi = speed_x
+    vlo, vhi = vy
+    fs = (-serve[..., 0] - lo) / max(hi - lo, 1e-12)
+    fv = (serve[..., 1] - vlo) / max(vhi - vlo, 1e-12)
+    i = jnp.clip(jnp.floor(fs * n_s), 0, n_s - 1).astype(jnp.int32)
+    j = jnp.clip(jnp.floor(fv * n_v), 0, n_v - 1).astype(jnp.int32)
+    return i * n_v + j
 
 
 def partition_bins(config) -> jax.Array:
     """Bin bounds (num_bins, 2, 2): ``bins[i] = [[speed_lo, speed_hi], [vy_lo, vy_hi]]``.
 
-    The paper's Partition variant: the (|vx|, vy) range cut into a 4 x 4 grid of 16 bins,
-    speed-major (bin ``i`` has speed index ``i // 4`` and vy index ``i % 4``).
+    The paper's Partition variant: the (|vx|, vy) range cut into a :func:`bin_shape` grid (16
+    bins: 4 x 4), speed-major (bin ``i`` has speed index ``i // n_vy`` and vy index
+    ``i % n_vy``).
     """
-    n_s, n_v = _bin_shape(config)
+    n_s, n_v = bin_shape(config.serve.num_bins)
     s_edges = jnp.linspace(*config.serve.speed_x, n_s + 1, dtype=jnp.float32)
     v_edges = jnp.linspace(*config.serve.vy, n_v + 1, dtype=jnp.float32)
     i, j = jnp.meshgrid(jnp.arange(n_s), jnp.arange(n_v), indexing="ij")
@@ -77,11 +94,4 @@ def sample_in_bin(rng: jax.Array, bin_index, config) -> jax.Array:
 
 def bin_of_serve(serve: jax.Array, config) -> jax.Array:
     """Index of the partition bin holding ``serve`` (..., 2) (edges clipped into range)."""
-    n_s, n_v = _bin_shape(config)
-    lo, hi = config.serve.speed_x
-    vlo, vhi = config.serve.vy
-    fs = (-serve[..., 0] - lo) / max(hi - lo, 1e-12)
-    fv = (serve[..., 1] - vlo) / max(vhi - vlo, 1e-12)
-    i = jnp.clip(jnp.floor(fs * n_s), 0, n_s - 1).astype(jnp.int32)
-    j = jnp.clip(jnp.floor(fv * n_v), 0, n_v - 1).astype(jnp.int32)
-    return i * n_v + j
+    return bin_index(serve, config.serve.speed_x, config.serve.vy, config.serve.num_bins)

@@ -20,13 +20,13 @@ or -1 for a random serve.
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxcoach.sim import serves as serves_lib
 from mjxcoach.teach.config import GROUPS
 from mjxcoach.teach.zpdes import Teacher, ZPDESParams, ZPDESState, make_zpdes
 
@@ -67,9 +67,9 @@ def random_serve(key, serves: ServeRange) -> jax.Array:
 
 
 def bin_grid(num_bins: int) -> tuple[int, int]:
-    """(nx, ny) with nx * ny = num_bins and nx the largest divisor <= sqrt(num_bins)."""
-    nx = max(d for d in range(1, int(math.isqrt(num_bins)) + 1) if num_bins % d == 0)
-    return nx, num_bins // nx
+    """(nx, ny) of the Partition grid: :func:`mjxcoach.sim.serves.bin_shape` (one definition for
+    the study and the skill regions)."""
+    return serves_lib.bin_shape(num_bins)
 
 
 def partition_bins(serves: ServeRange, num_bins: int = 16) -> np.ndarray:
@@ -84,11 +84,7 @@ def partition_bins(serves: ServeRange, num_bins: int = 16) -> np.ndarray:
 
 def serve_bin(serve, serves: ServeRange, num_bins: int = 16) -> jax.Array:
     """Index of the Partition bin holding serve velocity ``serve`` (clipped to the range)."""
-    nx, ny = bin_grid(num_bins)
-    (lo, hi), (ylo, yhi) = serves.speed_x, serves.vy
-    ix = jnp.clip(jnp.floor((-serve[..., 0] - lo) / (hi - lo) * nx), 0, nx - 1)
-    iy = jnp.clip(jnp.floor((serve[..., 1] - ylo) / max(yhi - ylo, 1e-9) * ny), 0, ny - 1)
-    return (ix * ny + iy).astype(jnp.int32)
+    return serves_lib.bin_index(serve, serves.speed_x, serves.vy, num_bins)
 
 
 def make_factorial_teacher(library, serves: ServeRange, num_bins: int = 16,
