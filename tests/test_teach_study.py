@@ -180,6 +180,37 @@ def test_learner_follows_instruction_and_learns_from_success(tiny):
     assert 0 < float(a_win - before.angle) <= 0.05 + 1e-6
     trusted = learner.update(state, serve, strike, jnp.bool_(True), shown)
     assert float(trusted.trust) == pytest.approx(1.0)
+    assert bool(strike.followed)  # trust 1: the learner follows the arrow
+
+
+def test_trust_changes_only_when_the_instruction_is_followed(tiny):
+    """Issue 5: trust changes when *following* an instruction succeeds or fails (closed form:
+    + gain (1 - trust) after a success, - loss trust after a failure); not when it is ignored
+    or not shown."""
+    config, library, _, _ = tiny
+    spec = analytic.table_spec(config.sim)
+    learner = learners.make_learner(spec, curricula.serve_range(config.sim), 5, 100)
+    params = jax.tree.map(lambda x: x[0], learners.sample_params(
+        jax.random.PRNGKey(0), config.teach.learner, 1))._replace(
+        trust=jnp.float32(0.5), trust_gain=jnp.float32(0.2), trust_loss=jnp.float32(0.4))
+    state = learner.init(params, jax.random.PRNGKey(1))
+    serve, s_h = library.s0[0, 2:4], library.s_h[0]
+    shown, hidden = (learners.Instruction(jnp.bool_(b), s_h) for b in (True, False))
+    strike = learners.Strike(jnp.float32(0.1), jnp.float32(1.0), jnp.bool_(True))
+    ignored = strike._replace(followed=jnp.bool_(False))
+    update = jax.jit(learner.update)
+    trust = {name: float(update(state, serve, s, jnp.bool_(ok), i).trust)
+             for name, (s, ok, i) in {"win": (strike, True, shown), "lose": (strike, False, shown),
+                                      "ignored": (ignored, True, shown),
+                                      "hidden": (strike, True, hidden)}.items()}
+    assert trust["win"] == pytest.approx(0.5 + 0.2 * 0.5)
+    assert trust["lose"] == pytest.approx(0.5 - 0.4 * 0.5)
+    assert trust["ignored"] == pytest.approx(0.5) and trust["hidden"] == pytest.approx(0.5)
+    # act follows with probability trust, and says so
+    keys = jax.random.split(jax.random.PRNGKey(4), 400)
+    followed = jax.vmap(lambda k: learner.act(state, serve, shown, k).followed)(keys)
+    assert 0.4 < float(followed.mean()) < 0.6
+    assert not bool(jax.vmap(lambda k: learner.act(state, serve, hidden, k).followed)(keys).any())
 
 
 def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):

@@ -27,10 +27,11 @@ The model (a plausible novice; the default population in ``teach.learner``):
 * **Learning** (``update``): after a success the mean moves toward the executed strike by
   ``learning_rate`` times the kernel weight of the serve (reinforcing what worked, generalised
   by the kernel); when an instruction is shown the mean also moves toward it by ``imitation *
-  trust`` (success or not); a round with the instruction shown raises trust after a success
-  (``trust_gain``) and lowers it after a failure (``trust_loss``), whether or not the learner
-  followed the arrow (so trust recovers from near 0 once instructed rounds succeed); failures
-  raise a frustration level that widens exploration (``frustration``), successes halve it.
+  trust`` (success or not); following the arrow (``act`` follows with probability ``trust``
+  and says so in ``Strike.followed``) raises trust after a success (``trust_gain``) and lowers
+  it after a failure (``trust_loss``); a round played its own way leaves trust as it was.
+  Failures raise a frustration level that widens exploration (``frustration``), successes
+  halve it.
 
 Populations. :func:`sample_params` draws participants from the ``teach.learner`` config;
 :class:`Population` holds the same ``(median, spread)`` as arrays (traced, vmappable: a batch of
@@ -103,6 +104,7 @@ class LearnerState(NamedTuple):
 class Strike(NamedTuple):
     angle: jax.Array  # () rad from +x
     speed: jax.Array  # () m/s
+    followed: Any = False  # () bool: the learner followed the shown instruction
 
     @property
     def velocity(self) -> jax.Array:
@@ -248,7 +250,7 @@ def make_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,
         explore = p.exploration * (1.0 + 2.0 * state.frustration) * (1.0 - pull)
         angle = angle + jnp.sqrt(motor**2 + explore**2) * jax.random.normal(k_angle)
         speed = jnp.exp(log_speed + p.speed_noise * jax.random.normal(k_speed))
-        return Strike(jnp.clip(angle, -1.45, 1.45), speed)
+        return Strike(jnp.clip(angle, -1.45, 1.45), speed, follow)
 
     def update(state: LearnerState, serve, strike: Strike, outcome,
                instruction: Instruction) -> LearnerState:
@@ -274,8 +276,9 @@ def make_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,
         mu_log_speed = w @ state.log_speed
         log_speed = (state.log_speed + step * success * (jnp.log(strike.speed) - mu_log_speed)
                      + copy * (i_log_speed - mu_log_speed))
-        trust = state.trust + shown * (success * p.trust_gain * (1 - state.trust)
-                                       - (1 - success) * p.trust_loss * state.trust)
+        followed = shown * jnp.asarray(strike.followed, jnp.float32)
+        trust = state.trust + followed * (success * p.trust_gain * (1 - state.trust)
+                                          - (1 - success) * p.trust_loss * state.trust)
         frustration = jnp.where(success > 0, 0.5 * state.frustration,
                                 state.frustration + p.frustration * (1 - state.frustration))
         return LearnerState(p, preference, offset, log_speed, trust, frustration,
