@@ -23,6 +23,7 @@ import datetime
 import functools
 import json
 import os
+import pathlib
 import sys
 import tempfile
 import time
@@ -166,6 +167,7 @@ def main(argv=None) -> int:
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--skip", action="append", default=[], choices=["ours", "brax", "raw"])
     ap.add_argument("--json", action="store_true", help="print JSON lines")
+    ap.add_argument("--out", default=None, help="also write all rows as JSON to this file")
     args = ap.parse_args(argv)
     config = _config(args)
     device = f"{jax.default_backend()}: {jax.devices()[0].device_kind}"
@@ -182,6 +184,10 @@ def main(argv=None) -> int:
         rows.append(run_brax(config))
     for r in rows:
         r.update(benchmark="expert_vs_brax", num_envs=args.num_envs, device=device, date=stamp)
+    if args.out:
+        out = pathlib.Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"benchmark": "expert_vs_brax", "rows": rows}, indent=2) + "\n")
     if args.json:
         for r in rows:
             print(json.dumps(r))

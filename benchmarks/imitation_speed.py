@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import pathlib
 import platform
 import sys
 import time
@@ -255,6 +256,7 @@ def main(argv=None):
     p.add_argument("--devices", type=int, default=None,
                    help="devices the cohort sweep is split over (default all)")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--out", default=None, help="also write all rows as JSON to this file")
     args = p.parse_args(argv)
     config = config_lib.get_config(args.preset, args.overrides)
     c = config.imitation
@@ -329,6 +331,10 @@ def main(argv=None):
         r.update(meta)
         if args.json:
             print(json.dumps(r))
+    if args.out:
+        out = pathlib.Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({"benchmark": "imitation_speed", "rows": rows}, indent=2) + "\n")
     if not args.json:
         print(f"{'side':<36} {'seconds':>9}  notes")
         for r in rows:
