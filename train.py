@@ -35,7 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --run-dir from its last checkpoint")
     p.add_argument("--from-checkpoint", action="store_true",
-                   help="use the shipped checkpoints/ instead of training a stage")
+                   help="expert and skills: use the shipped checkpoints/expert/ and "
+                   "checkpoints/skills/ instead of training")
     p.add_argument("--data", default=None,
                    help="real data: study rounds CSV, or imitation coded-sessions CSV")
     p.add_argument("--questionnaires", default=None, help="study questionnaires CSV")

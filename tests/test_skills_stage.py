@@ -65,3 +65,46 @@ def test_run_that_loaded_the_shipped_expert_falls_through_to_it(tmp_path):
         assert str(skills_stage.SHIPPED_EXPERT) in source
     else:
         assert "scripted" in source
+
+
+@pytest.mark.skipif(not (skills_stage.SHIPPED / "skills.json").exists(),
+                    reason="no shipped skill library yet")
+def test_from_checkpoint_copies_the_shipped_library_and_trains_nothing(tmp_path):
+    from mjxcoach.io.rundir import read_jsonl
+    from mjxcoach.teach import stage as teach_stage
+
+    config = config_lib.get_config("quick", TINY)  # TINY's 4 skills: the copy must keep 15
+    run = tmp_path / "skills"
+    pipeline.run_stage("skills", config, run, pipeline.StageOptions(from_checkpoint=True))
+    shipped = skills_stage.SHIPPED
+    assert json.loads((run / "skills.json").read_text()) == json.loads(
+        (shipped / "skills.json").read_text())
+    assert json.loads((run / "regions.json").read_text()) == json.loads(
+        (shipped / "regions.json").read_text())
+    assert (run / "figures/skills_sheet.png").read_bytes() == \
+        (shipped / "skills_sheet.png").read_bytes()
+    # nothing was rolled out or trained: no repels, no VQ-VAE checkpoint or metrics lines
+    assert not (run / "repels.npz").exists()
+    records = read_jsonl(run / "metrics.jsonl")
+    assert [r.get("source") for r in records] == ["shipped"], records
+    assert "checkpoints/skills/" in (run / "report.md").read_text()
+    # the study stage of an `all` run reads this run's copy, not the shipped file directly
+    lib, where = teach_stage.find_library(config, pipeline.StageOptions(inputs={"skills": run}))
+    assert str(run / "skills.json") in where and lib.num_skills == 15
+
+
+def test_from_checkpoint_without_a_matching_shipped_library_is_refused_by_name(tmp_path):
+    from mjxcoach.io.rundir import open_run_dir
+
+    config = config_lib.get_config("quick")
+    run = open_run_dir(tmp_path / "run", config)
+    with pytest.raises(discover.SkillDiscoveryError, match=r"no shipped skill library at .*none"
+                       r".*missing skills\.json, regions\.json, skills_sheet\.png"):
+        skills_stage.load_shipped(config, run, tmp_path / "none")
+    if (skills_stage.SHIPPED / "config.json").exists():  # discovered on the paper's table
+        ahc = config_lib.get_config("quick", ["sim.table=ahc"])
+        with pytest.raises(discover.SkillDiscoveryError,
+                           match=r"sim\.table\.length=1\.6 but this run has sim\.table\.length"
+                           r"=1\.948"):
+            skills_stage.load_shipped(ahc, run)
+    assert not (run.path / "skills.json").exists()  # nothing copied when refused

@@ -83,7 +83,8 @@ def build_library(config, model, params, normalizer, s0, s_h, success) -> SkillL
         raise SkillDiscoveryError(
             f"the expert repelled none of the {len(success)} serves into the goal: there are no "
             "successful repels to learn skills from; train the expert longer (python train.py "
-            "expert --preset paper) or use the shipped one (--from-checkpoint)"
+            "expert --preset paper) or use the shipped skill library (python train.py skills "
+            "--from-checkpoint)"
         )
     data = np.concatenate([s0, s_h], axis=1)[success]
     states, support = candidate_skills(model, params, normalizer, data)

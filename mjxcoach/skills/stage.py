@@ -4,25 +4,35 @@ Writes ``repels.npz`` (every rolled-out serve: s0, s_h, success), ``regions.json
 success per serve region), ``skills.json`` (DESIGN.md's fields), VQ-VAE checkpoints, figures
 (the dataset, codebook usage, one instruction picture per skill as in the paper's Fig. 2 and a
 sheet with all of them) and a report section.
+With ``--from-checkpoint`` it trains nothing: it copies the shipped ``checkpoints/skills/``
+(``skills.json``, ``regions.json``, ``figures/skills_sheet.png``) into the run directory, after
+checking that the library was discovered on this run's table (``_MUST_MATCH``); the study stage
+of an ``all`` run then reads that ``skills.json``.
 """
 
 from __future__ import annotations
 
 import json
 import pathlib
+import shutil
 
 import jax
 import numpy as np
 
+from mjxcoach import config as config_lib
 from mjxcoach.io.figures import save_figure
 from mjxcoach.rl import networks
 from mjxcoach.rl import stage as rl_stage
 from mjxcoach.rl.networks import ExpertError
 from mjxcoach.sim import AirHockeyEnv
 from mjxcoach.skills import collect, discover, vqvae
-from mjxcoach.skills.library import SkillLibrary, save_json
+from mjxcoach.skills.library import SkillLibrary, load_json, save_json
 
 SHIPPED_EXPERT = rl_stage.SHIPPED  # checkpoints/expert/
+SHIPPED = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "skills"
+# what --from-checkpoint copies: file in SHIPPED -> path inside the run directory
+SHIPPED_FILES = {"skills.json": "skills.json", "regions.json": "regions.json",
+                 "skills_sheet.png": "figures/skills_sheet.png"}
 
 
 def _expert_policy(config, options):
@@ -77,19 +87,56 @@ _MUST_MATCH = ("table.length", "table.width", "goal.center", "goal.size",
 def load_expert_policy(folder, config):
     """(env, policy(state) -> action) of a saved expert; its sim config must match ours."""
     expert, trained, network = networks.load_expert(folder)
-    for key in _MUST_MATCH:
-        ours, theirs = config.sim, trained.sim
-        for part in key.split("."):
-            ours, theirs = ours[part], theirs[part]
-        if ours != theirs:
-            raise discover.SkillDiscoveryError(
-                f"the expert at {folder} was trained with sim.{key}={theirs!r} but this run has "
-                f"sim.{key}={ours!r}: train an expert for this table (python train.py expert "
-                f"--set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
+    key, ours, theirs = _table_mismatch(config, trained)
+    if key is not None:
+        raise discover.SkillDiscoveryError(
+            f"the expert at {folder} was trained with sim.{key}={theirs!r} but this run has "
+            f"sim.{key}={ours!r}: train an expert for this table (python train.py expert "
+            f"--set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
     env = rl_stage.build_env(trained)
     networks.check_fits(expert, env, folder)
     act = networks.expert_policy(network, expert)
     return env, lambda state: act(state.obs)
+
+
+def _table_mismatch(config, other):
+    """(key, ours, theirs) of the first ``_MUST_MATCH`` field that differs, else Nones."""
+    for key in _MUST_MATCH:
+        ours, theirs = config.sim, other.sim
+        for part in key.split("."):
+            ours, theirs = ours[part], theirs[part]
+        if ours != theirs:
+            return key, ours, theirs
+    return None, None, None
+
+
+def load_shipped(config, run, shipped: pathlib.Path = SHIPPED) -> SkillLibrary:
+    """Copy the shipped skill library (``SHIPPED_FILES``) into ``run``; -> the library.
+
+    Refused, naming the folder or field, when a file is missing or the library was discovered
+    on another table than this run's.
+    """
+    missing = [name for name in SHIPPED_FILES if not (shipped / name).exists()]
+    if missing:
+        raise discover.SkillDiscoveryError(
+            f"--from-checkpoint: no shipped skill library at {shipped} (missing "
+            f"{', '.join(missing)}); discover one with `python train.py skills --preset paper` "
+            "and copy its run's skills.json, regions.json, config.json and "
+            "figures/skills_sheet.png there, or run without --from-checkpoint")
+    library = load_json(shipped / "skills.json")  # validates it before anything is copied
+    if (shipped / "config.json").exists():
+        discovered = config_lib.from_json((shipped / "config.json").read_text())
+        key, ours, theirs = _table_mismatch(config, discovered)
+        if key is not None:
+            raise discover.SkillDiscoveryError(
+                f"--from-checkpoint: the shipped skill library at {shipped} was discovered with "
+                f"sim.{key}={theirs!r} but this run has sim.{key}={ours!r}: run with "
+                f"--set sim.{key}={theirs!r}, or without --from-checkpoint to discover skills "
+                "for this table")
+    for name, target in SHIPPED_FILES.items():
+        (run.path / target).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(shipped / name, run.path / target)
+    return library
 
 
 def _eval_success(run_dir: pathlib.Path) -> float | None:
@@ -102,6 +149,8 @@ def _ignore_aux(policy):
 
 
 def run(config, run, options) -> str:
+    if options.from_checkpoint:
+        return _run_shipped(config, run)
     c = config.skills
     key = jax.random.PRNGKey(config.seed)
     k_serve, k_aim, k_roll, k_vq = jax.random.split(key, 4)
@@ -118,7 +167,8 @@ def run(config, run, options) -> str:
     if not success.any():
         raise discover.SkillDiscoveryError(
             f"the expert repelled none of the {len(success)} serves into the goal; train it "
-            "longer (python train.py expert --preset paper) or use --from-checkpoint")
+            "longer (python train.py expert --preset paper) or use the shipped skill library "
+            "(python train.py skills --from-checkpoint)")
     data = np.concatenate([repels.s0, repels.s_h], axis=1)[success]
     model, params, normalizer, history = vqvae.fit(c.vqvae, data, k_vq, run=run,
                                                    resume=options.resume)
@@ -142,6 +192,35 @@ def run(config, run, options) -> str:
         "",
         f"Library: {library.num_skills} skills ([skills.json](skills.json)).",
         "",
+        *_skill_table(library),
+    ]
+    lines += ["", *(f"![{name}]({path})" for name, path in figs)]
+    return "\n".join(lines)
+
+
+def _run_shipped(config, run) -> str:
+    """--from-checkpoint: the shipped library instead of rollouts and VQ-VAE training."""
+    library = load_shipped(config, run)
+    where = f"checkpoints/{SHIPPED.name}/"
+    print(f"[skills] --from-checkpoint: using the shipped skill library {where} (no rollouts, "
+          "no VQ-VAE training)")
+    run.log(stage="skills", source="shipped", checkpoint=str(SHIPPED),
+            num_skills=library.num_skills)
+    lines = [
+        f"Skill library: the shipped checkpoint `{where}` (--from-checkpoint; no expert "
+        f"rollouts, no VQ-VAE training): {library.num_skills} skills "
+        "([skills.json](skills.json)), expert success by serve region in "
+        "[regions.json](regions.json).",
+        "",
+        *_skill_table(library),
+        "",
+        "![all skills](figures/skills_sheet.png)",
+    ]
+    return "\n".join(lines)
+
+
+def _skill_table(library: SkillLibrary) -> list[str]:
+    lines = [
         "| skill | serve (vx, vy) m/s | hit position (x, y) m | hit velocity (vx, vy) m/s | "
         "support | expert success |",
         "|---|---|---|---|---|---|",
@@ -151,8 +230,7 @@ def run(config, run, options) -> str:
         lines.append(f"| {k} | ({s0[2]:.2f}, {s0[3]:.2f}) | ({sh[0]:.2f}, {sh[1]:.2f}) | "
                      f"({sh[2]:.2f}, {sh[3]:.2f}) | {int(library.support[k])} | "
                      f"{float(library.expert_success[k]):.2f} |")
-    lines += ["", *(f"![{name}]({path})" for name, path in figs)]
-    return "\n".join(lines)
+    return lines
 
 
 def _figures(config, run, library: SkillLibrary, repels, codes, num_codes):
