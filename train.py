@@ -38,8 +38,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="expert and skills: use the shipped checkpoints/expert/ and "
                    "checkpoints/skills/ instead of training")
     p.add_argument("--data", default=None,
-                   help="real data: study rounds CSV, or imitation coded-sessions CSV")
-    p.add_argument("--questionnaires", default=None, help="study questionnaires CSV")
+                   help="study and imitation only: real data, a study rounds CSV or an "
+                   "imitation coded-sessions CSV")
+    p.add_argument("--questionnaires", default=None, help="study only: questionnaires CSV")
     p.add_argument("--devices", type=int, default=None, help="number of devices (default all)")
     return p
 
@@ -60,9 +61,14 @@ def main(argv: list[str] | None = None) -> int:
     from mjxcoach import pipeline
     from mjxcoach.io.rundir import RunDirError, fresh_run_path
 
+    options = pipeline.StageOptions(
+        resume=args.resume, from_checkpoint=args.from_checkpoint, data=args.data,
+        questionnaires=args.questionnaires, devices=args.devices,
+    )
     try:
+        pipeline.check_options(args.stage, options)
         config = config_lib.get_config(args.preset, args.overrides)
-    except config_lib.ConfigError as e:
+    except config_lib.InputError as e:
         _fail(str(e))
 
     if args.run_dir is None:
@@ -73,10 +79,6 @@ def main(argv: list[str] | None = None) -> int:
                   "to continue that run)")
     else:
         path = pathlib.Path(args.run_dir)
-    options = pipeline.StageOptions(
-        resume=args.resume, from_checkpoint=args.from_checkpoint, data=args.data,
-        questionnaires=args.questionnaires, devices=args.devices,
-    )
     try:
         if args.stage == "all":
             pipeline.run_all(config, path, options)

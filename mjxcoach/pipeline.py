@@ -17,6 +17,7 @@ import time
 
 import ml_collections
 
+from mjxcoach.config import InputError
 from mjxcoach.io.rundir import RunDir, atomic_write_text, open_run_dir
 
 # stage -> (module, one sentence for --help: what it does and what it writes)
@@ -37,6 +38,12 @@ STAGES = {
                   "coded sessions: table1.csv, table2.csv, rhythm.json, figures"),
 }
 ALL_ORDER = ("sim", "expert", "skills", "study", "imitation")
+# StageOptions field -> (the stages that read it, what it is for each); any other stage, `all`
+# included (study and imitation read different schemas), refuses it before running anything
+DATA_OPTIONS = {
+    "data": (("study", "imitation"), "a study rounds CSV or imitation coded-sessions CSV"),
+    "questionnaires": (("study",), "a study questionnaires CSV"),
+}
 
 
 class StageNotReady(RuntimeError):
@@ -52,6 +59,17 @@ class StageOptions:
     devices: int | None = None
     # stage name -> run directory of an earlier stage of this run (for `all`)
     inputs: dict = dataclasses.field(default_factory=dict)
+
+
+def check_options(stage: str, options: StageOptions) -> None:
+    """Raise :class:`InputError` for a data option that ``stage`` would ignore or misread."""
+    for name, (stages, what) in DATA_OPTIONS.items():
+        if getattr(options, name) is not None and stage not in stages:
+            flag = "--" + name
+            raise InputError(
+                f"{flag} ({what}) is read only by the {' and '.join(stages)} stage"
+                f"{'s' if len(stages) > 1 else ''}, not by {stage}: run "
+                + " or ".join(f"`python train.py {s} {flag} FILE`" for s in stages))
 
 
 def _module(stage: str):
@@ -70,6 +88,7 @@ def available_stages() -> list[str]:
 
 def run_stage(stage: str, config: ml_collections.ConfigDict, path, options: StageOptions) -> str:
     """Run one stage into run directory ``path``; returns its report section."""
+    check_options(stage, options)
     module = _module(stage)
     run = open_run_dir(path, config, resume=options.resume)
     start = time.time()
@@ -81,6 +100,7 @@ def run_stage(stage: str, config: ml_collections.ConfigDict, path, options: Stag
 
 def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> str:
     """Every implemented stage in order, each in ``path/<stage>``; one combined report."""
+    check_options("all", options)
     top = open_run_dir(path, config, resume=options.resume)
     sections, inputs = [], {}
     start = time.time()

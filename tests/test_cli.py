@@ -8,6 +8,7 @@ import sys
 import pytest
 
 from mjxcoach import config as config_lib
+from mjxcoach import pipeline
 from mjxcoach.io.rundir import RunDirError, config_changes, fresh_run_path, open_run_dir
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -25,6 +26,12 @@ def _train(*args):
         (["sim", "--preset", "fast"], "quick, paper, full"),
         (["sim", "--set", "sim.nope=1"], "unknown config key 'sim.nope'"),
         (["sim", "--set", "sim.table.length=-2"], "sim.table.length"),
+        (["skills", "--data", "rounds.csv"],
+         "--data (a study rounds CSV or imitation coded-sessions CSV) is read only by the study "
+         "and imitation stages, not by skills"),
+        (["imitation", "--questionnaires", "answers.csv"],
+         "--questionnaires (a study questionnaires CSV) is read only by the study stage, not by "
+         "imitation"),
     ],
 )
 def test_bad_cli_input_is_one_line_exit_2(args, needle):
@@ -63,3 +70,23 @@ def test_run_dir_never_silently_overwritten(tmp_path):
     assert config_changes({"a": {"b": 1, "c": 2}}, {"a": {"b": 1}}) == ["a.c"]
     assert config_changes({"a": {"b": 1}}, {"a": {"b": 2, "c": 3}}) == ["a.b"]
     assert fresh_run_path(tmp_path / "r") == tmp_path / "r-1"
+
+
+def test_data_for_all_is_refused_before_any_stage_runs(tmp_path):
+    # study reads --data as rounds, imitation as coded sessions: one of them would fail, and
+    # only after sim, expert and skills had run
+    out = _train("all", "--data", "rounds.csv", "--run-dir", str(tmp_path / "run"))
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "not by all" in lines[0], out.stderr
+    assert "train.py study --data FILE" in lines[0] and "train.py imitation --data FILE" in lines[0]
+    assert not (tmp_path / "run").exists()
+    # the library refuses the same (notebooks call pipeline directly), and accepts the stages
+    # that read each option
+    with pytest.raises(config_lib.InputError, match="--questionnaires"):
+        pipeline.run_all(config_lib.get_config("quick"), tmp_path / "lib",
+                         pipeline.StageOptions(questionnaires="answers.csv"))
+    assert not (tmp_path / "lib").exists()
+    for stage in ("study", "imitation"):
+        pipeline.check_options(stage, pipeline.StageOptions(data="x.csv"))
+    pipeline.check_options("study", pipeline.StageOptions(questionnaires="q.csv"))
