@@ -128,6 +128,22 @@ def _all_keys(config: ml_collections.ConfigDict, prefix: str = "") -> list[str]:
     return keys
 
 
+def _allowed_here(config: ml_collections.ConfigDict, parts: list[str], limit: int = 12) -> str:
+    """``"; keys in sim: expert.*, ..., num_envs, ..."``: the keys of the deepest section of
+    ``parts`` that exists (the top level if none does); sections end in ``.*``."""
+    node, prefix = config, ""
+    for part in parts[:-1]:
+        child = node.get(part) if isinstance(node, ml_collections.ConfigDict) else None
+        if not isinstance(child, ml_collections.ConfigDict):
+            break
+        node, prefix = child, f"{prefix}{part}."
+    keys = [k + (".*" if isinstance(v, ml_collections.ConfigDict) else "")
+            for k, v in node.items()]
+    shown = ", ".join(keys[:limit]) + (f", ... ({len(keys) - limit} more)"
+                                       if len(keys) > limit else "")
+    return f"; keys in {prefix[:-1]}: {shown}" if prefix else f"; top-level keys: {shown}"
+
+
 def set_value(config: ml_collections.ConfigDict, key: str, value: Any) -> None:
     """Set a dotted key that must already exist, converting to the field's type."""
     parts = key.split(".")
@@ -138,7 +154,7 @@ def set_value(config: ml_collections.ConfigDict, key: str, value: Any) -> None:
         current = node[parts[-1]]
     except (KeyError, AttributeError, TypeError):
         close = difflib.get_close_matches(key, _all_keys(config), n=3)
-        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        hint = f"; did you mean {', '.join(close)}?" if close else _allowed_here(config, parts)
         raise ConfigError(f"unknown config key {key!r}{hint}") from None
     if isinstance(current, ml_collections.ConfigDict):
         named = getattr(_section(parts[0]), "NAMED", {}).get(".".join(parts[1:]), {})

@@ -50,6 +50,27 @@ def test_unknown_key_and_preset():
         config_lib.get_config("quick", ["sim.num_env=4"])
     with pytest.raises(ConfigError, match="quick, paper, full"):
         config_lib.get_config("fast")
+    # nothing close: the message lists what the deepest existing section holds
+    config = config_lib.default_config()
+    for key, where, section in [("sim.zzz", "keys in sim", config.sim),
+                                ("rl.ppo.qqqqq", "keys in rl.ppo", config.rl.ppo),
+                                ("foo", "top-level keys", config),
+                                ("foo.bar", "top-level keys", config)]:
+        with pytest.raises(ConfigError) as e:
+            config_lib.get_config("quick", [f"{key}=1"])
+        message = str(e.value)
+        assert f"unknown config key {key!r}; {where}: " in message, message
+        listed = message.split(f"{where}: ", 1)[1].split(", ")
+        real = [k + (".*" if isinstance(v, type(config)) else "") for k, v in section.items()]
+        if len(real) > 12:  # the first twelve, then how many more
+            assert listed == [*real[:12], f"... ({len(real) - 12} more)"], message
+        else:
+            assert listed == real, message
+    with pytest.raises(ConfigError, match=r"keys in sim: .*num_envs.*table\.\*"):
+        config_lib.get_config("quick", ["sim.zzz=1"])
+    with pytest.raises(ConfigError, match=r"top-level keys: imitation\.\*, preset, rl\.\*, "
+                       r"seed, sim\.\*, skills\.\*, teach\.\*$"):
+        config_lib.get_config("quick", ["foo=1"])
     with pytest.raises(ConfigError, match="must be a int"):
         config_lib.get_config("quick", ["sim.num_envs=many"])
 
