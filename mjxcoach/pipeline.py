@@ -99,7 +99,11 @@ def run_stage(stage: str, config: ml_collections.ConfigDict, path, options: Stag
 
 
 def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> str:
-    """Every implemented stage in order, each in ``path/<stage>``; one combined report."""
+    """Every implemented stage in order, each in ``path/<stage>``; one combined report.
+
+    The top-level ``metrics.jsonl`` gets one line per stage as it ends: ``stage``, ``status``
+    (done, skipped, failed or interrupted), ``elapsed_s``, ``run_dir`` (and ``error``).
+    """
     check_options("all", options)
     top = open_run_dir(path, config, resume=options.resume)
     sections, inputs = [], {}
@@ -110,14 +114,23 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
         except StageNotReady as e:
             sections.append(f"## {stage}\n\nSkipped: {e}.")
             print(f"[{stage}] skipped: {e}")
+            top.log(stage=stage, status="skipped", elapsed_s=0.0, run_dir=None, error=str(e))
             continue
         sub = top.path / stage
         stage_run = open_run_dir(sub, config, resume=options.resume)
         stage_options = dataclasses.replace(options, inputs=dict(inputs))
         print(f"[{stage}] {STAGES[stage][1]} -> {sub}")
         t0 = time.time()
-        section = module.run(config, stage_run, stage_options)
-        _write_report(stage_run, [f"# {stage}", section], config, time.time() - t0)
+        try:
+            section = module.run(config, stage_run, stage_options)
+        except BaseException as e:  # the record of a stage that did not finish, then re-raise
+            status = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
+            top.log(stage=stage, status=status, elapsed_s=round(time.time() - t0, 3),
+                    run_dir=str(sub), error=f"{type(e).__name__}: {e}")
+            raise
+        elapsed = time.time() - t0
+        _write_report(stage_run, [f"# {stage}", section], config, elapsed)
+        top.log(stage=stage, status="done", elapsed_s=round(elapsed, 3), run_dir=str(sub))
         sections.append(f"## {stage} ([folder]({stage}/))\n\n{_demote(section)}")
         inputs[stage] = sub
     _write_report(top, ["# mjxcoach run", *sections], config, time.time() - start)

@@ -90,3 +90,41 @@ def test_data_for_all_is_refused_before_any_stage_runs(tmp_path):
     for stage in ("study", "imitation"):
         pipeline.check_options(stage, pipeline.StageOptions(data="x.csv"))
     pipeline.check_options("study", pipeline.StageOptions(questionnaires="q.csv"))
+
+
+def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
+    import types
+
+    from mjxcoach.io.rundir import read_jsonl
+
+    seen = {}
+
+    def ok_run(config, run, options):
+        seen[run.path.name] = dict(options.inputs)
+        run.log(step=1)
+        return "fine"
+
+    def bad_run(config, run, options):
+        raise config_lib.InputError("bad file")
+
+    for name, fn in (("fake_ok", ok_run), ("fake_bad", bad_run)):
+        monkeypatch.setitem(sys.modules, name, types.SimpleNamespace(run=fn))
+    monkeypatch.setattr(pipeline, "STAGES", {"one": ("fake_ok", ""), "two": ("fake_ok", ""),
+                                             "gone": ("mjxcoach._no_such_stage", ""),
+                                             "three": ("fake_bad", "")})
+    monkeypatch.setattr(pipeline, "ALL_ORDER", ("one", "two", "gone", "three"))
+    config = config_lib.get_config("quick")
+    top = tmp_path / "run"
+    with pytest.raises(config_lib.InputError, match="bad file"):
+        pipeline.run_all(config, top, pipeline.StageOptions())
+    records = read_jsonl(top / "metrics.jsonl")
+    assert [(r["stage"], r["status"]) for r in records] == [
+        ("one", "done"), ("two", "done"), ("gone", "skipped"), ("three", "failed")]
+    assert [r["run_dir"] for r in records] == [str(top / "one"), str(top / "two"), None,
+                                               str(top / "three")]
+    assert all(isinstance(r["elapsed_s"], float) and r["elapsed_s"] >= 0 for r in records)
+    assert "not implemented" in records[2]["error"]
+    assert records[3]["error"] == "InputError: bad file"
+    # each stage keeps its own metrics; the second got the first's folder as its input
+    assert read_jsonl(top / "one" / "metrics.jsonl") == [{"step": 1}]
+    assert seen == {"one": {}, "two": {"one": top / "one"}}
