@@ -58,7 +58,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.ppo.max_grad_norm = 0.5
     c.ppo.normalize_advantages = True
     c.ppo.reward_scale = 0.1
-    c.ppo.num_seeds = 1  # seeds trained side by side by vmap (the first one is evaluated/saved)
+    # seeds trained side by side by vmap; the one with the best mean success rate over its last
+    # 5 metrics lines is evaluated and saved (rl.stage._best_seed)
+    c.ppo.num_seeds = 1
 
     # Final evaluation on held-out serves (mjxcoach.rl.evaluate).
     c.eval = ml_collections.ConfigDict()
