@@ -8,6 +8,7 @@ import sys
 import pytest
 
 from mjxcoach import config as config_lib
+from mjxcoach import pipeline
 from mjxcoach.io.rundir import RunDirError, config_changes, fresh_run_path, open_run_dir
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -25,6 +26,12 @@ def _train(*args):
         (["sim", "--preset", "fast"], "quick, paper, full"),
         (["sim", "--set", "sim.nope=1"], "unknown config key 'sim.nope'"),
         (["sim", "--set", "sim.table.length=-2"], "sim.table.length"),
+        (["skills", "--data", "rounds.csv"],
+         "--data (a study rounds CSV or imitation coded-sessions CSV) is read only by the study "
+         "and imitation stages, not by skills"),
+        (["imitation", "--questionnaires", "answers.csv"],
+         "--questionnaires (a study questionnaires CSV) is read only by the study stage, not by "
+         "imitation"),
     ],
 )
 def test_bad_cli_input_is_one_line_exit_2(args, needle):
@@ -63,3 +70,61 @@ def test_run_dir_never_silently_overwritten(tmp_path):
     assert config_changes({"a": {"b": 1, "c": 2}}, {"a": {"b": 1}}) == ["a.c"]
     assert config_changes({"a": {"b": 1}}, {"a": {"b": 2, "c": 3}}) == ["a.b"]
     assert fresh_run_path(tmp_path / "r") == tmp_path / "r-1"
+
+
+def test_data_for_all_is_refused_before_any_stage_runs(tmp_path):
+    # study reads --data as rounds, imitation as coded sessions: one of them would fail, and
+    # only after sim, expert and skills had run
+    out = _train("all", "--data", "rounds.csv", "--run-dir", str(tmp_path / "run"))
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "not by all" in lines[0], out.stderr
+    assert "train.py study --data FILE" in lines[0] and "train.py imitation --data FILE" in lines[0]
+    assert not (tmp_path / "run").exists()
+    # the library refuses the same (notebooks call pipeline directly), and accepts the stages
+    # that read each option
+    with pytest.raises(config_lib.InputError, match="--questionnaires"):
+        pipeline.run_all(config_lib.get_config("quick"), tmp_path / "lib",
+                         pipeline.StageOptions(questionnaires="answers.csv"))
+    assert not (tmp_path / "lib").exists()
+    for stage in ("study", "imitation"):
+        pipeline.check_options(stage, pipeline.StageOptions(data="x.csv"))
+    pipeline.check_options("study", pipeline.StageOptions(questionnaires="q.csv"))
+
+
+def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
+    import types
+
+    from mjxcoach.io.rundir import read_jsonl
+
+    seen = {}
+
+    def ok_run(config, run, options):
+        seen[run.path.name] = dict(options.inputs)
+        run.log(step=1)
+        return "fine"
+
+    def bad_run(config, run, options):
+        raise config_lib.InputError("bad file")
+
+    for name, fn in (("fake_ok", ok_run), ("fake_bad", bad_run)):
+        monkeypatch.setitem(sys.modules, name, types.SimpleNamespace(run=fn))
+    monkeypatch.setattr(pipeline, "STAGES", {"one": ("fake_ok", ""), "two": ("fake_ok", ""),
+                                             "gone": ("mjxcoach._no_such_stage", ""),
+                                             "three": ("fake_bad", "")})
+    monkeypatch.setattr(pipeline, "ALL_ORDER", ("one", "two", "gone", "three"))
+    config = config_lib.get_config("quick")
+    top = tmp_path / "run"
+    with pytest.raises(config_lib.InputError, match="bad file"):
+        pipeline.run_all(config, top, pipeline.StageOptions())
+    records = read_jsonl(top / "metrics.jsonl")
+    assert [(r["stage"], r["status"]) for r in records] == [
+        ("one", "done"), ("two", "done"), ("gone", "skipped"), ("three", "failed")]
+    assert [r["run_dir"] for r in records] == [str(top / "one"), str(top / "two"), None,
+                                               str(top / "three")]
+    assert all(isinstance(r["elapsed_s"], float) and r["elapsed_s"] >= 0 for r in records)
+    assert "not implemented" in records[2]["error"]
+    assert records[3]["error"] == "InputError: bad file"
+    # each stage keeps its own metrics; the second got the first's folder as its input
+    assert read_jsonl(top / "one" / "metrics.jsonl") == [{"step": 1}]
+    assert seen == {"one": {}, "two": {"one": top / "one"}}
