@@ -34,6 +34,15 @@ def test_bad_cli_input_is_one_line_exit_2(args, needle):
     assert len(lines) == 1 and needle in lines[0], out.stderr
 
 
+def test_unreadable_study_data_is_one_line_exit_2(tmp_path):
+    (tmp_path / "empty.csv").write_text("")
+    out = _train("study", "--data", str(tmp_path / "empty.csv"), "--run-dir",
+                 str(tmp_path / "run"))
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{tmp_path / 'empty.csv'}: empty file" in lines[0], out.stderr
+
+
 def test_help_lists_every_stage():
     out = _train("--help")
     assert out.returncode == 0

@@ -113,6 +113,73 @@ def test_rounds_csv_errors_name_row_and_column(tiny, tmp_path, column, value, ne
         study.load_rounds(tmp_path / "r.csv")
 
 
+def _rounds(per_group=2):
+    """A small valid rounds table (strings), per participant: trial, 2 training, evaluation.
+
+    Training: random a random serve; partition bin03; the others skill01 with the arrow.
+    Outcomes: trial 0, training 1 1, evaluation 1 -> improvement 1 for everyone.
+    """
+    rows = []
+    for group in GROUPS:
+        decomposition, _ = curricula.FACTORS[group]
+        skill = "" if group == "random" else ("skill01" if decomposition else "bin03")
+        for j in range(per_group):
+            plan = [("trial", "", 0, 0)] + [("training", skill, int(decomposition), 1)] * 2 + [
+                ("evaluation", "", 0, 1)]
+            for number, (stage_, arm, shown, outcome) in enumerate(plan, start=1):
+                rows.append({"participant": f"{group}{j}", "group": group, "stage": stage_,
+                             "round": number, "serve_vx": -0.6, "serve_vy": 0.1, "skill": arm,
+                             "instruction": shown, "outcome": outcome})
+    return pd.DataFrame(rows).astype(str)
+
+
+def test_small_rounds_csv_loads_to_the_hand_counted_table(tmp_path):
+    _rounds().to_csv(tmp_path / "r.csv", index=False)
+    table = study.participant_table(study.load_rounds(tmp_path / "r.csv"))
+    assert table["improvement"].tolist() == [1.0] * 8
+    # one arm trained per taught participant, none for Random; two successes: not mastered
+    assert table["trained_arms"].tolist() == [0, 0] + [1] * 6
+    assert table["mastered"].tolist() == [0] * 8
+
+
+@pytest.mark.parametrize("load", [study.load_rounds, questionnaires.load])
+@pytest.mark.parametrize("content, needle", [
+    (b"", "empty file; expected a header line with participant, group"),
+    (b'participant,group\n"p1,random\n', "not a readable CSV (Error tokenizing data"),
+    (b"participant,group\n\xff\xfe,random\n", "not a UTF-8 text file (invalid start byte"),
+    (None, "no such file"),
+    ("folder", "cannot be read"),
+])
+def test_unreadable_csv_is_a_one_line_data_error(tmp_path, load, content, needle):
+    path = tmp_path / "data.csv"
+    if content == "folder":
+        path.mkdir()
+    elif content is not None:
+        path.write_bytes(content)
+    with pytest.raises(study.DataError) as err:
+        load(path)
+    message = str(err.value)
+    assert message.startswith(f"{path}: ") and needle in message and "\n" not in message
+
+
+def test_bad_questionnaires_fail_before_the_study_is_simulated(tmp_path, monkeypatch):
+    def simulate(*args, **kwargs):
+        raise AssertionError("simulated a study before reading --questionnaires")
+
+    monkeypatch.setattr(stage, "simulate_replications", simulate)
+    config = get_config("quick", TINY)
+    path = tmp_path / "answers.csv"
+    path.write_text("participant,group\np1,random\n")
+    run = open_run_dir(tmp_path / "run", config)
+    with pytest.raises(ConfigError, match=f"{path}: missing column.*tlx_mental"):
+        stage.run(config, run, pipeline.StageOptions(questionnaires=str(path)))
+    _rounds().to_csv(tmp_path / "rounds.csv", index=False)  # --data: nothing written either
+    with pytest.raises(ConfigError, match="missing column"):
+        stage.run(config, run, pipeline.StageOptions(data=str(tmp_path / "rounds.csv"),
+                                                     questionnaires=str(path)))
+    assert not (run.path / "rounds.csv").exists()
+
+
 def test_training_ends_when_zpdes_runs_out_of_skills(tiny):
     config, library, _, _ = tiny
     teacher = curricula.make_teacher("play_to_coach", library, curricula.serve_range(config.sim))

@@ -11,7 +11,8 @@ group); the study written to ``rounds.csv`` is replication 0 restricted to the f
 Writes ``rounds.csv``, ``participants.csv``, ``summary.csv``, ``anova.csv``, ``tukey.csv``,
 ``mastered.csv``, ``power.csv`` and ``expected.csv`` (per-group means over all replications;
 simulated only), ``skills.json`` (the library used),
-``questionnaires.csv`` + ``questionnaire_anova.csv`` (with ``--questionnaires``), figures.
+``questionnaires.csv`` + ``questionnaire_anova.csv`` (with ``--questionnaires``; read and
+checked before the study runs), figures.
 """
 
 from __future__ import annotations
@@ -156,6 +157,12 @@ def _markdown_table(frame: pd.DataFrame, floatfmt: str = "{:.3g}") -> str:
 def run(config, run, options) -> str:
     teach = config.teach
     power_table = expected = None
+    scores = None
+    if options.questionnaires:  # before the study: a bad file fails at once
+        try:
+            scores = questionnaires.score(questionnaires.load(options.questionnaires))
+        except study.DataError as e:
+            raise ConfigError(str(e)) from None
     if options.data:
         path = pathlib.Path(options.data)
         if not path.exists():
@@ -234,11 +241,7 @@ def run(config, run, options) -> str:
                   f"p < {teach.power.alpha}; [power.csv](power.csv)):", "",
                   _markdown_table(wide.reset_index()),
                   f"![power]({figs['power'].relative_to(run.path)})"]
-    if options.questionnaires:
-        try:
-            scores = questionnaires.score(questionnaires.load(options.questionnaires))
-        except study.DataError as e:
-            raise ConfigError(str(e)) from None
+    if scores is not None:
         scores.to_csv(run.path / "questionnaires.csv", index=False)
         q_anova = questionnaires.analyse(scores)
         q_anova.to_csv(run.path / "questionnaire_anova.csv", index=False)

@@ -270,8 +270,22 @@ def logs_to_frame(logs: StudyLogs) -> pd.DataFrame:
 
 
 def read_csv_columns(path: os.PathLike, columns) -> pd.DataFrame:
-    """A CSV as strings (no NaN conversion); every one of ``columns`` must be present."""
-    frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
+    """A CSV as strings (no NaN conversion); every one of ``columns`` must be present; an
+    unreadable file is a :class:`DataError`."""
+    try:
+        frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except pd.errors.EmptyDataError:
+        raise DataError(f"{path}: empty file; expected a header line with "
+                        f"{', '.join(columns)}") from None
+    except UnicodeDecodeError as e:
+        raise DataError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
+    except pd.errors.ParserError as e:
+        why = " ".join(str(e).split())  # pandas' message may span lines; ours is one line
+        raise DataError(f"{path}: not a readable CSV ({why})") from None
+    except OSError as e:  # a folder, no permission
+        raise DataError(f"{path}: cannot be read ({e.strerror or e})") from None
     missing = [c for c in columns if c not in frame.columns]
     if missing:
         raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
