@@ -89,12 +89,15 @@ def test_power_is_alpha_under_the_null_and_one_for_a_huge_effect():
 
 
 def _answers(tmp_path, edit=None):
+    """Eight participants, two per group; the first two are the ones scored by hand."""
     row = {"participant": "p1", "group": "play_to_coach"}
     row.update({c: 50 for c in q.TLX})
     row.update({f"sus_{i}": (5 if i % 2 else 1) for i in range(1, 11)})  # best possible SUS
     row.update({c: 6 for c in q.MDMT_CAPABILITY})
     second = dict(row, participant="p2", group="random", sus_1=3, sus_2=3, tlx_effort=80)
-    rows = [row, second]
+    others = ["partition", "partition", "random_skill", "random_skill", "play_to_coach", "random"]
+    rows = [row, second] + [dict(row, participant=f"p{i}", group=g)
+                            for i, g in enumerate(others, start=3)]
     if edit:
         edit(rows)
     path = tmp_path / "answers.csv"
@@ -104,22 +107,36 @@ def _answers(tmp_path, edit=None):
 
 def test_questionnaire_scores_by_hand(tmp_path):
     scores = q.score(q.load(_answers(tmp_path)))
-    assert scores["sus"].tolist() == [100.0, 2.5 * (4 * 4 + 2 + 4 * 4 + 2)]  # 90
-    assert scores["nasa_tlx"].tolist() == [50.0, (5 * 50 + 80) / 6]
-    assert scores["mdmt_capability"].tolist() == [6.0, 6.0]
+    assert scores["sus"].tolist()[:2] == [100.0, 2.5 * (4 * 4 + 2 + 4 * 4 + 2)]  # 90
+    assert scores["nasa_tlx"].tolist()[:2] == [50.0, (5 * 50 + 80) / 6]
+    assert scores["mdmt_capability"].tolist()[:2] == [6.0, 6.0]
 
 
+# line numbers count the header as line 1 (as mjxcoach.imitation.data does): rows[0] = line 2
 @pytest.mark.parametrize("edit, needle", [
-    (lambda rows: rows[1].update(sus_3=6), "row 2, column 'sus_3': 6 is out of range"),
-    (lambda rows: rows[0].update(tlx_mental=""), "row 1, column 'tlx_mental': missing"),
-    (lambda rows: rows[1].update(group="control"), "row 2, column 'group': 'control'"),
-    (lambda rows: rows[0].update(mdmt_skilled="lots"), "row 1, column 'mdmt_skilled'"),
+    (lambda rows: rows[1].update(sus_3=6), "line 3, column 'sus_3': 6 is out of range"),
+    (lambda rows: rows[0].update(tlx_mental=""), "line 2, column 'tlx_mental': missing"),
+    (lambda rows: rows[1].update(group="control"), "line 3, column 'group': 'control'"),
+    (lambda rows: rows[0].update(mdmt_skilled="lots"), "line 2, column 'mdmt_skilled'"),
+    (lambda rows: rows[0].update(tlx_effort="nan"), "line 2, column 'tlx_effort': nan is out"),
     (lambda rows: [r.pop("sus_10") for r in rows], "missing column(s) sus_10"),
+    (lambda rows: rows[5].update(participant="p2"),
+     "line 7, column 'participant': 'p2' is listed twice (lines 3 and 7)"),
 ])
-def test_questionnaire_errors_name_row_and_column(tmp_path, edit, needle):
+def test_questionnaire_errors_name_file_line_and_column(tmp_path, edit, needle):
+    path = _answers(tmp_path, edit)
     with pytest.raises(DataError) as err:
-        q.load(_answers(tmp_path, edit))
+        q.load(path)
     assert needle in str(err.value)
+    assert str(err.value).startswith(f"{path}: ")
+
+
+def test_questionnaire_line_numbers_count_blank_lines(tmp_path):
+    path = _answers(tmp_path, lambda rows: rows[3].update(sus_4=0))  # line 5 of the file
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[:3] + ["\n"] + lines[3:]))  # now line 6
+    with pytest.raises(DataError, match="line 6, column 'sus_4': 0 is out of range"):
+        q.load(path)
 
 
 def test_questionnaire_anova_is_the_same_2x2(tmp_path):

@@ -93,14 +93,14 @@ def test_mastery_counts_three_in_a_row_per_arm():
     assert study._mastered(rows) == (1, 3)
 
 
-@pytest.mark.parametrize("column, value, needle", [
-    ("group", "control", "row 3, column 'group': 'control'"),
-    ("stage", "warmup", "row 3, column 'stage': 'warmup'"),
-    ("outcome", "2", "row 3, column 'outcome': '2' must be 0 or 1"),
-    ("round", "x", "row 3, column 'round'"),
-    ("serve_vx", "fast", "row 3, column 'serve_vx'"),
+@pytest.mark.parametrize("column, value, needle", [  # frame.loc[2] is line 4 (header: line 1)
+    ("group", "control", "line 4, column 'group': 'control'"),
+    ("stage", "warmup", "line 4, column 'stage': 'warmup'"),
+    ("outcome", "2", "line 4, column 'outcome': '2' must be 0 or 1"),
+    ("round", "x", "line 4, column 'round'"),
+    ("serve_vx", "fast", "line 4, column 'serve_vx'"),
 ])
-def test_rounds_csv_errors_name_row_and_column(tiny, tmp_path, column, value, needle):
+def test_rounds_csv_errors_name_line_and_column(tiny, tmp_path, column, value, needle):
     _, _, logs, _ = tiny
     frame = study.logs_to_frame(jax.tree.map(lambda x: np.asarray(x)[0], logs)).astype(str)
     frame.loc[2, column] = value
@@ -140,6 +140,40 @@ def test_small_rounds_csv_loads_to_the_hand_counted_table(tmp_path):
     # one arm trained per taught participant, none for Random; two successes: not mastered
     assert table["trained_arms"].tolist() == [0, 0] + [1] * 6
     assert table["mastered"].tolist() == [0] * 8
+
+
+def _edit(line, **values):
+    """Edit: set ``values`` on the row at CSV line ``line`` (the header is line 1)."""
+    def edit(frame):
+        for column, value in values.items():
+            frame.loc[line - 2, column] = value
+        return frame
+    return edit
+
+
+# lines of _rounds(): 2-9 random, 10-17 partition, 18-25 random_skill, 26-33 play_to_coach;
+# each participant's rounds are trial, training, training, evaluation
+@pytest.mark.parametrize("edit, needle", [
+    (_edit(5, round="2"), "line 5, column 'round': participant 'random0' has round 2 twice "
+                          "(lines 3 and 5)"),
+])
+def test_inconsistent_rounds_are_errors_naming_line_and_column(tmp_path, edit, needle):
+    frame = edit(_rounds())
+    path = tmp_path / "r.csv"
+    frame.to_csv(path, index=False)
+    with pytest.raises(study.DataError) as err:
+        study.load_rounds(path)
+    assert needle in str(err.value) and str(err.value).startswith(f"{path}: ")
+
+
+def test_rounds_line_numbers_count_blank_lines(tmp_path):
+    path = tmp_path / "r.csv"
+    _rounds().to_csv(path, index=False)
+    lines = path.read_text().splitlines(keepends=True)
+    lines[9] = lines[9].replace(",partition,", ",control,")  # line 10
+    path.write_text("".join(lines[:5] + ["\n", " , \n"] + lines[5:]))  # now line 12
+    with pytest.raises(study.DataError, match="line 12, column 'group': 'control'"):
+        study.load_rounds(path)
 
 
 @pytest.mark.parametrize("load", [study.load_rounds, questionnaires.load])

@@ -14,15 +14,14 @@ CSV format (``train.py study --questionnaires answers.csv``), one row per partic
 * MDMT capability subscale (Ullman & Malle): capable, skilled, competent, meticulous rated
   0-7; the score is their mean.
 
-Every answer must be present and in range; an error names the row (1 = first data row) and
-the column. Extra columns are ignored.
+Every answer must be present and in range and each participant listed once; an error names
+the file, the line (the header is line 1) and the column. Extra columns are ignored.
 """
 
 from __future__ import annotations
 
 import os
 
-import numpy as np
 import pandas as pd
 
 from mjxcoach.teach import stats
@@ -39,39 +38,38 @@ COLUMNS = ("participant", "group", *TLX, *SUS, *MDMT_CAPABILITY)
 SCORES = ("nasa_tlx", "sus", "mdmt_capability")
 
 
-def _number(value, row, column):
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise DataError(f"row {row}, column {column!r}: {value!r} is not a number") from None
-    if not np.isfinite(x):
-        raise DataError(f"row {row}, column {column!r}: missing answer")
-    return x
-
-
 def load(path: os.PathLike) -> pd.DataFrame:
     """Read and validate the answers CSV; returns it with numeric answer columns."""
     frame = read_csv_columns(path, COLUMNS)
     out = {"participant": [], "group": []}
     out.update({c: [] for c in RANGES})
-    for i, rec in enumerate(frame.to_dict("records"), start=1):
+    line_of: dict[str, int] = {}
+    for line, rec in zip(frame.index, frame.to_dict("records")):
+        def fail(column, why, line=line):
+            raise DataError(f"{path}: line {line}, column {column!r}: {why}")
+
         participant = rec["participant"].strip()
         if not participant:
-            raise DataError(f"row {i}, column 'participant': missing")
+            fail("participant", "missing")
+        first = line_of.setdefault(participant, line)
+        if first != line:
+            fail("participant", f"{participant!r} is listed twice (lines {first} and {line}); "
+                                "one row per participant")
         group = rec["group"].strip()
         if group not in GROUPS:
-            raise DataError(f"row {i}, column 'group': {group!r} is not one of "
-                            f"{', '.join(GROUPS)}")
+            fail("group", f"{group!r} is not one of {', '.join(GROUPS)}")
         out["participant"].append(participant)
         out["group"].append(group)
         for column, (lo, hi) in RANGES.items():
             raw = rec[column].strip()
             if raw == "":
-                raise DataError(f"row {i}, column {column!r}: missing answer")
-            x = _number(raw, i, column)
-            if not lo <= x <= hi:
-                raise DataError(f"row {i}, column {column!r}: {raw} is out of range "
-                                f"[{lo}, {hi}]")
+                fail(column, "missing answer")
+            try:
+                x = float(raw)
+            except ValueError:
+                fail(column, f"{raw!r} is not a number")
+            if not lo <= x <= hi:  # also rejects nan
+                fail(column, f"{raw} is out of range [{lo}, {hi}]")
             out[column].append(x)
     if not out["participant"]:
         raise DataError(f"{path}: no data rows")

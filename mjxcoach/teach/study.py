@@ -270,10 +270,12 @@ def logs_to_frame(logs: StudyLogs) -> pd.DataFrame:
 
 
 def read_csv_columns(path: os.PathLike, columns) -> pd.DataFrame:
-    """A CSV as strings (no NaN conversion); every one of ``columns`` must be present; an
-    unreadable file is a :class:`DataError`."""
+    """A CSV as strings (no NaN conversion), indexed by line number in the file (the header is
+    line 1, as in :mod:`mjxcoach.imitation.data`; blank lines are dropped but counted). Every
+    one of ``columns`` must be present; an unreadable file is a :class:`DataError`."""
     try:
-        frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
+        frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True,
+                            skip_blank_lines=False)
     except FileNotFoundError:
         raise DataError(f"{path}: no such file") from None
     except pd.errors.EmptyDataError:
@@ -286,23 +288,29 @@ def read_csv_columns(path: os.PathLike, columns) -> pd.DataFrame:
         raise DataError(f"{path}: not a readable CSV ({why})") from None
     except OSError as e:  # a folder, no permission
         raise DataError(f"{path}: cannot be read ({e.strerror or e})") from None
+    frame.columns = [str(c).strip() for c in frame.columns]
     missing = [c for c in columns if c not in frame.columns]
     if missing:
         raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
                         f"{', '.join(columns)}")
-    return frame
+    frame.index = np.arange(len(frame)) + 2
+    blank = (frame.apply(lambda column: column.str.strip()) == "").all(axis=1)
+    return frame[~blank]
 
 
 def load_rounds(path: os.PathLike) -> pd.DataFrame:
-    """Read and validate a rounds CSV (format above); errors name the row and column."""
+    """Read and validate a rounds CSV (format above); errors name the line (the header is line
+    1) and column. Each participant is in one group, has each round number once and has trial
+    and evaluation rounds."""
     frame = read_csv_columns(path, ROUND_COLUMNS)
     if frame.empty:
         raise DataError(f"{path}: no data rows")
     out = {c: [] for c in ROUND_COLUMNS}
     group_of: dict[str, str] = {}
-    for i, rec in enumerate(frame.to_dict("records"), start=1):
-        def fail(column, why, row=i):
-            raise DataError(f"{path}: row {row}, column {column!r}: {why}")
+    line_of: dict[tuple[str, int], int] = {}
+    for line, rec in zip(frame.index, frame.to_dict("records")):
+        def fail(column, why, line=line):
+            raise DataError(f"{path}: line {line}, column {column!r}: {why}")
 
         participant = rec["participant"].strip()
         if not participant:
@@ -322,6 +330,10 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
             number = -1
         if number < 1:
             fail("round", f"{rec['round']!r} must be an integer >= 1")
+        first = line_of.setdefault((participant, number), line)
+        if first != line:
+            fail("round", f"participant {participant!r} has round {number} twice (lines "
+                          f"{first} and {line}); each round number once per participant")
         values = {}
         for column in ("serve_vx", "serve_vy"):
             try:
@@ -350,9 +362,6 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
             if not (rows["stage"] == stage).any():
                 raise DataError(f"{path}: participant {participant!r} has no {stage} rounds "
                                 "(improvement = evaluation - trial)")
-        if rows["round"].duplicated().any():
-            dup = int(rows["round"][rows["round"].duplicated()].iloc[0])
-            raise DataError(f"{path}: participant {participant!r} has round {dup} twice")
     return result
 
 
