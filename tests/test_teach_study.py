@@ -154,6 +154,15 @@ def _edit(line, **values):
 # lines of _rounds(): 2-9 random, 10-17 partition, 18-25 random_skill, 26-33 play_to_coach;
 # each participant's rounds are trial, training, training, evaluation
 @pytest.mark.parametrize("edit, needle", [
+    (_edit(3, skill="skill01"), "line 3, column 'skill': 'skill01' given in the random group"),
+    (_edit(11, skill="skill01"),
+     "line 11, column 'skill': 'skill01' in the partition group: must be empty or bin + a number"),
+    (_edit(27, skill="bin03"),
+     "line 27, column 'skill': 'bin03' in the play_to_coach group: must be empty or skill"),
+    (_edit(2, skill="skill01"), "line 2, column 'skill': 'skill01' given in the trial stage"),
+    (_edit(4, instruction="1"), "line 4, column 'instruction': 1 in the random group"),
+    (_edit(12, instruction="1"), "line 12, column 'instruction': 1 in the partition group"),
+    (_edit(21, instruction="1"), "line 21, column 'instruction': 1 in the evaluation stage"),
     (_edit(5, round="2"), "line 5, column 'round': participant 'random0' has round 2 twice "
                           "(lines 3 and 5)"),
 ])

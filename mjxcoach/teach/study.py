@@ -37,6 +37,7 @@ for a Partition bin), empty where none; ``instruction`` 1 when the red arrow was
 from __future__ import annotations
 
 import os
+import re
 from typing import NamedTuple
 
 import jax
@@ -299,9 +300,15 @@ def read_csv_columns(path: os.PathLike, columns) -> pd.DataFrame:
 
 
 def load_rounds(path: os.PathLike) -> pd.DataFrame:
-    """Read and validate a rounds CSV (format above); errors name the line (the header is line
-    1) and column. Each participant is in one group, has each round number once and has trial
-    and evaluation rounds."""
+    """Read and validate a rounds CSV (format above); errors name the line and column.
+
+    Beyond the format of each value, the rows must agree with the group's variant
+    (``curricula.FACTORS``): a ``skill`` only in training rounds, never in the ``random``
+    group, named ``binNN`` in the ``partition`` group and ``skillNN`` in ``random_skill`` and
+    ``play_to_coach``; ``instruction`` 1 only in training rounds of ``random_skill`` and
+    ``play_to_coach`` (the other variants show no hitting state). Each participant is in one
+    group, has each round number once and has trial and evaluation rounds.
+    """
     frame = read_csv_columns(path, ROUND_COLUMNS)
     if frame.empty:
         raise DataError(f"{path}: no data rows")
@@ -346,9 +353,23 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
             if rec[column].strip() not in ("0", "1"):
                 fail(column, f"{rec[column]!r} must be 0 or 1")
             values[column] = int(rec[column])
+        decomposition, _ = curricula.FACTORS[group]
         skill = rec["skill"].strip()
         if skill and stage != "training":
-            fail("skill", f"{skill!r} given in a {stage} round (only training rounds teach)")
+            fail("skill", f"{skill!r} given in the {stage} stage (only training rounds teach)")
+        if skill and group == "random":
+            fail("skill", f"{skill!r} given in the random group, which is taught no skill or "
+                          "bin; must be empty")
+        prefix = "skill" if decomposition else "bin"
+        if skill and not re.fullmatch(prefix + r"\d+", skill):
+            fail("skill", f"{skill!r} in the {group} group: must be empty or {prefix} + a "
+                          f"number, like {prefix}03")
+        if values["instruction"] and not decomposition:
+            fail("instruction", f"1 in the {group} group, which shows no hitting state; "
+                                "must be 0 (only random_skill and play_to_coach instruct)")
+        if values["instruction"] and stage != "training":
+            fail("instruction", f"1 in the {stage} stage; must be 0 (instructions are shown "
+                                "in training rounds only)")
         out["participant"].append(participant)
         out["group"].append(group)
         out["stage"].append(stage)
