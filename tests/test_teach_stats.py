@@ -112,6 +112,15 @@ def test_questionnaire_scores_by_hand(tmp_path):
     assert scores["mdmt_capability"].tolist()[:2] == [6.0, 6.0]
 
 
+def _drop(group, keep=0):
+    """Edit: remove all but ``keep`` participants of ``group``."""
+    def edit(rows):
+        mine = [r for r in rows if r["group"] == group]
+        for r in mine[keep:]:
+            rows.remove(r)
+    return edit
+
+
 # line numbers count the header as line 1 (as mjxcoach.imitation.data does): rows[0] = line 2
 @pytest.mark.parametrize("edit, needle", [
     (lambda rows: rows[1].update(sus_3=6), "line 3, column 'sus_3': 6 is out of range"),
@@ -122,6 +131,10 @@ def test_questionnaire_scores_by_hand(tmp_path):
     (lambda rows: [r.pop("sus_10") for r in rows], "missing column(s) sus_10"),
     (lambda rows: rows[5].update(participant="p2"),
      "line 7, column 'participant': 'p2' is listed twice (lines 3 and 7)"),
+    (_drop("partition"), "column 'group': the 2x2 analysis needs at least 2 participants in "
+                         "each of the groups random, partition, random_skill, play_to_coach; "
+                         "partition has 0"),
+    (_drop("random_skill", keep=1), "random_skill has 1"),
 ])
 def test_questionnaire_errors_name_file_line_and_column(tmp_path, edit, needle):
     path = _answers(tmp_path, edit)
@@ -156,3 +169,21 @@ def test_questionnaire_anova_is_the_same_2x2(tmp_path):
     sus = table[table["measure"] == "sus"].reset_index(drop=True)
     pd.testing.assert_frame_equal(sus.drop(columns="measure"),
                                   stats.anova_2x2(scores["sus"], scores["group"]))
+
+
+@pytest.mark.parametrize("groups", [
+    ["random", "partition", "random_skill"],  # a group missing: the interaction is unestimable
+    ["random", "play_to_coach"],  # the diagonal: decomposition and bandit confounded
+])
+def test_anova_refuses_a_rank_deficient_design(groups):
+    y, names, _, _ = _data(5)
+    keep = np.isin(names, groups)
+    with pytest.raises(ValueError, match="needs every group present"):
+        stats.anova_2x2(y[keep], names[keep])
+
+
+def test_anova_needs_error_degrees_of_freedom():
+    with pytest.raises(ValueError, match="more than 4 values"):
+        stats.anova_2x2([0.1, 0.5, 0.2, 0.9], GROUPS)  # one per cell: df2 = 0
+    one = stats.anova_2x2(*_data([1, 1, 1, 2])[:2])  # the smallest design: df2 = 1
+    assert one["df2"].tolist() == [1, 1, 1]

@@ -151,6 +151,13 @@ def _edit(line, **values):
     return edit
 
 
+def _drop(group, keep=0):
+    def edit(frame):
+        rows = frame.index[frame["group"] == group]
+        return frame.drop(rows[4 * keep:])  # 4 rounds per participant
+    return edit
+
+
 # lines of _rounds(): 2-9 random, 10-17 partition, 18-25 random_skill, 26-33 play_to_coach;
 # each participant's rounds are trial, training, training, evaluation
 @pytest.mark.parametrize("edit, needle", [
@@ -165,6 +172,10 @@ def _edit(line, **values):
     (_edit(21, instruction="1"), "line 21, column 'instruction': 1 in the evaluation stage"),
     (_edit(5, round="2"), "line 5, column 'round': participant 'random0' has round 2 twice "
                           "(lines 3 and 5)"),
+    (_drop("partition"), "column 'group': the 2x2 analysis needs at least 2 participants in "
+                         "each of the groups random, partition, random_skill, play_to_coach; "
+                         "partition has 0"),
+    (_drop("random", keep=1), "; random has 1"),
 ])
 def test_inconsistent_rounds_are_errors_naming_line_and_column(tmp_path, edit, needle):
     frame = edit(_rounds())

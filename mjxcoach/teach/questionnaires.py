@@ -14,8 +14,9 @@ CSV format (``train.py study --questionnaires answers.csv``), one row per partic
 * MDMT capability subscale (Ullman & Malle): capable, skilled, competent, meticulous rated
   0-7; the score is their mean.
 
-Every answer must be present and in range and each participant listed once; an error names
-the file, the line (the header is line 1) and the column. Extra columns are ignored.
+Every answer must be present and in range, each participant listed once, and each group must
+have at least ``stats.MIN_PER_GROUP`` participants; an error names the file, the line (the
+header is line 1) and the column. Extra columns are ignored.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import pandas as pd
 
 from mjxcoach.teach import stats
 from mjxcoach.teach.config import GROUPS
-from mjxcoach.teach.study import DataError, read_csv_columns
+from mjxcoach.teach.study import DataError, read_csv_columns, require_groups
 
 TLX = ("tlx_mental", "tlx_physical", "tlx_temporal", "tlx_performance", "tlx_effort",
        "tlx_frustration")
@@ -73,6 +74,7 @@ def load(path: os.PathLike) -> pd.DataFrame:
             out[column].append(x)
     if not out["participant"]:
         raise DataError(f"{path}: no data rows")
+    require_groups(path, dict(zip(out["participant"], out["group"])))
     return pd.DataFrame(out)
 
 

@@ -6,7 +6,9 @@ play_to_coach) x factor ``bandit`` (ZPDES: partition, play_to_coach), one value 
 
 * :func:`anova_2x2` - Type II sums of squares (equal to Types I and III for the balanced
   design of a simulated study; Type II for an unbalanced real one), F, p and the paper's
-  eta^2 = SS_effect / SS_total (``anova.csv``: ``effect, F, df1, df2, p, eta2``).
+  eta^2 = SS_effect / SS_total (``anova.csv``: ``effect, F, df1, df2, p, eta2``). Every group
+  must be present and N > 4 (else the design is rank-deficient or has no error df: a
+  ValueError); the loaders of real data ask for ``MIN_PER_GROUP`` per group.
 * :func:`anova_2x2_batch` - the same for a batch of balanced studies at once (power analysis):
   arrays ``(R, 4, n)``, vectorised.
 * :func:`tukey_hsd` - Tukey-Kramer HSD between the 4 groups, plus the two factor-level
@@ -29,6 +31,9 @@ EFFECTS = ("decomposition", "bandit", "decomposition:bandit")
 ANOVA_COLUMNS = ["effect", "F", "df1", "df2", "p", "eta2"]
 TUKEY_COLUMNS = ["comparison", "group1", "group2", "meandiff", "p_adj", "lower", "upper",
                  "reject", "cohens_d"]
+# Participants per group that real data must have: 1 per cell and N > 4 make the ANOVA
+# estimable, but a group of 1 has no sd (Cohen's d, error bars), so 2.
+MIN_PER_GROUP = 2
 FACTOR_LEVELS = {"decomposition": ("random", "partition"), "bandit": ("random", "random_skill")}
 
 
@@ -51,6 +56,11 @@ def anova_2x2(values, groups) -> pd.DataFrame:
     a, b = factors(groups)
     if len(y) != len(a):
         raise ValueError(f"values ({len(y)}) and groups ({len(a)}) differ in length")
+    cells = np.bincount((2 * a + b).astype(int), minlength=4)  # in GROUPS order
+    if (cells == 0).any() or len(y) <= 4:
+        counts = ", ".join(f"{g}: {n}" for g, n in zip(GROUPS, cells))
+        raise ValueError(f"the 2x2 ANOVA needs every group present and more than 4 values in "
+                         f"all (got {counts})")
     ca, cb = a - 0.5, b - 0.5  # centred codes: A and B are not confounded with AB
     rss_a, _ = _rss(y, ca)
     rss_b, _ = _rss(y, cb)

@@ -47,7 +47,7 @@ import pandas as pd
 
 from mjxcoach.config import InputError, require
 from mjxcoach.sim import analytic
-from mjxcoach.teach import curricula, learners
+from mjxcoach.teach import curricula, learners, stats
 from mjxcoach.teach import zpdes as zpdes_lib
 from mjxcoach.teach.config import GROUPS, STAGES
 
@@ -299,6 +299,23 @@ def read_csv_columns(path: os.PathLike, columns) -> pd.DataFrame:
     return frame[~blank]
 
 
+def require_groups(path: os.PathLike, group_of: dict[str, str]) -> None:
+    """The 2x2 analysis needs ``stats.MIN_PER_GROUP`` participants in each of the 4 groups.
+
+    ``group_of``: participant -> group. With a group missing the design is rank-deficient (the
+    interaction is not estimable) and with one participant a group has no sd (Cohen's d and
+    the error bars are NaN), so both are errors naming the groups that fall short.
+    """
+    counts = {g: 0 for g in GROUPS}
+    for group in group_of.values():
+        counts[group] += 1
+    short = [f"{g} has {n}" for g, n in counts.items() if n < stats.MIN_PER_GROUP]
+    if short:
+        raise DataError(f"{path}: column 'group': the 2x2 analysis needs at least "
+                        f"{stats.MIN_PER_GROUP} participants in each of the groups "
+                        f"{', '.join(GROUPS)}; {', '.join(short)}")
+
+
 def load_rounds(path: os.PathLike) -> pd.DataFrame:
     """Read and validate a rounds CSV (format above); errors name the line and column.
 
@@ -307,7 +324,8 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
     group, named ``binNN`` in the ``partition`` group and ``skillNN`` in ``random_skill`` and
     ``play_to_coach``; ``instruction`` 1 only in training rounds of ``random_skill`` and
     ``play_to_coach`` (the other variants show no hitting state). Each participant is in one
-    group, has each round number once and has trial and evaluation rounds.
+    group, has each round number once, has trial and evaluation rounds, and each group has at
+    least ``stats.MIN_PER_GROUP`` participants (:func:`require_groups`).
     """
     frame = read_csv_columns(path, ROUND_COLUMNS)
     if frame.empty:
@@ -383,6 +401,7 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
             if not (rows["stage"] == stage).any():
                 raise DataError(f"{path}: participant {participant!r} has no {stage} rounds "
                                 "(improvement = evaluation - trial)")
+    require_groups(path, group_of)
     return result
 
 
