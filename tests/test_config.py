@@ -45,6 +45,13 @@ def test_bad_values_name_the_field(override, field):
         config_lib.get_config("quick", [override])
 
 
+@pytest.mark.parametrize("value", ["-1", "2.5"])
+def test_teach_power_chunk_is_a_count_of_replications(value):
+    with pytest.raises(ConfigError, match=r"teach\.power\.chunk.*(>= 0|must be a int)"):
+        config_lib.get_config("quick", [f"teach.power.chunk={value}"])
+    assert config_lib.get_config("quick", ["teach.power.chunk=0"]).teach.power.chunk == 0
+
+
 def test_unknown_key_and_preset():
     with pytest.raises(ConfigError, match="unknown config key 'sim.num_env'.*sim.num_envs"):
         config_lib.get_config("quick", ["sim.num_env=4"])

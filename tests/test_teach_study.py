@@ -234,6 +234,42 @@ def test_bad_questionnaires_fail_before_the_study_is_simulated(tmp_path, monkeyp
     assert not (run.path / "rounds.csv").exists()
 
 
+def test_chunk_changes_the_calls_not_the_replications(monkeypatch):
+    """``teach.power.chunk``: R studies in compiled calls of ``chunk`` (0: one call); study r
+    has the same key whatever the chunk (a stand-in study: no compilation of the real one)."""
+    traces, starts = [], []
+
+    def make_study(config, library, protocol, round_fn=None):
+        def simulate(key):
+            traces.append(key.shape)
+            return jax.random.uniform(key, (3,))
+        return simulate
+
+    def tqdm(chunks, **kwargs):  # the loop over calls: one start per compiled call
+        starts.append(list(chunks))
+        return chunks
+
+    monkeypatch.setattr(study, "make_study", make_study)
+    monkeypatch.setattr(stage, "tqdm", tqdm)
+    config = get_config("quick", TINY)
+    assert config.teach.power.chunk == 25
+    results = {}
+    for chunk, want_starts in [(0, [0]), (1, [0, 1, 2, 3, 4]), (2, [0, 2, 4]), (3, [0, 3]),
+                               (5, [0]), (9, [0]), (None, [0])]:  # None: teach.power.chunk
+        traces.clear()
+        starts.clear()
+        logs, _ = stage.simulate_replications(config, None, 3, 5, chunk=chunk, progress=False)
+        results[chunk] = np.asarray(logs)
+        assert results[chunk].shape == (5, 3)
+        assert starts == [want_starts], chunk
+        assert len(traces) == 1  # the last call is padded to the chunk, not retraced
+    for chunk, values in results.items():
+        np.testing.assert_array_equal(values, results[0], err_msg=f"chunk={chunk}")
+    assert len(np.unique(results[0][:, 0])) == 5  # distinct keys per replication
+    with pytest.raises(ValueError, match="chunk=-1"):
+        stage.simulate_replications(config, None, 3, 5, chunk=-1, progress=False)
+
+
 def test_training_ends_when_zpdes_runs_out_of_skills(tiny):
     config, library, _, _ = tiny
     teacher = curricula.make_teacher("play_to_coach", library, curricula.serve_range(config.sim))

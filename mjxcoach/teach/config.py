@@ -82,7 +82,8 @@ def default_config() -> ml_collections.ConfigDict:
     c.learner.preferred_speed = (1.4, 0.2)
 
     c.power = ml_collections.ConfigDict()
-    c.power.replications = 50  # whole studies in one batched call
+    c.power.replications = 50  # whole studies simulated for the power table
+    c.power.chunk = 25  # replications per compiled call (0: all in one call); memory, not results
     c.power.per_group = (4, 7, 10, 15)  # participants per group to evaluate power at
     c.power.alpha = 0.05
 
@@ -126,6 +127,9 @@ def validate(c: ml_collections.ConfigDict) -> None:
                      "zpdes.zone_size", "zpdes.window", "zpdes.tau", "zpdes.temperature",
                      "library.num_synthetic", "learner.kernel_grid", "power.replications",
                      "replications")
+    require(isinstance(c.power.chunk, int) and c.power.chunk >= 0, "teach.power.chunk",
+            c.power.chunk, "must be an integer >= 0: replications per compiled call, 0 = all "
+            "in one call")
     for name in ("practice", "trial", "evaluation"):
         require_range(c, p, f"protocol.{name}", 0, None)
     require(c.protocol.trial > 0 and c.protocol.evaluation > 0, "teach.protocol.trial",

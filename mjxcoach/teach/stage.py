@@ -2,7 +2,8 @@
 
 Simulated: the skill library comes from the skills stage of this run
 (``options.inputs["skills"]/skills.json``), else the shipped ``checkpoints/skills/skills.json``,
-else the synthetic library (the report says which). One batched call simulates
+else the synthetic library (the report says which). Batched, compiled calls of
+``teach.power.chunk`` replications each (0: one call for all) simulate
 ``teach.power.replications`` whole studies with ``max(teach.power.per_group,
 participants_per_group)`` participants per group (participants are independent given their
 group); the study written to ``rounds.csv`` is replication 0 restricted to the first
@@ -20,6 +21,7 @@ from __future__ import annotations
 import pathlib
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
@@ -60,20 +62,28 @@ def round_function(config):
 
 
 def simulate_replications(config, library, per_group: int, replications: int,
-                          round_fn=None, chunk: int = 25, progress: bool = True,
+                          round_fn=None, chunk: int | None = None, progress: bool = True,
                           devices: int | None = None):
     """StudyLogs with a leading (replications,) axis, simulated in compiled chunks.
 
-    With several devices the replication axis of each chunk is sharded over a 1-D mesh
-    (``devices``: how many, default all); the chunk is rounded up to a multiple of them.
+    ``chunk``: replications per compiled call (default ``teach.power.chunk``; 0 = all in one
+    call). It sets the memory and the progress granularity, not the results: replication r
+    has the same key whatever the chunk. With several devices the replication axis of each
+    chunk is sharded over a 1-D mesh (``devices``: how many, default all); the chunk is
+    rounded up to a multiple of them.
     """
+    chunk = int(config.teach.power.chunk if chunk is None else chunk)
+    if chunk < 0:
+        raise ValueError(f"chunk={chunk} is invalid: must be >= 0 (0 = all in one call)")
     protocol = study.protocol_from_config(config.teach, per_group)
     simulate = jax.jit(jax.vmap(study.make_study(config, library, protocol, round_fn)))
     mesh = sharding_lib.make_mesh(devices)
     n_devices = mesh.devices.size
-    chunk = max(1, min(chunk, replications))
-    chunk = -(-chunk // n_devices) * n_devices
-    keys = jax.random.split(jax.random.PRNGKey(config.seed), -(-replications // chunk) * chunk)
+    chunk = replications if chunk == 0 else min(chunk, replications)
+    chunk = -(-max(chunk, 1) // n_devices) * n_devices
+    keys = jax.random.split(jax.random.PRNGKey(config.seed), replications)
+    pad = -(-replications // chunk) * chunk - replications  # the last call's unused keys
+    keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, 0)]) if pad else keys
     parts = []
     for start in tqdm(range(0, replications, chunk), desc="study replications",
                       disable=not progress, unit="chunk"):
@@ -180,7 +190,8 @@ def run(config, run, options) -> str:
         n = teach.protocol.participants_per_group
         n_max = max(n, *teach.power.per_group)
         logs, _ = simulate_replications(config, library, n_max, teach.power.replications,
-                                        round_function(config), devices=options.devices)
+                                        round_function(config), chunk=teach.power.chunk,
+                                        devices=options.devices)
         one = first_per_group(logs, n_max, n)
         frame = study.logs_to_frame(one)
         curves = dict(zip(GROUPS, study.learning_curves(one)))
