@@ -31,6 +31,9 @@ SECTIONS = {
     "teach": "mjxcoach.teach.config",
     "imitation": "mjxcoach.imitation.config",
 }
+# Keys removed because nothing read them: a run saved with one still resumes (its value
+# cannot have changed what the run did); see mjxcoach.io.rundir.config_changes.
+RETIRED_KEYS = frozenset({"teach.replications"})
 
 
 class InputError(ValueError):

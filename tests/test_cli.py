@@ -70,5 +70,11 @@ def test_run_dir_never_silently_overwritten(tmp_path):
     open_run_dir(tmp_path / "r", config, resume=True)
     assert json.loads((run.path / "config.json").read_text())["rl"]["shipped"] == "auto"
     assert config_changes({"a": {"b": 1, "c": 2}}, {"a": {"b": 1}}) == ["a.c"]
+    # ... unless the code retired the key unread: a run saved with teach.replications resumes
+    saved = json.loads((run.path / "config.json").read_text())
+    saved["teach"]["replications"] = 1
+    (run.path / "config.json").write_text(json.dumps(saved))
+    open_run_dir(tmp_path / "r", config, resume=True)
+    assert "replications" not in json.loads((run.path / "config.json").read_text())["teach"]
     assert config_changes({"a": {"b": 1}}, {"a": {"b": 2, "c": 3}}) == ["a.b"]
     assert fresh_run_path(tmp_path / "r") == tmp_path / "r-1"

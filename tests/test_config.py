@@ -52,6 +52,11 @@ def test_teach_power_chunk_is_a_count_of_replications(value):
     assert config_lib.get_config("quick", ["teach.power.chunk=0"]).teach.power.chunk == 0
 
 
+def test_teach_replications_is_gone():  # it was validated but never read
+    with pytest.raises(ConfigError, match="unknown config key 'teach.replications'"):
+        config_lib.get_config("quick", ["teach.replications=3"])
+
+
 def test_unknown_key_and_preset():
     with pytest.raises(ConfigError, match="unknown config key 'sim.num_env'.*sim.num_envs"):
         config_lib.get_config("quick", ["sim.num_env=4"])

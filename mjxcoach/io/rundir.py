@@ -108,9 +108,11 @@ def _flatten(tree: dict, prefix: str = "") -> dict:
 
 def config_changes(old: dict, new: dict) -> list[str]:
     """Dotted keys whose values differ between a run's saved config and ``new``; keys that only
-    ``new`` has (added by a newer version of the code) do not count."""
+    ``new`` has (added by a newer version of the code) do not count, nor do keys that only
+    ``old`` has when the code retired them unread (``config.RETIRED_KEYS``)."""
     a, b = _flatten(old), _flatten(new)
-    return sorted(k for k in a if k not in b or a[k] != b[k])
+    return sorted(k for k in a if (k not in b and k not in config_lib.RETIRED_KEYS)
+                  or (k in b and a[k] != b[k]))
 
 
 def open_run_dir(

@@ -86,8 +86,6 @@ def default_config() -> ml_collections.ConfigDict:
     c.power.chunk = 25  # replications per compiled call (0: all in one call); memory, not results
     c.power.per_group = (4, 7, 10, 15)  # participants per group to evaluate power at
     c.power.alpha = 0.05
-
-    c.replications = 1  # studies written to rounds.csv (the first) and summarised
     return c
 
 
@@ -125,8 +123,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     p = "teach"
     require_positive(c, p, "protocol.training", "protocol.participants_per_group",
                      "zpdes.zone_size", "zpdes.window", "zpdes.tau", "zpdes.temperature",
-                     "library.num_synthetic", "learner.kernel_grid", "power.replications",
-                     "replications")
+                     "library.num_synthetic", "learner.kernel_grid", "power.replications")
     require(isinstance(c.power.chunk, int) and c.power.chunk >= 0, "teach.power.chunk",
             c.power.chunk, "must be an integer >= 0: replications per compiled call, 0 = all "
             "in one call")
