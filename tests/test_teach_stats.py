@@ -152,10 +152,10 @@ def test_questionnaire_line_numbers_count_blank_lines(tmp_path):
         q.load(path)
 
 
-def test_questionnaire_anova_is_the_same_2x2(tmp_path):
-    rng = np.random.default_rng(5)
+def _random_answers(tmp_path, per_group=4, seed=5):
+    rng = np.random.default_rng(seed)
     rows = []
-    for i, g in enumerate(np.repeat(GROUPS, 4)):
+    for i, g in enumerate(np.repeat(GROUPS, per_group)):
         rec = {"participant": f"p{i}", "group": g}
         rec.update({c: int(rng.integers(0, 101)) for c in q.TLX})
         rec.update({c: int(rng.integers(1, 6)) for c in q.SUS})
@@ -163,12 +163,25 @@ def test_questionnaire_anova_is_the_same_2x2(tmp_path):
         rows.append(rec)
     path = tmp_path / "a.csv"
     pd.DataFrame(rows).to_csv(path, index=False)
-    scores = q.score(q.load(path))
+    return path
+
+
+def test_questionnaire_anova_is_the_same_2x2(tmp_path):
+    scores = q.score(q.load(_random_answers(tmp_path)))
     table = q.analyse(scores)
     assert set(table["measure"]) == set(q.SCORES) and len(table) == 9
     sus = table[table["measure"] == "sus"].reset_index(drop=True)
     pd.testing.assert_frame_equal(sus.drop(columns="measure"),
                                   stats.anova_2x2(scores["sus"], scores["group"]))
+
+
+def test_questionnaire_tukey_is_tukey_hsd_per_measure(tmp_path):
+    scores = q.score(q.load(_random_answers(tmp_path, per_group=2)))
+    table = q.tukey(scores)
+    assert list(table["measure"].unique()) == list(q.SCORES)
+    sus = table[table["measure"] == "sus"].drop(columns="measure").reset_index(drop=True)
+    pd.testing.assert_frame_equal(sus, stats.tukey_hsd(scores["sus"], scores["group"]))
+    assert len(sus) == 8 and np.isfinite(sus["cohens_d"]).all()  # 2 per group: d is defined
 
 
 @pytest.mark.parametrize("groups", [

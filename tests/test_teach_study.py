@@ -365,6 +365,8 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
     assert "real study data" in section and "NASA-TLX" in section
     q_anova = pd.read_csv(again.path / "questionnaire_anova.csv")
     assert set(q_anova["measure"]) == {"nasa_tlx", "sus", "mdmt_capability"}
+    q_tukey = pd.read_csv(again.path / "questionnaire_tukey.csv")
+    assert set(q_tukey["measure"]) == set(q_anova["measure"]) and "cohens_d" in q_tukey
     with pytest.raises(ConfigError, match="no such file"):
         stage.run(config, open_run_dir(tmp_path / "x", config),
                   pipeline.StageOptions(data=str(tmp_path / "nope.csv")))

@@ -1,4 +1,5 @@
-"""Questionnaire scoring for a real study (NASA-TLX raw, SUS, MDMT capability) and its ANOVA.
+"""Questionnaire scoring for a real study (NASA-TLX raw, SUS, MDMT capability), its 2x2 ANOVA
+(:func:`analyse`) and Tukey HSD with Cohen's d (:func:`tukey`).
 
 CSV format (``train.py study --questionnaires answers.csv``), one row per participant::
 
@@ -86,6 +87,16 @@ def score(answers: pd.DataFrame) -> pd.DataFrame:
     mdmt = answers[list(MDMT_CAPABILITY)].to_numpy(float).mean(1)
     return pd.DataFrame({"participant": answers["participant"], "group": answers["group"],
                          "nasa_tlx": tlx, "sus": sus, "mdmt_capability": mdmt})
+
+
+def tukey(scores: pd.DataFrame) -> pd.DataFrame:
+    """Tukey HSD with Cohen's d of each score: tukey.csv columns with a leading ``measure``."""
+    frames = []
+    for measure in SCORES:
+        table = stats.tukey_hsd(scores[measure].to_numpy(), scores["group"].to_numpy())
+        table.insert(0, "measure", measure)
+        frames.append(table)
+    return pd.concat(frames, ignore_index=True)
 
 
 def analyse(scores: pd.DataFrame) -> pd.DataFrame:

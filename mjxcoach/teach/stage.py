@@ -12,8 +12,8 @@ group); the study written to ``rounds.csv`` is replication 0 restricted to the f
 Writes ``rounds.csv``, ``participants.csv``, ``summary.csv``, ``anova.csv``, ``tukey.csv``,
 ``mastered.csv``, ``power.csv`` and ``expected.csv`` (per-group means over all replications;
 simulated only), ``skills.json`` (the library used),
-``questionnaires.csv`` + ``questionnaire_anova.csv`` (with ``--questionnaires``; read and
-checked before the study runs), figures.
+``questionnaires.csv`` + ``questionnaire_anova.csv`` + ``questionnaire_tukey.csv`` (with
+``--questionnaires``; read and checked before the study runs), figures.
 """
 
 from __future__ import annotations
@@ -256,7 +256,12 @@ def run(config, run, options) -> str:
         scores.to_csv(run.path / "questionnaires.csv", index=False)
         q_anova = questionnaires.analyse(scores)
         q_anova.to_csv(run.path / "questionnaire_anova.csv", index=False)
+        q_tukey = questionnaires.tukey(scores)
+        q_tukey.to_csv(run.path / "questionnaire_tukey.csv", index=False)
         lines += ["", f"Questionnaires `{options.questionnaires}` (NASA-TLX raw, SUS, MDMT "
                   "capability), 2x2 ANOVA ([questionnaire_anova.csv](questionnaire_anova.csv)):",
-                  "", _markdown_table(q_anova)]
+                  "", _markdown_table(q_anova), "",
+                  "Tukey HSD, factor levels, with Cohen's d "
+                  "([questionnaire_tukey.csv](questionnaire_tukey.csv)):", "",
+                  _markdown_table(q_tukey[q_tukey["comparison"] != "groups"])]
     return "\n".join(lines)

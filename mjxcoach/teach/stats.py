@@ -121,6 +121,7 @@ def _tukey_rows(values, labels, order, comparison, alpha):
     k = len(present)
     df = len(values) - k
     mse = sum(((v - v.mean()) ** 2).sum() for v in groups.values()) / df
+    q_crit = stats.studentized_range.ppf(1 - alpha, k, df) if k > 1 else np.nan
     rows = []
     for g1, g2 in itertools.combinations(present, 2):
         x, y = groups[g1], groups[g2]
@@ -128,7 +129,7 @@ def _tukey_rows(values, labels, order, comparison, alpha):
         se = np.sqrt(mse / 2 * (1 / len(x) + 1 / len(y)))
         q = abs(diff) / se if se > 0 else np.inf
         p = float(stats.studentized_range.sf(q, k, df)) if k > 1 else np.nan
-        half = stats.studentized_range.ppf(1 - alpha, k, df) * se
+        half = q_crit * se
         rows.append({"comparison": comparison, "group1": g1, "group2": g2, "meandiff": diff,
                      "p_adj": min(p, 1.0), "lower": diff - half, "upper": diff + half,
                      "reject": bool(p < alpha), "cohens_d": cohens_d(x, y)})
