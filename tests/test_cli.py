@@ -41,6 +41,15 @@ def test_bad_cli_input_is_one_line_exit_2(args, needle):
     assert len(lines) == 1 and needle in lines[0], out.stderr
 
 
+def test_unreadable_study_data_is_one_line_exit_2(tmp_path):
+    (tmp_path / "empty.csv").write_text("")
+    out = _train("study", "--data", str(tmp_path / "empty.csv"), "--run-dir",
+                 str(tmp_path / "run"))
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{tmp_path / 'empty.csv'}: empty file" in lines[0], out.stderr
+
+
 def test_help_lists_every_stage():
     out = _train("--help")
     assert out.returncode == 0
@@ -68,6 +77,12 @@ def test_run_dir_never_silently_overwritten(tmp_path):
     open_run_dir(tmp_path / "r", config, resume=True)
     assert json.loads((run.path / "config.json").read_text())["rl"]["shipped"] == "auto"
     assert config_changes({"a": {"b": 1, "c": 2}}, {"a": {"b": 1}}) == ["a.c"]
+    # ... unless the code retired the key unread: a run saved with teach.replications resumes
+    saved = json.loads((run.path / "config.json").read_text())
+    saved["teach"]["replications"] = 1
+    (run.path / "config.json").write_text(json.dumps(saved))
+    open_run_dir(tmp_path / "r", config, resume=True)
+    assert "replications" not in json.loads((run.path / "config.json").read_text())["teach"]
     assert config_changes({"a": {"b": 1}}, {"a": {"b": 2, "c": 3}}) == ["a.b"]
     assert fresh_run_path(tmp_path / "r") == tmp_path / "r-1"
 

@@ -89,12 +89,15 @@ def test_power_is_alpha_under_the_null_and_one_for_a_huge_effect():
 
 
 def _answers(tmp_path, edit=None):
+    """Eight participants, two per group; the first two are the ones scored by hand."""
     row = {"participant": "p1", "group": "play_to_coach"}
     row.update({c: 50 for c in q.TLX})
     row.update({f"sus_{i}": (5 if i % 2 else 1) for i in range(1, 11)})  # best possible SUS
     row.update({c: 6 for c in q.MDMT_CAPABILITY})
     second = dict(row, participant="p2", group="random", sus_1=3, sus_2=3, tlx_effort=80)
-    rows = [row, second]
+    others = ["partition", "partition", "random_skill", "random_skill", "play_to_coach", "random"]
+    rows = [row, second] + [dict(row, participant=f"p{i}", group=g)
+                            for i, g in enumerate(others, start=3)]
     if edit:
         edit(rows)
     path = tmp_path / "answers.csv"
@@ -104,28 +107,55 @@ def _answers(tmp_path, edit=None):
 
 def test_questionnaire_scores_by_hand(tmp_path):
     scores = q.score(q.load(_answers(tmp_path)))
-    assert scores["sus"].tolist() == [100.0, 2.5 * (4 * 4 + 2 + 4 * 4 + 2)]  # 90
-    assert scores["nasa_tlx"].tolist() == [50.0, (5 * 50 + 80) / 6]
-    assert scores["mdmt_capability"].tolist() == [6.0, 6.0]
+    assert scores["sus"].tolist()[:2] == [100.0, 2.5 * (4 * 4 + 2 + 4 * 4 + 2)]  # 90
+    assert scores["nasa_tlx"].tolist()[:2] == [50.0, (5 * 50 + 80) / 6]
+    assert scores["mdmt_capability"].tolist()[:2] == [6.0, 6.0]
 
 
+def _drop(group, keep=0):
+    """Edit: remove all but ``keep`` participants of ``group``."""
+    def edit(rows):
+        mine = [r for r in rows if r["group"] == group]
+        for r in mine[keep:]:
+            rows.remove(r)
+    return edit
+
+
+# line numbers count the header as line 1 (as mjxcoach.imitation.data does): rows[0] = line 2
 @pytest.mark.parametrize("edit, needle", [
-    (lambda rows: rows[1].update(sus_3=6), "row 2, column 'sus_3': 6 is out of range"),
-    (lambda rows: rows[0].update(tlx_mental=""), "row 1, column 'tlx_mental': missing"),
-    (lambda rows: rows[1].update(group="control"), "row 2, column 'group': 'control'"),
-    (lambda rows: rows[0].update(mdmt_skilled="lots"), "row 1, column 'mdmt_skilled'"),
+    (lambda rows: rows[1].update(sus_3=6), "line 3, column 'sus_3': 6 is out of range"),
+    (lambda rows: rows[0].update(tlx_mental=""), "line 2, column 'tlx_mental': missing"),
+    (lambda rows: rows[1].update(group="control"), "line 3, column 'group': 'control'"),
+    (lambda rows: rows[0].update(mdmt_skilled="lots"), "line 2, column 'mdmt_skilled'"),
+    (lambda rows: rows[0].update(tlx_effort="nan"), "line 2, column 'tlx_effort': nan is out"),
     (lambda rows: [r.pop("sus_10") for r in rows], "missing column(s) sus_10"),
+    (lambda rows: rows[5].update(participant="p2"),
+     "line 7, column 'participant': 'p2' is listed twice (lines 3 and 7)"),
+    (_drop("partition"), "column 'group': the 2x2 analysis needs at least 2 participants in "
+                         "each of the groups random, partition, random_skill, play_to_coach; "
+                         "partition has 0"),
+    (_drop("random_skill", keep=1), "random_skill has 1"),
 ])
-def test_questionnaire_errors_name_row_and_column(tmp_path, edit, needle):
+def test_questionnaire_errors_name_file_line_and_column(tmp_path, edit, needle):
+    path = _answers(tmp_path, edit)
     with pytest.raises(DataError) as err:
-        q.load(_answers(tmp_path, edit))
+        q.load(path)
     assert needle in str(err.value)
+    assert str(err.value).startswith(f"{path}: ")
 
 
-def test_questionnaire_anova_is_the_same_2x2(tmp_path):
-    rng = np.random.default_rng(5)
+def test_questionnaire_line_numbers_count_blank_lines(tmp_path):
+    path = _answers(tmp_path, lambda rows: rows[3].update(sus_4=0))  # line 5 of the file
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[:3] + ["\n"] + lines[3:]))  # now line 6
+    with pytest.raises(DataError, match="line 6, column 'sus_4': 0 is out of range"):
+        q.load(path)
+
+
+def _random_answers(tmp_path, per_group=4, seed=5):
+    rng = np.random.default_rng(seed)
     rows = []
-    for i, g in enumerate(np.repeat(GROUPS, 4)):
+    for i, g in enumerate(np.repeat(GROUPS, per_group)):
         rec = {"participant": f"p{i}", "group": g}
         rec.update({c: int(rng.integers(0, 101)) for c in q.TLX})
         rec.update({c: int(rng.integers(1, 6)) for c in q.SUS})
@@ -133,9 +163,40 @@ def test_questionnaire_anova_is_the_same_2x2(tmp_path):
         rows.append(rec)
     path = tmp_path / "a.csv"
     pd.DataFrame(rows).to_csv(path, index=False)
-    scores = q.score(q.load(path))
+    return path
+
+
+def test_questionnaire_anova_is_the_same_2x2(tmp_path):
+    scores = q.score(q.load(_random_answers(tmp_path)))
     table = q.analyse(scores)
     assert set(table["measure"]) == set(q.SCORES) and len(table) == 9
     sus = table[table["measure"] == "sus"].reset_index(drop=True)
     pd.testing.assert_frame_equal(sus.drop(columns="measure"),
                                   stats.anova_2x2(scores["sus"], scores["group"]))
+
+
+def test_questionnaire_tukey_is_tukey_hsd_per_measure(tmp_path):
+    scores = q.score(q.load(_random_answers(tmp_path, per_group=2)))
+    table = q.tukey(scores)
+    assert list(table["measure"].unique()) == list(q.SCORES)
+    sus = table[table["measure"] == "sus"].drop(columns="measure").reset_index(drop=True)
+    pd.testing.assert_frame_equal(sus, stats.tukey_hsd(scores["sus"], scores["group"]))
+    assert len(sus) == 8 and np.isfinite(sus["cohens_d"]).all()  # 2 per group: d is defined
+
+
+@pytest.mark.parametrize("groups", [
+    ["random", "partition", "random_skill"],  # a group missing: the interaction is unestimable
+    ["random", "play_to_coach"],  # the diagonal: decomposition and bandit confounded
+])
+def test_anova_refuses_a_rank_deficient_design(groups):
+    y, names, _, _ = _data(5)
+    keep = np.isin(names, groups)
+    with pytest.raises(ValueError, match="needs every group present"):
+        stats.anova_2x2(y[keep], names[keep])
+
+
+def test_anova_needs_error_degrees_of_freedom():
+    with pytest.raises(ValueError, match="more than 4 values"):
+        stats.anova_2x2([0.1, 0.5, 0.2, 0.9], GROUPS)  # one per cell: df2 = 0
+    one = stats.anova_2x2(*_data([1, 1, 1, 2])[:2])  # the smallest design: df2 = 1
+    assert one["df2"].tolist() == [1, 1, 1]

@@ -93,14 +93,14 @@ def test_mastery_counts_three_in_a_row_per_arm():
     assert study._mastered(rows) == (1, 3)
 
 
-@pytest.mark.parametrize("column, value, needle", [
-    ("group", "control", "row 3, column 'group': 'control'"),
-    ("stage", "warmup", "row 3, column 'stage': 'warmup'"),
-    ("outcome", "2", "row 3, column 'outcome': '2' must be 0 or 1"),
-    ("round", "x", "row 3, column 'round'"),
-    ("serve_vx", "fast", "row 3, column 'serve_vx'"),
+@pytest.mark.parametrize("column, value, needle", [  # frame.loc[2] is line 4 (header: line 1)
+    ("group", "control", "line 4, column 'group': 'control'"),
+    ("stage", "warmup", "line 4, column 'stage': 'warmup'"),
+    ("outcome", "2", "line 4, column 'outcome': '2' must be 0 or 1"),
+    ("round", "x", "line 4, column 'round'"),
+    ("serve_vx", "fast", "line 4, column 'serve_vx'"),
 ])
-def test_rounds_csv_errors_name_row_and_column(tiny, tmp_path, column, value, needle):
+def test_rounds_csv_errors_name_line_and_column(tiny, tmp_path, column, value, needle):
     _, _, logs, _ = tiny
     frame = study.logs_to_frame(jax.tree.map(lambda x: np.asarray(x)[0], logs)).astype(str)
     frame.loc[2, column] = value
@@ -111,6 +111,163 @@ def test_rounds_csv_errors_name_row_and_column(tiny, tmp_path, column, value, ne
     frame.drop(columns="outcome").to_csv(tmp_path / "r.csv", index=False)
     with pytest.raises(study.DataError, match="missing column"):
         study.load_rounds(tmp_path / "r.csv")
+
+
+def _rounds(per_group=2):
+    """A small valid rounds table (strings), per participant: trial, 2 training, evaluation.
+
+    Training: random a random serve; partition bin03; the others skill01 with the arrow.
+    Outcomes: trial 0, training 1 1, evaluation 1 -> improvement 1 for everyone.
+    """
+    rows = []
+    for group in GROUPS:
+        decomposition, _ = curricula.FACTORS[group]
+        skill = "" if group == "random" else ("skill01" if decomposition else "bin03")
+        for j in range(per_group):
+            plan = [("trial", "", 0, 0)] + [("training", skill, int(decomposition), 1)] * 2 + [
+                ("evaluation", "", 0, 1)]
+            for number, (stage_, arm, shown, outcome) in enumerate(plan, start=1):
+                rows.append({"participant": f"{group}{j}", "group": group, "stage": stage_,
+                             "round": number, "serve_vx": -0.6, "serve_vy": 0.1, "skill": arm,
+                             "instruction": shown, "outcome": outcome})
+    return pd.DataFrame(rows).astype(str)
+
+
+def test_small_rounds_csv_loads_to_the_hand_counted_table(tmp_path):
+    _rounds().to_csv(tmp_path / "r.csv", index=False)
+    table = study.participant_table(study.load_rounds(tmp_path / "r.csv"))
+    assert table["improvement"].tolist() == [1.0] * 8
+    # one arm trained per taught participant, none for Random; two successes: not mastered
+    assert table["trained_arms"].tolist() == [0, 0] + [1] * 6
+    assert table["mastered"].tolist() == [0] * 8
+
+
+def _edit(line, **values):
+    """Edit: set ``values`` on the row at CSV line ``line`` (the header is line 1)."""
+    def edit(frame):
+        for column, value in values.items():
+            frame.loc[line - 2, column] = value
+        return frame
+    return edit
+
+
+def _drop(group, keep=0):
+    def edit(frame):
+        rows = frame.index[frame["group"] == group]
+        return frame.drop(rows[4 * keep:])  # 4 rounds per participant
+    return edit
+
+
+# lines of _rounds(): 2-9 random, 10-17 partition, 18-25 random_skill, 26-33 play_to_coach;
+# each participant's rounds are trial, training, training, evaluation
+@pytest.mark.parametrize("edit, needle", [
+    (_edit(3, skill="skill01"), "line 3, column 'skill': 'skill01' given in the random group"),
+    (_edit(11, skill="skill01"),
+     "line 11, column 'skill': 'skill01' in the partition group: must be empty or bin + a number"),
+    (_edit(27, skill="bin03"),
+     "line 27, column 'skill': 'bin03' in the play_to_coach group: must be empty or skill"),
+    (_edit(2, skill="skill01"), "line 2, column 'skill': 'skill01' given in the trial stage"),
+    (_edit(4, instruction="1"), "line 4, column 'instruction': 1 in the random group"),
+    (_edit(12, instruction="1"), "line 12, column 'instruction': 1 in the partition group"),
+    (_edit(21, instruction="1"), "line 21, column 'instruction': 1 in the evaluation stage"),
+    (_edit(5, round="2"), "line 5, column 'round': participant 'random0' has round 2 twice "
+                          "(lines 3 and 5)"),
+    (_drop("partition"), "column 'group': the 2x2 analysis needs at least 2 participants in "
+                         "each of the groups random, partition, random_skill, play_to_coach; "
+                         "partition has 0"),
+    (_drop("random", keep=1), "; random has 1"),
+])
+def test_inconsistent_rounds_are_errors_naming_line_and_column(tmp_path, edit, needle):
+    frame = edit(_rounds())
+    path = tmp_path / "r.csv"
+    frame.to_csv(path, index=False)
+    with pytest.raises(study.DataError) as err:
+        study.load_rounds(path)
+    assert needle in str(err.value) and str(err.value).startswith(f"{path}: ")
+
+
+def test_rounds_line_numbers_count_blank_lines(tmp_path):
+    path = tmp_path / "r.csv"
+    _rounds().to_csv(path, index=False)
+    lines = path.read_text().splitlines(keepends=True)
+    lines[9] = lines[9].replace(",partition,", ",control,")  # line 10
+    path.write_text("".join(lines[:5] + ["\n", " , \n"] + lines[5:]))  # now line 12
+    with pytest.raises(study.DataError, match="line 12, column 'group': 'control'"):
+        study.load_rounds(path)
+
+
+@pytest.mark.parametrize("load", [study.load_rounds, questionnaires.load])
+@pytest.mark.parametrize("content, needle", [
+    (b"", "empty file; expected a header line with participant, group"),
+    (b'participant,group\n"p1,random\n', "not a readable CSV (Error tokenizing data"),
+    (b"participant,group\n\xff\xfe,random\n", "not a UTF-8 text file (invalid start byte"),
+    (None, "no such file"),
+    ("folder", "cannot be read"),
+])
+def test_unreadable_csv_is_a_one_line_data_error(tmp_path, load, content, needle):
+    path = tmp_path / "data.csv"
+    if content == "folder":
+        path.mkdir()
+    elif content is not None:
+        path.write_bytes(content)
+    with pytest.raises(study.DataError) as err:
+        load(path)
+    message = str(err.value)
+    assert message.startswith(f"{path}: ") and needle in message and "\n" not in message
+
+
+def test_bad_questionnaires_fail_before_the_study_is_simulated(tmp_path, monkeypatch):
+    def simulate(*args, **kwargs):
+        raise AssertionError("simulated a study before reading --questionnaires")
+
+    monkeypatch.setattr(stage, "simulate_replications", simulate)
+    config = get_config("quick", TINY)
+    path = tmp_path / "answers.csv"
+    path.write_text("participant,group\np1,random\n")
+    run = open_run_dir(tmp_path / "run", config)
+    with pytest.raises(ConfigError, match=f"{path}: missing column.*tlx_mental"):
+        stage.run(config, run, pipeline.StageOptions(questionnaires=str(path)))
+    _rounds().to_csv(tmp_path / "rounds.csv", index=False)  # --data: nothing written either
+    with pytest.raises(ConfigError, match="missing column"):
+        stage.run(config, run, pipeline.StageOptions(data=str(tmp_path / "rounds.csv"),
+                                                     questionnaires=str(path)))
+    assert not (run.path / "rounds.csv").exists()
+
+
+def test_chunk_changes_the_calls_not_the_replications(monkeypatch):
+    """``teach.power.chunk``: R studies in compiled calls of ``chunk`` (0: one call); study r
+    has the same key whatever the chunk (a stand-in study: no compilation of the real one)."""
+    traces, starts = [], []
+
+    def make_study(config, library, protocol, round_fn=None):
+        def simulate(key):
+            traces.append(key.shape)
+            return jax.random.uniform(key, (3,))
+        return simulate
+
+    def tqdm(chunks, **kwargs):  # the loop over calls: one start per compiled call
+        starts.append(list(chunks))
+        return chunks
+
+    monkeypatch.setattr(study, "make_study", make_study)
+    monkeypatch.setattr(stage, "tqdm", tqdm)
+    config = get_config("quick", TINY)
+    assert config.teach.power.chunk == 25
+    results = {}
+    for chunk, want_starts in [(0, [0]), (1, [0, 1, 2, 3, 4]), (2, [0, 2, 4]), (3, [0, 3]),
+                               (5, [0]), (9, [0]), (None, [0])]:  # None: teach.power.chunk
+        traces.clear()
+        starts.clear()
+        logs, _ = stage.simulate_replications(config, None, 3, 5, chunk=chunk, progress=False)
+        results[chunk] = np.asarray(logs)
+        assert results[chunk].shape == (5, 3)
+        assert starts == [want_starts], chunk
+        assert len(traces) == 1  # the last call is padded to the chunk, not retraced
+    for chunk, values in results.items():
+        np.testing.assert_array_equal(values, results[0], err_msg=f"chunk={chunk}")
+    assert len(np.unique(results[0][:, 0])) == 5  # distinct keys per replication
+    with pytest.raises(ValueError, match="chunk=-1"):
+        stage.simulate_replications(config, None, 3, 5, chunk=-1, progress=False)
 
 
 def test_training_ends_when_zpdes_runs_out_of_skills(tiny):
@@ -239,6 +396,8 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
     assert "real study data" in section and "NASA-TLX" in section
     q_anova = pd.read_csv(again.path / "questionnaire_anova.csv")
     assert set(q_anova["measure"]) == {"nasa_tlx", "sus", "mdmt_capability"}
+    q_tukey = pd.read_csv(again.path / "questionnaire_tukey.csv")
+    assert set(q_tukey["measure"]) == set(q_anova["measure"]) and "cohens_d" in q_tukey
     with pytest.raises(ConfigError, match="no such file"):
         stage.run(config, open_run_dir(tmp_path / "x", config),
                   pipeline.StageOptions(data=str(tmp_path / "nope.csv")))

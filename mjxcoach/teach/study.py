@@ -37,6 +37,7 @@ for a Partition bin), empty where none; ``instruction`` 1 when the red arrow was
 from __future__ import annotations
 
 import os
+import re
 from typing import NamedTuple
 
 import jax
@@ -46,7 +47,7 @@ import pandas as pd
 
 from mjxcoach.config import InputError, require
 from mjxcoach.sim import analytic
-from mjxcoach.teach import curricula, learners
+from mjxcoach.teach import curricula, learners, stats
 from mjxcoach.teach import zpdes as zpdes_lib
 from mjxcoach.teach.config import GROUPS, STAGES
 
@@ -270,25 +271,71 @@ def logs_to_frame(logs: StudyLogs) -> pd.DataFrame:
 
 
 def read_csv_columns(path: os.PathLike, columns) -> pd.DataFrame:
-    """A CSV as strings (no NaN conversion); every one of ``columns`` must be present."""
-    frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
+    """A CSV as strings (no NaN conversion), indexed by line number in the file (the header is
+    line 1, as in :mod:`mjxcoach.imitation.data`; blank lines are dropped but counted). Every
+    one of ``columns`` must be present; an unreadable file is a :class:`DataError`."""
+    try:
+        frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True,
+                            skip_blank_lines=False)
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except pd.errors.EmptyDataError:
+        raise DataError(f"{path}: empty file; expected a header line with "
+                        f"{', '.join(columns)}") from None
+    except UnicodeDecodeError as e:
+        raise DataError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
+    except pd.errors.ParserError as e:
+        why = " ".join(str(e).split())  # pandas' message may span lines; ours is one line
+        raise DataError(f"{path}: not a readable CSV ({why})") from None
+    except OSError as e:  # a folder, no permission
+        raise DataError(f"{path}: cannot be read ({e.strerror or e})") from None
+    frame.columns = [str(c).strip() for c in frame.columns]
     missing = [c for c in columns if c not in frame.columns]
     if missing:
         raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
                         f"{', '.join(columns)}")
-    return frame
+    frame.index = np.arange(len(frame)) + 2
+    blank = (frame.apply(lambda column: column.str.strip()) == "").all(axis=1)
+    return frame[~blank]
+
+
+def require_groups(path: os.PathLike, group_of: dict[str, str]) -> None:
+    """The 2x2 analysis needs ``stats.MIN_PER_GROUP`` participants in each of the 4 groups.
+
+    ``group_of``: participant -> group. With a group missing the design is rank-deficient (the
+    interaction is not estimable) and with one participant a group has no sd (Cohen's d and
+    the error bars are NaN), so both are errors naming the groups that fall short.
+    """
+    counts = {g: 0 for g in GROUPS}
+    for group in group_of.values():
+        counts[group] += 1
+    short = [f"{g} has {n}" for g, n in counts.items() if n < stats.MIN_PER_GROUP]
+    if short:
+        raise DataError(f"{path}: column 'group': the 2x2 analysis needs at least "
+                        f"{stats.MIN_PER_GROUP} participants in each of the groups "
+                        f"{', '.join(GROUPS)}; {', '.join(short)}")
 
 
 def load_rounds(path: os.PathLike) -> pd.DataFrame:
-    """Read and validate a rounds CSV (format above); errors name the row and column."""
+    """Read and validate a rounds CSV (format above); errors name the line and column.
+
+    Beyond the format of each value, the rows must agree with the group's variant
+    (``curricula.FACTORS``): a ``skill`` only in training rounds, never in the ``random``
+    group, named ``binNN`` in the ``partition`` group and ``skillNN`` in ``random_skill`` and
+    ``play_to_coach``; ``instruction`` 1 only in training rounds of ``random_skill`` and
+    ``play_to_coach`` (the other variants show no hitting state). Each participant is in one
+    group, has each round number once, has trial and evaluation rounds, and each group has at
+    least ``stats.MIN_PER_GROUP`` participants (:func:`require_groups`).
+    """
     frame = read_csv_columns(path, ROUND_COLUMNS)
     if frame.empty:
         raise DataError(f"{path}: no data rows")
     out = {c: [] for c in ROUND_COLUMNS}
     group_of: dict[str, str] = {}
-    for i, rec in enumerate(frame.to_dict("records"), start=1):
-        def fail(column, why, row=i):
-            raise DataError(f"{path}: row {row}, column {column!r}: {why}")
+    line_of: dict[tuple[str, int], int] = {}
+    for line, rec in zip(frame.index, frame.to_dict("records")):
+        def fail(column, why, line=line):
+            raise DataError(f"{path}: line {line}, column {column!r}: {why}")
 
         participant = rec["participant"].strip()
         if not participant:
@@ -308,6 +355,10 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
             number = -1
         if number < 1:
             fail("round", f"{rec['round']!r} must be an integer >= 1")
+        first = line_of.setdefault((participant, number), line)
+        if first != line:
+            fail("round", f"participant {participant!r} has round {number} twice (lines "
+                          f"{first} and {line}); each round number once per participant")
         values = {}
         for column in ("serve_vx", "serve_vy"):
             try:
@@ -320,9 +371,23 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
             if rec[column].strip() not in ("0", "1"):
                 fail(column, f"{rec[column]!r} must be 0 or 1")
             values[column] = int(rec[column])
+        decomposition, _ = curricula.FACTORS[group]
         skill = rec["skill"].strip()
         if skill and stage != "training":
-            fail("skill", f"{skill!r} given in a {stage} round (only training rounds teach)")
+            fail("skill", f"{skill!r} given in the {stage} stage (only training rounds teach)")
+        if skill and group == "random":
+            fail("skill", f"{skill!r} given in the random group, which is taught no skill or "
+                          "bin; must be empty")
+        prefix = "skill" if decomposition else "bin"
+        if skill and not re.fullmatch(prefix + r"\d+", skill):
+            fail("skill", f"{skill!r} in the {group} group: must be empty or {prefix} + a "
+                          f"number, like {prefix}03")
+        if values["instruction"] and not decomposition:
+            fail("instruction", f"1 in the {group} group, which shows no hitting state; "
+                                "must be 0 (only random_skill and play_to_coach instruct)")
+        if values["instruction"] and stage != "training":
+            fail("instruction", f"1 in the {stage} stage; must be 0 (instructions are shown "
+                                "in training rounds only)")
         out["participant"].append(participant)
         out["group"].append(group)
         out["stage"].append(stage)
@@ -336,9 +401,7 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
             if not (rows["stage"] == stage).any():
                 raise DataError(f"{path}: participant {participant!r} has no {stage} rounds "
                                 "(improvement = evaluation - trial)")
-        if rows["round"].duplicated().any():
-            dup = int(rows["round"][rows["round"].duplicated()].iloc[0])
-            raise DataError(f"{path}: participant {participant!r} has round {dup} twice")
+    require_groups(path, group_of)
     return result
 
 
