@@ -100,11 +100,13 @@ def default_config() -> ml_collections.ConfigDict:
 # mean eta^2 (decomposition, bandit, interaction) against the paper's (0.146, 0.035, 0.100),
 # decomposition groups required to improve more, + 1e-3 x squared log/logit distance from the
 # default medians (the eta^2 targets alone leave a ridge of equally good candidates). Checked
-# on 500 fresh replications (default -> paper_calibrated; paper): mean eta^2 decomposition
-# 0.068 -> 0.148 (0.146), bandit 0.035 -> 0.034 (0.035), interaction 0.036 -> 0.032 (0.100:
-# no population median tried reaches it); Cohen's d decomposition 0.39 -> 0.75 (0.833); power
-# at p < 0.05 for decomposition 0.15 -> 0.45; skills mastered partition 10.8 -> 8.4, Play-to-
-# Coach 14.8 -> 14.6 (Table I: 5.0, 8.0).
+# on 500 fresh replications (PRNGKey(7); default -> paper_calibrated; paper): mean eta^2
+# decomposition 0.068 -> 0.150 (0.146), bandit 0.035 -> 0.034 (0.035), interaction 0.035 ->
+# 0.032 (0.100: no population median tried reaches it); Cohen's d decomposition 0.39 -> 0.76
+# (0.833); power at p < 0.05 for decomposition 0.17 -> 0.46; skills mastered partition 10.8 ->
+# 8.4, Play-to-Coach 14.8 -> 14.7 (Table I: 5.0, 8.0). `python -m mjxcoach.teach.calibration
+# --out benchmarks/results/cpu/calibration.json` reruns the search and the check (about 4 min
+# on 2 CPU cores); with the shipped skill library the check gives decomposition 0.044 -> 0.103.
 NAMED = {
     "learner": {
         "paper_calibrated": {"learner.learning_rate": (0.3, 0.5),

@@ -38,7 +38,7 @@ Populations. :func:`sample_params` draws participants from the ``teach.learner``
 candidate populations in one call) for :func:`sample_population`. The default is the hand-set
 novice above; ``--set teach.learner=paper_calibrated`` changes its ``learning_rate`` (0.35 ->
 0.3) and ``generalisation`` (0.25 -> 0.18) medians, found by ``mjxcoach.teach.calibration`` so
-that the simulated study's expected eta^2 is closest to the paper's (decomposition 0.148 vs
+that the simulated study's expected eta^2 is closest to the paper's (decomposition 0.150 vs
 the paper's 0.146, default 0.068; bandit 0.034 vs 0.035; the interaction stays near its null
 value, 0.032 vs 0.100); how it was obtained is in ``teach.config`` next to ``NAMED``. What the
 medians influence (synthetic library, 100 replications, one median changed at a time): the
