@@ -18,6 +18,8 @@ The 1,000-replication figure is the time of the analytic call with R = 1000.
     python benchmarks/study_throughput.py                  # table
     python benchmarks/study_throughput.py --json           # + JSON lines
     python benchmarks/study_throughput.py --replications 1 10 --skip-mjx --agreement 0   # CPU
+    python benchmarks/study_throughput.py --replications 1 --mjx-replications 0 --agreement 256
+        # CPU: the analytic-vs-MJX agreement without a whole MJX study
 """
 
 from __future__ import annotations
@@ -320,7 +322,8 @@ def _bench(simulate, replications, repeats):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--replications", type=int, nargs="+", default=[1, 10, 100, 1000])
-    ap.add_argument("--mjx-replications", type=int, nargs="+", default=[1])
+    ap.add_argument("--mjx-replications", type=int, nargs="+", default=[1],
+                    help="studies with MJX rounds (0: none, only the --agreement rounds)")
     ap.add_argument("--skip-mjx", action="store_true")
     ap.add_argument("--numpy-studies", type=int, default=1, help="studies for the NumPy loop")
     ap.add_argument("--agreement", type=int, default=1024, help="rounds (0: skip)")
@@ -354,7 +357,7 @@ def main(argv=None):
 
         round_fn = mjx_rounds.make_round_fn(config)
         sim_mjx = study.make_study(config, library, protocol, round_fn)
-        for r in args.mjx_replications:
+        for r in (r for r in args.mjx_replications if r > 0):  # 0: the agreement only
             compile_s, seconds, logs = _bench(sim_mjx, r, 1)
             record(model="mjx", replications=r, compile_s=compile_s, seconds=seconds,
                    participant_rounds_per_s=r * rounds_per_study / seconds,
