@@ -89,21 +89,21 @@ def score(answers: pd.DataFrame) -> pd.DataFrame:
                          "nasa_tlx": tlx, "sus": sus, "mdmt_capability": mdmt})
 
 
-def tukey(scores: pd.DataFrame) -> pd.DataFrame:
-    """Tukey HSD with Cohen's d of each score: tukey.csv columns with a leading ``measure``."""
+def _per_measure(test, scores: pd.DataFrame) -> pd.DataFrame:
+    """``test(values, groups)`` of each score, stacked with a leading ``measure`` column."""
     frames = []
     for measure in SCORES:
-        table = stats.tukey_hsd(scores[measure].to_numpy(), scores["group"].to_numpy())
+        table = test(scores[measure].to_numpy(), scores["group"].to_numpy())
         table.insert(0, "measure", measure)
         frames.append(table)
     return pd.concat(frames, ignore_index=True)
+
+
+def tukey(scores: pd.DataFrame) -> pd.DataFrame:
+    """Tukey HSD with Cohen's d of each score: tukey.csv columns with a leading ``measure``."""
+    return _per_measure(stats.tukey_hsd, scores)
 
 
 def analyse(scores: pd.DataFrame) -> pd.DataFrame:
     """The 2x2 ANOVA of each score: anova.csv columns with a leading ``measure`` column."""
-    frames = []
-    for measure in SCORES:
-        table = stats.anova_2x2(scores[measure].to_numpy(), scores["group"].to_numpy())
-        table.insert(0, "measure", measure)
-        frames.append(table)
-    return pd.concat(frames, ignore_index=True)
+    return _per_measure(stats.anova_2x2, scores)
