@@ -188,3 +188,38 @@ def test_random_actions_stay_feasible_only_with_atacom(config, limits):
     assert with_atacom.max() < TOL, with_atacom.max()
     assert without.max() > 0.1
     assert (without.max(axis=1) > 0.05).mean() > 0.9  # nearly every env leaves the table
+
+
+def test_lapack_free_pinv_and_basis_equal_numpy(config, limits):
+    """The unrolled Woodbury pseudo-inverse and Gram-Schmidt basis equal float64 NumPy's
+    J^T (J J^T + lambda I)^-1 and sign-fixed QR of B, at feasible and rank-deficient states
+    (float32 against float64: 1e-5 of the largest entry where the Gram matrix is well
+    conditioned, 5e-3 at the stretched arm with every slope at d_min, where the LU solve the
+    unrolled Cholesky replaced was off by 1.7e-3)."""
+    a = atacom.params_from_config(config.rl)
+    cases = [(q, mu, 1e-5) for q, mu in _states(config, limits)] + [
+        (jnp.zeros(3), jnp.full((10,), -1e3), 5e-3),
+        (jnp.array([0.0, 1.0, -1.0]), jnp.full((10,), -50.0), 5e-3)]
+    for q, mu, tol in cases:
+        block, slope = atacom.joint_jacobian(q, limits), atacom.slack_slope(mu, a)
+        j = np.asarray(atacom.manifold_jacobian(q, mu, limits, a), np.float64)
+        lam = float(a.damping)
+        want = j.T @ np.linalg.inv(j @ j.T + lam * np.eye(j.shape[0]))
+        got = np.asarray(atacom.damped_pinv(block, slope, a.damping), np.float64)
+        np.testing.assert_allclose(got, want, rtol=0, atol=tol * np.abs(want).max())
+        b = np.concatenate([np.eye(3), -np.asarray(block, np.float64)
+                            / np.asarray(slope, np.float64)[:, None]])
+        qq, rr = np.linalg.qr(b)
+        want_basis = qq * np.sign(np.diagonal(rr))[None, :]
+        np.testing.assert_allclose(np.asarray(atacom.null_space_basis(block, slope)),
+                                   want_basis, atol=2e-5)
+
+
+def test_command_has_no_lapack_call(config, limits):
+    """No LAPACK custom call in the compiled ATACOM command: jaxlib 0.10's batched CPU kernels
+    deadlocked XLA's thread pool at ~1,000 envs (see mjxcoach.rl.atacom)."""
+    a = atacom.params_from_config(config.rl)
+    q, mu = _states(config, limits, 1)[0]
+    f = jax.jit(jax.vmap(lambda q, mu, u: atacom.command(q, mu, u, limits, a).qd))
+    hlo = f.lower(jnp.stack([q] * 4), jnp.stack([mu] * 4), jnp.zeros((4, 3))).as_text()
+    assert "lapack" not in hlo.lower() and "custom_call" not in hlo

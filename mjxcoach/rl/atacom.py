@@ -14,11 +14,16 @@ which keeps it tangent) to respect the joint velocity limits and the mallet spee
 Numerics: alpha'(mu) vanishes on the boundary, which would make J_c rank-deficient and its null
 space contain pure-slack directions; J_c uses D = max(alpha'(mu), d_min) instead, so it always has
 full row rank and its null space is exactly the column space of B = [I; -D^-1 A] (A = the joint
-block). N is the QR of B with signs fixed so diag(R) > 0: B^T B = I + A^T D^-2 A >= I, so R is
-never singular, the basis is unique and smooth (Gram-Schmidt of B) and neither values nor
-gradients can be NaN, also where J_q loses rank (stretched arm). No SVD. J_c^+ is the damped
-pseudo-inverse J^T (J J^T + lambda I)^-1. Where alpha' < d_min the small mismatch lets c~ grow
-and the K_c term removes it. The slack mu lives in ``state.info["slack"]``.
+block). N is the Q of B's QR with diag(R) > 0: B^T B = I + A^T D^-2 A >= I, so R is never
+singular, the basis is unique and smooth (Gram-Schmidt of B) and neither values nor gradients
+can be NaN, also where J_q loses rank (stretched arm). No SVD. J_c^+ is the damped
+pseudo-inverse J^T (J J^T + lambda I)^-1. Both are written out in jnp (unrolled Gram-Schmidt and
+Cholesky) rather than with ``jnp.linalg.qr`` / ``solve``: on the CPU, jaxlib 0.10's batched LAPACK
+kernels (geqrf, getrf) split large batches over XLA's thread pool and wait for the parts from
+inside a pool worker, and with both in one step a vmap over ~1,000 envs or more deadlocked (every
+thread parked on a futex); the small unrolled forms are also cheap on a GPU. Where alpha' < d_min
+the small mismatch lets c~ grow and the K_c term removes it.
+The slack mu lives in ``state.info["slack"]``.
 """
 
 from __future__ import annotations
@@ -90,24 +95,51 @@ def manifold_jacobian(q, mu, p: cons.ArmConstraints, a: AtacomParams) -> jax.Arr
     return jnp.concatenate([joint_jacobian(q, p), jnp.diag(slack_slope(mu, a))], axis=1)
 
 
-def damped_pinv(jac: jax.Array, damping: jax.Array) -> jax.Array:
-    """J^T (J J^T + lambda I)^-1, shape (n, m) for J of shape (m, n)."""
+def _cholesky_solve(s: jax.Array, rhs: jax.Array) -> jax.Array:
+    """S^-1 rhs for a small SPD ``s`` (k, k), by an unrolled Cholesky (no LAPACK call)."""
+    k = s.shape[0]
+    low = [[None] * k for _ in range(k)]
+    for j in range(k):
+        low[j][j] = jnp.sqrt(s[j, j] - sum(low[j][i] ** 2 for i in range(j)))
+        for r in range(j + 1, k):
+            low[r][j] = (s[r, j] - sum(low[r][i] * low[j][i] for i in range(j))) / low[j][j]
+    y = []
+    for r in range(k):  # L y = rhs
+        y.append((rhs[r] - sum(low[r][i] * y[i] for i in range(r))) / low[r][r])
+    x = [None] * k
+    for r in reversed(range(k)):  # L^T x = y
+        x[r] = (y[r] - sum(low[i][r] * x[i] for i in range(r + 1, k))) / low[r][r]
+    return jnp.stack(x)
+
+
+def damped_pinv(joint_block: jax.Array, slope: jax.Array, damping) -> jax.Array:
+    """J^T (J J^T + lambda I)^-1 for J = [A, diag(D)] (m, 3 + m): shape (3 + m, m), by an
+    unrolled Cholesky of the (m, m) Gram matrix instead of a batched LAPACK solve (see the
+    module docstring)."""
+    jac = jnp.concatenate([joint_block, jnp.diag(slope)], axis=1)
     m = jac.shape[0]
     gram = jac @ jac.T + damping * jnp.eye(m, dtype=jac.dtype)
-    return jnp.linalg.solve(gram, jac).T  # gram is symmetric
+    return _cholesky_solve(gram, jac).T  # gram is symmetric
 
 
 def null_space_basis(joint_block: jax.Array, slope: jax.Array) -> jax.Array:
     """Orthonormal basis (3 + m, 3) of the null space of [A, diag(D)] (D > 0).
 
-    Columns of B = [I; -A / D] are in the null space and independent (top block I); the QR of B
-    with diag(R) > 0 is its Gram-Schmidt orthonormalisation, unique hence smooth.
+    Columns of B = [I; -A / D] are in the null space and independent (top block I); their
+    Gram-Schmidt orthonormalisation (twice, for float32 accuracy) is the Q of B's QR with
+    diag(R) > 0, unique hence smooth, without a LAPACK call.
     """
     k = joint_block.shape[1]
     b = jnp.concatenate([jnp.eye(k, dtype=joint_block.dtype),
                          -joint_block / slope[:, None]], axis=0)
-    q, r = jnp.linalg.qr(b)
-    return q * jnp.sign(jnp.diagonal(r))[None, :]  # |R_ii| >= 1: the sign is never 0
+    cols = []
+    for j in range(k):
+        v = b[:, j]
+        for _ in range(2):
+            for c in cols:
+                v = v - (c @ v) * c
+        cols.append(v / jnp.sqrt(v @ v))  # |v| >= 1 / |B|: the top block keeps it away from 0
+    return jnp.stack(cols, axis=1)
 
 
 class AtacomCommand(NamedTuple):
@@ -119,10 +151,10 @@ class AtacomCommand(NamedTuple):
 def command(q, mu, u, p: cons.ArmConstraints, a: AtacomParams) -> AtacomCommand:
     """[qd; mu_dot] = -J_c^+ K_c c~ + N u, scaled into the velocity limits (one arm)."""
     joint_block, slope = joint_jacobian(q, p), slack_slope(mu, a)
-    jac = jnp.concatenate([joint_block, jnp.diag(slope)], axis=1)
     err = manifold_error(q, mu, p, a.beta)
     basis = null_space_basis(joint_block, slope)
-    x_dot = -damped_pinv(jac, a.damping) @ (a.gain * err) + basis @ (a.action_scale * u)
+    x_dot = (-damped_pinv(joint_block, slope, a.damping) @ (a.gain * err)
+             + basis @ (a.action_scale * u))
     qd = x_dot[:NUM_JOINTS] * p.qd_max
     scale = cons.velocity_scale(q, qd, p)
     return AtacomCommand(qd * scale, x_dot[NUM_JOINTS:] * scale, scale)
