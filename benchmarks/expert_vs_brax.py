@@ -173,24 +173,28 @@ def main(argv=None) -> int:
     device = f"{jax.default_backend()}: {jax.devices()[0].device_kind}"
     stamp = datetime.date.today().isoformat()
     rows = []
+
+    def emit(row):  # each row as soon as it exists: a run cut short keeps what it finished
+        row.update(benchmark="expert_vs_brax", num_envs=args.num_envs, device=device, date=stamp)
+        rows.append(row)
+        if args.json:
+            print(json.dumps(row), flush=True)
+        if args.out:
+            out = pathlib.Path(args.out)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(json.dumps({"benchmark": "expert_vs_brax", "rows": rows}, indent=2)
+                           + "\n")
+
     if "raw" not in args.skip:
         base = AirHockeyEnv(config.sim)
-        rows.append({"method": "raw_env", "steps_per_s": raw_throughput(base, args.num_envs)})
-        rows.append({"method": "raw_atacom_env", "steps_per_s": raw_throughput(
+        emit({"method": "raw_env", "steps_per_s": raw_throughput(base, args.num_envs)})
+        emit({"method": "raw_atacom_env", "steps_per_s": raw_throughput(
             atacom.AtacomEnv(base, config), args.num_envs)})
     if "ours" not in args.skip:
-        rows.append(run_ours(config))
+        emit(run_ours(config))
     if "brax" not in args.skip:
-        rows.append(run_brax(config))
-    for r in rows:
-        r.update(benchmark="expert_vs_brax", num_envs=args.num_envs, device=device, date=stamp)
-    if args.out:
-        out = pathlib.Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"benchmark": "expert_vs_brax", "rows": rows}, indent=2) + "\n")
+        emit(run_brax(config))
     if args.json:
-        for r in rows:
-            print(json.dumps(r))
         return 0
     cols = ("method", "env_steps", "steps_per_s", "train_wall_s", "success_rate",
             "max_violation", "violation_rate", "hit_rate", "mean_time_to_goal_s")

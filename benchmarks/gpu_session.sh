@@ -3,7 +3,7 @@
 # On this machine first: ../shared/gpu/download_wheels.sh .gpu-wheels (+ hmmlearn for the
 # imitation reference), then run `device` with carry [".gpu-wheels"] and the command
 #   source .gpu-wheels/install_wheels.sh .gpu-wheels && bash benchmarks/gpu_session.sh PART
-# PART 1: benchmarks (sim, study, imitation sweep) -> $OUT/*.json, logs
+# PART 1: benchmarks (sim, study, imitation sweep, expert vs brax) -> $OUT/*.json, logs
 # PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to checkpoints/expert/)
 # PART 3: a short version of both (sim + study benchmarks, 150 s of paper-preset training)
 # PART 4: the sim and study benchmarks only
@@ -23,6 +23,11 @@ study_bench() {  # TIMEOUT REPLICATIONS...
   timeout "$limit" python3 benchmarks/study_throughput.py --replications "$@" --json \
     --out "$OUT/study_throughput.json" 2>&1 | quiet | tee "$OUT/study_log.txt"
 }
+expert_bench() {  # TIMEOUT: ours vs brax PPO vs the raw envs at the paper's 4,096 envs
+  timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs 4096 \
+    --minibatches 16 --steps $((4096 * 32 * 8)) --eval-serves 256 --json \
+    --out "$OUT/expert_vs_brax.json" 2>&1 | quiet | tee "$OUT/expert_vs_brax_log.txt"
+}
 train_expert() {  # TIMEOUT
   # an interrupted run continues with: python3 train.py expert --preset paper --resume \
   #   --run-dir runs/expert-paper (same warm machine)
@@ -38,10 +43,11 @@ train_expert() {  # TIMEOUT
 
 case "${1:-1}" in
   1)
-    sim_bench 240 1024,4096,16384,65536,262144
-    study_bench 200 1 100 1000
-    timeout 120 python3 benchmarks/imitation_speed.py --no-reference --cohorts 1000 \
+    sim_bench 150 4096,65536,262144
+    study_bench 150 1 100 1000
+    timeout 90 python3 benchmarks/imitation_speed.py --no-reference --cohorts 1000 \
       --cohort-batch 50 --json 2>&1 | quiet | tee "$OUT/imitation_log.txt"
+    expert_bench 170
     ;;
   2) train_expert 570 ;;
   3) sim_bench 120 4096,65536,262144; study_bench 120 1 1000; train_expert 150 ;;

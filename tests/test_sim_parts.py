@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mjxcoach.config import ConfigError, get_config
-from mjxcoach.sim import build_mjcf, mjcf, render, scripted, serves, tracking
+from mjxcoach.sim import arm, build_mjcf, mjcf, render, scripted, serves, tracking
 
 
 @pytest.fixture(scope="module")
@@ -83,6 +83,24 @@ def test_predict_crossing_matches_c_mujoco(config):
     np.testing.assert_allclose(np.asarray(s_pred[1]), d.qpos[1], atol=0.01)  # after the bounce
     np.testing.assert_allclose(np.asarray(s_pred[2:]), d.qvel[:2], atol=0.03)
     assert d.qvel[1] < 0  # it did bounce
+
+
+def test_arm_pinv_matches_numpy_without_lapack():
+    """The striker's closed-form pseudo-inverse equals NumPy's SVD one (same rtol cut) on full-
+    rank, rank-one, nearly rank-one and zero Jacobians, and lowers to no LAPACK call."""
+    rng = np.random.default_rng(3)
+    jacs = rng.normal(size=(64, 2, 3))
+    jacs[16:32, 1] = jacs[16:32, 0] * rng.normal(size=(16, 1))  # rank one
+    jacs[32:48, 1] = jacs[32:48, 0] * 0.5 + 1e-6 * rng.normal(size=(16, 3))  # below the cut
+    jacs[48:56, 1] = jacs[48:56, 0] * 0.5 + 1e-2 * rng.normal(size=(8, 3))  # above the cut
+    jacs[56:] = 0.0
+    f = jax.jit(jax.vmap(lambda j: arm.pinv(j, rtol=1e-3)))
+    got = np.asarray(f(jnp.asarray(jacs, jnp.float32)))
+    want = np.linalg.pinv(jacs, rcond=1e-3)
+    scale = np.maximum(1.0, np.abs(want).max(axis=(1, 2), keepdims=True))
+    np.testing.assert_allclose(got / scale, want / scale, atol=2e-4)
+    hlo = f.lower(jnp.zeros((4, 2, 3))).as_text()
+    assert "lapack" not in hlo.lower() and "custom_call" not in hlo
 
 
 def test_strike_plan_hits_the_target_under_the_impact_model(config):

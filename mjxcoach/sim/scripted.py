@@ -131,7 +131,7 @@ def arm_strike_action(env, state, target: jax.Array, params: StrikerParams | Non
     v = plan_strike(env.puck_state(data), mallet, target, env.config, params)
     v = jnp.where(state.info["hit"], 0.0, v)
     jac = arm.jacobian(q, e.link_lengths, e.base_x)
-    qd = jnp.linalg.pinv(jac, rtol=1e-3) @ v
+    qd = arm.pinv(jac, rtol=1e-3) @ v  # closed form: no LAPACK call under vmap
     limits = jnp.asarray(e.joint_vel_limits, jnp.float32)
     a = qd / limits
     a = a / jnp.maximum(1.0, jnp.max(jnp.abs(a)))  # keep the direction when saturating
