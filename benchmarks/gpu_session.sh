@@ -7,6 +7,7 @@
 # PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to checkpoints/expert/)
 # PART 3: a short version of both (sim + study benchmarks, 150 s of paper-preset training)
 # PART 4: the sim and study benchmarks only
+# PART 5: continue the paper expert of part 2 (a run cut at its time limit), then pack it
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -28,11 +29,10 @@ expert_bench() {  # TIMEOUT: ours vs brax PPO vs the raw envs at the paper's 4,0
     --minibatches 16 --steps $((4096 * 32 * 8)) --eval-serves 256 --json \
     --out "$OUT/expert_vs_brax.json" 2>&1 | quiet | tee "$OUT/expert_vs_brax_log.txt"
 }
-train_expert() {  # TIMEOUT
-  # an interrupted run continues with: python3 train.py expert --preset paper --resume \
-  #   --run-dir runs/expert-paper (same warm machine)
-  rm -rf runs/expert-paper
-  timeout "$1" python3 train.py expert --preset paper --run-dir runs/expert-paper 2>&1 | quiet \
+train_expert() {  # TIMEOUT [--resume]: --resume continues runs/expert-paper (same warm machine)
+  [ "${2:-}" = "--resume" ] || rm -rf runs/expert-paper
+  timeout "$1" python3 train.py expert --preset paper --run-dir runs/expert-paper ${2:-} 2>&1 \
+    | quiet \
     | tr '\r' '\n' | grep -v "^$" | tail -n 60 | tee "$OUT/expert_log.txt"
   cp runs/expert-paper/metrics.jsonl "$OUT/expert_metrics.jsonl" 2>/dev/null
   if [ -d runs/expert-paper/expert ]; then
@@ -52,4 +52,5 @@ case "${1:-1}" in
   2) train_expert 570 ;;
   3) sim_bench 120 4096,65536,262144; study_bench 120 1 1000; train_expert 150 ;;
   4) sim_bench 110 4096,65536,262144; study_bench 110 1 1000 ;;
+  5) train_expert 570 --resume ;;
 esac
