@@ -7,7 +7,8 @@
 # PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to checkpoints/expert/)
 # PART 3: a short version of both (sim + study benchmarks, 150 s of paper-preset training)
 # PART 4: the sim and study benchmarks only
-# PART 5: continue the paper expert of part 2 (a run cut at its time limit), then pack it
+# PART 5 [TIMEOUT]: continue the paper expert of part 2 or 6 (cut at its time limit), pack it
+# PART 6: all in one call: short sim, study and imitation benchmarks, then 300 s of the expert
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -23,6 +24,10 @@ study_bench() {  # TIMEOUT REPLICATIONS...
   local limit=$1; shift
   timeout "$limit" python3 benchmarks/study_throughput.py --replications "$@" --json \
     --out "$OUT/study_throughput.json" 2>&1 | quiet | tee "$OUT/study_log.txt"
+}
+imitation() {  # TIMEOUT: the 1,000-cohort sweep in batched calls
+  timeout "$1" python3 benchmarks/imitation_speed.py --no-reference --cohorts 1000 \
+    --cohort-batch 50 --json 2>&1 | quiet | tee "$OUT/imitation_log.txt"
 }
 expert_bench() {  # TIMEOUT: ours vs brax PPO vs the raw envs at the paper's 4,096 envs
   timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs 4096 \
@@ -45,12 +50,12 @@ case "${1:-1}" in
   1)
     sim_bench 150 4096,65536,262144
     study_bench 150 1 100 1000
-    timeout 90 python3 benchmarks/imitation_speed.py --no-reference --cohorts 1000 \
-      --cohort-batch 50 --json 2>&1 | quiet | tee "$OUT/imitation_log.txt"
+    imitation 90
     expert_bench 170
     ;;
   2) train_expert 570 ;;
   3) sim_bench 120 4096,65536,262144; study_bench 120 1 1000; train_expert 150 ;;
   4) sim_bench 110 4096,65536,262144; study_bench 110 1 1000 ;;
-  5) train_expert 570 --resume ;;
+  5) train_expert "${2:-570}" --resume ;;
+  6) sim_bench 95 4096,262144; study_bench 95 1 1000; imitation 55; train_expert 300 ;;
 esac
