@@ -38,7 +38,7 @@ train_expert() {  # TIMEOUT [--resume]: --resume continues runs/expert-paper (sa
   [ "${2:-}" = "--resume" ] || rm -rf runs/expert-paper
   timeout "$1" python3 train.py expert --preset paper --run-dir runs/expert-paper ${2:-} 2>&1 \
     | quiet \
-    | tr '\r' '\n' | grep --line-buffered -v "^$" | tee "$OUT/expert_log.txt" | tail -n 60
+    | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v "^$" | tee "$OUT/expert_log.txt" | tail -n 60
   cp runs/expert-paper/metrics.jsonl "$OUT/expert_metrics.jsonl" 2>/dev/null
   if [ -d runs/expert-paper/expert ]; then
     tar -czf "$OUT/expert.tar.gz" -C runs/expert-paper expert eval.json eval_details.json \
