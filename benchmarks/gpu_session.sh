@@ -9,6 +9,7 @@
 # PART 4: the sim and study benchmarks only
 # PART 5 [TIMEOUT]: continue the paper expert of part 2 or 6 (cut at its time limit), pack it
 # PART 6: all in one call: short sim, study and imitation benchmarks, then 300 s of the expert
+# PART 7: the least: the sim benchmark at two large batches, 1,000 study replications (~3 min)
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -58,4 +59,5 @@ case "${1:-1}" in
   4) sim_bench 110 4096,65536,262144; study_bench 110 1 1000 ;;
   5) train_expert "${2:-570}" --resume ;;
   6) sim_bench 95 4096,262144; study_bench 95 1 1000; imitation 55; train_expert 300 ;;
+  7) sim_bench 90 65536,262144; study_bench 80 1000 ;;
 esac
