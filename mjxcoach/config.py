@@ -207,6 +207,9 @@ def get_config(
     config.preset = preset
     items = overrides.items() if isinstance(overrides, Mapping) else map(parse_override, overrides)
     for key, value in items:
+        if key == "preset" and value != preset:  # it would relabel the values, not set them
+            raise ConfigError(f"preset={value!r} cannot be set with --set: pass --preset "
+                              f"{value} (one of {', '.join(PRESETS)})")
         set_value(config, key, value)
     validate(config)
     config.lock()

@@ -11,14 +11,17 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import hashlib
 import importlib
+import json
 import pathlib
+import shutil
 import time
 
 import ml_collections
 
 from mjxcoach.config import InputError
-from mjxcoach.io.rundir import RunDir, atomic_write_text, open_run_dir
+from mjxcoach.io.rundir import RunDir, RunDirError, atomic_write_text, open_run_dir
 
 # stage -> (module, one sentence for --help: what it does and what it writes)
 STAGES = {
@@ -44,6 +47,8 @@ DATA_OPTIONS = {
     "data": (("study", "imitation"), "a study rounds CSV or imitation coded-sessions CSV"),
     "questionnaires": (("study",), "a study questionnaires CSV"),
 }
+# stages that read --from-checkpoint (`all` passes it to them)
+FROM_CHECKPOINT = ("expert", "skills")
 
 
 class StageNotReady(RuntimeError):
@@ -70,6 +75,52 @@ def check_options(stage: str, options: StageOptions) -> None:
                 f"{flag} ({what}) is read only by the {' and '.join(stages)} stage"
                 f"{'s' if len(stages) > 1 else ''}, not by {stage}: run "
                 + " or ".join(f"`python train.py {s} {flag} FILE`" for s in stages))
+    if options.from_checkpoint and stage not in (*FROM_CHECKPOINT, "all"):
+        raise InputError(f"--from-checkpoint (start from the shipped checkpoints/) is read only "
+                         f"by the {' and '.join(FROM_CHECKPOINT)} stages (and all), not by "
+                         f"{stage}")
+
+
+def data_inputs(options: StageOptions) -> dict:
+    """The data files of this call, each as {path, sha256}: kept in the run directory's
+    ``inputs.json`` so that ``--resume`` cannot mix the results of two different data files."""
+    out = {}
+    for name in DATA_OPTIONS:
+        value = getattr(options, name)
+        if value is not None:
+            f = pathlib.Path(value)
+            digest = hashlib.sha256(f.read_bytes()).hexdigest() if f.is_file() else None
+            out[name] = {"path": str(f.resolve()), "sha256": digest}
+    return out
+
+
+def _open(path, config, options: StageOptions, what: str) -> tuple[RunDir, bool]:
+    """open_run_dir plus the checks of this call's data files; returns (run, fresh)."""
+    p = pathlib.Path(path)
+    fresh = not (p.exists() and any(p.iterdir()))
+    if options.resume and fresh:
+        print(f"[{what}] --resume: nothing to resume in {p}; starting a fresh run")
+    run = open_run_dir(p, config, resume=options.resume)
+    inputs, recorded = data_inputs(options), run.path / "inputs.json"
+    if not fresh:
+        before = json.loads(recorded.read_text()) if recorded.exists() else {}
+        if before != inputs:
+            def shown(d):
+                return ", ".join(f"--{k} {v['path']}" for k, v in d.items()) or "no data files"
+            raise RunDirError(f"cannot resume {run.path}: it was run with {shown(before)}, this "
+                              f"call has {shown(inputs)} (or a changed file); use a new --run-dir")
+    if inputs:
+        atomic_write_text(recorded, json.dumps(inputs, indent=2) + "\n")
+    return run, fresh
+
+
+def _discard_if_empty(run: RunDir) -> None:
+    """Remove a run directory this call created when a bad input stopped it before any result
+    (only config.json, inputs.json and empty folders in it): the same --run-dir can be retried."""
+    kept = {"config.json", "inputs.json"}
+    files = [f for f in run.path.rglob("*") if f.is_file()]
+    if all(f.parent == run.path and f.name in kept for f in files):
+        shutil.rmtree(run.path, ignore_errors=True)
 
 
 def _module(stage: str):
@@ -90,9 +141,14 @@ def run_stage(stage: str, config: ml_collections.ConfigDict, path, options: Stag
     """Run one stage into run directory ``path``; returns its report section."""
     check_options(stage, options)
     module = _module(stage)
-    run = open_run_dir(path, config, resume=options.resume)
+    run, fresh = _open(path, config, options, stage)
     start = time.time()
-    section = module.run(config, run, options)
+    try:
+        section = module.run(config, run, options)
+    except InputError:
+        if fresh:
+            _discard_if_empty(run)
+        raise
     elapsed = time.time() - start
     _write_report(run, [f"# {stage}", section], config, elapsed)
     return section
@@ -105,7 +161,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
     (done, skipped, failed or interrupted), ``elapsed_s``, ``run_dir`` (and ``error``).
     """
     check_options("all", options)
-    top = open_run_dir(path, config, resume=options.resume)
+    top, _ = _open(path, config, options, "all")
     sections, inputs = [], {}
     start = time.time()
     for stage in ALL_ORDER:

@@ -29,6 +29,8 @@ def _train(*args):
         (["skills", "--data", "rounds.csv"],
          "--data (a study rounds CSV or imitation coded-sessions CSV) is read only by the study "
          "and imitation stages, not by skills"),
+        (["sim", "--from-checkpoint"], "--from-checkpoint (start from the shipped checkpoints/) "
+         "is read only by the expert and skills stages (and all), not by sim"),
         (["imitation", "--questionnaires", "answers.csv"],
          "--questionnaires (a study questionnaires CSV) is read only by the study stage, not by "
          "imitation"),
@@ -48,6 +50,40 @@ def test_unreadable_study_data_is_one_line_exit_2(tmp_path):
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and f"{tmp_path / 'empty.csv'}: empty file" in lines[0], out.stderr
+    # the run directory it created holds no result, so it is gone and the retry can use it
+    assert not (tmp_path / "run").exists()
+
+
+def test_resume_refuses_other_data_files(tmp_path):
+    """A run made from one data file resumes only with the same file (same bytes): --resume
+    with another --data (or none) would mix two analyses in one folder."""
+    config = config_lib.get_config("quick")
+    first, second = tmp_path / "a.csv", tmp_path / "b.csv"
+    first.write_text("x\n1\n")
+    second.write_text("x\n2\n")
+    opts = pipeline.StageOptions(data=str(first))
+    run, fresh = pipeline._open(tmp_path / "r", config, opts, "study")
+    assert fresh and json.loads((run.path / "inputs.json").read_text())["data"]["path"] == str(
+        first.resolve())
+    (run.path / "rounds.csv").write_text("finished work")
+    resume = dict(resume=True)
+    same = pipeline.StageOptions(data=str(first), **resume)
+    pipeline._open(tmp_path / "r", config, same, "study")
+    for other in (pipeline.StageOptions(data=str(second), **resume),
+                  pipeline.StageOptions(**resume)):
+        with pytest.raises(RunDirError, match=f"it was run with --data {first.resolve()}"):
+            pipeline._open(tmp_path / "r", config, other, "study")
+    first.write_text("x\n3\n")  # the same path with other contents
+    with pytest.raises(RunDirError, match="changed file"):
+        pipeline._open(tmp_path / "r", config, pipeline.StageOptions(data=str(first), **resume),
+                       "study")
+    assert (run.path / "rounds.csv").read_text() == "finished work"
+    # a run made without data files refuses a resume that brings one
+    plain, _ = pipeline._open(tmp_path / "p", config, pipeline.StageOptions(), "study")
+    (plain.path / "rounds.csv").write_text("finished work")
+    with pytest.raises(RunDirError, match="it was run with no data files"):
+        pipeline._open(tmp_path / "p", config, pipeline.StageOptions(data=str(second), **resume),
+                       "study")
 
 
 def test_help_lists_every_stage():

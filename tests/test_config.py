@@ -38,6 +38,13 @@ def test_named_subsection_expands():
         ("sim.num_envs=0", "sim.num_envs"),
         ("sim.physics.control_dt=0.003", "sim.physics.control_dt"),
         ("sim.table.rim_restitution=1.5", "sim.table.rim_restitution"),
+        ("imitation.cohort.session_seconds=(300,)", "imitation.cohort.session_seconds"),
+        ("imitation.cohort.session_seconds=(200.5, 300)", "imitation.cohort.session_seconds"),
+        ("imitation.child.knowledge=(0.2, 0.5, 0.9)", "imitation.child.knowledge"),
+        ("imitation.direct.ridges=(1.0, 'a')", "imitation.direct.ridges"),
+        ("imitation.loop.models=direct", "imitation.loop.models"),
+        ("teach.protocol.participants_per_group=1", "teach.protocol.participants_per_group"),
+        ("preset=paper", "--preset paper"),
     ],
 )
 def test_bad_values_name_the_field(override, field):

@@ -56,6 +56,7 @@ def test_round_trip_and_mapping(tmp_path, cohort):
     ([_row(t=0), _row(t=1), _row(t=1)], r"lines 3 and 4, column t: second 1 .* coded twice"),
     ([_row(t=0), _row(t=1), _row(t=3)], r"line 4, column t: .* jumps from second 1 to 3"),
     ([_row(t=0), _row(t=0.5)], r"line 3, column t: value '0.5' is not a whole number"),
+    ([_row(t=0), _row(t=1e30)], r"line 3, column t: value '1e\+30' is not a whole number"),
 ])
 def test_loader_errors_name_line_and_column(tmp_path, rows, match):
     with pytest.raises(DataError, match=match):

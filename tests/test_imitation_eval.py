@@ -64,7 +64,9 @@ def test_direct_model_recovers_the_teacher(staged):
     # feedback after correct touches is learned nearly as well as the true policy predicts
     assert direct[fb] > 0.3 and direct[fb] > 0.8 * oracle[fb]
     assert direct[rep] > 0.25 and direct.mean() > 0.25
-    assert direct.mean() > indirect.mean() + 0.1
+    # an action the indirect policy never takes has no correlation (NaN), as the average skips
+    assert direct.mean() > np.nanmean(indirect) + 0.1
+    assert t1.indirect["average"] == pytest.approx(np.nanmean(indirect), abs=1e-6)
     assert t1.direct["average"] == pytest.approx(direct.mean(), abs=1e-6)
 
 
@@ -101,3 +103,29 @@ def test_spectrum_and_smoothing_by_hand():
     a, b = rng.random(30), rng.random(30)
     r = float(evaluate.weighted_corr(jnp.asarray(a), jnp.asarray(b), jnp.ones(30)))
     assert r == pytest.approx(np.corrcoef(a, b)[0, 1], abs=1e-5)
+
+
+def test_constant_series_have_no_correlation_and_no_rhythm():
+    """A model that never changes its prediction, or an action never coded, gets NaN (shown as
+    n/a), not a correlation of 0 that would enter the average or win a tie in Table II; a
+    series with no full window, or none left after removing the mean, has no rhythm."""
+    from mjxcoach.imitation import sweep
+
+    rng = np.random.default_rng(1)
+    b, w = jnp.asarray(rng.random(40)), jnp.ones(40)
+    assert np.isnan(float(evaluate.weighted_corr(jnp.full(40, 0.3), b, w)))
+    assert np.isnan(float(evaluate.weighted_corr(b, jnp.zeros(40), w)))
+    assert np.isfinite(float(evaluate.weighted_corr(b, b**2, w)))
+    short = evaluate.power_spectrum(np.ones((1, 60), bool), np.ones((1, 60), bool), 120)
+    assert np.isnan(evaluate.cosine(short, short))
+    flat = evaluate.power_spectrum(np.ones((1, 240), bool), np.ones((1, 240), bool), 120, True)
+    assert np.isnan(evaluate.cosine(flat, flat))
+    # the sweep summary: NaN entries leave the averages, a -1 (no group) leaves the modes
+    t1 = np.array([[0.2, np.nan, 0.4, 0.1, 0.3], [0.4, np.nan, 0.2, 0.3, 0.1]])
+    first = np.array([[1, 2, 3, -1, 0], [1, 2, 4, -1, 0]])
+    out = sweep.summarize(sweep.SweepMetrics(t1, t1, t1, first, first))
+    assert out["table1_direct"]["mean"][1] is None
+    assert out["table1_direct"]["mean"][0] == pytest.approx(0.3)
+    assert out["table1_direct"]["average_mean"] == pytest.approx(0.25)
+    assert out["table2_first_mode"][3] == -1 and out["table2_first_mode_share"][3] == 0.0
+    assert out["table2_first_mode"][0] == 1 and out["table2_first_mode_share"][0] == 1.0

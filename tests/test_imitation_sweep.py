@@ -123,8 +123,11 @@ def test_stage_writes_the_sweep_and_its_summary(swept):
     assert summary["num_cohorts"] == 4
     np.testing.assert_allclose(summary["table1_direct"]["mean"], four["table1_direct"].mean(0),
                                rtol=1e-5)
-    np.testing.assert_allclose(summary["table1_indirect"]["std"], four["table1_indirect"].std(0),
-                               rtol=1e-4, atol=1e-7)
+    # over the cohorts where the action has a correlation (NaN where a model never varies)
+    with np.errstate(invalid="ignore"):
+        want = np.nanstd(four["table1_indirect"].astype(np.float64), 0)
+    got = np.array([np.nan if v is None else v for v in summary["table1_indirect"]["std"]])
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-7)
     np.testing.assert_allclose(summary["table1_truth"]["average_mean"],
                                four["table1_truth"].mean(), rtol=1e-5)
     # hand count: the share of cohorts whose first group is the most frequent one

@@ -401,3 +401,16 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
     with pytest.raises(ConfigError, match="no such file"):
         stage.run(config, open_run_dir(tmp_path / "x", config),
                   pipeline.StageOptions(data=str(tmp_path / "nope.csv")))
+
+
+def test_shipped_library_only_for_its_own_table():
+    """The shipped skills hold serves and hitting states of the paper's table: a study on the
+    Air Hockey Challenge table falls back to the synthetic library and says why."""
+    from mjxcoach.teach import stage
+
+    lib, source = stage.find_library(get_config("quick"), pipeline.StageOptions())
+    assert source == f"`{stage.SHIPPED_LIBRARY}`"
+    ahc = get_config("quick", ["sim.table=ahc"])
+    lib, source = stage.find_library(ahc, pipeline.StageOptions())
+    assert source.startswith("the synthetic library") and "sim.table.length=1.6" in source
+    assert lib.num_skills == ahc.teach.library.num_synthetic

@@ -93,6 +93,14 @@ PRESETS: dict[str, dict] = {
 }
 
 
+def _numbers(value, length: int | None = None, whole: bool = False) -> bool:
+    """``value`` is a tuple/list of real numbers (of ``length``; whole numbers if ``whole``)."""
+    if not isinstance(value, (tuple, list)) or (length is not None and len(value) != length):
+        return False
+    real = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    return real and (not whole or all(float(v).is_integer() for v in value))
+
+
 def validate(c: ml_collections.ConfigDict) -> None:
     p = "imitation"
     require_positive(c, p, "cohort.num_children", "child.touch_rate", "direct.num_scales",
@@ -103,12 +111,16 @@ def validate(c: ml_collections.ConfigDict) -> None:
                      "robot.reminder_period_s", "teacher.hint_after_s")
     require(c.cohort.num_children >= 2, f"{p}.cohort.num_children", c.cohort.num_children,
             "must be >= 2 (leave-one-child-out)")
+    require(_numbers(c.cohort.session_seconds, 2, whole=True), f"{p}.cohort.session_seconds",
+            c.cohort.session_seconds, "must be (min, max): two whole numbers of seconds")
     lo, hi = c.cohort.session_seconds
     require(0 < lo <= hi, f"{p}.cohort.session_seconds", c.cohort.session_seconds,
             "must be (min, max) seconds with 0 < min <= max")
     require(lo >= c.evaluate.rhythm_window_s, f"{p}.cohort.session_seconds",
             c.cohort.session_seconds, f"min must be >= evaluate.rhythm_window_s "
             f"({c.evaluate.rhythm_window_s})")
+    require(_numbers(c.child.knowledge, 2), f"{p}.child.knowledge", c.child.knowledge,
+            "must be (lo, hi): two numbers in [0, 1]")
     k_lo, k_hi = c.child.knowledge
     require(0 <= k_lo <= k_hi <= 1, f"{p}.child.knowledge", c.child.knowledge,
             "must be (lo, hi) with 0 <= lo <= hi <= 1")
@@ -120,7 +132,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
         require_range(c, p, f"teacher.{name}", 0.0, 1.0)
     require_range(c, p, "teacher.hint_gap_s", 0, None)
     require_range(c, p, "direct.ridge", 0.0, None)
-    require(len(c.direct.ridges) > 0 and all(r >= 0 for r in c.direct.ridges),
+    require(_numbers(c.direct.ridges) and len(c.direct.ridges) > 0
+            and all(r >= 0 for r in c.direct.ridges),
             f"{p}.direct.ridges", c.direct.ridges, "must be a non-empty tuple of ridges >= 0")
     require_range(c, p, "evaluate.batch_size", 0, None)
     require_range(c, p, "sweep.num_cohorts", 0, None)
@@ -130,5 +143,6 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_range(c, p, "indirect.gamma", 0.0, 0.999)
     require(c.indirect.num_states >= 2, f"{p}.indirect.num_states", c.indirect.num_states,
             "must be >= 2")
-    require(len(c.loop.models) > 0 and all(m in ("direct", "indirect") for m in c.loop.models),
+    require(isinstance(c.loop.models, (tuple, list)) and len(c.loop.models) > 0
+            and all(m in ("direct", "indirect") for m in c.loop.models),
             f"{p}.loop.models", c.loop.models, "must be a tuple of direct, indirect")

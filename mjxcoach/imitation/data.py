@@ -138,7 +138,8 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
         values[col] = raw.isin(("1", "1.0")).to_numpy()
     t_raw = df["t"].str.strip()
     t_num = pd.to_numeric(t_raw, errors="coerce").to_numpy()
-    bad = ~np.isfinite(t_num) | (np.round(t_num) != t_num)
+    with np.errstate(invalid="ignore"):  # beyond 2**53 a float has no whole seconds to tell
+        bad = ~np.isfinite(t_num) | (np.round(t_num) != t_num) | (np.abs(t_num) > 2.0**53)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise DataError(f"{path}: line {line[i]}, column t: value {df['t'].iloc[i]!r} is not "

@@ -65,12 +65,15 @@ def gaussian_smooth(x, mask, sigma: float):
 
 
 def weighted_corr(a, b, w):
-    """Pearson correlation of a and b with weights w (all [...]) -> scalar."""
+    """Pearson correlation of a and b with weights w (all [...]) -> scalar; NaN where either
+    side is constant (a weighted standard deviation below 1e-6): a model that never changes its
+    prediction, or an action that is never coded, has no correlation, not a zero one."""
     tot = jnp.maximum(w.sum(), 1e-12)
     ma, mb = (w * a).sum() / tot, (w * b).sum() / tot
     cov = (w * (a - ma) * (b - mb)).sum()
     va, vb = (w * (a - ma) ** 2).sum(), (w * (b - mb) ** 2).sum()
-    return cov / jnp.sqrt(jnp.maximum(va * vb, 1e-30))
+    defined = (va > 1e-12 * tot) & (vb > 1e-12 * tot)
+    return jnp.where(defined, cov / jnp.sqrt(jnp.maximum(va * vb, 1e-30)), jnp.nan)
 
 
 def _held_out(per_fold, child):
@@ -144,11 +147,15 @@ def _selection_fn(C: int, S: int, newton_iters: int, batch_size: int, sigma: flo
             out = _batched_map(lambda t: score(*t), (a_idx, g1, g2), batch_size)
             return out.reshape(NUM_ACTIONS, G)
 
+        def pick(scores):  # -1 where no group has a defined score (e.g. the action never occurs)
+            best = jnp.argmax(jnp.nan_to_num(scores, nan=-2.0), -1)
+            return jnp.where(jnp.all(jnp.isnan(scores), -1), -1, best)
+
         s1 = round_scores(None)
-        first = jnp.argmax(jnp.nan_to_num(s1, nan=-2.0), -1)
-        s2 = round_scores(first)
-        s2 = jnp.where(jax.nn.one_hot(first, G) > 0, jnp.nan, s2)
-        second = jnp.argmax(jnp.nan_to_num(s2, nan=-2.0), -1)
+        first = pick(s1)
+        s2 = round_scores(jnp.maximum(first, 0))
+        s2 = jnp.where((jax.nn.one_hot(first, G) > 0) | (first[:, None] < 0), jnp.nan, s2)
+        second = pick(s2)
         return first, second, jnp.stack([s1, s2], 1)
 
     return run
@@ -197,6 +204,11 @@ def _num_children(sessions: Sessions) -> int:
     return int(np.max(np.asarray(sessions.child))) + 1
 
 
+def _nanmean(x) -> float:
+    x = np.asarray(x, np.float64)
+    return float(np.mean(x[~np.isnan(x)])) if np.any(~np.isnan(x)) else float("nan")
+
+
 def table1_jax(probs, action, mask, sigma: float):
     """[N, T, 5] probabilities -> [5] pooled correlations with the smoothed actions (jittable)."""
     targets = jax.nn.one_hot(action, NUM_ACTIONS)
@@ -221,11 +233,16 @@ def power_spectrum(binary, mask, window: int, demean: bool = False):
             if demean:
                 w = w - w.mean()
             specs.append(np.abs(np.fft.rfft(w)) ** 2)
-    return np.mean(specs, 0) if specs else np.zeros(window // 2 + 1)
+    return np.mean(specs, 0) if specs else np.full(window // 2 + 1, np.nan)
 
 
 def cosine(a, b) -> float:
-    return float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-30))
+    """Cosine similarity; NaN where a spectrum is undefined (no full window) or zero (a series
+    with no rhythm, e.g. a robot that acts every second, once each window's mean is removed)."""
+    norm = np.linalg.norm(a) * np.linalg.norm(b)
+    if not np.isfinite(norm) or norm < 1e-30:
+        return float("nan")
+    return float(a @ b / norm)
 
 
 def rhythm(sessions: Sessions, model_probs: dict, window: int, samples: int, seed: int = 0):
@@ -325,7 +342,8 @@ def evaluate(config, sessions: Sessions, key) -> Evaluation:
     r_ind = table1_correlations(indirect, sessions, sigma)
     table1 = {a: {"direct": float(r_dir[i]), "indirect": float(r_ind[i])}
               for i, a in enumerate(ACTIONS)}
-    table1["Average"] = {"direct": float(r_dir.mean()), "indirect": float(r_ind.mean())}
+    # the average over the actions that have a correlation (an action never coded has none)
+    table1["Average"] = {"direct": _nanmean(r_dir), "indirect": _nanmean(r_ind)}
     sweep = {r: table1_correlations(direct_all[i], sessions, sigma).tolist()
              for i, r in enumerate(ridges)}
     table2 = {a: (int(first[i]), int(second[i])) for i, a in enumerate(ACTIONS)}

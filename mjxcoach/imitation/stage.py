@@ -38,7 +38,8 @@ def _md_table(df: pd.DataFrame, floatfmt: str = ".4f") -> str:
     cols = list(df.columns)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for _, row in df.iterrows():
-        cells = [format(v, floatfmt) if isinstance(v, float) else str(v) for v in row]
+        cells = [("n/a" if np.isnan(v) else format(v, floatfmt)) if isinstance(v, float)
+                 else str(v) for v in row]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -113,7 +114,6 @@ def sweep_cohorts(c, key, run, devices: int | None = None) -> list[str]:
                                   cohort_batch=int(c.sweep.cohort_batch))
     summary = sweep_lib.summarize(metrics)
     actions = data_lib.ACTIONS
-    labels = features_lib.GROUP_LABELS
     columns = {"direct": metrics.table1_direct, "indirect": metrics.table1_indirect,
                "truth": metrics.table1_truth, "first": metrics.table2_first,
                "second": metrics.table2_second}
@@ -130,13 +130,13 @@ def sweep_cohorts(c, key, run, devices: int | None = None) -> list[str]:
         t = summary[f"table1_{m}"]
         mean, std = (t["average_mean"], t["average_std"]) if i is None else (t["mean"][i],
                                                                             t["std"][i])
-        return f"{mean:.3f} ± {std:.3f}"
+        return "n/a" if mean is None else f"{mean:.3f} ± {std:.3f}"
 
     names = (("direct", "direct"), ("indirect", "indirect"), ("truth", "ground-truth policy"))
     table = pd.DataFrame([{"action": label, **{title: cell(m, i) for m, title in names}}
                           for i, label in enumerate(data_lib.ACTION_LABELS)]
                          + [{"action": "Average", **{title: cell(m) for m, title in names}}])
-    modes = ", ".join(f"{a}: {labels[g]} ({share:.0%})" for a, g, share in zip(
+    modes = ", ".join(f"{a}: {_group_label(g)} ({share:.0%})" for a, g, share in zip(
         actions, summary["table2_first_mode"], summary["table2_first_mode_share"]))
     return [f"## Sweep over {n} simulated cohorts (Table I, mean ± std across cohorts)", "",
             _md_table(table), "",
@@ -145,6 +145,32 @@ def sweep_cohorts(c, key, run, devices: int | None = None) -> list[str]:
             f"as above. Table II, the most frequent first group per action (share of cohorts): "
             f"{modes}. Per cohort: [sweep.csv](sweep.csv); summary: [sweep.json](sweep.json).",
             ""]
+
+
+def _json_nan(v):
+    if isinstance(v, dict):
+        return {k: _json_nan(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_json_nan(x) for x in v]
+    return None if isinstance(v, float) and np.isnan(v) else v
+
+
+def _group_label(g: int) -> str:
+    """Table II cell: a feature group, or n/a where no group has a correlation (-1)."""
+    return features_lib.GROUP_LABELS[g] if g >= 0 else "n/a (action never coded)"
+
+
+def _fmt(x, digits: int = 3) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _policy_note(policy) -> str:
+    """A warning where the deployable indirect policy never chooses no action."""
+    policy = np.asarray(policy)
+    if (policy == data_lib.ACTIONS.index("none")).any():
+        return ""
+    return (" The deployable indirect policy takes an action in every HMM state, so the robot "
+            "acts every second; its Table I entries for the actions it never takes are n/a.")
 
 
 def run(config, run, options) -> str:
@@ -190,14 +216,14 @@ def run(config, run, options) -> str:
                        for a in (*data_lib.ACTIONS, "Average")])
     t1.loc[t1.action == "Average", "action"] = "average"
     t1.to_csv(run.path / "table1.csv", index=False)
-    labels = features_lib.GROUP_LABELS
-    t2 = pd.DataFrame([dict(action=a, first=labels[f], second=labels[s])
+    t2 = pd.DataFrame([dict(action=a, first=_group_label(f), second=_group_label(s))
                        for a, (f, s) in ev.table2.items()])
     t2.to_csv(run.path / "table2.csv", index=False)
-    sweep = pd.DataFrame([dict(ridge=r, **dict(zip(data_lib.ACTIONS, v)), average=np.mean(v))
+    sweep = pd.DataFrame([dict(ridge=r, **dict(zip(data_lib.ACTIONS, v)),
+                               average=evaluate_lib._nanmean(v))
                           for r, v in ev.ridge_sweep.items()])
     sweep.to_csv(run.path / "ridge_sweep.csv", index=False)
-    rhythm = {k: v for k, v in ev.rhythm.items()}
+    rhythm = {k: _json_nan(v) for k, v in ev.rhythm.items()}  # NaN (no full window) -> null
     run.write_json("rhythm.json", rhythm)
     run.write_json("relationships.json", ev.relationships)
     oracle = None
@@ -211,7 +237,7 @@ def run(config, run, options) -> str:
 
     fig4_kernels(sessions, run.figures / "fig4_kernels.png", num_scales=int(c.direct.num_scales))
     fig5_relationships(ev.relationships, run.figures / "fig5_relationships.png")
-    fig_spectra({k: np.asarray(v) for k, v in rhythm["spectra"].items()},
+    fig_spectra({k: np.asarray(v, float) for k, v in rhythm["spectra"].items()},
                 int(c.evaluate.rhythm_window_s), run.figures / "spectra.png")
 
     sweep_lines = []
@@ -244,7 +270,7 @@ def run(config, run, options) -> str:
     md_t1 = t1.copy()
     md_t1["action"] = list(data_lib.ACTION_LABELS) + ["Average"]
     if oracle is not None:
-        md_t1["ground-truth policy"] = list(oracle) + [float(np.mean(oracle))]
+        md_t1["ground-truth policy"] = list(oracle) + [evaluate_lib._nanmean(oracle)]
     md_t2 = t2.copy()
     md_t2["action"] = list(data_lib.ACTION_LABELS)
     loop_cols = ["model", "iteration", "intervention_rate", "robot_action_rate",
@@ -254,7 +280,10 @@ def run(config, run, options) -> str:
         f"Data: {source}.", *notes, "",
         "## Table I: leave-one-child-out correlation with the smoothed (2 s) actions", "",
         _md_table(md_t1), "",
-        (f"Direct model ridge {c.direct.ridge} (sum of cross-entropy + ridge/2 |W|^2); sweep in "
+        ("The target is the triad's action in each second, teacher or robot merged as in the "
+         "model's 5 actions (the robot's reminder counts as a repeat); n/a: the model never "
+         "varies its prediction, or the action is never coded (the average skips these). "
+         f"Direct model ridge {c.direct.ridge} (sum of cross-entropy + ridge/2 |W|^2); sweep in "
          "[ridge_sweep.csv](ridge_sweep.csv) (not used to pick the ridge). "
          + ("The ground-truth column correlates the simulator's own teaching policy with the "
             "same smoothed actions: the ceiling for any model." if oracle is not None else "")),
@@ -262,32 +291,49 @@ def run(config, run, options) -> str:
         "## Table II: sequential feature-group selection (action vs rest)", "",
         _md_table(md_t2), "",
         "First-round LOCO correlation of the chosen group: " + ", ".join(
-            f"{a} {np.nanmax(sel[i, 0]):.3f}" for i, a in enumerate(data_lib.ACTIONS)) + ".",
+            f"{a} {_fmt(np.max(sel[i, 0], initial=-np.inf, where=~np.isnan(sel[i, 0])))}"
+            for i, a in enumerate(data_lib.ACTIONS)) + ".",
         "",
         "## Rhythm (cosine of action/no-action power spectra, 2-minute windows)", "",
-        f"direct {rhythm['direct']:.4f}, indirect {rhythm['indirect']:.4f}, fixed-frequency "
-        f"baseline {rhythm['baseline']:.4f} (paper: 0.9687, 0.9420, 0.9115); without each "
-        f"window's mean: direct {rhythm['direct_demeaned']:.4f}, indirect "
-        f"{rhythm['indirect_demeaned']:.4f}, baseline {rhythm['baseline_demeaned']:.4f}. "
-        f"{rhythm['num_windows']} windows. [rhythm.json](rhythm.json)", "",
+        f"direct {_fmt(rhythm['direct'], 4)}, indirect {_fmt(rhythm['indirect'], 4)}, "
+        f"fixed-frequency baseline {_fmt(rhythm['baseline'], 4)} (paper: 0.9687, 0.9420, "
+        f"0.9115); without each window's mean: direct {_fmt(rhythm['direct_demeaned'], 4)}, "
+        f"indirect {_fmt(rhythm['indirect_demeaned'], 4)}, baseline "
+        f"{_fmt(rhythm['baseline_demeaned'], 4)}. {rhythm['num_windows']} windows. "
+        + ("" if rhythm["num_windows"] else
+           f"No session lasts `imitation.evaluate.rhythm_window_s` = "
+           f"{c.evaluate.rhythm_window_s} s, so the rhythm is not computed (n/a). ")
+        + "[rhythm.json](rhythm.json)", "",
         "![spectra](figures/spectra.png)", "",
         "## Learned relationships (Fig. 5) and the kernels (Fig. 4)", "",
         "![fig5](figures/fig5_relationships.png)", "",
         "![fig4](figures/fig4_kernels.png)", "",
         f"Indirect policies per fold (action per HMM state): "
         f"{json.dumps([[data_lib.ACTIONS[a] for a in p] for p in ev.indirect_policies[:3]])} "
-        f"... (reward `{c.indirect.reward}`).", "",
+        f"... (reward `{c.indirect.reward}`)." + _policy_note(policy), "",
         *sweep_lines,
         "## Closing the loop (simulated teacher intervenes where the robot departs)", "",
+        *([f"With `--data` there is no model of the teacher to deploy against, so this section "
+           f"runs on a **simulated** cohort (`imitation.cohort`, teacher `imitation.teacher`), "
+           f"not on `{options.data}`.", ""] if options.data else []),
         _md_table(loop_df[loop_cols], ".3f"), "",
         "![loop](figures/loop.png)", "",
     ]
-    first_int = loop_df[loop_df.iteration == 0].intervention_rate.iloc[0]
+    base = loop_df[loop_df.iteration == 0].iloc[0]
+    first_int = base.intervention_rate
     for model, g in loop_df.groupby("model"):
         last = g.iloc[-1]
         verdict = ("falls" + (" to zero" if last.intervention_rate == 0 else
                               " but does not reach zero")
                    if last.intervention_rate < first_int else "does not fall")
+        if last.intervention_rate < first_int and (last.robot_matches_wanted
+                                                   <= base.robot_matches_wanted):
+            # she only steps in for a missing or different action; a robot that acts when
+            # she wants none lowers the rate without following her policy
+            verdict += ("; it falls only because the robot over-acts, not because it follows "
+                        f"her policy better (her wanted action in {last.robot_matches_wanted:.0%}"
+                        f" of the seconds, the fixed-frequency robot's "
+                        f"{base.robot_matches_wanted:.0%})")
         lines.append(f"{model}: the intervention rate {verdict}: {first_int:.3f} with the "
                      f"fixed-frequency robot, {last.intervention_rate:.3f} after {len(g) - 1} "
                      f"iteration(s), while the robot acts in {last.robot_action_rate:.0%} of "

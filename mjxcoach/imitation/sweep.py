@@ -17,6 +17,7 @@ over that axis; ``shard_map`` compiles the single-device program once.)
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import jax
@@ -75,6 +76,14 @@ def make_cohort_eval(config):
     return one
 
 
+def _number(x) -> float | None:
+    return None if np.isnan(x) else float(x)
+
+
+def _listed(x) -> list:
+    return [_number(v) for v in x]
+
+
 def check_num_cohorts(num_cohorts: int, devices: int | None = None, field: str = FIELD):
     """The mesh of ``devices`` devices, after checking that ``num_cohorts`` splits evenly over
     it (the error names ``field``); cheap, so a stage can fail before its long work."""
@@ -127,12 +136,15 @@ def summarize(metrics: SweepMetrics) -> dict:
     out = {}
     for name in ("table1_direct", "table1_indirect", "table1_truth"):
         x = np.asarray(getattr(metrics, name), np.float64)
-        out[name] = {"mean": x.mean(0).tolist(), "std": x.std(0).tolist(),
-                     "average_mean": float(x.mean(1).mean()),
-                     "average_std": float(x.mean(1).std())}
-    first = np.asarray(metrics.table2_first)
-    modes = [np.bincount(col, minlength=features_lib.NUM_CHANNELS) for col in first.T]
-    out["table2_first_mode"] = [int(m.argmax()) for m in modes]
-    out["table2_first_mode_share"] = [float(m.max() / m.sum()) for m in modes]
+        with warnings.catch_warnings():  # an action no cohort coded: NaN (JSON null), no warning
+            warnings.simplefilter("ignore", RuntimeWarning)
+            avg = np.nanmean(x, 1)
+            out[name] = {"mean": _listed(np.nanmean(x, 0)), "std": _listed(np.nanstd(x, 0)),
+                         "average_mean": _number(np.nanmean(avg)),
+                         "average_std": _number(np.nanstd(avg))}
+    first = np.asarray(metrics.table2_first)  # -1: no group chosen (the action never coded)
+    modes = [np.bincount(col[col >= 0], minlength=features_lib.NUM_CHANNELS) for col in first.T]
+    out["table2_first_mode"] = [int(m.argmax()) if m.sum() else -1 for m in modes]
+    out["table2_first_mode_share"] = [float(m.max() / len(first)) for m in modes]
     out["num_cohorts"] = int(first.shape[0])
     return out

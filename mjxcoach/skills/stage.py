@@ -87,7 +87,7 @@ _MUST_MATCH = ("table.length", "table.width", "goal.center", "goal.size",
 def load_expert_policy(folder, config):
     """(env, policy(state) -> action) of a saved expert; its sim config must match ours."""
     expert, trained, network = networks.load_expert(folder)
-    key, ours, theirs = _table_mismatch(config, trained)
+    key, ours, theirs = table_mismatch(config, trained)
     if key is not None:
         raise discover.SkillDiscoveryError(
             f"the expert at {folder} was trained with sim.{key}={theirs!r} but this run has "
@@ -99,7 +99,7 @@ def load_expert_policy(folder, config):
     return env, lambda state: act(state.obs)
 
 
-def _table_mismatch(config, other):
+def table_mismatch(config, other):
     """(key, ours, theirs) of the first ``_MUST_MATCH`` field that differs, else Nones."""
     for key in _MUST_MATCH:
         ours, theirs = config.sim, other.sim
@@ -126,7 +126,7 @@ def load_shipped(config, run, shipped: pathlib.Path = SHIPPED) -> SkillLibrary:
     library = load_json(shipped / "skills.json")  # validates it before anything is copied
     if (shipped / "config.json").exists():
         discovered = config_lib.from_json((shipped / "config.json").read_text())
-        key, ours, theirs = _table_mismatch(config, discovered)
+        key, ours, theirs = table_mismatch(config, discovered)
         if key is not None:
             raise discover.SkillDiscoveryError(
                 f"--from-checkpoint: the shipped skill library at {shipped} was discovered with "

@@ -126,6 +126,9 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_positive(c, p, "protocol.training", "protocol.participants_per_group",
                      "zpdes.zone_size", "zpdes.window", "zpdes.tau", "zpdes.temperature",
                      "library.num_synthetic", "learner.kernel_grid", "power.replications")
+    require(c.protocol.participants_per_group >= 2, "teach.protocol.participants_per_group",
+            c.protocol.participants_per_group,
+            "must be >= 2: the 2x2 ANOVA needs 2 per group (stats.MIN_PER_GROUP)")
     require(isinstance(c.power.chunk, int) and c.power.chunk >= 0, "teach.power.chunk",
             c.power.chunk, "must be an integer >= 0: replications per compiled call, 0 = all "
             "in one call")

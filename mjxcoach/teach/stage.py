@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from mjxcoach import config as config_lib
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import plt, save_figure
@@ -44,13 +45,25 @@ def find_library(config, options):
     skills_dir = options.inputs.get("skills")
     candidates = ([pathlib.Path(skills_dir) / "skills.json"] if skills_dir else []) + [
         SHIPPED_LIBRARY]
+    why = "no skills.json found"
     for path in candidates:
-        if path.exists():
-            return library_lib.load_json(path), f"`{path}`"
+        if not path.exists():
+            continue
+        if path == SHIPPED_LIBRARY and (path.parent / "config.json").exists():
+            # the shipped library holds serves and hitting states of its own table
+            from mjxcoach.skills.stage import table_mismatch  # noqa: PLC0415
+
+            shipped = config_lib.from_json((path.parent / "config.json").read_text())
+            field, ours, theirs = table_mismatch(config, shipped)
+            if field is not None:
+                why = (f"the shipped `{path}` was discovered with sim.{field}={theirs!r}, this "
+                       f"run has sim.{field}={ours!r}")
+                continue
+        return library_lib.load_json(path), f"`{path}`"
     key = jax.random.PRNGKey(config.seed + 1)
     lib = library_lib.synthetic_library(config, config.teach.library.num_synthetic, key,
                                         config.teach.library.bank_fraction)
-    return lib, "the synthetic library (no skills.json found; `mjxcoach.skills.library`)"
+    return lib, f"the synthetic library ({why}; `mjxcoach.skills.library`)"
 
 
 def round_function(config):
