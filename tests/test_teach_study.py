@@ -384,11 +384,26 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
     anova = pd.read_csv(run.path / "anova.csv")
     assert list(anova.columns) == ["effect", "F", "df1", "df2", "p", "eta2"]
     assert anova["df2"].tolist() == [8, 8, 8]  # 12 participants, 4 cells
-    answers = pd.DataFrame({"participant": [f"p{i}" for i in range(8)],
-                            "group": np.repeat(GROUPS, 2)})
+    # answers from 2 of the 3 participants of each group (each in the group they played in)
+    played = pd.read_csv(run.path / "rounds.csv").groupby("participant")["group"].first()
+    who = pd.concat([played[played == g].iloc[:2] for g in GROUPS])
+    answers = pd.DataFrame({"participant": who.index, "group": who.to_numpy()})
     for column, (lo, hi) in questionnaires.RANGES.items():
         answers[column] = np.random.default_rng(0).integers(lo, hi + 1, 8)
     answers.to_csv(tmp_path / "answers.csv", index=False)
+    # answers of someone who played no rounds, or in another group, are refused, naming them
+    for i in range(2):
+        wrong = answers.copy()
+        if i == 0:
+            wrong.loc[0, "participant"] = "stranger"
+        else:  # the first random and the first partition participant swap groups
+            wrong.loc[[0, 2], "group"] = [GROUPS[1], GROUPS[0]]
+        wrong.to_csv(tmp_path / f"wrong{i}.csv", index=False)
+        with pytest.raises(ConfigError, match="stranger' has no rounds" if i == 0 else
+                           f"participant '{who.index[0]}' is in group {GROUPS[1]} there but in "
+                           f"{GROUPS[0]} in --data"):
+            stage.run(config, open_run_dir(tmp_path / f"w{i}", config), pipeline.StageOptions(
+                data=str(run.path / "rounds.csv"), questionnaires=str(tmp_path / f"wrong{i}.csv")))
     again = open_run_dir(tmp_path / "data", config)
     section = stage.run(config, again, pipeline.StageOptions(
         data=str(run.path / "rounds.csv"), questionnaires=str(tmp_path / "answers.csv")))

@@ -177,6 +177,22 @@ def _markdown_table(frame: pd.DataFrame, floatfmt: str = "{:.3g}") -> str:
     return "\n".join(lines)
 
 
+def check_same_participants(rounds: pd.DataFrame, scores: pd.DataFrame, data, answers) -> None:
+    """With both --data and --questionnaires: every participant who answered played the rounds,
+    in the same group (a participant without answers is allowed: the questionnaire analysis
+    uses those who answered)."""
+    played = rounds.groupby("participant")["group"].first()
+    unknown = [q for q in scores["participant"] if q not in played.index]
+    if unknown:
+        raise ConfigError(f"--questionnaires {answers}: participant {unknown[0]!r} has no rounds "
+                          f"in --data {data}" + (f" ({len(unknown)} such participants)"
+                                                 if len(unknown) > 1 else ""))
+    for q, group in zip(scores["participant"], scores["group"]):
+        if played[q] != group:
+            raise ConfigError(f"--questionnaires {answers}: participant {q!r} is in group "
+                              f"{group} there but in {played[q]} in --data {data}")
+
+
 def run(config, run, options) -> str:
     teach = config.teach
     power_table = expected = None
@@ -194,6 +210,8 @@ def run(config, run, options) -> str:
             frame = study.load_rounds(path)
         except study.DataError as e:
             raise ConfigError(str(e)) from None
+        if scores is not None:
+            check_same_participants(frame, scores, path, options.questionnaires)
         source = f"real study data `{path}` ({frame['participant'].nunique()} participants)"
         curves = {g: frame[frame["group"] == g].groupby("round")["outcome"].mean().to_numpy()
                   for g in GROUPS if (frame["group"] == g).any()}
