@@ -204,7 +204,8 @@ def _num_children(sessions: Sessions) -> int:
     return int(np.max(np.asarray(sessions.child))) + 1
 
 
-def _nanmean(x) -> float:
+def mean_of_defined(x) -> float:
+    """Mean over the non-NaN entries (NaN if none): Table I's average skips undefined cells."""
     x = np.asarray(x, np.float64)
     return float(np.mean(x[~np.isnan(x)])) if np.any(~np.isnan(x)) else float("nan")
 
@@ -343,7 +344,7 @@ def evaluate(config, sessions: Sessions, key) -> Evaluation:
     table1 = {a: {"direct": float(r_dir[i]), "indirect": float(r_ind[i])}
               for i, a in enumerate(ACTIONS)}
     # the average over the actions that have a correlation (an action never coded has none)
-    table1["Average"] = {"direct": _nanmean(r_dir), "indirect": _nanmean(r_ind)}
+    table1["Average"] = {"direct": mean_of_defined(r_dir), "indirect": mean_of_defined(r_ind)}
     sweep = {r: table1_correlations(direct_all[i], sessions, sigma).tolist()
              for i, r in enumerate(ridges)}
     table2 = {a: (int(first[i]), int(second[i])) for i, a in enumerate(ACTIONS)}

@@ -220,7 +220,7 @@ def run(config, run, options) -> str:
                        for a, (f, s) in ev.table2.items()])
     t2.to_csv(run.path / "table2.csv", index=False)
     sweep = pd.DataFrame([dict(ridge=r, **dict(zip(data_lib.ACTIONS, v)),
-                               average=evaluate_lib._nanmean(v))
+                               average=evaluate_lib.mean_of_defined(v))
                           for r, v in ev.ridge_sweep.items()])
     sweep.to_csv(run.path / "ridge_sweep.csv", index=False)
     rhythm = {k: _json_nan(v) for k, v in ev.rhythm.items()}  # NaN (no full window) -> null
@@ -270,7 +270,7 @@ def run(config, run, options) -> str:
     md_t1 = t1.copy()
     md_t1["action"] = list(data_lib.ACTION_LABELS) + ["Average"]
     if oracle is not None:
-        md_t1["ground-truth policy"] = list(oracle) + [evaluate_lib._nanmean(oracle)]
+        md_t1["ground-truth policy"] = list(oracle) + [evaluate_lib.mean_of_defined(oracle)]
     md_t2 = t2.copy()
     md_t2["action"] = list(data_lib.ACTION_LABELS)
     loop_cols = ["model", "iteration", "intervention_rate", "robot_action_rate",
