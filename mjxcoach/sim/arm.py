@@ -42,9 +42,9 @@ def pinv(jac: jax.Array, rtol: float = 1e-3) -> jax.Array:
     Same cut as ``jnp.linalg.pinv(jac, rtol=rtol)`` (singular values at or below ``rtol`` times
     the largest count as zero), computed from the eigen-decomposition of the 2x2 Gram matrix
     ``jac @ jac.T`` (a rotation by half of ``atan2(2b, a - c)``; the small eigenvalue from the
-    determinant) instead of an SVD: under ``vmap``
-    on the CPU, jaxlib 0.10's batched LAPACK kernels deadlock XLA's thread pool at a thousand or
-    more rows (see ``mjxcoach.rl.atacom``); this lowers to plain element-wise ops.
+    determinant) instead of an SVD: under ``vmap`` on the CPU, jaxlib 0.10's batched LAPACK
+    kernels deadlock XLA's thread pool at a thousand or more rows (see ``mjxcoach.rl.atacom``);
+    this lowers to plain element-wise ops.
     """
     g = jac @ jac.T
     a, b, c = g[0, 0], g[0, 1], g[1, 1]

@@ -110,6 +110,14 @@ def table_mismatch(config, other):
     return None, None, None
 
 
+def shipped_table_mismatch(config, shipped: pathlib.Path = SHIPPED):
+    """:func:`table_mismatch` against the table the library in ``shipped`` was discovered on
+    (its ``config.json``); Nones where the folder has no config.json."""
+    if not (shipped / "config.json").exists():
+        return None, None, None
+    return table_mismatch(config, config_lib.from_json((shipped / "config.json").read_text()))
+
+
 def load_shipped(config, run, shipped: pathlib.Path = SHIPPED) -> SkillLibrary:
     """Copy the shipped skill library (``SHIPPED_FILES``) into ``run``; -> the library.
 
@@ -124,15 +132,13 @@ def load_shipped(config, run, shipped: pathlib.Path = SHIPPED) -> SkillLibrary:
             "and copy its run's skills.json, regions.json, config.json and "
             "figures/skills_sheet.png there, or run without --from-checkpoint")
     library = load_json(shipped / "skills.json")  # validates it before anything is copied
-    if (shipped / "config.json").exists():
-        discovered = config_lib.from_json((shipped / "config.json").read_text())
-        key, ours, theirs = table_mismatch(config, discovered)
-        if key is not None:
-            raise discover.SkillDiscoveryError(
-                f"--from-checkpoint: the shipped skill library at {shipped} was discovered with "
-                f"sim.{key}={theirs!r} but this run has sim.{key}={ours!r}: run with "
-                f"--set sim.{key}={theirs!r}, or without --from-checkpoint to discover skills "
-                "for this table")
+    key, ours, theirs = shipped_table_mismatch(config, shipped)
+    if key is not None:
+        raise discover.SkillDiscoveryError(
+            f"--from-checkpoint: the shipped skill library at {shipped} was discovered with "
+            f"sim.{key}={theirs!r} but this run has sim.{key}={ours!r}: run with "
+            f"--set sim.{key}={theirs!r}, or without --from-checkpoint to discover skills "
+            "for this table")
     for name, target in SHIPPED_FILES.items():
         (run.path / target).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(shipped / name, run.path / target)

@@ -26,7 +26,6 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from mjxcoach import config as config_lib
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import plt, save_figure
@@ -49,12 +48,11 @@ def find_library(config, options):
     for path in candidates:
         if not path.exists():
             continue
-        if path == SHIPPED_LIBRARY and (path.parent / "config.json").exists():
+        if path == SHIPPED_LIBRARY:
             # the shipped library holds serves and hitting states of its own table
-            from mjxcoach.skills.stage import table_mismatch  # noqa: PLC0415
+            from mjxcoach.skills.stage import shipped_table_mismatch  # noqa: PLC0415
 
-            shipped = config_lib.from_json((path.parent / "config.json").read_text())
-            field, ours, theirs = table_mismatch(config, shipped)
+            field, ours, theirs = shipped_table_mismatch(config, path.parent)
             if field is not None:
                 why = (f"the shipped `{path}` was discovered with sim.{field}={theirs!r}, this "
                        f"run has sim.{field}={ours!r}")
