@@ -45,6 +45,7 @@ from mjxcoach.imitation import features as F
 from mjxcoach.imitation import iohmm, planning, triad
 from mjxcoach.imitation import sweep as sweep_lib
 from mjxcoach.imitation.data import NUM_ACTIONS, Sessions
+from mjxcoach.io.rundir import json_safe
 
 
 def _jax_fns(c, C):
@@ -313,16 +314,17 @@ def main(argv=None):
         t0 = time.perf_counter()
         res = jax.block_until_ready(sweep(keys))
         sweep_s = time.perf_counter() - t0
-        t_dir, t_ind = np.asarray(res.table1_direct), np.asarray(res.table1_indirect)
-        f1 = np.asarray(res.table2_first)
+        res = sweep_lib.SweepMetrics(*(np.asarray(x) for x in jax.device_get(res)))
+        summary = sweep_lib.summarize(res)  # over the cohorts that coded each action
         rows.append(dict(benchmark="imitation_speed", side=f"jax sweep x{args.cohorts}",
                          seconds=sweep_s, compile_and_first_s=first_sweep,
                          cohorts_per_s=args.cohorts / sweep_s, devices=n_devices,
                          cohort_batch=args.cohort_batch,
-                         table1_direct_mean=t_dir.mean(0).tolist(),
-                         table1_direct_sd=t_dir.std(0).tolist(),
-                         table1_indirect_mean=t_ind.mean(0).tolist(),
-                         feedback_first_is_correct_touch=float((f1[:, 3] == 0).mean())))
+                         table1_direct_mean=summary["table1_direct"]["mean"],
+                         table1_direct_sd=summary["table1_direct"]["std"],
+                         table1_indirect_mean=summary["table1_indirect"]["mean"],
+                         feedback_first_is_correct_touch=float(
+                             (np.asarray(res.table2_first)[:, 3] == 0).mean())))
     meta = dict(device=str(jax.devices()[0]), backend=jax.default_backend(),
                 cpu=platform.processor() or platform.machine(), jax=jax.__version__,
                 date=datetime.datetime.now().isoformat(timespec="seconds"),
@@ -330,11 +332,12 @@ def main(argv=None):
     for r in rows:
         r.update(meta)
         if args.json:
-            print(json.dumps(r))
+            print(json.dumps(json_safe(r)))
     if args.out:
         out = pathlib.Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps({"benchmark": "imitation_speed", "rows": rows}, indent=2) + "\n")
+        out.write_text(json.dumps(json_safe({"benchmark": "imitation_speed", "rows": rows}),
+                                  indent=2) + "\n")
     if not args.json:
         print(f"{'side':<36} {'seconds':>9}  notes")
         for r in rows:

@@ -5,6 +5,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from mjxcoach import config as config_lib
@@ -91,6 +92,19 @@ def test_help_lists_every_stage():
     assert out.returncode == 0
     for stage in ("sim", "expert", "skills", "study", "imitation", "all"):
         assert f"  {stage} " in out.stdout
+
+
+def test_run_dir_json_is_strict_with_nan_as_null(tmp_path):
+    run = open_run_dir(tmp_path / "r", config_lib.get_config("quick"))
+    data = {"a": np.float32(np.nan), "b": [1.5, float("inf")], "c": np.array([0.25, np.nan]),
+            "d": {"e": (np.int64(3), "x")}}
+    text = run.write_json("x.json", data).read_text()
+
+    def refuse(token):
+        raise ValueError(token)
+
+    assert json.loads(text, parse_constant=refuse) == {
+        "a": None, "b": [1.5, None], "c": [0.25, None], "d": {"e": [3, "x"]}}
 
 
 def test_run_dir_never_silently_overwritten(tmp_path):

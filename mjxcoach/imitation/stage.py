@@ -32,6 +32,7 @@ from mjxcoach.imitation import sweep as sweep_lib
 from mjxcoach.imitation import triad
 from mjxcoach.io.checkpoints import save_pytree
 from mjxcoach.io.figures import save_figure
+from mjxcoach.io.rundir import json_safe
 
 
 def _md_table(df: pd.DataFrame, floatfmt: str = ".4f") -> str:
@@ -147,14 +148,6 @@ def sweep_cohorts(c, key, run, devices: int | None = None) -> list[str]:
             ""]
 
 
-def _json_nan(v):
-    if isinstance(v, dict):
-        return {k: _json_nan(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_json_nan(x) for x in v]
-    return None if isinstance(v, float) and np.isnan(v) else v
-
-
 def _group_label(g: int) -> str:
     """Table II cell: a feature group, or n/a where no group has a correlation (-1)."""
     return features_lib.GROUP_LABELS[g] if g >= 0 else "n/a (action never coded)"
@@ -223,7 +216,7 @@ def run(config, run, options) -> str:
                                average=evaluate_lib.mean_of_defined(v))
                           for r, v in ev.ridge_sweep.items()])
     sweep.to_csv(run.path / "ridge_sweep.csv", index=False)
-    rhythm = {k: _json_nan(v) for k, v in ev.rhythm.items()}  # NaN (no full window) -> null
+    rhythm = json_safe(ev.rhythm)  # NaN (no full window) -> None, null in the JSON
     run.write_json("rhythm.json", rhythm)
     run.write_json("relationships.json", ev.relationships)
     oracle = None

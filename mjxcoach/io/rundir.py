@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import pathlib
 import tempfile
@@ -52,8 +53,10 @@ class RunDir:
         append_jsonl(self.metrics_path, metrics)
 
     def write_json(self, name: str, data: Any) -> pathlib.Path:
+        """``data`` as strict JSON (NaN and infinities written as null) to ``name``."""
         out = self.path / name
-        atomic_write_text(out, json.dumps(data, indent=2, sort_keys=True, default=_json_default))
+        atomic_write_text(out, json.dumps(json_safe(data), indent=2, sort_keys=True,
+                                          allow_nan=False))
         return out
 
 
@@ -61,6 +64,20 @@ def _json_default(x):
     if hasattr(x, "tolist"):
         return x.tolist()
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def json_safe(v: Any) -> Any:
+    """``v`` with arrays as lists and every non-finite float (NaN: undefined, e.g. a correlation
+    of a constant series) as None, so that it is strict JSON (null) for any reader."""
+    if hasattr(v, "tolist"):  # NumPy / JAX arrays and scalars
+        v = v.tolist()
+    if isinstance(v, dict):
+        return {k: json_safe(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [json_safe(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
 
 
 def atomic_write_text(path: os.PathLike, text: str) -> None:
