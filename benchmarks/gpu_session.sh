@@ -10,6 +10,9 @@
 # PART 5 [TIMEOUT]: continue the paper expert of part 2 or 6 (cut at its time limit), pack it
 # PART 6: all in one call: short sim, study and imitation benchmarks, then 300 s of the expert
 # PART 7: the least: the sim benchmark at two large batches, 1,000 study replications (~3 min)
+# PART 8: what 2026-12-15 left open: one MJX study at lookahead 1 and 4, and the PPO update's
+#         share (ours vs the raw env at 4,096 envs with 16 and 4 minibatches) (~9 min)
+# PART 9: the 1,000-cohort imitation sweep (compile + two sweeps, about 5 min on an H100)
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -21,14 +24,26 @@ sim_bench() {  # TIMEOUT BATCHES
   timeout "$1" python3 benchmarks/sim_throughput.py --batches "$2" \
     --json --out "$OUT/sim_throughput.json" 2>&1 | quiet | tee "$OUT/sim_log.txt"
 }
-study_bench() {  # TIMEOUT REPLICATIONS...
+study_bench() {  # TIMEOUT REPLICATIONS...: analytic studies, the NumPy loop, the agreement
   local limit=$1; shift
-  timeout "$limit" python3 benchmarks/study_throughput.py --replications "$@" --json \
+  timeout "$limit" python3 benchmarks/study_throughput.py --replications "$@" \
+    --mjx-replications 0 --json \
     --out "$OUT/study_throughput.json" 2>&1 | quiet | tee "$OUT/study_log.txt"
 }
-imitation() {  # TIMEOUT: the 1,000-cohort sweep in batched calls
-  timeout "$1" python3 benchmarks/imitation_speed.py --no-reference --cohorts 1000 \
-    --cohort-batch 50 --json 2>&1 | quiet | tee "$OUT/imitation_log.txt"
+imitation() {  # TIMEOUT [COHORTS]: the sweep in batched calls (default 1,000 cohorts)
+  timeout "$1" python3 benchmarks/imitation_speed.py --no-reference --cohorts "${2:-1000}" \
+    --cohort-batch 50 --repeats 1 --json --out "$OUT/imitation_speed.json" 2>&1 | quiet \
+    | tee "$OUT/imitation_log.txt"
+}
+mjx_study() {  # TIMEOUT: one study with MJX rounds at lookahead 1 and 4 (same outcomes)
+  timeout "$1" python3 benchmarks/study_throughput.py --replications 1 --mjx-replications 1 \
+    --mjx-lookahead 1 4 --agreement 0 --repeats 1 --json --out "$OUT/study_mjx.json" 2>&1 \
+    | quiet | tee "$OUT/study_mjx_log.txt"
+}
+ppo_share() {  # TIMEOUT MINIBATCHES: ours and the raw env, 1 M env steps at 4,096 envs
+  timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs 4096 \
+    --minibatches "$2" --steps $((4096 * 32 * 8)) --eval-serves 64 --skip brax --json \
+    --out "$OUT/ppo_minibatches_$2.json" 2>&1 | quiet | tee "$OUT/ppo_minibatches_$2_log.txt"
 }
 expert_bench() {  # TIMEOUT: ours vs brax PPO vs the raw envs at the paper's 4,096 envs
   timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs 4096 \
@@ -51,13 +66,15 @@ case "${1:-1}" in
   1)
     sim_bench 150 4096,65536,262144
     study_bench 150 1 100 1000
-    imitation 90
+    imitation 90 100
     expert_bench 170
     ;;
   2) train_expert 570 ;;
   3) sim_bench 120 4096,65536,262144; study_bench 120 1 1000; train_expert 150 ;;
   4) sim_bench 110 4096,65536,262144; study_bench 110 1 1000 ;;
   5) train_expert "${2:-570}" --resume ;;
-  6) sim_bench 95 4096,262144; study_bench 95 1 1000; imitation 55; train_expert 300 ;;
+  6) sim_bench 95 4096,262144; study_bench 95 1 1000; imitation 75 100; train_expert 280 ;;
   7) sim_bench 90 65536,262144; study_bench 80 1000 ;;
+  8) mjx_study 300; ppo_share 110 16; ppo_share 110 4 ;;
+  9) imitation 480 ;;
 esac

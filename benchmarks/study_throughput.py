@@ -5,7 +5,9 @@ Side by side in one run:
 * **analytic** - ``mjxcoach.teach.study.make_study`` (analytic round model), ``jax.vmap`` over R
   replications of the 28-participant study (5,180 rounds each), one jit-compiled call per R;
 * **mjx** - the same study with MJX rounds (``mjxcoach.teach.mjx_rounds``: the hand mallet in
-  ``AirHockeyEnv`` strikes the puck), R replications;
+  ``AirHockeyEnv`` strikes the puck), R replications, for each ``--mjx-lookahead`` L
+  (``teach.rounds.lookahead``: L rounds per call of the round model, every outcome branch
+  played at once; the same outcomes, L times fewer sequential MJX rollouts);
 * **numpy** - a plain NumPy + Python-loop implementation of the same protocol, ZPDES teacher,
   learner and analytic round model (written here, for this comparison), one participant-round at
   a time;
@@ -324,6 +326,9 @@ def main(argv=None):
     ap.add_argument("--replications", type=int, nargs="+", default=[1, 10, 100, 1000])
     ap.add_argument("--mjx-replications", type=int, nargs="+", default=[1],
                     help="studies with MJX rounds (0: none, only the --agreement rounds)")
+    ap.add_argument("--mjx-lookahead", type=int, nargs="+", default=[1, 4],
+                    help="teach.rounds.lookahead values for the MJX studies (rounds per call of "
+                         "the round model; the logs are the same for each)")
     ap.add_argument("--skip-mjx", action="store_true")
     ap.add_argument("--numpy-studies", type=int, default=1, help="studies for the NumPy loop")
     ap.add_argument("--agreement", type=int, default=1024, help="rounds (0: skip)")
@@ -356,12 +361,18 @@ def main(argv=None):
         from mjxcoach.teach import mjx_rounds
 
         round_fn = mjx_rounds.make_round_fn(config)
-        sim_mjx = study.make_study(config, library, protocol, round_fn)
-        for r in (r for r in args.mjx_replications if r > 0):  # 0: the agreement only
-            compile_s, seconds, logs = _bench(sim_mjx, r, 1)
-            record(model="mjx", replications=r, compile_s=compile_s, seconds=seconds,
-                   participant_rounds_per_s=r * rounds_per_study / seconds,
-                   success_rate=float(jnp.mean(logs.outcome)))
+        outcomes = {}
+        for lookahead in args.mjx_lookahead:
+            c = get_config("quick", {"teach.rounds.lookahead": lookahead})
+            sim_mjx = study.make_study(c, library, protocol, round_fn)
+            for r in (r for r in args.mjx_replications if r > 0):  # 0: the agreement only
+                compile_s, seconds, logs = _bench(sim_mjx, r, 1)
+                outcomes.setdefault(r, []).append(np.asarray(logs.outcome))
+                record(model="mjx", replications=r, lookahead=lookahead, compile_s=compile_s,
+                       seconds=seconds, participant_rounds_per_s=r * rounds_per_study / seconds,
+                       success_rate=float(jnp.mean(logs.outcome)),
+                       same_outcomes_as_first=bool(np.array_equal(outcomes[r][0],
+                                                                  outcomes[r][-1])))
 
     ref = NumpyStudy(config, library, seed=0)
     t0 = time.perf_counter()
@@ -388,7 +399,8 @@ def main(argv=None):
     for r in rows:
         if r["model"] == "agreement":
             continue
-        print(f"{r['model']:<10}{r['replications']:>6}{r['compile_s']:>11.1f}{r['seconds']:>10.3f}"
+        name = r["model"] + (f" L={r['lookahead']}" if "lookahead" in r else "")
+        print(f"{name:<10}{r['replications']:>6}{r['compile_s']:>11.1f}{r['seconds']:>10.3f}"
               f"{r['participant_rounds_per_s']:>14.3g}"
               f"{r['participant_rounds_per_s'] / numpy_rate:>10.1f}{r['success_rate']:>9.3f}")
     for r in rows:

@@ -284,6 +284,49 @@ def test_training_ends_when_zpdes_runs_out_of_skills(tiny):
     assert np.asarray(played).tolist() == [True] * 16 + [False] * 4
 
 
+@pytest.mark.parametrize("lookahead", [2, 3, 5])
+def test_speculative_blocks_equal_the_sequential_scan(lookahead):
+    """Blocks of L rounds (every outcome branch proposed, one call of the round model per
+    block) give the sequential scan's carry and logs exactly, tails included (11 rounds)."""
+
+    def propose(carry, x):
+        count, acc = carry
+        return acc + x, x
+
+    def commit(carry, x, hit):
+        count, acc = carry
+        acc = 0.5 * acc + jnp.where(hit, x, -x)
+        return (count + hit.astype(jnp.int32), acc), (hit, acc)
+
+    sizes = []
+
+    def play(query):  # the round model: an outcome that depends on everything before
+        sizes.append(query.shape[0])
+        return jnp.sin(1000.0 * query) > 0
+
+    def step(carry, x):
+        query, pending = propose(carry, x)
+        return commit(carry, pending, play(query[None])[0])
+
+    xs = jax.random.normal(jax.random.PRNGKey(0), (11,))
+    carry0 = (jnp.zeros((), jnp.int32), jnp.zeros(()))
+    want_carry, want_logs = jax.lax.scan(step, carry0, xs)
+    sizes.clear()
+    carry, logs = jax.jit(lambda c, x: study.speculative_scan(propose, commit, play, c, x,
+                                                              lookahead))(carry0, xs)
+    rest = 11 % lookahead
+    assert sizes == [2 ** lookahead - 1] + ([2 ** rest - 1] if rest else [])
+    for got, want in zip(jax.tree.leaves((carry, logs)), jax.tree.leaves((want_carry,
+                                                                          want_logs))):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    assert 0 < int(carry[0]) < 11  # both outcomes occur, so the path really branches
+
+
+def test_study_lookahead_is_checked():
+    with pytest.raises(ConfigError, match=r"teach\.rounds\.lookahead"):
+        get_config("quick", {"teach.rounds.lookahead": 0})
+
+
 def test_vmapped_zpdes_sweep_matches_separate_studies():
     """One compiled call over two ZPDES settings = two studies built from those configs."""
     protocol = study.Protocol(practice=1, trial=2, training=10, evaluation=2,

@@ -63,6 +63,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.rounds = ml_collections.ConfigDict()
     c.rounds.model = "analytic"  # analytic | mjx
     c.rounds.max_bounces = 4  # rim reflections followed by the analytic model, per flight
+    # rounds per call of the round model: with L > 1 the model plays every outcome branch of
+    # the next L rounds at once (2^L - 1 rounds for L), the same logs in L times fewer
+    # sequential calls; for a latency-bound model (MJX on a GPU), not the analytic one on a CPU
+    c.rounds.lookahead = 1
 
     c.learner = ml_collections.ConfigDict()
     c.learner.kernel_grid = 5  # kernel centres per axis of the (|vx|, vy) serve space
@@ -142,6 +146,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_range(c, p, "library.bank_fraction", 0.0, 1.0)
     require_choice(c, p, "rounds.model", ("analytic", "mjx"))
     require_range(c, p, "rounds.max_bounces", 1, 16)
+    require(isinstance(c.rounds.lookahead, int) and 1 <= c.rounds.lookahead <= 8,
+            "teach.rounds.lookahead", c.rounds.lookahead,
+            "must be an integer in [1, 8]: rounds per call of the round model, which plays "
+            "2^L - 1 rounds for L")
     require_range(c, p, "power.alpha", 1e-6, 0.5)
     per_group = tuple(c.power.per_group)
     require(len(per_group) > 0 and all(isinstance(n, int) and n >= 2 for n in per_group),

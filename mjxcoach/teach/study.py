@@ -107,6 +107,56 @@ def protocol_from_config(teach_config, participants_per_group: int | None = None
     return Protocol(p.practice, p.trial, p.training, p.evaluation, n)
 
 
+def _at(tree, index):
+    return jax.tree.map(lambda v: v[index], tree)
+
+
+def speculative_scan(propose, commit, play, carry, xs, lookahead: int = 1):
+    """``lax.scan`` of ``commit(carry, pending, play(query))`` over ``xs``, where
+    ``query, pending = propose(carry, x)`` and ``play`` maps a batch of queries to a batch of
+    bools (the round model, vmapped). Returns (final carry, stacked logs), as the scan would.
+
+    With ``lookahead`` L > 1 the rounds go in blocks of L: every carry that the first j
+    outcomes of the block can lead to proposes round j (2^j of them), ``play`` runs all
+    2^L - 1 queries in one call, and the realised outcomes pick the path. The path is the
+    sequential computation itself (same ``xs``), so the result is the same for every L up to
+    float rounding, and ``play`` is called L times less often in sequence: for a round model
+    whose time is latency, not work (MJX on a GPU), a study is up to L times faster. The rest
+    (``propose``, ``commit``) is traced 2^L - 1 times per block: keep L small.
+    """
+
+    def block(carry, xs):
+        nodes = jax.tree.map(lambda x: x[None], carry)  # level j holds 2^j carries
+        levels = []
+        for j in range(jax.tree.leaves(xs)[0].shape[0]):
+            query, pending = jax.vmap(propose, (0, None))(nodes, _at(xs, j))
+            # outcome o of node n leads to child 2 n + o
+            children, logs = jax.vmap(jax.vmap(commit, (None, None, 0)), (0, 0, None))(
+                nodes, pending, jnp.array([False, True]))
+            levels.append((query, logs))
+            nodes = jax.tree.map(lambda v: v.reshape(-1, *v.shape[2:]), children)
+        hits = play(jax.tree.map(lambda *q: jnp.concatenate(q), *(q for q, _ in levels)))
+        node, start, path = 0, 0, []
+        for j, (_, logs) in enumerate(levels):
+            hit = hits[start + node].astype(jnp.int32)
+            path.append(_at(logs, (node, hit)))
+            node, start = 2 * node + hit, start + 2 ** j
+        return _at(nodes, node), jax.tree.map(lambda *v: jnp.stack(v), *path)
+
+    num_rounds = jax.tree.leaves(xs)[0].shape[0]
+    num_blocks, rest = divmod(num_rounds, int(lookahead))
+    parts = []
+    if num_blocks:
+        head = jax.tree.map(lambda v: v[:num_blocks * lookahead].reshape(
+            num_blocks, lookahead, *v.shape[1:]), xs)
+        carry, logs = jax.lax.scan(block, carry, head)
+        parts.append(jax.tree.map(lambda v: v.reshape(-1, *v.shape[2:]), logs))
+    if rest:
+        carry, logs = block(carry, jax.tree.map(lambda v: v[num_blocks * lookahead:], xs))
+        parts.append(logs)
+    return carry, jax.tree.map(lambda *v: jnp.concatenate(v), *parts)
+
+
 def make_study(config, library, protocol: Protocol | None = None, round_fn=None, *,
                max_zone_size: int | None = None, max_window: int | None = None,
                max_tau: int | None = None):
@@ -137,6 +187,8 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
     num_arms = max(library.num_skills, num_bins)
     if round_fn is None:
         round_fn = lambda serve, velocity: analytic.round_outcome(spec, serve, velocity)
+    play = jax.vmap(lambda query: round_fn(*query))
+    lookahead = int(teach.rounds.lookahead)
     stages = jnp.asarray(protocol.stages())
     groups = jnp.asarray(protocol.groups())
     factors = jnp.asarray([curricula.FACTORS[g] for g in GROUPS])  # (4, 2)
@@ -150,8 +202,10 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
         streak = jnp.zeros(num_arms, jnp.int32)
         mastered = jnp.zeros(num_arms, bool)
 
-        def round_step(carry, xs):
-            t_state, l_state, streak, mastered = carry
+        def propose(carry, xs):
+            """What the round ``xs`` plays from ``carry``: (serve, strike velocity) for the
+            round model, and what :func:`commit` needs."""
+            t_state, l_state, _, _ = carry
             stage, key = xs
             k_select, k_serve, k_act, k_update = jax.random.split(key, 4)
             training = stage == 2
@@ -161,7 +215,14 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
             instruction = learners.Instruction(shown, lesson.hitting_state)
             played = ~training | lesson.played
             strike = learner.act(l_state, serve, instruction, k_act)
-            outcome = round_fn(serve, strike.velocity) & played
+            return (serve, strike.velocity), (serve, strike, training, lesson, shown,
+                                              instruction, played, k_update)
+
+        def commit(carry, pending, hit):
+            """The carry after the round, given the round model's outcome ``hit``; its log."""
+            t_state, l_state, streak, mastered = carry
+            serve, strike, training, lesson, shown, instruction, played, k_update = pending
+            outcome = hit & played
             new_l = learner.update(l_state, serve, strike, outcome, instruction)
             l_state = jax.tree.map(lambda n, o: jnp.where(played, n, o), new_l, l_state)
             new_t = teacher.update(t_state, lesson, outcome, k_update)
@@ -178,8 +239,8 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
             return (t_state, l_state, streak, mastered), log
 
         keys = jax.random.split(k_rounds, protocol.num_rounds)
-        carry, logs = jax.lax.scan(round_step, (t_state, l_state, streak, mastered),
-                                   (stages, keys))
+        carry, logs = speculative_scan(propose, commit, play, (t_state, l_state, streak, mastered),
+                                       (stages, keys), lookahead)
         return logs, carry[3]
 
     def simulate(key, zpdes: zpdes_lib.ZPDESParams | None = None,
