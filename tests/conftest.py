@@ -9,6 +9,12 @@ import os
 import pathlib
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# The suite's time goes to XLA compiling (MJX steps, EM loops), not to running: LLVM at -O0
+# compiles about a third faster and runs the small test shapes about half as fast, a net gain.
+# Subprocesses and notebook kernels inherit it; MJXCOACH_TEST_XLA_OPT=1 compiles as usual.
+if os.environ.get("MJXCOACH_TEST_XLA_OPT") != "1":
+    os.environ["XLA_FLAGS"] = " ".join(
+        [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]).strip()
 
 import jax  # noqa: E402
 

@@ -133,28 +133,30 @@ def test_finite_values_and_gradients_at_rank_deficient_states(config, limits):
         return jnp.sum(cmd.qd) + jnp.sum(cmd.mu_dot)
 
     grad = jax.jit(jax.grad(f, argnums=(0, 1, 2)))
+    value = jax.jit(f)
+    parts = jax.jit(lambda q, mu: (atacom.null_space_basis(atacom.joint_jacobian(q, limits),
+                                                           atacom.slack_slope(mu, a)),
+                                   atacom.manifold_jacobian(q, mu, limits, a)))
     cases = [
         # stretched arm (the mallet rows of J_q have rank 1), alpha'(mu) == 0 exactly
-        (jnp.zeros(3), jnp.full((10,), -1e3)),
-        (jnp.array([0.0, 1.0, -1.0]), jnp.full((10,), -50.0)),
+        (jnp.zeros(3), jnp.full((10,), -1e3, jnp.float32)),
+        (jnp.array([0.0, 1.0, -1.0]), jnp.full((10,), -50.0, jnp.float32)),
         (jnp.asarray(config.sim.expert.init_qpos), jnp.zeros(10)),
     ]
     for q, mu in cases:
         u = jnp.array([0.3, -0.7, 1.0])
-        block, slope = atacom.joint_jacobian(q, limits), atacom.slack_slope(mu, a)
-        basis = np.asarray(atacom.null_space_basis(block, slope))
+        basis, jac = (np.asarray(x) for x in parts(q, mu))
         assert np.isfinite(basis).all()
         np.testing.assert_allclose(basis.T @ basis, np.eye(3), atol=1e-4)
-        jac = np.asarray(atacom.manifold_jacobian(q, mu, limits, a))
         np.testing.assert_allclose(jac @ basis, 0.0, atol=1e-4)
-        assert np.isfinite(float(f(q, mu, u)))
+        assert np.isfinite(float(value(q, mu, u)))
         for g in grad(q, mu, u):
             assert np.isfinite(np.asarray(g)).all()
     # all-zero and rank-1 joint blocks (repeated zero singular values break an SVD's gradient)
+    basis_grad = jax.jit(jax.jacfwd(lambda b: atacom.null_space_basis(b, jnp.full((10,), 1e-3))))
     for block in (jnp.zeros((10, 3)), jnp.ones((10, 3))):
-        g = jax.jacfwd(lambda b: atacom.null_space_basis(b, jnp.full((10,), 1e-3)))(block)
-        assert np.isfinite(np.asarray(g)).all()
-    zero = atacom.null_space_basis(jnp.zeros((10, 3)), jnp.ones(10))
+        assert np.isfinite(np.asarray(basis_grad(block))).all()
+    zero = jax.jit(atacom.null_space_basis)(jnp.zeros((10, 3)), jnp.ones(10))
     np.testing.assert_allclose(np.asarray(zero), np.eye(13)[:, :3], atol=1e-6)
 
 

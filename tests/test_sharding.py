@@ -55,7 +55,8 @@ PPO_SCRIPT = textwrap.dedent("""
 
 
 def _run_on_4_devices(script):
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+    env = dict(os.environ, XLA_FLAGS=os.environ.get("XLA_FLAGS", "")
+               + " --xla_force_host_platform_device_count=4",
                JAX_PLATFORMS="cpu",
                PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "tests")]))
     out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, capture_output=True,
