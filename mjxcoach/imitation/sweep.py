@@ -29,6 +29,7 @@ from mjxcoach import sharding as sharding_lib
 from mjxcoach.imitation import evaluate as evaluate_lib
 from mjxcoach.imitation import features as features_lib
 from mjxcoach.imitation import triad
+from mjxcoach.io.rundir import json_safe
 
 FIELD = "imitation.sweep.num_cohorts"
 
@@ -74,14 +75,6 @@ def make_cohort_eval(config):
         return SweepMetrics(t1(p_dir[0]), t1(p_ind), t1(truth.policy_probs), first, second)
 
     return one
-
-
-def _number(x) -> float | None:
-    return None if np.isnan(x) else float(x)
-
-
-def _listed(x) -> list:
-    return [_number(v) for v in x]
 
 
 def check_num_cohorts(num_cohorts: int, devices: int | None = None, field: str = FIELD):
@@ -139,9 +132,9 @@ def summarize(metrics: SweepMetrics) -> dict:
         with warnings.catch_warnings():  # an action no cohort coded: NaN (JSON null), no warning
             warnings.simplefilter("ignore", RuntimeWarning)
             avg = np.nanmean(x, 1)
-            out[name] = {"mean": _listed(np.nanmean(x, 0)), "std": _listed(np.nanstd(x, 0)),
-                         "average_mean": _number(np.nanmean(avg)),
-                         "average_std": _number(np.nanstd(avg))}
+            out[name] = json_safe({"mean": np.nanmean(x, 0), "std": np.nanstd(x, 0),
+                                   "average_mean": np.nanmean(avg),
+                                   "average_std": np.nanstd(avg)})
     first = np.asarray(metrics.table2_first)  # -1: no group chosen (the action never coded)
     modes = [np.bincount(col[col >= 0], minlength=features_lib.NUM_CHANNELS) for col in first.T]
     out["table2_first_mode"] = [int(m.argmax()) if m.sum() else -1 for m in modes]
