@@ -40,15 +40,15 @@ SCRIPT = textwrap.dedent("""
     import conftest  # noqa: F401 - the suite's persistent compilation cache, here too
     import jax, numpy as np
     assert len(jax.devices()) == 4, jax.devices()
-    from test_imitation_sweep import TINY
+    from test_imitation_sweep import NUM, TINY
     from mjxcoach.config import ConfigError, get_config
     from mjxcoach.imitation import stage, sweep
     from mjxcoach.io.rundir import open_run_dir
     out = pathlib.Path(sys.argv[1])
     config = get_config("quick", TINY)
     c = config.imitation
-    keys = jax.random.split(jax.random.key(0), 8)
-    four = sweep.make_sweep(c, 8, cohort_batch=2, devices=4)(keys)
+    keys = jax.random.split(jax.random.key(0), NUM)
+    four = sweep.make_sweep(c, NUM, cohort_batch=2, devices=4)(keys)
     assert len(four.table1_direct.sharding.device_set) == 4  # the cohort axis really is split
     try:
         sweep.make_sweep(c, 6, devices=4)
