@@ -96,11 +96,10 @@ def data_inputs(options: StageOptions) -> dict:
 
 def _open(path, config, options: StageOptions, what: str) -> tuple[RunDir, bool]:
     """open_run_dir plus the checks of this call's data files; returns (run, fresh)."""
-    p = pathlib.Path(path)
-    fresh = not (p.exists() and any(p.iterdir()))
+    run = open_run_dir(path, config, resume=options.resume)
+    fresh = not run.resumed
     if options.resume and fresh:
-        print(f"[{what}] --resume: nothing to resume in {p}; starting a fresh run")
-    run = open_run_dir(p, config, resume=options.resume)
+        print(f"[{what}] --resume: nothing to resume in {run.path}; starting a fresh run")
     inputs, recorded = data_inputs(options), run.path / "inputs.json"
     if not fresh:
         before = json.loads(recorded.read_text()) if recorded.exists() else {}

@@ -26,6 +26,7 @@ class RunDirError(RuntimeError):
 @dataclasses.dataclass(frozen=True)
 class RunDir:
     path: pathlib.Path
+    resumed: bool = False  # opened with files already in it (a resume), not created fresh
 
     @property
     def config_path(self) -> pathlib.Path:
@@ -136,8 +137,9 @@ def open_run_dir(
     path: os.PathLike, config: ml_collections.ConfigDict | None = None, resume: bool = False
 ) -> RunDir:
     """Create (or, with ``resume``, reopen) a run directory and write ``config.json``."""
-    run = RunDir(pathlib.Path(path))
-    exists = run.path.exists() and any(run.path.iterdir())
+    path = pathlib.Path(path)
+    exists = path.exists() and any(path.iterdir())
+    run = RunDir(path, resumed=exists)
     if exists and not resume:
         raise RunDirError(
             f"run directory {run.path} already exists; pass --resume to continue it "
