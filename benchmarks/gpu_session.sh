@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Everything the GPU machine has to produce, in calls of under 10 minutes each.
-# On this machine first: ../shared/gpu/download_wheels.sh .gpu-wheels (+ hmmlearn for the
-# imitation reference), then run `device` with carry [".gpu-wheels"] and the command
+# On this machine first: ../shared/gpu/download_wheels.sh .gpu-wheels, plus for the imitation
+# reference (part 9) the same `pip download` of scikit-learn==1.9.1 hmmlearn joblib threadpoolctl
+# into .gpu-wheels, then run `device` with carry [".gpu-wheels"] and the command
 #   source .gpu-wheels/install_wheels.sh .gpu-wheels && bash benchmarks/gpu_session.sh PART
 # PART 1: benchmarks (sim, study, imitation sweep, expert vs brax) -> $OUT/*.json, logs
 # PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to checkpoints/expert/)
@@ -12,7 +13,8 @@
 # PART 7: the least: the sim benchmark at two large batches, 1,000 study replications (~3 min)
 # PART 8: what 2026-12-15 left open: one MJX study at lookahead 1 and 4, and the PPO update's
 #         share (ours vs the raw env at 4,096 envs with 16 and 4 minibatches) (~9 min)
-# PART 9: the 1,000-cohort imitation sweep (compile + two sweeps, about 5 min on an H100)
+# PART 9: the 1,000-cohort imitation sweep (compile + two sweeps, about 5 min on an H100), then
+#         the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -34,6 +36,10 @@ imitation() {  # TIMEOUT [COHORTS]: the sweep in batched calls (default 1,000 co
   timeout "$1" python3 benchmarks/imitation_speed.py --no-reference --cohorts "${2:-1000}" \
     --cohort-batch 50 --repeats 1 --json --out "$OUT/imitation_speed.json" 2>&1 | quiet \
     | tee "$OUT/imitation_log.txt"
+}
+imitation_reference() {  # TIMEOUT: one 8-child cohort, JAX vs the Python-loop reference
+  timeout "$1" python3 benchmarks/imitation_speed.py --repeats 1 --json \
+    --out "$OUT/imitation_reference.json" 2>&1 | quiet | tee "$OUT/imitation_reference_log.txt"
 }
 mjx_study() {  # TIMEOUT: one study with MJX rounds at lookahead 1 and 4 (same outcomes)
   timeout "$1" python3 benchmarks/study_throughput.py --replications 1 --mjx-replications 1 \
@@ -76,5 +82,5 @@ case "${1:-1}" in
   6) sim_bench 95 4096,262144; study_bench 95 1 1000; imitation 75 100; train_expert 280 ;;
   7) sim_bench 90 65536,262144; study_bench 80 1000 ;;
   8) mjx_study 300; ppo_share 110 16; ppo_share 110 4 ;;
-  9) imitation 480 ;;
+  9) imitation 370; imitation_reference 200 ;;
 esac
