@@ -15,6 +15,7 @@
 #         share (ours vs the raw env at 4,096 envs with 16 and 4 minibatches) (~9 min)
 # PART 9: the 1,000-cohort imitation sweep (compile + two sweeps, about 5 min on an H100), then
 #         the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
+# PART 10: the PPO loop's share of the raw env at 16,384 envs (16 and 4 minibatches, ~4 min)
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -46,10 +47,11 @@ mjx_study() {  # TIMEOUT: one study with MJX rounds at lookahead 1 and 4 (same o
     --mjx-lookahead 1 4 --agreement 0 --repeats 1 --json --out "$OUT/study_mjx.json" 2>&1 \
     | quiet | tee "$OUT/study_mjx_log.txt"
 }
-ppo_share() {  # TIMEOUT MINIBATCHES: ours and the raw env, 1 M env steps at 4,096 envs
-  timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs 4096 \
-    --minibatches "$2" --steps $((4096 * 32 * 8)) --eval-serves 64 --skip brax --json \
-    --out "$OUT/ppo_minibatches_$2.json" 2>&1 | quiet | tee "$OUT/ppo_minibatches_$2_log.txt"
+ppo_share() {  # TIMEOUT MINIBATCHES [ENVS]: ours and the raw env, 8 updates (default 4,096 envs)
+  local envs=${3:-4096} tag=$2; [ "${3:-4096}" = 4096 ] || tag="$2_envs_$3"
+  timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs "$envs" \
+    --minibatches "$2" --steps $((envs * 32 * 8)) --eval-serves 64 --skip brax --json \
+    --out "$OUT/ppo_minibatches_$tag.json" 2>&1 | quiet | tee "$OUT/ppo_minibatches_${tag}_log.txt"
 }
 expert_bench() {  # TIMEOUT: ours vs brax PPO vs the raw envs at the paper's 4,096 envs
   timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs 4096 \
@@ -83,4 +85,5 @@ case "${1:-1}" in
   7) sim_bench 90 65536,262144; study_bench 80 1000 ;;
   8) mjx_study 300; ppo_share 110 16; ppo_share 110 4 ;;
   9) imitation 370; imitation_reference 200 ;;
+  10) ppo_share 150 16 16384; ppo_share 150 4 16384 ;;
 esac
