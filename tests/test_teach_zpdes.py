@@ -77,6 +77,17 @@ def test_empty_outside_zone_shrinks_zone_then_empty_omega_stops():
     assert int(same.tries.sum()) == int(state.tries.sum())  # arm -1 is a no-op
 
 
+def test_zone_larger_than_omega_is_all_of_omega():
+    t = zpdes.make_zpdes(num_arms=6, max_zone_size=5, max_window=4, max_tau=3)
+    valid = jnp.array([True, False, True, False, True, False])  # 3 arms exist
+    for seed in range(5):
+        state = jax.jit(t.init)(jax.random.PRNGKey(seed), None, valid)
+        zone = np.asarray(state.zone)
+        assert sorted(zone.tolist()) == [-1, -1, 0, 2, 4]  # all of Omega, spare slots empty
+        draws = jax.vmap(lambda k: t.select(state, k))(jax.random.split(jax.random.PRNGKey(9), 200))
+        assert set(np.asarray(draws).tolist()) == {0, 2, 4}  # never an arm that does not exist
+
+
 def test_softmax_frequencies_match_and_never_leave_zone(teacher7):
     t, init, _, _ = teacher7
     state = init(jax.random.PRNGKey(3), zpdes.zpdes_params(temperature=0.5))

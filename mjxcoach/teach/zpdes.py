@@ -31,6 +31,9 @@ Algorithm 1, as implemented:
 * Selection: softmax of ``r(w) / temperature`` over the zone Z (``n`` arms sampled from Omega
   without replacement at ``init`` into the first ``n`` of the ``max_zone_size`` slots; the
   other slots stay empty, -1); the arm is drawn from it, so it never leaves Z.
+* ``n`` larger than Omega at ``init`` (e.g. a library of 3 skills with the paper's ``n = 5``):
+  Z is the whole of Omega and the spare slots stay empty, as Algorithm 1 cannot draw more arms
+  than exist.
 * Exclusion: after an update, if ``J(w) > tau`` and the last ``tau`` outcomes (masked) are all
   successes, ``w`` leaves Omega and its zone slot gets a uniformly drawn arm of ``Omega \\ Z``.
   Empty slots are never filled, so Z never holds more than ``n`` arms.
