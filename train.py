@@ -24,9 +24,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     p = argparse.ArgumentParser(
         prog="train.py", description=__doc__.splitlines()[0], epilog=epilog,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        formatter_class=argparse.RawDescriptionHelpFormatter, add_help=False,
     )
-    p.add_argument("stage", nargs="?", default="all", help="one of: " + ", ".join(STAGE_CHOICES))
+    p.add_argument("-h", "--help", action="store_true",
+                   help="show this help (`train.py STAGE --help`: that stage's options and "
+                   "config keys) and exit")
+    p.add_argument("stage", nargs="?", default=None, help="one of: " + ", ".join(STAGE_CHOICES))
     p.add_argument("--preset", default="quick", help="quick | paper | full (default quick)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config field, e.g. --set sim.physics.dt=0.001 (repeatable)")
@@ -45,6 +48,33 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _stage_help(stage: str, preset: str) -> str:
+    """What ``train.py STAGE --help`` prints: the stage, the options it reads and the config keys
+    of the sections it reads with their values under ``preset``."""
+    from mjxcoach import config as config_lib
+    from mjxcoach import pipeline
+
+    flags = ["--preset P", "--set KEY=VALUE", "--run-dir DIR", "--resume", "--devices N"]
+    if stage in pipeline.FROM_CHECKPOINT:
+        flags.insert(4, "--from-checkpoint")
+    flags += [f"--{name} FILE" for name, (stages, _) in pipeline.DATA_OPTIONS.items()
+              if stage in stages]
+    lines = [f"usage: train.py {stage} " + " ".join(f"[{f}]" for f in flags), "",
+             f"{stage}: {pipeline.STAGES[stage][1]}", ""]
+    config = config_lib.get_config(preset)
+    for section in pipeline.SECTIONS_READ[stage]:
+        lines.append(f"config keys of {section} (--set {section}.KEY=VALUE; "
+                     f"values of the {preset} preset):")
+        for key in config_lib.all_keys(config[section], section + "."):
+            value = config
+            for part in key.split("."):
+                value = value[part]
+            lines.append(f"  {key} = {value!r}")
+        lines.append("")
+    lines.append("`python train.py --help` for every stage and option")
+    return "\n".join(lines)
+
+
 def _fail(message: str) -> None:
     print(f"train.py: error: {message}", file=sys.stderr)
     raise SystemExit(2)
@@ -54,8 +84,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     parser.error = _fail  # one-line errors, exit code 2
     args = parser.parse_args(argv)
-    if args.stage not in STAGE_CHOICES:
+    if args.stage is not None and args.stage not in STAGE_CHOICES:
         _fail(f"unknown stage {args.stage!r}; choose one of {', '.join(STAGE_CHOICES)}")
+    if args.help:
+        if args.stage in (None, "all"):
+            parser.print_help()
+            return 0
+        from mjxcoach import config as config_lib
+        try:
+            print(_stage_help(args.stage, args.preset))
+        except config_lib.InputError as e:
+            _fail(str(e))
+        return 0
+    args.stage = args.stage or "all"
 
     from mjxcoach import config as config_lib
     from mjxcoach import pipeline

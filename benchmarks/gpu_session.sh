@@ -15,6 +15,7 @@
 #         share (ours vs the raw env at 4,096 envs with 16 and 4 minibatches) (~9 min)
 # PART 9: the 1,000-cohort imitation sweep (compile + two sweeps, about 5 min on an H100), then
 #         the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
+# PART 11: the paper expert with 4 minibatches instead of 16 (quality and steps/s, ~3 min)
 # PART 10: the PPO loop's share of the raw env at 16,384 envs (16 and 4 minibatches, ~4 min)
 set -uo pipefail
 export PYTHONUNBUFFERED=1
@@ -58,14 +59,19 @@ expert_bench() {  # TIMEOUT: ours vs brax PPO vs the raw envs at the paper's 4,0
     --minibatches 16 --steps $((4096 * 32 * 8)) --eval-serves 256 --json \
     --out "$OUT/expert_vs_brax.json" 2>&1 | quiet | tee "$OUT/expert_vs_brax_log.txt"
 }
-train_expert() {  # TIMEOUT [--resume]: --resume continues runs/expert-paper (same warm machine)
-  [ "${2:-}" = "--resume" ] || rm -rf runs/expert-paper
-  timeout "$1" python3 train.py expert --preset paper --run-dir runs/expert-paper ${2:-} 2>&1 \
-    | quiet \
-    | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v "^$" | tee "$OUT/expert_log.txt" | tail -n 60
-  cp runs/expert-paper/metrics.jsonl "$OUT/expert_metrics.jsonl" 2>/dev/null
-  if [ -d runs/expert-paper/expert ]; then
-    tar -czf "$OUT/expert.tar.gz" -C runs/expert-paper expert eval.json eval_details.json \
+train_expert() {  # TIMEOUT [--resume]: --resume continues the run (same warm machine)
+  # $EXPERT_TAG names a variant run (runs/expert-paper-TAG, $OUT/expert-TAG.tar.gz) and
+  # $EXPERT_ARGS gives it extra train.py arguments (--set key=value ...)
+  local run=runs/expert-paper${EXPERT_TAG:+-$EXPERT_TAG} tag=${EXPERT_TAG:+-$EXPERT_TAG}
+  [ "${2:-}" = "--resume" ] || rm -rf "$run"
+  # shellcheck disable=SC2086
+  timeout "$1" python3 train.py expert --preset paper --run-dir "$run" ${EXPERT_ARGS:-} ${2:-} \
+    2>&1 | quiet \
+    | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v "^$" | tee "$OUT/expert${tag}_log.txt" \
+    | tail -n 60
+  cp "$run/metrics.jsonl" "$OUT/expert${tag}_metrics.jsonl" 2>/dev/null
+  if [ -d "$run/expert" ]; then
+    tar -czf "$OUT/expert${tag}.tar.gz" -C "$run" expert eval.json eval_details.json \
       report.md figures
   fi
 }
@@ -86,4 +92,5 @@ case "${1:-1}" in
   8) mjx_study 300; ppo_share 110 16; ppo_share 110 4 ;;
   9) imitation 370; imitation_reference 200 ;;
   10) ppo_share 150 16 16384; ppo_share 150 4 16384 ;;
+  11) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220 ;;
 esac

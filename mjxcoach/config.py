@@ -120,12 +120,13 @@ def parse_override(text: str) -> tuple[str, Any]:
         return key, raw
 
 
-def _all_keys(config: ml_collections.ConfigDict, prefix: str = "") -> list[str]:
+def all_keys(config: ml_collections.ConfigDict, prefix: str = "") -> list[str]:
+    """Every leaf key of ``config``, dotted, each prefixed by ``prefix``."""
     keys = []
     for k, v in config.items():
         full = f"{prefix}{k}"
         if isinstance(v, ml_collections.ConfigDict):
-            keys.extend(_all_keys(v, full + "."))
+            keys.extend(all_keys(v, full + "."))
         else:
             keys.append(full)
     return keys
@@ -156,7 +157,7 @@ def set_value(config: ml_collections.ConfigDict, key: str, value: Any) -> None:
             node = node[part]
         current = node[parts[-1]]
     except (KeyError, AttributeError, TypeError):
-        close = difflib.get_close_matches(key, _all_keys(config), n=3)
+        close = difflib.get_close_matches(key, all_keys(config), n=3)
         hint = f"; did you mean {', '.join(close)}?" if close else _allowed_here(config, parts)
         raise ConfigError(f"unknown config key {key!r}{hint}") from None
     if isinstance(current, ml_collections.ConfigDict):
@@ -224,7 +225,7 @@ def from_json(text: str) -> ml_collections.ConfigDict:
     """Inverse of :func:`to_json` (JSON lists become tuples where the defaults hold tuples)."""
     data = json.loads(text)
     config = default_config()
-    for key in _all_keys(config):
+    for key in all_keys(config):
         node = data
         for part in key.split("."):
             if not isinstance(node, dict) or part not in node:

@@ -41,6 +41,9 @@ STAGES = {
                   "coded sessions: table1.csv, table2.csv, rhythm.json, figures"),
 }
 ALL_ORDER = ("sim", "expert", "skills", "study", "imitation")
+# stage -> the config sections it reads (`train.py STAGE --help` lists their keys)
+SECTIONS_READ = {"sim": ("sim",), "expert": ("rl", "sim"), "skills": ("skills", "sim"),
+                 "study": ("teach", "sim"), "imitation": ("imitation",)}
 # StageOptions field -> (the stages that read it, what it is for each); any other stage, `all`
 # included (study and imitation read different schemas), refuses it before running anything
 DATA_OPTIONS = {

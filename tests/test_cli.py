@@ -94,6 +94,24 @@ def test_help_lists_every_stage():
         assert f"  {stage} " in out.stdout
 
 
+def test_stage_help_lists_its_options_and_config_keys():
+    out = _train("study", "--preset", "paper", "--help")
+    assert out.returncode == 0, out.stderr
+    config = config_lib.get_config("paper")
+    keys = config_lib.all_keys(config.teach, "teach.") + config_lib.all_keys(config.sim, "sim.")
+    for key in keys:
+        value = config
+        for part in key.split("."):
+            value = value[part]
+        assert f"  {key} = {value!r}\n" in out.stdout  # the paper preset's value
+    assert "rl.ppo" not in out.stdout and "imitation." not in out.stdout  # sections it reads
+    assert "--data FILE" in out.stdout and "--questionnaires FILE" in out.stdout
+    assert "--from-checkpoint" not in out.stdout
+    expert = _train("expert", "--help").stdout
+    assert "--from-checkpoint" in expert and "--data" not in expert
+    assert f"rl.ppo.num_envs = {config_lib.get_config('quick').rl.ppo.num_envs!r}" in expert
+
+
 def test_run_dir_json_is_strict_with_nan_as_null(tmp_path):
     run = open_run_dir(tmp_path / "r", config_lib.get_config("quick"))
     data = {"a": np.float32(np.nan), "b": [1.5, float("inf")], "c": np.array([0.25, np.nan]),

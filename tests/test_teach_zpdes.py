@@ -84,7 +84,8 @@ def test_zone_larger_than_omega_is_all_of_omega():
         state = jax.jit(t.init)(jax.random.PRNGKey(seed), None, valid)
         zone = np.asarray(state.zone)
         assert sorted(zone.tolist()) == [-1, -1, 0, 2, 4]  # all of Omega, spare slots empty
-        draws = jax.vmap(lambda k: t.select(state, k))(jax.random.split(jax.random.PRNGKey(9), 200))
+        draws = jax.vmap(t.select, in_axes=(None, 0))(state, jax.random.split(
+            jax.random.PRNGKey(9), 200))
         assert set(np.asarray(draws).tolist()) == {0, 2, 4}  # never an arm that does not exist
 
 
