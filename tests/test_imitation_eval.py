@@ -78,6 +78,18 @@ def test_table2_selects_the_contingencies(staged):
     assert t2.first["repeat"] == "teacher or robot said object name"
     assert (t2["first"] != t2["second"]).all()
     assert set(t2["first"]) <= set(features.GROUP_LABELS)
+    # Fig. 5 draws each of its actions against the channel Table II selected first for it
+    rel = json.loads((run.path / "relationships.json").read_text())
+    assert set(rel) == {"repeat", "feedback", "hint"}
+    for action, curve in rel.items():
+        assert curve["channel"] == t2.first[action]
+        assert sum(curve["count"]) > 0 and all(0 <= p <= 1 for p in curve["model"])
+
+
+def test_fig5_salient_channel_falls_back_to_the_papers():
+    first = np.array([6, 1, -1, 2, -1])  # hint (2) never coded: no group selected
+    assert evaluate.salient_channels(first) == {
+        data.REPEAT: 6, data.FEEDBACK: 2, data.HINT: evaluate.PAPER_SALIENT[data.HINT]}
 
 
 def test_rhythm_beats_the_fixed_frequency_baseline(staged):

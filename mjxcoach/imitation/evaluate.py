@@ -8,7 +8,8 @@
   channel over its 16 scales); the group with the best LOCO correlation is the first, then the
   second group that does best together with the first.
 * Fig. 5: P(action) of the direct model and the coded rate against the time since the last event
-  of the salient channel.
+  of the action's most salient channel: the first group Table II selects for it (the paper's
+  channel if none is selected).
 * Rhythm: the power spectrum |FFT|^2 of the binary action / no-action series over non-overlapping
   2-minute windows, averaged over windows; cosine similarity of the demonstrations' spectrum with
   each model's (from action series sampled from its LOCO probabilities) and with the robot's
@@ -284,19 +285,30 @@ def seconds_since(x, mask, cap: int = 30):
     return out
 
 
-FIG5 = ((REPEAT, 4, "Repeat object name", "s since teacher or robot said the name"),
-        (FEEDBACK, 0, "Give feedback", "s since the child's correct answer"),
-        (HINT, 0, "Give a hint", "s since the child's correct answer"))
+# Fig. 5's three actions; each is drawn against its most salient channel, the first feature group
+# Table II selects for it; the paper's channel where no group was selected (an action never coded)
+FIG5 = ((REPEAT, "Repeat object name"), (FEEDBACK, "Give feedback"), (HINT, "Give a hint"))
+PAPER_SALIENT = {REPEAT: 4, FEEDBACK: 0, HINT: 0}  # name said, correct answer, correct answer
 
 
-def relationships(probs, sessions: Sessions, cap: int = 30):
-    """Fig. 5 curves: for (action, channel) pairs, mean model P(action) and the coded rate per
-    value of 'seconds since the channel was last on'."""
+def salient_channels(table2_first) -> dict:
+    """action -> channel for Fig. 5: Table II's first group (``table2_first[action]``), or the
+    paper's channel (:data:`PAPER_SALIENT`) where it is -1."""
+    return {a: int(table2_first[a]) if int(table2_first[a]) >= 0 else PAPER_SALIENT[a]
+            for a, _ in FIG5}
+
+
+def relationships(probs, sessions: Sessions, channels: dict | None = None, cap: int = 30):
+    """Fig. 5 curves: for each action of :data:`FIG5` and its channel (``channels``, default
+    :data:`PAPER_SALIENT`), mean model P(action) and the coded rate per value of 'seconds since
+    the channel was last on'."""
+    channels = PAPER_SALIENT if channels is None else channels
     chans = np.asarray(features_lib.channels(sessions.observations, sessions.action))
     mask = np.asarray(sessions.mask)
     act = np.asarray(sessions.action)
     out = {}
-    for a, c, title, xlabel in FIG5:
+    for a, title in FIG5:
+        c = channels[a]
         since = seconds_since(chans[..., c] > 0, mask, cap)
         xs, model, coded, count = [], [], [], []
         for v in range(1, cap + 2):
@@ -307,7 +319,8 @@ def relationships(probs, sessions: Sessions, cap: int = 30):
             model.append(float(np.asarray(probs)[..., a][sel].mean()))
             coded.append(float((act[sel] == a).mean()))
             count.append(int(sel.sum()))
-        out[ACTIONS[a]] = dict(title=title, xlabel=xlabel, channel=features_lib.GROUP_LABELS[c],
+        label = features_lib.GROUP_LABELS[c]
+        out[ACTIONS[a]] = dict(title=title, xlabel=f"s since: {label}", channel=label,
                                seconds=xs, model=model, coded=coded, count=count)
     return out
 
@@ -352,5 +365,6 @@ def evaluate(config, sessions: Sessions, key) -> Evaluation:
                          int(ev.rhythm_window_s), int(ev.rhythm_samples))
     rh["spectra"] = {k: v.tolist() for k, v in spectra.items()}
     return Evaluation(direct, indirect, table1, sweep, table2, np.asarray(scores), rh,
-                      relationships(direct, sessions), np.asarray(policies), np.asarray(rewards),
+                      relationships(direct, sessions, salient_channels(first)),
+                      np.asarray(policies), np.asarray(rewards),
                       direct_model, (jax.tree.map(np.asarray, hmm_full), np.asarray(policy_full)))

@@ -299,6 +299,9 @@ def run(config, run, options) -> str:
         + "[rhythm.json](rhythm.json)", "",
         "![spectra](figures/spectra.png)", "",
         "## Learned relationships (Fig. 5) and the kernels (Fig. 4)", "",
+        "Each action is drawn against its most salient channel, the first feature group "
+        "Table II selects for it: "
+        + "; ".join(f"{a}: {r['channel']}" for a, r in ev.relationships.items()) + ".", "",
         "![fig5](figures/fig5_relationships.png)", "",
         "![fig4](figures/fig4_kernels.png)", "",
         f"Indirect policies per fold (action per HMM state): "
