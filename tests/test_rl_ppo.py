@@ -140,8 +140,45 @@ def test_ppo_solves_point_mass():
     assert float(metrics["success_rate"][:3].mean()) < 0.3
 
 
+def test_auto_reset_restarts_from_the_fresh_state_and_moves_the_key_on_done():
+    env = ppo.AutoResetEnv(PointMass())
+    reset, fresh_of = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.fresh))
+    step = jax.jit(jax.vmap(env.step))
+    inner = jax.jit(jax.vmap(env.env.step))
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 3))
+    one = jnp.ones((3, 1))
+    for t in range(HORIZON):  # all three envs end together at step 10
+        fresh = fresh_of(state)
+        got, plain, ref = step(state, one, fresh), step(state, one), inner(state, one)
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(plain)):
+            np.testing.assert_array_equal(a, b)  # step draws the same fresh state itself
+        np.testing.assert_array_equal(got.reward, ref.reward)
+        np.testing.assert_array_equal(got.done, ref.done)
+        if t < HORIZON - 1:  # not done: the inner step, and the pending restart is unchanged
+            np.testing.assert_array_equal(got.obs, ref.obs)
+            np.testing.assert_array_equal(fresh_of(got).obs, fresh.obs)
+        else:  # done: the new episode starts from the fresh state, and the key moved on
+            assert float(ref.done.min()) == 1.0
+            np.testing.assert_array_equal(got.obs, fresh.obs)
+            np.testing.assert_array_equal(got.pipeline_state, fresh.pipeline_state)
+            assert np.all(np.asarray(fresh_of(got).obs[:, 1]) != np.asarray(fresh.obs[:, 1]))
+        state = got
+
+
+@pytest.mark.parametrize("reset_every, reuse", [(10, 0.0), (20, 1.0)])
+def test_reset_reuse_counts_envs_ending_twice_per_pre_drawn_state(reset_every, reuse):
+    # point-mass episodes last exactly 10 steps from t = 0: each env ends at steps 10 and 20
+    config = _config(**{"rl.ppo.num_envs": 4, "rl.ppo.num_minibatches": 2,
+                        "rl.ppo.total_env_steps": 4 * 20, "rl.ppo.updates_per_chunk": 1,
+                        "rl.ppo.reset_every": reset_every})
+    _, metrics = jax.jit(ppo.make_trainer(config, PointMass()).train)(jax.random.PRNGKey(0))
+    assert float(metrics["reset_reuse"][0]) == reuse
+    assert float(metrics["episodes"][0]) == 8
+
+
 def test_resume_after_one_chunk_equals_uninterrupted(tmp_path):
-    config = _config(**{"rl.ppo.total_env_steps": 32 * 20 * 4, "rl.ppo.updates_per_chunk": 2})
+    config = _config(**{"rl.ppo.total_env_steps": 32 * 20 * 4, "rl.ppo.updates_per_chunk": 2,
+                        "rl.ppo.reset_every": 10})
     trainer = ppo.make_trainer(config, PointMass())
     key = jax.random.PRNGKey(3)
     full, rec_full = ppo.fit(trainer, key, open_run_dir(tmp_path / "a", config), progress=False)
@@ -163,6 +200,7 @@ def test_resume_after_one_chunk_equals_uninterrupted(tmp_path):
     ("rl.network.policy_hidden=()", "rl.network.policy_hidden"),
     ("rl.network.activation='sigmoid'", "rl.network.activation"),
     ("rl.ppo.total_env_steps=10", "rl.ppo.total_env_steps"),
+    ("rl.ppo.reset_every=5", "rl.ppo.reset_every"),
 ])
 def test_bad_rl_config_names_the_field(override, field):
     with pytest.raises(config_lib.ConfigError, match=field.replace(".", r"\.")):

@@ -44,6 +44,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.ppo = ml_collections.ConfigDict()
     c.ppo.num_envs = 16
     c.ppo.rollout_length = 32  # env steps per env per update
+    # env steps one pre-drawn restart state (a new serve) serves (ppo.AutoResetEnv): 1 draws one
+    # every step (exact, a reset per step); more saves resets, and an env that ends two episodes
+    # within that many steps starts both from the same serve (metric reset_reuse)
+    c.ppo.reset_every = 1
     c.ppo.total_env_steps = 16 * 32 * 40
     c.ppo.updates_per_chunk = 10  # one jitted call, one checkpoint, one metrics line
     c.ppo.num_epochs = 4
@@ -79,13 +83,13 @@ PRESETS: dict[str, dict] = {
     "quick": {"ppo.num_envs": 16, "ppo.rollout_length": 32, "ppo.total_env_steps": 16 * 32 * 20,
               "ppo.updates_per_chunk": 5, "eval.num_serves": 16, "eval.gif_frames": 40},
     # The shipped expert: one GPU, <= 10 minutes.
-    "paper": {"ppo.num_envs": 4096, "ppo.rollout_length": 32,
+    "paper": {"ppo.num_envs": 4096, "ppo.rollout_length": 32, "ppo.reset_every": 32,
               "ppo.total_env_steps": 4096 * 32 * 300, "ppo.updates_per_chunk": 25,
               "ppo.num_minibatches": 16, "ppo.num_epochs": 4, "ppo.learning_rate": 3e-4,
               "network.policy_hidden": (128, 128), "network.value_hidden": (256, 256),
               "eval.num_serves": 1000},
     # GPU scale.
-    "full": {"ppo.num_envs": 8192, "ppo.rollout_length": 32,
+    "full": {"ppo.num_envs": 8192, "ppo.rollout_length": 32, "ppo.reset_every": 32,
              "ppo.total_env_steps": 8192 * 32 * 600, "ppo.updates_per_chunk": 50,
              "ppo.num_minibatches": 32, "ppo.num_epochs": 4,
              "network.policy_hidden": (256, 256), "network.value_hidden": (256, 256),
@@ -109,7 +113,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_positive(
         c, p, "constraints.max_mallet_speed", "atacom.slack_beta", "atacom.gain",
         "atacom.damping", "atacom.action_scale", "atacom.min_slope", "ppo.num_envs",
-        "ppo.rollout_length",
+        "ppo.rollout_length", "ppo.reset_every",
         "ppo.total_env_steps", "ppo.updates_per_chunk", "ppo.num_epochs", "ppo.num_minibatches",
         "ppo.learning_rate", "ppo.max_grad_norm", "ppo.reward_scale", "ppo.num_seeds",
         "eval.num_serves", "eval.gif_frames",
@@ -130,6 +134,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
         sizes = c.network[name]
         require(len(sizes) >= 1 and all(int(s) > 0 for s in sizes), f"rl.network.{name}", sizes,
                 "must be a non-empty tuple of positive layer sizes")
+    require(c.ppo.rollout_length % c.ppo.reset_every == 0, "rl.ppo.reset_every",
+            c.ppo.reset_every, f"must divide rl.ppo.rollout_length = {c.ppo.rollout_length}")
     batch = c.ppo.num_envs * c.ppo.rollout_length
     require(batch % c.ppo.num_minibatches == 0, "rl.ppo.num_minibatches", c.ppo.num_minibatches,
             f"must divide rl.ppo.num_envs * rl.ppo.rollout_length = {batch}")

@@ -82,7 +82,15 @@ class AutoResetEnv(Wrapper):
     """Reset with a fresh key when done (brax's AutoResetWrapper replays the first state).
 
     The returned state keeps the terminal step's reward, done and metrics; its pipeline state,
-    observation and info are those of the new episode.
+    observation and info are those of the new episode. :meth:`fresh` is the state an episode
+    that ends now restarts from (a new serve, from the state's ``autoreset_key``); ``step``
+    draws it each step unless it is given. The PPO rollout draws it once every
+    ``rl.ppo.reset_every`` steps and passes it to those steps, which saves that many resets
+    less one (each an ``mjx.forward``, about a tenth of a 10-substep step on the air-hockey env).
+    The key moves on only when an episode ends, so no fresh state is used twice, except by an
+    env that ends two episodes within those steps (the share of envs that did is the metric
+    ``reset_reuse``; the paper preset's 32 steps are about half an episode of the trained
+    expert).
     """
 
     def reset(self, rng: jax.Array) -> State:
@@ -90,14 +98,17 @@ class AutoResetEnv(Wrapper):
         state = self.env.reset(key)
         return state.replace(info=dict(state.info, autoreset_key=rng))
 
-    def step(self, state: State, action: jax.Array) -> State:
-        nstate = self.env.step(state, action)
+    def fresh(self, state: State) -> State:
         rng, key = jax.random.split(state.info["autoreset_key"])
         fresh = self.env.reset(key)
-        fresh = fresh.replace(info=dict(fresh.info, autoreset_key=rng))
+        return fresh.replace(info=dict(fresh.info, autoreset_key=rng))
+
+    def step(self, state: State, action: jax.Array, fresh: State | None = None) -> State:
+        nstate = self.env.step(state, action)
+        fresh = self.fresh(state) if fresh is None else fresh
         done = nstate.done > 0.5
         pick = lambda a, b: jnp.where(done, a, b)
-        info = jax.tree.map(pick, fresh.info, dict(nstate.info, autoreset_key=rng))
+        info = jax.tree.map(pick, fresh.info, nstate.info)
         return nstate.replace(pipeline_state=jax.tree.map(pick, fresh.pipeline_state,
                                                           nstate.pipeline_state),
                               obs=pick(fresh.obs, nstate.obs), info=info)
@@ -189,16 +200,22 @@ def make_trainer(config, env: Env) -> Trainer:
                           book=EpisodeBook(zeros, zeros, zeros), key=k_run,
                           update=jnp.zeros((), jnp.int32), hyper=hyper_from_config(config.rl))
 
+    v_fresh = jax.vmap(env.fresh)
+    reset_every = int(p.reset_every)
+    if horizon % reset_every:
+        raise ValueError(f"rl.ppo.reset_every={reset_every} must divide rl.ppo.rollout_length"
+                         f" = {horizon}")
+
     def rollout(state: TrainState, key):
         h = state.hyper
 
-        def env_step(carry, key):
-            env_state, book = carry
+        def env_step(carry, key, fresh):
+            env_state, book, ends = carry
             obs = networks.normalize(state.obs_stats, env_state.obs)
             mean, log_std, value = network.apply(state.params, obs)
             action = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
             log_prob = networks.gaussian_log_prob(action, mean, log_std)
-            nstate = v_step(env_state, jnp.clip(action, -1.0, 1.0))
+            nstate = v_step(env_state, jnp.clip(action, -1.0, 1.0), fresh)
             r, d = nstate.reward, nstate.done
             goal = nstate.metrics.get("goal", jnp.zeros_like(r))
             ret, length = book.ret + r, book.length + 1.0
@@ -208,11 +225,23 @@ def make_trainer(config, env: Env) -> Trainer:
             t = Transition(obs, env_state.obs, action, log_prob, value, r * h.reward_scale, d,
                            ret, length, success, viol)
             keep = 1.0 - d
-            return (nstate, EpisodeBook(ret * keep, length * keep, success * keep)), t
+            return (nstate, EpisodeBook(ret * keep, length * keep, success * keep), ends + d), t
 
-        (env_state, book), traj = jax.lax.scan(env_step, (state.env_state, state.book),
-                                               jax.random.split(key, horizon))
-        return env_state, book, traj
+        def segment(carry, keys):  # reset_every steps that share one pre-drawn restart state
+            env_state, book, _ = carry
+            fresh = v_fresh(env_state)
+            (env_state, book, ends), traj = jax.lax.scan(
+                lambda c, k: env_step(c, k, fresh), (env_state, book, jnp.zeros((num_envs,))),
+                keys)
+            return (env_state, book, ends), (traj, jnp.sum(ends > 1.5))
+
+        keys = jax.random.split(key, horizon)
+        keys = keys.reshape((horizon // reset_every, reset_every) + keys.shape[1:])
+        (env_state, book, _), (traj, reused) = jax.lax.scan(
+            segment, (state.env_state, state.book, jnp.zeros((num_envs,))), keys)
+        traj = jax.tree.map(lambda x: x.reshape((horizon,) + x.shape[2:]), traj)
+        # envs that ended two episodes within one segment (their second start repeated a serve)
+        return env_state, book, traj, jnp.sum(reused) / (num_envs * (horizon // reset_every))
 
     def loss_fn(params, mb, h: Hyper):
         mean, log_std, value = network.apply(params, mb["obs"])
@@ -237,7 +266,7 @@ def make_trainer(config, env: Env) -> Trainer:
     def update(state: TrainState, _):
         key, k_roll, k_perm = jax.random.split(state.key, 3)
         h = state.hyper
-        env_state, book, traj = rollout(state, k_roll)
+        env_state, book, traj, reset_reuse = rollout(state, k_roll)
         _, _, last_value = network.apply(
             state.params, networks.normalize(state.obs_stats, env_state.obs))
         adv, returns = gae(traj.reward, traj.value, traj.done, last_value, h.gamma, h.gae_lambda)
@@ -267,6 +296,7 @@ def make_trainer(config, env: Env) -> Trainer:
             episode_length=per_end(traj.episode_length), success_rate=per_end(traj.success),
             mean_violation=jnp.mean(traj.violation["violation"]),
             reward=jnp.mean(traj.reward) / h.reward_scale, learning_rate=lr,
+            reset_reuse=reset_reuse,
         )
         new = state.replace(params=params, opt_state=opt_state,
                             obs_stats=networks.stats_update(state.obs_stats, traj.raw_obs),
