@@ -11,8 +11,9 @@
 # PART 5 [TIMEOUT]: continue the paper expert of part 2 or 6 (cut at its time limit), pack it
 # PART 6: all in one call: short sim, study and imitation benchmarks, then 300 s of the expert
 # PART 7: the least: the sim benchmark at two large batches, 1,000 study replications (~3 min)
-# PART 8: what 2026-12-15 left open: one MJX study at lookahead 1 and 4, and the PPO update's
-#         share (ours vs the raw env at 4,096 envs with 16 and 4 minibatches) (~9 min)
+# PART 8: what 2026-12-15 left open: one MJX study at lookahead 1 and 4, and the PPO loop's
+#         share of the raw env at 4,096 envs: 16 minibatches (restart drawn per rollout, and per
+#         step as before rl.ppo.reset_every) and 4 minibatches (~9 min)
 # PART 9: the 1,000-cohort imitation sweep (compile + two sweeps, about 5 min on an H100), then
 #         the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
 # PART 11: the paper expert with 4 minibatches instead of 16 (quality and steps/s, ~3 min)
@@ -48,11 +49,15 @@ mjx_study() {  # TIMEOUT: one study with MJX rounds at lookahead 1 and 4 (same o
     --mjx-lookahead 1 4 --agreement 0 --repeats 1 --json --out "$OUT/study_mjx.json" 2>&1 \
     | quiet | tee "$OUT/study_mjx_log.txt"
 }
-ppo_share() {  # TIMEOUT MINIBATCHES [ENVS]: ours and the raw env, 8 updates (default 4,096 envs)
+ppo_share() {  # TIMEOUT MINIBATCHES [ENVS]: ours (and the raw env), 8 updates at ENVS (4,096)
+  # $PPO_ARGS: extra expert_vs_brax.py arguments (--skip raw, --set ...), $PPO_TAG: file suffix
   local envs=${3:-4096} tag=$2; [ "${3:-4096}" = 4096 ] || tag="$2_envs_$3"
+  tag="$tag${PPO_TAG:+_$PPO_TAG}"
+  # shellcheck disable=SC2086
   timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs "$envs" \
-    --minibatches "$2" --steps $((envs * 32 * 8)) --eval-serves 64 --skip brax --json \
-    --out "$OUT/ppo_minibatches_$tag.json" 2>&1 | quiet | tee "$OUT/ppo_minibatches_${tag}_log.txt"
+    --minibatches "$2" --steps $((envs * 32 * 8)) --eval-serves 64 --skip brax ${PPO_ARGS:-} \
+    --json --out "$OUT/ppo_minibatches_$tag.json" 2>&1 | quiet \
+    | tee "$OUT/ppo_minibatches_${tag}_log.txt"
 }
 expert_bench() {  # TIMEOUT: ours vs brax PPO vs the raw envs at the paper's 4,096 envs
   timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs 4096 \
@@ -89,7 +94,9 @@ case "${1:-1}" in
   5) train_expert "${2:-570}" --resume ;;
   6) sim_bench 95 4096,262144; study_bench 95 1 1000; imitation 75 100; train_expert 280 ;;
   7) sim_bench 90 65536,262144; study_bench 80 1000 ;;
-  8) mjx_study 300; ppo_share 110 16; ppo_share 110 4 ;;
+  8) mjx_study 270; ppo_share 100 16
+     PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
+     PPO_ARGS="--skip raw" ppo_share 80 4 ;;
   9) imitation 370; imitation_reference 200 ;;
   10) ppo_share 150 16 16384; ppo_share 150 4 16384 ;;
   11) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220 ;;
