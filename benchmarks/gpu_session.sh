@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Everything the GPU machine has to produce, in calls of under 10 minutes each.
 # On this machine first: ../shared/gpu/download_wheels.sh .gpu-wheels, plus for the imitation
-# reference (part 9) the same `pip download` of scikit-learn==1.9.1 hmmlearn joblib threadpoolctl
+# reference (part 12) the same `pip download` of scikit-learn==1.9.1 hmmlearn joblib threadpoolctl
 # into .gpu-wheels, then run `device` with carry [".gpu-wheels"] and the command
 #   source .gpu-wheels/install_wheels.sh .gpu-wheels && bash benchmarks/gpu_session.sh PART
 # PART 1: benchmarks (sim, study, imitation sweep, expert vs brax) -> $OUT/*.json, logs
@@ -12,12 +12,13 @@
 # PART 6: all in one call: short sim, study and imitation benchmarks, then 300 s of the expert
 # PART 7: the least: the sim benchmark at two large batches, 1,000 study replications (~3 min)
 # PART 8: what 2026-12-15 left open: one MJX study at lookahead 1 and 4, and the PPO loop's
-#         share of the raw env at 4,096 envs: 16 minibatches (restart drawn per rollout, and per
-#         step as before rl.ppo.reset_every) and 4 minibatches (~9 min)
-# PART 9: the 1,000-cohort imitation sweep (compile + two sweeps, about 5 min on an H100), then
-#         the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
-# PART 11: the paper expert with 4 minibatches instead of 16 (quality and steps/s, ~3 min)
+#         share of the raw env at 4,096 envs with 16 minibatches, the restart drawn per rollout
+#         and (as before rl.ppo.reset_every) per step (~9 min)
+# PART 9: the 1,000-cohort imitation sweep (compiled ahead of time, then one timed call, about
+#         3.5 min on an H100), then the paper expert with 4 minibatches instead of 16 (~4 min)
 # PART 10: the PPO loop's share of the raw env at 16,384 envs (16 and 4 minibatches, ~4 min)
+# PART 11: the paper expert with 4 minibatches instead of 16 (quality and steps/s, ~4 min)
+# PART 12: the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -95,9 +96,10 @@ case "${1:-1}" in
   6) sim_bench 95 4096,262144; study_bench 95 1 1000; imitation 75 100; train_expert 280 ;;
   7) sim_bench 90 65536,262144; study_bench 80 1000 ;;
   8) mjx_study 270; ppo_share 100 16
-     PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
-     PPO_ARGS="--skip raw" ppo_share 80 4 ;;
-  9) imitation 370; imitation_reference 200 ;;
+     PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16 ;;
+  9) imitation 240
+     EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 230 ;;
   10) ppo_share 150 16 16384; ppo_share 150 4 16384 ;;
   11) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220 ;;
+  12) imitation_reference 240 ;;
 esac

@@ -309,15 +309,15 @@ def main(argv=None):
                                      field="--cohorts")
         keys = jax.random.split(jax.random.key(2), args.cohorts)
         t0 = time.perf_counter()
-        res = jax.block_until_ready(sweep(keys))
-        first_sweep = time.perf_counter() - t0
+        compiled = sweep.compile(keys)  # ahead of time: the one timed call runs the sweep once
+        compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        res = jax.block_until_ready(sweep(keys))
+        res = jax.block_until_ready(compiled(keys))
         sweep_s = time.perf_counter() - t0
         res = sweep_lib.SweepMetrics(*(np.asarray(x) for x in jax.device_get(res)))
         summary = sweep_lib.summarize(res)  # over the cohorts that coded each action
         rows.append(dict(benchmark="imitation_speed", side=f"jax sweep x{args.cohorts}",
-                         seconds=sweep_s, compile_and_first_s=first_sweep,
+                         seconds=sweep_s, compile_s=compile_s,
                          cohorts_per_s=args.cohorts / sweep_s, devices=n_devices,
                          cohort_batch=args.cohort_batch,
                          table1_direct_mean=summary["table1_direct"]["mean"],
@@ -348,7 +348,7 @@ def main(argv=None):
                         f"{r['max_prob_diff_indirect']:.1e}; same Table II: "
                         f"{r['same_selection']}")
             elif "cohorts_per_s" in r:
-                note = f"{r['cohorts_per_s']:.1f} cohorts/s"
+                note = f"{r['cohorts_per_s']:.1f} cohorts/s after a {r['compile_s']:.1f} s compile"
             elif "compile_and_first_s" in r:
                 note = f"first call (compile) {r['compile_and_first_s']:.1f} s"
             print(f"{r['side']:<36} {r['seconds']:>9.2f}  {note}")

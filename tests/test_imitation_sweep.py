@@ -48,7 +48,7 @@ SCRIPT = textwrap.dedent("""
     config = get_config("quick", TINY)
     c = config.imitation
     keys = jax.random.split(jax.random.key(0), NUM)
-    four = sweep.make_sweep(c, NUM, cohort_batch=2, devices=4)(keys)
+    four = sweep.make_sweep(c, NUM, cohort_batch=2, devices=4).compile(keys)(keys)  # AOT
     assert len(four.table1_direct.sharding.device_set) == 4  # the cohort axis really is split
     try:
         sweep.make_sweep(c, 6, devices=4)

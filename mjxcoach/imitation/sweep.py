@@ -90,7 +90,8 @@ def make_sweep(config, num_cohorts: int, cohort_batch: int = 10, devices: int | 
     """``sweep(keys [num_cohorts]) -> SweepMetrics [num_cohorts, 5]``, the cohort axis split
     over ``devices`` devices (default all visible; ``num_cohorts`` must be a multiple of them,
     the error names ``field``). On each device ``lax.map`` runs its cohorts in vmapped batches
-    of ``cohort_batch`` (0 = all at once; capped at the cohorts per device)."""
+    of ``cohort_batch`` (0 = all at once; capped at the cohorts per device).
+    ``sweep.compile(keys)`` compiles without running and returns the compiled sweep."""
     mesh = check_num_cohorts(num_cohorts, devices, field)
     local = int(num_cohorts) // mesh.devices.size
     batch = local if cohort_batch <= 0 else min(int(cohort_batch), local)
@@ -106,11 +107,20 @@ def make_sweep(config, num_cohorts: int, cohort_batch: int = 10, devices: int | 
     body = jax.shard_map(per_device, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False)
     sharded = jax.jit(body, in_shardings=split, out_shardings=split)
 
-    def sweep(keys):
+    def place(keys):
         if keys.shape != (num_cohorts,):
             raise ValueError(f"sweep built for {num_cohorts} keys, got shape {keys.shape}")
-        return sharded(sharding_lib.shard_batch(keys, mesh))
+        return sharding_lib.shard_batch(keys, mesh)
 
+    def sweep(keys):
+        return sharded(place(keys))
+
+    def compile_sweep(keys):
+        """Compile ahead of time, without running: a function of keys like ``sweep``."""
+        executable = sharded.lower(place(keys)).compile()
+        return lambda keys: executable(place(keys))
+
+    sweep.compile = compile_sweep
     return sweep
 
 
