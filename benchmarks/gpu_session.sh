@@ -18,6 +18,8 @@
 #         3.5 min on an H100), then the paper expert with 4 minibatches instead of 16 (~4 min)
 # PART 10: the PPO loop's share of the raw env at 16,384 envs (16 and 4 minibatches, ~4 min)
 # PART 11: the paper expert with 4 minibatches instead of 16 (quality and steps/s, ~4 min)
+# PART 13: the least of 8 and 9 (one MJX study at lookahead 4, the PPO share at 16 minibatches,
+#          the 1,000-cohort sweep) (~8.5 min)
 # PART 12: the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
 set -uo pipefail
 export PYTHONUNBUFFERED=1
@@ -45,10 +47,12 @@ imitation_reference() {  # TIMEOUT: one 8-child cohort, JAX vs the Python-loop r
   timeout "$1" python3 benchmarks/imitation_speed.py --repeats 1 --json \
     --out "$OUT/imitation_reference.json" 2>&1 | quiet | tee "$OUT/imitation_reference_log.txt"
 }
-mjx_study() {  # TIMEOUT: one study with MJX rounds at lookahead 1 and 4 (same outcomes)
-  timeout "$1" python3 benchmarks/study_throughput.py --replications 1 --mjx-replications 1 \
-    --mjx-lookahead 1 4 --agreement 0 --repeats 1 --json --out "$OUT/study_mjx.json" 2>&1 \
-    | quiet | tee "$OUT/study_mjx_log.txt"
+mjx_study() {  # TIMEOUT [LOOKAHEAD...]: one study with MJX rounds (default lookahead 1 and 4)
+  local limit=$1; shift
+  [ $# -gt 0 ] || set -- 1 4
+  timeout "$limit" python3 benchmarks/study_throughput.py --replications 1 --mjx-replications 1 \
+    --mjx-lookahead "$@" --agreement 0 --repeats 1 --json --out "$OUT/study_mjx.json" \
+    2>&1 | quiet | tee "$OUT/study_mjx_log.txt"
 }
 ppo_share() {  # TIMEOUT MINIBATCHES [ENVS]: ours (and the raw env), 8 updates at ENVS (4,096)
   # $PPO_ARGS: extra expert_vs_brax.py arguments (--skip raw, --set ...), $PPO_TAG: file suffix
@@ -102,4 +106,5 @@ case "${1:-1}" in
   10) ppo_share 150 16 16384; ppo_share 150 4 16384 ;;
   11) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220 ;;
   12) imitation_reference 240 ;;
+  13) mjx_study 160 4; ppo_share 100 16; imitation 240 ;;
 esac
