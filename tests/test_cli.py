@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from mjxcoach import config as config_lib
@@ -53,6 +54,22 @@ def test_unreadable_study_data_is_one_line_exit_2(tmp_path):
     assert len(lines) == 1 and f"{tmp_path / 'empty.csv'}: empty file" in lines[0], out.stderr
     # the run directory it created holds no result, so it is gone and the retry can use it
     assert not (tmp_path / "run").exists()
+
+
+def test_imitation_strict_data_makes_a_conflict_an_error(tmp_path):
+    from mjxcoach.imitation import data
+
+    rows = [{"child_id": c, "session_id": 1, "t": t, **{ch: 0 for ch in data.CHANNELS}}
+            for c in ("a", "b") for t in range(3)]
+    rows[1].update(teacher_ask=1, teacher_hint=1)  # child a, second 1: two teacher actions
+    path = tmp_path / "coded.csv"
+    pd.DataFrame(rows, columns=list(data.COLUMNS)).to_csv(path, index=False)
+    out = _train("imitation", "--data", str(path), "--set", "imitation.data.strict=true",
+                 "--run-dir", str(tmp_path / "run"))
+    assert out.returncode == 2, out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("train.py: error: --data:") and "line 3" in last, last
+    assert "teacher_ask, teacher_hint" in last, last
 
 
 def test_resume_refuses_other_data_files(tmp_path):

@@ -80,6 +80,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.loop.models = ("direct", "indirect")
     c.loop.aggregate = True  # retrain on all sessions recorded so far (else the latest only)
 
+    # `train.py imitation --data sessions.csv` (mjxcoach.imitation.data.load_sessions)
+    c.data = ml_collections.ConfigDict()
+    c.data.strict = False  # True: a second with two teacher actions is an error, not a fix
+
     c.sweep = ml_collections.ConfigDict()
     c.sweep.num_cohorts = 0  # simulated cohorts (0 = no sweep); a multiple of the devices
     c.sweep.cohort_batch = 10  # cohorts vmapped at once per device (lax.map); 0 = all at once

@@ -177,7 +177,7 @@ def run(config, run, options) -> str:
     truth = None
     if options.data:
         try:
-            sessions, info = data_lib.load_sessions(options.data)
+            sessions, info = data_lib.load_sessions(options.data, strict=bool(c.data.strict))
         except data_lib.DataError as e:
             raise ConfigError(f"--data: {e}") from None
         if len(info.child_ids) < 2:
@@ -186,7 +186,8 @@ def run(config, run, options) -> str:
         source = (f"coded sessions `{options.data}`: {len(info.child_ids)} children, "
                   f"{len(info.session_ids)} sessions, {info.num_rows} s")
         notes.append(f"Seconds with more than one teacher action (kept the most specific, "
-                     f"feedback > hint > ask > repeat): {info.num_teacher_conflicts}; seconds "
+                     f"feedback > hint > ask > repeat; `--set imitation.data.strict=true` makes "
+                     f"them errors): {info.num_teacher_conflicts}; seconds "
                      f"where the robot said the name during another teacher action: "
                      f"{info.num_robot_overlaps}.")
         child_ids = info.child_ids
