@@ -21,7 +21,7 @@
 # PART 13: the least of 8 and 9 (one MJX study at lookahead 4, the PPO share at 16 minibatches,
 #          the 1,000-cohort sweep) (~8.5 min)
 # PART 14: part 13 in 8 min (for when less device time is left); PART 15: in 7 min; PART 16:
-#          its PPO share and MJX study only (4 min)
+#          its PPO share and MJX study only (4 min); PART 17: the MJX study at lookahead 4 only
 # PART 12: the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
 set -uo pipefail
 export PYTHONUNBUFFERED=1
@@ -112,4 +112,5 @@ case "${1:-1}" in
   14) mjx_study 150 4; ppo_share 100 16; imitation 230 ;;
   15) ppo_share 95 16; mjx_study 135 4; imitation 200 ;;
   16) ppo_share 95 16; mjx_study 135 4 ;;
+  17) mjx_study 140 4 ;;
 esac
