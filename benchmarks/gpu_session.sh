@@ -20,9 +20,10 @@
 # PART 11: the paper expert with 4 minibatches instead of 16 (quality and steps/s, ~4 min)
 # PART 13: the least of 8 and 9 (one MJX study at lookahead 4, the PPO share at 16 minibatches,
 #          the 1,000-cohort sweep) (~8.5 min)
-# PART 14: part 13 in 8 min (for when less device time is left); PART 15: in 7 min; PART 16:
-#          its PPO share and MJX study only (4 min); PART 17: the MJX study at lookahead 4 only
+# PART 16: part 13's PPO share and MJX study only (4 min); PART 17: the MJX study at lookahead 4
 # PART 12: the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
+# Next GPU session (2026-12-15 got no machine: 13 failed starts): 8, then 9 (or 13 alone if little
+# device time is left), then 11, 10 and 12 as time allows.
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -109,8 +110,6 @@ case "${1:-1}" in
   11) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220 ;;
   12) imitation_reference 240 ;;
   13) mjx_study 160 4; ppo_share 100 16; imitation 240 ;;
-  14) mjx_study 150 4; ppo_share 100 16; imitation 230 ;;
-  15) ppo_share 95 16; mjx_study 135 4; imitation 200 ;;
   16) ppo_share 95 16; mjx_study 135 4 ;;
   17) mjx_study 140 4 ;;
 esac
