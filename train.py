@@ -65,10 +65,7 @@ def _stage_help(stage: str, preset: str) -> str:
     for section in pipeline.SECTIONS_READ[stage]:
         lines.append(f"config keys of {section} (--set {section}.KEY=VALUE; "
                      f"values of the {preset} preset):")
-        for key in config_lib.all_keys(config[section], section + "."):
-            value = config
-            for part in key.split("."):
-                value = value[part]
+        for key, value in config_lib.flat_items(config[section], section + "."):
             lines.append(f"  {key} = {value!r}")
         lines.append("")
     lines.append("`python train.py --help` for every stage and option")
@@ -86,21 +83,21 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.stage is not None and args.stage not in STAGE_CHOICES:
         _fail(f"unknown stage {args.stage!r}; choose one of {', '.join(STAGE_CHOICES)}")
+
+    from mjxcoach import config as config_lib
+    from mjxcoach import pipeline
+    from mjxcoach.io.rundir import RunDirError, fresh_run_path
+
     if args.help:
         if args.stage in (None, "all"):
             parser.print_help()
             return 0
-        from mjxcoach import config as config_lib
         try:
             print(_stage_help(args.stage, args.preset))
         except config_lib.InputError as e:
             _fail(str(e))
         return 0
     args.stage = args.stage or "all"
-
-    from mjxcoach import config as config_lib
-    from mjxcoach import pipeline
-    from mjxcoach.io.rundir import RunDirError, fresh_run_path
 
     options = pipeline.StageOptions(
         resume=args.resume, from_checkpoint=args.from_checkpoint, data=args.data,

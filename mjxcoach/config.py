@@ -120,16 +120,21 @@ def parse_override(text: str) -> tuple[str, Any]:
         return key, raw
 
 
-def all_keys(config: ml_collections.ConfigDict, prefix: str = "") -> list[str]:
-    """Every leaf key of ``config``, dotted, each prefixed by ``prefix``."""
-    keys = []
+def flat_items(config: ml_collections.ConfigDict, prefix: str = "") -> list[tuple[str, Any]]:
+    """``(dotted key, value)`` of every leaf of ``config``, each key prefixed by ``prefix``."""
+    items = []
     for k, v in config.items():
         full = f"{prefix}{k}"
         if isinstance(v, ml_collections.ConfigDict):
-            keys.extend(all_keys(v, full + "."))
+            items.extend(flat_items(v, full + "."))
         else:
-            keys.append(full)
-    return keys
+            items.append((full, v))
+    return items
+
+
+def all_keys(config: ml_collections.ConfigDict, prefix: str = "") -> list[str]:
+    """Every leaf key of ``config``, dotted, each prefixed by ``prefix``."""
+    return [k for k, _ in flat_items(config, prefix)]
 
 
 def _allowed_here(config: ml_collections.ConfigDict, parts: list[str], limit: int = 12) -> str:

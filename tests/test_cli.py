@@ -117,10 +117,11 @@ def test_stage_help_lists_its_options_and_config_keys():
     config = config_lib.get_config("paper")
     keys = config_lib.all_keys(config.teach, "teach.") + config_lib.all_keys(config.sim, "sim.")
     for key in keys:
-        value = config
-        for part in key.split("."):
-            value = value[part]
-        assert f"  {key} = {value!r}\n" in out.stdout  # the paper preset's value
+        *path, leaf = key.split(".")
+        node = config
+        for part in path:
+            node = node[part]
+        assert f"  {key} = {node[leaf]!r}\n" in out.stdout  # the paper preset's value
     assert "rl.ppo" not in out.stdout and "imitation." not in out.stdout  # sections it reads
     assert "--data FILE" in out.stdout and "--questionnaires FILE" in out.stdout
     assert "--from-checkpoint" not in out.stdout

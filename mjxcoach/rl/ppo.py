@@ -228,17 +228,17 @@ def make_trainer(config, env: Env) -> Trainer:
             return (nstate, EpisodeBook(ret * keep, length * keep, success * keep), ends + d), t
 
         def segment(carry, keys):  # reset_every steps that share one pre-drawn restart state
-            env_state, book, _ = carry
+            env_state, book = carry
             fresh = v_fresh(env_state)
             (env_state, book, ends), traj = jax.lax.scan(
                 lambda c, k: env_step(c, k, fresh), (env_state, book, jnp.zeros((num_envs,))),
                 keys)
-            return (env_state, book, ends), (traj, jnp.sum(ends > 1.5))
+            return (env_state, book), (traj, jnp.sum(ends > 1.5))
 
         keys = jax.random.split(key, horizon)
         keys = keys.reshape((horizon // reset_every, reset_every) + keys.shape[1:])
-        (env_state, book, _), (traj, reused) = jax.lax.scan(
-            segment, (state.env_state, state.book, jnp.zeros((num_envs,))), keys)
+        (env_state, book), (traj, reused) = jax.lax.scan(
+            segment, (state.env_state, state.book), keys)
         traj = jax.tree.map(lambda x: x.reshape((horizon,) + x.shape[2:]), traj)
         # envs that ended two episodes within one segment (their second start repeated a serve)
         return env_state, book, traj, jnp.sum(reused) / (num_envs * (horizon // reset_every))
