@@ -170,6 +170,20 @@ def test_run_dir_never_silently_overwritten(tmp_path):
     open_run_dir(tmp_path / "r", config, resume=True)
     assert "replications" not in json.loads((run.path / "config.json").read_text())["teach"]
     assert config_changes({"a": {"b": 1}}, {"a": {"b": 2, "c": 3}}) == ["a.b"]
+    # a key added since, whose preset value is not its default (the old behaviour), is a
+    # change: a paper run saved before rl.ppo.reset_every resumes only with its default
+    paper = config_lib.get_config("paper")
+    old_run = open_run_dir(tmp_path / "paper", paper)
+    saved = json.loads((old_run.path / "config.json").read_text())
+    del saved["rl"]["ppo"]["reset_every"]
+    (old_run.path / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(RunDirError, match=r"in rl\.ppo\.reset_every \(added since the run "
+                       r"began; to resume as it ran: --set rl\.ppo\.reset_every=1\)"):
+        open_run_dir(tmp_path / "paper", paper, resume=True)
+    open_run_dir(tmp_path / "paper", config_lib.get_config("paper", ["rl.ppo.reset_every=1"]),
+                 resume=True)
+    assert config_changes({}, {"a": 2}, defaults={"a": 1}) == ["a"]
+    assert config_changes({}, {"a": 1}, defaults={"a": 1}) == []
     assert fresh_run_path(tmp_path / "r") == tmp_path / "r-1"
 
 

@@ -124,13 +124,22 @@ def _flatten(tree: dict, prefix: str = "") -> dict:
     return out
 
 
-def config_changes(old: dict, new: dict) -> list[str]:
-    """Dotted keys whose values differ between a run's saved config and ``new``; keys that only
-    ``new`` has (added by a newer version of the code) do not count, nor do keys that only
-    ``old`` has when the code retired them unread (``config.RETIRED_KEYS``)."""
-    a, b = _flatten(old), _flatten(new)
-    return sorted(k for k in a if (k not in b and k not in config_lib.RETIRED_KEYS)
-                  or (k in b and a[k] != b[k]))
+def config_changes(old: dict, new: dict, defaults: dict | None = None) -> list[str]:
+    """Dotted keys whose values differ between a run's saved config and ``new``.
+
+    A key that only ``new`` has was added by a newer version of the code; its default value
+    (``defaults``, by default :func:`mjxcoach.config.default_config`) is the one under which the
+    code behaves as it did before the key existed, so it counts only when ``new`` sets another
+    value (a preset or ``--set``): e.g. a paper run saved before ``rl.ppo.reset_every`` resumes
+    only with ``--set rl.ppo.reset_every=1``. Keys that only ``old`` has count too, unless the
+    code retired them unread (``config.RETIRED_KEYS``)."""
+    if defaults is None:
+        defaults = json.loads(config_lib.to_json(config_lib.default_config()))
+    a, b, d = _flatten(old), _flatten(new), _flatten(defaults)
+    removed = [k for k in a if k not in b and k not in config_lib.RETIRED_KEYS]
+    differ = [k for k in a if k in b and a[k] != b[k]]
+    added = [k for k in b if k not in a and k in d and b[k] != d[k]]
+    return sorted(removed + differ + added)
 
 
 def open_run_dir(
@@ -150,12 +159,19 @@ def open_run_dir(
     if config is not None:
         text = config_lib.to_json(config)
         if exists and run.config_path.exists():
-            changed = config_changes(json.loads(run.config_path.read_text()), json.loads(text))
+            saved = json.loads(run.config_path.read_text())
+            defaults = json.loads(config_lib.to_json(config_lib.default_config()))
+            changed = config_changes(saved, json.loads(text), defaults)
             if changed:
                 shown = ", ".join(changed[:5]) + (" ..." if len(changed) > 5 else "")
+                added, flat_defaults = set(changed) - set(_flatten(saved)), _flatten(defaults)
+                hint = "".join(f" --set {k}={json.dumps(flat_defaults[k])}" for k in sorted(added))
+                hint = (f" (added since the run began; to resume as it ran:{hint})"
+                        if added else "")
                 raise RunDirError(
                     f"cannot resume {run.path}: its config.json differs from this run's config "
-                    f"in {shown}; resume with the same --preset/--set, or use a new --run-dir"
+                    f"in {shown}{hint}; resume with the same --preset/--set, or use a new "
+                    "--run-dir"
                 )
         atomic_write_text(run.config_path, text)  # on resume: adds keys a newer version added
     return run
