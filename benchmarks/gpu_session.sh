@@ -21,6 +21,8 @@
 # PART 13: the least of 8 and 9 (one MJX study at lookahead 4, the PPO share at 16 minibatches,
 #          the 1,000-cohort sweep) (~8.5 min)
 # PART 16: part 13's PPO share and MJX study only (4 min); PART 17: the MJX study at lookahead 4
+# PART 18: after 13, on the same warm machine: the paper expert with 4 minibatches, the PPO
+#          share with the restart drawn per step, one MJX study at lookahead 1 (~8 min)
 # PART 12: the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
 # Next GPU session (2026-12-15 got no machine: 13 failed starts): 8, then 9 (or 13 alone if little
 # device time is left), then 11, 10 and 12 as time allows.
@@ -54,8 +56,9 @@ mjx_study() {  # TIMEOUT [LOOKAHEAD...]: one study with MJX rounds (default look
   local limit=$1; shift
   [ $# -gt 0 ] || set -- 1 4
   timeout "$limit" python3 benchmarks/study_throughput.py --replications 1 --mjx-replications 1 \
-    --mjx-lookahead "$@" --agreement 0 --repeats 1 --json --out "$OUT/study_mjx.json" \
-    2>&1 | quiet | tee "$OUT/study_mjx_log.txt"
+    --mjx-lookahead "$@" --agreement 0 --repeats 1 --json \
+    --out "$OUT/study_mjx${MJX_TAG:+_$MJX_TAG}.json" 2>&1 | quiet \
+    | tee "$OUT/study_mjx${MJX_TAG:+_$MJX_TAG}_log.txt"
 }
 ppo_share() {  # TIMEOUT MINIBATCHES [ENVS]: ours (and the raw env), 8 updates at ENVS (4,096)
   # $PPO_ARGS: extra expert_vs_brax.py arguments (--skip raw, --set ...), $PPO_TAG: file suffix
@@ -112,4 +115,7 @@ case "${1:-1}" in
   13) mjx_study 160 4; ppo_share 100 16; imitation 240 ;;
   16) ppo_share 95 16; mjx_study 135 4 ;;
   17) mjx_study 140 4 ;;
+  18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
+      PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
+      MJX_TAG=l1 mjx_study 150 1 ;;
 esac
