@@ -23,6 +23,7 @@
 # PART 16: part 13's PPO share and MJX study only (4 min); PART 17: the MJX study at lookahead 4
 # PART 18: after 13, on the same warm machine: the paper expert with 4 minibatches, the PPO
 #          share with the restart drawn per step, one MJX study at lookahead 1 (~8 min)
+# PART 19: the PPO share with the restart drawn per rollout and per step, same card (~3 min)
 # PART 12: the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
 # Next GPU session (2026-12-15 got no machine: 13 failed starts): 8, then 9 (or 13 alone if little
 # device time is left), then 11, 10 and 12 as time allows.
@@ -115,6 +116,8 @@ case "${1:-1}" in
   13) mjx_study 160 4; ppo_share 100 16; imitation 240 ;;
   16) ppo_share 95 16; mjx_study 135 4 ;;
   17) mjx_study 140 4 ;;
+  19) ppo_share 100 16
+      PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16 ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
       MJX_TAG=l1 mjx_study 150 1 ;;
