@@ -25,8 +25,10 @@
 #          share with the restart drawn per step, one MJX study at lookahead 1 (~8 min)
 # PART 19: the PPO share with the restart drawn per rollout and per step, same card (~3 min)
 # PART 12: the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
-# Next GPU session (2026-12-15 got no machine: 13 failed starts): 8, then 9 (or 13 alone if little
-# device time is left), then 11, 10 and 12 as time allows.
+# Done on 2026-12-15 13:30 (H200): part 13. Next GPU session, in this order: 2 (the paper expert
+# as the preset now is, reset_every 32: quality and wall-clock), then at once on the same warm
+# machine 19 (the PPO share pair on one card), 12 (the imitation reference side), 17 with
+# MJX_TAG=l1 and lookahead 1 (the same-card baseline of the MJX study), 10.
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
