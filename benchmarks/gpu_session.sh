@@ -27,8 +27,8 @@
 # PART 12: the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
 # Done on 2026-12-15 13:30 (H200): part 13. Next GPU session, in this order: 2 (the paper expert
 # as the preset now is, reset_every 32: quality and wall-clock), then at once on the same warm
-# machine 19 (the PPO share pair on one card), 12 (the imitation reference side), 17 with
-# MJX_TAG=l1 and lookahead 1 (the same-card baseline of the MJX study), 10.
+# machine 19 (the PPO share pair on one card), 12 (the imitation reference side), then 18 (4
+# minibatches; the same-card baseline of the MJX study, lookahead 1) and 10.
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
