@@ -165,7 +165,8 @@ def open_run_dir(
             if changed:
                 shown = ", ".join(changed[:5]) + (" ..." if len(changed) > 5 else "")
                 added, flat_defaults = set(changed) - set(_flatten(saved)), _flatten(defaults)
-                hint = "".join(f" --set {k}={json.dumps(flat_defaults[k])}" for k in sorted(added))
+                hint = "".join(f" --set {k}={json.dumps(flat_defaults[k], separators=(',', ':'))}"
+                               for k in sorted(added))  # no spaces: one shell word each
                 hint = (f" (added since the run began; to resume as it ran:{hint})"
                         if added else "")
                 raise RunDirError(
