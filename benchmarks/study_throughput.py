@@ -371,8 +371,10 @@ def main(argv=None):
                 record(model="mjx", replications=r, lookahead=lookahead, compile_s=compile_s,
                        seconds=seconds, participant_rounds_per_s=r * rounds_per_study / seconds,
                        success_rate=float(jnp.mean(logs.outcome)),
-                       same_outcomes_as_first=bool(np.array_equal(outcomes[r][0],
-                                                                  outcomes[r][-1])))
+                       # the outcomes of the run's first lookahead; None for the first itself
+                       same_outcomes_as_first=(bool(np.array_equal(outcomes[r][0],
+                                                                   outcomes[r][-1]))
+                                               if len(outcomes[r]) > 1 else None))
 
     ref = NumpyStudy(config, library, seed=0)
     t0 = time.perf_counter()
