@@ -73,6 +73,9 @@ ppo_share() {  # TIMEOUT MINIBATCHES [ENVS]: ours (and the raw env), 8 updates a
     --json --out "$OUT/ppo_minibatches_$tag.json" 2>&1 | quiet \
     | tee "$OUT/ppo_minibatches_${tag}_log.txt"
 }
+ppo_reset1() {  # the PPO share (16 minibatches) with the restart state drawn at every step
+  PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
+}
 expert_bench() {  # TIMEOUT: ours vs brax PPO vs the raw envs at the paper's 4,096 envs
   timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs 4096 \
     --minibatches 16 --steps $((4096 * 32 * 8)) --eval-serves 256 --json \
@@ -109,7 +112,7 @@ case "${1:-1}" in
   6) sim_bench 95 4096,262144; study_bench 95 1 1000; imitation 75 100; train_expert 280 ;;
   7) sim_bench 90 65536,262144; study_bench 80 1000 ;;
   8) mjx_study 270; ppo_share 100 16
-     PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16 ;;
+     ppo_reset1 ;;
   9) imitation 240
      EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 230 ;;
   10) ppo_share 150 16 16384; ppo_share 150 4 16384 ;;
@@ -119,8 +122,8 @@ case "${1:-1}" in
   16) ppo_share 95 16; mjx_study 135 4 ;;
   17) mjx_study 140 4 ;;
   19) ppo_share 100 16
-      PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16 ;;
+      ppo_reset1 ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
-      PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
+      ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;
 esac

@@ -124,6 +124,11 @@ def _flatten(tree: dict, prefix: str = "") -> dict:
     return out
 
 
+def _defaults() -> dict:
+    """The default config as its JSON tree (the values ``config.json`` holds)."""
+    return json.loads(config_lib.to_json(config_lib.default_config()))
+
+
 def config_changes(old: dict, new: dict, defaults: dict | None = None) -> list[str]:
     """Dotted keys whose values differ between a run's saved config and ``new``.
 
@@ -134,7 +139,7 @@ def config_changes(old: dict, new: dict, defaults: dict | None = None) -> list[s
     only with ``--set rl.ppo.reset_every=1``. Keys that only ``old`` has count too, unless the
     code retired them unread (``config.RETIRED_KEYS``)."""
     if defaults is None:
-        defaults = json.loads(config_lib.to_json(config_lib.default_config()))
+        defaults = _defaults()
     a, b, d = _flatten(old), _flatten(new), _flatten(defaults)
     removed = [k for k in a if k not in b and k not in config_lib.RETIRED_KEYS]
     differ = [k for k in a if k in b and a[k] != b[k]]
@@ -160,7 +165,7 @@ def open_run_dir(
         text = config_lib.to_json(config)
         if exists and run.config_path.exists():
             saved = json.loads(run.config_path.read_text())
-            defaults = json.loads(config_lib.to_json(config_lib.default_config()))
+            defaults = _defaults()
             changed = config_changes(saved, json.loads(text), defaults)
             if changed:
                 shown = ", ".join(changed[:5]) + (" ..." if len(changed) > 5 else "")
