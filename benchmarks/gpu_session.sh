@@ -25,6 +25,9 @@
 #          share with the restart drawn per step, one MJX study at lookahead 1 (~8 min)
 # PART 19: the PPO share with the restart drawn per rollout and per step, same card (~3 min)
 # PART 12: the 8-child evaluation against the scikit-learn + NumPy-loop reference (~3 min)
+# PART 20: parts 2 and 19 in one call (the paper expert, then the PPO share pair, ~7 min)
+# PART 21: after 20, on the same warm machine: part 12, one MJX study at lookahead 1, the PPO
+#          share at 16,384 envs with 16 minibatches (~8 min)
 # Done on 2026-12-15 13:30 (H200): part 13. Next GPU session, in this order: 2 (the paper expert
 # as the preset now is, reset_every 32: quality and wall-clock), then at once on the same warm
 # machine 19 (the PPO share pair on one card), 12 (the imitation reference side), then 18 (4
@@ -123,6 +126,9 @@ case "${1:-1}" in
   17) mjx_study 140 4 ;;
   19) ppo_share 100 16
       ppo_reset1 ;;
+  20) train_expert 250; ppo_share 100 16
+      ppo_reset1 ;;
+  21) imitation_reference 200; MJX_TAG=l1 mjx_study 150 1; ppo_share 150 16 16384 ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;
