@@ -28,10 +28,16 @@
 # PART 20: parts 2 and 19 in one call (the paper expert, then the PPO share pair, ~7 min)
 # PART 21: after 20, on the same warm machine: part 12, one MJX study at lookahead 1, the PPO
 #          share at 16,384 envs with 16 minibatches (~8 min)
-# Done on 2026-12-15 13:30 (H200): part 13. Next GPU session, in this order: 2 (the paper expert
-# as the preset now is, reset_every 32: quality and wall-clock), then at once on the same warm
-# machine 19 (the PPO share pair on one card), 12 (the imitation reference side), then 18 (4
-# minibatches; the same-card baseline of the MJX study, lookahead 1) and 10.
+# PART 22 [PPO_PY]: part 12, then the PPO share at 16 minibatches with 4 epochs and with 1
+#          (their difference is the SGD's share of an update), then, if PPO_PY (another
+#          mjxcoach/rl/ppo.py, e.g. `git show flat-optimizer:mjxcoach/rl/ppo.py > ppo_other.py`
+#          here, untracked) is given, the share with it in place, on the same card (~8 min)
+# PART 23 [PPO_PY]: the least of 22: part 12, the PPO share, and with PPO_PY in place (~6 min)
+# PART 24: the least of 23: part 12 and the PPO share (~5 min)
+# Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100). Next GPU session, in this
+# order: 22 with the flat-optimizer branch's ppo.py as PPO_PY (the imitation reference side; the
+# PPO share, its SGD split and the candidate on one card), then at once on the same warm
+# machine 18 (4 minibatches; the same-card baseline of the MJX study, lookahead 1) and 10.
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -129,6 +135,15 @@ case "${1:-1}" in
   20) train_expert 250; ppo_share 100 16
       ppo_reset1 ;;
   21) imitation_reference 200; MJX_TAG=l1 mjx_study 150 1; ppo_share 150 16 16384 ;;
+  22) imitation_reference 200; ppo_share 100 16
+      PPO_TAG=epochs1 PPO_ARGS="--skip raw --epochs 1" ppo_share 80 16
+      if [ -n "${2:-}" ]; then
+        cp "$2" mjxcoach/rl/ppo.py && PPO_TAG=before PPO_ARGS="--skip raw" ppo_share 80 16
+      fi ;;
+  23) imitation_reference 190; ppo_share 95 16
+      [ -z "${2:-}" ] || { cp "$2" mjxcoach/rl/ppo.py && PPO_TAG=before PPO_ARGS="--skip raw" \
+        ppo_share 75 16; } ;;
+  24) imitation_reference 180; ppo_share 95 16 ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;
