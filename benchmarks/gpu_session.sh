@@ -85,6 +85,11 @@ ppo_share() {  # TIMEOUT MINIBATCHES [ENVS]: ours (and the raw env), 8 updates a
 ppo_reset1() {  # the PPO share (16 minibatches) with the restart state drawn at every step
   PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
 }
+ppo_other() {  # [PPO_PY] TIMEOUT: the PPO share (16 minibatches) with PPO_PY, another
+  # mjxcoach/rl/ppo.py, in place (a no-op without PPO_PY); it stays in place: call it last
+  [ -n "$1" ] || return 0
+  cp "$1" mjxcoach/rl/ppo.py && PPO_TAG=other PPO_ARGS="--skip raw" ppo_share "$2" 16
+}
 expert_bench() {  # TIMEOUT: ours vs brax PPO vs the raw envs at the paper's 4,096 envs
   timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs 4096 \
     --minibatches 16 --steps $((4096 * 32 * 8)) --eval-serves 256 --json \
@@ -137,12 +142,8 @@ case "${1:-1}" in
   21) imitation_reference 200; MJX_TAG=l1 mjx_study 150 1; ppo_share 150 16 16384 ;;
   22) imitation_reference 200; ppo_share 100 16
       PPO_TAG=epochs1 PPO_ARGS="--skip raw --epochs 1" ppo_share 80 16
-      if [ -n "${2:-}" ]; then
-        cp "$2" mjxcoach/rl/ppo.py && PPO_TAG=before PPO_ARGS="--skip raw" ppo_share 80 16
-      fi ;;
-  23) imitation_reference 190; ppo_share 95 16
-      [ -z "${2:-}" ] || { cp "$2" mjxcoach/rl/ppo.py && PPO_TAG=before PPO_ARGS="--skip raw" \
-        ppo_share 75 16; } ;;
+      ppo_other "${2:-}" 80 ;;
+  23) imitation_reference 190; ppo_share 95 16; ppo_other "${2:-}" 75 ;;
   24) imitation_reference 180; ppo_share 95 16 ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
