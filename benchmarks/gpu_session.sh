@@ -34,6 +34,10 @@
 #          here, untracked) is given, the share with it in place, on the same card (~8 min)
 # PART 23 [PPO_PY]: the least of 22: part 12, the PPO share, and with PPO_PY in place (~6 min)
 # PART 24: the least of 23: part 12 and the PPO share (~5 min)
+# PART 25 [PPO_PY [PPO_PY2]]: part 24, the sim benchmark at 4,096 envs (the reference
+#          for the share, on the same card), then the share with PPO_PY and with PPO_PY2 in place
+#          (tags other, other2), e.g. the flat-optimizer branch's ppo.py and ppo_unroll.py
+#          (main's with the minibatch scan unrolled) (~7.5 min)
 # Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100). Next GPU session, in this
 # order: 22 with the flat-optimizer branch's ppo.py as PPO_PY (the imitation reference side; the
 # PPO share, its SGD split and the candidate on one card), then at once on the same warm
@@ -45,8 +49,9 @@ mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/card.txt"
 quiet() { grep -v -i "warp"; }
 
-sim_bench() {  # TIMEOUT BATCHES
-  timeout "$1" python3 benchmarks/sim_throughput.py --batches "$2" \
+sim_bench() {  # TIMEOUT BATCHES; $SIM_ARGS: extra sim_throughput.py arguments
+  # shellcheck disable=SC2086
+  timeout "$1" python3 benchmarks/sim_throughput.py --batches "$2" ${SIM_ARGS:-} \
     --json --out "$OUT/sim_throughput.json" 2>&1 | quiet | tee "$OUT/sim_log.txt"
 }
 study_bench() {  # TIMEOUT REPLICATIONS...: analytic studies, the NumPy loop, the agreement
@@ -85,10 +90,10 @@ ppo_share() {  # TIMEOUT MINIBATCHES [ENVS]: ours (and the raw env), 8 updates a
 ppo_reset1() {  # the PPO share (16 minibatches) with the restart state drawn at every step
   PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
 }
-ppo_other() {  # [PPO_PY] TIMEOUT: the PPO share (16 minibatches) with PPO_PY, another
+ppo_other() {  # [PPO_PY] TIMEOUT [TAG]: the PPO share (16 minibatches) with PPO_PY, another
   # mjxcoach/rl/ppo.py, in place (a no-op without PPO_PY); it stays in place: call it last
   [ -n "$1" ] || return 0
-  cp "$1" mjxcoach/rl/ppo.py && PPO_TAG=other PPO_ARGS="--skip raw" ppo_share "$2" 16
+  cp "$1" mjxcoach/rl/ppo.py && PPO_TAG=${3:-other} PPO_ARGS="--skip raw" ppo_share "$2" 16
 }
 expert_bench() {  # TIMEOUT: ours vs brax PPO vs the raw envs at the paper's 4,096 envs
   timeout "$1" python3 benchmarks/expert_vs_brax.py --preset paper --num-envs 4096 \
@@ -110,6 +115,9 @@ train_expert() {  # TIMEOUT [--resume]: --resume continues the run (same warm ma
     tar -czf "$OUT/expert${tag}.tar.gz" -C "$run" expert eval.json eval_details.json \
       report.md figures
   fi
+}
+pack_logs() {  # the logs in one archive: at most 8 files come back from $OUT
+  (cd "$OUT" && tar -czf logs.tar.gz ./*_log.txt && rm -f ./*_log.txt)
 }
 
 case "${1:-1}" in
@@ -145,6 +153,9 @@ case "${1:-1}" in
       ppo_other "${2:-}" 80 ;;
   23) imitation_reference 190; ppo_share 95 16; ppo_other "${2:-}" 75 ;;
   24) imitation_reference 180; ppo_share 95 16 ;;
+  25) imitation_reference 180; ppo_share 95 16
+      SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; ppo_other "${2:-}" 75 other
+      ppo_other "${3:-}" 75 other2; pack_logs ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;
