@@ -38,6 +38,7 @@
 #          for the share, on the same card), then the share with PPO_PY and with PPO_PY2 in place
 #          (tags other, other2), e.g. the flat-optimizer branch's ppo.py and ppo_unroll.py
 #          (main's with the minibatch scan unrolled) (~7.5 min)
+# PART 26 [PPO_PY]: the least of 25: part 24 and the share with PPO_PY in place (~5.5 min)
 # Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100). Next GPU session, in this
 # order: 22 with the flat-optimizer branch's ppo.py as PPO_PY (the imitation reference side; the
 # PPO share, its SGD split and the candidate on one card), then at once on the same warm
@@ -156,6 +157,7 @@ case "${1:-1}" in
   25) imitation_reference 180; ppo_share 95 16
       SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; ppo_other "${2:-}" 75 other
       ppo_other "${3:-}" 75 other2; pack_logs ;;
+  26) imitation_reference 170; ppo_share 95 16; ppo_other "${2:-}" 75 other; pack_logs ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;
