@@ -40,9 +40,13 @@
 #          (main's with the minibatch scan unrolled) (~7.5 min)
 # PART 26 [PPO_PY]: the least of 25: part 24 and the share with PPO_PY in place (~5.5 min)
 # Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100). Next GPU session, in this
-# order: 22 with the flat-optimizer branch's ppo.py as PPO_PY (the imitation reference side; the
-# PPO share, its SGD split and the candidate on one card), then at once on the same warm
-# machine 18 (4 minibatches; the same-card baseline of the MJX study, lookahead 1) and 10.
+# order: 25 with the two candidates here as untracked files (they travel with the tree):
+#   git show flat-optimizer:mjxcoach/rl/ppo.py > ppo_other.py
+#   git show sgd-unroll:mjxcoach/rl/ppo.py > ppo_unroll.py
+#   ... gpu_session.sh 25 ppo_other.py ppo_unroll.py
+# (the imitation reference side; the PPO share, the sim benchmark and both candidates on one
+# card; 26 ppo_unroll.py, or 12 alone, where less time is left), then on the same warm machine
+# 22 without PPO_PY (the SGD split), 18 and 10.
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
