@@ -155,7 +155,7 @@ case "${1:-1}" in
   21) imitation_reference 200; MJX_TAG=l1 mjx_study 150 1; ppo_share 150 16 16384 ;;
   22) imitation_reference 200; ppo_share 100 16
       PPO_TAG=epochs1 PPO_ARGS="--skip raw --epochs 1" ppo_share 80 16
-      ppo_other "${2:-}" 80 ;;
+      ppo_other "${2:-}" 80; pack_logs ;;
   23) imitation_reference 190; ppo_share 95 16; ppo_other "${2:-}" 75 ;;
   24) imitation_reference 180; ppo_share 95 16 ;;
   25) imitation_reference 180; ppo_share 95 16
