@@ -36,8 +36,8 @@
 # PART 24: the least of 23: part 12 and the PPO share (~5 min)
 # PART 25 [PPO_PY [PPO_PY2]]: part 24, the sim benchmark at 4,096 envs (the issue's reference
 #          for the share, on the same card), then the share with PPO_PY and with PPO_PY2 in place
-#          (tags other, other2), e.g. the flat-optimizer branch's ppo.py and ppo_unroll.py
-#          (main's with the minibatch scan unrolled) (~7.5 min)
+#          (tags other, other2), e.g. the flat-optimizer and sgd-unroll branches' ppo.py, as
+#          below (~7.5 min)
 # PART 26 [PPO_PY]: the least of 25: part 24 and the share with PPO_PY in place (~5.5 min)
 # Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100). Next GPU session, in this
 # order: 25 with the two candidates here as untracked files (they travel with the tree):
@@ -96,7 +96,8 @@ ppo_reset1() {  # the PPO share (16 minibatches) with the restart state drawn at
   PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
 }
 ppo_other() {  # [PPO_PY] TIMEOUT [TAG]: the PPO share (16 minibatches) with PPO_PY, another
-  # mjxcoach/rl/ppo.py, in place (a no-op without PPO_PY); it stays in place: call it last
+  # mjxcoach/rl/ppo.py, in place (a no-op without PPO_PY); it stays in place, so only other
+  # ppo_other calls may follow it
   [ -n "$1" ] || return 0
   cp "$1" mjxcoach/rl/ppo.py && PPO_TAG=${3:-other} PPO_ARGS="--skip raw" ppo_share "$2" 16
 }
