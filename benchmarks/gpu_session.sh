@@ -39,6 +39,8 @@
 #          (tags other, other2), e.g. the flat-optimizer and sgd-unroll branches' ppo.py, as
 #          below (~7.5 min)
 # PART 26 [PPO_PY]: the least of 25: part 24 and the share with PPO_PY in place (~5.5 min)
+# PART 27 [PPO_PY [PPO_PY2]]: part 25 less part 12, for a call after part 12 on the same warm
+#          machine (two shorter calls lose less when a machine is taken back mid-call, ~5 min)
 # Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100). Next GPU session, in this
 # order: 25 with the two candidates here as untracked files (they travel with the tree):
 #   git show flat-optimizer:mjxcoach/rl/ppo.py > ppo_other.py
@@ -163,6 +165,8 @@ case "${1:-1}" in
       SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; ppo_other "${2:-}" 75 other
       ppo_other "${3:-}" 75 other2; pack_logs ;;
   26) imitation_reference 170; ppo_share 95 16; ppo_other "${2:-}" 75 other; pack_logs ;;
+  27) ppo_share 95 16; SIM_ARGS="--cpu-steps 200" sim_bench 60 4096
+      ppo_other "${2:-}" 75 other; ppo_other "${3:-}" 75 other2; pack_logs ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;
