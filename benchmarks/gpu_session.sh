@@ -41,14 +41,17 @@
 # PART 26 [PPO_PY]: the least of 25: part 24 and the share with PPO_PY in place (~5.5 min)
 # PART 27 [PPO_PY [PPO_PY2]]: part 25 less part 12, for a call after part 12 on the same warm
 #          machine (two shorter calls lose less when a machine is taken back mid-call, ~5 min)
-# Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100). Next GPU session, in this
-# order: 25 with the two candidates here as untracked files (they travel with the tree):
+# PART 28: part 22 less part 12 (the share with 4 epochs and with 1: the SGD's part of an
+#          update), then the sim benchmark at 4,096 envs on the same card (~4.5 min)
+# Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100), part 26 with ppo_both.py
+# (20:53, H100: part 12 done; flat-optimizer and sgd-unroll combined 2.7 % slower than main).
+# Next GPU session, in this order: 28 (the SGD split: where the update's 43 ms above the raw
+# env go, and the sim benchmark's reference on the same card), then on the same warm machine
+# 18 and 10; 27 with the two branches' ppo.py apart only if time is left (untracked files at
+# the repo root travel with the tree):
 #   git show flat-optimizer:mjxcoach/rl/ppo.py > ppo_other.py
 #   git show sgd-unroll:mjxcoach/rl/ppo.py > ppo_unroll.py
-#   ... gpu_session.sh 25 ppo_other.py ppo_unroll.py
-# (the imitation reference side; the PPO share, the sim benchmark and both candidates on one
-# card; 26 ppo_unroll.py, or 12 alone, where less time is left), then on the same warm machine
-# 22 without PPO_PY (the SGD split), 18 and 10.
+#   ... gpu_session.sh 27 ppo_other.py ppo_unroll.py
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
@@ -162,11 +165,13 @@ case "${1:-1}" in
   23) imitation_reference 190; ppo_share 95 16; ppo_other "${2:-}" 75 ;;
   24) imitation_reference 180; ppo_share 95 16 ;;
   25) imitation_reference 180; ppo_share 95 16
-      SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; ppo_other "${2:-}" 75 other
-      ppo_other "${3:-}" 75 other2; pack_logs ;;
-  26) imitation_reference 170; ppo_share 95 16; ppo_other "${2:-}" 75 other; pack_logs ;;
+      SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; ppo_other "${2:-}" 110 other
+      ppo_other "${3:-}" 110 other2; pack_logs ;;
+  26) imitation_reference 170; ppo_share 95 16; ppo_other "${2:-}" 110 other; pack_logs ;;
   27) ppo_share 95 16; SIM_ARGS="--cpu-steps 200" sim_bench 60 4096
-      ppo_other "${2:-}" 75 other; ppo_other "${3:-}" 75 other2; pack_logs ;;
+      ppo_other "${2:-}" 110 other; ppo_other "${3:-}" 110 other2; pack_logs ;;
+  28) ppo_share 100 16; PPO_TAG=epochs1 PPO_ARGS="--skip raw --epochs 1" ppo_share 80 16
+      SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; pack_logs ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;
