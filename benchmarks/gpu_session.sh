@@ -43,11 +43,14 @@
 #          machine (two shorter calls lose less when a machine is taken back mid-call, ~5 min)
 # PART 28: part 22 less part 12 (the share with 4 epochs and with 1: the SGD's part of an
 #          update), then the sim benchmark at 4,096 envs on the same card (~4.5 min)
+# PART 29: after 28, on the same warm machine: the PPO share and the raw env under two XLA
+#          flags, each in its own run: Triton for all GEMMs (what MuJoCo Playground's PPO
+#          script sets) and the while loops captured in CUDA graphs (~4 min)
 # Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100), part 26 with ppo_both.py
 # (20:53, H100: part 12 done; flat-optimizer and sgd-unroll combined 2.7 % slower than main).
 # Next GPU session, in this order: 28 (the SGD split: where the update's 43 ms above the raw
 # env go, and the sim benchmark's reference on the same card), then on the same warm machine
-# 18 and 10; 27 with the two branches' ppo.py apart only if time is left (untracked files at
+# 29, 18 and 10; 27 with the two branches' ppo.py apart only if time is left (untracked files at
 # the repo root travel with the tree):
 #   git show flat-optimizer:mjxcoach/rl/ppo.py > ppo_other.py
 #   git show sgd-unroll:mjxcoach/rl/ppo.py > ppo_unroll.py
@@ -96,6 +99,16 @@ ppo_share() {  # TIMEOUT MINIBATCHES [ENVS]: ours (and the raw env), 8 updates a
     --minibatches "$2" --steps $((envs * 32 * 8)) --eval-serves 64 --skip brax ${PPO_ARGS:-} \
     --json --out "$OUT/ppo_minibatches_$tag.json" 2>&1 | quiet \
     | tee "$OUT/ppo_minibatches_${tag}_log.txt"
+}
+ppo_flags() {  # TIMEOUT TAG FLAGS: the PPO share (16 minibatches, the raw env too) with FLAGS
+  # added to XLA_FLAGS (skipped, saying so, where this XLA does not know them: it would abort)
+  local limit=$1 tag=$2 flags="${XLA_FLAGS:-} $3"
+  if ! XLA_FLAGS="$flags" python3 -c "import jax; jax.numpy.ones(1).block_until_ready()" \
+      >/dev/null 2>&1; then
+    echo "ppo_flags $tag: this XLA rejects XLA_FLAGS='$3'; skipped" | tee "$OUT/flags_${tag}_log.txt"
+    return 0
+  fi
+  XLA_FLAGS="$flags" PPO_TAG=$tag ppo_share "$limit" 16
 }
 ppo_reset1() {  # the PPO share (16 minibatches) with the restart state drawn at every step
   PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
@@ -172,6 +185,8 @@ case "${1:-1}" in
       ppo_other "${2:-}" 110 other; ppo_other "${3:-}" 110 other2; pack_logs ;;
   28) ppo_share 100 16; PPO_TAG=epochs1 PPO_ARGS="--skip raw --epochs 1" ppo_share 80 16
       SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; pack_logs ;;
+  29) ppo_flags 110 triton "--xla_gpu_triton_gemm_any=True"
+      ppo_flags 110 cmdbuf_while "--xla_gpu_enable_command_buffer=+WHILE"; pack_logs ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;
