@@ -110,6 +110,14 @@ ppo_flags() {  # TIMEOUT TAG FLAGS: the PPO share (16 minibatches, the raw env t
   fi
   XLA_FLAGS="$flags" PPO_TAG=$tag ppo_share "$limit" 16
 }
+sgd_split() {  # the PPO share with 4 epochs and with 1 (their difference: the SGD's part)
+  ppo_share 100 16; PPO_TAG=epochs1 PPO_ARGS="--skip raw --epochs 1" ppo_share 80 16
+}
+share_candidates() {  # [PPO_PY [PPO_PY2]]: main's share, the sim benchmark at 4,096 envs, then
+  # the share with each candidate ppo.py in place (tags other, other2), logs packed
+  ppo_share 95 16; SIM_ARGS="--cpu-steps 200" sim_bench 60 4096
+  ppo_other "${1:-}" 110 other; ppo_other "${2:-}" 110 other2; pack_logs
+}
 ppo_reset1() {  # the PPO share (16 minibatches) with the restart state drawn at every step
   PPO_TAG=reset1 PPO_ARGS="--skip raw --set rl.ppo.reset_every=1" ppo_share 80 16
 }
@@ -172,19 +180,13 @@ case "${1:-1}" in
   20) train_expert 250; ppo_share 100 16
       ppo_reset1 ;;
   21) imitation_reference 200; MJX_TAG=l1 mjx_study 150 1; ppo_share 150 16 16384 ;;
-  22) imitation_reference 200; ppo_share 100 16
-      PPO_TAG=epochs1 PPO_ARGS="--skip raw --epochs 1" ppo_share 80 16
-      ppo_other "${2:-}" 80; pack_logs ;;
-  23) imitation_reference 190; ppo_share 95 16; ppo_other "${2:-}" 75 ;;
+  22) imitation_reference 200; sgd_split; ppo_other "${2:-}" 110; pack_logs ;;
+  23) imitation_reference 190; ppo_share 95 16; ppo_other "${2:-}" 110 ;;
   24) imitation_reference 180; ppo_share 95 16 ;;
-  25) imitation_reference 180; ppo_share 95 16
-      SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; ppo_other "${2:-}" 110 other
-      ppo_other "${3:-}" 110 other2; pack_logs ;;
+  25) imitation_reference 180; share_candidates "${2:-}" "${3:-}" ;;
   26) imitation_reference 170; ppo_share 95 16; ppo_other "${2:-}" 110 other; pack_logs ;;
-  27) ppo_share 95 16; SIM_ARGS="--cpu-steps 200" sim_bench 60 4096
-      ppo_other "${2:-}" 110 other; ppo_other "${3:-}" 110 other2; pack_logs ;;
-  28) ppo_share 100 16; PPO_TAG=epochs1 PPO_ARGS="--skip raw --epochs 1" ppo_share 80 16
-      SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; pack_logs ;;
+  27) share_candidates "${2:-}" "${3:-}" ;;
+  28) sgd_split; SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; pack_logs ;;
   29) ppo_flags 110 triton "--xla_gpu_triton_gemm_any=True"
       ppo_flags 110 cmdbuf_while "--xla_gpu_enable_command_buffer=+WHILE"; pack_logs ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
