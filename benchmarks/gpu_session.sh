@@ -46,6 +46,7 @@
 # PART 29: after 28, on the same warm machine: the PPO share and the raw env under two XLA
 #          flags, each in its own run: Triton for all GEMMs (what MuJoCo Playground's PPO
 #          script sets) and the while loops captured in CUDA graphs (~4 min)
+# PART 30: 28 and 29 in one call (~8.5 min; one cold start, nothing lost between calls)
 # Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100), part 26 with ppo_both.py
 # (20:53, H100: part 12 done; flat-optimizer and sgd-unroll combined 2.7 % slower than main).
 # Next GPU session, in this order: 28 (the SGD split: where the update's 43 ms above the raw
@@ -109,6 +110,10 @@ ppo_flags() {  # TIMEOUT TAG FLAGS: the PPO share (16 minibatches, the raw env t
     return 0
   fi
   XLA_FLAGS="$flags" PPO_TAG=$tag ppo_share "$limit" 16
+}
+xla_flags() {  # the PPO share under Triton GEMMs, then under while loops in CUDA graphs
+  ppo_flags 110 triton "--xla_gpu_triton_gemm_any=True"
+  ppo_flags 110 cmdbuf_while "--xla_gpu_enable_command_buffer=+WHILE"
 }
 sgd_split() {  # the PPO share with 4 epochs and with 1 (their difference: the SGD's part)
   ppo_share 100 16; PPO_TAG=epochs1 PPO_ARGS="--skip raw --epochs 1" ppo_share 80 16
@@ -187,8 +192,8 @@ case "${1:-1}" in
   26) imitation_reference 170; ppo_share 95 16; ppo_other "${2:-}" 110 other; pack_logs ;;
   27) share_candidates "${2:-}" "${3:-}" ;;
   28) sgd_split; SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; pack_logs ;;
-  29) ppo_flags 110 triton "--xla_gpu_triton_gemm_any=True"
-      ppo_flags 110 cmdbuf_while "--xla_gpu_enable_command_buffer=+WHILE"; pack_logs ;;
+  29) xla_flags; pack_logs ;;
+  30) sgd_split; SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; xla_flags; pack_logs ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;
