@@ -212,7 +212,7 @@ def make_trainer(config, env: Env) -> Trainer:
         def env_step(carry, key, fresh):
             env_state, book, ends = carry
             obs = networks.normalize(state.obs_stats, env_state.obs)
-            mean, log_std, value = network.apply(state.params, obs)
+            mean, log_std, _ = network.apply(state.params, obs)  # value: after the rollout
             action = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
             log_prob = networks.gaussian_log_prob(action, mean, log_std)
             nstate = v_step(env_state, jnp.clip(action, -1.0, 1.0), fresh)
@@ -222,7 +222,8 @@ def make_trainer(config, env: Env) -> Trainer:
             success = jnp.maximum(book.success, goal)
             viol = {k: v for k, v in nstate.metrics.items() if k.startswith("violation")}
             viol.setdefault("violation", jnp.zeros_like(r))
-            t = Transition(obs, env_state.obs, action, log_prob, value, r * h.reward_scale, d,
+            t = Transition(obs, env_state.obs, action, log_prob, jnp.zeros_like(r),
+                           r * h.reward_scale, d,
                            ret, length, success, viol)
             keep = 1.0 - d
             return (nstate, EpisodeBook(ret * keep, length * keep, success * keep), ends + d), t
@@ -267,8 +268,13 @@ def make_trainer(config, env: Env) -> Trainer:
         key, k_roll, k_perm = jax.random.split(state.key, 3)
         h = state.hyper
         env_state, book, traj, reset_reuse = rollout(state, k_roll)
-        _, _, last_value = network.apply(
-            state.params, networks.normalize(state.obs_stats, env_state.obs))
+        # the values of the rollout's observations and of the last one in one batched call
+        # (out of the sequential rollout: fewer, larger kernels)
+        last_obs = networks.normalize(state.obs_stats, env_state.obs)
+        _, _, values = network.apply(state.params,
+                                     jnp.concatenate([traj.obs, last_obs[None]], axis=0))
+        traj = traj._replace(value=values[:-1])
+        last_value = values[-1]
         adv, returns = gae(traj.reward, traj.value, traj.done, last_value, h.gamma, h.gae_lambda)
         data = {"obs": traj.obs, "action": traj.action, "log_prob": traj.log_prob,
                 "value": traj.value, "advantages": adv, "returns": returns}
