@@ -50,7 +50,7 @@ class Transition(NamedTuple):
     raw_obs: jax.Array
     action: jax.Array  # unclipped Gaussian sample
     log_prob: jax.Array
-    value: jax.Array
+    value: jax.Array  # V(obs), computed for the whole rollout after it (one batched call)
     reward: jax.Array  # scaled
     done: jax.Array
     # logging (unscaled, at episode ends)
