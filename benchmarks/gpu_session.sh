@@ -48,14 +48,12 @@
 #          script sets) and the while loops captured in CUDA graphs (~4 min)
 # PART 30: 28 and 29 in one call (~8.5 min; one cold start, nothing lost between calls)
 # Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100), part 26 with ppo_both.py
-# (20:53, H100: part 12 done; flat-optimizer and sgd-unroll combined 2.7 % slower than main).
-# Next GPU session, in this order: 28 (the SGD split: where the update's 43 ms above the raw
-# env go, and the sim benchmark's reference on the same card), then on the same warm machine
-# 29, 18 and 10; 27 with the two branches' ppo.py apart only if time is left (untracked files at
-# the repo root travel with the tree):
-#   git show flat-optimizer:mjxcoach/rl/ppo.py > ppo_other.py
-#   git show sgd-unroll:mjxcoach/rl/ppo.py > ppo_unroll.py
-#   ... gpu_session.sh 27 ppo_other.py ppo_unroll.py
+# (20:53, H100: part 12 done; flat-optimizer and sgd-unroll combined 2.7 % slower than main),
+# parts 30 and 27 with ppo_value.py and ppo_other.py (23:07, H200: the loop is 80.5 % of the
+# simulator benchmark; value-after-rollout merged, flat-optimizer dropped, no XLA flag helps).
+# Next GPU session: part 19 on an H100 (expert_vs_brax's raw loop now keeps its state, so its
+# raw_env rows should come near the simulator benchmark's), then part 20 (the paper expert with
+# the values computed after the rollout; bit-equal on the CPU, so the same quality expected).
 set -uo pipefail
 export PYTHONUNBUFFERED=1
 OUT=${OUT:-/tmp/out}
