@@ -212,7 +212,7 @@ def make_trainer(config, env: Env) -> Trainer:
         def env_step(carry, key, fresh):
             env_state, book, ends = carry
             obs = networks.normalize(state.obs_stats, env_state.obs)
-            mean, log_std, _ = network.apply(state.params, obs)  # value: after the rollout
+            mean, log_std, _ = network.apply(state.params, obs)
             action = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
             log_prob = networks.gaussian_log_prob(action, mean, log_std)
             nstate = v_step(env_state, jnp.clip(action, -1.0, 1.0), fresh)
@@ -222,9 +222,8 @@ def make_trainer(config, env: Env) -> Trainer:
             success = jnp.maximum(book.success, goal)
             viol = {k: v for k, v in nstate.metrics.items() if k.startswith("violation")}
             viol.setdefault("violation", jnp.zeros_like(r))
-            t = Transition(obs, env_state.obs, action, log_prob, jnp.zeros_like(r),
-                           r * h.reward_scale, d,
-                           ret, length, success, viol)
+            t = Transition(obs, env_state.obs, action, log_prob, None,  # value: after it
+                           r * h.reward_scale, d, ret, length, success, viol)
             keep = 1.0 - d
             return (nstate, EpisodeBook(ret * keep, length * keep, success * keep), ends + d), t
 
