@@ -113,12 +113,15 @@ xla_flags() {  # the PPO share under Triton GEMMs, then under while loops in CUD
   ppo_flags 110 triton "--xla_gpu_triton_gemm_any=True"
   ppo_flags 110 cmdbuf_while "--xla_gpu_enable_command_buffer=+WHILE"
 }
+sim_reference() {  # the sim benchmark at the training batch: the PPO share's reference
+  SIM_ARGS="--cpu-steps 200" sim_bench 60 4096
+}
 sgd_split() {  # the PPO share with 4 epochs and with 1 (their difference: the SGD's part)
   ppo_share 100 16; PPO_TAG=epochs1 PPO_ARGS="--skip raw --epochs 1" ppo_share 80 16
 }
 share_candidates() {  # [PPO_PY [PPO_PY2]]: main's share, the sim benchmark at 4,096 envs, then
   # the share with each candidate ppo.py in place (tags other, other2), logs packed
-  ppo_share 95 16; SIM_ARGS="--cpu-steps 200" sim_bench 60 4096
+  ppo_share 95 16; sim_reference
   ppo_other "${1:-}" 110 other; ppo_other "${2:-}" 110 other2; pack_logs
 }
 ppo_reset1() {  # the PPO share (16 minibatches) with the restart state drawn at every step
@@ -189,9 +192,9 @@ case "${1:-1}" in
   25) imitation_reference 180; share_candidates "${2:-}" "${3:-}" ;;
   26) imitation_reference 170; ppo_share 95 16; ppo_other "${2:-}" 110 other; pack_logs ;;
   27) share_candidates "${2:-}" "${3:-}" ;;
-  28) sgd_split; SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; pack_logs ;;
+  28) sgd_split; sim_reference; pack_logs ;;
   29) xla_flags; pack_logs ;;
-  30) sgd_split; SIM_ARGS="--cpu-steps 200" sim_bench 60 4096; xla_flags; pack_logs ;;
+  30) sgd_split; sim_reference; xla_flags; pack_logs ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;
