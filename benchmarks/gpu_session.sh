@@ -47,6 +47,8 @@
 #          flags, each in its own run: Triton for all GEMMs (what MuJoCo Playground's PPO
 #          script sets) and the while loops captured in CUDA graphs (~4 min)
 # PART 30: 28 and 29 in one call (~8.5 min; one cold start, nothing lost between calls)
+# PART 31: the paper expert population (3 shot families x 2 seeds in one program, Fig. 5
+#          spawns) -> $OUT/experts.tar.gz (copy its experts/ to checkpoints/experts/)
 # Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100), part 26 with ppo_both.py
 # (20:53, H100: part 12 done; flat-optimizer and sgd-unroll combined 2.7 % slower than main),
 # parts 30 and 27 with ppo_value.py and ppo_other.py (23:07, H200: the loop is 80.5 % of the
@@ -149,9 +151,9 @@ train_expert() {  # TIMEOUT [--resume]: --resume continues the run (same warm ma
     | stdbuf -oL tr '\r' '\n' | grep --line-buffered -v "^$" | tee "$OUT/expert${tag}_log.txt" \
     | tail -n 60
   cp "$run/metrics.jsonl" "$OUT/expert${tag}_metrics.jsonl" 2>/dev/null
-  if [ -d "$run/expert" ]; then
-    tar -czf "$OUT/expert${tag}.tar.gz" -C "$run" expert eval.json eval_details.json \
-      report.md figures
+  if [ -d "$run/experts" ]; then
+    tar -czf "$OUT/experts${tag}.tar.gz" -C "$run" experts eval.json eval_details.json \
+      report.md config.json figures
   fi
 }
 pack_logs() {  # the logs in one archive: at most 8 files come back from $OUT
@@ -195,6 +197,7 @@ case "${1:-1}" in
   28) sgd_split; sim_reference; pack_logs ;;
   29) xla_flags; pack_logs ;;
   30) sgd_split; sim_reference; xla_flags; pack_logs ;;
+  31) train_expert 560 ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;

@@ -8,44 +8,67 @@ import jax
 import numpy as np
 import pytest
 
+from mjxcoach import config as config_lib
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-EXPERT = ROOT / "checkpoints" / "expert"
+EXPERTS = ROOT / "checkpoints" / "experts"
 SKILLS = ROOT / "checkpoints" / "skills" / "skills.json"
 N_SERVES = 16  # a CPU-sized sample of the held-out serves
 
 
-@pytest.mark.skipif(not (EXPERT / "config.json").exists(), reason="no shipped expert yet")
-def test_shipped_expert_still_scores_on_held_out_serves():
-    from mjxcoach.rl import evaluate, networks
-    from mjxcoach.rl.stage import build_env
+@pytest.mark.skipif(not (EXPERTS / "population.json").exists(), reason="no shipped population")
+def test_shipped_population_still_scores_on_held_out_serves():
+    from mjxcoach.rl import population
+    from mjxcoach.rl.stage import evaluate_members, load_shipped
 
-    expert, config, network = networks.load_expert(EXPERT)
-    recorded = json.loads((EXPERT / "eval.json").read_text())
-    env = build_env(config)
-    serves = evaluate.held_out_serves(config, N_SERVES)
-    result = jax.jit(evaluate.make_evaluate(config, env, networks.expert_policy(network, expert)))(
-        serves, jax.random.PRNGKey(config.rl.eval.seed + 1))
-    main, _ = evaluate.summary(result, float(config.rl.constraints.tolerance))
-    # binomial slack for 16 serves around the recorded rate (3 sd, at least one serve)
-    p = recorded["success_rate"]
-    slack = max(3 * np.sqrt(p * (1 - p) / N_SERVES), 1 / N_SERVES)
-    assert main["success_rate"] >= p - slack, (main, recorded)
-    assert main["max_violation"] <= max(recorded["max_violation"], 0.0) + \
-        float(config.rl.constraints.tolerance)
+    index = json.loads((EXPERTS / "population.json").read_text())
+    config = config_lib.get_config("quick", [f"rl.eval.num_serves={N_SERVES}"])
+    members, trained = load_shipped(config, EXPERTS)
+    assert [m.family for m in members] == [r["family"] for r in index["experts"]]
+    _, evals = evaluate_members(trained, members)
+    for row, (main, _) in zip(index["experts"], evals):
+        # binomial slack for 16 serves around the recorded rate (3 sd, at least one serve)
+        p = row["eval"]["success_rate"]
+        slack = max(3 * np.sqrt(p * (1 - p) / N_SERVES), 1 / N_SERVES)
+        assert main["success_rate"] >= p - slack, (row["family"], main, row["eval"])
+        assert main["max_violation"] <= max(row["eval"]["max_violation"], 0.0) + \
+            float(trained.rl.constraints.tolerance)
+    assert isinstance(population.trained_config(members).sim.reward.aim, str)
 
 
 @pytest.mark.skipif(not SKILLS.exists(), reason="no shipped skill library yet")
-def test_shipped_skill_library_loads_back_identically(tmp_path):
+def test_shipped_skill_library_loads_back_identically_and_has_every_family(tmp_path):
+    from mjxcoach.sim import analytic
     from mjxcoach.skills import library
 
     lib = library.load_json(SKILLS)
     assert lib.num_skills == 15
-    library.save_json(lib, tmp_path / "again.json")
+    config = config_lib.from_json((SKILLS.parent / "config.json").read_text())
+    spec = analytic.table_spec(config.sim)
+    library.save_json(lib, tmp_path / "again.json", spec)
     assert json.loads((tmp_path / "again.json").read_text()) == json.loads(SKILLS.read_text())
+    counts = np.bincount(np.asarray(lib.family), minlength=3)
+    assert counts.min() >= 3, counts  # direct, bank off the +y rim, bank off the -y rim
+    # a bank's path from its hitting state meets its side rim before the goal
+    np.testing.assert_array_equal(library.path_families(spec, lib.s_h), lib.family)
+
+
+@pytest.mark.skipif(not SKILLS.exists(), reason="no shipped skill library yet")
+def test_every_shipped_skill_executed_by_the_studys_learner_scores():
+    """The analytic round model (the MJX hand mallet: tests/test_teach_mjx_rounds.py)."""
+    from mjxcoach.sim import analytic
+    from mjxcoach.skills import library
+
+    lib = library.load_json(SKILLS)
+    config = config_lib.from_json((SKILLS.parent / "config.json").read_text())
+    spec = analytic.table_spec(config.sim)
+    executed = library.learner_hitting_states(spec, lib)
+    outcome = jax.vmap(analytic.round_outcome, (None, 0, 0))(spec, lib.s0[:, 2:],
+                                                             executed[:, 2:])
+    assert bool(outcome.all()), np.flatnonzero(~np.asarray(outcome))
 
 
 def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path, capsys):
-    from mjxcoach import config as config_lib
     from mjxcoach.pipeline import StageOptions
     from mjxcoach.rl.stage import use_shipped
 
@@ -56,7 +79,7 @@ def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path,
     plain = StageOptions()
     missing = tmp_path / "none"
     assert not use_shipped(quick, plain, missing)  # nothing ships: train
-    (tmp_path / "config.json").write_text("{}")
+    (tmp_path / "population.json").write_text("{}")
     assert use_shipped(quick, plain, tmp_path)
     assert "using the shipped" in capsys.readouterr().out  # says so in one line
     assert not use_shipped(never, plain, tmp_path)
@@ -66,8 +89,7 @@ def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path,
 
 
 def test_expert_for_another_observation_layout_is_refused_by_name(tmp_path):
-    from mjxcoach import config as config_lib
-    from mjxcoach.rl import networks
+    from mjxcoach.rl import networks, population
     from mjxcoach.rl.stage import build_env, load_shipped
 
     config = config_lib.get_config("quick")
@@ -76,9 +98,11 @@ def test_expert_for_another_observation_layout_is_refused_by_name(tmp_path):
     old_size = env.observation_size - 4  # an expert trained before the env grew
     params = network.init(jax.random.PRNGKey(0), np.zeros(old_size, np.float32))
     expert = networks.Expert(params, networks.stats_init(old_size))
-    networks.save_expert(tmp_path, expert, config)
+    member = population.Member("direct", expert, population.member_config(config, "direct"),
+                               network)
+    population.save(tmp_path, [member], [({}, {})], [0], {})
     with pytest.raises(networks.ExpertError, match=f"observes {old_size} values.*observes "
                        f"{env.observation_size}"):
         load_shipped(config, tmp_path)
-    with pytest.raises(networks.ExpertError, match="no shipped expert"):
+    with pytest.raises(networks.ExpertError, match="no shipped expert population"):
         load_shipped(config, tmp_path / "none")

@@ -202,3 +202,96 @@ def test_brax_training_wrappers_apply(sim):
     out = jax.eval_shape(reset_step, keys)
     assert out.obs.shape == (4, env.observation_size) and out.done.shape == (4,)
     assert out.info["hitting_state"].shape == (4, 4) and "truncation" in out.info
+
+
+def test_goal_family_and_the_aim_gate_the_goal_term(sim):
+    """Hand strikes from one serve: direct, banked off the +y and off the -y rim (rows 0-2).
+    The env records the first rim after the hit (info["bank"]: 0, +1, -1), every strike scores
+    (info["goal"]), and the goal term pays only where info["aim"] is the shot's family (or
+    "any"). The shaping term is the hitting velocity along the aimed family's strike direction,
+    by hand: to the goal centre, or to it mirrored in the rim with the restitution."""
+    from mjxcoach.sim import scripted
+    from mjxcoach.sim.env import with_aim
+
+    env, _, step = sim
+    c = env.config
+    w = c.table.width / 2 - c.table.puck_radius
+    (gx, gy), e = c.goal.center, c.table.rim_restitution
+
+    def direction(p, family):  # by hand (the restitution-aware mirror for banks)
+        if family == 0:
+            a = np.arctan2(gy - p[1], gx - p[0])
+        else:
+            side = 1 if family == 1 else -1
+            a = side * np.arctan2((w - side * p[1]) + (w - side * gy) / e, gx - p[0])
+        return np.array([np.cos(a), np.sin(a)])
+
+    params = scripted.default_striker(c)
+    serve = jnp.array([-0.6, 0.0])
+    _, at_line = scripted.predict_crossing(serves.serve_state(serve, c), params.hit_x, c)
+    targets = np.zeros((B, 2), np.float32)
+    targets[:] = 1.5 * direction(np.asarray(at_line[:2]), 0)
+    for f in (1, 2):
+        targets[f] = 1.5 * direction(np.asarray(at_line[:2]), f)
+    act = jax.jit(jax.vmap(lambda s, t: scripted.hand_strike_action(env, s, t, params)))
+    results = {}
+    for name, aims in {"any": [-1] * B, "own": [0, 1, 2] + [0] * 5,
+                       "other": [1, 2, 0] + [1] * 5}.items():
+        state = _reset(sim, [serve] * B)
+        state = jax.vmap(with_aim)(state, jnp.asarray(aims, jnp.int32))
+        paid, shaping, done = np.zeros(B), np.zeros(B), np.zeros(B, bool)
+        info = {k: np.array(state.info[k]) for k in ("bank", "goal", "n_touches",
+                                                     "hitting_state")}
+        for _ in range(int(c.physics.max_time_s / c.physics.control_dt)):
+            state = step(state, act(state, jnp.asarray(targets)))
+            live = ~done
+            paid += live * np.asarray(state.metrics["goal"])
+            shaping += live * np.asarray(state.metrics["puck_velocity_to_goal"])
+            new = live & (np.asarray(state.done) > 0)
+            for k in ("bank", "goal", "n_touches", "hitting_state"):  # as at the round's end
+                info[k][new] = np.asarray(state.info[k])[new]
+            done |= new
+            if done.all():
+                break
+        results[name] = (paid, shaping, info)
+    paid, shaping, info = results["own"]
+    np.testing.assert_array_equal(info["bank"][:3], [0, 1, -1])
+    assert info["goal"].all() and (info["n_touches"] == 1).all()
+    np.testing.assert_array_equal(paid, np.ones(B))  # each row scores in its aimed family
+    hs = info["hitting_state"]
+    expected = [hs[i, 2:] @ direction(hs[i, :2], f) for i, f in enumerate([0, 1, 2] + [0] * 5)]
+    np.testing.assert_allclose(shaping, expected, rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(results["any"][0], np.ones(B))
+    np.testing.assert_array_equal(results["other"][0], np.zeros(B))  # scored, but not paid
+    assert results["other"][2]["goal"].all()
+
+
+def test_aim_survives_the_ppo_auto_reset(sim):
+    from mjxcoach.rl.ppo import AutoResetEnv
+    from mjxcoach.sim.env import with_aim
+
+    env = sim[0]
+    wrapped = AutoResetEnv(env)
+    state = with_aim(wrapped.reset(jax.random.PRNGKey(0)), 2)
+    fresh = jax.eval_shape(wrapped.fresh, state)  # trace only: the structure and the aim
+    assert fresh.info["aim"].dtype == jnp.int32
+    kept = jax.jit(lambda s: wrapped.fresh(s).info["aim"])(state)
+    assert int(kept) == 2  # a new round, the same player
+
+
+def test_fig5_spawns_cover_the_opposite_half_toward_the_learner():
+    config = get_config("quick", ["sim.serve.spawn=opposite_half"]).sim
+    s0 = np.asarray(serves.spawn_states(jax.random.PRNGKey(0), 4000, config))
+    w = config.table.width / 2 - config.table.puck_radius
+    lo, hi = config.serve.spawn_x
+    assert (s0[:, 0] >= lo).all() and (s0[:, 0] <= hi).all() and (np.abs(s0[:, 1]) <= w).all()
+    speed = np.linalg.norm(s0[:, 2:], axis=1)
+    assert (speed >= config.serve.speed_x[0] - 1e-5).all()
+    assert (speed <= config.serve.speed_x[1] + 1e-5).all()
+    # each moves toward a point of the learner's hitting zone: the line x = -length/4 is
+    # crossed (straight-line extrapolation) within the rims
+    t = (-config.table.length / 4 - s0[:, 0]) / s0[:, 2]
+    assert (t > 0).all() and (np.abs(s0[:, 1] + t * s0[:, 3]) <= w + 1e-4).all()
+    # spread: every quarter of the half and both sides of the table get spawns
+    assert np.histogram(s0[:, 0], 4, (lo, hi))[0].min() > 800
+    assert (s0[:, 1] > 0.2).mean() > 0.1 and (s0[:, 1] < -0.2).mean() > 0.1

@@ -112,9 +112,19 @@ def test_strike_plan_hits_the_target_under_the_impact_model(config):
     s = jnp.linalg.norm(delta) / (1 + config.table.mallet_restitution) + v @ n
     after = v + (1 + config.table.mallet_restitution) * (s - v @ n) * n
     np.testing.assert_allclose(np.asarray(after), np.asarray(target), atol=1e-6)
-    # banks aim at the goal mirrored in the rim line
-    up = scripted.aim_at_goal(jnp.array([0.0, 0.0]), config, bank=1)
-    assert up[1] > 0 and scripted.aim_at_goal(jnp.array([0.0, 0.0]), config, bank=-1)[1] < 0
+    # a bank off either rim passes through the goal centre after the (inelastic) bounce:
+    # followed by the analytic flight (exact reflections with the rim restitution)
+    from mjxcoach.sim import analytic
+
+    spec = analytic.table_spec(config)
+    start = jnp.array([-0.5, 0.05])
+    for bank in (1, -1):
+        d = scripted.aim_at_goal(start, config, bank=bank)
+        assert float(d[1]) * bank > 0
+        sigma = (config.goal.center[0] - start[0]) / d[0]  # reach x = the goal centre's x
+        p, v = analytic.fly(spec, start, d, sigma)
+        np.testing.assert_allclose(np.asarray(p), config.goal.center, atol=1e-5)
+        assert float(v[1]) * bank < 0  # it came back off the rim
 
 
 def test_render_writes_picture_and_gif(config, tmp_path):

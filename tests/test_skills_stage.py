@@ -10,6 +10,7 @@ import pytest
 from mjxcoach import config as config_lib
 from mjxcoach import pipeline
 from mjxcoach.rl import networks
+from mjxcoach.sim import analytic
 from mjxcoach.skills import discover, library
 from mjxcoach.skills import stage as skills_stage
 
@@ -29,6 +30,10 @@ def test_skills_stage_writes_a_library(tmp_path):
     assert lib.num_skills == 4
     repels = np.load(run / "repels.npz")
     ok = repels["success"]
+    # every skill's path takes its family into the goal; the repels' families are recorded
+    spec = analytic.table_spec(config.sim)
+    np.testing.assert_array_equal(library.path_families(spec, lib.s_h), lib.family)
+    assert ((repels["family"] >= 0) == ok).all()
     # every skill is close to some successful repel of the data set it was learned from
     data = np.concatenate([repels["s0"], repels["s_h"]], 1)[ok]
     skills = np.concatenate([lib.s0, lib.s_h], 1)
@@ -46,22 +51,22 @@ def test_mismatched_expert_checkpoint_says_what_to_change(tmp_path):
     networks.save_expert(tmp_path / "expert", expert, trained)
     ours = config_lib.get_config("quick")
     with pytest.raises(discover.SkillDiscoveryError, match=r"sim\.table\.length=1\.948.*1\.6"):
-        skills_stage.load_expert_policy(tmp_path / "expert", ours)
+        skills_stage.load_experts(tmp_path / "expert", ours)
     missing = config_lib.get_config("quick", [f"skills.expert_checkpoint={tmp_path / 'none'}"])
     with pytest.raises(networks.ExpertError, match="skills.expert_checkpoint"):
-        skills_stage._expert_policy(missing, pipeline.StageOptions())
+        skills_stage._experts(missing, pipeline.StageOptions())
 
 
 def test_run_that_loaded_the_shipped_expert_falls_through_to_it(tmp_path):
     # `all` on the quick preset on a CPU: the expert stage wrote eval.json and config.json but no
-    # expert/ folder (it loaded checkpoints/expert/); the skills stage must not read the run dir
+    # experts/ folder (it loaded checkpoints/experts/); the skills stage must not read the run dir
     run = tmp_path / "expert"
     run.mkdir()
     (run / "config.json").write_text("{}")
     (run / "eval.json").write_text(json.dumps({"success_rate": 1.0}))
     config = config_lib.get_config("quick")
-    source, *_ = skills_stage._expert_policy(config, pipeline.StageOptions(inputs={"expert": run}))
-    if (skills_stage.SHIPPED_EXPERT / "sizes.json").exists():
+    source, _ = skills_stage._experts(config, pipeline.StageOptions(inputs={"expert": run}))
+    if (skills_stage.SHIPPED_EXPERT / "population.json").exists():
         assert str(skills_stage.SHIPPED_EXPERT) in source
     else:
         assert "scripted" in source

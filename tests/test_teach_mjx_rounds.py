@@ -1,25 +1,45 @@
-"""The MJX round model (hand mallet + scripted striker in AirHockeyEnv) against the analytic one.
+"""The MJX round model (hand mallet + scripted striker in AirHockeyEnv) against the analytic one,
+and the shipped skills executed by the study's learner in MJX.
 
-Compiling the MJX rollouts and playing 64 rounds takes ~30-45 s on a 2-core CPU; the whole
+Compiling the MJX rollouts and playing 64 + 15 rounds takes ~30-45 s on a 2-core CPU; the whole
 suite stays inside its budget with it, so it runs by default (the benchmark measures the
 agreement over 1,024 rounds on the GPU).
 """
 
+import pathlib
+
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjxcoach.config import get_config
+from mjxcoach.config import from_json, get_config
+from mjxcoach.sim import analytic as analytic_lib
+from mjxcoach.skills import library as library_lib
+from mjxcoach.skills.stage import shipped_table_mismatch
 from mjxcoach.teach import mjx_rounds
+
+SKILLS = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "skills"
 
 
 @pytest.mark.slow
-def test_mjx_and_analytic_rounds_agree_on_outcomes():
+def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx():
     config = get_config("quick")
     n = 64
     serve, strike = mjx_rounds.sample_rounds(jax.random.PRNGKey(3), config, n)
-    frac, analytic, physics = mjx_rounds.agreement(config, serve, strike)
+    # the shipped skills, executed without noise from the learner's contact point (one call)
+    shipped = (SKILLS / "skills.json").exists() and shipped_table_mismatch(config)[0] is None
+    if shipped:
+        library = library_lib.load_json(SKILLS / "skills.json")
+        spec = analytic_lib.table_spec(from_json((SKILLS / "config.json").read_text()).sim)
+        executed = library_lib.learner_hitting_states(spec, library)
+        serve = jnp.concatenate([serve, library.s0[:, 2:]])
+        strike = jnp.concatenate([strike, executed[:, 2:]])
+    _, analytic, physics = mjx_rounds.agreement(config, serve, strike)
     analytic, physics = np.asarray(analytic), np.asarray(physics)
+    if shipped:
+        assert physics[n:].all() and analytic[n:].all(), np.flatnonzero(~physics[n:])
+    analytic, physics = analytic[:n], physics[:n]
     assert 0.2 * n < physics.sum() < 0.8 * n  # both outcomes common: the comparison means something
     # issue 5's target: the analytic model gives MJX's outcome in >= 95 % of rounds
-    assert float(frac) >= 0.95, (analytic, physics)
+    assert np.mean(analytic == physics) >= 0.95, (analytic, physics)

@@ -17,12 +17,14 @@ def spec():
     return analytic.table_spec(get_config("quick").sim)
 
 
-def _step_puck(spec, p, v, dt, steps, end_wall=False):
+def _step_puck(spec, p, v, dt, steps, end_wall=False, touched=None):
     """Brute force: tiny steps with exact damping per step, reflections with restitution
-    off the side rims (and the coach-end wall with ``end_wall``)."""
+    off the side rims (and the coach-end wall with ``end_wall``; ``touched`` (steps + 1, ...)
+    then records whether it has been touched)."""
     p, v = p.copy(), v.copy()
     track = np.empty((steps + 1,) + p.shape)
     track[0] = p
+    wall = np.zeros(p.shape[:-1], bool)
     decay = np.exp(-spec.damping * dt)
     for i in range(steps):
         p = p + v * (1 - decay) / spec.damping
@@ -37,7 +39,10 @@ def _step_puck(spec, p, v, dt, steps, end_wall=False):
             p[..., 0] = np.where(out, spec.end_x - spec.restitution * (p[..., 0] - spec.end_x),
                                  p[..., 0])
             v[..., 0] = np.where(out, -spec.restitution * v[..., 0], v[..., 0])
+            wall = wall | out
         track[i + 1] = p
+        if touched is not None:
+            touched[i + 1] = wall
     return track
 
 
@@ -71,12 +76,16 @@ def test_serve_reaches_hitting_line_closed_form(spec):
     np.testing.assert_allclose(hit.velocity, [-0.6 * np.exp(-spec.damping * t), 0.0], rtol=1e-5)
 
 
-def test_outcome_agrees_with_brute_force_rounds(spec):
+@pytest.mark.parametrize("goal", ["mid_table", "coach_end"])
+def test_outcome_agrees_with_brute_force_rounds(goal):
+    spec = analytic.table_spec(get_config("quick", [f"sim.goal={goal}"]).sim)
     rng = np.random.default_rng(1)
     n = 300
     serve = np.stack([-rng.uniform(0.5, 0.85, n), rng.uniform(-0.2, 0.2, n)], -1)
     hits = jax.vmap(analytic.serve_to_hit, (None, 0))(spec, jnp.asarray(serve))
-    aim = np.asarray(analytic.direct_angle(spec, hits.position)) + rng.normal(0, 0.25, n)
+    family = rng.integers(0, 3, n)  # direct and banked shots, with aiming noise
+    aim = np.asarray(analytic.family_angles(spec, hits.position))[np.arange(n), family]
+    aim = aim + rng.normal(0, 0.25, n)
     speed = rng.uniform(0.6, 2.0, n)
     strike = np.stack([speed * np.cos(aim), speed * np.sin(aim)], -1)
     ours = np.asarray(jax.vmap(analytic.round_outcome, (None, 0, 0))(
@@ -84,13 +93,28 @@ def test_outcome_agrees_with_brute_force_rounds(spec):
     dt = 2e-3
     t_left = spec.time_limit - np.asarray(hits.time)
     steps = int(np.ceil(t_left.max() / dt))
-    track = _step_puck(spec, np.asarray(hits.position, np.float64), strike, dt, steps, True)
+    touched = np.zeros((steps + 1, n), bool)
+    track = _step_puck(spec, np.asarray(hits.position, np.float64), strike, dt, steps, True,
+                       touched)
     x, y = track[..., 0], track[..., 1]
-    in_goal = ((x >= spec.goal_lo[0]) & (y >= spec.goal_lo[1]) & (y <= spec.goal_hi[1])
+    flush = spec.goal_hi[0] >= spec.end_x
+    in_goal = ((x >= spec.goal_lo[0]) & (x <= spec.goal_hi[0]) & (y >= spec.goal_lo[1])
+               & (y <= spec.goal_hi[1]) & (flush | ~touched)
                & (np.arange(steps + 1)[:, None] * dt <= t_left[None]))
     brute = in_goal.any(0)
     assert 0.1 < brute.mean() < 0.9  # a mix of successes and failures
     assert (ours == brute).mean() >= 0.98
+    # the family: the first side rim the brute-force puck comes within a step of before it
+    # enters the goal
+    entry = np.where(brute, in_goal.argmax(0), steps + 1)
+    near = (np.abs(y) >= spec.wall_y - 5e-3) & (np.arange(steps + 1)[:, None] < entry[None])
+    first = near.argmax(0)
+    side = np.where(near.any(0), np.sign(y[first, np.arange(n)]), 0)
+    brute_family = np.where(side == 0, 0, np.where(side > 0, 1, 2))
+    paths = jax.vmap(analytic.trace, (None, 0, 0))(spec, hits.position, jnp.asarray(strike))
+    both = brute & np.asarray(ours)
+    assert (np.asarray(paths.family)[both] == brute_family[both]).mean() >= 0.98
+    assert len(set(brute_family[both])) == 3  # all three families among the goals
 
 
 def test_direct_and_bank_shots_score(spec):
@@ -111,9 +135,18 @@ def test_library_json_round_trip_and_errors(tmp_path):
     lo, hi = config.sim.serve.speed_x
     assert np.all((-library.s0[:, 2] >= lo) & (-library.s0[:, 2] <= hi))
     assert float(library.expert_success.mean()) > 0.9  # strikes aimed at the goal
-    path = lib.save_json(library, tmp_path / "skills.json")
+    spec = analytic.table_spec(config.sim)
+    path = lib.save_json(library, tmp_path / "skills.json", spec)
     data = json.loads(path.read_text())
-    assert set(data[0]) == {"s0", "s_h", "support", "expert_success"}
+    assert set(data[0]) == {"s0", "s_h", "support", "expert_success", "family", "path"}
+    for skill, family in zip(data, np.asarray(library.family)):
+        assert skill["family"] == lib.FAMILIES[family]
+        pts = np.asarray(skill["path"])  # hitting position, one bounce per bank, goal entry
+        assert len(pts) == 2 + (family > 0)
+        np.testing.assert_allclose(pts[0], skill["s_h"][:2], atol=1e-4)
+        if family:  # the bounce is on the family's rim
+            assert pts[1, 1] == pytest.approx((1 if family == 1 else -1) * spec.wall_y, abs=1e-4)
+        assert spec.goal_lo[0] - 1e-4 <= pts[-1, 0] <= spec.goal_hi[0] + 1e-4
     back = lib.load_json(path)
     for a, b in zip(library, back):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -130,3 +163,33 @@ def test_library_json_round_trip_and_errors(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps(bad))
     with pytest.raises(lib.LibraryError, match=r"skill 0: field 'expert_success'"):
         lib.load_json(tmp_path / "bad.json")
+    bad = [dict(data[0], family="lob")]
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    with pytest.raises(lib.LibraryError, match=r"skill 0: field 'family'='lob' must be one of "
+                       "direct, bank_left, bank_right"):
+        lib.load_json(tmp_path / "bad.json")
+
+
+@pytest.mark.parametrize("goal", ["mid_table", "coach_end"])
+def test_skills_executed_from_the_learners_contact_point_score(goal):
+    """A skill's serve, family and speed, re-aimed from where a learner meets the served puck
+    (its own hitting line, not the expert's), score in the analytic round model; the arrow's
+    direction copied as it is (the expert's hit, elsewhere on the table) often does not."""
+    config = get_config("quick", [f"sim.goal={goal}"])
+    spec = analytic.table_spec(config.sim)
+    library = lib.synthetic_library(config, 15, jax.random.PRNGKey(0))
+    # move the hitting states to the expert's reach (0.3 m in front of the learner's line)
+    hits = jax.vmap(analytic.serve_to_hit, (None, 0))(
+        spec._replace(hit_x=spec.hit_x + 0.3), library.s0[:, 2:])
+    speed = jnp.linalg.norm(library.s_h[:, 2:], axis=-1)
+    strike = analytic.family_strike(spec, hits.position, library.family, speed)
+    library = library._replace(s_h=jnp.concatenate([hits.position, strike], -1))
+    np.testing.assert_array_equal(lib.path_families(spec, library.s_h), library.family)
+    executed = lib.learner_hitting_states(spec, library)
+    np.testing.assert_allclose(executed[:, 0], spec.hit_x, atol=1e-5)
+    outcome = jax.vmap(analytic.round_outcome, (None, 0, 0))(spec, library.s0[:, 2:],
+                                                             executed[:, 2:])
+    assert bool(outcome.all())
+    copied = jax.vmap(analytic.round_outcome, (None, 0, 0))(spec, library.s0[:, 2:],
+                                                            library.s_h[:, 2:])
+    assert not bool(copied.all())

@@ -36,7 +36,8 @@ def test_anova_matches_statsmodels_type2(sizes):
         assert row.p == pytest.approx(ref.loc[name, "PR(>F)"], rel=1e-7)
         assert row.eta2 == pytest.approx(ref.loc[name, "sum_sq"] / total, rel=1e-8)
         assert row.df2 == ref.loc["Residual", "df"]
-    assert list(ours.columns) == ["effect", "F", "df1", "df2", "p", "eta2"]
+    assert list(ours.columns) == ["effect", "F", "df1", "df2", "p", "eta2", "difference",
+                                  "cohens_d"]
 
 
 def test_batched_anova_equals_one_at_a_time():
@@ -66,12 +67,78 @@ def test_tukey_matches_statsmodels_and_cohens_d():
         m, p = ref_rows[key]
         assert rec.meandiff == pytest.approx(sign * m, abs=1e-9)
         assert rec.p_adj == pytest.approx(p, abs=2e-3)  # statsmodels interpolates its table
-    level = ours[ours["comparison"] == "decomposition"].iloc[0]
+    # the 4-group comparisons against scipy's Tukey HSD (exact studentized range)
+    from scipy import stats as sps
+
+    ref = sps.tukey_hsd(*[y[groups == g] for g in GROUPS])
+    for rec in pairs.itertuples():
+        i, j = GROUPS.index(rec.group1), GROUPS.index(rec.group2)
+        assert rec.p_adj == pytest.approx(ref.pvalue[i, j], rel=1e-6, abs=1e-9)
+
+
+def test_factor_levels_use_the_full_models_error_as_the_paper_reports():
+    """The factor-level post hoc uses the 2x2 model's error (df 24 for 28 people): its p is the
+    ANOVA's p for that factor, and d = difference / residual sd = sqrt(F (1/n1 + 1/n2)) - the
+    paper's decomposition F 4.858 gives its d 0.833. Checked against statsmodels' OLS."""
+    from scipy import stats as sps
+
+    y, groups, d, b = _data(7, seed=1)
+    fit = ols("y ~ C(d) * C(b)", pd.DataFrame({"y": y, "d": d, "b": b})).fit()
+    assert fit.df_resid == 24
+    ours = stats.tukey_hsd(y, groups)
+    anova = stats.anova_2x2(y, groups).set_index("effect")
+    for factor, x in (("decomposition", d), ("bandit", b)):
+        level = ours[ours["comparison"] == factor].iloc[0]
+        diff = y[x == 1].mean() - y[x == 0].mean()
+        t = diff / np.sqrt(fit.mse_resid * (1 / 14 + 1 / 14))
+        assert level.meandiff == pytest.approx(diff)
+        assert level.p_adj == pytest.approx(2 * sps.t.sf(abs(t), 24), rel=1e-5)
+        assert level.p_adj == pytest.approx(anova.loc[factor, "p"], rel=1e-5)
+        assert level.cohens_d == pytest.approx(diff / np.sqrt(fit.mse_resid))
+        assert level.cohens_d ** 2 == pytest.approx(anova.loc[factor, "F"] * (2 / 14))
+    assert np.sqrt(4.858 * (2 / 14)) == pytest.approx(0.833, abs=5e-4)  # the paper's numbers
+    # the other reading: each comparison on its own levels (df 26, pooled sd of the two sides)
+    level = stats.tukey_hsd(y, groups, error="levels")
+    level = level[level["comparison"] == "decomposition"].iloc[0]
     x, z = y[d == 0], y[d == 1]
     pooled = np.sqrt(((len(x) - 1) * x.var(ddof=1) + (len(z) - 1) * z.var(ddof=1)) / 26)
     assert level.cohens_d == pytest.approx((z.mean() - x.mean()) / pooled)
+    assert level.p_adj == pytest.approx(sps.ttest_ind(z, x).pvalue, rel=1e-4)
+    with pytest.raises(ValueError, match="error='pooled'"):
+        stats.tukey_hsd(y, groups, error="pooled")
+
+
+@pytest.mark.parametrize("sizes", [(7, 7, 7, 7), (5, 8, 6, 9)])
+def test_anova_signs_its_effects(sizes):
+    """anova.csv's difference: yes-cells minus no-cells (unweighted cell means), the
+    interaction the decomposition effect with the bandit minus without; d over the residual sd
+    of statsmodels' full model. An effect that hurts is negative."""
+    y, groups, d, b = _data(list(sizes), effect=-0.9)
+    frame = pd.DataFrame({"y": y, "d": d, "b": b})
+    fit = ols("y ~ C(d) * C(b)", frame).fit()
+    cell = {(i, j): y[(d == i) & (b == j)].mean() for i in (0, 1) for j in (0, 1)}
+    ours = stats.anova_2x2(y, groups).set_index("effect")
+    expected = {"decomposition": (cell[1, 0] + cell[1, 1] - cell[0, 0] - cell[0, 1]) / 2,
+                "bandit": (cell[0, 1] + cell[1, 1] - cell[0, 0] - cell[1, 0]) / 2,
+                "decomposition:bandit": (cell[1, 1] - cell[0, 1]) - (cell[1, 0] - cell[0, 0])}
+    for effect, diff in expected.items():
+        assert ours.loc[effect, "difference"] == pytest.approx(diff)
+        assert ours.loc[effect, "cohens_d"] == pytest.approx(diff / np.sqrt(fit.mse_resid))
+    assert ours.loc["decomposition", "difference"] < 0  # the data's effect hurts
+
+
+def test_table_one_test_is_students_t():
     from scipy import stats as sps
-    assert level.p_adj == pytest.approx(sps.ttest_ind(z, x).pvalue, rel=1e-4)  # 2 levels: t test
+
+    rng = np.random.default_rng(2)
+    groups = np.repeat(GROUPS, 7)
+    mastered = rng.poisson(5, 28) + 3 * (groups == "play_to_coach")
+    row = stats.mastered_test(mastered, groups).iloc[0]
+    x, z = mastered[groups == "partition"], mastered[groups == "play_to_coach"]
+    ref = sps.ttest_ind(z, x)
+    assert row.t == pytest.approx(ref.statistic) and row.p == pytest.approx(ref.pvalue)
+    assert row.mean1 == pytest.approx(x.mean()) and row.sd2 == pytest.approx(z.std(ddof=1))
+    assert row.df == 12 and row.difference == pytest.approx(z.mean() - x.mean())
 
 
 def test_power_is_alpha_under_the_null_and_one_for_a_huge_effect():

@@ -10,7 +10,7 @@ from mjxcoach import pipeline
 from mjxcoach.config import ConfigError, get_config
 from mjxcoach.io.rundir import open_run_dir
 from mjxcoach.sim import analytic
-from mjxcoach.skills.library import synthetic_library
+from mjxcoach.skills.library import learner_hitting_states, synthetic_library
 from mjxcoach.teach import curricula, learners, questionnaires, stage, study, zpdes
 from mjxcoach.teach.config import GROUPS
 
@@ -365,10 +365,15 @@ def test_learner_follows_instruction_and_learns_from_success(tiny):
     state = learner.init(params, jax.random.PRNGKey(1))
     serve = library.s0[0, 2:4]
     s_h = library.s_h[0]
-    shown = learners.Instruction(jnp.bool_(True), s_h)
+    shown = learners.Instruction(jnp.bool_(True), s_h, library.family[0])
     strike = learner.act(state, serve, shown, jax.random.PRNGKey(2))
-    assert float(strike.angle) == pytest.approx(float(jnp.arctan2(s_h[3], s_h[2])), abs=1e-4)
+    # it executes the skill from its own contact point: the skill's family and speed re-aimed
+    # there (skills.library.learner_hitting_states), which scores
+    executed = np.asarray(learner_hitting_states(spec, library)[0])
+    assert float(strike.angle) == pytest.approx(float(np.arctan2(executed[3], executed[2])),
+                                                abs=1e-4)
     assert float(strike.speed) == pytest.approx(float(jnp.linalg.norm(s_h[2:])), rel=1e-4)
+    assert bool(analytic.round_outcome(spec, serve, strike.velocity))
     hidden = learners.Instruction(jnp.bool_(False), s_h)
     before = learner.act(state, serve, hidden, jax.random.PRNGKey(3))
     target = learners.Strike(before.angle + 0.05, before.speed)
@@ -461,11 +466,10 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
                   pipeline.StageOptions(data=str(tmp_path / "nope.csv")))
 
 
+@pytest.mark.skipif(not stage.SHIPPED_LIBRARY.exists(), reason="no shipped skill library yet")
 def test_shipped_library_only_for_its_own_table():
     """The shipped skills hold serves and hitting states of the paper's table: a study on the
     Air Hockey Challenge table falls back to the synthetic library and says why."""
-    from mjxcoach.teach import stage
-
     lib, source = stage.find_library(get_config("quick"), pipeline.StageOptions())
     assert source == f"`{stage.SHIPPED_LIBRARY}`"
     ahc = get_config("quick", ["sim.table=ahc"])

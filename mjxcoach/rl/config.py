@@ -10,6 +10,7 @@ from __future__ import annotations
 import ml_collections
 
 from mjxcoach.config import require, require_choice, require_positive, require_range
+from mjxcoach.sim.config import AIMS, SPAWNS
 
 
 def default_config() -> ml_collections.ConfigDict:
@@ -62,9 +63,19 @@ def default_config() -> ml_collections.ConfigDict:
     c.ppo.max_grad_norm = 0.5
     c.ppo.normalize_advantages = True
     c.ppo.reward_scale = 0.1
-    # seeds trained side by side by vmap; the one with the best mean success rate over its last
-    # 5 metrics lines is evaluated and saved (rl.stage._best_seed)
+    # seeds trained side by side by vmap (per aim of rl.population.aims); the one with the best
+    # mean success rate over its last 5 metrics lines is evaluated and saved
+    # (rl.stage._best_seed)
     c.ppo.num_seeds = 1
+
+    # The expert population (the paper: "for each policy trained using ATACOM"): one expert per
+    # shot family in `aims` (sim.reward.aim's values: "any", "direct", "bank_left",
+    # "bank_right"), x ppo.num_seeds seeds, all trained in one vmapped program; each trains on
+    # rounds spawned as `spawn` says (sim.serve.spawn's values; the paper's Fig. 5 spawns the
+    # puck anywhere on the opposite half) and is evaluated on the paper's serves.
+    c.population = ml_collections.ConfigDict()
+    c.population.aims = ("any",)
+    c.population.spawn = "fixed"
 
     # Final evaluation on held-out serves (mjxcoach.rl.evaluate).
     c.eval = ml_collections.ConfigDict()
@@ -83,13 +94,17 @@ PRESETS: dict[str, dict] = {
     "quick": {"ppo.num_envs": 16, "ppo.rollout_length": 32, "ppo.total_env_steps": 16 * 32 * 20,
               "ppo.updates_per_chunk": 5, "eval.num_serves": 16, "eval.gif_frames": 40},
     # The shipped expert: one GPU, <= 10 minutes.
-    "paper": {"ppo.num_envs": 4096, "ppo.rollout_length": 32, "ppo.reset_every": 32,
+    "paper": {"population.aims": ("direct", "bank_left", "bank_right"),
+              "population.spawn": "opposite_half", "ppo.num_seeds": 2,
+              "ppo.num_envs": 4096, "ppo.rollout_length": 32, "ppo.reset_every": 32,
               "ppo.total_env_steps": 4096 * 32 * 300, "ppo.updates_per_chunk": 25,
               "ppo.num_minibatches": 16, "ppo.num_epochs": 4, "ppo.learning_rate": 3e-4,
               "network.policy_hidden": (128, 128), "network.value_hidden": (256, 256),
               "eval.num_serves": 1000},
     # GPU scale.
-    "full": {"ppo.num_envs": 8192, "ppo.rollout_length": 32, "ppo.reset_every": 32,
+    "full": {"population.aims": ("direct", "bank_left", "bank_right"),
+             "population.spawn": "opposite_half", "ppo.num_seeds": 2,
+             "ppo.num_envs": 8192, "ppo.rollout_length": 32, "ppo.reset_every": 32,
              "ppo.total_env_steps": 8192 * 32 * 600, "ppo.updates_per_chunk": 50,
              "ppo.num_minibatches": 32, "ppo.num_epochs": 4,
              "network.policy_hidden": (256, 256), "network.value_hidden": (256, 256),
@@ -119,6 +134,11 @@ def validate(c: ml_collections.ConfigDict) -> None:
         "eval.num_serves", "eval.gif_frames",
     )
     require_choice(c, p, "shipped", ("auto", "never", "always"))
+    aims = c.population.aims
+    require(isinstance(aims, tuple) and len(aims) >= 1 and all(a in AIMS for a in aims)
+            and len(set(aims)) == len(aims), "rl.population.aims", aims,
+            f"must be a non-empty tuple of distinct values from {', '.join(AIMS)}")
+    require_choice(c, p, "population.spawn", SPAWNS)
     require_range(c, p, "constraints.joint_margin", 0.0, None)
     require_range(c, p, "constraints.table_margin", 0.0, None)
     require_range(c, p, "constraints.tolerance", 0.0, None)

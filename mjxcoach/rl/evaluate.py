@@ -19,13 +19,16 @@ import numpy as np
 
 from mjxcoach.rl import constraints as cons
 from mjxcoach.sim import serves as serves_lib
+from mjxcoach.sim.env import FAMILIES, family_of_bank, with_aim
 
 
 class EvalResult(NamedTuple):
     """One entry per serve."""
 
     serve: jax.Array  # (n, 2)
-    success: jax.Array  # (n,) puck in the goal after the single hit
+    success: jax.Array  # (n,) puck in the goal after the single hit, by the aimed family
+    goal: jax.Array  # (n,) puck in the goal after the single hit, by any path
+    family: jax.Array  # (n,) int32 family (sim.env.FAMILIES) of the goal; -1 where none
     hit: jax.Array  # (n,)
     time_to_goal: jax.Array  # (n,) s, NaN where no goal
     max_violation: jax.Array  # (n,) over the episode
@@ -58,15 +61,19 @@ def num_eval_steps(config) -> int:
 class _Step(NamedTuple):
     """What an evaluation keeps of each env step (not the whole state: MJX data is large)."""
 
-    goal: jax.Array
+    goal: jax.Array  # the reward's goal term: a goal of the aimed family, this step
+    goal_any: jax.Array  # info["goal"]: in the goal by any path
+    bank: jax.Array
     time: jax.Array
     hit: jax.Array
     hitting_state: jax.Array
     reward: jax.Array
 
 
-def _episode(env, policy, limits, serve, key, num_steps):
+def _episode(env, policy, limits, serve, key, num_steps, aim=None):
     state = env.reset_with_serve(key, serve)
+    if aim is not None:
+        state = with_aim(state, aim)
     base = env.unwrapped
 
     def body(carry, _):
@@ -74,8 +81,9 @@ def _episode(env, policy, limits, serve, key, num_steps):
         nstate = env.step(state, policy(state.obs))
         ps = nstate.pipeline_state
         c = cons.constraints(base.arm_q(ps), base.arm_qd(ps), limits)
-        step = _Step(nstate.metrics["goal"], nstate.info["time"], nstate.info["hit"],
-                     nstate.info["hitting_state"], nstate.reward)
+        step = _Step(nstate.metrics["goal"], nstate.info["goal"], nstate.info["bank"],
+                     nstate.info["time"], nstate.info["hit"], nstate.info["hitting_state"],
+                     nstate.reward)
         out = (step, c, alive, base.puck_state(ps), base.arm_q(ps), base.arm_qd(ps))
         return (nstate, alive & (nstate.done < 0.5)), out
 
@@ -90,39 +98,45 @@ def make_evaluate(config, env, policy: Callable, num_steps: int | None = None,
 
     ``env`` is the expert's env (ATACOM-wrapped :class:`AirHockeyEnv`, no auto-reset) with
     ``reset_with_serve``; episodes run for ``num_steps`` and count until their first done.
+    ``success`` counts goals of the aimed family (the reward's goal term), ``goal`` any goal.
     Serves run in vmapped batches of ``batch_size`` (bounded memory for large evaluations).
     """
     num_steps = num_eval_steps(config) if num_steps is None else num_steps
     limits = cons.from_config(config.sim, config.rl)
 
-    def one(serve, key):
-        steps, traj = _episode(env, policy, limits, serve, key, num_steps)
+    def one(serve, key, aim):
+        steps, traj = _episode(env, policy, limits, serve, key, num_steps, aim)
         alive = traj.alive
         first_goal = steps.goal * alive
         goal = jnp.max(first_goal) > 0.5
         t_goal = jnp.sum(first_goal * steps.time) / jnp.maximum(jnp.sum(first_goal), 1)
         worst = jnp.max(jnp.where(alive[:, None], traj.constraints, -jnp.inf), axis=0)
         last = jnp.maximum(jnp.sum(alive) - 1, 0)
+        goal_any = steps.goal_any[last]
+        family = jnp.where(goal_any, family_of_bank(steps.bank[last]), -1)
         return EvalResult(
-            serve=serve, success=goal, hit=steps.hit[last],
+            serve=serve, success=goal, goal=goal_any, family=family, hit=steps.hit[last],
             time_to_goal=jnp.where(goal, t_goal, jnp.nan),
             max_violation=jnp.maximum(jnp.max(worst), 0.0), worst_constraint=worst,
             hitting_state=steps.hitting_state[last],
             episode_return=jnp.sum(steps.reward * alive), episode_length=jnp.sum(alive))
 
-    def evaluate(serves: jax.Array, key: jax.Array) -> EvalResult:
+    def evaluate(serves: jax.Array, key: jax.Array, aim=None) -> EvalResult:
+        """``aim`` (int, may be traced): the env's ``info["aim"]`` (default: the config's)."""
         keys = jax.random.split(key, serves.shape[0])
-        return jax.lax.map(lambda xs: one(*xs), (serves, keys),
+        return jax.lax.map(lambda xs: one(*xs, aim), (serves, keys),
                            batch_size=min(batch_size, serves.shape[0]))
 
     return evaluate
 
 
 def make_rollout(config, env, policy: Callable, num_steps: int | None = None):
-    """``rollout(serve (2,), key) -> Trajectory`` of one episode (for figures and the GIF)."""
+    """``rollout(serve (2,), key, aim=None) -> Trajectory`` of one episode (for figures and the
+    GIF)."""
     num_steps = num_eval_steps(config) if num_steps is None else num_steps
     limits = cons.from_config(config.sim, config.rl)
-    return lambda serve, key: _episode(env, policy, limits, serve, key, num_steps)[1]
+    return lambda serve, key, aim=None: _episode(env, policy, limits, serve, key, num_steps,
+                                                 aim)[1]
 
 
 def summary(result: EvalResult, tolerance: float) -> tuple[dict, dict]:
@@ -136,6 +150,8 @@ def summary(result: EvalResult, tolerance: float) -> tuple[dict, dict]:
         "n_serves": int(r.success.shape[0]),
     }
     details = {
+        "goal_rate": float(r.goal.mean()),  # by any path
+        "family_share": {name: float((r.family == i).mean()) for i, name in enumerate(FAMILIES)},
         "hit_rate": float(r.hit.mean()),
         "violation_rate": float((r.max_violation > tolerance).mean()),
         "tolerance": tolerance,
@@ -161,16 +177,20 @@ def _table(ax, sim_config):
     ax.set_ylim(-t.width / 2 - 0.05, t.width / 2 + 0.05)
 
 
-def plot_learning_curve(records: list[dict]):
+def plot_learning_curve(records: list[dict], names: dict | None = None):
+    """Return, success and violation per update, one line per ``seed`` field (a seed or a
+    population member; ``names`` maps it to a legend label)."""
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.4))
     seeds = sorted({r.get("seed", 0) for r in records})
+    names = names or {}
     for s in seeds:
         rs = [r for r in records if r.get("seed", 0) == s]
         x = [r["env_steps"] for r in rs]
+        label = names.get(s, f"seed {s}") if len(seeds) > 1 else None
         for ax, key in zip(axes, ("episode_return", "success_rate", "max_violation")):
-            ax.plot(x, [r[key] for r in rs], label=f"seed {s}" if len(seeds) > 1 else None)
+            ax.plot(x, [r[key] for r in rs], label=label)
     for ax, title in zip(axes, ("episode return", "success rate (training episodes)",
                                 "max constraint violation")):
         ax.set_title(title)
@@ -182,7 +202,7 @@ def plot_learning_curve(records: list[dict]):
     return fig
 
 
-def plot_hitting_states(result: EvalResult, sim_config):
+def plot_hitting_states(result: EvalResult, sim_config, title: str | None = None):
     import matplotlib.pyplot as plt
 
     r = jax.tree.map(np.asarray, result)
@@ -194,8 +214,8 @@ def plot_hitting_states(result: EvalResult, sim_config):
             hs = r.hitting_state[m]
             ax.quiver(hs[:, 0], hs[:, 1], hs[:, 2], hs[:, 3], color=color, angles="xy",
                       scale_units="xy", scale=4.0, width=0.003, label=f"{label} ({m.sum()})")
-    ax.set_title(f"hitting states s_h on {r.success.shape[0]} held-out serves "
-                 f"(success {r.success.mean():.0%})")
+    ax.set_title(f"{title + ': ' if title else ''}hitting states s_h on {r.success.shape[0]} "
+                 f"held-out serves (success {r.success.mean():.0%})")
     ax.legend(loc="lower right", fontsize=8)
     return fig
 

@@ -25,6 +25,7 @@ from brax.envs.base import Env, State, Wrapper
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import networks
+from mjxcoach.sim.env import PERSISTENT_INFO, with_aim
 
 
 class Hyper(NamedTuple):
@@ -101,7 +102,9 @@ class AutoResetEnv(Wrapper):
     def fresh(self, state: State) -> State:
         rng, key = jax.random.split(state.info["autoreset_key"])
         fresh = self.env.reset(key)
-        return fresh.replace(info=dict(fresh.info, autoreset_key=rng))
+        # what belongs to the player, not the round (the aim of an expert), carries over
+        kept = {k: state.info[k] for k in PERSISTENT_INFO if k in state.info}
+        return fresh.replace(info=dict(fresh.info, autoreset_key=rng, **kept))
 
     def step(self, state: State, action: jax.Array, fresh: State | None = None) -> State:
         nstate = self.env.step(state, action)
@@ -159,7 +162,7 @@ def ppo_loss(log_prob, old_log_prob, advantages, value, old_value, returns, entr
 
 # --- the trainer ------------------------------------------------------------------------------
 class Trainer(NamedTuple):
-    init: Callable  # key -> TrainState
+    init: Callable  # (key, aim=None) -> TrainState
     train_chunk: Callable  # TrainState -> (TrainState, metrics (updates_per_chunk,))
     train: Callable  # key -> (TrainState, metrics (num_updates,))
     network: networks.ActorCritic
@@ -190,10 +193,14 @@ def make_trainer(config, env: Env) -> Trainer:
     v_reset, v_step = jax.vmap(env.reset), jax.vmap(env.step)
     obs_size = env.observation_size
 
-    def init(key: jax.Array) -> TrainState:
+    def init(key: jax.Array, aim=None) -> TrainState:
+        """A fresh train state; ``aim`` (int, may be traced) sets the env's ``info["aim"]``
+        (the shot family the expert is rewarded for, ``mjxcoach.sim.env``)."""
         k_net, k_env, k_run = jax.random.split(key, 3)
         params = network.init(k_net, jnp.zeros((obs_size,)))
         env_state = v_reset(jax.random.split(k_env, num_envs))
+        if aim is not None:
+            env_state = jax.vmap(with_aim, (0, None))(env_state, aim)
         zeros = jnp.zeros((num_envs,))
         return TrainState(params=params, opt_state=adam.init(params),
                           obs_stats=networks.stats_init(obs_size), env_state=env_state,
@@ -343,11 +350,14 @@ def _unpack(like, packed: dict):
 
 def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: bool = False,
         stop_after_chunks: int | None = None, progress: bool = True,
-        devices: int | None = None):
+        devices: int | None = None, aims=None):
     """Run the compiled chunks: progress bar, ``run.log`` per update, a checkpoint per chunk.
 
     ``num_seeds > 1`` trains seeds side by side (vmap); metrics are logged for each seed with a
-    ``seed`` field. With ``resume`` (and a checkpoint under ``run.path/checkpoints``) training
+    ``seed`` field. ``aims`` (a sequence of ints, one per member, overriding ``num_seeds``)
+    trains a population: member ``i`` has its own seed and the env aim ``aims[i]``
+    (``mjxcoach.sim.env.with_aim``), all in one vmapped program; its records also carry
+    ``aim``. With ``resume`` (and a checkpoint under ``run.path/checkpoints``) training
     continues from the latest chunk and ends where the uninterrupted run ends. Returns the final
     (batched, if num_seeds > 1) TrainState and the list of logged records.
 
@@ -359,13 +369,22 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
 
     from mjxcoach.io.checkpoints import Checkpoints
 
-    batched = num_seeds > 1
-    init = jax.vmap(trainer.init) if batched else trainer.init
+    if aims is not None:
+        num_seeds = len(aims)
+    batched = num_seeds > 1 or aims is not None
     chunk_fn = jax.vmap(trainer.train_chunk) if batched else trainer.train_chunk
     donate = (0,) if jax.default_backend() != "cpu" else ()
     chunk = jax.jit(chunk_fn, donate_argnums=donate)
     keys = jax.random.split(key, num_seeds) if batched else key
-    state = jax.jit(init)(keys)
+    if batched:
+        # member by member, then stacked: a vmapped init batches the networks' orthogonal
+        # initialisers (QR), and on a CPU jaxlib 0.10's batched LAPACK QR can deadlock
+        init = jax.jit(trainer.init)
+        member_aims = [None] * num_seeds if aims is None else [jnp.int32(a) for a in aims]
+        state = jax.tree.map(lambda *xs: jnp.stack(xs),
+                             *[init(k, a) for k, a in zip(keys, member_aims)])
+    else:
+        state = jax.jit(trainer.init)(keys)
     ckpt = Checkpoints(run.sub("checkpoints")) if run is not None else None
     start = 0
     if resume and ckpt is not None and ckpt.latest_step() is not None:
@@ -404,6 +423,8 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
                 rec.update(chunk=c, steps_per_s=sps, wall_s=wall / trainer.updates_per_chunk)
                 if batched:
                     rec["seed"] = s
+                if aims is not None:
+                    rec["aim"] = int(aims[s])
                 records.append(rec)
                 if run is not None:
                     run.log(**rec)

@@ -1,12 +1,16 @@
-"""`python train.py expert`: train the ATACOM + PPO expert (or load the shipped one), evaluate it.
+"""`python train.py expert`: train the ATACOM + PPO expert population (or load the shipped one),
+evaluate every expert on held-out serves.
 
-Writes into the run directory: ``metrics.jsonl`` (one line per PPO update), ``checkpoints/``
-(orbax, one per chunk, for ``--resume``), ``expert/`` (the policy: ``params/`` = orbax pytree of
-params + observation normaliser, ``config.json`` = the config it was trained with,
-``sizes.json``, plus copies of ``eval.json`` and ``metrics.jsonl``; copy this folder to
-``checkpoints/expert/`` to ship it), ``eval.json`` / ``eval_details.json`` and figures
-(learning curve, hitting states, constraint margins, rollout GIF).
-With ``--from-checkpoint`` it loads ``checkpoints/expert/`` instead of training. So does the
+One expert per shot family of ``rl.population.aims`` (x ``rl.ppo.num_seeds`` seeds, the best
+kept), all trained in one vmapped program (``mjxcoach.rl.population``). Writes into the run
+directory: ``metrics.jsonl`` (one line per PPO update and member, with ``seed`` = member and
+``aim``), ``checkpoints/`` (orbax, one per chunk, for ``--resume``), ``experts/`` (the
+population: ``population.json`` and one folder per family with ``params/``, ``config.json``,
+``sizes.json``, ``eval.json``, ``metrics.jsonl``; copy it to ``checkpoints/experts/`` to ship
+it), ``eval.json`` (DESIGN's keys over the whole population: the lowest success rate, the
+largest violation), ``eval_details.json`` (per expert) and figures (learning curves, hitting
+states per expert, constraint margins, rollout GIF).
+With ``--from-checkpoint`` it loads ``checkpoints/experts/`` instead of training. So does the
 quick preset on a machine without a GPU when the checkpoint ships (``rl.shipped = "auto"``, the
 default; one line says so): the quick PPO budget gives no usable expert on a CPU.
 ``rl.shipped = "never"`` trains anyway, ``"always"`` is ``--from-checkpoint``.
@@ -16,18 +20,19 @@ from __future__ import annotations
 
 import json
 import pathlib
-import shutil
+import time
 
 import jax
 import numpy as np
 
-from mjxcoach import config as config_lib
 from mjxcoach.io.figures import save_figure
 from mjxcoach.io.rundir import read_jsonl
 from mjxcoach.rl import atacom, evaluate, networks, ppo
 from mjxcoach.rl import config as rl_config_lib
+from mjxcoach.rl import population as population_lib
+from mjxcoach.sim.env import FAMILIES, aim_index
 
-SHIPPED = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "expert"
+SHIPPED = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "experts"
 
 
 def build_env(config):
@@ -49,31 +54,31 @@ def _dedupe(records: list[dict]) -> list[dict]:
     return sorted(out.values(), key=lambda r: (r.get("seed", 0), r["env_steps"]))
 
 
-def _best_seed(records: list[dict], num_seeds: int) -> int:
-    if num_seeds == 1:
-        return 0
-    score = []
-    for s in range(num_seeds):
-        rs = [r["success_rate"] for r in records if r.get("seed", 0) == s][-5:]
-        score.append(np.mean(rs) if rs else -1.0)
-    return int(np.argmax(score))
-
-
-def train_expert(config, run, options):
-    """Train with chunks/resume; -> (Expert, network, records)."""
-    env = build_env(config)
-    trainer = ppo.make_trainer(config, env)
-    num_seeds = int(config.rl.ppo.num_seeds)
-    print(f"[expert] {trainer.num_updates} PPO updates x {trainer.steps_per_update} env steps "
-          f"({trainer.num_chunks} chunks), {num_seeds} seed(s), "
-          f"ATACOM {'on' if config.rl.atacom.enabled else 'off'}")
-    state, _ = ppo.fit(trainer, jax.random.PRNGKey(config.seed), run, num_seeds=num_seeds,
+def train_population(config, run, options):
+    """Train every member in one program (chunks, resume); -> (members, records, chosen)."""
+    train_config = population_lib.training_config(config)
+    env = build_env(train_config)
+    trainer = ppo.make_trainer(train_config, env)
+    aims = population_lib.member_aims(config.rl)
+    families = tuple(config.rl.population.aims)
+    print(f"[expert] {len(aims)} experts ({', '.join(families)} x {config.rl.ppo.num_seeds} "
+          f"seed(s)), {trainer.num_updates} PPO updates x {trainer.steps_per_update} env steps "
+          f"each ({trainer.num_chunks} chunks), rounds spawned "
+          f"'{config.rl.population.spawn}', ATACOM {'on' if config.rl.atacom.enabled else 'off'}")
+    t0 = time.perf_counter()
+    state, _ = ppo.fit(trainer, jax.random.PRNGKey(config.seed), run, aims=aims,
                        resume=options.resume, devices=options.devices)
+    wall = time.perf_counter() - t0
     records = _dedupe(read_jsonl(run.metrics_path))
-    seed = _best_seed(records, num_seeds)
-    if num_seeds > 1:
-        state = jax.tree.map(lambda x: x[seed], state)
-    return ppo.expert_of(state), trainer.network, records, seed
+    chosen = population_lib.best_members(records, config.rl)
+    members = [population_lib.Member(
+        family, ppo.expert_of(jax.tree.map(lambda x, i=i: x[i], state)),
+        population_lib.member_config(config, family), trainer.network)
+        for family, i in zip(families, chosen)]
+    training = {"members": len(aims), "env_steps_per_member": trainer.num_updates
+                * trainer.steps_per_update, "wall_s": round(wall, 1),
+                "device": jax.devices()[0].device_kind, "resumed": bool(options.resume)}
+    return members, records, chosen, training
 
 
 def use_shipped(config, options, shipped: pathlib.Path = SHIPPED) -> bool:
@@ -83,88 +88,151 @@ def use_shipped(config, options, shipped: pathlib.Path = SHIPPED) -> bool:
         return True
     if mode == "never" or config.preset != "quick" or jax.default_backend() != "cpu":
         return False
-    if not (shipped / "config.json").exists():
+    if not population_lib.is_population(shipped):
         return False
-    print(f"[expert] quick preset on a CPU: using the shipped {shipped.name}/ checkpoint instead "
+    print(f"[expert] quick preset on a CPU: using the shipped {shipped.name}/ population instead "
           "of training (train here with --set rl.shipped=never)")
     return True
 
 
 def load_shipped(config, shipped: pathlib.Path = SHIPPED):
-    """-> (Expert, network, config to evaluate in): the shipped expert, checked against the env.
+    """-> (members, config to evaluate in): the shipped population, checked against the env.
 
-    The config is the one the expert was trained with (its env), with this run's ``rl.eval``.
+    The config is the one the population was trained with (its env), with this run's
+    ``rl.eval``.
     """
-    if not (shipped / "config.json").exists():
+    if not population_lib.is_population(shipped):
         raise networks.ExpertError(
-            f"no shipped expert at {shipped}; train one with `python train.py expert "
-            "--preset paper` and copy its run's expert/ folder there")
-    expert, trained, network = networks.load_expert(shipped)
-    networks.check_fits(expert, build_env(trained), shipped)
-    trained = config_lib.from_json(trained.to_json())
+            f"no shipped expert population at {shipped}; train one with `python train.py "
+            "expert --preset paper` and copy its run's experts/ folder there")
+    members, _ = population_lib.load(shipped)
+    trained = population_lib.trained_config(members)
+    for m in members:
+        networks.check_fits(m.expert, build_env(trained), shipped / m.family)
     with trained.unlocked():
         trained.rl.eval = config.rl.eval
-    return expert, network, trained
+    return members, trained
+
+
+def evaluate_members(config, members):
+    """Held-out evaluation of every member in one vmapped call -> (EvalResult (M, n), evals)."""
+    env = build_env(config)
+    serves = evaluate.held_out_serves(config)
+    evaluate_all = population_lib.make_evaluate_population(config, env, members[0].network)
+    experts = population_lib.stack_experts([m.expert for m in members])
+    aims = jax.numpy.asarray([aim_index(m.family) for m in members], jax.numpy.int32)
+    result = evaluate_all(experts, aims, serves, jax.random.PRNGKey(config.rl.eval.seed + 1))
+    tolerance = float(config.rl.constraints.tolerance)
+    evals = [evaluate.summary(jax.tree.map(lambda x, i=i: x[i], result), tolerance)
+             for i in range(len(members))]
+    return result, evals
 
 
 def run(config, run, options) -> str:
     shipped = use_shipped(config, options)
     if shipped:
-        expert, network, config = load_shipped(config)  # evaluate in the expert's own env
+        members, config = load_shipped(config)  # evaluate in the population's own env
         records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
-        seed, source = 0, "the shipped checkpoint `checkpoints/expert/`"
+        chosen = [row["seed"] for row in population_lib.load(SHIPPED)[1]["experts"]]
+        training = None
+        source = "the shipped population `checkpoints/experts/`"
     else:
-        expert, network, records, seed = train_expert(config, run, options)
-        source = f"trained here ({rl_config_lib.schedule(config.rl)[0]} PPO updates)"
+        members, records, chosen, training = train_population(config, run, options)
+        source = (f"trained here ({rl_config_lib.schedule(config.rl)[0]} PPO updates per "
+                  f"expert, {training['wall_s']:.0f} s for the population)")
 
-    env = build_env(config)
-    policy = networks.expert_policy(network, expert)
-    serves = evaluate.held_out_serves(config)
-    result = jax.jit(evaluate.make_evaluate(config, env, policy))(
-        serves, jax.random.PRNGKey(config.rl.eval.seed + 1))
-    main, details = evaluate.summary(result, float(config.rl.constraints.tolerance))
+    result, evals = evaluate_members(config, members)
+    main = {"success_rate": min(e[0]["success_rate"] for e in evals),
+            "max_violation": max(e[0]["max_violation"] for e in evals),
+            "mean_time_to_goal_s": _mean([e[0]["mean_time_to_goal_s"] for e in evals]),
+            "n_serves": evals[0][0]["n_serves"]}
     run.write_json("eval.json", main)
-    run.write_json("eval_details.json", details)
-    run.log(**{f"eval/{k}": v for k, v in main.items()})
+    run.write_json("eval_details.json", {m.family: {**e[0], **e[1]}
+                                         for m, e in zip(members, evals)})
+    for m, (e, d) in zip(members, evals):
+        run.log(**{f"eval/{m.family}/{k}": v for k, v in e.items()},
+                **{f"eval/{m.family}/goal_rate": d["goal_rate"]})
 
     figs = {}
     if records:
-        figs["learning_curve"] = save_figure(evaluate.plot_learning_curve(records),
-                                             run.figures / "learning_curve.png")
-    figs["hitting_states"] = save_figure(evaluate.plot_hitting_states(result, config.sim),
-                                         run.figures / "hitting_states.png")
-    rollout = jax.jit(evaluate.make_rollout(config, env, policy))
-    traj = rollout(serves[0], jax.random.PRNGKey(0))
-    figs["margins"] = save_figure(evaluate.plot_margins(traj, config.sim.physics.control_dt),
-                                  run.figures / "constraint_margins.png")
-    figs["rollout"] = evaluate.write_rollout_gif(run.figures / "rollout.gif", traj, config,
-                                                 frames=int(config.rl.eval.gif_frames))
+        figs["learning_curve"] = save_figure(
+            evaluate.plot_learning_curve(records, _member_names(config, records)),
+            run.figures / "learning_curve.png")
+    for i, m in enumerate(members):
+        one = jax.tree.map(lambda x, i=i: x[i], result)
+        figs[f"hitting_states ({m.family})"] = save_figure(
+            evaluate.plot_hitting_states(one, config.sim, title=m.family),
+            run.figures / f"hitting_states_{m.family}.png")
+    env = build_env(config)
+    serves = evaluate.held_out_serves(config)
+
+    @jax.jit
+    def rollout(expert, aim):  # one compilation for every member
+        policy = networks.expert_policy(members[0].network, expert)
+        return evaluate.make_rollout(config, env, policy)(serves[0], jax.random.PRNGKey(0), aim)
+
+    for m in members:
+        traj = rollout(m.expert, aim_index(m.family))
+        if m is members[0]:
+            figs["margins"] = save_figure(
+                evaluate.plot_margins(traj, config.sim.physics.control_dt),
+                run.figures / "constraint_margins.png")
+        figs[f"rollout ({m.family})"] = evaluate.write_rollout_gif(
+            run.figures / f"rollout_{m.family}.gif", traj, config,
+            frames=int(config.rl.eval.gif_frames))
 
     if not shipped:
-        out = networks.save_expert(run.path / "expert", expert, config)
-        shutil.copy(run.path / "eval.json", out / "eval.json")
-        (out / "metrics.jsonl").write_text(
-            "".join(json.dumps(r) + "\n" for r in records if r.get("seed", 0) == seed))
+        out = population_lib.save(run.path / "experts", members, evals, chosen, training)
+        for m, i in zip(members, chosen):
+            (out / m.family / "metrics.jsonl").write_text(
+                "".join(json.dumps(r) + "\n" for r in records if r.get("seed", 0) == i))
+        (out / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
 
-    last = records[-1] if records else {}
-    ttg = main["mean_time_to_goal_s"]
     lines = [
-        f"Expert policy: {source}; ATACOM {'on' if config.rl.atacom.enabled else 'off'}.",
+        f"Expert population: {source}; ATACOM {'on' if config.rl.atacom.enabled else 'off'}. "
+        "Success counts goals of the expert's own shot family on the held-out serves of the "
+        "paper's distribution; \"any path\" counts every goal.",
         "",
-        "| held-out serves | success rate | max violation | violation rate "
-        f"(> {details['tolerance']}) | hit rate | mean time to goal |",
-        "|---|---|---|---|---|---|",
-        f"| {main['n_serves']} | {main['success_rate']:.1%} | {main['max_violation']:.4f} | "
-        f"{details['violation_rate']:.1%} | {details['hit_rate']:.1%} | "
-        f"{'n/a' if ttg is None else f'{ttg:.2f} s'} |",
-        "",
+        "| expert | held-out serves | success rate | any path | direct / bank left / bank "
+        "right | max violation | violation rate | hit rate | mean time to goal |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    if last:
-        lines += [f"Training: {int(last['env_steps'])} env steps, last update: return "
-                  f"{last['episode_return']:.2f}, success {last['success_rate']:.1%}, "
-                  f"{last['steps_per_s']:.0f} env steps/s.", ""]
+    for m, (e, d) in zip(members, evals):
+        ttg = e["mean_time_to_goal_s"]
+        shares = " / ".join(f"{d['family_share'][f]:.0%}" for f in FAMILIES)
+        lines.append(
+            f"| {m.family} | {e['n_serves']} | {e['success_rate']:.1%} | {d['goal_rate']:.1%} "
+            f"| {shares} | {e['max_violation']:.4f} | {d['violation_rate']:.1%} | "
+            f"{d['hit_rate']:.1%} | {'n/a' if ttg is None else f'{ttg:.2f} s'} |")
+    lines.append("")
+    if records:
+        last = {}
+        for r in records:
+            last[r.get("seed", 0)] = r
+        steps = int(max(r["env_steps"] for r in last.values()))
+        lines += [f"Training: {steps} env steps per expert; last update's success per member: "
+                  + ", ".join(f"{_member_names(config, records).get(s, s)} "
+                              f"{r['success_rate']:.0%}" for s, r in sorted(last.items()))
+                  + f"; {records[-1]['steps_per_s']:.0f} env steps/s (all members).", ""]
     lines += [f"![{k}](figures/{pathlib.Path(p).name})" for k, p in figs.items()]
     if not shipped:
-        lines += ["", "The policy is in [expert/](expert/) (copy it to `checkpoints/expert/` "
-                  "to ship it)."]
+        lines += ["", "The population is in [experts/](experts/) (copy it to "
+                  "`checkpoints/experts/` to ship it)."]
     return "\n".join(lines)
+
+
+def _mean(values):
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
+def _member_names(config, records) -> dict:
+    """Member index -> "family, seed s" (records without an ``aim`` keep their index)."""
+    seeds = int(config.rl.ppo.num_seeds)
+    names = {}
+    for r in records:
+        if "aim" in r:
+            m = r.get("seed", 0)
+            family = "any" if r["aim"] < 0 else FAMILIES[int(r["aim"])]
+            names[m] = f"{family}, seed {m % seeds}"
+    return names

@@ -12,10 +12,11 @@ restitution ``e``. Both are multiplicative, so in the "damped time"
 ``sigma(t) = (1 - exp(-k t)) / k`` the puck moves in straight lines at its initial velocity
 between impacts: a flight is a few exact event steps (``max_bounces`` reflections, static), no
 time stepping. The puck centre is confined to ``|y| <= width/2 - puck_radius``; of the end
-walls only the coach end's matters: the goal strip is clipped at it, and a puck reflected by it
-can still enter a goal flush with it on the way back. Inside the goal's x strip the path is
-taken as straight (a side-rim impact there happens outside any goal that does not touch a side
-rim).
+walls only the coach end's matters: the struck puck reflects off it, and a goal that reaches it
+(flush) can still be entered on the way back, while one clear of it cannot (as ``AirHockeyEnv``
+counts goals). :func:`trace` follows the struck puck event by event and intersects each straight
+piece with the goal rectangle; it also gives the path's family (direct, or banked off a side
+rim first) and its bounce points (the skill library's ``path``).
 
 **Physics model**: the learner's hand mallet in ``mjxcoach.sim.AirHockeyEnv`` strikes the puck
 (``mjxcoach.teach.mjx_rounds``); the analytic model is checked against it for agreement on the
@@ -31,6 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from mjxcoach.sim import scripted
+from mjxcoach.sim.config import FAMILIES  # noqa: F401  (re-exported: the family names)
 
 
 class TableSpec(NamedTuple):
@@ -126,46 +128,87 @@ def serve_to_hit(spec: TableSpec, serve_velocity) -> Hit:
     return Hit(position, v * decay, t)
 
 
-def _entry(y, vy, ylo, yhi):
-    """Damped time until a straight path at height ``y`` moving ``vy`` is in [ylo, yhi]."""
-    inside = (y >= ylo) & (y <= yhi)
-    border = jnp.where(y > yhi, yhi, ylo)
-    safe_vy = jnp.where(vy == 0, 1.0, vy)
-    to_border = jnp.where(vy == 0, jnp.inf, (border - y) / safe_vy)
-    return jnp.where(inside, 0.0, jnp.where(to_border >= 0, to_border, jnp.inf))
+class Path(NamedTuple):
+    """The struck puck's path, event by event (side rims and the coach end wall), up to its
+    first entry into the goal; ``E = max_bounces`` events at most (static)."""
+
+    entry_sigma: jax.Array  # () damped time from the strike to the goal entry (inf: none)
+    entry: jax.Array  # (2,) where the puck centre enters the goal (nan where it does not)
+    events: jax.Array  # (E, 2) event points in order (nan after the last one before entry)
+    sides: jax.Array  # (E,) int32: +1 / -1 side rim, 2 end wall, 0 no event
+    family: jax.Array  # () int32 index in FAMILIES of the path into the goal (-1: no goal)
+
+
+
+def _slab(p, v, lo, hi):
+    """Damped-time interval during which ``p + v s`` lies in ``[lo, hi]`` along one axis."""
+    safe = jnp.where(v == 0, 1.0, v)
+    t1, t2 = (lo - p) / safe, (hi - p) / safe
+    inside = (p >= lo) & (p <= hi)
+    enter = jnp.where(v == 0, jnp.where(inside, -jnp.inf, jnp.inf), jnp.minimum(t1, t2))
+    leave = jnp.where(v == 0, jnp.where(inside, jnp.inf, -jnp.inf), jnp.maximum(t1, t2))
+    return enter, leave
+
+
+def trace(spec: TableSpec, position, velocity) -> Path:
+    """Follow a struck puck (``position``, initial ``velocity``) from event to event.
+
+    Between events the puck moves straight in damped time; a side rim flips and scales ``vy``
+    by the restitution, the coach end wall ``vx``. Each straight piece is intersected with the
+    goal rectangle (slab test); the first intersection is the entry. A goal that does not reach
+    the end wall counts only before the puck has touched that wall (as ``AirHockeyEnv``).
+    """
+    position = jnp.asarray(position, jnp.float32)
+    velocity = jnp.asarray(velocity, jnp.float32)
+    x_hi_goal = jnp.minimum(spec.goal_hi[0], spec.end_x)
+    flush = spec.goal_hi[0] >= spec.end_x
+    n = spec.max_bounces
+    inf = jnp.asarray(jnp.inf, jnp.float32)
+
+    def event(i, carry):
+        p, v, elapsed, wall_touched, entry_sigma, entry, events, sides = carry
+        safe_vy = jnp.where(v[1] == 0, 1.0, v[1])
+        to_rim = jnp.where(v[1] == 0, inf, (jnp.where(v[1] > 0, spec.wall_y, -spec.wall_y)
+                                             - p[1]) / safe_vy)
+        to_end = jnp.where(v[0] > 0, (spec.end_x - p[0]) / jnp.where(v[0] > 0, v[0], 1.0), inf)
+        to_rim, to_end = jnp.maximum(to_rim, 0.0), jnp.maximum(to_end, 0.0)
+        step = jnp.minimum(to_rim, to_end)
+        ex, lx = _slab(p[0], v[0], spec.goal_lo[0], x_hi_goal)
+        ey, ly = _slab(p[1], v[1], spec.goal_lo[1], spec.goal_hi[1])
+        enter = jnp.maximum(jnp.maximum(ex, ey), 0.0)
+        hits_goal = (enter <= jnp.minimum(jnp.minimum(lx, ly), step)) & (flush | ~wall_touched)
+        first = hits_goal & ~jnp.isfinite(entry_sigma)
+        entry_sigma = jnp.where(first, elapsed + enter, entry_sigma)
+        entry = jnp.where(first, p + v * enter, entry)
+        before = ~jnp.isfinite(entry_sigma) & jnp.isfinite(step)
+        q = p + v * jnp.where(jnp.isfinite(step), step, 0.0)
+        rim = to_rim <= to_end
+        side = jnp.where(rim, jnp.where(v[1] > 0, 1, -1), 2).astype(jnp.int32)
+        events = events.at[i].set(jnp.where(before, q, jnp.nan))
+        sides = sides.at[i].set(jnp.where(before, side, 0))
+        v = jnp.where(rim, v * jnp.array([1.0, -spec.restitution]),
+                      v * jnp.array([-spec.restitution, 1.0]))
+        return (q, v, elapsed + step, wall_touched | (~rim & jnp.isfinite(step)), entry_sigma,
+                entry, events, sides)
+
+    init = (position, velocity, jnp.zeros((), jnp.float32), jnp.zeros((), bool), inf,
+            jnp.full(2, jnp.nan, jnp.float32), jnp.full((n, 2), jnp.nan, jnp.float32),
+            jnp.zeros(n, jnp.int32))
+    _, _, _, _, entry_sigma, entry, events, sides = jax.lax.fori_loop(0, n, event, init)
+    first_rim = jnp.argmax((sides == 1) | (sides == -1))
+    rim_side = jnp.where(jnp.any((sides == 1) | (sides == -1)), sides[first_rim], 0)
+    family = jnp.where(rim_side == 0, 0, jnp.where(rim_side > 0, 1, 2))
+    family = jnp.where(jnp.isfinite(entry_sigma), family, -1).astype(jnp.int32)
+    return Path(entry_sigma, entry, events, sides, family)
 
 
 def strike_outcome(spec: TableSpec, hit: Hit, strike_velocity):
-    """True when the puck struck at ``hit`` with ``strike_velocity`` enters the goal in time.
-
-    Two straight pieces inside the goal's x strip are checked: on the way in (from ``x_lo`` to
-    the coach-end wall or ``x_hi``), and, for a goal flush with the end wall, on the way back
-    after the end-wall reflection (restitution e) - a puck that hits the wall just beside the
-    goal can bounce back into it.
-    """
+    """True when the puck struck at ``hit`` with ``strike_velocity`` enters the goal in time
+    (:func:`trace`, then the damped-time entry converted to seconds from the serve)."""
     strike_velocity = jnp.asarray(strike_velocity, jnp.float32)
-    vx = strike_velocity[0]
-    x_lo = spec.goal_lo[0]
-    x_hi = jnp.minimum(spec.goal_hi[0], spec.end_x)
-    flush = spec.goal_hi[0] >= spec.end_x
-    y_lo, y_hi = spec.goal_lo[1], spec.goal_hi[1]
-    forward = vx > 0
-    safe_vx = jnp.where(forward, vx, 1.0)
-    sigma_in = jnp.maximum((x_lo - hit.position[0]) / safe_vx, 0.0)
-    length_in = (x_hi - jnp.maximum(hit.position[0], x_lo)) / safe_vx
-    p_in, v_in = fly(spec, hit.position, strike_velocity, sigma_in)
-    y1, vy1 = p_in[1], v_in[1]
-    enter_in = _entry(y1, vy1, y_lo, y_hi)
-    # back from the end wall: starts at the wall height, x speed scaled by e
-    y_wall = y1 + vy1 * length_in
-    length_back = (x_hi - x_lo) / (spec.restitution * safe_vx)
-    enter_back = _entry(y_wall, vy1, y_lo, y_hi)
-    sigma_enter = jnp.where(
-        enter_in <= length_in, sigma_in + enter_in,
-        jnp.where(flush & (enter_back <= length_back) & (jnp.abs(y_wall) <= spec.wall_y),
-                  sigma_in + length_in + enter_back, jnp.inf))
-    t_enter = hit.time + sigma_to_time(sigma_enter, spec.damping)
-    return forward & jnp.isfinite(t_enter) & (t_enter <= spec.time_limit)
+    path = trace(spec, hit.position, strike_velocity)
+    t_enter = hit.time + sigma_to_time(path.entry_sigma, spec.damping)
+    return (strike_velocity[0] > 0) & jnp.isfinite(t_enter) & (t_enter <= spec.time_limit)
 
 
 def round_outcome(spec: TableSpec, serve_velocity, strike_velocity):
@@ -174,26 +217,47 @@ def round_outcome(spec: TableSpec, serve_velocity, strike_velocity):
     return strike_outcome(spec, hit, strike_velocity) & jnp.isfinite(hit.time)
 
 
-def direct_angle(spec: TableSpec, position):
-    """Strike angle (from +x) that sends a puck at ``position`` straight at the goal centre."""
-    gx = 0.5 * (spec.goal_lo[0] + min(spec.goal_hi[0], spec.end_x))
-    gy = 0.5 * (spec.goal_lo[1] + spec.goal_hi[1])
+def goal_centre(spec: TableSpec) -> tuple[float, float]:
+    """Centre of the part of the goal rectangle the puck centre can reach."""
+    return (0.5 * (spec.goal_lo[0] + min(spec.goal_hi[0], spec.end_x)),
+            0.5 * (spec.goal_lo[1] + spec.goal_hi[1]))
+
+
+def direct_angle(spec: TableSpec, position, target=None):
+    """Strike angle (from +x) that sends a puck at ``position`` straight at ``target`` (x, y),
+    by default the goal centre."""
+    gx, gy = goal_centre(spec) if target is None else (target[..., 0], target[..., 1])
     position = jnp.asarray(position)
     return jnp.arctan2(gy - position[..., 1], gx - position[..., 0])
 
 
-def bank_angle(spec: TableSpec, position, side=None):
-    """Strike angle that reaches the goal centre after one reflection off a side rim.
+def bank_angle(spec: TableSpec, position, side=None, target=None):
+    """Strike angle that reaches ``target`` (default: the goal centre) after one reflection off
+    a side rim.
 
     ``side`` = +1 (the +y rim) or -1; default: the rim on the puck's side of the table. With
     restitution e the puck leaves the rim at a flatter angle, so the x run is split as
-    ``dx = cot(theta) * ((w - |y|) + (w - |y_g|) / e)``.
+    ``dx = cot(theta) * ((w - side y) + (w - side y_g) / e)``.
     """
     position = jnp.asarray(position)
     x, y = position[..., 0], position[..., 1]
+    gx, gy = goal_centre(spec) if target is None else (target[..., 0], target[..., 1])
     side = jnp.where(y >= 0, 1.0, -1.0) if side is None else jnp.asarray(side, jnp.float32)
-    gx = 0.5 * (spec.goal_lo[0] + min(spec.goal_hi[0], spec.end_x))
-    gy = 0.5 * (spec.goal_lo[1] + spec.goal_hi[1])
     w = spec.wall_y
     run_y = (w - side * y) + (w - side * gy) / spec.restitution
     return side * jnp.arctan2(run_y, gx - x)
+
+
+def family_angles(spec: TableSpec, position, target=None) -> jax.Array:
+    """(..., 3) strike angles of the :data:`FAMILIES` from ``position`` to ``target``."""
+    return jnp.stack([direct_angle(spec, position, target),
+                      bank_angle(spec, position, 1.0, target),
+                      bank_angle(spec, position, -1.0, target)], -1)
+
+
+def family_strike(spec: TableSpec, position, family, speed, target=None) -> jax.Array:
+    """Strike velocity (..., 2) of ``speed`` from ``position`` along ``family`` (index) to
+    ``target``: how a player who hits from ``position`` executes a skill of that family."""
+    angles = family_angles(spec, position, target)
+    angle = jnp.take_along_axis(angles, jnp.asarray(family)[..., None], -1)[..., 0]
+    return jnp.asarray(speed)[..., None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)

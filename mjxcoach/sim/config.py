@@ -34,10 +34,13 @@ def default_config() -> ml_collections.ConfigDict:
     c.table.mallet_restitution = 0.7  # puck-mallet impacts, in (0, 1]
     c.table.air_damping = 0.1  # 1/s: puck speed decays as exp(-air_damping * t) (air cushion)
 
-    # Goal region: an axis-aligned rectangle (centre, size) on the table.
+    # Goal region: an axis-aligned rectangle (centre, size) on the table. The default is the
+    # paper's Fig. 1 reading, "located in the middle of two ends of the table": mid-table on the
+    # coach's half, clear of both end walls (README, "Goal geometry"); `--set sim.goal=coach_end`
+    # puts it flush with the coach end wall instead.
     c.goal = ml_collections.ConfigDict()
-    c.goal.center = (0.75, 0.0)  # m; default flush with the coach end wall
-    c.goal.size = (0.1, 0.25)  # m (depth along x, width along y)
+    c.goal.center = (0.4, 0.0)  # m
+    c.goal.size = (0.2, 0.3)  # m (depth along x, width along y)
 
     # Serve s0: the coach strikes the puck from a fixed spot toward the learner.
     c.serve = ml_collections.ConfigDict()
@@ -45,6 +48,14 @@ def default_config() -> ml_collections.ConfigDict:
     c.serve.speed_x = (0.5, 0.85)  # |v_x| range toward the learner, m/s
     c.serve.vy = (-0.2, 0.2)  # m/s
     c.serve.num_bins = 16  # the paper's Partition variant: 16 bins of the (v_x, v_y) range
+    # how env.reset(rng) (a random round, as training uses) places the puck: "fixed": the serve
+    # above from its fixed spot; "opposite_half": the paper's Fig. 5 ("the puck is spawned
+    # randomly at the opposite side of the table"), anywhere on the coach's half
+    # (x in spawn_x, |y| up to the rims), moving at a speed in serve.speed_x toward a random
+    # point of the learner's hitting zone. reset_with_serve (evaluation, skills, studies) always
+    # serves from the fixed spot.
+    c.serve.spawn = "fixed"
+    c.serve.spawn_x = (0.05, 0.6)  # m, table frame
 
     # Players on the learner side; each can be switched off.
     c.expert = ml_collections.ConfigDict()
@@ -86,8 +97,15 @@ def default_config() -> ml_collections.ConfigDict:
     c.reward = ml_collections.ConfigDict()
     c.reward.goal = 10.0
     c.reward.hit = 1.0
-    c.reward.puck_velocity_to_goal = 1.0  # after the hit: velocity component toward the goal
+    # after the hit: the hitting state's velocity component along the aimed shot (the strike
+    # direction that reaches the goal centre by the aimed family's path, sim.env.FAMILIES)
+    c.reward.puck_velocity_to_goal = 1.0
     c.reward.approach = 0.5  # before the hit: mallet-puck distance shaping
+    # the shot family the goal term pays for: "any" (any path into the goal; shaping along the
+    # family whose direction the strike is closest to) or one of sim.env.FAMILIES ("direct",
+    # "bank_left" off the +y rim, "bank_right" off the -y rim). An env state carries it in
+    # info["aim"], so an expert population vmaps over it (rl.population).
+    c.reward.aim = "any"
 
     # Optional overhead puck tracker (the paper's 240 Hz camera).
     c.tracking = ml_collections.ConfigDict()
@@ -112,16 +130,21 @@ def _scaled_arm(length: float) -> dict:
 # (mjxcoach.config.set_value expands them into these dotted overrides).
 NAMED = {
     "table": {
-        "paper": {"table.length": 1.6, "table.width": 0.72, "goal.center": (0.75, 0.0),
-                  **_scaled_arm(1.6)},
-        "ahc": {"table.length": 1.948, "table.width": 1.038, "goal.center": (0.924, 0.0),
-                **_scaled_arm(1.948)},
+        # each table with its mid-table goal (the default geometry)
+        "paper": {"table.length": 1.6, "table.width": 0.72, "goal.center": (0.4, 0.0),
+                  "goal.size": (0.2, 0.3), **_scaled_arm(1.6)},
+        "ahc": {"table.length": 1.948, "table.width": 1.038, "goal.center": (0.487, 0.0),
+                "goal.size": (0.2, 0.3), **_scaled_arm(1.948)},
     },
-    "goal": {
-        "coach_end": {"goal.center": (0.75, 0.0), "goal.size": (0.1, 0.25)},
+    "goal": {  # on the paper's table
         "mid_table": {"goal.center": (0.4, 0.0), "goal.size": (0.2, 0.3)},
+        "coach_end": {"goal.center": (0.75, 0.0), "goal.size": (0.1, 0.25)},
     },
 }
+
+SPAWNS = ("fixed", "opposite_half")
+FAMILIES = ("direct", "bank_left", "bank_right")  # bank_left: off the +y rim, the learner's left
+AIMS = ("any",) + FAMILIES
 
 PRESETS = {
     "quick": {"num_envs": 16},
@@ -159,6 +182,14 @@ def validate(c: ml_collections.ConfigDict) -> None:
             "must be (lo, hi) with 0 < lo <= hi")
     lo, hi = c.serve.vy
     require(lo <= hi, "sim.serve.vy", c.serve.vy, "must be (lo, hi) with lo <= hi")
+    require(c.serve.spawn in SPAWNS, "sim.serve.spawn", c.serve.spawn,
+            f"must be one of {', '.join(SPAWNS)}")
+    slo, shi = c.serve.spawn_x
+    end = half_l - c.table.puck_radius
+    require(0.0 <= slo <= shi <= end, "sim.serve.spawn_x", c.serve.spawn_x,
+            f"must be (lo, hi) with 0 <= lo <= hi <= {end:g} (the coach's half)")
+    require(c.reward.aim in AIMS, "sim.reward.aim", c.reward.aim,
+            f"must be one of {', '.join(AIMS)}")
     require_positive(c, p, "physics.contact_time_s", "hand.mass", "expert.mallet_mass",
                      "physics.ls_iterations", "physics.stall_time_s")
     require(c.physics.condim in (1, 3), "sim.physics.condim", c.physics.condim, "must be 1 or 3")

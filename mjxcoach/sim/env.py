@@ -19,6 +19,23 @@ held-out success with them, 40 % without).
 
 Episode bookkeeping lives in ``State.info`` and restarts whenever the physics time is 0, so brax's
 ``AutoResetWrapper`` (which swaps in the first pipeline state) also restarts it.
+
+**Shot families and the aim.** After the hit the env records the first side rim the puck touches
+before it enters the goal (``info["bank"]``: +1 the +y rim, -1 the -y rim, 0 none), so every goal
+has a family (:data:`FAMILIES`: ``direct``, ``bank_left`` off the +y rim, ``bank_right`` off the
+-y rim). ``info["aim"]`` (an int32: -1 for "any", else the index in :data:`FAMILIES`; from
+``sim.reward.aim``, or set with :func:`with_aim`) is what the reward pays for: the goal term
+counts a goal of the aimed family only, and the ``puck_velocity_to_goal`` shaping projects the
+hitting state's velocity on the strike direction that reaches the goal centre along the aimed
+family's path (``mjxcoach.sim.analytic``; for "any", the family closest to the strike). No
+family is favoured: each gets the same terms, aimed at its own path. The aim is a property of the
+player, not of the round: it survives resets (``mjxcoach.rl.ppo.AutoResetEnv`` keeps it), so a
+population of experts is one vmap over ``info["aim"]``. ``info["goal"]`` is the round's outcome
+whatever the path (a goal of another family still ends the round, unpaid).
+
+A goal that does not touch the coach end wall counts only on the puck's way in: once the struck
+puck has touched that wall it can no longer score (a rebound into a mid-table goal is not a
+repel into it).
 """
 
 from __future__ import annotations
@@ -31,10 +48,30 @@ from brax.envs.base import Env, State
 from jax import lax
 from mujoco import mjx
 
-from mjxcoach.sim import arm, mjcf, serves, tracking
+from mjxcoach.sim import analytic, arm, mjcf, serves, tracking
 from mjxcoach.sim import config as sim_config
 
 METRIC_NAMES = ("goal", "hit", "puck_velocity_to_goal", "approach")
+FAMILIES = sim_config.FAMILIES  # ("direct", "bank_left", "bank_right")
+FAMILY_SIDES = (0, 1, -1)  # the rim each family banks off (info["bank"])
+RIM_TOLERANCE = 0.001  # m: a puck centre this close to its rim line is touching the rim
+# info keys that belong to the player, not the round: kept across resets
+PERSISTENT_INFO = ("aim",)
+
+
+def aim_index(aim: str) -> int:
+    """``sim.reward.aim`` as the int32 in ``info["aim"]``: -1 for "any", else its family index."""
+    return -1 if aim == "any" else FAMILIES.index(aim)
+
+
+def with_aim(state: State, aim) -> State:
+    """``state`` with ``info["aim"]`` set to ``aim`` (int, -1 for "any"; may be traced)."""
+    return state.replace(info=dict(state.info, aim=jnp.asarray(aim, jnp.int32)))
+
+
+def family_of_bank(bank) -> jax.Array:
+    """Family index (FAMILIES) of a path whose first side-rim touch is ``bank`` (-1, 0, +1)."""
+    return jnp.where(bank == 0, 0, jnp.where(bank > 0, 1, 2)).astype(jnp.int32)
 
 
 def in_goal(xy: jax.Array, config) -> jax.Array:
@@ -83,6 +120,11 @@ class AirHockeyEnv(Env):
             self._hand_q, self._hand_v = adr(mjcf.HAND_JOINTS)
         self._touch_dist = config.table.puck_radius + config.table.mallet_radius
         self._half_l = config.table.length / 2
+        self._wall_y = config.table.width / 2 - config.table.puck_radius
+        self._end_x = self._half_l - config.table.puck_radius
+        (gx, _), (sx, _) = config.goal.center, config.goal.size
+        self._goal_flush = gx + sx / 2 >= self._end_x  # the goal reaches the coach end wall
+        self._spec = analytic.table_spec(config)
 
     # --- accessors (use these instead of indexing qpos) -------------------------------------
     def puck_state(self, data) -> jax.Array:
@@ -123,14 +165,22 @@ class AirHockeyEnv(Env):
         return "mjx"
 
     def reset(self, rng: jax.Array) -> State:
+        """A random round: a serve from the serve distribution, or a Fig. 5 spawn
+        (``sim.serve.spawn``)."""
         rng, key = jax.random.split(rng)
+        if self.config.serve.spawn == "opposite_half":
+            return self.reset_with_puck(rng, serves.spawn_states(key, 1, self.config)[0])
         serve = serves.sample_serves(key, 1, self.config)[0]
         return self.reset_with_serve(rng, serve)
 
     def reset_with_serve(self, rng: jax.Array, serve: jax.Array) -> State:
         """Start a round with the explicit serve velocity ``serve = (vx, vy)``."""
+        return self.reset_with_puck(rng, serves.serve_state(serve, self.config))
+
+    def reset_with_puck(self, rng: jax.Array, s0: jax.Array) -> State:
+        """Start a round with the puck at state ``s0 = (x, y, vx, vy)``."""
         c = self.config
-        s0 = serves.serve_state(serve, c)
+        s0 = jnp.asarray(s0, jnp.float32)
         qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
         qvel = jnp.zeros(self.mj_model.nv, jnp.float32)
         qpos = qpos.at[self._puck_q].set(s0[:2])
@@ -159,6 +209,9 @@ class AirHockeyEnv(Env):
             "hitting_state": jnp.zeros(4, jnp.float32),
             "hitting_state_set": jnp.zeros((), bool),
             "goal": jnp.zeros((), bool),
+            "bank": jnp.zeros((), jnp.int32),
+            "end_wall": jnp.zeros((), bool),
+            "aim": jnp.asarray(aim_index(self.config.reward.aim), jnp.int32),
             "time": data.time,
             "serve": puck,
             "stall_time": jnp.zeros((), jnp.float32),
@@ -173,6 +226,13 @@ class AirHockeyEnv(Env):
         if mallets.shape[0] == 0:
             return jnp.zeros((), jnp.float32)
         return jnp.min(jnp.linalg.norm(mallets - puck[:2], axis=-1))
+
+    def velocity_along_aim(self, hitting_state, aim) -> jax.Array:
+        """The hitting state's velocity along the strike direction that reaches the goal centre
+        by the path of family ``aim`` (``-1``: the family whose direction is closest)."""
+        angles = analytic.family_angles(self._spec, hitting_state[:2])  # (3,)
+        along = hitting_state[2] * jnp.cos(angles) + hitting_state[3] * jnp.sin(angles)
+        return jnp.where(aim < 0, jnp.max(along), along[jnp.clip(aim, 0, len(FAMILIES) - 1)])
 
     def _obs(self, data, info) -> jax.Array:
         puck = info["tracked_puck"] if self.config.tracking.enabled else self.puck_state(data)
@@ -204,13 +264,16 @@ class AirHockeyEnv(Env):
         fresh = data0.time < 0.5 * c.physics.dt
         info = dict(state.info)  # brax wrappers add their own keys; keep them
         for key, value in self._fresh_info(data0, state.info["rng"]).items():
-            info[key] = jnp.where(fresh, value, info[key])
+            if key not in PERSISTENT_INFO:
+                info[key] = jnp.where(fresh, value, info[key])
         data = data0.replace(ctrl=self._ctrl(action))
         track = c.tracking.enabled
         hysteresis = c.physics.touch_hysteresis
 
+        wall, end_x, flush = self._wall_y, self._end_x, self._goal_flush
+
         def substep(carry, _):
-            data, touching, n_touches, hs, hs_set, goal = carry
+            data, touching, n_touches, hs, hs_set, goal, bank, end_wall = carry
             data = mjx.step(self.mjx_model, data)
             puck = self.puck_state(data)
             if self.expert_enabled or self.hand_enabled:
@@ -223,12 +286,19 @@ class AirHockeyEnv(Env):
                 record = released & ~hs_set & (n_touches == 1)
                 hs = jnp.where(record, puck, hs)
                 hs_set = hs_set | record
-            goal = goal | ((n_touches > 0) & in_goal(puck[:2], c))
-            return (data, touching, n_touches, hs, hs_set, goal), (puck if track else None)
+            struck = n_touches > 0
+            # the first side rim the struck puck touches before the goal: the shot's family
+            side = jnp.where(puck[1] >= wall - RIM_TOLERANCE, 1,
+                             jnp.where(puck[1] <= -wall + RIM_TOLERANCE, -1, 0))
+            bank = jnp.where(struck & ~goal & (bank == 0), side, bank).astype(jnp.int32)
+            end_wall = end_wall | (struck & (puck[0] >= end_x - RIM_TOLERANCE))
+            goal = goal | (struck & in_goal(puck[:2], c) & (flush | ~end_wall))
+            carry = (data, touching, n_touches, hs, hs_set, goal, bank, end_wall)
+            return carry, (puck if track else None)
 
         carry0 = (data, info["touching"], info["n_touches"], info["hitting_state"],
-                  info["hitting_state_set"], info["goal"])
-        (data, touching, n_touches, hs, hs_set, goal), pucks = lax.scan(
+                  info["hitting_state_set"], info["goal"], info["bank"], info["end_wall"])
+        (data, touching, n_touches, hs, hs_set, goal, bank, end_wall), pucks = lax.scan(
             substep, carry0, None, length=self.n_substeps)
 
         puck = self.puck_state(data)
@@ -236,13 +306,13 @@ class AirHockeyEnv(Env):
         hit_now = hit & ~info["hit"]
         hs_now = hs_set & ~info["hitting_state_set"]
         goal_now = goal & ~info["goal"]
-        to_goal = jnp.asarray(c.goal.center, jnp.float32) - hs[:2]
-        to_goal = to_goal / (jnp.linalg.norm(to_goal) + 1e-9)
+        aim = info["aim"]
+        aimed = (aim < 0) | (family_of_bank(bank) == aim)
         dist = self._approach_dist(data, puck)
         raw = {
-            "goal": goal_now.astype(jnp.float32),
+            "goal": (goal_now & aimed).astype(jnp.float32),
             "hit": hit_now.astype(jnp.float32),
-            "puck_velocity_to_goal": jnp.where(hs_now, jnp.dot(hs[2:], to_goal), 0.0),
+            "puck_velocity_to_goal": jnp.where(hs_now, self.velocity_along_aim(hs, aim), 0.0),
             "approach": jnp.where(info["hit"], 0.0, info["approach_dist"] - dist),  # potential
         }
         reward = sum(raw[k] * getattr(c.reward, k) for k in METRIC_NAMES)
@@ -255,7 +325,8 @@ class AirHockeyEnv(Env):
 
         rng = info["rng"]
         new_info = dict(info, hit=hit, n_touches=n_touches, touching=touching,
-                        hitting_state=hs, hitting_state_set=hs_set, goal=goal, time=data.time,
+                        hitting_state=hs, hitting_state_set=hs_set, goal=goal, bank=bank,
+                        end_wall=end_wall, time=data.time,
                         stall_time=stall_time, approach_dist=dist)
         if track:
             rng, key = jax.random.split(rng)

@@ -37,8 +37,9 @@ def draw_table(ax, config):
                                    lw=4, zorder=0))
     ax.plot([0, 0], [-half_w, half_w], color="#9fb3c8", lw=1, zorder=1)
     (gx, gy), (sx, sy) = config.goal.center, config.goal.size
-    ax.add_patch(patches.Rectangle((gx - sx / 2, gy - sy / 2), sx, sy, fc="#f9e79f", ec="#b7950b",
-                                   lw=1.5, alpha=0.8, zorder=1, label="goal"))
+    # the paper's Fig. 1: "the goal region ... bounded by the green box"
+    ax.add_patch(patches.Rectangle((gx - sx / 2, gy - sy / 2), sx, sy, fc="#d5f5e3", ec="#1e8449",
+                                   lw=1.5, alpha=0.9, zorder=1, label="goal"))
     ax.set_xlim(-half_l - 0.05, half_l + 0.05)
     ax.set_ylim(-half_w - 0.05, half_w + 0.05)
     ax.set_aspect("equal")

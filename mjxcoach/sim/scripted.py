@@ -39,14 +39,18 @@ def default_striker(config) -> StrikerParams:
 
 def aim_at_goal(puck_xy: jax.Array, config, bank: int = 0) -> jax.Array:
     """Unit direction from ``puck_xy`` to the goal centre: direct (``bank=0``) or banked off the
-    +y (``bank=+1``) or -y (``bank=-1``) side rim (mirror the goal about the rim line the puck
-    centre bounces on)."""
+    +y (``bank=+1``) or -y (``bank=-1``) side rim. A bank leaves the rim flatter by the rim
+    restitution e, so its x run splits as ``dx = cot(theta) ((w - side y) + (w - side g_y) / e)``
+    (w: the rim line the puck centre bounces on; as ``analytic.bank_angle``)."""
     gx, gy = config.goal.center
+    x, y = puck_xy[..., 0], puck_xy[..., 1]
     if bank:
-        wall = bank * (config.table.width / 2 - config.table.puck_radius)
-        gy = 2 * wall - gy
-    d = jnp.array([gx, gy], jnp.float32) - puck_xy
-    return d / (jnp.linalg.norm(d) + 1e-9)
+        w = config.table.width / 2 - config.table.puck_radius
+        run_y = (w - bank * y) + (w - bank * gy) / config.table.rim_restitution
+        angle = bank * jnp.arctan2(run_y, gx - x)
+    else:
+        angle = jnp.arctan2(gy - y, gx - x)
+    return jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
 
 
 def predict_crossing(puck: jax.Array, hit_x: float, config):

@@ -25,6 +25,28 @@ def serve_state(serve: jax.Array, config) -> jax.Array:
     return jnp.concatenate([xy, serve], axis=-1)
 
 
+def spawn_states(rng: jax.Array, n: int, config) -> jax.Array:
+    """``n`` puck states (n, 4) spawned as the paper's Fig. 5 trains (``serve.spawn =
+    "opposite_half"``): position uniform on the coach's half (x in ``serve.spawn_x``, the puck
+    centre anywhere between the side rims), velocity toward a point uniform on the learner's
+    hitting zone (x = ``hitting_zone_x``, |y| up to the rims) at a speed uniform in
+    ``serve.speed_x``."""
+    k_x, k_y, k_target, k_speed = jax.random.split(rng, 4)
+    wall = config.table.width / 2 - config.table.puck_radius
+    x = jax.random.uniform(k_x, (n,), jnp.float32, *config.serve.spawn_x)
+    y = jax.random.uniform(k_y, (n,), jnp.float32, -wall, wall)
+    target_y = jax.random.uniform(k_target, (n,), jnp.float32, -wall, wall)
+    d = jnp.stack([hitting_zone_x(config) - x, target_y - y], -1)
+    d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
+    speed = jax.random.uniform(k_speed, (n,), jnp.float32, *config.serve.speed_x)
+    return jnp.concatenate([jnp.stack([x, y], -1), speed[:, None] * d], -1)
+
+
+def hitting_zone_x(config) -> float:
+    """x of the line the spawned pucks aim at: the middle of the learner's half."""
+    return -config.table.length / 4
+
+
 def sample_serves(rng: jax.Array, n: int, config) -> jax.Array:
     """``n`` serves (n, 2) from the serve distribution: (-uniform(speed_x), uniform(vy))."""
     k_speed, k_vy = jax.random.split(rng)

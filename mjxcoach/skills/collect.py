@@ -1,8 +1,10 @@
 """Roll a policy out over many serves in one batched call; keep (s0, s_h) of successful repels.
 
 ``policy(state, aux) -> action`` is any function of the env state and a per-episode ``aux``
-pytree (``None`` for a plain policy): the trained expert (through its ATACOM wrapper) or, until
-one exists, the scripted striker of ``mjxcoach.sim.scripted`` with a per-episode aim. Each
+pytree (``None`` for a plain policy): the expert population (through its ATACOM wrapper; ``aux``
+= which expert, :func:`population_policy`) or, until one exists, the scripted striker of
+``mjxcoach.sim.scripted`` with a per-episode aim. Every repel records its family (the path's
+first side rim before the goal, ``mjxcoach.sim.env``). Each
 episode runs until its first ``done`` (goal, puck past the learner or stalled, second touch, time
 limit); after that its state is frozen, so one fixed-length ``lax.scan`` serves every episode.
 """
@@ -16,23 +18,29 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxcoach.sim import serves as serves_lib
+from mjxcoach.sim.env import aim_index, family_of_bank, with_aim
 
 
 class Repels(NamedTuple):
     s0: jax.Array  # (N, 4) serve: puck (x, y, vx, vy) as served
     s_h: jax.Array  # (N, 4) hitting state: puck right after the learner-side hit (0 if none)
-    success: jax.Array  # (N,) bool: repelled into the goal
+    success: jax.Array  # (N,) bool: repelled into the goal (by any path)
     hit: jax.Array  # (N,) bool
     time: jax.Array  # (N,) s at the end of the episode
+    family: jax.Array  # (N,) int32 family of the goal's path (sim.env.FAMILIES); -1: no goal
+    expert: jax.Array  # (N,) int32 which expert of the population played it (-1: scripted)
 
 
 def make_collect(env, policy, n_steps: int | None = None):
-    """``collect(serves (N, 2), key, aux=None) -> Repels``, jitted and vmapped over serves (and
-    over ``aux``'s leading axis)."""
+    """``collect(serves (N, 2), key, aux=None, aims=None) -> Repels``, jitted and vmapped over
+    serves (and over ``aux``'s and ``aims``' leading axes; ``aims`` sets each episode's
+    ``info["aim"]``, ``mjxcoach.sim.env.with_aim``)."""
     n_steps = n_steps or int(np.ceil(env.config.physics.max_time_s / env.dt)) + 1
 
-    def one(serve, key, aux):
+    def one(serve, key, aux, aim):
         state = env.reset_with_serve(key, serve)
+        if aim is not None:
+            state = with_aim(state, aim)
 
         def body(carry, _):
             state, done = carry
@@ -42,14 +50,43 @@ def make_collect(env, policy, n_steps: int | None = None):
 
         (state, _), _ = jax.lax.scan(body, (state, jnp.zeros((), bool)), None, length=n_steps)
         info = state.info
-        return Repels(info["serve"], info["hitting_state"], info["goal"].astype(bool),
-                      info["hit"].astype(bool), info["time"])
+        goal = info["goal"].astype(bool)
+        return Repels(info["serve"], info["hitting_state"], goal, info["hit"].astype(bool),
+                      info["time"], jnp.where(goal, family_of_bank(info["bank"]), -1),
+                      jnp.asarray(-1, jnp.int32))
 
-    def collect(serves, key, aux=None):
+    def collect(serves, key, aux=None, aims=None):
         keys = jax.random.split(key, serves.shape[0])
-        return jax.vmap(one, in_axes=(0, 0, None if aux is None else 0))(serves, keys, aux)
+        axes = (0, 0, None if aux is None else 0, None if aims is None else 0)
+        return jax.vmap(one, in_axes=axes)(serves, keys, aux, aims)
 
     return jax.jit(collect)
+
+
+def population_policy(network, experts):
+    """``policy(state, member)`` of a stacked population (``rl.population.stack_experts``):
+    episode by episode, the expert ``member`` acts."""
+    from mjxcoach.rl import networks
+
+    def policy(state, member):
+        expert = jax.tree.map(lambda x: x[member], experts)
+        return networks.expert_policy(network, expert)(state.obs)
+
+    return policy
+
+
+def collect_population(env, network, members, serves, key):
+    """Every serve played by every member (``rl.population.Member``s, each under its own aim)
+    in one batched call -> Repels of ``len(members) * len(serves)`` episodes, member-major."""
+    from mjxcoach.rl import population
+
+    m, n = len(members), serves.shape[0]
+    experts = population.stack_experts([x.expert for x in members])
+    aims = jnp.repeat(jnp.asarray([aim_index(x.family) for x in members], jnp.int32), n)
+    member = jnp.repeat(jnp.arange(m, dtype=jnp.int32), n)
+    repels = make_collect(env, population_policy(network, experts))(
+        jnp.tile(serves, (m, 1)), key, member, aims)
+    return repels._replace(expert=member)
 
 
 class ScriptedAim(NamedTuple):

@@ -2,12 +2,24 @@
 
 ``skills.json`` (DESIGN.md) is a JSON list with one object per skill::
 
-    [{"s0": [x, y, vx, vy], "s_h": [x, y, vx, vy], "support": 12, "expert_success": 0.95}, ...]
+    [{"s0": [x, y, vx, vy], "s_h": [x, y, vx, vy], "support": 12, "expert_success": 0.95,
+      "family": "bank_left", "path": [[x, y], ...]}, ...]
 
 ``s0`` is the puck state of the coach's serve, ``s_h`` the puck state right after the expert's hit
-(table frame, metres and m/s), ``support`` how many expert repels the skill summarises, and
-``expert_success`` the expert's success rate on it. The skills stage (VQ-VAE) writes it; until
-then :func:`synthetic_library` makes a plausible one from the analytic round model.
+(table frame, metres and m/s), ``support`` how many expert repels the skill summarises,
+``expert_success`` the expert's success rate on it, ``family`` the shot family of its path
+(``direct``, ``bank_left`` off the +y rim, ``bank_right`` off the -y rim) and ``path`` the
+puck's expected path from ``s_h`` to the goal (the hitting position, each rim bounce, the goal
+entry; ``mjxcoach.sim.analytic.trace``). The skills stage (VQ-VAE) writes it; until then
+:func:`synthetic_library` makes a plausible one from the analytic round model.
+
+**A skill a learner can execute.** The expert hits the puck where its arm meets it; a person
+meets it elsewhere (the study's learners on their own hitting line). A skill is therefore taught
+as what does not depend on the contact point: its serve, its family and its strike speed. A
+player who meets the served puck at ``p`` executes the skill by striking at that speed along
+the family's path from ``p`` to the goal centre (:func:`learner_hitting_states`); that is the
+instruction the study's learners follow, and every shipped skill executed so, without noise,
+scores in both round models (``tests/test_checkpoints.py``).
 """
 
 from __future__ import annotations
@@ -26,12 +38,15 @@ import numpy as np
 from mjxcoach.config import InputError
 from mjxcoach.sim import analytic
 
+FAMILIES = analytic.FAMILIES  # ("direct", "bank_left", "bank_right")
+
 
 class SkillLibrary(NamedTuple):
     s0: jax.Array  # (K, 4) serve: x, y, vx, vy
     s_h: jax.Array  # (K, 4) hitting state: x, y, vx, vy
     support: jax.Array  # (K,)
     expert_success: jax.Array  # (K,)
+    family: jax.Array  # (K,) int32 index in FAMILIES
 
     @property
     def num_skills(self) -> int:
@@ -42,14 +57,51 @@ class LibraryError(InputError):
     """A skills.json file is malformed; the message names the skill and field."""
 
 
-def save_json(library: SkillLibrary, path: os.PathLike) -> pathlib.Path:
+def skill_paths(spec: analytic.TableSpec, library: SkillLibrary) -> list[list[list[float]]]:
+    """Per skill, its expected path from ``s_h``: the hitting position, each event (rim bounce)
+    before the goal, the goal entry (:func:`mjxcoach.sim.analytic.trace`)."""
+    paths = jax.vmap(analytic.trace, (None, 0, 0))(spec, library.s_h[:, :2], library.s_h[:, 2:])
+    out = []
+    for k in range(library.num_skills):
+        pts = [np.asarray(library.s_h[k, :2])]
+        events = np.asarray(paths.events[k])
+        pts += [e for e in events if np.all(np.isfinite(e))]
+        entry = np.asarray(paths.entry[k])
+        if np.all(np.isfinite(entry)):
+            pts.append(entry)
+        out.append([[round(float(v), 4) for v in p] for p in pts])
+    return out
+
+
+def path_families(spec: analytic.TableSpec, s_h) -> jax.Array:
+    """(K,) family index of the path from each hitting state (K, 4); -1 where it misses."""
+    s_h = jnp.asarray(s_h, jnp.float32)
+    return jax.vmap(analytic.trace, (None, 0, 0))(spec, s_h[:, :2], s_h[:, 2:]).family
+
+
+def learner_hitting_states(spec: analytic.TableSpec, library: SkillLibrary) -> jax.Array:
+    """(K, 4) each skill as executed by a player who meets its serve on ``spec.hit_x``: the
+    contact point and the strike of the skill's speed along its family's path to the goal
+    centre."""
+    hits = jax.vmap(analytic.serve_to_hit, (None, 0))(spec, library.s0[:, 2:])
+    speed = jnp.linalg.norm(library.s_h[:, 2:], axis=-1)
+    strike = analytic.family_strike(spec, hits.position, library.family, speed)
+    return jnp.concatenate([hits.position, strike], -1)
+
+
+def save_json(library: SkillLibrary, path: os.PathLike, spec: analytic.TableSpec
+              ) -> pathlib.Path:
+    """Write ``skills.json``; ``spec`` (the table the library was found on) gives the paths."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    paths = skill_paths(spec, library)
     skills = [
         {"s0": [float(v) for v in np.asarray(library.s0[k])],
          "s_h": [float(v) for v in np.asarray(library.s_h[k])],
          "support": int(np.asarray(library.support[k])),
-         "expert_success": float(np.asarray(library.expert_success[k]))}
+         "expert_success": float(np.asarray(library.expert_success[k])),
+         "family": FAMILIES[int(library.family[k])],
+         "path": paths[k]}
         for k in range(library.num_skills)
     ]
     path.write_text(json.dumps(skills, indent=2))
@@ -64,12 +116,13 @@ def load_json(path: os.PathLike) -> SkillLibrary:
         raise LibraryError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(data, list) or not data:
         raise LibraryError(f"{path}: must be a non-empty JSON list of skills")
-    s0, s_h, support, success = [], [], [], []
+    s0, s_h, support, success, family = [], [], [], [], []
     for k, skill in enumerate(data):
         where = f"{path}: skill {k}"
         if not isinstance(skill, dict):
-            raise LibraryError(f"{where}: must be an object with s0, s_h, support, expert_success")
-        for field in ("s0", "s_h", "support", "expert_success"):
+            raise LibraryError(f"{where}: must be an object with s0, s_h, support, "
+                               "expert_success, family")
+        for field in ("s0", "s_h", "support", "expert_success", "family"):
             if field not in skill:
                 raise LibraryError(f"{where}: missing field {field!r}")
         for field, out in (("s0", s0), ("s_h", s_h)):
@@ -87,10 +140,16 @@ def load_json(path: os.PathLike) -> SkillLibrary:
         es = skill["expert_success"]
         if not isinstance(es, int | float) or isinstance(es, bool) or not 0 <= es <= 1:
             raise LibraryError(f"{where}: field 'expert_success'={es!r} must be in [0, 1]")
+        fam = skill["family"]
+        if fam not in FAMILIES:
+            raise LibraryError(f"{where}: field 'family'={fam!r} must be one of "
+                               f"{', '.join(FAMILIES)}")
         support.append(sup)
         success.append(es)
+        family.append(FAMILIES.index(fam))
     return SkillLibrary(jnp.asarray(s0, jnp.float32), jnp.asarray(s_h, jnp.float32),
-                        jnp.asarray(support, jnp.int32), jnp.asarray(success, jnp.float32))
+                        jnp.asarray(support, jnp.int32), jnp.asarray(success, jnp.float32),
+                        jnp.asarray(family, jnp.int32))
 
 
 def synthetic_library(config, n: int = 15, key: jax.Array | None = None,
@@ -107,10 +166,11 @@ def synthetic_library(config, n: int = 15, key: jax.Array | None = None,
     key = jax.random.PRNGKey(0) if key is None else key
     spec = analytic.table_spec(config.sim)
     serve = (tuple(config.sim.serve.speed_x), tuple(config.sim.serve.vy))
-    s0, s_h, success = _synthetic(spec, serve, key, n, int(round(bank_fraction * n)), num_checks)
+    s0, s_h, success, family = _synthetic(spec, serve, key, n, int(round(bank_fraction * n)),
+                                          num_checks)
     support = jnp.round(10 + 40 * success).astype(jnp.int32)
     return SkillLibrary(s0.astype(jnp.float32), s_h.astype(jnp.float32), support,
-                        success.astype(jnp.float32))
+                        success.astype(jnp.float32), family.astype(jnp.int32))
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 3, 4, 5))
@@ -138,4 +198,5 @@ def _synthetic(spec, serve, key, n, num_bank, num_checks):
     success = jax.vmap(success_rate)(hit, angle, speed, noise)
     s0 = jnp.concatenate([jnp.tile(jnp.array([spec.serve_x, 0.0]), (n, 1)), serve_v], -1)
     s_h = jnp.concatenate([hit.position, strike_v], -1)
-    return s0, s_h, success
+    family = jnp.where(banked, jnp.where(hit.position[:, 1] >= 0, 1, 2), 0)
+    return s0, s_h, success, family

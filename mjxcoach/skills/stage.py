@@ -22,60 +22,65 @@ import numpy as np
 from mjxcoach import config as config_lib
 from mjxcoach.io.figures import save_figure
 from mjxcoach.rl import networks
+from mjxcoach.rl import population as population_lib
 from mjxcoach.rl import stage as rl_stage
 from mjxcoach.rl.networks import ExpertError
-from mjxcoach.sim import AirHockeyEnv
+from mjxcoach.sim import AirHockeyEnv, analytic
 from mjxcoach.skills import collect, discover, vqvae
-from mjxcoach.skills.library import SkillLibrary, load_json, save_json
+from mjxcoach.skills.library import SkillLibrary, load_json, save_json, skill_paths
 
-SHIPPED_EXPERT = rl_stage.SHIPPED  # checkpoints/expert/
+SHIPPED_EXPERT = rl_stage.SHIPPED  # checkpoints/experts/
 SHIPPED = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "skills"
 # what --from-checkpoint copies: file in SHIPPED -> path inside the run directory
 SHIPPED_FILES = {"skills.json": "skills.json", "regions.json": "regions.json",
                  "skills_sheet.png": "figures/skills_sheet.png"}
 
 
-def _expert_policy(config, options):
-    """(description, env, policy(state, aux), aux_fn(key, n)) for the rollouts.
+def _expert_folder(path: pathlib.Path):
+    """The population (or single expert) folder at ``path``: itself, or the ``experts/`` of a
+    run directory; None where there is none (a run that loaded the shipped population)."""
+    for folder in (path / "experts", path):
+        if population_lib.is_population(folder) or (folder / "sizes.json").exists():
+            return folder
+    return None
 
-    The expert named in ``skills.expert_checkpoint``, else this run's expert stage, else the
-    shipped ``checkpoints/expert/``; if no expert checkpoint exists yet, the scripted arm
+
+def _experts(config, options):
+    """(description, members) of the experts to roll out, or (description, None) for the
+    scripted striker.
+
+    The population (or single expert) named in ``skills.expert_checkpoint``, else this run's
+    expert stage, else the shipped ``checkpoints/experts/``; if none exists, the scripted arm
     striker stands in (and the report says so).
     """
-    def expert_folder(path):
-        # an expert folder (as save_expert writes it), or a run directory holding one in
-        # expert/ (a run that loaded the shipped expert holds none and is skipped)
-        folder = path / "expert" if (path / "expert" / "sizes.json").exists() else path
-        return folder if (folder / "sizes.json").exists() else None
-
     candidates = []
     if config.skills.expert_checkpoint:
         named = pathlib.Path(config.skills.expert_checkpoint)
-        if expert_folder(named) is None:
+        if _expert_folder(named) is None:
             raise ExpertError(
                 f"skills.expert_checkpoint={config.skills.expert_checkpoint!r}: no expert there "
-                "(expected a folder with sizes.json, config.json and params/, as `train.py "
-                "expert` writes)")
+                "(expected an experts/ folder with population.json, or one expert's folder with "
+                "sizes.json, config.json and params/, as `train.py expert` writes)")
         candidates.append(named)
     if "expert" in options.inputs:
         run_expert = pathlib.Path(options.inputs["expert"])
         score = _eval_success(run_expert)
         if score is not None and score < config.skills.min_expert_success:
-            print(f"[skills] this run's expert repels {score:.0%} of held-out serves (< "
-                  f"skills.min_expert_success={config.skills.min_expert_success:.0%}): using "
-                  "the shipped expert, or the scripted striker where none ships, instead")
+            print(f"[skills] this run's experts repel {score:.0%} of held-out serves (the "
+                  f"weakest; < skills.min_expert_success={config.skills.min_expert_success:.0%})"
+                  ": using the shipped population, or the scripted striker where none ships, "
+                  "instead")
         else:
             candidates.append(run_expert)
     candidates.append(SHIPPED_EXPERT)
     for path in candidates:
-        folder = expert_folder(path)
+        folder = _expert_folder(path)
         if folder is not None:
-            env, policy = load_expert_policy(folder, config)
-            return f"the trained expert at `{folder}`", env, _ignore_aux(policy), None
-    env = AirHockeyEnv(config.sim)
+            members = load_experts(folder, config)
+            names = ", ".join(m.family for m in members)
+            return f"the expert population at `{folder}` ({names})", members
     return ("the scripted arm striker (no trained expert checkpoint yet), with a random aim per "
-            "serve: direct or banked off either side rim, 1.0-1.6 m/s",
-            env, collect.scripted_expert(env), collect.random_aims)
+            "serve: direct or banked off either side rim, 1.0-1.6 m/s", None)
 
 
 # fields of the sim config an expert must have been trained with to be used in this env
@@ -84,19 +89,25 @@ _MUST_MATCH = ("table.length", "table.width", "goal.center", "goal.size",
                "physics.control_dt")
 
 
-def load_expert_policy(folder, config):
-    """(env, policy(state) -> action) of a saved expert; its sim config must match ours."""
-    expert, trained, network = networks.load_expert(folder)
-    key, ours, theirs = table_mismatch(config, trained)
-    if key is not None:
-        raise discover.SkillDiscoveryError(
-            f"the expert at {folder} was trained with sim.{key}={theirs!r} but this run has "
-            f"sim.{key}={ours!r}: train an expert for this table (python train.py expert "
-            f"--set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
-    env = rl_stage.build_env(trained)
-    networks.check_fits(expert, env, folder)
-    act = networks.expert_policy(network, expert)
-    return env, lambda state: act(state.obs)
+def load_experts(folder, config) -> list:
+    """The members (``rl.population.Member``) of a saved population, or of one saved expert
+    (its family: the ``sim.reward.aim`` it was trained with); their sim config must match
+    ours."""
+    folder = pathlib.Path(folder)
+    if population_lib.is_population(folder):
+        members, _ = population_lib.load(folder)
+    else:
+        expert, trained, network = networks.load_expert(folder)
+        members = [population_lib.Member(trained.sim.reward.aim, expert, trained, network)]
+    for m in members:
+        key, ours, theirs = table_mismatch(config, m.config)
+        if key is not None:
+            raise discover.SkillDiscoveryError(
+                f"the expert at {folder} ({m.family}) was trained with sim.{key}={theirs!r} but "
+                f"this run has sim.{key}={ours!r}: train experts for this table (python "
+                f"train.py expert --set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
+        networks.check_fits(m.expert, rl_stage.build_env(m.config), folder)
+    return members
 
 
 def table_mismatch(config, other):
@@ -150,21 +161,25 @@ def _eval_success(run_dir: pathlib.Path) -> float | None:
     return json.loads(path.read_text())["success_rate"] if path.exists() else None
 
 
-def _ignore_aux(policy):
-    return lambda state, _aux: policy(state)
-
-
 def run(config, run, options) -> str:
     if options.from_checkpoint:
         return _run_shipped(config, run)
     c = config.skills
     key = jax.random.PRNGKey(config.seed)
     k_serve, k_aim, k_roll, k_vq = jax.random.split(key, 4)
-    source, env, policy, aux_fn = _expert_policy(config, options)
+    source, members = _experts(config, options)
     print(f"[skills] rolling out {source}")
     serves = collect.make_serves(config, k_serve)
-    aux = None if aux_fn is None else aux_fn(k_aim, serves.shape[0])
-    repels = jax.device_get(collect.make_collect(env, policy)(serves, k_roll, aux))
+    if members is None:
+        env = AirHockeyEnv(config.sim)
+        aims = collect.random_aims(k_aim, serves.shape[0])
+        repels = collect.make_collect(env, collect.scripted_expert(env))(serves, k_roll, aims)
+        families = ()
+    else:
+        env = rl_stage.build_env(population_lib.trained_config(members))
+        repels = collect.collect_population(env, members[0].network, members, serves, k_roll)
+        families = tuple(m.family for m in members)
+    repels = jax.device_get(repels)
     np.savez(run.path / "repels.npz", **repels._asdict())
     regions = collect.success_by_region(repels, config.sim)
     run.write_json("regions.json", regions)
@@ -178,9 +193,9 @@ def run(config, run, options) -> str:
     data = np.concatenate([repels.s0, repels.s_h], axis=1)[success]
     model, params, normalizer, history = vqvae.fit(c.vqvae, data, k_vq, run=run,
                                                    resume=options.resume)
-    library = discover.build_library(c, model, params, normalizer, repels.s0, repels.s_h,
-                                     success)
-    save_json(library, run.path / "skills.json")
+    spec = analytic.table_spec(config.sim)
+    library = discover.build_library(c, model, params, normalizer, repels, spec, families)
+    save_json(library, run.path / "skills.json", spec)
     codes = np.asarray(vqvae.assign(model, params, normalizer.normalize(data)))
     figs = _figures(config, run, library, repels, codes, c.vqvae.num_codes)
     last = history[-1] if history else {}
@@ -227,15 +242,20 @@ def _run_shipped(config, run) -> str:
 
 def _skill_table(library: SkillLibrary) -> list[str]:
     lines = [
-        "| skill | serve (vx, vy) m/s | hit position (x, y) m | hit velocity (vx, vy) m/s | "
-        "support | expert success |",
-        "|---|---|---|---|---|---|",
+        "| skill | family | serve (vx, vy) m/s | hit position (x, y) m | hit velocity (vx, vy) "
+        "m/s | support | expert success |",
+        "|---|---|---|---|---|---|---|",
     ]
+    from mjxcoach.skills.library import FAMILIES
+
     for k in range(library.num_skills):
         s0, sh = np.asarray(library.s0[k]), np.asarray(library.s_h[k])
-        lines.append(f"| {k} | ({s0[2]:.2f}, {s0[3]:.2f}) | ({sh[0]:.2f}, {sh[1]:.2f}) | "
-                     f"({sh[2]:.2f}, {sh[3]:.2f}) | {int(library.support[k])} | "
-                     f"{float(library.expert_success[k]):.2f} |")
+        lines.append(f"| {k} | {FAMILIES[int(library.family[k])]} | ({s0[2]:.2f}, {s0[3]:.2f}) "
+                     f"| ({sh[0]:.2f}, {sh[1]:.2f}) | ({sh[2]:.2f}, {sh[3]:.2f}) | "
+                     f"{int(library.support[k])} | {float(library.expert_success[k]):.2f} |")
+    counts = np.bincount(np.asarray(library.family), minlength=len(FAMILIES))
+    lines += ["", "Families: " + ", ".join(f"{n} {f.replace('_', ' ')}"
+                                           for f, n in zip(FAMILIES, counts)) + "."]
     return lines
 
 
@@ -247,9 +267,10 @@ def _figures(config, run, library: SkillLibrary, repels, codes, num_codes):
     out = []
     # one instruction picture per skill (Fig. 2: blue = serve s0, red = hitting state s_h)
     skill_dir = run.figures / "skills"
+    paths = skill_paths(analytic.table_spec(config.sim), library)
     for k in range(library.num_skills):
         fig, ax = plt.subplots(figsize=(6, 3))
-        instruction_picture(config.sim, library, k, ax)
+        instruction_picture(config.sim, library, k, ax, paths[k])
         save_figure(fig, skill_dir / f"skill_{k:02d}.png")
     n = library.num_skills
     cols = 5
@@ -257,7 +278,7 @@ def _figures(config, run, library: SkillLibrary, repels, codes, num_codes):
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.2 * rows))
     for k, ax in enumerate(np.ravel(axes)):
         if k < n:
-            instruction_picture(config.sim, library, k, ax)
+            instruction_picture(config.sim, library, k, ax, paths[k])
         else:
             ax.axis("off")
     out.append(("all skills", save_figure(fig, run.figures / "skills_sheet.png")
@@ -281,12 +302,22 @@ def _figures(config, run, library: SkillLibrary, repels, codes, num_codes):
     return out
 
 
-def instruction_picture(sim_config, library: SkillLibrary, k: int, ax):
-    """The paper's Fig. 2 instruction: table, serve s0 (blue arrow), hitting state s_h (red)."""
+def instruction_picture(sim_config, library: SkillLibrary, k: int, ax, path=None):
+    """The paper's Fig. 2 instruction: table, serve s0 (blue arrow), hitting state s_h (red)
+    and the puck's expected path from it (dashed, each rim bounce marked) into the goal.
+    ``path`` is the skill's path (``library.skill_paths``; computed when not given)."""
     from mjxcoach.sim import render
+    from mjxcoach.skills.library import FAMILIES, skill_paths
 
     s0, sh = np.asarray(library.s0[k]), np.asarray(library.s_h[k])
+    if path is None:
+        path = skill_paths(analytic.table_spec(sim_config), library)[k]
     render.render_state(sim_config, s0[:2], ax=ax)
+    pts = np.asarray(path)
+    ax.plot(pts[:, 0], pts[:, 1], ls="--", color="tab:red", lw=1.2, zorder=3)
+    if len(pts) > 2:
+        ax.plot(pts[1:-1, 0], pts[1:-1, 1], "o", color="tab:red", ms=4, zorder=3)
     render.draw_arrow(ax, s0[:2], s0[2:], "tab:blue")
     render.draw_arrow(ax, sh[:2], sh[2:], "tab:red")
-    ax.set_title(f"skill {k}: serve ({s0[2]:.2f}, {s0[3]:.2f}) m/s", fontsize=8)
+    family = FAMILIES[int(library.family[k])].replace("_", " ")
+    ax.set_title(f"skill {k} ({family}): serve ({s0[2]:.2f}, {s0[3]:.2f}) m/s", fontsize=8)

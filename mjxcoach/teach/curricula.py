@@ -47,6 +47,7 @@ class Lesson(NamedTuple):
     instruction: jax.Array  # () bool: the red arrow s_h is shown
     hitting_state: jax.Array  # (4,) the instructed s_h (zeros where none)
     played: jax.Array  # () bool: False once ZPDES has no arm left (Algorithm 1 breaks)
+    family: jax.Array = -1  # () int32: the taught skill's shot family (library.FAMILIES), -1
 
 
 class CurriculumState(NamedTuple):
@@ -101,6 +102,7 @@ def make_factorial_teacher(library, serves: ServeRange, num_bins: int = 16,
     pad = lambda x: jnp.zeros((num_arms,) + x.shape[1:], jnp.float32).at[: x.shape[0]].set(x)
     skill_serve = pad(jnp.asarray(library.s0, jnp.float32)[:, 2:4])
     skill_s_h = pad(jnp.asarray(library.s_h, jnp.float32))
+    skill_family = pad(jnp.asarray(library.family, jnp.float32)).astype(jnp.int32)
     bin_serve = pad(jnp.asarray(partition_bins(serves, num_bins)))
     zpdes = make_zpdes(num_arms, max_zone_size, max_window, max_tau)
     arm_ids = jnp.arange(num_arms)
@@ -124,8 +126,9 @@ def make_factorial_teacher(library, serves: ServeRange, num_bins: int = 16,
         skill = jnp.where(d & (arm >= 0), arm, -1)
         instruction = d & (arm >= 0)
         s_h = jnp.where(instruction, skill_s_h[a], jnp.zeros(4))
+        family = jnp.where(instruction, skill_family[a], -1).astype(jnp.int32)
         return Lesson(serve, arm.astype(jnp.int32), skill.astype(jnp.int32), instruction, s_h,
-                      played)
+                      played, family)
 
     def update(state: CurriculumState, lesson: Lesson, outcome, key) -> CurriculumState:
         arm = jnp.where(state.bandit & lesson.played, lesson.arm, -1)

@@ -19,11 +19,15 @@ The model (a plausible novice; the default population in ``teach.learner``):
 * **Initially** the mean angle at each centre mixes "aim at the goal" and "send it back the way
   it came" by ``naivety`` (novices return the puck along its path, which only works for central
   serves), plus a personal ``bias``; the speed is ``preferred_speed``.
-* **Acting.** With an instruction (the red arrow: the skill's s_h shown) the mean moves toward the
-  instructed strike by ``trust``; deliberate exploration (sd ``exploration``, raised by
-  frustration, reduced by ``1 - trust`` when following an instruction) and motor noise (sd
-  ``motor_noise``, scaled by the incoming puck speed and growing by ``fatigue`` over the
-  session) are added to the angle; the speed gets log-normal noise ``speed_noise``.
+* **Acting.** With an instruction (the red arrow: the skill's s_h shown, with its family and
+  expected path) the learner chooses to follow it with probability ``trust``; following, it
+  executes the skill from its own contact point (the skill's family and speed re-aimed there,
+  ``skills.library.learner_hitting_states``: an instruction followed without noise scores) and
+  its mean moves toward that strike by ``trust``; deliberate exploration (sd
+  ``exploration``, raised by frustration, reduced by ``1 - trust`` when following an
+  instruction) and motor noise (sd ``motor_noise``, scaled by the incoming puck speed and
+  growing by ``fatigue`` over the session) are added to the angle; the speed gets log-normal
+  noise ``speed_noise``.
 * **Learning** (``update``): after a success the mean moves toward the executed strike by
   ``learning_rate`` times the kernel weight of the serve (reinforcing what worked, generalised
   by the kernel); when an instruction is shown the mean also moves toward it by ``imitation *
@@ -114,6 +118,9 @@ class Strike(NamedTuple):
 class Instruction(NamedTuple):
     shown: jax.Array  # () bool
     hitting_state: jax.Array  # (4,) s_h = x, y, vx, vy (ignored when not shown)
+    # () int32: the skill's shot family (skills.library.FAMILIES); -1: unknown, taken as the
+    # family whose angle is nearest the arrow's
+    family: jax.Array = -1
 
 
 class Learner(NamedTuple):
@@ -216,10 +223,14 @@ def make_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,
         return phi, phi / jnp.maximum(phi.sum(), 1e-12)
 
     def instructed(instruction, angles):
+        """(angle, log speed, strategy) of the instructed strike from the learner's own contact
+        point: the skill's family and speed re-aimed from there (``skills.library``'s
+        ``learner_hitting_states``), so a learner who follows it exactly scores."""
         v = instruction.hitting_state[2:4]
-        angle = jnp.arctan2(v[1], v[0])
-        strategy = jnp.argmin(jnp.abs(angles - angle))  # the strategy the arrow shows
-        return angle, jnp.log(jnp.maximum(jnp.linalg.norm(v), 1e-3)), strategy
+        arrow = jnp.arctan2(v[1], v[0])
+        family = jnp.asarray(instruction.family, jnp.int32)
+        strategy = jnp.where(family >= 0, family, jnp.argmin(jnp.abs(angles - arrow)))
+        return angles[strategy], jnp.log(jnp.maximum(jnp.linalg.norm(v), 1e-3)), strategy
 
     def init(params: LearnerParams, key) -> LearnerState:
         del key  # the initial policy is fixed by the parameters

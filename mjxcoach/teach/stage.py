@@ -29,6 +29,7 @@ from tqdm import tqdm
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import plt, save_figure
+from mjxcoach.sim import analytic
 from mjxcoach.skills import library as library_lib
 from mjxcoach.teach import questionnaires, stats, study
 from mjxcoach.teach.config import GROUPS
@@ -215,7 +216,8 @@ def run(config, run, options) -> str:
                   for g in GROUPS if (frame["group"] == g).any()}
     else:
         library, where = find_library(config, options)
-        library_lib.save_json(library, run.path / "skills.json")
+        library_lib.save_json(library, run.path / "skills.json",
+                              analytic.table_spec(config.sim))
         n = teach.protocol.participants_per_group
         n_max = max(n, *teach.power.per_group)
         logs, _ = simulate_replications(config, library, n_max, teach.power.replications,
@@ -254,6 +256,8 @@ def run(config, run, options) -> str:
     tukey.to_csv(run.path / "tukey.csv", index=False)
     mastered = table[["participant", "group", "mastered", "trained_arms"]]
     mastered.to_csv(run.path / "mastered.csv", index=False)
+    table_one = stats.mastered_test(table["mastered"], table["group"])
+    table_one.to_csv(run.path / "mastered_test.csv", index=False)
     figs = _figures(run, table, frame, curves, power_table)
 
     for rec in anova.itertuples(index=False):
@@ -265,8 +269,10 @@ def run(config, run, options) -> str:
                                       "mastered_sd"]]),
              "", "2x2 ANOVA on the improvement ([anova.csv](anova.csv)):", "",
              _markdown_table(anova), "",
-             "Tukey HSD, factor levels ([tukey.csv](tukey.csv)):", "",
-             _markdown_table(tukey[tukey["comparison"] != "groups"]),
+             "Tukey HSD, factor levels, error term of the 2x2 model ([tukey.csv](tukey.csv)):",
+             "", _markdown_table(tukey[tukey["comparison"] != "groups"]), "",
+             "Table I, skills mastered, Partition vs Play-to-Coach (Student's t test; "
+             "[mastered_test.csv](mastered_test.csv)):", "", _markdown_table(table_one),
              "", f"![improvement]({figs['improvement'].relative_to(run.path)})",
              f"![learning curves]({figs['learning_curves'].relative_to(run.path)})"]
     if "skill_selection" in figs:

@@ -6,14 +6,27 @@ play_to_coach) x factor ``bandit`` (ZPDES: partition, play_to_coach), one value 
 
 * :func:`anova_2x2` - Type II sums of squares (equal to Types I and III for the balanced
   design of a simulated study; Type II for an unbalanced real one), F, p and the paper's
-  eta^2 = SS_effect / SS_total (``anova.csv``: ``effect, F, df1, df2, p, eta2``). Every group
-  must be present and N > 4 (else the design is rank-deficient or has no error df: a
-  ValueError); the loaders of real data ask for ``MIN_PER_GROUP`` per group.
+  eta^2 = SS_effect / SS_total, with the signed effect and its Cohen's d (``anova.csv``:
+  ``effect, F, df1, df2, p, eta2, difference, cohens_d``): ``difference`` is the mean of the
+  factor's "yes" cells minus the mean of its "no" cells (unweighted cell means; for the
+  interaction, the decomposition effect with the bandit minus without it), ``cohens_d`` the
+  difference over the full model's residual sd. Every group must be present and N > 4 (else
+  the design is rank-deficient or has no error df: a ValueError); the loaders of real data ask
+  for ``MIN_PER_GROUP`` per group.
 * :func:`anova_2x2_batch` - the same for a batch of balanced studies at once (power analysis):
   arrays ``(R, 4, n)``, vectorised.
 * :func:`tukey_hsd` - Tukey-Kramer HSD between the 4 groups, plus the two factor-level
-  comparisons the paper reports (decomposition yes vs no, bandit yes vs no; with two levels
-  this is a t test), each with Cohen's d (pooled sd).
+  comparisons the paper reports (decomposition yes vs no, bandit yes vs no), all with the error
+  term of the full 2x2 model (df N - 4: the paper's F_{1,24} for 28 people) and Cohen's d =
+  mean difference / that model's residual sd. This is the reading the paper's numbers support:
+  its post hoc p equals its ANOVA p for each factor (decomposition 0.037 and 0.037, MDMT 0.021
+  and 0.021), which holds for a two-level Tukey test on the full model's error (q = sqrt(2) t,
+  t^2 = F in a balanced design), and its d follows from its F as d = sqrt(F (1/14 + 1/14))
+  (4.858 -> 0.833, 6.149 -> 0.937). ``error="levels"`` gives the other reading: each
+  comparison with the error of its own levels only (df N - 2 for a factor) and the pooled sd
+  of the two sides.
+* :func:`mastered_test` - Table I: skills mastered, Partition vs Play-to-Coach (Student's t
+  test; the paper reports mean +- sd and "differs significantly").
 * :func:`power` - the fraction of replications with p < alpha per effect.
 """
 
@@ -28,7 +41,7 @@ from scipy import stats
 from mjxcoach.teach.config import GROUPS
 
 EFFECTS = ("decomposition", "bandit", "decomposition:bandit")
-ANOVA_COLUMNS = ["effect", "F", "df1", "df2", "p", "eta2"]
+ANOVA_COLUMNS = ["effect", "F", "df1", "df2", "p", "eta2", "difference", "cohens_d"]
 TUKEY_COLUMNS = ["comparison", "group1", "group2", "meandiff", "p_adj", "lower", "upper",
                  "reject", "cohens_d"]
 # Participants per group that real data must have: 1 per cell and N > 4 make the ANOVA
@@ -71,12 +84,18 @@ def anova_2x2(values, groups) -> pd.DataFrame:
           "decomposition:bandit": rss_ab - rss_full}
     ss_total = float(((y - y.mean()) ** 2).sum())
     mse = rss_full / df2
+    cell = np.array([y[(2 * a + b) == i].mean() for i in range(4)])  # GROUPS order
+    difference = {"decomposition": (cell[2] + cell[3] - cell[0] - cell[1]) / 2,
+                  "bandit": (cell[1] + cell[3] - cell[0] - cell[2]) / 2,
+                  "decomposition:bandit": (cell[3] - cell[1]) - (cell[2] - cell[0])}
     rows = []
     for effect in EFFECTS:
         f = ss[effect] / mse if mse > 0 else np.inf
         rows.append({"effect": effect, "F": f, "df1": 1, "df2": df2,
                      "p": float(stats.f.sf(f, 1, df2)),
-                     "eta2": ss[effect] / ss_total if ss_total > 0 else np.nan})
+                     "eta2": ss[effect] / ss_total if ss_total > 0 else np.nan,
+                     "difference": float(difference[effect]),
+                     "cohens_d": float(difference[effect] / np.sqrt(mse)) if mse > 0 else np.nan})
     return pd.DataFrame(rows, columns=ANOVA_COLUMNS)
 
 
@@ -113,14 +132,20 @@ def cohens_d(x, y) -> float:
     return float((y.mean() - x.mean()) / pooled) if pooled > 0 else np.nan
 
 
-def _tukey_rows(values, labels, order, comparison, alpha):
+def _tukey_rows(values, labels, order, comparison, alpha, error=None):
+    """Tukey-Kramer rows between the levels of ``labels``; ``error`` = (mse, df) of another
+    model (the full 2x2 one), else the one-way error of these levels; Cohen's d over sqrt(mse)
+    with ``error``, else over the pooled sd of each pair."""
     values = np.asarray(values, np.float64)
     labels = np.asarray(labels)
     present = [g for g in order if (labels == g).any()]
     groups = {g: values[labels == g] for g in present}
     k = len(present)
-    df = len(values) - k
-    mse = sum(((v - v.mean()) ** 2).sum() for v in groups.values()) / df
+    if error is None:
+        df = len(values) - k
+        mse = sum(((v - v.mean()) ** 2).sum() for v in groups.values()) / df
+    else:
+        mse, df = error
     q_crit = stats.studentized_range.ppf(1 - alpha, k, df) if k > 1 else np.nan
     rows = []
     for g1, g2 in itertools.combinations(present, 2):
@@ -130,21 +155,63 @@ def _tukey_rows(values, labels, order, comparison, alpha):
         q = abs(diff) / se if se > 0 else np.inf
         p = float(stats.studentized_range.sf(q, k, df)) if k > 1 else np.nan
         half = q_crit * se
+        d = diff / np.sqrt(mse) if error is not None and mse > 0 else cohens_d(x, y)
         rows.append({"comparison": comparison, "group1": g1, "group2": g2, "meandiff": diff,
                      "p_adj": min(p, 1.0), "lower": diff - half, "upper": diff + half,
-                     "reject": bool(p < alpha), "cohens_d": cohens_d(x, y)})
+                     "reject": bool(p < alpha), "cohens_d": float(d)})
     return rows
 
 
-def tukey_hsd(values, groups, alpha: float = 0.05) -> pd.DataFrame:
-    """Tukey HSD between the groups, then decomposition and bandit (yes vs no): tukey.csv."""
+def full_model_error(values, groups) -> tuple[float, int]:
+    """(MSE, df) of the full 2x2 model (the 4-cell one-way model: the same residuals)."""
+    values = np.asarray(values, np.float64)
+    names = np.asarray([g if isinstance(g, str) else GROUPS[int(g)] for g in groups])
+    present = [g for g in GROUPS if (names == g).any()]
+    df = len(values) - len(present)
+    sse = sum(((values[names == g] - values[names == g].mean()) ** 2).sum() for g in present)
+    return float(sse / df), int(df)
+
+
+def tukey_hsd(values, groups, alpha: float = 0.05, error: str = "full") -> pd.DataFrame:
+    """Tukey HSD between the groups, then decomposition and bandit (yes vs no): tukey.csv.
+
+    ``error="full"`` (default): every comparison with the full 2x2 model's error term and
+    Cohen's d over its residual sd (the paper's reading, module docstring); ``"levels"``: each
+    comparison with the error of its own levels and the pooled sd of each pair.
+    """
+    if error not in ("full", "levels"):
+        raise ValueError(f"error={error!r} is invalid: must be 'full' or 'levels'")
     names = np.array([g if isinstance(g, str) else GROUPS[int(g)] for g in groups])
-    rows = _tukey_rows(values, names, GROUPS, "groups", alpha)
+    full = full_model_error(values, names) if error == "full" else None
+    rows = _tukey_rows(values, names, GROUPS, "groups", alpha, full)
     a, b = factors(names)
     rows += _tukey_rows(values, np.where(a > 0, "yes", "no"), ("no", "yes"), "decomposition",
-                        alpha)
-    rows += _tukey_rows(values, np.where(b > 0, "yes", "no"), ("no", "yes"), "bandit", alpha)
+                        alpha, full)
+    rows += _tukey_rows(values, np.where(b > 0, "yes", "no"), ("no", "yes"), "bandit", alpha,
+                        full)
     return pd.DataFrame(rows, columns=TUKEY_COLUMNS)
+
+
+MASTERED_COLUMNS = ["group1", "group2", "mean1", "sd1", "mean2", "sd2", "difference", "t", "df",
+                    "p", "cohens_d"]
+
+
+def mastered_test(mastered, groups, group1: str = "partition",
+                  group2: str = "play_to_coach") -> pd.DataFrame:
+    """Table I: skills mastered in ``group1`` vs ``group2`` (mean, sd, Student's t test, d with
+    the pooled sd); one row (``MASTERED_COLUMNS``)."""
+    values = np.asarray(mastered, np.float64)
+    names = np.asarray([g if isinstance(g, str) else GROUPS[int(g)] for g in groups])
+    x, y = values[names == group1], values[names == group2]
+    if len(x) < 2 or len(y) < 2:
+        raise ValueError(f"the Table I test needs >= 2 participants in {group1} and {group2} "
+                         f"(got {len(x)} and {len(y)})")
+    res = stats.ttest_ind(y, x)
+    return pd.DataFrame([{
+        "group1": group1, "group2": group2, "mean1": x.mean(), "sd1": x.std(ddof=1),
+        "mean2": y.mean(), "sd2": y.std(ddof=1), "difference": y.mean() - x.mean(),
+        "t": float(res.statistic), "df": len(x) + len(y) - 2, "p": float(res.pvalue),
+        "cohens_d": cohens_d(x, y)}], columns=MASTERED_COLUMNS)
 
 
 def power(values, per_group=None, alpha: float = 0.05) -> pd.DataFrame:

@@ -212,7 +212,7 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
             lesson = teacher.select(t_state, k_select)
             serve = jnp.where(training, lesson.serve, curricula.random_serve(k_serve, serves))
             shown = training & lesson.instruction
-            instruction = learners.Instruction(shown, lesson.hitting_state)
+            instruction = learners.Instruction(shown, lesson.hitting_state, lesson.family)
             played = ~training | lesson.played
             strike = learner.act(l_state, serve, instruction, k_act)
             return (serve, strike.velocity), (serve, strike, training, lesson, shown,

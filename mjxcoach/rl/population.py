@@ -1,0 +1,138 @@
+"""The expert population: one ATACOM + PPO expert per shot family, trained in one program.
+
+The paper collects repels "for each policy trained using ATACOM"; a library with bank shots
+needs experts that bank. ``rl.population.aims`` names the shot families (``sim.reward.aim``'s
+values); each gets ``rl.ppo.num_seeds`` seeds, and all members train side by side in one
+vmapped program (``mjxcoach.rl.ppo.fit`` with ``aims``), each rewarded for goals of its own
+family only, with the same reward terms aimed at its own path (``mjxcoach.sim.env``). Members
+train on rounds spawned as ``rl.population.spawn`` says (the paper's Fig. 5: anywhere on the
+opposite half) and are evaluated together, vmapped over experts, on the paper's held-out
+serves. Per family the seed with the best training success over its last 5 metrics lines is
+kept.
+
+On disk (``experts/`` of a run, ``checkpoints/experts/`` shipped)::
+
+    experts/population.json      {"experts": [{"family", "seed", "eval", "eval_details"}, ...],
+                                  "training": {...}}
+    experts/<family>/            one expert as ``networks.save_expert`` writes it; its
+                                 config.json has sim.reward.aim = <family>
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from mjxcoach import config as config_lib
+from mjxcoach.io.rundir import atomic_write_text
+from mjxcoach.rl import evaluate, networks
+from mjxcoach.sim.env import aim_index
+
+INDEX = "population.json"
+
+
+class Member(NamedTuple):
+    family: str  # sim.reward.aim value
+    expert: networks.Expert
+    config: object  # the whole config it was trained with (sim.reward.aim = family)
+    network: networks.ActorCritic
+
+
+def training_config(config):
+    """The whole config the population trains in: ``sim.serve.spawn = rl.population.spawn``."""
+    c = config.copy_and_resolve_references()
+    with c.unlocked():
+        c.sim.serve.spawn = config.rl.population.spawn
+    return c
+
+
+def member_config(config, family: str):
+    """The config saved with the expert of ``family`` (its env rewards that family)."""
+    c = training_config(config)
+    with c.unlocked():
+        c.sim.reward.aim = family
+    return c
+
+
+def member_aims(rl_config) -> list[int]:
+    """``info["aim"]`` of every member, family-major: ``num_seeds`` seeds per family."""
+    seeds = int(rl_config.ppo.num_seeds)
+    return [aim_index(a) for a in rl_config.population.aims for _ in range(seeds)]
+
+
+def best_members(records: list[dict], rl_config) -> list[int]:
+    """Per family of ``rl.population.aims``, the member index (the ``seed`` field of the
+    records) with the best mean training success over its last 5 metrics lines."""
+    seeds = int(rl_config.ppo.num_seeds)
+    chosen = []
+    for f in range(len(rl_config.population.aims)):
+        members = range(f * seeds, (f + 1) * seeds)
+        score = []
+        for m in members:
+            rs = [r["success_rate"] for r in records if r.get("seed", 0) == m][-5:]
+            score.append(np.mean(rs) if rs else -1.0)
+        chosen.append(members[int(np.argmax(score))])
+    return chosen
+
+
+def stack_experts(experts: list[networks.Expert]) -> networks.Expert:
+    return jax.tree.map(lambda *xs: jax.numpy.stack(xs), *experts)
+
+
+def make_evaluate_population(config, env, network):
+    """``evaluate(experts (stacked), aims (M,), serves, key) -> EvalResult (M, n, ...)``: the
+    held-out evaluation of every expert in one vmapped, jitted call (``env`` = the expert env
+    of ``rl.stage.build_env``)."""
+
+    def one(expert, aim, serves, key):
+        policy = networks.expert_policy(network, expert)
+        return evaluate.make_evaluate(config, env, policy)(serves, key, aim)
+
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None)))
+
+
+def save(directory: os.PathLike, members: list[Member], evals: list[tuple[dict, dict]],
+         seeds: list[int], training: dict) -> pathlib.Path:
+    """Write ``directory/<family>/`` for every member and ``directory/population.json``."""
+    directory = pathlib.Path(directory)
+    rows = []
+    for m, (main, details), seed in zip(members, evals, seeds):
+        out = networks.save_expert(directory / m.family, m.expert, m.config)
+        atomic_write_text(out / "eval.json", json.dumps(main, indent=2))
+        rows.append({"family": m.family, "seed": int(seed), "eval": main,
+                     "eval_details": details})
+    atomic_write_text(directory / INDEX, json.dumps({"experts": rows, "training": training},
+                                                    indent=2))
+    return directory
+
+
+def is_population(folder: os.PathLike) -> bool:
+    return (pathlib.Path(folder) / INDEX).exists()
+
+
+def load(directory: os.PathLike) -> tuple[list[Member], dict]:
+    """-> (members, the population.json dict) of a folder written by :func:`save`."""
+    directory = pathlib.Path(directory)
+    if not is_population(directory):
+        raise networks.ExpertError(
+            f"no expert population at {directory} (expected {INDEX} and one folder per family, "
+            "as `python train.py expert` writes in experts/)")
+    index = json.loads((directory / INDEX).read_text())
+    members = []
+    for row in index["experts"]:
+        expert, trained, network = networks.load_expert(directory / row["family"])
+        members.append(Member(row["family"], expert, trained, network))
+    return members, index
+
+
+def trained_config(members: list[Member]):
+    """The config the population was trained with (any member's, with sim.reward.aim "any")."""
+    c = config_lib.from_json(members[0].config.to_json())
+    with c.unlocked():
+        c.sim.reward.aim = "any"
+    return c
