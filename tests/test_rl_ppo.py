@@ -49,6 +49,22 @@ class PointMass(Env):
         return "jax"
 
 
+class AimedPointMass(PointMass):
+    """PointMass whose target is shifted by 0.3 * info["aim"] (not observed): what a member
+    must learn depends on the aim it carries through every reset."""
+
+    def step(self, state, action):
+        shift = 0.3 * jnp.asarray(state.info.get("aim", 0), jnp.float32)
+        x, target, t = state.pipeline_state
+        x = x + 0.1 * jnp.clip(action[0], -1, 1)
+        t = t + 1
+        dist = jnp.abs(x - target - shift)
+        done = (t >= HORIZON).astype(jnp.float32)
+        ps = jnp.stack([x, target, t])
+        return state.replace(pipeline_state=ps, obs=ps[:2], reward=-dist, done=done,
+                             metrics={"goal": done * (dist < 0.05)})
+
+
 def _config(**over):
     base = {"rl.ppo.num_envs": 32, "rl.ppo.rollout_length": 20, "rl.ppo.num_minibatches": 4,
             "rl.ppo.total_env_steps": 32 * 20 * 60, "rl.ppo.updates_per_chunk": 20,
@@ -119,12 +135,13 @@ def test_gaussian_and_running_stats_match_references():
     assert float(s.count) == 150
 
 
-def _final_distance(trainer, state, targets):
+def _final_distance(trainer, state, targets, shift=0.0):
+    """|x_T - target - shift| after an episode of the deterministic policy (obs: x, target)."""
     act = networks.expert_policy(trainer.network, ppo.expert_of(state))
     x = jnp.zeros_like(targets)
     for _ in range(HORIZON):
         x = x + 0.1 * act(jnp.stack([x, targets], -1))[:, 0]
-    return np.abs(np.asarray(x - targets))
+    return np.abs(np.asarray(x - targets - shift))
 
 
 def test_ppo_solves_point_mass():
@@ -163,6 +180,32 @@ def test_auto_reset_restarts_from_the_fresh_state_and_moves_the_key_on_done():
             np.testing.assert_array_equal(got.pipeline_state, fresh.pipeline_state)
             assert np.all(np.asarray(fresh_of(got).obs[:, 1]) != np.asarray(fresh.obs[:, 1]))
         state = got
+
+
+def test_population_members_train_as_they_would_alone_and_keep_their_aims():
+    """fit(aims=...) trains the members in one vmapped program: after two updates member i is
+    where a run of its own (same key, same aim) is (later, rounding differences between the
+    batched and the single program grow), and trained on, each learns its own aim's target,
+    which it can only know through the aim carried across every auto-reset."""
+    key, aims = jax.random.PRNGKey(1), [-1, 1]
+    keys = jax.random.split(key, 2)
+    short = ppo.make_trainer(_config(**{"rl.ppo.total_env_steps": 32 * 20 * 2,
+                                        "rl.ppo.updates_per_chunk": 2}), AimedPointMass())
+    state, records = ppo.fit(short, key, aims=aims, progress=False)
+    assert [r["aim"] for r in records] == [-1, -1, 1, 1]
+    for i, aim in enumerate(aims):
+        alone, _ = jax.jit(short.train_chunk)(jax.jit(short.init)(keys[i], jnp.int32(aim)))
+        mine = jax.tree.map(lambda x, i=i: x[i], state)
+        for a, b in zip(jax.tree.leaves(alone.params), jax.tree.leaves(mine.params)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    trainer = ppo.make_trainer(_config(**{"rl.ppo.updates_per_chunk": 60}), AimedPointMass())
+    state, _ = ppo.fit(trainer, key, aims=aims, progress=False)
+    targets = jnp.linspace(-0.2, 0.2, 9)
+    for i, aim in enumerate(aims):
+        mine = jax.tree.map(lambda x, i=i: x[i], state)
+        assert (np.asarray(mine.env_state.info["aim"]) == aim).all()  # kept by every reset
+        dist = _final_distance(trainer, mine, targets, 0.3 * aim)
+        assert dist.max() < 0.06, (aim, dist)
 
 
 @pytest.mark.parametrize("reset_every, reuse", [(10, 0.0), (20, 1.0)])

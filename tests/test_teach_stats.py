@@ -50,6 +50,8 @@ def test_batched_anova_equals_one_at_a_time():
         np.testing.assert_allclose(batch["F"][r], one["F"], rtol=1e-9)
         np.testing.assert_allclose(batch["p"][r], one["p"], rtol=1e-7)
         np.testing.assert_allclose(batch["eta2"][r], one["eta2"], rtol=1e-9)
+        np.testing.assert_allclose(batch["difference"][r], one["difference"], rtol=1e-9)
+        np.testing.assert_allclose(batch["cohens_d"][r], one["cohens_d"], rtol=1e-9)
 
 
 def test_tukey_matches_statsmodels_and_cohens_d():
@@ -267,3 +269,36 @@ def test_anova_needs_error_degrees_of_freedom():
         stats.anova_2x2([0.1, 0.5, 0.2, 0.9], GROUPS)  # one per cell: df2 = 0
     one = stats.anova_2x2(*_data([1, 1, 1, 2])[:2])  # the smallest design: df2 = 1
     assert one["df2"].tolist() == [1, 1, 1]
+
+
+def test_paper_vs_simulated_summarises_replications_one_at_a_time():
+    from scipy import stats as sps
+
+    from mjxcoach.teach import compare
+
+    rng = np.random.default_rng(5)
+    improvement = rng.normal(size=(300, 4, 9)) + 1.0 * np.array([0, 0, 1, 1])[None, :, None]
+    mastered = rng.poisson(5, (300, 4, 9)) + 3 * (np.arange(4) == 3)[None, :, None]
+    table = compare.paper_vs_simulated(improvement, mastered, n=7)
+    rows = table.set_index(["measure", "statistic"])
+    # brute force: each replication's first 7 per group analysed alone
+    groups = np.repeat(GROUPS, 7)
+    one = [stats.anova_2x2(improvement[r, :, :7].ravel(), groups).set_index("effect")
+           for r in range(300)]
+    diffs = np.array([o.loc["decomposition", "difference"] for o in one])
+    row = rows.loc[("decomposition", "difference")]
+    assert row.expected == pytest.approx(diffs.mean())
+    half = 1.96 * diffs.std(ddof=1) / np.sqrt(300)
+    assert (row.expected_lo, row.expected_hi) == pytest.approx((diffs.mean() - half,
+                                                                diffs.mean() + half))
+    assert (row.one_study_lo, row.one_study_hi) == pytest.approx(tuple(np.percentile(diffs,
+                                                                                     [2.5, 97.5])))
+    ps = np.array([o.loc["decomposition", "p"] for o in one])
+    assert rows.loc[("decomposition", "P(p < 0.05, paper's sign)"), "expected"] == \
+        pytest.approx(np.mean((ps < 0.05) & (diffs > 0)))
+    assert rows.loc[("decomposition", "F"), "paper"] == 4.858
+    # no bandit effect in the data: significant about alpha of the time
+    assert abs(rows.loc[("bandit", "P(p < 0.05)"), "expected"] - 0.05) < 0.05
+    t = sps.ttest_ind(mastered[:, 3, :7], mastered[:, 1, :7], axis=-1)
+    assert rows.loc[("mastered", "t test p"), "expected"] == pytest.approx(t.pvalue.mean())
+    assert rows.loc[("mastered", "difference"), "paper"] == pytest.approx(3.0)

@@ -423,14 +423,19 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
     run = open_run_dir(tmp_path / "sim", config)
     section = stage.run(config, run, pipeline.StageOptions())
     for name in ("rounds.csv", "summary.csv", "anova.csv", "tukey.csv", "mastered.csv",
-                 "power.csv", "figures/improvement.png", "figures/learning_curves.png",
+                 "mastered_test.csv", "power.csv", "paper_vs_simulated.csv",
+                 "figures/improvement.png", "figures/learning_curves.png",
                  "figures/skill_selection.png"):
         assert (run.path / name).exists(), name
     # the library: the shipped checkpoints/skills/ once it ships, else a synthetic one
     expected = "skills/skills.json" if stage.SHIPPED_LIBRARY.exists() else "synthetic library"
     assert expected in section and "figures/improvement.png" in section
     anova = pd.read_csv(run.path / "anova.csv")
-    assert list(anova.columns) == ["effect", "F", "df1", "df2", "p", "eta2"]
+    assert list(anova.columns) == ["effect", "F", "df1", "df2", "p", "eta2", "difference",
+                                   "cohens_d"]
+    versus = pd.read_csv(run.path / "paper_vs_simulated.csv")
+    assert set(versus["measure"]) == {"decomposition", "bandit", "decomposition:bandit",
+                                      "mastered"} and "Paper vs simulated" in section
     assert anova["df2"].tolist() == [8, 8, 8]  # 12 participants, 4 cells
     # answers from 2 of the 3 participants of each group (each in the group they played in)
     played = pd.read_csv(run.path / "rounds.csv").groupby("participant")["group"].first()

@@ -10,8 +10,9 @@ group); the study written to ``rounds.csv`` is replication 0 restricted to the f
 ``teach.protocol.participants_per_group`` of each group. The replications give the power table.
 
 Writes ``rounds.csv``, ``participants.csv``, ``summary.csv``, ``anova.csv``, ``tukey.csv``,
-``mastered.csv``, ``power.csv`` and ``expected.csv`` (per-group means over all replications;
-simulated only), ``skills.json`` (the library used),
+``mastered.csv``, ``mastered_test.csv`` (Table I's test), ``power.csv``, ``expected.csv``
+(per-group means over all replications) and ``paper_vs_simulated.csv``
+(``mjxcoach.teach.compare``; both simulated only), ``skills.json`` (the library used),
 ``questionnaires.csv`` + ``questionnaire_anova.csv`` + ``questionnaire_tukey.csv`` (with
 ``--questionnaires``; read and checked before the study runs), figures.
 """
@@ -31,7 +32,7 @@ from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import plt, save_figure
 from mjxcoach.sim import analytic
 from mjxcoach.skills import library as library_lib
-from mjxcoach.teach import questionnaires, stats, study
+from mjxcoach.teach import compare, questionnaires, stats, study
 from mjxcoach.teach.config import GROUPS
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -194,7 +195,7 @@ def check_same_participants(rounds: pd.DataFrame, scores: pd.DataFrame, data, an
 
 def run(config, run, options) -> str:
     teach = config.teach
-    power_table = expected = None
+    power_table = expected = versus = None
     scores = None
     if options.questionnaires:  # before the study: a bad file fails at once
         try:
@@ -239,6 +240,9 @@ def run(config, run, options) -> str:
             "mastered_mean": mastered_all.mean((0, 2)),
             "mastered_sd": mastered_all.std((0, 2), ddof=1)})
         expected.to_csv(run.path / "expected.csv", index=False)
+        versus = compare.paper_vs_simulated(per_group_values, mastered_all, n,
+                                            teach.power.alpha)
+        versus.to_csv(run.path / "paper_vs_simulated.csv", index=False)
         source = (f"simulated with {where}, {library.num_skills} skills, "
                   f"{teach.rounds.model} round model; power from {teach.power.replications} "
                   f"replications")
@@ -281,6 +285,14 @@ def run(config, run, options) -> str:
         lines += ["", f"Expected values over all {teach.power.replications} simulated studies "
                   f"({n_max} per group; [expected.csv](expected.csv)):", "",
                   _markdown_table(expected)]
+    if versus is not None:
+        lines += ["", f"Paper vs simulated: the paper's findings as predictions the simulation "
+                  f"was not fitted to; expected values over {teach.power.replications} "
+                  f"simulated studies of {n} per group with the 95 % interval of that "
+                  "expectation, and the 95 % range of one study "
+                  "([paper_vs_simulated.csv](paper_vs_simulated.csv); `difference` for the "
+                  "paper is the sign it reports, NaN where it reports none):", "",
+                  _markdown_table(versus)]
     if power_table is not None:
         wide = power_table.pivot(index="per_group", columns="effect", values="power")
         lines += ["", f"Power (fraction of {teach.power.replications} simulated studies with "

@@ -13,8 +13,8 @@ play_to_coach) x factor ``bandit`` (ZPDES: partition, play_to_coach), one value 
   difference over the full model's residual sd. Every group must be present and N > 4 (else
   the design is rank-deficient or has no error df: a ValueError); the loaders of real data ask
   for ``MIN_PER_GROUP`` per group.
-* :func:`anova_2x2_batch` - the same for a batch of balanced studies at once (power analysis):
-  arrays ``(R, 4, n)``, vectorised.
+* :func:`anova_2x2_batch` - the same (signed effects too) for a batch of balanced studies at
+  once (power analysis, ``mjxcoach.teach.compare``): arrays ``(R, 4, n)``, vectorised.
 * :func:`tukey_hsd` - Tukey-Kramer HSD between the 4 groups, plus the two factor-level
   comparisons the paper reports (decomposition yes vs no, bandit yes vs no), all with the error
   term of the full 2x2 model (df N - 4: the paper's F_{1,24} for 28 people) and Cohen's d =
@@ -100,7 +100,8 @@ def anova_2x2(values, groups) -> pd.DataFrame:
 
 
 def anova_2x2_batch(values) -> dict[str, np.ndarray]:
-    """Balanced batch: ``values`` (..., 4, n) in GROUPS order -> {"F", "p", "eta2"} (..., 3).
+    """Balanced batch: ``values`` (..., 4, n) in GROUPS order -> {"F", "p", "eta2",
+    "difference", "cohens_d"} (..., 3) and "df2".
 
     Balanced closed form: SS_A = 2n sum_a (mean_a - mean)^2, SS_B likewise,
     SS_AB = n sum_cells (cell - mean)^2 - SS_A - SS_B, SS_error = within-cell squares.
@@ -118,10 +119,17 @@ def anova_2x2_batch(values) -> dict[str, np.ndarray]:
     ss_t = ss_a + ss_b + ss_ab + ss_e
     df2 = 4 * (n - 1)
     ss = np.stack([ss_a, ss_b, ss_ab], -1)
+    c = cell
+    difference = np.stack([(c[..., 2] + c[..., 3] - c[..., 0] - c[..., 1]) / 2,
+                           (c[..., 1] + c[..., 3] - c[..., 0] - c[..., 2]) / 2,
+                           (c[..., 3] - c[..., 1]) - (c[..., 2] - c[..., 0])], -1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        f = ss / (ss_e / df2)[..., None]
+        mse = ss_e / df2
+        f = ss / mse[..., None]
         eta2 = ss / ss_t[..., None]
-    return {"F": f, "p": stats.f.sf(f, 1, df2), "eta2": eta2, "df2": df2}
+        d = difference / np.sqrt(mse)[..., None]
+    return {"F": f, "p": stats.f.sf(f, 1, df2), "eta2": eta2, "df2": df2,
+            "difference": difference, "cohens_d": d}
 
 
 def cohens_d(x, y) -> float:
