@@ -97,7 +97,7 @@ PRESETS: dict[str, dict] = {
     "paper": {"population.aims": ("direct", "bank_left", "bank_right"),
               "population.spawn": "opposite_half", "ppo.num_seeds": 2,
               "ppo.num_envs": 4096, "ppo.rollout_length": 32, "ppo.reset_every": 32,
-              "ppo.total_env_steps": 4096 * 32 * 300, "ppo.updates_per_chunk": 25,
+              "ppo.total_env_steps": 4096 * 32 * 450, "ppo.updates_per_chunk": 25,
               "ppo.num_minibatches": 16, "ppo.num_epochs": 4, "ppo.learning_rate": 3e-4,
               "network.policy_hidden": (128, 128), "network.value_hidden": (256, 256),
               "eval.num_serves": 1000},

@@ -12,8 +12,8 @@ kept.
 
 On disk (``experts/`` of a run, ``checkpoints/experts/`` shipped)::
 
-    experts/population.json      {"experts": [{"family", "seed", "eval", "eval_details"}, ...],
-                                  "training": {...}}
+    experts/population.json      {"experts": [{"family", "member", "seed", "eval",
+                                  "eval_details"}, ...], "training": {...}}
     experts/<family>/            one expert as ``networks.save_expert`` writes it; its
                                  config.json has sim.reward.aim = <family>
 """
@@ -97,14 +97,16 @@ def make_evaluate_population(config, env, network):
 
 
 def save(directory: os.PathLike, members: list[Member], evals: list[tuple[dict, dict]],
-         seeds: list[int], training: dict) -> pathlib.Path:
-    """Write ``directory/<family>/`` for every member and ``directory/population.json``."""
+         chosen: list[int], training: dict, num_seeds: int = 1) -> pathlib.Path:
+    """Write ``directory/<family>/`` for every member and ``directory/population.json``;
+    ``chosen`` is each kept expert's member index (``seed`` in the metrics records)."""
     directory = pathlib.Path(directory)
     rows = []
-    for m, (main, details), seed in zip(members, evals, seeds):
+    for m, (main, details), member in zip(members, evals, chosen):
         out = networks.save_expert(directory / m.family, m.expert, m.config)
         atomic_write_text(out / "eval.json", json.dumps(main, indent=2))
-        rows.append({"family": m.family, "seed": int(seed), "eval": main,
+        rows.append({"family": m.family, "member": int(member),
+                     "seed": int(member) % int(num_seeds), "eval": main,
                      "eval_details": details})
     atomic_write_text(directory / INDEX, json.dumps({"experts": rows, "training": training},
                                                     indent=2))

@@ -133,7 +133,7 @@ def run(config, run, options) -> str:
     if shipped:
         members, config = load_shipped(config)  # evaluate in the population's own env
         records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
-        chosen = [row["seed"] for row in population_lib.load(SHIPPED)[1]["experts"]]
+        chosen = [row["member"] for row in population_lib.load(SHIPPED)[1]["experts"]]
         training = None
         source = "the shipped population `checkpoints/experts/`"
     else:
@@ -182,7 +182,8 @@ def run(config, run, options) -> str:
             frames=int(config.rl.eval.gif_frames))
 
     if not shipped:
-        out = population_lib.save(run.path / "experts", members, evals, chosen, training)
+        out = population_lib.save(run.path / "experts", members, evals, chosen, training,
+                                  int(config.rl.ppo.num_seeds))
         for m, i in zip(members, chosen):
             (out / m.family / "metrics.jsonl").write_text(
                 "".join(json.dumps(r) + "\n" for r in records if r.get("seed", 0) == i))
