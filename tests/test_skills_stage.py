@@ -40,7 +40,8 @@ def test_skills_stage_writes_a_library(tmp_path):
     assert np.linalg.norm(skills[:, None] - data[None], axis=-1).min(1).max() < 0.5
     assert int(np.sum(lib.support)) <= int(ok.sum())
     regions = json.loads((run / "regions.json").read_text())
-    assert sum(r["n"] for r in regions) == 24
+    players = len(np.unique(repels["expert"]))  # every expert of the shipped population
+    assert sum(r["n"] for r in regions) == 24 * players == len(ok)
 
 
 def test_mismatched_expert_checkpoint_says_what_to_change(tmp_path):
