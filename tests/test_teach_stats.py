@@ -294,8 +294,11 @@ def test_paper_vs_simulated_summarises_replications_one_at_a_time():
     assert (row.one_study_lo, row.one_study_hi) == pytest.approx(tuple(np.percentile(diffs,
                                                                                      [2.5, 97.5])))
     ps = np.array([o.loc["decomposition", "p"] for o in one])
-    assert rows.loc[("decomposition", "P(p < 0.05, paper's sign)"), "expected"] == \
-        pytest.approx(np.mean((ps < 0.05) & (diffs > 0)))
+    rate = rows.loc[("decomposition", "P(p < 0.05, paper's sign)")]
+    hits = int(np.sum((ps < 0.05) & (diffs > 0)))
+    assert rate.expected == pytest.approx(hits / 300)
+    ci = sps.binomtest(hits, 300).proportion_ci(0.95, method="wilson")
+    assert (rate.expected_lo, rate.expected_hi) == pytest.approx((ci.low, ci.high))
     assert rows.loc[("decomposition", "F"), "paper"] == 4.858
     # no bandit effect in the data: significant about alpha of the time
     assert abs(rows.loc[("bandit", "P(p < 0.05)"), "expected"] - 0.05) < 0.05

@@ -9,7 +9,8 @@ per group (the paper's 7):
 * the expected value of F, p, eta^2, the signed difference and Cohen's d, with the 95 %
   interval of that expectation (mean +- 1.96 sem over replications), and the 95 % range of one
   study's value (2.5th to 97.5th percentile);
-* how often one study finds the effect significant (p < alpha) and with the paper's sign.
+* how often one study finds the effect significant (p < alpha) and with the paper's sign, with
+  the Wilson 95 % interval of that rate.
 
 The paper's values (section VI-D, Table I): decomposition F(1,24) = 4.858, p = 0.037,
 eta^2 = 0.146, d = 0.833, helping; bandit F = 1.151, p = 0.294, eta^2 = 0.035; interaction
@@ -51,8 +52,13 @@ def _summary(values) -> tuple[float, float, float, float, float]:
     return mean, mean - half, mean + half, lo, hi
 
 
-def _row(measure, statistic, paper, values):
+def _row(measure, statistic, paper, values, proportion: bool = False):
+    """One table row; a ``proportion`` (0/1 values) gets the Wilson interval of its rate."""
     mean, lo, hi, one_lo, one_hi = _summary(values)
+    if proportion:
+        v = np.asarray(values)[np.isfinite(values)]
+        ci = sps.binomtest(int(v.sum()), len(v)).proportion_ci(0.95, method="wilson")
+        lo, hi = ci.low, ci.high
     return {"measure": measure, "statistic": statistic, "paper": paper, "expected": mean,
             "expected_lo": lo, "expected_hi": hi, "one_study_lo": one_lo,
             "one_study_hi": one_hi, "replications": int(np.isfinite(values).sum())}
@@ -77,7 +83,7 @@ def paper_vs_simulated(improvement, mastered, n: int = PAPER_N,
         significant = res["p"][..., i] < alpha
         same_sign = significant & ((np.sign(diff) == sign) if sign else True)
         rows.append(_row(effect, f"P(p < {alpha}" + (", paper's sign)" if sign else ")"),
-                         float(p < alpha), same_sign.astype(float)))
+                         float(p < alpha), same_sign.astype(float), proportion=True))
     part, p2c = GROUPS.index("partition"), GROUPS.index("play_to_coach")
     x, y = mastered[:, part], mastered[:, p2c]
     t = sps.ttest_ind(y, x, axis=-1)
@@ -88,5 +94,5 @@ def paper_vs_simulated(improvement, mastered, n: int = PAPER_N,
                   - PAPER_MASTERED["partition"][0], y.mean(-1) - x.mean(-1)),
              _row("mastered", "t test p", np.nan, t.pvalue),
              _row("mastered", f"P(p < {alpha}, paper's sign)", 1.0,
-                  ((t.pvalue < alpha) & (t.statistic > 0)).astype(float))]
+                  ((t.pvalue < alpha) & (t.statistic > 0)).astype(float), proportion=True)]
     return pd.DataFrame(rows, columns=COLUMNS)

@@ -42,15 +42,11 @@ Populations. :func:`sample_params` draws participants from the ``teach.learner``
 candidate populations in one call) for :func:`sample_population`. The default is the hand-set
 novice above; ``--set teach.learner=paper_calibrated`` changes its ``learning_rate`` (0.35 ->
 0.3) and ``generalisation`` (0.25 -> 0.18) medians, found by ``mjxcoach.teach.calibration`` so
-that the simulated study's expected eta^2 is closest to the paper's (decomposition 0.150 vs
-the paper's 0.146, default 0.068; bandit 0.034 vs 0.035; the interaction stays near its null
-value, 0.032 vs 0.100); how it was obtained is in ``teach.config`` next to ``NAMED``. What the
-medians influence (synthetic library, 100 replications, one median changed at a time): the
-decomposition eta^2 rises as ``learning_rate``, ``generalisation``, ``motor_noise`` or
-``exploration`` fall (0.07 -> 0.28, 0.15, 0.13, 0.12 at 0.1, 0.1, 0.02, 0.01); ``trust``
-(0.3 ... 0.97), ``imitation`` (0.1 ... 0.9), ``naivety`` and ``preferred_speed`` barely move it
-(trust adapts during training; only trust and imitation near 0 remove the effect); no median
-tried moves the interaction's eta^2 out of 0.03 ... 0.05 (its null expectation is about 0.04).
+that the simulated study's expected eta^2 was closest to the paper's: it is fitted to the
+paper's outcome statistics, so a comparison with the paper made with it is no evidence for the
+model (``mjxcoach.teach.compare``). How it was obtained, and the sensitivities measured then
+(before the mid-table goal and the re-aimed instructions), are in ``teach.config`` next to
+``NAMED`` and in ``benchmarks/results/cpu/calibration.json``.
 
 What it can express of the paper's findings: skill decomposition helps (instructions point the
 learner at strikes that work, and cut wasted exploration); a bandit over serve bins without
