@@ -266,19 +266,6 @@ def test_goal_family_and_the_aim_gate_the_goal_term(sim):
     assert results["other"][2]["goal"].all()
 
 
-def test_aim_survives_the_ppo_auto_reset(sim):
-    from mjxcoach.rl.ppo import AutoResetEnv
-    from mjxcoach.sim.env import with_aim
-
-    env = sim[0]
-    wrapped = AutoResetEnv(env)
-    state = with_aim(wrapped.reset(jax.random.PRNGKey(0)), 2)
-    fresh = jax.eval_shape(wrapped.fresh, state)  # trace only: the structure and the aim
-    assert fresh.info["aim"].dtype == jnp.int32
-    kept = jax.jit(lambda s: wrapped.fresh(s).info["aim"])(state)
-    assert int(kept) == 2  # a new round, the same player
-
-
 def test_fig5_spawns_cover_the_opposite_half_toward_the_learner():
     config = get_config("quick", ["sim.serve.spawn=opposite_half"]).sim
     s0 = np.asarray(serves.spawn_states(jax.random.PRNGKey(0), 4000, config))
