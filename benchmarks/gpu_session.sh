@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Everything the GPU machine has to produce, in calls of under 10 minutes each.
-# On this machine first: ../shared/gpu/download_wheels.sh .gpu-wheels, plus for the imitation
-# reference (part 12) the same `pip download` of scikit-learn==1.9.1 hmmlearn joblib threadpoolctl
-# into .gpu-wheels, then run `device` with carry [".gpu-wheels"] and the command
-#   source .gpu-wheels/install_wheels.sh .gpu-wheels && bash benchmarks/gpu_session.sh PART
+# On a CUDA machine with JAX (CUDA), flax, optax, chex, orbax and numpy but no package index:
+# download the rest as wheels elsewhere (`pip download --no-deps --only-binary=:all:
+# --python-version 3.12 -d .gpu-wheels mujoco mujoco-mjx brax ml_collections tqdm ...`, plus
+# scikit-learn, hmmlearn, joblib and threadpoolctl for the imitation reference, part 12), install
+# them there with `pip install --no-deps --target DIR .gpu-wheels/*.whl`, put DIR and the
+# repository on PYTHONPATH, then run  bash benchmarks/gpu_session.sh PART
 # PART 1: benchmarks (sim, study, imitation sweep, expert vs brax) -> $OUT/*.json, logs
 # PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to checkpoints/expert/)
 # PART 3: a short version of both (sim + study benchmarks, 150 s of paper-preset training)

@@ -195,14 +195,14 @@ def test_population_members_train_as_they_would_alone_and_keep_their_aims():
     assert [r["aim"] for r in records] == [-1, -1, 1, 1]
     for i, aim in enumerate(aims):
         alone, _ = jax.jit(short.train_chunk)(jax.jit(short.init)(keys[i], jnp.int32(aim)))
-        mine = jax.tree.map(lambda x, i=i: x[i], state)
+        mine = ppo.select(state, i)
         for a, b in zip(jax.tree.leaves(alone.params), jax.tree.leaves(mine.params)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     trainer = ppo.make_trainer(_config(**{"rl.ppo.updates_per_chunk": 60}), AimedPointMass())
     state, _ = ppo.fit(trainer, key, aims=aims, progress=False)
     targets = jnp.linspace(-0.2, 0.2, 9)
     for i, aim in enumerate(aims):
-        mine = jax.tree.map(lambda x, i=i: x[i], state)
+        mine = ppo.select(state, i)
         assert (np.asarray(mine.env_state.info["aim"]) == aim).all()  # kept by every reset
         dist = _final_distance(trainer, mine, targets, 0.3 * aim)
         assert dist.max() < 0.06, (aim, dist)

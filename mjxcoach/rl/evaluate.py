@@ -2,7 +2,7 @@
 hitting states; figures (learning curve, hitting-state scatter, constraint margins) and a
 rollout GIF.
 
-``eval.json`` holds exactly DESIGN.md's keys (``success_rate``, ``max_violation``,
+``eval.json`` holds exactly the public keys (``success_rate``, ``max_violation``,
 ``mean_time_to_goal_s``, ``n_serves``); ``eval_details.json`` adds hit rate, violation rate and
 the constraint-wise worst values.
 """
@@ -140,7 +140,7 @@ def make_rollout(config, env, policy: Callable, num_steps: int | None = None):
 
 
 def summary(result: EvalResult, tolerance: float) -> tuple[dict, dict]:
-    """-> (eval.json dict with DESIGN.md's keys, details dict)."""
+    """-> (eval.json dict with the public keys, details dict)."""
     r = jax.tree.map(np.asarray, result)
     t = r.time_to_goal[r.success]
     main = {

@@ -117,14 +117,20 @@ def is_population(folder: os.PathLike) -> bool:
     return (pathlib.Path(folder) / INDEX).exists()
 
 
-def load(directory: os.PathLike) -> tuple[list[Member], dict]:
-    """-> (members, the population.json dict) of a folder written by :func:`save`."""
+def read_index(directory: os.PathLike) -> dict:
+    """The population.json dict of a folder written by :func:`save` (no parameters loaded)."""
     directory = pathlib.Path(directory)
     if not is_population(directory):
         raise networks.ExpertError(
             f"no expert population at {directory} (expected {INDEX} and one folder per family, "
             "as `python train.py expert` writes in experts/)")
-    index = json.loads((directory / INDEX).read_text())
+    return json.loads((directory / INDEX).read_text())
+
+
+def load(directory: os.PathLike) -> tuple[list[Member], dict]:
+    """-> (members, the population.json dict) of a folder written by :func:`save`."""
+    directory = pathlib.Path(directory)
+    index = read_index(directory)
     members = []
     for row in index["experts"]:
         expert, trained, network = networks.load_expert(directory / row["family"])

@@ -333,7 +333,8 @@ def expert_of(state: TrainState) -> networks.Expert:
     return networks.Expert(state.params, state.obs_stats)
 
 
-def _select(tree, i):
+def select(tree, i):
+    """Member ``i`` of a pytree stacked over seeds or population members (may be traced)."""
     return jax.tree.map(lambda x: x[i], tree)
 
 
@@ -417,7 +418,7 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
         wall = time.perf_counter() - t0
         sps = trainer.updates_per_chunk * trainer.steps_per_update * num_seeds / wall
         for s in range(num_seeds):
-            m = _select(metrics, s) if batched else metrics
+            m = select(metrics, s) if batched else metrics
             for i in range(trainer.updates_per_chunk):
                 rec = {k: float(v[i]) for k, v in m.items()}
                 rec.update(chunk=c, steps_per_s=sps, wall_s=wall / trainer.updates_per_chunk)

@@ -7,7 +7,7 @@ directory: ``metrics.jsonl`` (one line per PPO update and member, with ``seed`` 
 ``aim``), ``checkpoints/`` (orbax, one per chunk, for ``--resume``), ``experts/`` (the
 population: ``population.json`` and one folder per family with ``params/``, ``config.json``,
 ``sizes.json``, ``eval.json``, ``metrics.jsonl``; copy it to ``checkpoints/experts/`` to ship
-it), ``eval.json`` (DESIGN's keys over the whole population: the lowest success rate, the
+it), ``eval.json`` (its public keys over the whole population: the lowest success rate, the
 largest violation), ``eval_details.json`` (per expert) and figures (learning curves, hitting
 states per expert, constraint margins, rollout GIF).
 With ``--from-checkpoint`` it loads ``checkpoints/experts/`` instead of training. So does the
@@ -72,7 +72,7 @@ def train_population(config, run, options):
     records = _dedupe(read_jsonl(run.metrics_path))
     chosen = population_lib.best_members(records, config.rl)
     members = [population_lib.Member(
-        family, ppo.expert_of(jax.tree.map(lambda x, i=i: x[i], state)),
+        family, ppo.expert_of(ppo.select(state, i)),
         population_lib.member_config(config, family), trainer.network)
         for family, i in zip(families, chosen)]
     training = {"members": len(aims), "env_steps_per_member": trainer.num_updates
@@ -107,8 +107,9 @@ def load_shipped(config, shipped: pathlib.Path = SHIPPED):
             "expert --preset paper` and copy its run's experts/ folder there")
     members, _ = population_lib.load(shipped)
     trained = population_lib.trained_config(members)
+    env = build_env(trained)
     for m in members:
-        networks.check_fits(m.expert, build_env(trained), shipped / m.family)
+        networks.check_fits(m.expert, env, shipped / m.family)
     with trained.unlocked():
         trained.rl.eval = config.rl.eval
     return members, trained
@@ -123,7 +124,7 @@ def evaluate_members(config, members):
     aims = jax.numpy.asarray([aim_index(m.family) for m in members], jax.numpy.int32)
     result = evaluate_all(experts, aims, serves, jax.random.PRNGKey(config.rl.eval.seed + 1))
     tolerance = float(config.rl.constraints.tolerance)
-    evals = [evaluate.summary(jax.tree.map(lambda x, i=i: x[i], result), tolerance)
+    evals = [evaluate.summary(ppo.select(result, i), tolerance)
              for i in range(len(members))]
     return result, evals
 
@@ -133,7 +134,7 @@ def run(config, run, options) -> str:
     if shipped:
         members, config = load_shipped(config)  # evaluate in the population's own env
         records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
-        chosen = [row["member"] for row in population_lib.load(SHIPPED)[1]["experts"]]
+        chosen = [row["member"] for row in population_lib.read_index(SHIPPED)["experts"]]
         training = None
         source = "the shipped population `checkpoints/experts/`"
     else:
@@ -153,13 +154,14 @@ def run(config, run, options) -> str:
         run.log(**{f"eval/{m.family}/{k}": v for k, v in e.items()},
                 **{f"eval/{m.family}/goal_rate": d["goal_rate"]})
 
+    names = _member_names(config, records)
     figs = {}
     if records:
         figs["learning_curve"] = save_figure(
-            evaluate.plot_learning_curve(records, _member_names(config, records)),
+            evaluate.plot_learning_curve(records, names),
             run.figures / "learning_curve.png")
     for i, m in enumerate(members):
-        one = jax.tree.map(lambda x, i=i: x[i], result)
+        one = ppo.select(result, i)
         figs[f"hitting_states ({m.family})"] = save_figure(
             evaluate.plot_hitting_states(one, config.sim, title=m.family),
             run.figures / f"hitting_states_{m.family}.png")
@@ -212,7 +214,7 @@ def run(config, run, options) -> str:
             last[r.get("seed", 0)] = r
         steps = int(max(r["env_steps"] for r in last.values()))
         lines += [f"Training: {steps} env steps per expert; last update's success per member: "
-                  + ", ".join(f"{_member_names(config, records).get(s, s)} "
+                  + ", ".join(f"{names.get(s, s)} "
                               f"{r['success_rate']:.0%}" for s, r in sorted(last.items()))
                   + f"; {records[-1]['steps_per_s']:.0f} env steps/s (all members).", ""]
     lines += [f"![{k}](figures/{pathlib.Path(p).name})" for k, p in figs.items()]

@@ -150,6 +150,13 @@ def _slab(p, v, lo, hi):
     return enter, leave
 
 
+def family_of_side(side) -> jax.Array:
+    """Family index (FAMILIES) of a path whose first side-rim touch is ``side`` (-1, 0, +1:
+    none is direct, +1 banks off the +y rim, -1 off the -y rim)."""
+    side = jnp.asarray(side)
+    return jnp.where(side == 0, 0, jnp.where(side > 0, 1, 2)).astype(jnp.int32)
+
+
 def trace(spec: TableSpec, position, velocity) -> Path:
     """Follow a struck puck (``position``, initial ``velocity``) from event to event.
 
@@ -197,8 +204,7 @@ def trace(spec: TableSpec, position, velocity) -> Path:
     _, _, _, _, entry_sigma, entry, events, sides = jax.lax.fori_loop(0, n, event, init)
     first_rim = jnp.argmax((sides == 1) | (sides == -1))
     rim_side = jnp.where(jnp.any((sides == 1) | (sides == -1)), sides[first_rim], 0)
-    family = jnp.where(rim_side == 0, 0, jnp.where(rim_side > 0, 1, 2))
-    family = jnp.where(jnp.isfinite(entry_sigma), family, -1).astype(jnp.int32)
+    family = jnp.where(jnp.isfinite(entry_sigma), family_of_side(rim_side), -1).astype(jnp.int32)
     return Path(entry_sigma, entry, events, sides, family)
 
 

@@ -1,6 +1,6 @@
 """Air-hockey simulator config: table spec, players, serves, physics, reward, tracking.
 
-Coordinates (DESIGN.md): origin at the table centre, x along the length toward the **coach**
+Coordinates: origin at the table centre, x along the length toward the **coach**
 end, y across. The learner (expert arm or simulated hand) defends the ``-x`` end; the coach
 serves from ``serve.x`` toward ``-x``; the goal region is a rectangle the learner must repel
 the puck into.

@@ -53,7 +53,6 @@ from mjxcoach.sim import config as sim_config
 
 METRIC_NAMES = ("goal", "hit", "puck_velocity_to_goal", "approach")
 FAMILIES = sim_config.FAMILIES  # ("direct", "bank_left", "bank_right")
-FAMILY_SIDES = (0, 1, -1)  # the rim each family banks off (info["bank"])
 RIM_TOLERANCE = 0.001  # m: a puck centre this close to its rim line is touching the rim
 # info keys that belong to the player, not the round: kept across resets
 PERSISTENT_INFO = ("aim",)
@@ -69,9 +68,7 @@ def with_aim(state: State, aim) -> State:
     return state.replace(info=dict(state.info, aim=jnp.asarray(aim, jnp.int32)))
 
 
-def family_of_bank(bank) -> jax.Array:
-    """Family index (FAMILIES) of a path whose first side-rim touch is ``bank`` (-1, 0, +1)."""
-    return jnp.where(bank == 0, 0, jnp.where(bank > 0, 1, 2)).astype(jnp.int32)
+family_of_bank = analytic.family_of_side  # info["bank"] -> index in FAMILIES
 
 
 def in_goal(xy: jax.Array, config) -> jax.Array:

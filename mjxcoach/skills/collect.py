@@ -66,11 +66,10 @@ def make_collect(env, policy, n_steps: int | None = None):
 def population_policy(network, experts):
     """``policy(state, member)`` of a stacked population (``rl.population.stack_experts``):
     episode by episode, the expert ``member`` acts."""
-    from mjxcoach.rl import networks
+    from mjxcoach.rl import networks, ppo
 
     def policy(state, member):
-        expert = jax.tree.map(lambda x: x[member], experts)
-        return networks.expert_policy(network, expert)(state.obs)
+        return networks.expert_policy(network, ppo.select(experts, member))(state.obs)
 
     return policy
 

@@ -1,6 +1,6 @@
 """Skill library: K teachable sub-skills, each a (serve s0, hitting state s_h) pair.
 
-``skills.json`` (DESIGN.md) is a JSON list with one object per skill::
+``skills.json`` (the public format) is a JSON list with one object per skill::
 
     [{"s0": [x, y, vx, vy], "s_h": [x, y, vx, vy], "support": 12, "expert_success": 0.95,
       "family": "bank_left", "path": [[x, y], ...]}, ...]
@@ -198,5 +198,6 @@ def _synthetic(spec, serve, key, n, num_bank, num_checks):
     success = jax.vmap(success_rate)(hit, angle, speed, noise)
     s0 = jnp.concatenate([jnp.tile(jnp.array([spec.serve_x, 0.0]), (n, 1)), serve_v], -1)
     s_h = jnp.concatenate([hit.position, strike_v], -1)
-    family = jnp.where(banked, jnp.where(hit.position[:, 1] >= 0, 1, 2), 0)
+    side = jnp.where(hit.position[:, 1] >= 0, 1, -1)  # bank_angle's default rim
+    family = analytic.family_of_side(jnp.where(banked, side, 0))
     return s0, s_h, success, family

@@ -1,9 +1,10 @@
 """`python train.py skills`: expert rollouts -> (s0, s_h) -> VQ-VAE -> 15 teachable skills.
 
-Writes ``repels.npz`` (every rolled-out serve: s0, s_h, success), ``regions.json`` (expert
-success per serve region), ``skills.json`` (DESIGN.md's fields), VQ-VAE checkpoints, figures
-(the dataset, codebook usage, one instruction picture per skill as in the paper's Fig. 2 and a
-sheet with all of them) and a report section.
+Writes ``repels.npz`` (every rolled-out serve: s0, s_h, success, family, expert),
+``regions.json`` (expert success per serve region), ``skills.json`` (the fields of
+``mjxcoach.skills.library``), VQ-VAE checkpoints, figures (the dataset, codebook usage, one
+instruction picture per skill as in the paper's Fig. 2 and a sheet with all of them) and a
+report section.
 With ``--from-checkpoint`` it trains nothing: it copies the shipped ``checkpoints/skills/``
 (``skills.json``, ``regions.json``, ``figures/skills_sheet.png``) into the run directory, after
 checking that the library was discovered on this run's table (``_MUST_MATCH``); the study stage
@@ -27,7 +28,7 @@ from mjxcoach.rl import stage as rl_stage
 from mjxcoach.rl.networks import ExpertError
 from mjxcoach.sim import AirHockeyEnv, analytic
 from mjxcoach.skills import collect, discover, vqvae
-from mjxcoach.skills.library import SkillLibrary, load_json, save_json, skill_paths
+from mjxcoach.skills.library import FAMILIES, SkillLibrary, load_json, save_json, skill_paths
 
 SHIPPED_EXPERT = rl_stage.SHIPPED  # checkpoints/experts/
 SHIPPED = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "skills"
@@ -99,6 +100,7 @@ def load_experts(folder, config) -> list:
     else:
         expert, trained, network = networks.load_expert(folder)
         members = [population_lib.Member(trained.sim.reward.aim, expert, trained, network)]
+    env = rl_stage.build_env(population_lib.trained_config(members))  # the same for all
     for m in members:
         key, ours, theirs = table_mismatch(config, m.config)
         if key is not None:
@@ -106,7 +108,7 @@ def load_experts(folder, config) -> list:
                 f"the expert at {folder} ({m.family}) was trained with sim.{key}={theirs!r} but "
                 f"this run has sim.{key}={ours!r}: train experts for this table (python "
                 f"train.py expert --set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
-        networks.check_fits(m.expert, rl_stage.build_env(m.config), folder)
+        networks.check_fits(m.expert, env, folder)
     return members
 
 
@@ -246,8 +248,6 @@ def _skill_table(library: SkillLibrary) -> list[str]:
         "m/s | support | expert success |",
         "|---|---|---|---|---|---|---|",
     ]
-    from mjxcoach.skills.library import FAMILIES
-
     for k in range(library.num_skills):
         s0, sh = np.asarray(library.s0[k]), np.asarray(library.s_h[k])
         lines.append(f"| {k} | {FAMILIES[int(library.family[k])]} | ({s0[2]:.2f}, {s0[3]:.2f}) "
@@ -307,7 +307,6 @@ def instruction_picture(sim_config, library: SkillLibrary, k: int, ax, path=None
     and the puck's expected path from it (dashed, each rim bounce marked) into the goal.
     ``path`` is the skill's path (``library.skill_paths``; computed when not given)."""
     from mjxcoach.sim import render
-    from mjxcoach.skills.library import FAMILIES, skill_paths
 
     s0, sh = np.asarray(library.s0[k]), np.asarray(library.s_h[k])
     if path is None:

@@ -183,16 +183,11 @@ def normalised_serve(serve, serves) -> jax.Array:
                       (serve[..., 1] - ylo) / max(yhi - ylo, 1e-9)], -1)
 
 
-STRATEGIES = ("direct", "bank_left", "bank_right")  # bank off the +y / -y rim
+STRATEGIES = analytic.FAMILIES  # the shot families: direct, bank off the +y / -y rim
 DIRECT_PREFERENCE = 2.0  # initial logit of "direct" over the banks: novices rarely bank
 FAILURE_AVERSION = 0.3  # a failure lowers the used strategy's logit by this x learning_rate
-
-
-def strategy_angles(spec: analytic.TableSpec, position) -> jax.Array:
-    """(..., S) geometric strike angles of the strategies from ``position`` to the goal centre."""
-    return jnp.stack([analytic.direct_angle(spec, position),
-                      analytic.bank_angle(spec, position, 1.0),
-                      analytic.bank_angle(spec, position, -1.0)], -1)
+# (..., S) geometric strike angles of the strategies from a position to the goal centre
+strategy_angles = analytic.family_angles
 
 
 def make_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,

@@ -88,9 +88,7 @@ def sample_rounds(key, config, n: int, angle_sd: float = 0.15):
     serve = jnp.stack([-(lo + (hi - lo) * u[:, 0]), vlo + (vhi - vlo) * u[:, 1]], -1)
     hit = jax.vmap(analytic.serve_to_hit, (None, 0))(spec, serve)
     kind = jax.random.randint(k_kind, (n,), 0, 3)
-    ideal = jnp.stack([analytic.direct_angle(spec, hit.position),
-                       analytic.bank_angle(spec, hit.position, 1.0),
-                       analytic.bank_angle(spec, hit.position, -1.0)], -1)
+    ideal = analytic.family_angles(spec, hit.position)
     angle = jnp.take_along_axis(ideal, kind[:, None], 1)[:, 0]
     angle = angle + angle_sd * jax.random.normal(k_noise, (n,))
     speed = 0.8 + 1.2 * jax.random.uniform(k_speed, (n,))
