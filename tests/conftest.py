@@ -17,6 +17,7 @@ if os.environ.get("MJXCOACH_TEST_XLA_OPT") != "1":
         [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]).strip()
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 # MJXCOACH_JAX_CACHE=/tmp/empty-dir times the suite on a cold cache.
 _CACHE = os.environ.get(
@@ -25,3 +26,17 @@ _CACHE = os.environ.get(
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+# Test files go to worker processes whole (`--dist loadgroup`, one group per file), so a file's
+# module-scoped fixtures are built once. These files compile the same MJX programs (the shipped
+# experts evaluated and rolled out on the same serves at the same sizes): one worker runs them
+# one after another, so each program is compiled once and then read from the persistent cache.
+SHARED_PROGRAMS = {"test_checkpoints.py", "test_skills_stage.py", "test_notebooks.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        name = item.path.name
+        group = "shipped_experts" if name in SHARED_PROGRAMS else name
+        item.add_marker(pytest.mark.xdist_group(group))

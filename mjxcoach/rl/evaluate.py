@@ -19,7 +19,7 @@ import numpy as np
 
 from mjxcoach.rl import constraints as cons
 from mjxcoach.sim import serves as serves_lib
-from mjxcoach.sim.env import FAMILIES, family_of_bank, with_aim
+from mjxcoach.sim.env import FAMILIES, family_of_bank, scan_until, with_aim
 
 
 class EvalResult(NamedTuple):
@@ -58,22 +58,56 @@ def num_eval_steps(config) -> int:
     return int(math.ceil(config.sim.physics.max_time_s / config.sim.physics.control_dt)) + 1
 
 
-class _Step(NamedTuple):
-    """What an evaluation keeps of each env step (not the whole state: MJX data is large)."""
+class _Tally(NamedTuple):
+    """What an evaluation keeps of an episode, accumulated step by step until its first done
+    (not the trajectory: MJX data is large)."""
 
-    goal: jax.Array  # the reward's goal term: a goal of the aimed family, this step
-    goal_any: jax.Array  # info["goal"]: in the goal by any path
+    goal_steps: jax.Array  # steps with the reward's goal term (a goal of the aimed family)
+    goal_time: jax.Array  # sum of their times
+    worst: jax.Array  # (14,) max of each constraint
+    goal_any: jax.Array  # info["goal"] at the done step: in the goal by any path
     bank: jax.Array
-    time: jax.Array
     hit: jax.Array
     hitting_state: jax.Array
-    reward: jax.Array
+    episode_return: jax.Array
+    length: jax.Array  # env steps until the first done
 
 
-def _episode(env, policy, limits, serve, key, num_steps, aim=None):
+def _start(env, serve, key, aim):
     state = env.reset_with_serve(key, serve)
-    if aim is not None:
-        state = with_aim(state, aim)
+    return state if aim is None else with_aim(state, aim)
+
+
+def _episode_tally(env, policy, limits, serve, key, num_steps, aim=None) -> _Tally:
+    """The evaluation of one episode: a while loop that stops at its first done."""
+    state = _start(env, serve, key, aim)
+    base = env.unwrapped
+    c0 = cons.constraints(base.arm_q(state.pipeline_state), base.arm_qd(state.pipeline_state),
+                          limits)
+    zero = jnp.zeros(())
+    tally = _Tally(zero, zero, jnp.full(c0.shape, -jnp.inf), jnp.zeros((), bool),
+                   state.info["bank"], state.info["hit"], state.info["hitting_state"], zero,
+                   jnp.zeros((), jnp.int32))
+
+    def body(carry, _):
+        state, alive, t = carry
+        nstate = env.step(state, policy(state.obs))
+        ps = nstate.pipeline_state
+        c = cons.constraints(base.arm_q(ps), base.arm_qd(ps), limits)
+        goal = nstate.metrics["goal"]
+        t = _Tally(t.goal_steps + goal, t.goal_time + goal * nstate.info["time"],
+                   jnp.maximum(t.worst, c), nstate.info["goal"], nstate.info["bank"],
+                   nstate.info["hit"], nstate.info["hitting_state"], t.episode_return
+                   + nstate.reward, t.length + 1)
+        return (nstate, nstate.done < 0.5, t), None
+
+    (_, _, tally), _ = scan_until(body, (state, jnp.ones((), bool), tally), num_steps,
+                                  lambda carry: ~carry[1], outputs=False)
+    return tally
+
+
+def _episode(env, policy, limits, serve, key, num_steps, aim=None) -> Trajectory:
+    state = _start(env, serve, key, aim)
     base = env.unwrapped
 
     def body(carry, _):
@@ -81,15 +115,13 @@ def _episode(env, policy, limits, serve, key, num_steps, aim=None):
         nstate = env.step(state, policy(state.obs))
         ps = nstate.pipeline_state
         c = cons.constraints(base.arm_q(ps), base.arm_qd(ps), limits)
-        step = _Step(nstate.metrics["goal"], nstate.info["goal"], nstate.info["bank"],
-                     nstate.info["time"], nstate.info["hit"], nstate.info["hitting_state"],
-                     nstate.reward)
-        out = (step, c, alive, base.puck_state(ps), base.arm_q(ps), base.arm_qd(ps))
+        out = (c, alive, base.puck_state(ps), base.arm_q(ps), base.arm_qd(ps))
         return (nstate, alive & (nstate.done < 0.5)), out
 
-    (_, _), (steps, c, alive, puck, q, qd) = jax.lax.scan(
-        body, (state, jnp.ones((), bool)), None, length=num_steps)
-    return steps, Trajectory(puck, q, qd, c, alive)
+    # the steps after the episode's first done are masked by `alive` (zeros: never run)
+    (_, _), (c, alive, puck, q, qd) = scan_until(
+        body, (state, jnp.ones((), bool)), num_steps, lambda carry: ~carry[1])
+    return Trajectory(puck, q, qd, c, alive)
 
 
 def make_evaluate(config, env, policy: Callable, num_steps: int | None = None,
@@ -97,29 +129,24 @@ def make_evaluate(config, env, policy: Callable, num_steps: int | None = None,
     """``evaluate(serves (n, 2), key) -> EvalResult`` for a deterministic ``policy(obs) -> u``.
 
     ``env`` is the expert's env (ATACOM-wrapped :class:`AirHockeyEnv`, no auto-reset) with
-    ``reset_with_serve``; episodes run for ``num_steps`` and count until their first done.
-    ``success`` counts goals of the aimed family (the reward's goal term), ``goal`` any goal.
-    Serves run in vmapped batches of ``batch_size`` (bounded memory for large evaluations).
+    ``reset_with_serve``; episodes run for at most ``num_steps`` and count until their first
+    done. ``success`` counts goals of the aimed family (the reward's goal term), ``goal`` any
+    goal. Serves run in vmapped batches of ``batch_size`` (bounded memory for large
+    evaluations).
     """
     num_steps = num_eval_steps(config) if num_steps is None else num_steps
     limits = cons.from_config(config.sim, config.rl)
 
     def one(serve, key, aim):
-        steps, traj = _episode(env, policy, limits, serve, key, num_steps, aim)
-        alive = traj.alive
-        first_goal = steps.goal * alive
-        goal = jnp.max(first_goal) > 0.5
-        t_goal = jnp.sum(first_goal * steps.time) / jnp.maximum(jnp.sum(first_goal), 1)
-        worst = jnp.max(jnp.where(alive[:, None], traj.constraints, -jnp.inf), axis=0)
-        last = jnp.maximum(jnp.sum(alive) - 1, 0)
-        goal_any = steps.goal_any[last]
-        family = jnp.where(goal_any, family_of_bank(steps.bank[last]), -1)
+        t = _episode_tally(env, policy, limits, serve, key, num_steps, aim)
+        goal = t.goal_steps > 0.5
+        family = jnp.where(t.goal_any, family_of_bank(t.bank), -1)
         return EvalResult(
-            serve=serve, success=goal, goal=goal_any, family=family, hit=steps.hit[last],
-            time_to_goal=jnp.where(goal, t_goal, jnp.nan),
-            max_violation=jnp.maximum(jnp.max(worst), 0.0), worst_constraint=worst,
-            hitting_state=steps.hitting_state[last],
-            episode_return=jnp.sum(steps.reward * alive), episode_length=jnp.sum(alive))
+            serve=serve, success=goal, goal=t.goal_any, family=family, hit=t.hit,
+            time_to_goal=jnp.where(goal, t.goal_time / jnp.maximum(t.goal_steps, 1), jnp.nan),
+            max_violation=jnp.maximum(jnp.max(t.worst), 0.0), worst_constraint=t.worst,
+            hitting_state=t.hitting_state, episode_return=t.episode_return,
+            episode_length=t.length)
 
     def evaluate(serves: jax.Array, key: jax.Array, aim=None) -> EvalResult:
         """``aim`` (int, may be traced): the env's ``info["aim"]`` (default: the config's)."""
@@ -136,7 +163,7 @@ def make_rollout(config, env, policy: Callable, num_steps: int | None = None):
     num_steps = num_eval_steps(config) if num_steps is None else num_steps
     limits = cons.from_config(config.sim, config.rl)
     return lambda serve, key, aim=None: _episode(env, policy, limits, serve, key, num_steps,
-                                                 aim)[1]
+                                                 aim)
 
 
 def summary(result: EvalResult, tolerance: float) -> tuple[dict, dict]:

@@ -71,6 +71,34 @@ def with_aim(state: State, aim) -> State:
 family_of_bank = analytic.family_of_side  # info["bank"] -> index in FAMILIES
 
 
+def scan_until(body, carry, length: int, stop, outputs: bool = True):
+    """``lax.scan(body, carry, None, length)`` that stops once ``stop(carry)`` holds: a
+    ``lax.while_loop`` over at most ``length`` steps, whose per-step outputs go in buffers of
+    ``length`` rows (zeros for the steps not run). Returns (carry, stacked outputs), as the
+    scan; the outputs of the steps run and the carry are the scan's whenever the rest of the
+    scan would not change them, e.g. an episode whose state is frozen (or whose outputs are
+    masked) once it is done. Under ``vmap`` the loop runs until every member stops: a batch of
+    episodes costs its longest one, not the time limit. ``outputs=False``: ``body`` returns
+    no outputs (None), and is traced once instead of twice (the buffers' shapes need a trace).
+    """
+    shapes = jax.eval_shape(body, carry, None)[1] if outputs else None
+    buffers = jax.tree.map(lambda s: jnp.zeros((length, *s.shape), s.dtype), shapes)
+
+    def cond(state):
+        i, carry, _ = state
+        return (i < length) & ~stop(carry)
+
+    def step(state):
+        i, carry, buffers = state
+        carry, out = body(carry, None)
+        buffers = jax.tree.map(lambda b, o: lax.dynamic_update_index_in_dim(b, o, i, 0),
+                               buffers, out)
+        return i + 1, carry, buffers
+
+    _, carry, buffers = lax.while_loop(cond, step, (jnp.zeros((), jnp.int32), carry, buffers))
+    return carry, buffers
+
+
 def in_goal(xy: jax.Array, config) -> jax.Array:
     """Whether the puck centre ``xy`` (..., 2) lies in the goal rectangle."""
     (gx, gy), (sx, sy) = config.goal.center, config.goal.size

@@ -6,7 +6,8 @@ pytree (``None`` for a plain policy): the expert population (through its ATACOM 
 ``mjxcoach.sim.scripted`` with a per-episode aim. Every repel records its family (the path's
 first side rim before the goal, ``mjxcoach.sim.env``). Each
 episode runs until its first ``done`` (goal, puck past the learner or stalled, second touch, time
-limit); after that its state is frozen, so one fixed-length ``lax.scan`` serves every episode.
+limit); after that its state is frozen, so one loop serves every episode, and it stops once
+every episode of the batch is done (``sim.env.scan_until``).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxcoach.sim import serves as serves_lib
-from mjxcoach.sim.env import aim_index, family_of_bank, with_aim
+from mjxcoach.sim.env import aim_index, family_of_bank, scan_until, with_aim
 
 
 class Repels(NamedTuple):
@@ -48,7 +49,8 @@ def make_collect(env, policy, n_steps: int | None = None):
             state = jax.tree.map(lambda old, new: jnp.where(done, old, new), state, nxt)
             return (state, done | (nxt.done > 0)), None
 
-        (state, _), _ = jax.lax.scan(body, (state, jnp.zeros((), bool)), None, length=n_steps)
+        (state, _), _ = scan_until(body, (state, jnp.zeros((), bool)), n_steps,
+                                   lambda carry: carry[1], outputs=False)
         info = state.info
         goal = info["goal"].astype(bool)
         return Repels(info["serve"], info["hitting_state"], goal, info["hit"].astype(bool),
