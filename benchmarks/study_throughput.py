@@ -11,8 +11,13 @@ Side by side in one run:
 * **numpy** - a plain NumPy + Python-loop implementation of the same protocol, ZPDES teacher,
   learner and analytic round model (written here, for this comparison), one participant-round at
   a time;
-* **agreement** - how often the analytic and MJX round models give the same outcome on random
-  learner-like rounds.
+* **power** - ``mjxcoach.teach.power.make_sweep``: R replications of the 28-participant study
+  for every learner theory (``teach.power.learners``) in one compiled function, ``--power-chunk``
+  replications per call, reduced to each participant's improvement and skills mastered (what
+  the power and sensitivity tables need); the time of all R, after compilation;
+* **agreement** - how often the analytic and MJX round models give the same outcome on
+  learner-like rounds: ``--agreement`` rounds of a simulated study per learner theory
+  (``mjx_rounds.learner_rounds``), and as many random ones (``mjx_rounds.sample_rounds``).
 
 Times are after compilation (best of ``--repeats``); compile times are reported separately.
 The 1,000-replication figure is the time of the analytic call with R = 1000.
@@ -22,6 +27,8 @@ The 1,000-replication figure is the time of the analytic call with R = 1000.
     python benchmarks/study_throughput.py --replications 1 10 --skip-mjx --agreement 0   # CPU
     python benchmarks/study_throughput.py --replications 1 --mjx-replications 0 --agreement 256
         # CPU: the analytic-vs-MJX agreement without a whole MJX study
+    python benchmarks/study_throughput.py --replications 1 --skip-mjx --power 100000
+        # the power sweep: 100,000 replications x both learner theories
 """
 
 from __future__ import annotations
@@ -43,8 +50,8 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 from mjxcoach.config import get_config  # noqa: E402
 from mjxcoach.sim import analytic  # noqa: E402
 from mjxcoach.skills.library import synthetic_library  # noqa: E402
-from mjxcoach.teach import curricula, learners, study  # noqa: E402
-from mjxcoach.teach.config import LEARNER_FIELDS  # noqa: E402
+from mjxcoach.teach import curricula, learners, power, study  # noqa: E402
+from mjxcoach.teach.config import STRATEGY_FIELDS  # noqa: E402
 
 # ---------------------------------------------------------------- NumPy + Python-loop reference
 
@@ -184,11 +191,11 @@ class NumpyStudy:
     # learner -----------------------------------------------------------------------------------
     def sample_params(self, n):
         out = []
-        pop = self.c.teach.learner
-        draws = {name: self.rng.standard_normal(n) for name in LEARNER_FIELDS}
+        pop = self.c.teach.learner.strategy
+        draws = {name: self.rng.standard_normal(n) for name in STRATEGY_FIELDS}
         for i in range(n):
             p = {}
-            for name, kind in LEARNER_FIELDS.items():
+            for name, kind in STRATEGY_FIELDS.items():
                 m, s = pop[name]
                 z = draws[name][i]
                 if kind == "positive":
@@ -332,6 +339,9 @@ def main(argv=None):
     ap.add_argument("--skip-mjx", action="store_true")
     ap.add_argument("--numpy-studies", type=int, default=1, help="studies for the NumPy loop")
     ap.add_argument("--agreement", type=int, default=1024, help="rounds (0: skip)")
+    ap.add_argument("--power", type=int, default=0,
+                    help="replications of the power sweep (0: skip)")
+    ap.add_argument("--power-chunk", type=int, default=20000, help="replications per call")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true", help="also print JSON lines")
     ap.add_argument("--out", default=None, help="write all rows as JSON to this file")
@@ -376,6 +386,29 @@ def main(argv=None):
                                                                    outcomes[r][-1]))
                                                if len(outcomes[r]) > 1 else None))
 
+    if args.power:
+        c = get_config("quick", {"teach.power.replications": args.power,
+                                 "teach.power.per_group": (protocol.participants_per_group,)})
+        chunk = min(args.power_chunk, args.power)
+        sweep, names, _ = power.make_sweep(c, library, protocol.participants_per_group)
+        keys = jax.random.split(jax.random.PRNGKey(0), args.power)
+        t0 = time.perf_counter()
+        compiled = sweep.lower(keys[:chunk]).compile()
+        compile_s = time.perf_counter() - t0
+        best = math.inf
+        for _ in range(max(1, min(args.repeats, 2))):
+            t0 = time.perf_counter()
+            parts = [jax.device_get(compiled(keys[i:i + chunk])[0])
+                     for i in range(0, args.power - chunk + 1, chunk)]
+            best = min(best, time.perf_counter() - t0)
+        done = chunk * len(parts)
+        improvement = np.concatenate(parts, 2)
+        record(model="power", replications=done, learners=list(names), chunk=chunk,
+               compile_s=compile_s, seconds=best,
+               participant_rounds_per_s=done * len(names) * rounds_per_study / best,
+               success_rate=float("nan"),
+               mean_improvement={n: float(improvement[i].mean()) for i, n in enumerate(names)})
+
     ref = NumpyStudy(config, library, seed=0)
     t0 = time.perf_counter()
     outcomes = [ref.run(protocol) for _ in range(args.numpy_studies)]
@@ -385,12 +418,23 @@ def main(argv=None):
            success_rate=float(np.mean(outcomes)))
 
     if args.agreement and not args.skip_mjx:
-        serve, strike = mjx_rounds.sample_rounds(jax.random.PRNGKey(7), config, args.agreement)
+        sources = {"random": mjx_rounds.sample_rounds(jax.random.PRNGKey(7), config,
+                                                      args.agreement)}
+        for name in learners.THEORIES:
+            sources[name] = mjx_rounds.learner_rounds(jax.random.PRNGKey(8), config, library,
+                                                      name, args.agreement)
+        # one call for every source: one compilation of the MJX rounds
+        serve = jnp.concatenate([v[0] for v in sources.values()])
+        strike = jnp.concatenate([v[1] for v in sources.values()])
         t0 = time.perf_counter()
-        frac, analytic, physics = mjx_rounds.agreement(config, serve, strike, round_fn)
-        record(model="agreement", rounds=args.agreement, agreement=float(frac),
-               analytic_success=float(jnp.mean(analytic)), mjx_success=float(jnp.mean(physics)),
-               seconds=time.perf_counter() - t0)
+        _, analytic, physics = mjx_rounds.agreement(config, serve, strike, round_fn)
+        seconds = time.perf_counter() - t0
+        for i, name in enumerate(sources):
+            a = np.asarray(analytic)[i * args.agreement:(i + 1) * args.agreement]
+            m = np.asarray(physics)[i * args.agreement:(i + 1) * args.agreement]
+            record(model="agreement", learner=name, rounds=args.agreement,
+                   agreement=float(np.mean(a == m)), analytic_success=float(a.mean()),
+                   mjx_success=float(m.mean()), seconds=seconds)
 
     numpy_rate = next(r["participant_rounds_per_s"] for r in rows if r["model"] == "numpy")
     print(f"\nstudy throughput on {device.device_kind} ({device.platform}), "
@@ -401,18 +445,27 @@ def main(argv=None):
     for r in rows:
         if r["model"] == "agreement":
             continue
-        name = r["model"] + (f" L={r['lookahead']}" if "lookahead" in r else "")
+        name = r["model"] + (f" L={r['lookahead']}" if "lookahead" in r else "") + (
+            f" x{len(r['learners'])}" if "learners" in r else "")
         print(f"{name:<10}{r['replications']:>6}{r['compile_s']:>11.1f}{r['seconds']:>10.3f}"
               f"{r['participant_rounds_per_s']:>14.3g}"
               f"{r['participant_rounds_per_s'] / numpy_rate:>10.1f}{r['success_rate']:>9.3f}")
     for r in rows:
         if r["model"] == "agreement":
-            print(f"analytic vs MJX outcome agreement: {r['agreement']:.3f} over {r['rounds']} "
-                  f"rounds (success {r['analytic_success']:.3f} vs {r['mjx_success']:.3f})")
+            print(f"analytic vs MJX outcome agreement, {r['learner']} rounds: "
+                  f"{r['agreement']:.3f} over {r['rounds']} rounds (success "
+                  f"{r['analytic_success']:.3f} vs {r['mjx_success']:.3f})")
     thousand = [r for r in rows if r["model"] == "analytic" and r["replications"] == 1000]
     if thousand:
         print(f"1,000 replications of the {protocol.num_participants}-participant study "
               f"(analytic): {thousand[0]['seconds']:.2f} s after compilation")
+    for r in rows:
+        if r["model"] == "power":
+            numpy_s = r["replications"] * len(r["learners"]) * rounds_per_study / numpy_rate
+            print(f"power sweep: {r['replications']:,} replications x {len(r['learners'])} "
+                  f"learner theories in {r['seconds']:.2f} s after a {r['compile_s']:.1f} s "
+                  f"compile ({numpy_s / r['seconds']:.3g}x the NumPy loop's "
+                  f"{numpy_s:.3g} s, extrapolated)")
     if args.out:
         pathlib.Path(args.out).write_text(json.dumps(
             {"date": str(datetime.date.today()), "device": device.device_kind, "rows": rows},

@@ -16,6 +16,7 @@ from typing import Any
 import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from tqdm import tqdm
 
 from mjxcoach.config import ConfigError
 
@@ -61,3 +62,26 @@ def shard_batch(tree: Any, mesh: Mesh, axis: int = 0) -> Any:
 
 def replicate(tree: Any, mesh: Mesh) -> Any:
     return jax.device_put(tree, replicated(mesh))
+
+
+def map_chunks(fn, keys, chunk: int, devices: int | None = None, progress: bool = True,
+               desc: str = "chunks") -> list:
+    """``[jax.device_get(fn(batch)) for batch in chunks of keys]``: ``chunk`` keys per call (0 =
+    all in one call; rounded up to a multiple of the devices, each call sharded over them; the
+    last call padded with the last key so every call has the compiled shape). The caller trims
+    the padding (results for ``len(keys)`` keys come first, in order)."""
+    mesh = make_mesh(devices)
+    n_devices = mesh.devices.size
+    total = len(keys)
+    chunk = total if chunk == 0 else min(int(chunk), total)
+    chunk = -(-max(chunk, 1) // n_devices) * n_devices
+    pad = -(-total // chunk) * chunk - total
+    if pad:
+        keys = jax.numpy.concatenate([keys, jax.numpy.repeat(keys[-1:], pad, 0)])
+    parts = []
+    for start in tqdm(range(0, total, chunk), desc=desc, disable=not progress, unit="chunk"):
+        batch = keys[start:start + chunk]
+        if n_devices > 1:
+            batch = shard_batch(batch, mesh)
+        parts.append(jax.device_get(fn(batch)))
+    return parts

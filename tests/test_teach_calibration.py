@@ -21,16 +21,16 @@ def setup():
     library = synthetic_library(config, 4, jax.random.PRNGKey(config.seed + 1),
                                 config.teach.library.bank_fraction)
     estimate = calibration.make_estimate(config, library, chunk=2)  # one compile for all tests
-    base = learners.population_from_config(config.teach.learner)
+    base = learners.population_from_config(config.teach.learner.strategy)
     return config, library, estimate, base
 
 
 def test_array_population_draws_the_config_population():
     config = get_config("quick")
     key = jax.random.PRNGKey(3)
-    from_config = learners.sample_params(key, config.teach.learner, 20)
+    from_config = learners.sample_params(key, config.teach.learner.strategy, 20)
     from_arrays = jax.jit(learners.sample_population, static_argnums=2)(
-        key, learners.population_from_config(config.teach.learner), 20)
+        key, learners.population_from_config(config.teach.learner.strategy), 20)
     for a, b in zip(from_config, from_arrays):
         np.testing.assert_allclose(a, b, rtol=1e-5)
 
@@ -105,11 +105,10 @@ def test_without_trust_or_imitation_instructions_stop_helping(setup):
     assert e.cohens_d[1, 0] > e.cohens_d[0, 0]
 
 
-def test_paper_calibrated_population_is_a_named_alternative():
-    config = get_config("quick", ["teach.learner=paper_calibrated"])
+def test_population_fitted_to_the_paper_is_a_named_alternative():
+    config = get_config("quick", ["teach.learner.strategy=fitted_to_paper"])
     default = get_config("quick")
-    assert config.teach.learner.learning_rate == (0.3, 0.5)
-    assert config.teach.learner.generalisation == (0.18, 0.3)
-    changed = [k for k in default.teach.learner if config.teach.learner[k] !=
-               default.teach.learner[k]]
+    fitted, base = config.teach.learner.strategy, default.teach.learner.strategy
+    assert fitted.learning_rate == (0.3, 0.5) and fitted.generalisation == (0.18, 0.3)
+    changed = [k for k in base if fitted[k] != base[k]]
     assert sorted(changed) == ["generalisation", "learning_rate"]

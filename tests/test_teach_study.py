@@ -6,12 +6,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjxcoach import pipeline
+from mjxcoach import pipeline, sharding
 from mjxcoach.config import ConfigError, get_config
 from mjxcoach.io.rundir import open_run_dir
 from mjxcoach.sim import analytic
 from mjxcoach.skills.library import learner_hitting_states, synthetic_library
-from mjxcoach.teach import curricula, learners, questionnaires, stage, study, zpdes
+from mjxcoach.teach import curricula, learners, power, questionnaires, stage, study, zpdes
 from mjxcoach.teach.config import GROUPS
 
 TINY = {"teach.protocol.practice": 2, "teach.protocol.trial": 8, "teach.protocol.training": 24,
@@ -220,7 +220,7 @@ def test_bad_questionnaires_fail_before_the_study_is_simulated(tmp_path, monkeyp
     def simulate(*args, **kwargs):
         raise AssertionError("simulated a study before reading --questionnaires")
 
-    monkeypatch.setattr(stage, "simulate_replications", simulate)
+    monkeypatch.setattr(power, "run_sweep", simulate)
     config = get_config("quick", TINY)
     path = tmp_path / "answers.csv"
     path.write_text("participant,group\np1,random\n")
@@ -250,7 +250,7 @@ def test_chunk_changes_the_calls_not_the_replications(monkeypatch):
         return chunks
 
     monkeypatch.setattr(study, "make_study", make_study)
-    monkeypatch.setattr(stage, "tqdm", tqdm)
+    monkeypatch.setattr(sharding, "tqdm", tqdm)
     config = get_config("quick", TINY)
     assert config.teach.power.chunk == 25
     results = {}
@@ -356,9 +356,9 @@ def test_vmapped_zpdes_sweep_matches_separate_studies():
 def test_learner_follows_instruction_and_learns_from_success(tiny):
     config, library, _, _ = tiny
     spec = analytic.table_spec(config.sim)
-    inner = learners.make_learner(spec, curricula.serve_range(config.sim), 5, 100)
+    inner = learners.make_strategy_learner(spec, curricula.serve_range(config.sim), 5, 100)
     learner = learners.Learner(inner.init, jax.jit(inner.act), jax.jit(inner.update))
-    params = learners.sample_params(jax.random.PRNGKey(0), config.teach.learner, 1)
+    params = learners.sample_params(jax.random.PRNGKey(0), config.teach.learner.strategy, 1)
     params = jax.tree.map(lambda x: x[0], params)._replace(
         motor_noise=jnp.float32(1e-6), exploration=jnp.float32(1e-6),
         speed_noise=jnp.float32(1e-6), trust=jnp.float32(1.0))
@@ -394,9 +394,9 @@ def test_trust_changes_only_when_the_instruction_is_followed(tiny):
     or not shown."""
     config, library, _, _ = tiny
     spec = analytic.table_spec(config.sim)
-    learner = learners.make_learner(spec, curricula.serve_range(config.sim), 5, 100)
+    learner = learners.make_strategy_learner(spec, curricula.serve_range(config.sim), 5, 100)
     params = jax.tree.map(lambda x: x[0], learners.sample_params(
-        jax.random.PRNGKey(0), config.teach.learner, 1))._replace(
+        jax.random.PRNGKey(0), config.teach.learner.strategy, 1))._replace(
         trust=jnp.float32(0.5), trust_gain=jnp.float32(0.2), trust_loss=jnp.float32(0.4))
     state = learner.init(params, jax.random.PRNGKey(1))
     serve, s_h = library.s0[0, 2:4], library.s_h[0]
@@ -423,10 +423,14 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
     run = open_run_dir(tmp_path / "sim", config)
     section = stage.run(config, run, pipeline.StageOptions())
     for name in ("rounds.csv", "summary.csv", "anova.csv", "tukey.csv", "mastered.csv",
-                 "mastered_test.csv", "power.csv", "paper_vs_simulated.csv",
-                 "figures/improvement.png", "figures/learning_curves.png",
-                 "figures/skill_selection.png"):
+                 "mastered_test.csv", "power.csv", "power_n80.csv", "sensitivity.csv",
+                 "paper_vs_simulated.csv", "figures/improvement.png", "figures/power.png",
+                 "figures/learning_curves.png", "figures/skill_selection.png"):
         assert (run.path / name).exists(), name
+    # power and sensitivity for both learner theories, the study's own first
+    power_rows = pd.read_csv(run.path / "power.csv")
+    assert power_rows["learner"].unique().tolist() == ["strategy", "motor"]
+    assert "Sensitivity" in section and "80 % power" in section
     # the library: the shipped checkpoints/skills/ once it ships, else a synthetic one
     expected = "skills/skills.json" if stage.SHIPPED_LIBRARY.exists() else "synthetic library"
     assert expected in section and "figures/improvement.png" in section

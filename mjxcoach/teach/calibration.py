@@ -1,4 +1,5 @@
-"""Calibrate the simulated learner population toward the paper's measured effects.
+"""Fit the strategy learner's population to the paper's measured effects (a named, labelled
+alternative: what is fitted to the paper's numbers cannot then be checked against them).
 
 The paper (section VII-A; 28 people, 4 groups of 7) reports a 2x2 ANOVA on the success-rate
 improvement: skill decomposition F(1,24) = 4.858, p = 0.037, eta^2 = 0.146 (Tukey, yes vs no:
@@ -7,7 +8,7 @@ p = 0.080, eta^2 = 0.100. Those are one study's draws; here a candidate populati
 results are estimated over R replications of the whole simulated study::
 
     estimate = make_estimate(config, library)                  # compiles lazily, once per shape
-    base = learners.population_from_config(config.teach.learner)
+    base = learners.population_from_config(config.teach.learner.strategy)
     candidates = grid(base, learning_rate=(0.2, 0.3, 0.4),
                       generalisation=(0.15, 0.2, 0.25))           # Population, leaves (9,)
     expected = estimate(key, candidates, replications=50)    # Expected, leaves (9, ...)
@@ -30,8 +31,8 @@ paper's d = 0.833 from its F = 4.858 (so the paper's other effects have |d| = 0.
 
 :func:`loss` (documented there) is the squared error of the mean eta^2 against the paper's,
 infinite where the decomposition groups do not improve more on average, optionally plus a
-weighted :func:`distance` from a reference population to break ties. The ``paper_calibrated``
-population of ``teach.config.NAMED`` is ``search`` over
+weighted :func:`distance` from a reference population to break ties. The ``fitted_to_paper``
+strategy population of ``teach.config.NAMED`` is ``search`` over
 ``grid(base, learning_rate=(0.2, 0.25, ..., 0.55), generalisation=(0.12, 0.14, 0.16, 0.18,
 0.2, 0.22, 0.25, 0.28))`` with ``PRNGKey(3)``, 150 replications, ``reference=base``,
 ``prior_weight=1e-3``, on the quick config's synthetic library (``stage.find_library`` without
@@ -54,7 +55,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxcoach.teach import learners, stats, study
-from mjxcoach.teach.config import GROUPS, LEARNER_FIELDS
+from mjxcoach.teach.config import GROUPS, STRATEGY_FIELDS
 
 # Section VII-A, in stats.EFFECTS order (decomposition, bandit, decomposition:bandit); F(1, 24).
 PAPER_ETA2 = np.array([0.146, 0.035, 0.100])
@@ -117,7 +118,7 @@ def distance(candidates: learners.Population, reference: learners.Population) ->
     ``bias`` (so doubling a median costs the same whatever its size)."""
     scale = {"positive": np.log, "unit": lambda p: np.log(p / (1 - p)), "normal": lambda x: x}
     total = 0.0
-    for name, kind in LEARNER_FIELDS.items():
+    for name, kind in STRATEGY_FIELDS.items():
         f = scale[kind]
         c = np.asarray(getattr(candidates.median, name), np.float64)
         r = np.asarray(getattr(reference.median, name), np.float64)
@@ -162,7 +163,8 @@ def make_estimate(config, library, per_group: int | None = None, round_fn=None,
     n = protocol.participants_per_group
     alpha = float(config.teach.power.alpha)
 
-    simulate = study.make_study(config, library, protocol, round_fn)
+    strategy = learners.make_learner(config, protocol.num_rounds, "strategy")
+    simulate = study.make_study(config, library, protocol, round_fn, learner=strategy)
 
     def one_study(key, population):
         out = study.outcomes(simulate(key, learner_population=population))
@@ -186,10 +188,10 @@ def make_estimate(config, library, per_group: int | None = None, round_fn=None,
 
 
 def _broadcast(base: learners.Population, size: int, medians: dict) -> learners.Population:
-    unknown = set(medians) - set(LEARNER_FIELDS)
+    unknown = set(medians) - set(STRATEGY_FIELDS)
     if unknown:
         raise ValueError(f"unknown learner field(s) {sorted(unknown)}: expected some of "
-                         f"{', '.join(LEARNER_FIELDS)}")
+                         f"{', '.join(STRATEGY_FIELDS)}")
     median = base.median._replace(**{k: jnp.asarray(v, jnp.float32) for k, v in medians.items()})
     return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (size,)),
                         learners.Population(median, base.spread))
@@ -228,13 +230,13 @@ def medians_of(candidates: learners.Population, index: int, names) -> dict[str, 
     return {k: float(getattr(candidates.median, k)[index]) for k in names}
 
 
-# The search behind teach.config.NAMED["learner"]["paper_calibrated"] (see the module docstring).
+# The search behind teach.config.NAMED["learner.strategy"]["fitted_to_paper"] (module docstring).
 PAPER_GRID = {"learning_rate": (0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55),
               "generalisation": (0.12, 0.14, 0.16, 0.18, 0.2, 0.22, 0.25, 0.28)}
 
 
 def main(argv=None) -> dict:
-    """Rerun the ``paper_calibrated`` search on the quick config's synthetic library, then check
+    """Rerun the ``fitted_to_paper`` search on the quick config's synthetic library, then check
     the default population against the best on ``--check`` fresh replications (other keys), on
     the synthetic and the shipped library; print and optionally write the figures as JSON."""
     from mjxcoach.config import get_config  # noqa: PLC0415 - only for the command line
@@ -250,7 +252,7 @@ def main(argv=None) -> dict:
     synthetic = library_lib.synthetic_library(
         config, config.teach.library.num_synthetic, jax.random.PRNGKey(config.seed + 1),
         config.teach.library.bank_fraction)
-    base = learners.population_from_config(config.teach.learner)
+    base = learners.population_from_config(config.teach.learner.strategy)
     candidates = grid(base, **PAPER_GRID)
     t0 = time.perf_counter()
     result = search(make_estimate(config, synthetic), jax.random.PRNGKey(3), candidates,
@@ -270,7 +272,7 @@ def main(argv=None) -> dict:
         libraries["shipped"] = library_lib.load_json(SHIPPED_LIBRARY)
     for name, library in libraries.items():
         e = make_estimate(config, library, chunk=2)(jax.random.PRNGKey(7), pair, args.check)
-        for i, who in enumerate(("default", "paper_calibrated")):
+        for i, who in enumerate(("default", "fitted_to_paper")):
             row = {f: np.round(np.asarray(getattr(e, f)[i]), 4).tolist()
                    for f in ("eta2", "eta2_sem", "cohens_d", "power", "improvement",
                              "mastered")}

@@ -4,12 +4,14 @@ The table, serve range, goal and time limit come from the ``sim`` section (``sim
 ``sim.serve``, ``sim.goal``, ``sim.physics.max_time_s``); the simulated person intercepts the
 puck on the hitting line of the scripted striker (``mjxcoach.sim.scripted.default_striker``).
 
-Learner population (``teach.learner.*``): each field is ``(median, spread)``; a participant's
-value is drawn as ``median * exp(spread * N(0, 1))`` for positive quantities and
-``sigmoid(logit(median) + spread * N(0, 1))`` for the fractions in (0, 1) (``trust``,
-``naivety``); ``bias`` is ``(mean, sd)`` of a normal in radians. See ``mjxcoach.teach.learners``.
-``--set teach.learner=paper_calibrated`` picks the population calibrated toward the paper's
-effects (``NAMED`` below; ``mjxcoach.teach.calibration``).
+Learners (``teach.learner``): ``model`` names the learner theory of the study (``THEORIES``:
+``strategy`` or ``motor``, see ``mjxcoach.teach.learners``), and ``teach.learner.<model>`` is
+its population: each field is ``(median, spread)``; a participant's value is drawn as
+``median * exp(spread * N(0, 1))`` for positive quantities and ``sigmoid(logit(median) + spread
+* N(0, 1))`` for the fractions in (0, 1); ``bias`` is ``(mean, sd)`` of a normal in radians.
+``--set teach.learner.strategy=fitted_to_paper`` picks a strategy population fitted to the
+paper's eta^2 (``NAMED`` below; ``mjxcoach.teach.calibration``): it is no evidence for the model
+when compared with the paper.
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ from mjxcoach.config import require, require_choice, require_positive, require_r
 GROUPS = ("random", "partition", "random_skill", "play_to_coach")
 STAGES = ("practice", "trial", "training", "evaluation")
 
-# learner field -> "positive" | "unit" | "normal" (how `(median, spread)` is drawn)
-LEARNER_FIELDS = {
+# learner field -> "positive" | "unit" | "normal" (how `(median, spread)` is drawn); the priors
+# behind the defaults are in mjxcoach.teach.learners
+STRATEGY_FIELDS = {
     "motor_noise": "positive",  # rad, angular sd of the strike at the reference serve speed
     "speed_noise": "positive",  # log-sd of the strike speed
     "learning_rate": "unit",  # step toward a successful strike, at the trained serve
@@ -38,6 +41,22 @@ LEARNER_FIELDS = {
     "bias": "normal",  # rad, personal offset of the initial aim
     "preferred_speed": "positive",  # m/s, initial strike speed
 }
+MOTOR_FIELDS = {
+    "angle_sd": "positive",  # rad, initial angular sd of the strike at the reference serve speed
+    "angle_sd_floor": "positive",  # rad, the sd it tends to with practice
+    "speed_sd": "positive",  # initial log-sd of the strike speed
+    "speed_sd_floor": "positive",  # the log-sd it tends to with practice
+    "miss": "unit",  # initial probability of missing the interception
+    "practice_rate": "positive",  # exponent of the power law of practice
+    "transfer": "unit",  # fraction of a trial of one family that counts for the others
+    "bias": "normal",  # rad, initial constant aiming error (shrinks with practice)
+    "trust": "unit",  # initial trust in the instruction (probability of following it)
+    "trust_gain": "unit",  # trust += gain * (1 - trust) after a followed instruction succeeds
+    "trust_loss": "unit",  # trust -= loss * trust after it fails
+    "preferred_speed": "positive",  # m/s, strike speed when playing its own way
+    "value_rate": "unit",  # step of its success estimate of a family after trying it
+}
+THEORIES = {"strategy": STRATEGY_FIELDS, "motor": MOTOR_FIELDS}
 
 
 def default_config() -> ml_collections.ConfigDict:
@@ -69,52 +88,64 @@ def default_config() -> ml_collections.ConfigDict:
     c.rounds.lookahead = 1
 
     c.learner = ml_collections.ConfigDict()
-    c.learner.kernel_grid = 5  # kernel centres per axis of the (|vx|, vy) serve space
-    c.learner.motor_noise = (0.05, 0.3)
-    c.learner.speed_noise = (0.1, 0.3)
-    c.learner.learning_rate = (0.35, 0.5)
-    c.learner.generalisation = (0.25, 0.3)
-    c.learner.trust = (0.8, 0.5)
-    c.learner.trust_gain = (0.1, 0.5)
-    c.learner.trust_loss = (0.05, 0.5)
-    c.learner.imitation = (0.5, 0.5)
-    c.learner.exploration = (0.03, 0.3)
-    c.learner.frustration = (0.2, 0.5)
-    c.learner.fatigue = (0.1, 0.5)
-    c.learner.naivety = (0.9, 0.5)
-    c.learner.bias = (0.0, 0.3)
-    c.learner.preferred_speed = (1.4, 0.2)
+    c.learner.model = "strategy"  # the study's learner theory: strategy | motor
+    c.learner.kernel_grid = 5  # strategy: kernel centres per axis of the (|vx|, vy) serve space
+    s = c.learner.strategy = ml_collections.ConfigDict()
+    s.motor_noise = (0.05, 0.3)
+    s.speed_noise = (0.1, 0.3)
+    s.learning_rate = (0.35, 0.5)
+    s.generalisation = (0.25, 0.3)
+    s.trust = (0.8, 0.5)
+    s.trust_gain = (0.1, 0.5)
+    s.trust_loss = (0.05, 0.5)
+    s.imitation = (0.5, 0.5)
+    s.exploration = (0.03, 0.3)
+    s.frustration = (0.2, 0.5)
+    s.fatigue = (0.1, 0.5)
+    s.naivety = (0.9, 0.5)
+    s.bias = (0.0, 0.3)
+    s.preferred_speed = (1.4, 0.2)
+    m = c.learner.motor = ml_collections.ConfigDict()
+    m.angle_sd = (0.3, 0.3)
+    m.angle_sd_floor = (0.06, 0.3)
+    m.speed_sd = (0.25, 0.3)
+    m.speed_sd_floor = (0.1, 0.3)
+    m.miss = (0.1, 0.5)
+    m.practice_rate = (0.4, 0.3)
+    m.transfer = (0.3, 0.5)
+    m.bias = (0.0, 0.1)
+    m.trust = (0.8, 0.5)
+    m.trust_gain = (0.1, 0.5)
+    m.trust_loss = (0.05, 0.5)
+    m.preferred_speed = (1.4, 0.2)
+    m.value_rate = (0.2, 0.5)
 
     c.power = ml_collections.ConfigDict()
     c.power.replications = 50  # whole studies simulated for the power table
     c.power.chunk = 25  # replications per compiled call (0: all in one call); memory, not results
     c.power.per_group = (4, 7, 10, 15)  # participants per group to evaluate power at
     c.power.alpha = 0.05
+    # learner variants of the power and sensitivity sweep: a theory (teach.learner.model's
+    # choices), optionally ":" one of its NAMED populations ("strategy:fitted_to_paper")
+    c.power.learners = ("strategy", "motor")
+    # ZPDES settings swept besides teach.zpdes: (zone_size, window, tau, temperature) each
+    c.power.zpdes = ()
     return c
 
 
 # Named alternatives for whole sub-sections (mjxcoach.config.set_value expands them into these
-# dotted overrides): `--set teach.learner=paper_calibrated`.
+# dotted overrides): `--set teach.learner.strategy=fitted_to_paper`.
 #
-# paper_calibrated: the default novice with slower, more serve-specific learning, whose expected
-# effects on the improvement match the paper's decomposition effect. Obtained with
-# mjxcoach.teach.calibration on the synthetic library (quick config, seed 0, 15 skills, 7 per
-# group, analytic rounds): an 8 x 8 grid of learning_rate (0.2 ... 0.55) x generalisation
-# (0.12 ... 0.28) medians, 150 replications each (common keys), loss = squared error of the
-# mean eta^2 (decomposition, bandit, interaction) against the paper's (0.146, 0.035, 0.100),
-# decomposition groups required to improve more, + 1e-3 x squared log/logit distance from the
-# default medians (the eta^2 targets alone leave a ridge of equally good candidates). Checked
-# on 500 fresh replications (PRNGKey(7); default -> paper_calibrated; paper): mean eta^2
-# decomposition 0.068 -> 0.150 (0.146), bandit 0.035 -> 0.034 (0.035), interaction 0.035 ->
-# 0.032 (0.100: no population median tried reaches it); Cohen's d decomposition 0.39 -> 0.76
-# (0.833); power at p < 0.05 for decomposition 0.17 -> 0.46; skills mastered partition 10.8 ->
-# 8.4, Play-to-Coach 14.8 -> 14.7 (Table I: 5.0, 8.0). `python -m mjxcoach.teach.calibration
-# --out benchmarks/results/cpu/calibration.json` reruns the search and the check (about 4 min
-# on 2 CPU cores); with the shipped skill library the check gives decomposition 0.044 -> 0.103.
+# fitted_to_paper: FITTED TO THE PAPER'S OWN ETA^2, so a comparison with the paper made with it
+# is no evidence for the model (mjxcoach.teach.compare); it shows what the strategy learner
+# needs to reproduce the paper's effect sizes: slower, more serve-specific learning. Found by
+# mjxcoach.teach.calibration (grid search over the learning_rate x generalisation medians, loss
+# = squared error of the expected eta^2 against the paper's; the module docstring says how);
+# `python -m mjxcoach.teach.calibration --out FILE` reruns it and its check.
 NAMED = {
-    "learner": {
-        "paper_calibrated": {"learner.learning_rate": (0.3, 0.5),
-                             "learner.generalisation": (0.18, 0.3)},
+    "learner.strategy": {
+        "fitted_to_paper": {"learner.strategy.learning_rate": (0.3, 0.5),
+                            "learner.strategy.generalisation": (0.18, 0.3)},
     },
 }
 
@@ -151,16 +182,37 @@ def validate(c: ml_collections.ConfigDict) -> None:
             "must be an integer in [1, 8]: rounds per call of the round model, which plays "
             "2^L - 1 rounds for L")
     require_range(c, p, "power.alpha", 1e-6, 0.5)
+    require(all(isinstance(v, str) for v in c.power.learners), "teach.power.learners",
+            c.power.learners, "must be names like 'strategy', 'motor', 'strategy:fitted_to_paper'")
+    for variant in c.power.learners:
+        model, _, population = variant.partition(":")
+        require(model in THEORIES, "teach.power.learners", c.power.learners,
+                f"{variant!r}: the theory must be one of {', '.join(THEORIES)}")
+        named = NAMED.get(f"learner.{model}", {})
+        require(not population or population in named, "teach.power.learners",
+                c.power.learners, f"{variant!r}: the {model} learner's named populations are "
+                f"{', '.join(named) or 'none'}")
+    for setting in c.power.zpdes:
+        require(len(setting) == 4 and all(isinstance(v, int | float) for v in setting),
+                "teach.power.zpdes", c.power.zpdes,
+                "must be (zone_size, window, tau, temperature) tuples")
+        require(int(setting[1]) % 2 == 0, "teach.power.zpdes", c.power.zpdes,
+                f"{setting!r}: the window (second number) must be even (eq. 6)")
     per_group = tuple(c.power.per_group)
     require(len(per_group) > 0 and all(isinstance(n, int) and n >= 2 for n in per_group),
             "teach.power.per_group", c.power.per_group, "must be integers >= 2")
-    for name, kind in LEARNER_FIELDS.items():
-        value = tuple(c.learner[name])
-        field = f"teach.learner.{name}"
-        require(len(value) == 2, field, value, "must be (median, spread)")
-        centre, spread = value
-        require(spread >= 0, field, value, "the spread (second number) must be >= 0")
-        if kind == "positive":
-            require(centre > 0, field, value, "the median (first number) must be > 0")
-        elif kind == "unit":
-            require(0 < centre < 1, field, value, "the median (first number) must be in (0, 1)")
+    require_choice(c, p, "learner.model", tuple(THEORIES))
+    for theory, fields in THEORIES.items():
+        for name, kind in fields.items():
+            _require_prior(c.learner[theory][name], f"teach.learner.{theory}.{name}", kind)
+
+
+def _require_prior(value, field: str, kind: str) -> None:
+    value = tuple(value)
+    require(len(value) == 2, field, value, "must be (median, spread)")
+    centre, spread = value
+    require(spread >= 0, field, value, "the spread (second number) must be >= 0")
+    if kind == "positive":
+        require(centre > 0, field, value, "the median (first number) must be > 0")
+    elif kind == "unit":
+        require(0 < centre < 1, field, value, "the median (first number) must be in (0, 1)")

@@ -1,62 +1,96 @@
 """Simulated learners: the person who repels the served puck (the paper's (pi_l, U)).
 
-A learner is three pure functions (optax style), with the participant's parameters inside the
-state so that everything vmaps over participants::
+A learner is pure functions (optax style) over a parameter pytree, with the participant's
+parameters inside the state so that everything vmaps over participants::
 
-    learner = make_learner(spec, serves, kernel_grid=5, total_rounds=185)
-    state = learner.init(params, key)
-    strike = learner.act(state, serve, instruction, key)          # the learner's pi_l
+    learner = make_learner(config, total_rounds=185)    # the theory teach.learner.model names
+    params = learner.sample(key, 28)                     # 28 participants from its population
+    state = learner.init(params_of_one, key)
+    strike = learner.act(state, serve, instruction, key)                 # the learner's pi_l
     state = learner.update(state, serve, strike, outcome, instruction)   # its U
 
-The model (a plausible novice; the default population in ``teach.learner``):
+Any :class:`Learner` with these four functions can be studied: ``study.make_study(config,
+library, learner=my_learner)``; its ``sample(key, n, population=None)`` returns ``n``
+participants' parameters (any pytree with a leading ``(n,)`` axis) and ``act`` returns a
+:class:`Strike`. Two theories ship (``THEORIES``; ``--set teach.learner.model=NAME``); they
+differ in *what* practice and instruction change, so that a conclusion that holds under both
+is not an artefact of one mechanism.
 
-* **What it controls.** It always intercepts the puck on the hitting line and chooses the strike:
-  the direction ``angle`` (radians from +x) and ``speed`` of the puck it sends off, i.e. the
-  velocity part of the hitting state s_h. Where the puck is when struck follows from the serve.
-* **Its policy** is a mean strike per serve, a normalised Gaussian-kernel regression over
-  ``G = kernel_grid**2`` centres on the (|vx|, vy) serve range scaled to [0, 1]^2; the kernel
-  width ``generalisation`` sets how far practice on one serve carries over to others.
-* **Initially** the mean angle at each centre mixes "aim at the goal" and "send it back the way
-  it came" by ``naivety`` (novices return the puck along its path, which only works for central
-  serves), plus a personal ``bias``; the speed is ``preferred_speed``.
-* **Acting.** With an instruction (the red arrow: the skill's s_h shown, with its family and
-  expected path) the learner chooses to follow it with probability ``trust``; following, it
-  executes the skill from its own contact point (the skill's family and speed re-aimed there,
-  ``skills.library.learner_hitting_states``: an instruction followed without noise scores) and
-  its mean moves toward that strike by ``trust``; deliberate exploration (sd
-  ``exploration``, raised by frustration, reduced by ``1 - trust`` when following an
-  instruction) and motor noise (sd ``motor_noise``, scaled by the incoming puck speed and
-  growing by ``fatigue`` over the session) are added to the angle; the speed gets log-normal
-  noise ``speed_noise``.
-* **Learning** (``update``): after a success the mean moves toward the executed strike by
-  ``learning_rate`` times the kernel weight of the serve (reinforcing what worked, generalised
-  by the kernel); when an instruction is shown the mean also moves toward it by ``imitation *
-  trust`` (success or not); following the arrow (``act`` follows with probability ``trust``
-  and says so in ``Strike.followed``) raises trust after a success (``trust_gain``) and lowers
-  it after a failure (``trust_loss``); a round played its own way leaves trust as it was.
-  Failures raise a frustration level that widens exploration (``frustration``), successes
-  halve it.
+Both intercept the puck on the hitting line and choose the strike: the direction ``angle``
+(radians from +x) and ``speed`` of the puck sent off, i.e. the velocity part of the hitting
+state s_h; where the puck is when struck follows from the serve. Both follow a shown
+instruction (the red arrow: the skill's s_h, its family and expected path) with probability
+``trust``, and then execute the skill from their own contact point (the skill's family and
+speed re-aimed there, ``skills.library.learner_hitting_states``, so an instruction followed
+without noise scores); trust rises after a followed instruction succeeds (``trust_gain``) and
+falls after it fails (``trust_loss``), and a round played its own way leaves it as it was.
 
-Populations. :func:`sample_params` draws participants from the ``teach.learner`` config;
-:class:`Population` holds the same ``(median, spread)`` as arrays (traced, vmappable: a batch of
-candidate populations in one call) for :func:`sample_population`. The default is the hand-set
-novice above; ``--set teach.learner=paper_calibrated`` changes its ``learning_rate`` (0.35 ->
-0.3) and ``generalisation`` (0.25 -> 0.18) medians, found by ``mjxcoach.teach.calibration`` so
-that the simulated study's expected eta^2 was closest to the paper's: it is fitted to the
-paper's outcome statistics, so a comparison with the paper made with it is no evidence for the
-model (``mjxcoach.teach.compare``). How it was obtained, and the sensitivities measured then
-(before the mid-table goal and the re-aimed instructions), are in ``teach.config`` next to
-``NAMED`` and in ``benchmarks/results/cpu/calibration.json``.
+``strategy`` -- learning *what* to do (:func:`make_strategy_learner`). The execution noise is
+fixed (it only grows with fatigue); what changes is the learner's policy: a mean strike per
+serve, a normalised Gaussian-kernel regression over ``G = kernel_grid**2`` centres on the
+(|vx|, vy) serve range scaled to [0, 1]^2, over the three shot families (strategy logits and
+an angle offset per family). Initially the direct shot mixes "aim at the goal" and "send it
+back the way it came" by ``naivety`` (novices return the puck along its path, which only works
+for central serves), banks are aimed as if the rim were elastic, and the speed is
+``preferred_speed``. After a success the mean moves toward the executed strike by
+``learning_rate`` times the kernel weight of the serve (``generalisation`` is the kernel
+width: how far practice on one serve carries to others); a shown instruction also moves the
+mean toward it by ``imitation * trust``; a followed instruction pulls the strike toward it by
+``trust`` and cuts deliberate exploration (sd ``exploration``, widened by ``frustration``
+after failures). Motor noise (sd ``motor_noise`` at the reference serve speed, scaled by the
+incoming puck speed, growing by ``fatigue`` over the session) and log-normal speed noise
+(``speed_noise``) are added. It never misses the puck.
 
-What it can express of the paper's findings: skill decomposition helps (instructions point the
-learner at strikes that work, and cut wasted exploration); a bandit over serve bins without
-instruction helps little (choosing the serve does not tell the learner what to do); ZPDES over
-skills masters more skills than Partition (Table I); learners who stop trusting the arrow or
-whose practice does not generalise to the evaluation serves; fatigue (the two excluded
-participants). What it cannot: workload, usability or trust *questionnaire* answers (NASA-TLX,
-SUS, MDMT are not simulated); the learner's preference for its own way of hitting beyond the
-bias and trust dynamics; timing/interception failures (it never misses the puck); learning the
-motor skill itself (motor noise only grows with fatigue); rests between stages.
+``motor`` -- learning *how* to do it (:func:`make_motor_learner`). The learner knows where the
+goal is and aims each family at its centre (no strategy to discover), but executes badly at
+first, as a novice striking with the non-dominant hand does, and its execution improves with
+practice following the power law of practice (Newell & Rosenbloom 1981: performance improves
+as a power of the number of trials): after ``n`` effective trials of a family its angular sd is
+``angle_sd_floor + (angle_sd - angle_sd_floor) (1 + n)^-practice_rate`` (scaled by the incoming
+puck speed), its speed log-sd falls the same way from ``speed_sd`` to ``speed_sd_floor``, its
+constant aiming error ``bias`` shrinks by ``(1 + n)^-practice_rate``, and it misses the
+interception with probability ``miss (1 + rounds)^-practice_rate`` (timing is practised by every
+round). A trial counts fully for the family executed and ``transfer`` for the others
+(specificity of practice). Playing its own way, it picks a family by a softmax over its running
+success estimates (``value_rate``; it starts preferring the direct shot) at the speed
+``preferred_speed``; an instruction changes which family and speed it practises, not how well
+it executes them.
+
+Priors (both theories; medians, with the spread of each field in ``teach.config``). None is
+fitted to the paper's outcome statistics (the improvement, its ANOVA, Table I); the reasoning:
+
+* angular execution noise: a direct shot from the hitting line scores within about +-0.3 rad
+  of the goal centre's direction on the mid-table goal; a novice striking a moving puck with
+  the non-dominant hand who aims right should score about half of its first rounds, so the
+  motor learner's initial sd is 0.3 rad (``angle_sd``), falling toward 0.06 rad
+  (``angle_sd_floor``, a few degrees, as practised aimed strikes); the strategy learner's
+  fixed ``motor_noise`` is 0.05 rad, since its early failures come from aiming wrong.
+* speed noise: log-sd 0.1 (strategy) / 0.25 falling to 0.1 (motor): speed matters little for a
+  goal that is reached well within the time limit, so it is a weak assumption either way.
+* learning: the power-law exponent of practice is typically 0.2-0.6 across perceptual-motor
+  tasks (Newell & Rosenbloom 1981); ``practice_rate`` 0.4. ``learning_rate`` 0.35 of the
+  strategy learner moves its mean a third of the way to a strike that worked.
+* transfer between families 0.3: practice is specific, but much of it (reading the puck,
+  placing the mallet) is shared.
+* trust 0.8 at first (participants were told the robot would teach them), + 10 % of the gap
+  after a followed arrow works, - 5 % after it fails.
+* misses 0.1 at first: novices intercept a puck served at 0.5-0.85 m/s most of the time.
+
+What the theories can express of the paper's findings: that instructions point the learner at
+strikes that work (strategy) or concentrate practice on what is shown (motor); that a bandit
+over serves without instruction does not tell the learner what to do; that ZPDES over skills
+masters more skills than Partition (Table I); learners who stop trusting the arrow; fatigue
+(strategy). What they cannot: workload, usability or trust *questionnaire* answers (NASA-TLX,
+SUS, MDMT are not simulated); rests between stages; a learner that learns both what and how
+(a user learner can, through ``make_study(..., learner=...)``).
+
+Populations. :func:`sample_population` draws participants from a :class:`Population` (the
+``(median, spread)`` of every field as arrays: traced, vmappable, a batch of candidate
+populations in one call); ``Learner.sample(key, n)`` draws from the config's population, the
+``teach.learner.<model>`` section. ``--set teach.learner.strategy=fitted_to_paper`` replaces
+two medians of the strategy population by values fitted to the paper's own eta^2
+(``mjxcoach.teach.calibration``): a comparison with the paper made with it is no evidence for
+the model (``mjxcoach.teach.compare``).
 """
 
 from __future__ import annotations
@@ -68,10 +102,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxcoach.sim import analytic
-from mjxcoach.teach.config import LEARNER_FIELDS
+from mjxcoach.teach.config import MOTOR_FIELDS, STRATEGY_FIELDS, THEORIES
 
 
-class LearnerParams(NamedTuple):
+class StrategyParams(NamedTuple):
     motor_noise: jax.Array
     speed_noise: jax.Array
     learning_rate: jax.Array
@@ -88,11 +122,11 @@ class LearnerParams(NamedTuple):
     preferred_speed: jax.Array
 
 
-assert tuple(LearnerParams._fields) == tuple(LEARNER_FIELDS), "keep in step with the config"
+assert tuple(StrategyParams._fields) == tuple(STRATEGY_FIELDS), "keep in step with the config"
 
 
-class LearnerState(NamedTuple):
-    params: LearnerParams
+class StrategyState(NamedTuple):
+    params: StrategyParams
     preference: jax.Array  # (G, S) strategy logits at each kernel centre
     offset: jax.Array  # (G, S) angle offset from each strategy's geometric angle
     log_speed: jax.Array  # (G,) mean log strike speed
@@ -105,10 +139,13 @@ class Strike(NamedTuple):
     angle: jax.Array  # () rad from +x
     speed: jax.Array  # () m/s
     followed: Any = False  # () bool: the learner followed the shown instruction
+    missed: Any = False  # () bool: it missed the puck (the round fails whatever the strike)
+    family: Any = -1  # () int32: the shot family it meant (index in STRATEGIES); -1 unknown
 
     @property
     def velocity(self) -> jax.Array:
-        return self.speed * jnp.stack([jnp.cos(self.angle), jnp.sin(self.angle)], -1)
+        return jnp.asarray(self.speed)[..., None] * jnp.stack(
+            [jnp.cos(self.angle), jnp.sin(self.angle)], -1)
 
 
 class Instruction(NamedTuple):
@@ -120,42 +157,69 @@ class Instruction(NamedTuple):
 
 
 class Learner(NamedTuple):
+    """``init(params, key) -> state``, ``act(state, serve, instruction, key) -> Strike``,
+    ``update(state, serve, strike, outcome, instruction) -> state`` and ``sample(key, n,
+    population=None) -> params`` (leading axis ``n``; ``population`` a traced
+    :class:`Population` of the learner's fields, or None for its own)."""
+
     init: Any
     act: Any
     update: Any
+    sample: Any = None
 
 
 class Population(NamedTuple):
-    """A learner population as arrays: ``(median, spread)`` of every field, like ``teach.learner``.
+    """A learner population as arrays: ``(median, spread)`` of every field of one theory (two
+    params NamedTuples, e.g. :class:`StrategyParams`), like the ``teach.learner.<model>`` config.
 
     Each leaf is ``()`` for one population or ``(C,)`` for a batch of candidates; leaves may be
     traced, so a whole study vmaps over populations (``mjxcoach.teach.calibration``).
     """
 
-    median: LearnerParams
-    spread: LearnerParams
+    median: Any
+    spread: Any
 
 
-def population_from_config(population) -> Population:
-    """The ``teach.learner`` config (``(median, spread)`` per field) as float32 scalars."""
-    pairs = {name: tuple(float(v) for v in population[name]) for name in LEARNER_FIELDS}
-    return Population(*(LearnerParams(**{n: jnp.float32(p[i]) for n, p in pairs.items()})
+def _theory_of(params_type) -> dict:
+    for fields in THEORIES.values():
+        if tuple(fields) == tuple(params_type._fields):
+            return fields
+    raise TypeError(f"{params_type.__name__} is not the parameters of a shipped theory")
+
+
+def population_from_config(section, params_type=None) -> Population:
+    """A ``teach.learner.<model>`` config section (``(median, spread)`` per field) as float32
+    scalars; ``params_type`` defaults to the theory whose fields the section has."""
+    params_type = params_type or _params_type_of(section)
+    pairs = {name: tuple(float(v) for v in section[name]) for name in params_type._fields}
+    return Population(*(params_type(**{n: jnp.float32(p[i]) for n, p in pairs.items()})
                         for i in (0, 1)))
+
+
+def _params_type_of(section):
+    names = set(section.keys()) if hasattr(section, "keys") else set(section)
+    for params_type in (StrategyParams, MotorParams):
+        if set(params_type._fields) <= names:
+            return params_type
+    raise ValueError(f"not a learner population: fields {sorted(names)}; expected those of "
+                     f"{', '.join(THEORIES)}")
 
 
 def _logit(p):
     return jnp.log(p / (1 - p))
 
 
-def sample_population(key, population: Population, n: int) -> LearnerParams:
+def sample_population(key, population: Population, n: int):
     """``n`` participants' parameters from ``population`` (scalar leaves; may be traced).
 
     Draws as described in ``mjxcoach.teach.config``; the same key gives the same standard
     normals whatever the medians, so populations compared with one key share their people.
     """
-    keys = jax.random.split(key, len(LEARNER_FIELDS))
+    params_type = type(population.median)
+    fields = _theory_of(params_type)
+    keys = jax.random.split(key, len(fields))
     out = {}
-    for k, (name, kind) in zip(keys, LEARNER_FIELDS.items()):
+    for k, (name, kind) in zip(keys, fields.items()):
         centre, spread = getattr(population.median, name), getattr(population.spread, name)
         z = jax.random.normal(k, (n,))
         if kind == "positive":
@@ -164,17 +228,30 @@ def sample_population(key, population: Population, n: int) -> LearnerParams:
             out[name] = jax.nn.sigmoid(_logit(centre) + spread * z)
         else:
             out[name] = centre + spread * z
-    return LearnerParams(**out)
+    return params_type(**out)
 
 
-def sample_params(key, population, n: int) -> LearnerParams:
-    """``n`` participants' parameters from ``population``: the ``teach.learner`` config, or
-    anything indexed by field name giving ``(median, spread)`` (numbers, or arrays that may be
-    traced). Python numbers are used as such (the logit of a unit median in float64)."""
+def sample_params(key, population, n: int, params_type=None):
+    """``n`` participants' parameters from ``population``: a ``teach.learner.<model>`` config
+    section, or anything indexed by field name giving ``(median, spread)`` (numbers, or arrays
+    that may be traced). Python numbers are used as such (the logit of a unit median in
+    float64)."""
+    params_type = params_type or _params_type_of(population)
     pairs = {name: tuple(v if isinstance(v, jax.Array) else float(v) for v in population[name])
-             for name in LEARNER_FIELDS}
-    medians, spreads = (LearnerParams(**{n_: p[i] for n_, p in pairs.items()}) for i in (0, 1))
+             for name in params_type._fields}
+    medians, spreads = (params_type(**{n_: p[i] for n_, p in pairs.items()}) for i in (0, 1))
     return sample_population(key, Population(medians, spreads), n)
+
+
+def _sampler(population, params_type):
+    """``sample(key, n, population=None)`` drawing from the config section ``population``."""
+
+    def sample(key, n: int, override: Population | None = None):
+        if override is None:
+            return sample_params(key, population, n, params_type)
+        return sample_population(key, override, n)
+
+    return sample
 
 
 def normalised_serve(serve, serves) -> jax.Array:
@@ -190,9 +267,56 @@ FAILURE_AVERSION = 0.3  # a failure lowers the used strategy's logit by this x l
 strategy_angles = analytic.family_angles
 
 
-def make_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,
-                 total_rounds: int = 185) -> Learner:
-    """The novice learner above on table ``spec`` and serve range ``serves`` (static sizes)."""
+def _instructed(instruction: Instruction, angles):
+    """(angle, log speed, strategy) of the instructed strike from the learner's own contact
+    point: the skill's family and speed re-aimed from there (``skills.library``'s
+    ``learner_hitting_states``), so a learner who follows it exactly scores. ``angles``: (S,)
+    the families' angles from that point."""
+    v = instruction.hitting_state[2:4]
+    arrow = jnp.arctan2(v[1], v[0])
+    family = jnp.asarray(instruction.family, jnp.int32)
+    strategy = jnp.where(family >= 0, family, jnp.argmin(jnp.abs(angles - arrow)))
+    return angles[strategy], jnp.log(jnp.maximum(jnp.linalg.norm(v), 1e-3)), strategy
+
+
+def _trust_after(state_trust, p, strike: Strike, instruction: Instruction, success):
+    """Trust after a round: it changes only when the learner followed a shown instruction."""
+    followed = (jnp.asarray(instruction.shown, jnp.float32)
+                * jnp.asarray(strike.followed, jnp.float32))
+    return state_trust + followed * (success * p.trust_gain * (1 - state_trust)
+                                     - (1 - success) * p.trust_loss * state_trust)
+
+
+def _reference_speed(serves) -> float:
+    """Mean incoming puck speed over the serve range (noise is quoted at this speed)."""
+    (lo, hi), (ylo, yhi) = serves.speed_x, serves.vy
+    g = (np.arange(5) + 0.5) / 5
+    vx, vy = np.meshgrid(lo + (hi - lo) * g, ylo + (yhi - ylo) * g, indexing="ij")
+    return float(np.mean(np.hypot(vx, vy)))
+
+
+def make_learner(config, total_rounds: int, model: str | None = None) -> Learner:
+    """The learner theory ``model`` (default ``teach.learner.model``) of ``config`` (the whole
+    config: table and serves from ``sim``, the population from ``teach.learner.<model>``)."""
+    from mjxcoach.teach import curricula  # noqa: PLC0415 - curricula imports this module
+
+    model = config.teach.learner.model if model is None else model
+    if model not in THEORIES:
+        raise ValueError(f"teach.learner.model={model!r} is not one of {', '.join(THEORIES)}")
+    spec = analytic.table_spec(config.sim, config.teach.rounds.max_bounces)
+    serves = curricula.serve_range(config.sim)
+    section = config.teach.learner[model]
+    if model == "strategy":
+        return make_strategy_learner(spec, serves, config.teach.learner.kernel_grid,
+                                     total_rounds, section)
+    return make_motor_learner(spec, serves, total_rounds, section)
+
+
+def make_strategy_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,
+                          total_rounds: int = 185, population=None) -> Learner:
+    """The strategy learner (module docstring) on table ``spec`` and serve range ``serves``
+    (static sizes); ``sample`` draws from ``population`` (a ``teach.learner.strategy``
+    section; default the default config's)."""
     g = (np.arange(kernel_grid) + 0.5) / kernel_grid
     centres = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2).astype(np.float32)
     (lo, hi), (ylo, yhi) = serves.speed_x, serves.vy
@@ -213,31 +337,21 @@ def make_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,
         phi = jnp.exp(-0.5 * d2 / state.params.generalisation**2)
         return phi, phi / jnp.maximum(phi.sum(), 1e-12)
 
-    def instructed(instruction, angles):
-        """(angle, log speed, strategy) of the instructed strike from the learner's own contact
-        point: the skill's family and speed re-aimed from there (``skills.library``'s
-        ``learner_hitting_states``), so a learner who follows it exactly scores."""
-        v = instruction.hitting_state[2:4]
-        arrow = jnp.arctan2(v[1], v[0])
-        family = jnp.asarray(instruction.family, jnp.int32)
-        strategy = jnp.where(family >= 0, family, jnp.argmin(jnp.abs(angles - arrow)))
-        return angles[strategy], jnp.log(jnp.maximum(jnp.linalg.norm(v), 1e-3)), strategy
-
-    def init(params: LearnerParams, key) -> LearnerState:
+    def init(params: StrategyParams, key) -> StrategyState:
         del key  # the initial policy is fixed by the parameters
         direct = params.naivety * (aim_back - ideal[:, 0])
         offset = jnp.concatenate([direct[:, None], naive_bank - ideal[:, 1:]], -1) + params.bias
         preference = jnp.zeros((centres.shape[0], num_strategies)).at[:, 0].set(
             DIRECT_PREFERENCE)
         log_speed = jnp.full(centres.shape[0], jnp.log(params.preferred_speed))
-        return LearnerState(params, preference, offset, log_speed, params.trust, jnp.zeros(()),
+        return StrategyState(params, preference, offset, log_speed, params.trust, jnp.zeros(()),
                             jnp.zeros((), jnp.int32))
 
-    def act(state: LearnerState, serve, instruction: Instruction, key) -> Strike:
+    def act(state: StrategyState, serve, instruction: Instruction, key) -> Strike:
         p = state.params
         _, w = kernel(state, serve)
         angles = strategy_angles(spec, analytic.serve_to_hit(spec, serve).position)
-        i_angle, i_log_speed, i_strategy = instructed(instruction, angles)
+        i_angle, i_log_speed, i_strategy = _instructed(instruction, angles)
         k_follow, k_strategy, k_angle, k_speed = jax.random.split(key, 4)
         follow = instruction.shown & (jax.random.uniform(k_follow) < state.trust)
         own = jax.random.categorical(k_strategy, w @ state.preference)
@@ -252,16 +366,16 @@ def make_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,
         explore = p.exploration * (1.0 + 2.0 * state.frustration) * (1.0 - pull)
         angle = angle + jnp.sqrt(motor**2 + explore**2) * jax.random.normal(k_angle)
         speed = jnp.exp(log_speed + p.speed_noise * jax.random.normal(k_speed))
-        return Strike(jnp.clip(angle, -1.45, 1.45), speed, follow)
+        return Strike(jnp.clip(angle, -1.45, 1.45), speed, follow, False, strategy)
 
-    def update(state: LearnerState, serve, strike: Strike, outcome,
-               instruction: Instruction) -> LearnerState:
+    def update(state: StrategyState, serve, strike: Strike, outcome,
+               instruction: Instruction) -> StrategyState:
         p = state.params
         phi, w = kernel(state, serve)
         angles = strategy_angles(spec, analytic.serve_to_hit(spec, serve).position)
         success = jnp.asarray(outcome, jnp.float32)
         shown = jnp.asarray(instruction.shown, jnp.float32)
-        i_angle, i_log_speed, i_strategy = instructed(instruction, angles)
+        i_angle, i_log_speed, i_strategy = _instructed(instruction, angles)
         used = jnp.argmin(jnp.abs(angles - strike.angle))  # the strategy the strike was
         one_hot = jax.nn.one_hot(used, num_strategies)
         i_hot = jax.nn.one_hot(i_strategy, num_strategies)
@@ -278,12 +392,101 @@ def make_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,
         mu_log_speed = w @ state.log_speed
         log_speed = (state.log_speed + step * success * (jnp.log(strike.speed) - mu_log_speed)
                      + copy * (i_log_speed - mu_log_speed))
-        followed = shown * jnp.asarray(strike.followed, jnp.float32)
-        trust = state.trust + followed * (success * p.trust_gain * (1 - state.trust)
-                                          - (1 - success) * p.trust_loss * state.trust)
+        trust = _trust_after(state.trust, p, strike, instruction, success)
         frustration = jnp.where(success > 0, 0.5 * state.frustration,
                                 state.frustration + p.frustration * (1 - state.frustration))
-        return LearnerState(p, preference, offset, log_speed, trust, frustration,
+        return StrategyState(p, preference, offset, log_speed, trust, frustration,
                             state.rounds + 1)
 
-    return Learner(init, act, update)
+    if population is None:
+        from mjxcoach.teach.config import default_config  # noqa: PLC0415
+
+        population = default_config().learner.strategy
+    return Learner(init, act, update, _sampler(population, StrategyParams))
+
+
+class MotorParams(NamedTuple):
+    angle_sd: jax.Array
+    angle_sd_floor: jax.Array
+    speed_sd: jax.Array
+    speed_sd_floor: jax.Array
+    miss: jax.Array
+    practice_rate: jax.Array
+    transfer: jax.Array
+    bias: jax.Array
+    trust: jax.Array
+    trust_gain: jax.Array
+    trust_loss: jax.Array
+    preferred_speed: jax.Array
+    value_rate: jax.Array
+
+
+assert tuple(MotorParams._fields) == tuple(MOTOR_FIELDS), "keep in step with the config"
+
+
+class MotorState(NamedTuple):
+    params: MotorParams
+    practice: jax.Array  # (S,) effective trials of each family
+    value: jax.Array  # (S,) running success estimate of each family
+    trust: jax.Array  # () current trust in the instruction
+    rounds: jax.Array  # () int32 rounds played
+
+
+INITIAL_VALUE = (0.5, 0.2, 0.2)  # success the novice expects of direct / bank shots at first
+CHOICE_TEMPERATURE = 0.1  # softmax temperature over the values when playing its own way
+
+
+def make_motor_learner(spec: analytic.TableSpec, serves, total_rounds: int = 185,
+                       population=None) -> Learner:
+    """The motor learner (module docstring) on table ``spec`` and serve range ``serves``;
+    ``sample`` draws from ``population`` (a ``teach.learner.motor`` section; default the
+    default config's). ``total_rounds`` is unused (no fatigue), kept for one signature."""
+    del total_rounds
+    ref_speed = _reference_speed(serves)
+    num_strategies = len(STRATEGIES)
+    initial_value = jnp.asarray(INITIAL_VALUE, jnp.float32)
+
+    def init(params: MotorParams, key) -> MotorState:
+        del key
+        return MotorState(params, jnp.zeros(num_strategies), initial_value, params.trust,
+                          jnp.zeros((), jnp.int32))
+
+    def act(state: MotorState, serve, instruction: Instruction, key) -> Strike:
+        p = state.params
+        angles = strategy_angles(spec, analytic.serve_to_hit(spec, serve).position)
+        i_angle, i_log_speed, i_strategy = _instructed(instruction, angles)
+        k_follow, k_strategy, k_angle, k_speed, k_miss = jax.random.split(key, 5)
+        follow = instruction.shown & (jax.random.uniform(k_follow) < state.trust)
+        own = jax.random.categorical(k_strategy, state.value / CHOICE_TEMPERATURE)
+        strategy = jnp.where(follow, i_strategy, own)
+        level = (1.0 + state.practice[strategy]) ** -p.practice_rate
+        angle_sd = (p.angle_sd_floor + (p.angle_sd - p.angle_sd_floor) * level) * (
+            jnp.linalg.norm(serve) / ref_speed)
+        speed_sd = p.speed_sd_floor + (p.speed_sd - p.speed_sd_floor) * level
+        angle = angles[strategy] + p.bias * level + angle_sd * jax.random.normal(k_angle)
+        log_speed = jnp.where(follow, i_log_speed, jnp.log(p.preferred_speed))
+        speed = jnp.exp(log_speed + speed_sd * jax.random.normal(k_speed))
+        miss = p.miss * (1.0 + state.rounds) ** -p.practice_rate
+        missed = jax.random.uniform(k_miss) < miss
+        return Strike(jnp.clip(angle, -1.45, 1.45), speed, follow, missed, strategy)
+
+    def update(state: MotorState, serve, strike: Strike, outcome,
+               instruction: Instruction) -> MotorState:
+        p = state.params
+        angles = strategy_angles(spec, analytic.serve_to_hit(spec, serve).position)
+        family = jnp.asarray(strike.family, jnp.int32)
+        used = jnp.where(family >= 0, family, jnp.argmin(jnp.abs(angles - strike.angle)))
+        one_hot = jax.nn.one_hot(used, num_strategies)
+        success = jnp.asarray(outcome, jnp.float32)
+        hit = 1.0 - jnp.asarray(strike.missed, jnp.float32)  # a miss says nothing of the family
+        practice = state.practice + hit * (p.transfer + (1.0 - p.transfer) * one_hot)
+        value = state.value + hit * p.value_rate * one_hot * (success - state.value)
+        trust = _trust_after(state.trust, p, strike, instruction, success)
+        trust = jnp.where(hit > 0, trust, state.trust)
+        return MotorState(p, practice, value, trust, state.rounds + 1)
+
+    if population is None:
+        from mjxcoach.teach.config import default_config  # noqa: PLC0415
+
+        population = default_config().learner.motor
+    return Learner(init, act, update, _sampler(population, MotorParams))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mjxcoach.sim import analytic, scripted
 
@@ -38,7 +39,7 @@ def make_round_fn(config, corrections: int = 1):
     (``command += strike - achieved``), and so on; then the round is played for real with the
     last command. Each correction costs a rollout of ``probe`` steps (up to the latest hit).
     """
-    from mjxcoach.sim.env import AirHockeyEnv  # MJX is heavy: import only when asked
+    from mjxcoach.sim.env import AirHockeyEnv, scan_until  # MJX is heavy: only when asked
 
     sim = learner_sim_config(config.sim)
     env = AirHockeyEnv(sim)
@@ -59,8 +60,9 @@ def make_round_fn(config, corrections: int = 1):
             success = success | (new.info["goal"] & ~done)
             return (new, done | (new.done > 0), success), None
 
-        (state, _, success), _ = jax.lax.scan(
-            step, (state, jnp.zeros((), bool), jnp.zeros((), bool)), None, length=length)
+        (state, _, success), _ = scan_until(
+            step, (state, jnp.zeros((), bool), jnp.zeros((), bool)), length,
+            lambda carry: carry[1], outputs=False)
         return state, success
 
     def round_fn(serve, strike_velocity):
@@ -93,6 +95,47 @@ def sample_rounds(key, config, n: int, angle_sd: float = 0.15):
     angle = angle + angle_sd * jax.random.normal(k_noise, (n,))
     speed = 0.8 + 1.2 * jax.random.uniform(k_speed, (n,))
     return serve, speed[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
+
+
+def learner_rounds(key, config, library, model: str | None = None, n: int = 256,
+                   from_study: bool = True):
+    """``n`` (serve, strike velocity) pairs played by the learner theory ``model`` (default
+    ``teach.learner.model``), missed interceptions left out (no strike reaches the puck).
+
+    ``from_study``: rounds drawn from one simulated study (analytic rounds; every stage and
+    group, as the learner changes over the session); else novices' first strikes (fresh
+    participants, random serves, a random skill of ``library`` shown half the time), which
+    need no study to be compiled.
+    """
+    from mjxcoach.teach import curricula, learners, study  # noqa: PLC0415
+
+    learner = learners.make_learner(config, 185, model)
+    k_study, k_pick, k_people = jax.random.split(key, 3)
+    if from_study:
+        logs = jax.jit(study.make_study(config, library, learner=learner))(k_study)
+        strike = np.asarray(logs.strike).reshape(-1, 2)
+        serve = np.asarray(logs.serve).reshape(-1, 2)
+        # a missed interception is logged as a failed round with its strike: drop those the
+        # round model scores (they are misses), and every round not played
+        spec = analytic.table_spec(config.sim, config.teach.rounds.max_bounces)
+        velocity = strike[:, 1:] * np.stack([np.cos(strike[:, 0]), np.sin(strike[:, 0])], -1)
+        scored = np.asarray(jax.jit(jax.vmap(lambda s, v: analytic.round_outcome(spec, s, v)))(
+            serve, velocity))
+        keep = np.asarray(logs.played).ravel() & (scored == np.asarray(logs.outcome).ravel())
+        index = jax.random.choice(k_pick, np.flatnonzero(keep), (n,), replace=False)
+        return jnp.asarray(serve[index]), jnp.asarray(velocity[index])
+    serves = curricula.serve_range(config.sim)
+    k_params, k_serve, k_skill, k_shown, k_act = jax.random.split(k_people, 5)
+    params = learner.sample(k_params, 2 * n)
+    states = jax.vmap(learner.init)(params, jax.random.split(k_people, 2 * n))
+    serve = jax.vmap(curricula.random_serve, (0, None))(jax.random.split(k_serve, 2 * n), serves)
+    skill = jax.random.randint(k_skill, (2 * n,), 0, library.num_skills)
+    instruction = learners.Instruction(jax.random.bernoulli(k_shown, 0.5, (2 * n,)),
+                                       library.s_h[skill], library.family[skill])
+    strike = jax.jit(jax.vmap(learner.act))(states, serve, instruction,
+                                            jax.random.split(k_act, 2 * n))
+    hit = np.flatnonzero(~np.asarray(strike.missed, bool))[:n]
+    return serve[hit], strike.velocity[hit]
 
 
 def agreement(config, serve, strike, mjx_round_fn=None):

@@ -22,17 +22,15 @@ from __future__ import annotations
 import pathlib
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import plt, save_figure
 from mjxcoach.sim import analytic
 from mjxcoach.skills import library as library_lib
-from mjxcoach.teach import compare, questionnaires, stats, study
+from mjxcoach.teach import compare, power, questionnaires, stats, study
 from mjxcoach.teach.config import GROUPS
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
@@ -90,20 +88,9 @@ def simulate_replications(config, library, per_group: int, replications: int,
         raise ValueError(f"chunk={chunk} is invalid: must be >= 0 (0 = all in one call)")
     protocol = study.protocol_from_config(config.teach, per_group)
     simulate = jax.jit(jax.vmap(study.make_study(config, library, protocol, round_fn)))
-    mesh = sharding_lib.make_mesh(devices)
-    n_devices = mesh.devices.size
-    chunk = replications if chunk == 0 else min(chunk, replications)
-    chunk = -(-max(chunk, 1) // n_devices) * n_devices
     keys = jax.random.split(jax.random.PRNGKey(config.seed), replications)
-    pad = -(-replications // chunk) * chunk - replications  # the last call's unused keys
-    keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, 0)]) if pad else keys
-    parts = []
-    for start in tqdm(range(0, replications, chunk), desc="study replications",
-                      disable=not progress, unit="chunk"):
-        batch = keys[start:start + chunk]
-        if n_devices > 1:
-            batch = sharding_lib.shard_batch(batch, mesh)
-        parts.append(jax.device_get(simulate(batch)))
+    parts = sharding_lib.map_chunks(simulate, keys, chunk, devices, progress,
+                                    "study replications")
     logs = jax.tree.map(lambda *x: np.concatenate(x)[:replications], *parts)
     return logs, protocol
 
@@ -155,16 +142,7 @@ def _figures(run, table, frame, curves_by_group, power_table):
         figs["skill_selection"] = save_figure(fig, run.figures / "skill_selection.png")
 
     if power_table is not None:
-        fig, ax = plt.subplots(figsize=(5, 3.5))
-        for effect, rows in power_table.groupby("effect", sort=False):
-            ax.plot(rows["per_group"], rows["power"], marker="o", label=effect)
-        ax.axhline(0.8, color="k", lw=0.5, ls=":")
-        ax.set_xlabel("participants per group")
-        ax.set_ylabel("power (p < alpha)")
-        ax.set_ylim(0, 1)
-        ax.legend(fontsize=8)
-        ax.set_title("Power of the 2x2 ANOVA")
-        figs["power"] = save_figure(fig, run.figures / "power.png")
+        figs["power"] = power.figure(power_table, run.figures / "power.png")
     return figs
 
 
@@ -195,7 +173,7 @@ def check_same_participants(rounds: pd.DataFrame, scores: pd.DataFrame, data, an
 
 def run(config, run, options) -> str:
     teach = config.teach
-    power_table = expected = versus = None
+    power_table = expected = versus = sizes = sensitivity = None
     scores = None
     if options.questionnaires:  # before the study: a bad file fails at once
         try:
@@ -221,18 +199,19 @@ def run(config, run, options) -> str:
                               analytic.table_spec(config.sim))
         n = teach.protocol.participants_per_group
         n_max = max(n, *teach.power.per_group)
-        logs, _ = simulate_replications(config, library, n_max, teach.power.replications,
-                                        round_function(config), chunk=teach.power.chunk,
-                                        devices=options.devices)
-        one = first_per_group(logs, n_max, n)
+        sweep = power.run_sweep(config, library, teach.power.replications, n_max,
+                                round_function(config), chunk=teach.power.chunk,
+                                devices=options.devices)
+        one = first_per_group(jax.tree.map(lambda x: np.asarray(x)[None], sweep.logs), n_max, n)
         frame = study.logs_to_frame(one)
         curves = dict(zip(GROUPS, study.learning_curves(one)))
-        improvement = np.asarray(study.outcomes(logs).improvement)  # (R, 4 * n_max)
-        per_group_values = improvement.reshape(improvement.shape[0], len(GROUPS), n_max)
-        power_table = stats.power(per_group_values, teach.power.per_group, teach.power.alpha)
+        per_group_values, mastered_all = sweep.improvement[0, 0], sweep.mastered[0, 0]
+        power_table = power.power_table(sweep, teach.power.per_group)
         power_table.to_csv(run.path / "power.csv", index=False)
-        all_out = study.outcomes(logs)
-        mastered_all = np.asarray(all_out.mastered).reshape(per_group_values.shape)
+        sizes = power.n_for_power(sweep)
+        sizes.to_csv(run.path / "power_n80.csv", index=False)
+        sensitivity = power.sensitivity(sweep, n)
+        sensitivity.to_csv(run.path / "sensitivity.csv", index=False)
         expected = pd.DataFrame({
             "group": list(GROUPS),
             "improvement_mean": per_group_values.mean((0, 2)),
@@ -243,9 +222,9 @@ def run(config, run, options) -> str:
         versus = compare.paper_vs_simulated(per_group_values, mastered_all, n,
                                             teach.power.alpha)
         versus.to_csv(run.path / "paper_vs_simulated.csv", index=False)
-        source = (f"simulated with {where}, {library.num_skills} skills, "
-                  f"{teach.rounds.model} round model; power from {teach.power.replications} "
-                  f"replications")
+        source = (f"simulated with {where}, {library.num_skills} skills, the "
+                  f"{teach.learner.model} learner, {teach.rounds.model} round model; power "
+                  f"from {teach.power.replications} replications")
     frame.to_csv(run.path / "rounds.csv", index=False)
     table = study.participant_table(frame)
     table.to_csv(run.path / "participants.csv", index=False)
@@ -294,11 +273,34 @@ def run(config, run, options) -> str:
                   "paper is the sign it reports, NaN where it reports none):", "",
                   _markdown_table(versus)]
     if power_table is not None:
-        wide = power_table.pivot(index="per_group", columns="effect", values="power")
-        lines += ["", f"Power (fraction of {teach.power.replications} simulated studies with "
-                  f"p < {teach.power.alpha}; [power.csv](power.csv)):", "",
-                  _markdown_table(wide.reset_index()),
-                  f"![power]({figs['power'].relative_to(run.path)})"]
+        main = power_table[power_table["zpdes"] == power_table["zpdes"].iloc[0]]
+        main = main.assign(power=[f"{p:.2f} [{lo:.2f}, {hi:.2f}]" for p, lo, hi in zip(
+            main["power"], main["power_lo"], main["power_hi"])])
+        main = main.assign(learner=pd.Categorical(main["learner"], main["learner"].unique()))
+        wide = main.pivot(index=["learner", "per_group"], columns="measure", values="power")
+        lines += ["", f"Power per learner theory (fraction of {teach.power.replications} "
+                  f"simulated studies with p < {teach.power.alpha}, Wilson 95 % interval; "
+                  "`mastered` is Table I's t test; every ZPDES setting in "
+                  "[power.csv](power.csv)):", "",
+                  _markdown_table(wide[list(power.MEASURES)].reset_index()),
+                  f"![power]({figs['power'].relative_to(run.path)})", "",
+                  "Participants per group for 80 % power: read off the simulated sizes "
+                  "(`n_simulated`, NaN where none reaches it) and from the noncentral F / t "
+                  "with the expected difference and sd (`n_noncentral`, normal errors "
+                  "assumed; [power_n80.csv](power_n80.csv)):", "",
+                  _markdown_table(sizes.drop(columns="zpdes") if sizes["zpdes"].nunique() == 1
+                                  else sizes)]
+    if sensitivity is not None:
+        table = sensitivity[["conclusion", "learner", "zpdes", "difference", "difference_lo",
+                             "difference_hi", "reproduced", "verdict"]]
+        if table["zpdes"].nunique() == 1:
+            table = table.drop(columns="zpdes")
+        lines += ["", f"Sensitivity: which of the paper's conclusions hold under which learner "
+                  f"theory (expected signed difference with its 95 % interval over "
+                  f"{teach.power.replications} studies of {n} per group; `reproduced` = how "
+                  "often one such study gives the paper's result; "
+                  "[sensitivity.csv](sensitivity.csv)). A simulated result is evidence only "
+                  "for its learner model:", "", _markdown_table(table)]
     if scores is not None:
         scores.to_csv(run.path / "questionnaires.csv", index=False)
         q_anova = questionnaires.analyse(scores)

@@ -159,9 +159,13 @@ def speculative_scan(propose, commit, play, carry, xs, lookahead: int = 1):
 
 def make_study(config, library, protocol: Protocol | None = None, round_fn=None, *,
                max_zone_size: int | None = None, max_window: int | None = None,
-               max_tau: int | None = None):
+               max_tau: int | None = None, learner: learners.Learner | None = None):
     """``simulate(key, zpdes=None, learner_population=None) -> StudyLogs`` for the config
     ``config`` and skill ``library``.
+
+    ``learner``: a :class:`~mjxcoach.teach.learners.Learner` (``init``, ``act``, ``update``,
+    ``sample``; see that module), default the theory ``teach.learner.model`` names. A strike
+    it reports as ``missed`` fails whatever the round model says.
 
     ``zpdes``: :class:`~mjxcoach.teach.zpdes.ZPDESParams` (may be traced; default the config's
     ``teach.zpdes``), each within the static maxima ``max_zone_size``, ``max_window`` and
@@ -183,7 +187,12 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
     teacher = curricula.make_factorial_teacher(library, serves, num_bins, maxima["zone_size"],
                                                maxima["window"], maxima["tau"])
     default_zpdes = zpdes_lib.zpdes_params(z.zone_size, z.window, z.tau, z.temperature)
-    learner = learners.make_learner(spec, serves, teach.learner.kernel_grid, protocol.num_rounds)
+    if learner is None:
+        learner = learners.make_learner(config, protocol.num_rounds)
+    missing = [f for f in learners.Learner._fields if getattr(learner, f, None) is None]
+    require(not missing, "learner", type(learner).__name__,
+            f"must be a learners.Learner with init, act, update and sample; "
+            f"{', '.join(missing)} missing")
     num_arms = max(library.num_skills, num_bins)
     if round_fn is None:
         round_fn = lambda serve, velocity: analytic.round_outcome(spec, serve, velocity)
@@ -192,8 +201,6 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
     stages = jnp.asarray(protocol.stages())
     groups = jnp.asarray(protocol.groups())
     factors = jnp.asarray([curricula.FACTORS[g] for g in GROUPS])  # (4, 2)
-    population = teach.learner
-
     def participant(key, group, params, zpdes):
         k_teacher, k_learner, k_rounds = jax.random.split(key, 3)
         decomposition, bandit = factors[group, 0], factors[group, 1]
@@ -222,7 +229,7 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
             """The carry after the round, given the round model's outcome ``hit``; its log."""
             t_state, l_state, streak, mastered = carry
             serve, strike, training, lesson, shown, instruction, played, k_update = pending
-            outcome = hit & played
+            outcome = hit & played & ~jnp.asarray(strike.missed, bool)
             new_l = learner.update(l_state, serve, strike, outcome, instruction)
             l_state = jax.tree.map(lambda n, o: jnp.where(played, n, o), new_l, l_state)
             new_t = teacher.update(t_state, lesson, outcome, k_update)
@@ -246,14 +253,10 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
     def simulate(key, zpdes: zpdes_lib.ZPDESParams | None = None,
                  learner_population: learners.Population | None = None) -> StudyLogs:
         """One study; ``zpdes`` and ``learner_population`` (arrays, may be traced: vmapped
-        sweeps) replace ``teach.zpdes`` and the ``teach.learner`` population."""
+        sweeps) replace ``teach.zpdes`` and the learner's own population."""
         zpdes = default_zpdes if zpdes is None else zpdes
         k_params, k_people = jax.random.split(key)
-        if learner_population is None:
-            params = learners.sample_params(k_params, population, protocol.num_participants)
-        else:
-            params = learners.sample_population(k_params, learner_population,
-                                                protocol.num_participants)
+        params = learner.sample(k_params, protocol.num_participants, learner_population)
         keys = jax.random.split(k_people, protocol.num_participants)
         logs, mastered = jax.vmap(participant, (0, 0, 0, None))(keys, groups, params, zpdes)
         serve, arm, skill, shown, outcome, strike, played = logs
