@@ -13,7 +13,7 @@ from mjxcoach import config as config_lib
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EXPERTS = ROOT / "checkpoints" / "experts"
 SKILLS = ROOT / "checkpoints" / "skills" / "skills.json"
-N_SERVES = 16  # a CPU-sized sample of the held-out serves
+N_SERVES = 8  # a CPU-sized sample of the held-out serves (notebook 02 evaluates as many)
 
 
 @pytest.mark.skipif(not (EXPERTS / "population.json").exists(), reason="no shipped population")

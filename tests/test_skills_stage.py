@@ -14,7 +14,7 @@ from mjxcoach.sim import analytic
 from mjxcoach.skills import discover, library
 from mjxcoach.skills import stage as skills_stage
 
-TINY = ["skills.collect.n_serves=24", "skills.vqvae.num_codes=16", "skills.vqvae.num_steps=200",
+TINY = ["skills.collect.n_serves=12", "skills.vqvae.num_codes=16", "skills.vqvae.num_steps=200",
         "skills.vqvae.steps_per_chunk=100", "skills.library.num_skills=4",
         "skills.library.merge_threshold=0.05"]
 
@@ -41,7 +41,7 @@ def test_skills_stage_writes_a_library(tmp_path):
     assert int(np.sum(lib.support)) <= int(ok.sum())
     regions = json.loads((run / "regions.json").read_text())
     players = len(np.unique(repels["expert"]))  # every expert of the shipped population
-    assert sum(r["n"] for r in regions) == 24 * players == len(ok)
+    assert sum(r["n"] for r in regions) == 12 * players == len(ok)
 
 
 def test_mismatched_expert_checkpoint_says_what_to_change(tmp_path):

@@ -1,9 +1,9 @@
 """The MJX round model (hand mallet + scripted striker in AirHockeyEnv) against the analytic one,
 and the shipped skills executed by the study's learner in MJX.
 
-Compiling the MJX rollouts and playing 64 + 15 rounds takes ~30-45 s on a 2-core CPU; the whole
-suite stays inside its budget with it, so it runs by default (the benchmark measures the
-agreement over 1,024 rounds on the GPU).
+Compiling the MJX rollouts and playing 72 + 15 rounds takes about a minute on a 2-core CPU; the
+whole suite stays inside its budget with it, so it runs by default (the benchmark measures the
+agreement over 1,024 rounds per learner theory on the GPU).
 """
 
 import pathlib
@@ -17,7 +17,7 @@ from mjxcoach.config import from_json, get_config
 from mjxcoach.sim import analytic as analytic_lib
 from mjxcoach.skills import library as library_lib
 from mjxcoach.skills.stage import shipped_table_mismatch
-from mjxcoach.teach import mjx_rounds
+from mjxcoach.teach import learners, mjx_rounds
 
 SKILLS = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "skills"
 
@@ -25,8 +25,15 @@ SKILLS = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "skills"
 @pytest.mark.slow
 def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx():
     config = get_config("quick")
-    n = 64
-    serve, strike = mjx_rounds.sample_rounds(jax.random.PRNGKey(3), config, n)
+    # random learner-like rounds, and novices' strikes of both learner theories (a shown
+    # instruction half the time), 24 each
+    rounds = [mjx_rounds.sample_rounds(jax.random.PRNGKey(3), config, 24)]
+    synthetic = library_lib.synthetic_library(config, 6, jax.random.PRNGKey(1))
+    for model in learners.THEORIES:
+        rounds.append(mjx_rounds.learner_rounds(jax.random.PRNGKey(4), config, synthetic, model,
+                                                24, from_study=False))
+    serve, strike = (jnp.concatenate(x) for x in zip(*rounds))
+    n = serve.shape[0]
     # the shipped skills, executed without noise from the learner's contact point (one call)
     shipped = (SKILLS / "skills.json").exists() and shipped_table_mismatch(config)[0] is None
     if shipped:

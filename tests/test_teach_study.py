@@ -480,7 +480,7 @@ def test_shipped_library_only_for_its_own_table():
     """The shipped skills hold serves and hitting states of the paper's table: a study on the
     Air Hockey Challenge table falls back to the synthetic library and says why."""
     lib, source = stage.find_library(get_config("quick"), pipeline.StageOptions())
-    assert source == f"`{stage.SHIPPED_LIBRARY}`"
+    assert source == f"`{stage.SHIPPED_LIBRARY.relative_to(stage.ROOT)}`"
     ahc = get_config("quick", ["sim.table=ahc"])
     lib, source = stage.find_library(ahc, pipeline.StageOptions())
     assert source.startswith("the synthetic library") and "sim.table.length=1.6" in source

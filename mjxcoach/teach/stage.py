@@ -57,7 +57,8 @@ def find_library(config, options):
                 why = (f"the shipped `{path}` was discovered with sim.{field}={theirs!r}, this "
                        f"run has sim.{field}={ours!r}")
                 continue
-        return library_lib.load_json(path), f"`{path}`"
+        shown = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
+        return library_lib.load_json(path), f"`{shown}`"
     key = jax.random.PRNGKey(config.seed + 1)
     lib = library_lib.synthetic_library(config, config.teach.library.num_synthetic, key,
                                         config.teach.library.bank_fraction)
