@@ -26,7 +26,6 @@ import pandas as pd
 from scipy import stats as sps
 
 from mjxcoach.teach import stats
-from mjxcoach.teach.config import GROUPS
 
 # effect -> (F, p, eta2, sign of the difference (+1 helps, 0 not reported), d)
 PAPER_ANOVA = {
@@ -84,15 +83,14 @@ def paper_vs_simulated(improvement, mastered, n: int = PAPER_N,
         same_sign = significant & ((np.sign(diff) == sign) if sign else True)
         rows.append(_row(effect, f"P(p < {alpha}" + (", paper's sign)" if sign else ")"),
                          float(p < alpha), same_sign.astype(float), proportion=True))
-    part, p2c = GROUPS.index("partition"), GROUPS.index("play_to_coach")
-    x, y = mastered[:, part], mastered[:, p2c]
-    t = sps.ttest_ind(y, x, axis=-1)
+    t = stats.mastered_test_batch(mastered)
+    x, y = t["partition"], t["play_to_coach"]
     rows += [_row("mastered", "partition mean", PAPER_MASTERED["partition"][0], x.mean(-1)),
              _row("mastered", "play_to_coach mean", PAPER_MASTERED["play_to_coach"][0],
                   y.mean(-1)),
              _row("mastered", "difference", PAPER_MASTERED["play_to_coach"][0]
                   - PAPER_MASTERED["partition"][0], y.mean(-1) - x.mean(-1)),
-             _row("mastered", "t test p", np.nan, t.pvalue),
+             _row("mastered", "t test p", np.nan, t["p"]),
              _row("mastered", f"P(p < {alpha}, paper's sign)", 1.0,
-                  ((t.pvalue < alpha) & (t.statistic > 0)).astype(float), proportion=True)]
+                  ((t["p"] < alpha) & (t["t"] > 0)).astype(float), proportion=True)]
     return pd.DataFrame(rows, columns=COLUMNS)

@@ -109,7 +109,8 @@ def learner_rounds(key, config, library, model: str | None = None, n: int = 256,
     """
     from mjxcoach.teach import curricula, learners, study  # noqa: PLC0415
 
-    learner = learners.make_learner(config, 185, model)
+    learner = learners.make_learner(
+        config, study.protocol_from_config(config.teach).num_rounds, model)
     k_study, k_pick, k_people = jax.random.split(key, 3)
     if from_study:
         logs = jax.jit(study.make_study(config, library, learner=learner))(k_study)

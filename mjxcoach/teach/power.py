@@ -26,7 +26,6 @@ counts differ at all, so its power need not grow with the group size.
 
 from __future__ import annotations
 
-import warnings
 from typing import NamedTuple
 
 import jax
@@ -151,13 +150,9 @@ def _tests(improvement, mastered, n: int) -> dict[str, tuple[np.ndarray, np.ndar
     """measure -> (p, signed difference) per replication, the first ``n`` of every group."""
     res = stats.anova_2x2_batch(improvement[..., :n])
     out = {e: (res["p"][..., i], res["difference"][..., i]) for i, e in enumerate(stats.EFFECTS)}
-    part, p2c = GROUPS.index("partition"), GROUPS.index("play_to_coach")
-    x, y = mastered[..., part, :n], mastered[..., p2c, :n]
-    with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # equal counts: no variance
-        t = sps.ttest_ind(y, x, axis=-1)
+    t = stats.mastered_test_batch(mastered[..., :n])
     # equal counts in both groups (no variance) are no evidence of a difference
-    out["mastered"] = (np.where(np.isfinite(t.pvalue), t.pvalue, 1.0), y.mean(-1) - x.mean(-1))
+    out["mastered"] = (np.where(np.isfinite(t["p"]), t["p"], 1.0), t["difference"])
     return out
 
 
@@ -252,9 +247,9 @@ def n_for_power(sweep: Sweep, target: float = 0.8, per_group=None,
 def _effect_size(improvement, mastered, measure: str) -> tuple[float, float]:
     """(expected signed difference, expected within-group variance) over the replications."""
     if measure == "mastered":
-        part, p2c = GROUPS.index("partition"), GROUPS.index("play_to_coach")
-        x, y = mastered[:, part], mastered[:, p2c]
-        return (float((y.mean(-1) - x.mean(-1)).mean()),
+        t = stats.mastered_test_batch(mastered)
+        x, y = t["partition"], t["play_to_coach"]
+        return (float(t["difference"].mean()),
                 float(0.5 * (x.var(-1, ddof=1) + y.var(-1, ddof=1)).mean()))
     res = stats.anova_2x2_batch(improvement)
     i = stats.EFFECTS.index(measure)

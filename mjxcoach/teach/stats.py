@@ -33,6 +33,7 @@ play_to_coach) x factor ``bandit`` (ZPDES: partition, play_to_coach), one value 
 from __future__ import annotations
 
 import itertools
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -220,6 +221,21 @@ def mastered_test(mastered, groups, group1: str = "partition",
         "mean2": y.mean(), "sd2": y.std(ddof=1), "difference": y.mean() - x.mean(),
         "t": float(res.statistic), "df": len(x) + len(y) - 2, "p": float(res.pvalue),
         "cohens_d": cohens_d(x, y)}], columns=MASTERED_COLUMNS)
+
+
+def mastered_test_batch(mastered) -> dict[str, np.ndarray]:
+    """Balanced batch of Table I: ``mastered`` (..., 4, n) in GROUPS order -> {"partition",
+    "play_to_coach"} (..., n) and "difference", "t", "p" (...): Student's t test of
+    Play-to-Coach vs Partition per study, as :func:`mastered_test` (p NaN where neither group
+    varies and they are equal)."""
+    values = np.asarray(mastered, np.float64)
+    x = values[..., GROUPS.index("partition"), :]
+    y = values[..., GROUPS.index("play_to_coach"), :]
+    with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # equal counts: no variance
+        res = stats.ttest_ind(y, x, axis=-1)
+    return {"partition": x, "play_to_coach": y, "difference": y.mean(-1) - x.mean(-1),
+            "t": res.statistic, "p": res.pvalue}
 
 
 def power(values, per_group=None, alpha: float = 0.05) -> pd.DataFrame:
