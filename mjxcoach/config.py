@@ -30,7 +30,11 @@ SECTIONS = {
     "skills": "mjxcoach.skills.config",
     "teach": "mjxcoach.teach.config",
     "imitation": "mjxcoach.imitation.config",
+    "io": "mjxcoach.io.config",
 }
+# Sections that only say how a run writes (not what it computes): a run resumes under other
+# values of them.
+OUTPUT_ONLY = frozenset({"io"})
 # Keys removed because nothing read them: a run saved with one still resumes (its value
 # cannot have changed what the run did); see mjxcoach.io.rundir.config_changes.
 RETIRED_KEYS = frozenset({"teach.replications"})
@@ -211,6 +215,54 @@ def get_config(
     for key, value in preset_overrides(preset).items():
         set_value(config, key, value)
     config.preset = preset
+    return _finish(config, overrides)
+
+
+def load_config(
+    path, overrides: Mapping[str, Any] | Iterable[str] = ()
+) -> ml_collections.ConfigDict:
+    """A saved ``config.json`` (a run's, or one written by :func:`to_json`) as the base, with
+    overrides, validated: ``train.py STAGE --config runs/x/config.json --set seed=1``.
+
+    Keys a newer version added keep their defaults; a key the file holds that this version does
+    not know is refused (naming it), unless it was retired unread (:data:`RETIRED_KEYS`)."""
+    import pathlib
+
+    path = pathlib.Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"--config {path}: cannot be read ({type(e).__name__}: {e})") from None
+    except json.JSONDecodeError as e:
+        raise InputError(f"--config {path}: not JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"--config {path}: must hold a JSON object (a saved config.json)")
+    config = default_config()
+    known = set(all_keys(config)) | {"preset", "seed"}
+
+    def leaves(node, prefix=""):
+        for k, v in node.items():
+            if isinstance(v, dict) and v:
+                yield from leaves(v, f"{prefix}{k}.")
+            else:
+                yield f"{prefix}{k}", v
+
+    for key, value in leaves(data):
+        if key in RETIRED_KEYS:
+            continue
+        if key not in known:
+            raise ConfigError(f"{key} (in --config {path}) is not a config key of this version"
+                              f"{_allowed_here(config, key.split('.'))}")
+        if key != "preset":
+            set_value(config, key, value)
+    preset = data.get("preset", config.preset)
+    require(preset in PRESETS, "preset", preset, f"must be one of {', '.join(PRESETS)}")
+    config.preset = preset
+    return _finish(config, overrides)
+
+
+def _finish(config, overrides) -> ml_collections.ConfigDict:
+    preset = config.preset
     items = overrides.items() if isinstance(overrides, Mapping) else map(parse_override, overrides)
     for key, value in items:
         if key == "preset" and value != preset:  # it would relabel the values, not set them
@@ -242,3 +294,42 @@ def from_json(text: str) -> ml_collections.ConfigDict:
     config.preset = data.get("preset", config.preset)
     config.lock()
     return config
+
+
+def field_docs(section: str) -> dict[str, str]:
+    """``{dotted key: what it means}`` for a section, read from the comments its
+    ``default_config`` writes beside (or on the lines above) each ``c.<key> = ...``.
+
+    These comments are the config's field docs: ``train.py STAGE --help`` shows them."""
+    import inspect
+    import io
+    import re
+    import tokenize
+
+    source = inspect.getsource(_section(section).default_config)
+    docs: dict[str, str] = {}
+    block: list[str] = []  # a comment block on its own lines, waiting for its statement
+    line: list[tokenize.TokenInfo] = []
+    prefixes = {"c": ""}
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.COMMENT and not line:
+            block.append(tok.string.lstrip("#").strip())
+        elif tok.type == tokenize.NL and not line:
+            if tok.line.strip() == "":
+                block = []  # a blank line ends a block
+        elif tok.type in (tokenize.NEWLINE, tokenize.ENDMARKER):
+            text = line[0].line if line else ""
+            alias = re.match(r"\s*(\w+)\s*=\s*c\.([\w.]+)\s*=", text)
+            if alias:  # `s = c.learner.strategy = ConfigDict()`: s.<key> is learner.strategy.<key>
+                prefixes[alias.group(1)] = alias.group(2) + "."
+            match = re.match(r"\s*(\w+)\.([\w.]+)\s*=(?!=)", text)
+            if match and match.group(1) in prefixes and not alias:
+                trailing = [t.string.lstrip("#").strip() for t in line
+                            if t.type == tokenize.COMMENT]
+                doc = " ".join(trailing) or " ".join(block)
+                if doc:
+                    docs[prefixes[match.group(1)] + match.group(2)] = doc
+            block, line = [], []
+        elif tok.type not in (tokenize.INDENT, tokenize.DEDENT, tokenize.NL):
+            line.append(tok)
+    return docs

@@ -15,13 +15,15 @@ import hashlib
 import importlib
 import json
 import pathlib
+import posixpath
+import re
 import shutil
 import time
 
 import ml_collections
 
 from mjxcoach.config import InputError
-from mjxcoach.io.rundir import RunDir, RunDirError, atomic_write_text, open_run_dir
+from mjxcoach.io.rundir import RunDir, RunDirError, atomic_write_text, json_text, open_run_dir
 
 # stage -> (module, one sentence for --help: what it does and what it writes)
 STAGES = {
@@ -42,8 +44,9 @@ STAGES = {
 }
 ALL_ORDER = ("sim", "expert", "skills", "study", "imitation")
 # stage -> the config sections it reads (`train.py STAGE --help` lists their keys)
-SECTIONS_READ = {"sim": ("sim",), "expert": ("rl", "sim"), "skills": ("skills", "sim"),
-                 "study": ("teach", "sim"), "imitation": ("imitation",)}
+SECTIONS_READ = {"sim": ("sim", "io"), "expert": ("rl", "sim", "io"),
+                 "skills": ("skills", "sim", "io"), "study": ("teach", "sim", "io"),
+                 "imitation": ("imitation", "io")}
 # StageOptions field -> (the stages that read it, what it is for each); any other stage, `all`
 # included (study and imitation read different schemas), refuses it before running anything
 DATA_OPTIONS = {
@@ -112,7 +115,7 @@ def _open(path, config, options: StageOptions, what: str) -> tuple[RunDir, bool]
             raise RunDirError(f"cannot resume {run.path}: it was run with {shown(before)}, this "
                               f"call has {shown(inputs)} (or a changed file); use a new --run-dir")
     if inputs:
-        atomic_write_text(recorded, json.dumps(inputs, indent=2) + "\n")
+        atomic_write_text(recorded, json_text(inputs, indent=2) + "\n")
     return run, fresh
 
 
@@ -189,10 +192,28 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
         elapsed = time.time() - t0
         _write_report(stage_run, [f"# {stage}", section], config, elapsed)
         top.log(stage=stage, status="done", elapsed_s=round(elapsed, 3), run_dir=str(sub))
-        sections.append(f"## {stage} ([folder]({stage}/))\n\n{_demote(section)}")
+        sections.append(f"## {stage} ([folder]({stage}/))\n\n"
+                        f"{rebase_links(_demote(section), stage)}")
         inputs[stage] = sub
     _write_report(top, ["# mjxcoach run", *sections], config, time.time() - start)
     return "\n\n".join(sections)
+
+
+# a markdown link or image: [text](target) / ![alt](target), target without spaces
+_LINK = re.compile(r"(!?\[[^\]]*\])\(([^)\s]+)\)")
+
+
+def rebase_links(markdown: str, folder: str) -> str:
+    """Relative link and image targets of ``markdown`` (written for a report in ``folder``)
+    rewritten for a report one level up: ``figures/x.png`` -> ``<folder>/figures/x.png``.
+    Absolute paths, URLs and ``#anchors`` stay as they are."""
+    def rebase(match):
+        target = match.group(2)
+        if target.startswith(("#", "/")) or re.match(r"[a-zA-Z][a-zA-Z0-9+.-]*:", target):
+            return match.group(0)
+        return f"{match.group(1)}({posixpath.join(folder, target)})"
+
+    return _LINK.sub(rebase, markdown)
 
 
 def _demote(markdown: str) -> str:

@@ -1,7 +1,9 @@
 """train.py: errors are one line with exit code 2; run directories are never overwritten."""
 
 import json
+import os
 import pathlib
+import stat
 import subprocess
 import sys
 
@@ -11,7 +13,7 @@ import pytest
 
 from mjxcoach import config as config_lib
 from mjxcoach import pipeline
-from mjxcoach.io.rundir import RunDirError, config_changes, fresh_run_path, open_run_dir
+from mjxcoach.io.rundir import RunDirError, config_changes, fresh_run_path, open_run_dir, read_jsonl
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -28,6 +30,10 @@ def _train(*args):
         (["sim", "--preset", "fast"], "quick, paper, full"),
         (["sim", "--set", "sim.nope=1"], "unknown config key 'sim.nope'"),
         (["sim", "--set", "sim.table.length=-2"], "sim.table.length"),
+        (["sim", "--config", "c.json", "--preset", "paper"], "--config c.json carries its own "
+         "preset; drop --preset paper"),
+        (["sim", "--config", "no/such/config.json"], "--config no/such/config.json: cannot be "
+         "read"),
         (["skills", "--data", "rounds.csv"],
          "--data (a study rounds CSV or imitation coded-sessions CSV) is read only by the study "
          "and imitation stages, not by skills"),
@@ -121,7 +127,10 @@ def test_stage_help_lists_its_options_and_config_keys():
         node = config
         for part in path:
             node = node[part]
-        assert f"  {key} = {node[leaf]!r}\n" in out.stdout  # the paper preset's value
+        # the paper preset's value, and what the key means (from the config's field docs)
+        line = next(x for x in out.stdout.splitlines() if x.startswith(f"  {key} = "))
+        value, doc = line[len(f"  {key} = "):].split("  # ", 1)
+        assert value == repr(node[leaf]) and len(doc.split()) >= 1, line
     assert "rl.ppo" not in out.stdout and "imitation." not in out.stdout  # sections it reads
     assert "--data FILE" in out.stdout and "--questionnaires FILE" in out.stdout
     assert "--from-checkpoint" not in out.stdout
@@ -141,6 +150,46 @@ def test_run_dir_json_is_strict_with_nan_as_null(tmp_path):
 
     assert json.loads(text, parse_constant=refuse) == {
         "a": None, "b": [1.5, None], "c": [0.25, None], "d": {"e": [3, "x"]}}
+    run.log(step=1, loss=float("nan"), grad=np.float32(np.inf), values=np.array([1.0, np.nan]))
+    line = run.metrics_path.read_text().splitlines()[-1]
+    assert json.loads(line, parse_constant=refuse) == {
+        "step": 1, "loss": None, "grad": None, "values": [1.0, None]}
+
+
+def test_outputs_are_readable_by_others_as_the_umask_says(tmp_path):
+    old = os.umask(0o022)
+    try:
+        run = open_run_dir(tmp_path / "r", config_lib.get_config("quick"))
+        run.write_json("x.json", {"a": 1})
+        run.log(step=1)
+        for name in ("config.json", "x.json", "metrics.jsonl"):
+            assert stat.S_IMODE((run.path / name).stat().st_mode) == 0o644, name
+    finally:
+        os.umask(old)
+
+
+def test_tensorboard_scalars_beside_the_metrics(tmp_path):
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    config = config_lib.get_config("quick", ["io.tensorboard=true"])
+    run = open_run_dir(tmp_path / "r", config)
+    run.log(env_steps=100, loss=0.5, ok=True, name="x", seed=2)
+    run.log(env_steps=200, loss=float("nan"), episode_return=1.25)
+    (events,) = (run.path / "tensorboard").glob("events.out.tfevents.*")
+    data, scalars = events.read_bytes(), []
+    while data:  # TFRecord: length (8 bytes), its crc (4), the event, its crc (4)
+        (n,) = struct.unpack("<Q", data[:8])
+        event = event_pb2.Event.FromString(data[12:12 + n])
+        scalars += [(v.tag, event.step, round(v.simple_value, 4)) for v in event.summary.value]
+        data = data[12 + n + 4:]
+    # numeric fields only (not booleans, strings, the step or the member), NaN left out
+    assert scalars == [("loss/member_2", 100, 0.5), ("episode_return", 200, 1.25)]
+    assert len(read_jsonl(run.metrics_path)) == 2
+    # off by default, and it never stops a run from resuming
+    assert not open_run_dir(tmp_path / "q", config_lib.get_config("quick")).tensorboard
+    open_run_dir(tmp_path / "r", config_lib.get_config("quick"), resume=True)
 
 
 def test_run_dir_never_silently_overwritten(tmp_path):
@@ -243,3 +292,30 @@ def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
     # each stage keeps its own metrics; the second got the first's folder as its input
     assert read_jsonl(top / "one" / "metrics.jsonl") == [{"step": 1}]
     assert seen == {"one": {}, "two": {"one": top / "one"}}
+
+
+def test_every_link_of_the_combined_report_resolves(tmp_path, monkeypatch):
+    import types
+
+    from linkcheck import LINK, broken_report_links
+
+    def stage_run(config, run, options):  # a stage writing a figure, a table and a folder
+        (run.figures / "a.png").write_bytes(b"png")
+        (run.path / "table.csv").write_text("x\n1\n")
+        run.sub("experts")
+        return ("## Result\n\n![a](figures/a.png) [table.csv](table.csv) [experts/](experts/) "
+                "[paper](https://example.org/p.pdf) [up](#result) [abs](/etc/hostname)")
+
+    monkeypatch.setitem(sys.modules, "fake_stage", types.SimpleNamespace(run=stage_run))
+    monkeypatch.setattr(pipeline, "STAGES", {"one": ("fake_stage", ""), "two": ("fake_stage", "")})
+    monkeypatch.setattr(pipeline, "ALL_ORDER", ("one", "two"))
+    top = tmp_path / "run"
+    pipeline.run_all(config_lib.get_config("quick"), top, pipeline.StageOptions())
+    assert broken_report_links(top) == {}  # the top report and both stage reports
+    links = LINK.findall((top / "report.md").read_text())
+    assert {"one/figures/a.png", "two/table.csv", "two/experts/", "https://example.org/p.pdf",
+            "#result", "/etc/hostname", "config.json", "one/"} <= set(links)
+    # the check itself finds a broken link
+    (top / "one" / "table.csv").unlink()
+    assert broken_report_links(top) == {str(top / "report.md"): ["one/table.csv"],
+                                        str(top / "one" / "report.md"): ["table.csv"]}

@@ -1,5 +1,7 @@
 """Config assembly, presets, dotted overrides and the errors they give."""
 
+import json
+
 import pytest
 
 from mjxcoach import config as config_lib
@@ -87,7 +89,7 @@ def test_unknown_key_and_preset():
             assert listed == real, message
     with pytest.raises(ConfigError, match=r"keys in sim: .*num_envs.*table\.\*"):
         config_lib.get_config("quick", ["sim.zzz=1"])
-    with pytest.raises(ConfigError, match=r"top-level keys: imitation\.\*, preset, rl\.\*, "
+    with pytest.raises(ConfigError, match=r"top-level keys: imitation\.\*, io\.\*, preset, rl\.\*, "
                        r"seed, sim\.\*, skills\.\*, teach\.\*$"):
         config_lib.get_config("quick", ["foo=1"])
     with pytest.raises(ConfigError, match="must be a int"):
@@ -97,3 +99,45 @@ def test_unknown_key_and_preset():
 def test_json_round_trip():
     c = config_lib.get_config("paper", ["sim.table=ahc"])
     assert config_lib.from_json(config_lib.to_json(c)) == c
+
+
+def test_every_config_key_says_what_it_means():
+    # the comments of each section's default_config are its field docs (train.py STAGE --help)
+    config = config_lib.default_config()
+    for section in config_lib.SECTIONS:
+        docs = config_lib.field_docs(section)
+        keys = config_lib.all_keys(config[section])
+        assert [k for k in keys if k not in docs] == [], section
+    docs = config_lib.field_docs("teach")  # through the alias of `s = c.learner.strategy = ...`
+    assert docs["learner.strategy.trust"].startswith("initial trust in the instruction")
+    assert docs["protocol.trial"] == "rounds before teaching, the baseline (the paper: 30)"
+    assert config_lib.field_docs("rl")["ppo.reset_every"].startswith("env steps one pre-drawn")
+
+
+def test_a_saved_config_is_a_base(tmp_path):
+    saved = config_lib.get_config("paper", ["seed=3", "teach.learner.model=motor"])
+    path = tmp_path / "config.json"
+    path.write_text(config_lib.to_json(saved))
+    assert config_lib.load_config(path) == saved
+    again = config_lib.load_config(path, ["seed=4"])
+    assert again.seed == 4 and again.preset == "paper" and again.teach.learner.model == "motor"
+    # a key this version does not know is named; a retired one is dropped
+    data = json.loads(path.read_text())
+    data["teach"]["replications"] = 9
+    path.write_text(json.dumps(data))
+    assert config_lib.load_config(path) == saved
+    data["rl"]["ppo"]["bogus"] = 1
+    path.write_text(json.dumps(data))
+    with pytest.raises(ConfigError, match=r"rl\.ppo\.bogus \(in --config .*\) is not a config "
+                       r"key of this version; keys in rl\.ppo: "):
+        config_lib.load_config(path)
+    data = json.loads(config_lib.to_json(saved))
+    data["sim"]["table"]["length"] = -1.0  # validated like --set
+    path.write_text(json.dumps(data))
+    with pytest.raises(ConfigError, match=r"sim\.table\.length"):
+        config_lib.load_config(path)
+    path.write_text("{not json")
+    with pytest.raises(config_lib.InputError, match="not JSON"):
+        config_lib.load_config(path)
+    with pytest.raises(config_lib.InputError, match="cannot be read"):
+        config_lib.load_config(tmp_path / "missing.json")

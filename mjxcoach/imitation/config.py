@@ -22,7 +22,7 @@ def default_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
 
     c.cohort = ml_collections.ConfigDict()
-    c.cohort.num_children = 8
+    c.cohort.num_children = 8  # children simulated, one session each (the paper: 8)
     c.cohort.session_seconds = (210, 270)  # each child's session length is uniform in this range
 
     # Child model (one draw per child: knowledge ~ uniform(knowledge range)).
@@ -58,17 +58,18 @@ def default_config() -> ml_collections.ConfigDict:
     c.direct.tol = 1e-5  # gradient-norm tolerance of the per-sample objective
 
     c.indirect = ml_collections.ConfigDict()
-    c.indirect.num_states = 4
+    c.indirect.num_states = 4  # hidden states of the action-conditioned HMM
     c.indirect.emission = "bernoulli"  # bernoulli: independent per child channel; categorical: 2^4
-    c.indirect.em_iters = 60
-    c.indirect.restarts = 4
-    c.indirect.gamma = 0.9
+    c.indirect.em_iters = 60  # EM iterations per restart
+    c.indirect.restarts = 4  # EM restarts from random parameters (best likelihood kept)
+    c.indirect.gamma = 0.9  # discount of the policy iteration
     c.indirect.reward = "eq2"  # eq2 (as printed: 1 - P(no action | s)) or no_intervention
 
     c.evaluate = ml_collections.ConfigDict()
     c.evaluate.smooth_sigma_s = 2.0  # Gaussian kernel width of Table I
     c.evaluate.rhythm_window_s = 120  # non-overlapping 2-minute windows
     c.evaluate.rhythm_samples = 32  # sampled action sequences per model for its spectrum
+    # ridge of the one-vs-rest models of Table II's group selection
     c.evaluate.selection_ridge = 1.0
     c.evaluate.selection_newton_iters = 10  # Newton steps of each one-vs-rest group model
     # fits run lax.map over folds/ridges/groups in vmapped batches of this size; 0 = one vmap
@@ -76,7 +77,8 @@ def default_config() -> ml_collections.ConfigDict:
     c.evaluate.batch_size = 4
 
     c.loop = ml_collections.ConfigDict()
-    c.loop.iterations = 3
+    c.loop.iterations = 3  # record -> retrain -> redeploy cycles
+    # learned policies deployed as the robot (direct, indirect)
     c.loop.models = ("direct", "indirect")
     c.loop.aggregate = True  # retrain on all sessions recorded so far (else the latest only)
 

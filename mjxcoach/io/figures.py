@@ -1,14 +1,14 @@
-"""Figures: matplotlib on the Agg backend (no display needed), saved under ``figures/``."""
+"""Figures, saved under ``figures/``.
+
+The backend is the caller's: a notebook shows figures inline, and the command line
+(:mod:`mjxcoach.cli`) picks Agg, so a run needs no display."""
 
 from __future__ import annotations
 
 import os
 import pathlib
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 
 def save_figure(fig, path: os.PathLike, dpi: int = 120) -> pathlib.Path:

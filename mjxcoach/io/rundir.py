@@ -27,6 +27,7 @@ class RunDirError(RuntimeError):
 class RunDir:
     path: pathlib.Path
     resumed: bool = False  # opened with files already in it (a resume), not created fresh
+    tensorboard: bool = False  # io.tensorboard: log() also writes TensorBoard scalars
 
     @property
     def config_path(self) -> pathlib.Path:
@@ -51,20 +52,56 @@ class RunDir:
         return out
 
     def log(self, **metrics: Any) -> None:
+        """One line of ``metrics.jsonl`` (strict JSON); with ``io.tensorboard`` also a
+        TensorBoard scalar per numeric field, under ``tensorboard/``."""
         append_jsonl(self.metrics_path, metrics)
+        if self.tensorboard:
+            _tensorboard_scalars(self.path / "tensorboard", metrics)
 
     def write_json(self, name: str, data: Any) -> pathlib.Path:
         """``data`` as strict JSON (NaN and infinities written as null) to ``name``."""
         out = self.path / name
-        atomic_write_text(out, json.dumps(json_safe(data), indent=2, sort_keys=True,
-                                          allow_nan=False))
+        atomic_write_text(out, json_text(data, indent=2, sort_keys=True))
         return out
 
 
-def _json_default(x):
-    if hasattr(x, "tolist"):
-        return x.tolist()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+def json_text(data: Any, **kwargs) -> str:
+    """``json.dumps`` of :func:`json_safe` ``(data)``: strict JSON (arrays as lists, NaN and
+    infinities as null) that any reader accepts."""
+    return json.dumps(json_safe(data), allow_nan=False, **kwargs)
+
+
+# fields that give a metrics line its x axis in TensorBoard, first present wins
+STEP_FIELDS = ("env_steps", "step", "update", "iteration", "round", "chunk")
+_WRITERS: dict = {}
+
+
+def _tensorboard_scalars(folder: pathlib.Path, metrics: dict) -> None:
+    """Each finite numeric field of ``metrics`` as a scalar, written through before returning
+    (a killed run keeps every line logged); a population member's line (with a ``seed`` field)
+    goes under ``<field>/member_<seed>``."""
+    import time
+
+    from tensorboardX.event_file_writer import EventsWriter  # tensorboardX comes with brax
+    from tensorboardX.proto import event_pb2
+    from tensorboardX.summary import scalar
+
+    key = str(folder)
+    if key not in _WRITERS:
+        folder.mkdir(parents=True, exist_ok=True)
+        _WRITERS[key] = [EventsWriter(str(folder / "events")), 0]
+    writer, count = _WRITERS[key]
+    field = next((f for f in STEP_FIELDS if isinstance(metrics.get(f), int | float)
+                  and not isinstance(metrics.get(f), bool)), None)
+    step = count if field is None else int(metrics[field])
+    suffix = f"/member_{metrics['seed']}" if "seed" in metrics else ""
+    for name, value in json_safe(metrics).items():
+        if (isinstance(value, int | float) and not isinstance(value, bool)
+                and name not in ("seed", field)):
+            writer.write_event(event_pb2.Event(wall_time=time.time(), step=step,
+                                               summary=scalar(name + suffix, value)))
+    writer.flush()
+    _WRITERS[key][1] = count + 1
 
 
 def json_safe(v: Any) -> Any:
@@ -88,14 +125,24 @@ def atomic_write_text(path: os.PathLike, text: str) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     with os.fdopen(fd, "w") as f:
         f.write(text)
+    os.chmod(tmp, 0o666 & ~_UMASK)  # what open() would give (mkstemp makes it 0600)
     os.replace(tmp, path)
+
+
+def _read_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()  # read once, at import, before any writer thread runs
 
 
 def append_jsonl(path: os.PathLike, record: dict) -> None:
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as f:
-        f.write(json.dumps(record, default=_json_default) + "\n")
+        f.write(json_text(record) + "\n")
         f.flush()
 
 
@@ -137,10 +184,14 @@ def config_changes(old: dict, new: dict, defaults: dict | None = None) -> list[s
     code behaves as it did before the key existed, so it counts only when ``new`` sets another
     value (a preset or ``--set``): e.g. a paper run saved before ``rl.ppo.reset_every`` resumes
     only with ``--set rl.ppo.reset_every=1``. Keys that only ``old`` has count too, unless the
-    code retired them unread (``config.RETIRED_KEYS``)."""
+    code retired them unread (``config.RETIRED_KEYS``). Sections that only say how a run writes
+    (``config.OUTPUT_ONLY``: ``io``) never count."""
     if defaults is None:
         defaults = _defaults()
-    a, b, d = _flatten(old), _flatten(new), _flatten(defaults)
+    a, b, d = (
+        {k: v for k, v in _flatten(tree).items()
+         if k.split(".", 1)[0] not in config_lib.OUTPUT_ONLY}
+        for tree in (old, new, defaults))
     removed = [k for k in a if k not in b and k not in config_lib.RETIRED_KEYS]
     differ = [k for k in a if k in b and a[k] != b[k]]
     added = [k for k in b if k not in a and k in d and b[k] != d[k]]
@@ -153,7 +204,8 @@ def open_run_dir(
     """Create (or, with ``resume``, reopen) a run directory and write ``config.json``."""
     path = pathlib.Path(path)
     exists = path.exists() and any(path.iterdir())
-    run = RunDir(path, resumed=exists)
+    tensorboard = bool(config is not None and "io" in config and config.io.tensorboard)
+    run = RunDir(path, resumed=exists, tensorboard=tensorboard)
     if exists and not resume:
         raise RunDirError(
             f"run directory {run.path} already exists; pass --resume to continue it "

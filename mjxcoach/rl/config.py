@@ -27,7 +27,7 @@ def default_config() -> ml_collections.ConfigDict:
 
     # Velocity-level ATACOM (mjxcoach.rl.atacom).
     c.atacom = ml_collections.ConfigDict()
-    c.atacom.enabled = True
+    c.atacom.enabled = True  # False: the policy commands joint velocities directly (no constraints)
     c.atacom.slack_beta = 10.0  # sharpness of the softplus slack alpha(mu) = softplus(beta mu)/beta
     c.atacom.gain = 25.0  # K_c (1/s): pull back onto the manifold c(q) + alpha(mu) = 0
     c.atacom.min_slope = 1e-3  # d_min: floor of alpha'(mu) in J_c (keeps it full rank)
@@ -36,33 +36,33 @@ def default_config() -> ml_collections.ConfigDict:
 
     # Policy and value networks (mjxcoach.rl.networks).
     c.network = ml_collections.ConfigDict()
-    c.network.policy_hidden = (64, 64)
-    c.network.value_hidden = (64, 64)
-    c.network.activation = "tanh"
-    c.network.init_log_std = -0.5
+    c.network.policy_hidden = (64, 64)  # hidden layer widths of the policy MLP
+    c.network.value_hidden = (64, 64)  # hidden layer widths of the value MLP
+    c.network.activation = "tanh"  # tanh | relu | elu | swish
+    c.network.init_log_std = -0.5  # initial log standard deviation of the Gaussian policy
 
     # PPO (mjxcoach.rl.ppo).
     c.ppo = ml_collections.ConfigDict()
-    c.ppo.num_envs = 16
+    c.ppo.num_envs = 16  # envs stepped in parallel
     c.ppo.rollout_length = 32  # env steps per env per update
     # env steps one pre-drawn restart state (a new serve) serves (ppo.AutoResetEnv): 1 draws one
     # every step (exact, a reset per step); more saves resets, and an env that ends two episodes
     # within that many steps starts both from the same serve (metric reset_reuse)
     c.ppo.reset_every = 1
-    c.ppo.total_env_steps = 16 * 32 * 40
+    c.ppo.total_env_steps = 16 * 32 * 40  # training budget in env steps (all envs together)
     c.ppo.updates_per_chunk = 10  # one jitted call, one checkpoint, one metrics line
-    c.ppo.num_epochs = 4
-    c.ppo.num_minibatches = 4
-    c.ppo.learning_rate = 3e-4
-    c.ppo.anneal_lr = True
-    c.ppo.gamma = 0.99
-    c.ppo.gae_lambda = 0.95
-    c.ppo.clip_eps = 0.2
-    c.ppo.vf_coef = 0.5
-    c.ppo.ent_coef = 0.0
-    c.ppo.max_grad_norm = 0.5
-    c.ppo.normalize_advantages = True
-    c.ppo.reward_scale = 0.1
+    c.ppo.num_epochs = 4  # passes over each rollout batch
+    c.ppo.num_minibatches = 4  # minibatches per epoch
+    c.ppo.learning_rate = 3e-4  # Adam step size
+    c.ppo.anneal_lr = True  # decay the learning rate linearly to 0
+    c.ppo.gamma = 0.99  # discount factor
+    c.ppo.gae_lambda = 0.95  # lambda of generalised advantage estimation
+    c.ppo.clip_eps = 0.2  # clip range of the probability ratio
+    c.ppo.vf_coef = 0.5  # weight of the value loss
+    c.ppo.ent_coef = 0.0  # weight of the entropy bonus
+    c.ppo.max_grad_norm = 0.5  # global gradient-norm clip
+    c.ppo.normalize_advantages = True  # standardise advantages per minibatch
+    c.ppo.reward_scale = 0.1  # rewards are multiplied by this before the update
     # seeds trained side by side by vmap (per aim of rl.population.aims); the one with the best
     # mean success rate over its last 5 metrics lines is evaluated and saved
     # (rl.stage._best_seed)
@@ -74,14 +74,15 @@ def default_config() -> ml_collections.ConfigDict:
     # rounds spawned as `spawn` says (sim.serve.spawn's values; the paper's Fig. 5 spawns the
     # puck anywhere on the opposite half) and is evaluated on the paper's serves.
     c.population = ml_collections.ConfigDict()
+    # shot families to train an expert for (any | direct | bank_left | bank_right)
     c.population.aims = ("any",)
-    c.population.spawn = "fixed"
+    c.population.spawn = "fixed"  # where training rounds start (sim.serve.spawn's values)
 
     # Final evaluation on held-out serves (mjxcoach.rl.evaluate).
     c.eval = ml_collections.ConfigDict()
-    c.eval.num_serves = 64
+    c.eval.num_serves = 64  # held-out serves of the final evaluation
     c.eval.seed = 12345  # held-out: never used for training serves
-    c.eval.gif_frames = 60
+    c.eval.gif_frames = 60  # frames of the evaluation rollout GIF
 
     # "auto": the quick preset on a machine without a GPU starts from the shipped
     # checkpoints/expert/ when it exists; "never": always train; "always": --from-checkpoint.

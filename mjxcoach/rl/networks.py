@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 from mjxcoach import config as config_lib
 from mjxcoach.io.checkpoints import load_pytree, save_pytree
-from mjxcoach.io.rundir import atomic_write_text
+from mjxcoach.io.rundir import atomic_write_text, json_text
 
 ACTIVATIONS = {"tanh": nn.tanh, "relu": nn.relu, "elu": nn.elu, "swish": nn.swish}
 OBS_CLIP = 10.0
@@ -127,7 +127,7 @@ def save_expert(directory: os.PathLike, expert: Expert, config) -> pathlib.Path:
                                        "obs_stats": expert.obs_stats._asdict()})
     atomic_write_text(directory / "config.json", config_lib.to_json(config))
     sizes = {"obs_size": int(expert.obs_stats.mean.shape[0]), "action_size": 3}
-    atomic_write_text(directory / "sizes.json", json.dumps(sizes))
+    atomic_write_text(directory / "sizes.json", json_text(sizes))
     return directory
 
 

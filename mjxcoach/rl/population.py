@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 from mjxcoach import config as config_lib
-from mjxcoach.io.rundir import atomic_write_text
+from mjxcoach.io.rundir import atomic_write_text, json_text
 from mjxcoach.rl import evaluate, networks
 from mjxcoach.sim.env import aim_index
 
@@ -104,11 +104,11 @@ def save(directory: os.PathLike, members: list[Member], evals: list[tuple[dict, 
     rows = []
     for m, (main, details), member in zip(members, evals, chosen):
         out = networks.save_expert(directory / m.family, m.expert, m.config)
-        atomic_write_text(out / "eval.json", json.dumps(main, indent=2))
+        atomic_write_text(out / "eval.json", json_text(main, indent=2))
         rows.append({"family": m.family, "member": int(member),
                      "seed": int(member) % int(num_seeds), "eval": main,
                      "eval_details": details})
-    atomic_write_text(directory / INDEX, json.dumps({"experts": rows, "training": training},
+    atomic_write_text(directory / INDEX, json_text({"experts": rows, "training": training},
                                                     indent=2))
     return directory
 

@@ -18,7 +18,6 @@ default; one line says so): the quick PPO budget gives no usable expert on a CPU
 
 from __future__ import annotations
 
-import json
 import pathlib
 import time
 
@@ -26,7 +25,7 @@ import jax
 import numpy as np
 
 from mjxcoach.io.figures import save_figure
-from mjxcoach.io.rundir import read_jsonl
+from mjxcoach.io.rundir import atomic_write_text, json_text, read_jsonl
 from mjxcoach.rl import atacom, evaluate, networks, ppo
 from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import population as population_lib
@@ -187,9 +186,10 @@ def run(config, run, options) -> str:
         out = population_lib.save(run.path / "experts", members, evals, chosen, training,
                                   int(config.rl.ppo.num_seeds))
         for m, i in zip(members, chosen):
-            (out / m.family / "metrics.jsonl").write_text(
-                "".join(json.dumps(r) + "\n" for r in records if r.get("seed", 0) == i))
-        (out / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+            atomic_write_text(out / m.family / "metrics.jsonl",
+                              "".join(json_text(r) + "\n" for r in records
+                                      if r.get("seed", 0) == i))
+        atomic_write_text(out / "metrics.jsonl", "".join(json_text(r) + "\n" for r in records))
 
     lines = [
         f"Expert population: {source}; ATACOM {'on' if config.rl.atacom.enabled else 'off'}. "

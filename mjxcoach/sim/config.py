@@ -27,8 +27,8 @@ def default_config() -> ml_collections.ConfigDict:
     c.table = ml_collections.ConfigDict()
     c.table.length = 1.6  # m, along x
     c.table.width = 0.72  # m, along y
-    c.table.puck_radius = 0.03165
-    c.table.mallet_radius = 0.04815
+    c.table.puck_radius = 0.03165  # m
+    c.table.mallet_radius = 0.04815  # m
     c.table.puck_mass = 0.01651  # kg (AHC puck)
     c.table.rim_restitution = 0.8  # normal restitution of puck-rim impacts, in (0, 1]
     c.table.mallet_restitution = 0.7  # puck-mallet impacts, in (0, 1]
@@ -59,22 +59,24 @@ def default_config() -> ml_collections.ConfigDict:
 
     # Players on the learner side; each can be switched off.
     c.expert = ml_collections.ConfigDict()
-    c.expert.enabled = True
+    c.expert.enabled = True  # the expert's 3-DoF arm on the learner side
+    # m, the arm's three links (the air-hockey challenge's, scaled to 1.6 m)
     c.expert.link_lengths = tuple(round(x * 1.6 / AHC_TABLE_LENGTH, 5) for x in AHC_LINK_LENGTHS)
+    # m, the arm's base behind the learner end
     c.expert.base_x = round(AHC_BASE_X * 1.6 / AHC_TABLE_LENGTH, 5)
-    c.expert.joint_limits = AHC_JOINT_LIMITS
-    c.expert.joint_vel_limits = AHC_JOINT_VEL_LIMITS
-    c.expert.init_qpos = AHC_INIT_QPOS
+    c.expert.joint_limits = AHC_JOINT_LIMITS  # rad, (low, high) of each joint
+    c.expert.joint_vel_limits = AHC_JOINT_VEL_LIMITS  # rad/s, speed limit of each joint
+    c.expert.init_qpos = AHC_INIT_QPOS  # rad, joint angles at reset
     c.expert.velocity_gain = 50.0  # actuator gain tracking joint-velocity commands
     c.expert.link_masses = (1.0, 0.6, 0.4)  # kg
     c.expert.armature = 0.1  # kg m^2 reflected rotor inertia per joint (keeps Euler stable)
     c.expert.mallet_mass = 0.1  # kg
 
     c.hand = ml_collections.ConfigDict()
-    c.hand.enabled = False
+    c.hand.enabled = False  # a scripted human hand (a free mallet) instead of the arm
     c.hand.max_speed = 3.0  # m/s, human range
     c.hand.init_x_from_learner_end = 0.15  # m
-    c.hand.velocity_gain = 50.0
+    c.hand.velocity_gain = 50.0  # actuator gain tracking the hand's velocity commands
     c.hand.mass = 0.5  # kg: mallet + the part of the arm behind it
 
     # Physics and episode.
@@ -82,11 +84,11 @@ def default_config() -> ml_collections.ConfigDict:
     c.physics.dt = 0.002  # s, MuJoCo timestep
     c.physics.control_dt = 0.02  # s, one env step (50 Hz)
     c.physics.solver_iterations = 1  # Newton converges in one step on these few rows
-    c.physics.ls_iterations = 3
+    c.physics.ls_iterations = 3  # line-search iterations of the solver
     c.physics.tolerance = 1e-8  # solver early exit (MuJoCo's opt.tolerance)
     c.physics.max_time_s = 5.0  # episode time limit
-    c.physics.stall_speed = 0.02  # m/s: a slower puck counts as stalled ...
-    c.physics.stall_time_s = 0.5  # ... after this long
+    c.physics.stall_speed = 0.02  # m/s: a puck slower than this for stall_time_s has stalled
+    c.physics.stall_time_s = 0.5  # s a puck slower than stall_speed takes to count as stalled
     c.physics.contact_time_s = 0.014  # impact duration (7 steps): sets the contact stiffness
     c.physics.condim = 1  # 1: frictionless impacts (air hockey); 3: with friction
     c.physics.friction = 0.1  # puck-rim / puck-mallet friction when condim = 3
@@ -95,8 +97,8 @@ def default_config() -> ml_collections.ConfigDict:
 
     # Repel reward: sum of named terms x scales; raw terms land in metrics.
     c.reward = ml_collections.ConfigDict()
-    c.reward.goal = 10.0
-    c.reward.hit = 1.0
+    c.reward.goal = 10.0  # paid once when the struck puck enters the goal
+    c.reward.hit = 1.0  # paid once at the first mallet-puck touch
     # after the hit: the hitting state's velocity component along the aimed shot (the strike
     # direction that reaches the goal centre by the aimed family's path, sim.env.FAMILIES)
     c.reward.puck_velocity_to_goal = 1.0
@@ -109,10 +111,10 @@ def default_config() -> ml_collections.ConfigDict:
 
     # Optional overhead puck tracker (the paper's 240 Hz camera).
     c.tracking = ml_collections.ConfigDict()
-    c.tracking.enabled = False
-    c.tracking.rate_hz = 240.0
+    c.tracking.enabled = False  # observe the puck through the tracker (noise, rate, latency)
+    c.tracking.rate_hz = 240.0  # tracker frames per second
     c.tracking.noise_std = 0.002  # m
-    c.tracking.latency_s = 0.01
+    c.tracking.latency_s = 0.01  # s, delay of a tracked position
 
     c.num_envs = 16  # batch for the sim stage and benchmark
     return c

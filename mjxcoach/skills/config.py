@@ -20,18 +20,18 @@ def default_config() -> ml_collections.ConfigDict:
 
     c.vqvae = ml_collections.ConfigDict()
     c.vqvae.num_codes = 64  # K
-    c.vqvae.code_dim = 8
-    c.vqvae.hidden = (64, 64)
+    c.vqvae.code_dim = 8  # dimension of a codebook vector
+    c.vqvae.hidden = (64, 64)  # hidden layer widths of the encoder and the decoder
     c.vqvae.beta = 0.25  # commitment weight, eq. 5
     c.vqvae.squared = False  # False: the paper's L2 norms (eqs. 3-5); True: squared errors
     c.vqvae.ema = False  # EMA codebook updates instead of the quantisation loss
-    c.vqvae.ema_decay = 0.99
+    c.vqvae.ema_decay = 0.99  # decay of the EMA codebook updates
     c.vqvae.dead_code_restart = True  # re-seed codes unused for a while from encoder outputs
     c.vqvae.dead_code_threshold = 1e-3  # EMA usage share below which a code counts as dead
     c.vqvae.min_std = 0.02  # m or m/s: features varying less are not scaled up to unit variance
-    c.vqvae.learning_rate = 1e-3
-    c.vqvae.batch_size = 128
-    c.vqvae.num_steps = 2000
+    c.vqvae.learning_rate = 1e-3  # Adam step size
+    c.vqvae.batch_size = 128  # pairs per training step
+    c.vqvae.num_steps = 2000  # training steps
     c.vqvae.steps_per_chunk = 500  # one jitted call, one checkpoint, one progress-bar tick
 
     c.library = ml_collections.ConfigDict()

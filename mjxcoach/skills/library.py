@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxcoach.config import InputError
+from mjxcoach.io.rundir import atomic_write_text, json_text
 from mjxcoach.sim import analytic
 
 FAMILIES = analytic.FAMILIES  # ("direct", "bank_left", "bank_right")
@@ -104,7 +105,7 @@ def save_json(library: SkillLibrary, path: os.PathLike, spec: analytic.TableSpec
          "path": paths[k]}
         for k in range(library.num_skills)
     ]
-    path.write_text(json.dumps(skills, indent=2))
+    atomic_write_text(path, json_text(skills, indent=2))
     return path
 
 

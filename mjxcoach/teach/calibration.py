@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
 import pathlib
 import time
 from typing import NamedTuple
@@ -54,6 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxcoach.io.rundir import atomic_write_text, json_text
 from mjxcoach.teach import learners, stats, study
 from mjxcoach.teach.config import GROUPS, STRATEGY_FIELDS
 
@@ -282,8 +282,7 @@ def main(argv=None) -> dict:
     out["check_replications"] = args.check
     if args.out:
         path = pathlib.Path(args.out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(out, indent=1) + "\n")
+        atomic_write_text(path, json_text(out, indent=1) + "\n")
     return out
 
 

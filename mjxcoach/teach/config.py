@@ -23,38 +23,38 @@ from mjxcoach.config import require, require_choice, require_positive, require_r
 GROUPS = ("random", "partition", "random_skill", "play_to_coach")
 STAGES = ("practice", "trial", "training", "evaluation")
 
-# learner field -> "positive" | "unit" | "normal" (how `(median, spread)` is drawn); the priors
-# behind the defaults are in mjxcoach.teach.learners
+# learner field -> "positive" | "unit" | "normal" (how `(median, spread)` is drawn); what each
+# field means is said in default_config, the priors behind the defaults in mjxcoach.teach.learners
 STRATEGY_FIELDS = {
-    "motor_noise": "positive",  # rad, angular sd of the strike at the reference serve speed
-    "speed_noise": "positive",  # log-sd of the strike speed
-    "learning_rate": "unit",  # step toward a successful strike, at the trained serve
-    "generalisation": "positive",  # kernel width over the normalised serve space
-    "trust": "unit",  # initial trust in the instruction (0 ignore, 1 copy the red arrow)
-    "trust_gain": "unit",  # trust += gain * (1 - trust) after a followed instruction succeeds
-    "trust_loss": "unit",  # trust -= loss * trust after it fails
-    "imitation": "unit",  # step toward the shown hitting state, times trust, success or not
-    "exploration": "positive",  # rad, deliberate angular exploration sd
-    "frustration": "unit",  # failures raise exploration: level += f * (1 - level)
-    "fatigue": "positive",  # motor noise grows by this fraction over the whole session
-    "naivety": "unit",  # initial strike: mix of 'aim at the goal' (0) and 'send it back' (1)
-    "bias": "normal",  # rad, personal offset of the initial aim
-    "preferred_speed": "positive",  # m/s, initial strike speed
+    "motor_noise": "positive",
+    "speed_noise": "positive",
+    "learning_rate": "unit",
+    "generalisation": "positive",
+    "trust": "unit",
+    "trust_gain": "unit",
+    "trust_loss": "unit",
+    "imitation": "unit",
+    "exploration": "positive",
+    "frustration": "unit",
+    "fatigue": "positive",
+    "naivety": "unit",
+    "bias": "normal",
+    "preferred_speed": "positive",
 }
 MOTOR_FIELDS = {
-    "angle_sd": "positive",  # rad, initial angular sd of the strike at the reference serve speed
-    "angle_sd_floor": "positive",  # rad, the sd it tends to with practice
-    "speed_sd": "positive",  # initial log-sd of the strike speed
-    "speed_sd_floor": "positive",  # the log-sd it tends to with practice
-    "miss": "unit",  # initial probability of missing the interception
-    "practice_rate": "positive",  # exponent of the power law of practice
-    "transfer": "unit",  # fraction of a trial of one family that counts for the others
-    "bias": "normal",  # rad, initial constant aiming error (shrinks with practice)
-    "trust": "unit",  # initial trust in the instruction (probability of following it)
-    "trust_gain": "unit",  # trust += gain * (1 - trust) after a followed instruction succeeds
-    "trust_loss": "unit",  # trust -= loss * trust after it fails
-    "preferred_speed": "positive",  # m/s, strike speed when playing its own way
-    "value_rate": "unit",  # step of its success estimate of a family after trying it
+    "angle_sd": "positive",
+    "angle_sd_floor": "positive",
+    "speed_sd": "positive",
+    "speed_sd_floor": "positive",
+    "miss": "unit",
+    "practice_rate": "positive",
+    "transfer": "unit",
+    "bias": "normal",
+    "trust": "unit",
+    "trust_gain": "unit",
+    "trust_loss": "unit",
+    "preferred_speed": "positive",
+    "value_rate": "unit",
 }
 THEORIES = {"strategy": STRATEGY_FIELDS, "motor": MOTOR_FIELDS}
 
@@ -63,11 +63,11 @@ def default_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
 
     c.protocol = ml_collections.ConfigDict()
-    c.protocol.practice = 5
-    c.protocol.trial = 30
-    c.protocol.training = 100
-    c.protocol.evaluation = 50
-    c.protocol.participants_per_group = 7
+    c.protocol.practice = 5  # rounds of free practice (the paper: 5)
+    c.protocol.trial = 30  # rounds before teaching, the baseline (the paper: 30)
+    c.protocol.training = 100  # rounds taught by the group's curriculum (the paper: 100)
+    c.protocol.evaluation = 50  # rounds after teaching (the paper: 50)
+    c.protocol.participants_per_group = 7  # the paper: 7 in each of the four groups
 
     c.zpdes = ml_collections.ConfigDict()
     c.zpdes.zone_size = 5  # |Z|
@@ -91,40 +91,40 @@ def default_config() -> ml_collections.ConfigDict:
     c.learner.model = "strategy"  # the study's learner theory: strategy | motor
     c.learner.kernel_grid = 5  # strategy: kernel centres per axis of the (|vx|, vy) serve space
     s = c.learner.strategy = ml_collections.ConfigDict()
-    s.motor_noise = (0.05, 0.3)
-    s.speed_noise = (0.1, 0.3)
-    s.learning_rate = (0.35, 0.5)
-    s.generalisation = (0.25, 0.3)
-    s.trust = (0.8, 0.5)
-    s.trust_gain = (0.1, 0.5)
-    s.trust_loss = (0.05, 0.5)
-    s.imitation = (0.5, 0.5)
-    s.exploration = (0.03, 0.3)
-    s.frustration = (0.2, 0.5)
-    s.fatigue = (0.1, 0.5)
-    s.naivety = (0.9, 0.5)
-    s.bias = (0.0, 0.3)
-    s.preferred_speed = (1.4, 0.2)
+    s.motor_noise = (0.05, 0.3)  # rad, angular sd of the strike at the reference serve speed
+    s.speed_noise = (0.1, 0.3)  # log-sd of the strike speed
+    s.learning_rate = (0.35, 0.5)  # step toward a successful strike, at the trained serve
+    s.generalisation = (0.25, 0.3)  # kernel width over the normalised serve space
+    s.trust = (0.8, 0.5)  # initial trust in the instruction (0 ignore, 1 copy the red arrow)
+    s.trust_gain = (0.1, 0.5)  # trust += gain * (1 - trust) after a followed instruction succeeds
+    s.trust_loss = (0.05, 0.5)  # trust -= loss * trust after it fails
+    s.imitation = (0.5, 0.5)  # step toward the shown hitting state, times trust, success or not
+    s.exploration = (0.03, 0.3)  # rad, deliberate angular exploration sd
+    s.frustration = (0.2, 0.5)  # failures raise exploration: level += f * (1 - level)
+    s.fatigue = (0.1, 0.5)  # motor noise grows by this fraction over the whole session
+    s.naivety = (0.9, 0.5)  # initial strike: mix of 'aim at the goal' (0) and 'send it back' (1)
+    s.bias = (0.0, 0.3)  # rad, personal offset of the initial aim
+    s.preferred_speed = (1.4, 0.2)  # m/s, initial strike speed
     m = c.learner.motor = ml_collections.ConfigDict()
-    m.angle_sd = (0.3, 0.3)
-    m.angle_sd_floor = (0.06, 0.3)
-    m.speed_sd = (0.25, 0.3)
-    m.speed_sd_floor = (0.1, 0.3)
-    m.miss = (0.1, 0.5)
-    m.practice_rate = (0.4, 0.3)
-    m.transfer = (0.3, 0.5)
-    m.bias = (0.0, 0.1)
-    m.trust = (0.8, 0.5)
-    m.trust_gain = (0.1, 0.5)
-    m.trust_loss = (0.05, 0.5)
-    m.preferred_speed = (1.4, 0.2)
-    m.value_rate = (0.2, 0.5)
+    m.angle_sd = (0.3, 0.3)  # rad, initial angular sd of the strike at the reference serve speed
+    m.angle_sd_floor = (0.06, 0.3)  # rad, the sd it tends to with practice
+    m.speed_sd = (0.25, 0.3)  # initial log-sd of the strike speed
+    m.speed_sd_floor = (0.1, 0.3)  # the log-sd it tends to with practice
+    m.miss = (0.1, 0.5)  # initial probability of missing the interception
+    m.practice_rate = (0.4, 0.3)  # exponent of the power law of practice
+    m.transfer = (0.3, 0.5)  # fraction of a trial of one family that counts for the others
+    m.bias = (0.0, 0.1)  # rad, initial constant aiming error (shrinks with practice)
+    m.trust = (0.8, 0.5)  # initial trust in the instruction (probability of following it)
+    m.trust_gain = (0.1, 0.5)  # trust += gain * (1 - trust) after a followed instruction succeeds
+    m.trust_loss = (0.05, 0.5)  # trust -= loss * trust after it fails
+    m.preferred_speed = (1.4, 0.2)  # m/s, strike speed when playing its own way
+    m.value_rate = (0.2, 0.5)  # step of its success estimate of a family after trying it
 
     c.power = ml_collections.ConfigDict()
     c.power.replications = 50  # whole studies simulated for the power table
     c.power.chunk = 25  # replications per compiled call (0: all in one call); memory, not results
     c.power.per_group = (4, 7, 10, 15)  # participants per group to evaluate power at
-    c.power.alpha = 0.05
+    c.power.alpha = 0.05  # significance level of every test
     # learner variants of the power and sensitivity sweep: a theory (teach.learner.model's
     # choices), optionally ":" one of its NAMED populations ("strategy:fitted_to_paper")
     c.power.learners = ("strategy", "motor")

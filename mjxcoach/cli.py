@@ -1,0 +1,188 @@
+"""mjxcoach command line: `python train.py [STAGE] [--preset P] [--set key=value ...]`.
+
+The same CLI is installed as the ``mjxcoach`` console script (``mjxcoach STAGE ...``); the
+repository's ``train.py`` calls :func:`main`. Intentionally thin: parse flags, build the config,
+call :mod:`mjxcoach.pipeline`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+STAGE_CHOICES = ("sim", "expert", "skills", "study", "imitation", "all")
+PROG = "train.py"  # how the user called it: train.py, or the mjxcoach console script
+
+
+def _parser() -> argparse.ArgumentParser:
+    from mjxcoach import pipeline
+
+    stages = "\n".join(f"  {name:<10} {text}" for name, (_, text) in pipeline.STAGES.items())
+    epilog = (
+        f"stages:\n{stages}\n  {'all':<10} every stage above in order (the default), each in a "
+        "sub-folder of the run directory, with one report.md\n\n"
+        "presets: quick (CPU, minutes; the default), paper (the papers' sizes), full (GPU scale)\n"
+        "every run directory holds config.json, metrics.jsonl, figures/ and report.md"
+    )
+    p = argparse.ArgumentParser(
+        prog=PROG, description=__doc__.splitlines()[0], epilog=epilog,
+        formatter_class=argparse.RawDescriptionHelpFormatter, add_help=False,
+    )
+    p.add_argument("-h", "--help", action="store_true",
+                   help=f"show this help (`{PROG} STAGE --help`: that stage's options and "
+                   "config keys) and exit")
+    p.add_argument("stage", nargs="?", default=None, help="one of: " + ", ".join(STAGE_CHOICES))
+    p.add_argument("--preset", default=None, help="quick | paper | full (default quick)")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="a saved config.json (e.g. runs/NAME/config.json) as the base, preset "
+                   "included; --set applies on top")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set sim.physics.dt=0.001 (repeatable)")
+    p.add_argument("--run-dir", default=None,
+                   help="run directory (default runs/<stage>-<preset>, never overwritten)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run in --run-dir from its last checkpoint")
+    p.add_argument("--from-checkpoint", action="store_true",
+                   help="expert and skills: use the shipped checkpoints/expert/ and "
+                   "checkpoints/skills/ instead of training")
+    p.add_argument("--data", default=None,
+                   help="study and imitation only: real data, a study rounds CSV or an "
+                   "imitation coded-sessions CSV")
+    p.add_argument("--questionnaires", default=None, help="study only: questionnaires CSV")
+    p.add_argument("--devices", type=int, default=None, help="number of devices (default all)")
+    return p
+
+
+def _stage_help(stage: str, preset: str) -> str:
+    """What ``train.py STAGE --help`` prints: the stage, the options it reads and the config keys
+    of the sections it reads with their values under ``preset``."""
+    from mjxcoach import config as config_lib
+    from mjxcoach import pipeline
+
+    flags = ["--preset P | --config FILE", "--set KEY=VALUE", "--run-dir DIR", "--resume",
+             "--devices N"]
+    if stage in pipeline.FROM_CHECKPOINT:
+        flags.insert(4, "--from-checkpoint")
+    flags += [f"--{name} FILE" for name, (stages, _) in pipeline.DATA_OPTIONS.items()
+              if stage in stages]
+    lines = [f"usage: {PROG} {stage} " + " ".join(f"[{f}]" for f in flags), "",
+             f"{stage}: {pipeline.STAGES[stage][1]}", ""]
+    config = config_lib.get_config(preset)
+    for section in pipeline.SECTIONS_READ[stage]:
+        lines.append(f"config keys of {section} (--set {section}.KEY=VALUE; "
+                     f"values of the {preset} preset):")
+        docs = config_lib.field_docs(section)
+        for key, value in config_lib.flat_items(config[section], section + "."):
+            doc = _few_words(docs.get(key.split(".", 1)[1], ""))
+            lines.append(f"  {key} = {value!r}" + (f"  # {doc}" if doc else ""))
+        lines.append("")
+    lines.append(f"`{PROG} --help` for every stage and option")
+    return "\n".join(lines)
+
+
+def _few_words(doc: str, limit: int = 90) -> str:
+    """A field doc's first sentence, cut at a word under ``limit`` characters."""
+    import re
+
+    first = re.split(r"(?<=\w)\. ", doc)[0].rstrip(".")
+    if len(first) <= limit:
+        return first
+    return first[:limit].rsplit(" ", 1)[0] + " ..."
+
+
+def _fail(message: str) -> None:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def console() -> None:
+    """The ``mjxcoach`` console script: the same command line as ``python train.py``."""
+    global PROG
+    PROG = "mjxcoach"
+    sys.exit(main())
+
+
+def _compilation_cache(io_config) -> None:
+    """JAX's persistent compilation cache, on unless ``io.compilation_cache=false``: a second
+    run of the same programs reads them instead of compiling (a cache folder set in JAX's own
+    config or environment is kept)."""
+    import os
+
+    import jax
+
+    if not io_config.compilation_cache or jax.config.jax_compilation_cache_dir:
+        return
+    folder = io_config.compilation_cache_dir or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "mjxcoach", "jax")
+    jax.config.update("jax_compilation_cache_dir", folder)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")  # a run draws into files; no display needed
+    parser = _parser()
+    parser.error = _fail  # one-line errors, exit code 2
+    args = parser.parse_args(argv)
+    if args.stage is not None and args.stage not in STAGE_CHOICES:
+        _fail(f"unknown stage {args.stage!r}; choose one of {', '.join(STAGE_CHOICES)}")
+
+    from mjxcoach import config as config_lib
+    from mjxcoach import pipeline
+    from mjxcoach.io.rundir import RunDirError, fresh_run_path
+
+    if args.config is not None and args.preset is not None:
+        _fail(f"--config {args.config} carries its own preset; drop --preset {args.preset} "
+              "(or drop --config)")
+    if args.help:
+        if args.stage in (None, "all"):
+            parser.print_help()
+            return 0
+        try:
+            print(_stage_help(args.stage, args.preset or "quick"))
+        except config_lib.InputError as e:
+            _fail(str(e))
+        return 0
+    args.stage = args.stage or "all"
+
+    options = pipeline.StageOptions(
+        resume=args.resume, from_checkpoint=args.from_checkpoint, data=args.data,
+        questionnaires=args.questionnaires, devices=args.devices,
+    )
+    try:
+        pipeline.check_options(args.stage, options)
+        if args.config is not None:
+            config = config_lib.load_config(args.config, args.overrides)
+        else:
+            config = config_lib.get_config(args.preset or "quick", args.overrides)
+    except config_lib.InputError as e:
+        _fail(str(e))
+    _compilation_cache(config.io)
+
+    if args.run_dir is None:
+        default = pathlib.Path("runs") / f"{args.stage}-{config.preset}"
+        path = default if args.resume else fresh_run_path(default)
+        if path != default:
+            print(f"{default} exists; writing to {path} (use --resume --run-dir {default} "
+                  "to continue that run)")
+    else:
+        path = pathlib.Path(args.run_dir)
+    try:
+        if args.stage == "all":
+            pipeline.run_all(config, path, options)
+        else:
+            pipeline.run_stage(args.stage, config, path, options)
+    except (RunDirError, pipeline.StageNotReady, config_lib.InputError, FileNotFoundError) as e:
+        _fail(str(e))
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; finished work is kept in {path}. "
+              f"Continue with: {_command()} {args.stage} --resume --run-dir {path}",
+              file=sys.stderr)
+        return 130
+    print(f"done: {path / 'report.md'}")
+    return 0
+
+
+def _command() -> str:
+    return "python train.py" if PROG == "train.py" else PROG
