@@ -7,7 +7,7 @@
 # them there with `pip install --no-deps --target DIR .gpu-wheels/*.whl`, put DIR and the
 # repository on PYTHONPATH, then run  bash benchmarks/gpu_session.sh PART
 # PART 1: benchmarks (sim, study, imitation sweep, expert vs brax) -> $OUT/*.json, logs
-# PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to checkpoints/expert/)
+# PART 2: train the paper expert and pack it -> $OUT/expert.tar.gz (copy to mjxcoach/checkpoints/expert/)
 # PART 3: a short version of both (sim + study benchmarks, 150 s of paper-preset training)
 # PART 4: the sim and study benchmarks only
 # PART 5 [TIMEOUT]: continue the paper expert of part 2 or 6 (cut at its time limit), pack it
@@ -50,7 +50,7 @@
 #          script sets) and the while loops captured in CUDA graphs (~4 min)
 # PART 30: 28 and 29 in one call (~8.5 min; one cold start, nothing lost between calls)
 # PART 31: the paper expert population (3 shot families x 2 seeds in one program, Fig. 5
-#          spawns) -> $OUT/experts.tar.gz (copy its experts/ to checkpoints/experts/)
+#          spawns) -> $OUT/experts.tar.gz (copy its experts/ to mjxcoach/checkpoints/experts/)
 # PART 32: the power sweep (100,000 replications x both learner theories) and the analytic vs
 #          MJX agreement on 1,024 rounds per learner theory -> $OUT/study_power.json (~5 min;
 #          the wheels need pandas and matplotlib and their dependencies besides the usual)

@@ -44,8 +44,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run in --run-dir from its last checkpoint")
     p.add_argument("--from-checkpoint", action="store_true",
-                   help="expert and skills: use the shipped checkpoints/expert/ and "
-                   "checkpoints/skills/ instead of training")
+                   help="expert and skills: use the shipped mjxcoach/checkpoints/experts/ and "
+                   "mjxcoach/checkpoints/skills/ instead of training")
     p.add_argument("--data", default=None,
                    help="study and imitation only: real data, a study rounds CSV or an "
                    "imitation coded-sessions CSV")

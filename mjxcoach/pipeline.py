@@ -82,9 +82,9 @@ def check_options(stage: str, options: StageOptions) -> None:
                 f"{'s' if len(stages) > 1 else ''}, not by {stage}: run "
                 + " or ".join(f"`python train.py {s} {flag} FILE`" for s in stages))
     if options.from_checkpoint and stage not in (*FROM_CHECKPOINT, "all"):
-        raise InputError(f"--from-checkpoint (start from the shipped checkpoints/) is read only "
-                         f"by the {' and '.join(FROM_CHECKPOINT)} stages (and all), not by "
-                         f"{stage}")
+        raise InputError(f"--from-checkpoint (start from the shipped mjxcoach/checkpoints/) is "
+                         f"read only by the {' and '.join(FROM_CHECKPOINT)} stages (and all), "
+                         f"not by {stage}")
 
 
 def data_inputs(options: StageOptions) -> dict:

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from mjxcoach import config as config_lib
+from mjxcoach.io import artifacts
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-EXPERTS = ROOT / "checkpoints" / "experts"
-SKILLS = ROOT / "checkpoints" / "skills" / "skills.json"
+EXPERTS = artifacts.shipped("experts")
+SKILLS = artifacts.shipped("skills/skills.json")
 N_SERVES = 8  # a CPU-sized sample of the held-out serves (notebook 02 evaluates as many)
 
 

@@ -37,8 +37,9 @@ def _train(*args):
         (["skills", "--data", "rounds.csv"],
          "--data (a study rounds CSV or imitation coded-sessions CSV) is read only by the study "
          "and imitation stages, not by skills"),
-        (["sim", "--from-checkpoint"], "--from-checkpoint (start from the shipped checkpoints/) "
-         "is read only by the expert and skills stages (and all), not by sim"),
+        (["sim", "--from-checkpoint"], "--from-checkpoint (start from the shipped "
+         "mjxcoach/checkpoints/) is read only by the expert and skills stages (and all), not by "
+         "sim"),
         (["imitation", "--questionnaires", "answers.csv"],
          "--questionnaires (a study questionnaires CSV) is read only by the study stage, not by "
          "imitation"),

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
+from linkcheck import broken_links
 
 from mjxcoach import config as config_lib
 from mjxcoach.imitation import data, evaluate, features, triad
@@ -45,6 +46,7 @@ def test_stage_writes_the_public_files(staged):
     assert list(t1.columns) == ["action", "direct", "indirect"]
     assert list(t1.action) == [*data.ACTIONS, "average"]
     assert list(t2.columns) == ["action", "first", "second"]
+    assert broken_links(section, run.path) == []
     rhythm = json.loads((run.path / "rhythm.json").read_text())
     assert {"direct", "indirect", "baseline"} <= set(rhythm)
     for fig in ("fig4_kernels", "fig5_relationships", "spectra", "loop"):

@@ -1,5 +1,6 @@
 """PPO pieces against hand-computed values, PPO solving a point mass, and bitwise resume."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -167,8 +168,7 @@ def test_auto_reset_restarts_from_the_fresh_state_and_moves_the_key_on_done():
     for t in range(HORIZON):  # all three envs end together at step 10
         fresh = fresh_of(state)
         got, plain, ref = step(state, one, fresh), step(state, one), inner(state, one)
-        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(plain)):
-            np.testing.assert_array_equal(a, b)  # step draws the same fresh state itself
+        chex.assert_trees_all_equal(got, plain)  # step draws the same fresh state itself
         np.testing.assert_array_equal(got.reward, ref.reward)
         np.testing.assert_array_equal(got.done, ref.done)
         if t < HORIZON - 1:  # not done: the inner step, and the pending restart is unchanged
@@ -196,8 +196,7 @@ def test_population_members_train_as_they_would_alone_and_keep_their_aims():
     for i, aim in enumerate(aims):
         alone, _ = jax.jit(short.train_chunk)(jax.jit(short.init)(keys[i], jnp.int32(aim)))
         mine = ppo.select(state, i)
-        for a, b in zip(jax.tree.leaves(alone.params), jax.tree.leaves(mine.params)):
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+        chex.assert_trees_all_close(alone.params, mine.params, rtol=1e-5, atol=1e-6)
     trainer = ppo.make_trainer(_config(**{"rl.ppo.updates_per_chunk": 60}), AimedPointMass())
     state, _ = ppo.fit(trainer, key, aims=aims, progress=False)
     targets = jnp.linspace(-0.2, 0.2, 9)
@@ -230,8 +229,7 @@ def test_resume_after_one_chunk_equals_uninterrupted(tmp_path):
     assert len(rec_1) == 2 and trainer.num_chunks == 2
     resumed, rec_2 = ppo.fit(trainer, key, run, resume=True, progress=False)
     assert len(rec_2) == 2
-    for a, b in zip(jax.tree.leaves(full), jax.tree.leaves(resumed)):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    chex.assert_trees_all_equal(full, resumed)  # same structure, every leaf bit-equal
     assert [r["episode_return"] for r in rec_full] == [
         r["episode_return"] for r in rec_1 + rec_2]
 

@@ -36,7 +36,7 @@ SCRIPT = textwrap.dedent("""
 
 
 PPO_SCRIPT = textwrap.dedent("""
-    import jax, numpy as np
+    import chex, jax, numpy as np
     assert len(jax.devices()) == 4, jax.devices()
     from test_rl_ppo import PointMass, _config
     from mjxcoach.rl import ppo
@@ -46,8 +46,7 @@ PPO_SCRIPT = textwrap.dedent("""
     one, rec_one = ppo.fit(trainer, key, progress=False, devices=1)
     four, rec_four = ppo.fit(trainer, key, progress=False, devices=4)
     assert len(four.env_state.obs.sharding.device_set) == 4  # the env axis really is split
-    for a, b in zip(jax.tree.leaves(one.params), jax.tree.leaves(four.params)):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+    chex.assert_trees_all_close(one.params, four.params, rtol=1e-4, atol=1e-5)
     for r1, r4 in zip(rec_one, rec_four):
         np.testing.assert_allclose(r1["episode_return"], r4["episode_return"], rtol=1e-4)
     print("SHARDED_EQUALS_UNSHARDED")

@@ -2,6 +2,8 @@
 
 import json
 
+from linkcheck import broken_report_links
+
 from mjxcoach import pipeline
 from mjxcoach.config import get_config
 
@@ -20,3 +22,4 @@ def test_sim_stage_writes_its_files(tmp_path):
     assert (run / "figures" / "rollout.gif").stat().st_size > 1000
     assert "figures/table.png" in section and "report.md" not in section
     assert (run / "report.md").read_text().startswith("# sim")
+    assert broken_report_links(run) == {}

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from linkcheck import broken_report_links
 
 from mjxcoach import config as config_lib
 from mjxcoach import pipeline
@@ -26,6 +27,7 @@ def test_skills_stage_writes_a_library(tmp_path):
     for name in ("skills.json", "repels.npz", "regions.json", "report.md", "metrics.jsonl",
                  "figures/skills_sheet.png", "figures/skills/skill_03.png"):
         assert (run / name).exists(), name
+    assert broken_report_links(run) == {}
     lib = library.load_json(run / "skills.json")
     assert lib.num_skills == 4
     repels = np.load(run / "repels.npz")
@@ -60,7 +62,8 @@ def test_mismatched_expert_checkpoint_says_what_to_change(tmp_path):
 
 def test_run_that_loaded_the_shipped_expert_falls_through_to_it(tmp_path):
     # `all` on the quick preset on a CPU: the expert stage wrote eval.json and config.json but no
-    # experts/ folder (it loaded checkpoints/experts/); the skills stage must not read the run dir
+    # experts/ folder (it loaded mjxcoach/checkpoints/experts/); the skills stage must not read
+    # the run dir
     run = tmp_path / "expert"
     run.mkdir()
     (run / "config.json").write_text("{}")
@@ -93,7 +96,7 @@ def test_from_checkpoint_copies_the_shipped_library_and_trains_nothing(tmp_path)
     assert not (run / "repels.npz").exists()
     records = read_jsonl(run / "metrics.jsonl")
     assert [r.get("source") for r in records] == ["shipped"], records
-    assert "checkpoints/skills/" in (run / "report.md").read_text()
+    assert "mjxcoach/checkpoints/skills/" in (run / "report.md").read_text()
     # the study stage of an `all` run reads this run's copy, not the shipped file directly
     lib, where = teach_stage.find_library(config, pipeline.StageOptions(inputs={"skills": run}))
     assert str(run / "skills.json") in where and lib.num_skills == 15

@@ -6,7 +6,6 @@ whole suite stays inside its budget with it, so it runs by default (the benchmar
 agreement over 1,024 rounds per learner theory on the GPU).
 """
 
-import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -14,12 +13,13 @@ import numpy as np
 import pytest
 
 from mjxcoach.config import from_json, get_config
+from mjxcoach.io import artifacts
 from mjxcoach.sim import analytic as analytic_lib
 from mjxcoach.skills import library as library_lib
 from mjxcoach.skills.stage import shipped_table_mismatch
 from mjxcoach.teach import learners, mjx_rounds
 
-SKILLS = pathlib.Path(__file__).resolve().parents[1] / "checkpoints" / "skills"
+SKILLS = artifacts.shipped("skills")
 
 
 @pytest.mark.slow

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
+from linkcheck import broken_links
 
 from mjxcoach import pipeline, sharding
 from mjxcoach.config import ConfigError, get_config
@@ -427,11 +428,12 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
                  "paper_vs_simulated.csv", "figures/improvement.png", "figures/power.png",
                  "figures/learning_curves.png", "figures/skill_selection.png"):
         assert (run.path / name).exists(), name
+    assert broken_links(section, run.path) == []
     # power and sensitivity for both learner theories, the study's own first
     power_rows = pd.read_csv(run.path / "power.csv")
     assert power_rows["learner"].unique().tolist() == ["strategy", "motor"]
     assert "Sensitivity" in section and "80 % power" in section
-    # the library: the shipped checkpoints/skills/ once it ships, else a synthetic one
+    # the library: the shipped mjxcoach/checkpoints/skills/ once it ships, else a synthetic one
     expected = "skills/skills.json" if stage.SHIPPED_LIBRARY.exists() else "synthetic library"
     assert expected in section and "figures/improvement.png" in section
     anova = pd.read_csv(run.path / "anova.csv")
@@ -480,7 +482,7 @@ def test_shipped_library_only_for_its_own_table():
     """The shipped skills hold serves and hitting states of the paper's table: a study on the
     Air Hockey Challenge table falls back to the synthetic library and says why."""
     lib, source = stage.find_library(get_config("quick"), pipeline.StageOptions())
-    assert source == f"`{stage.SHIPPED_LIBRARY.relative_to(stage.ROOT)}`"
+    assert source == "`mjxcoach/checkpoints/skills/skills.json`"
     ahc = get_config("quick", ["sim.table=ahc"])
     lib, source = stage.find_library(ahc, pipeline.StageOptions())
     assert source.startswith("the synthetic library") and "sim.table.length=1.6" in source

@@ -11,3 +11,18 @@ loader), :mod:`~mjxcoach.imitation.triad` (teacher-child-robot simulator, ground
 over many simulated cohorts, the cohort axis sharded over devices),
 :mod:`~mjxcoach.imitation.stage` (``python train.py imitation``).
 """
+
+from mjxcoach import lazy_exports
+
+_NAMES = {
+    # coded sessions
+    "Sessions": "data", "load_sessions": "data", "write_sessions": "data",
+    "ACTIONS": "data", "simulate_cohort": "triad",
+    # the direct and the indirect model, and the paper's evaluation
+    "session_features": "features", "fit_direct": "logistic:fit",
+    "predict_proba": "logistic", "fit_em": "iohmm", "viterbi_paths": "iohmm",
+    "fit_indirect": "evaluate", "evaluate_cohort": "evaluate:evaluate",
+    "table1_correlations": "evaluate", "close_the_loop": "loop",
+}
+__all__ = sorted(_NAMES)
+__getattr__, __dir__ = lazy_exports("mjxcoach.imitation", _NAMES)

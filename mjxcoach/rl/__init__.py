@@ -5,18 +5,14 @@
 Names are imported lazily so that ``mjxcoach.rl.config`` stays cheap (no brax/flax import).
 """
 
-import importlib
+from mjxcoach import lazy_exports
 
 _NAMES = {
     "AtacomEnv": "atacom", "ConstraintMonitor": "atacom",
     "Expert": "networks", "expert_policy": "networks", "load_expert": "networks",
     "save_expert": "networks",
     "make_train": "ppo", "make_trainer": "ppo", "ppo_loss": "ppo", "fit": "ppo",
+    "make_evaluate": "evaluate", "make_rollout": "evaluate", "held_out_serves": "evaluate",
 }
 __all__ = sorted(_NAMES)
-
-
-def __getattr__(name):
-    if name in _NAMES:
-        return getattr(importlib.import_module(f"mjxcoach.rl.{_NAMES[name]}"), name)
-    raise AttributeError(f"module 'mjxcoach.rl' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports("mjxcoach.rl", _NAMES)

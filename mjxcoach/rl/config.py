@@ -85,7 +85,8 @@ def default_config() -> ml_collections.ConfigDict:
     c.eval.gif_frames = 60  # frames of the evaluation rollout GIF
 
     # "auto": the quick preset on a machine without a GPU starts from the shipped
-    # checkpoints/expert/ when it exists; "never": always train; "always": --from-checkpoint.
+    # mjxcoach/checkpoints/experts/ when it exists; "never": always train; "always":
+    # --from-checkpoint.
     c.shipped = "auto"
     return c
 

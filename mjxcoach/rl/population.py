@@ -10,7 +10,7 @@ opposite half) and are evaluated together, vmapped over experts, on the paper's 
 serves. Per family the seed with the best training success over its last 5 metrics lines is
 kept.
 
-On disk (``experts/`` of a run, ``checkpoints/experts/`` shipped)::
+On disk (``experts/`` of a run, ``mjxcoach/checkpoints/experts/`` shipped)::
 
     experts/population.json      {"experts": [{"family", "member", "seed", "eval",
                                   "eval_details"}, ...], "training": {...}}

@@ -6,13 +6,13 @@ kept), all trained in one vmapped program (``mjxcoach.rl.population``). Writes i
 directory: ``metrics.jsonl`` (one line per PPO update and member, with ``seed`` = member and
 ``aim``), ``checkpoints/`` (orbax, one per chunk, for ``--resume``), ``experts/`` (the
 population: ``population.json`` and one folder per family with ``params/``, ``config.json``,
-``sizes.json``, ``eval.json``, ``metrics.jsonl``; copy it to ``checkpoints/experts/`` to ship
-it), ``eval.json`` (its public keys over the whole population: the lowest success rate, the
-largest violation), ``eval_details.json`` (per expert) and figures (learning curves, hitting
-states per expert, constraint margins, rollout GIF).
-With ``--from-checkpoint`` it loads ``checkpoints/experts/`` instead of training. So does the
-quick preset on a machine without a GPU when the checkpoint ships (``rl.shipped = "auto"``, the
-default; one line says so): the quick PPO budget gives no usable expert on a CPU.
+``sizes.json``, ``eval.json``, ``metrics.jsonl``; copy it to ``mjxcoach/checkpoints/experts/`` to
+ship it), ``eval.json`` (its public keys over the whole population: the lowest success rate, the
+largest violation), ``eval_details.json`` (per expert) and figures (learning curves, hitting states
+per expert, constraint margins, rollout GIF). With ``--from-checkpoint`` it loads
+``mjxcoach/checkpoints/experts/`` instead of training. So does the quick preset on a machine without
+a GPU when the checkpoint ships (``rl.shipped = "auto"``, the default; one line says so): the quick
+PPO budget gives no usable expert on a CPU.
 ``rl.shipped = "never"`` trains anyway, ``"always"`` is ``--from-checkpoint``.
 """
 
@@ -24,6 +24,7 @@ import time
 import jax
 import numpy as np
 
+from mjxcoach.io import artifacts
 from mjxcoach.io.figures import save_figure
 from mjxcoach.io.rundir import atomic_write_text, json_text, read_jsonl
 from mjxcoach.rl import atacom, evaluate, networks, ppo
@@ -31,7 +32,7 @@ from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import population as population_lib
 from mjxcoach.sim.env import FAMILIES, aim_index
 
-SHIPPED = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "experts"
+SHIPPED = artifacts.shipped("experts")
 
 
 def build_env(config):
@@ -135,7 +136,7 @@ def run(config, run, options) -> str:
         records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
         chosen = [row["member"] for row in population_lib.read_index(SHIPPED)["experts"]]
         training = None
-        source = "the shipped population `checkpoints/experts/`"
+        source = "the shipped population `mjxcoach/checkpoints/experts/`"
     else:
         members, records, chosen, training = train_population(config, run, options)
         source = (f"trained here ({rl_config_lib.schedule(config.rl)[0]} PPO updates per "
@@ -220,7 +221,7 @@ def run(config, run, options) -> str:
     lines += [f"![{k}](figures/{pathlib.Path(p).name})" for k, p in figs.items()]
     if not shipped:
         lines += ["", "The population is in [experts/](experts/) (copy it to "
-                  "`checkpoints/experts/` to ship it)."]
+                  "`mjxcoach/checkpoints/experts/` to ship it)."]
     return "\n".join(lines)
 
 

@@ -4,15 +4,12 @@ The env (and with it JAX, MJX and brax) is imported on first use, so reading the
 cheap for the CLI.
 """
 
-from mjxcoach.sim.config import default_config
-from mjxcoach.sim.mjcf import build_mjcf
+from mjxcoach import lazy_exports
 
-__all__ = ["AirHockeyEnv", "build_mjcf", "default_config", "in_goal"]
-
-
-def __getattr__(name):
-    if name in ("AirHockeyEnv", "in_goal"):
-        from mjxcoach.sim import env
-
-        return getattr(env, name)
-    raise AttributeError(f"module 'mjxcoach.sim' has no attribute {name!r}")
+_NAMES = {
+    "default_config": "config", "build_mjcf": "mjcf",
+    "AirHockeyEnv": "env", "in_goal": "env", "scan_until": "env",
+    "sample_serves": "serves",
+}
+__all__ = sorted(_NAMES)
+__getattr__, __dir__ = lazy_exports("mjxcoach.sim", _NAMES)

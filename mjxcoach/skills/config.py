@@ -9,7 +9,7 @@ from mjxcoach.config import require, require_positive, require_range
 
 def default_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
-    c.expert_checkpoint = ""  # "" = the expert stage of this run, else checkpoints/expert
+    c.expert_checkpoint = ""  # "" = the expert stage of this run, else mjxcoach/checkpoints/expert
     # an expert trained in this run that scores less on held-out serves is passed over for the
     # shipped one (or the scripted striker), e.g. the tiny CPU expert of the quick preset
     c.min_expert_success = 0.5

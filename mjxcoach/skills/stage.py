@@ -5,7 +5,7 @@ Writes ``repels.npz`` (every rolled-out serve: s0, s_h, success, family, expert)
 ``mjxcoach.skills.library``), VQ-VAE checkpoints, figures (the dataset, codebook usage, one
 instruction picture per skill as in the paper's Fig. 2 and a sheet with all of them) and a
 report section.
-With ``--from-checkpoint`` it trains nothing: it copies the shipped ``checkpoints/skills/``
+With ``--from-checkpoint`` it trains nothing: it copies the shipped ``mjxcoach/checkpoints/skills/``
 (``skills.json``, ``regions.json``, ``figures/skills_sheet.png``) into the run directory, after
 checking that the library was discovered on this run's table (``_MUST_MATCH``); the study stage
 of an ``all`` run then reads that ``skills.json``.
@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 from mjxcoach import config as config_lib
+from mjxcoach.io import artifacts
 from mjxcoach.io.figures import save_figure
 from mjxcoach.rl import networks
 from mjxcoach.rl import population as population_lib
@@ -30,8 +31,8 @@ from mjxcoach.sim import AirHockeyEnv, analytic
 from mjxcoach.skills import collect, discover, vqvae
 from mjxcoach.skills.library import FAMILIES, SkillLibrary, load_json, save_json, skill_paths
 
-SHIPPED_EXPERT = rl_stage.SHIPPED  # checkpoints/experts/
-SHIPPED = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "skills"
+SHIPPED_EXPERT = artifacts.shipped("experts")
+SHIPPED = artifacts.shipped("skills")
 # what --from-checkpoint copies: file in SHIPPED -> path inside the run directory
 SHIPPED_FILES = {"skills.json": "skills.json", "regions.json": "regions.json",
                  "skills_sheet.png": "figures/skills_sheet.png"}
@@ -51,8 +52,8 @@ def _experts(config, options):
     scripted striker.
 
     The population (or single expert) named in ``skills.expert_checkpoint``, else this run's
-    expert stage, else the shipped ``checkpoints/experts/``; if none exists, the scripted arm
-    striker stands in (and the report says so).
+    expert stage, else the shipped ``mjxcoach/checkpoints/experts/``; if none exists, the
+    scripted arm striker stands in (and the report says so).
     """
     candidates = []
     if config.skills.expert_checkpoint:
@@ -224,7 +225,7 @@ def run(config, run, options) -> str:
 def _run_shipped(config, run) -> str:
     """--from-checkpoint: the shipped library instead of rollouts and VQ-VAE training."""
     library = load_shipped(config, run)
-    where = f"checkpoints/{SHIPPED.name}/"
+    where = f"{artifacts.shown(SHIPPED)}/"
     print(f"[skills] --from-checkpoint: using the shipped skill library {where} (no rollouts, "
           "no VQ-VAE training)")
     run.log(stage="skills", source="shipped", checkpoint=str(SHIPPED),

@@ -311,8 +311,13 @@ def sensitivity(sweep: Sweep, n: int = compare.PAPER_N) -> pd.DataFrame:
 
 
 def figure(table: pd.DataFrame, path, target: float = 0.8):
+    """:func:`plot` saved to ``path``."""
+    return save_figure(plot(table, target), path)
+
+
+def plot(table: pd.DataFrame, target: float = 0.8):
     """Power vs group size per measure (one panel each), a line per learner (first ZPDES
-    setting) with its Wilson band; the ``target`` line dotted."""
+    setting) with its Wilson band; the ``target`` line dotted. -> the figure."""
     first = table["zpdes"].iloc[0]
     table = table[table["zpdes"] == first]
     fig, axes = plt.subplots(1, len(MEASURES), figsize=(3.2 * len(MEASURES), 3.2),
@@ -329,4 +334,4 @@ def figure(table: pd.DataFrame, path, target: float = 0.8):
         ax.set_ylim(0, 1)
     axes[0][0].set_ylabel("power (p < alpha), Wilson 95 %")
     axes[0][-1].legend(fontsize=7)
-    return save_figure(fig, path)
+    return fig

@@ -1,12 +1,12 @@
 """`python train.py study`: simulate (or, with --data, analyse) a teaching study.
 
 Simulated: the skill library comes from the skills stage of this run
-(``options.inputs["skills"]/skills.json``), else the shipped ``checkpoints/skills/skills.json``,
-else the synthetic library (the report says which). Batched, compiled calls of
-``teach.power.chunk`` replications each (0: one call for all) simulate
+(``options.inputs["skills"]/skills.json``), else the shipped
+``mjxcoach/checkpoints/skills/skills.json``, else the synthetic library (the report says which).
+Batched, compiled calls of ``teach.power.chunk`` replications each (0: one call for all) simulate
 ``teach.power.replications`` whole studies with ``max(teach.power.per_group,
-participants_per_group)`` participants per group (participants are independent given their
-group); the study written to ``rounds.csv`` is replication 0 restricted to the first
+participants_per_group)`` participants per group (participants are independent given their group);
+the study written to ``rounds.csv`` is replication 0 restricted to the first
 ``teach.protocol.participants_per_group`` of each group. The replications give the power table.
 
 Writes ``rounds.csv``, ``participants.csv``, ``summary.csv``, ``anova.csv``, ``tukey.csv``,
@@ -27,14 +27,14 @@ import pandas as pd
 
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
+from mjxcoach.io import artifacts
 from mjxcoach.io.figures import plt, save_figure
 from mjxcoach.sim import analytic
 from mjxcoach.skills import library as library_lib
 from mjxcoach.teach import compare, power, questionnaires, stats, study
 from mjxcoach.teach.config import GROUPS
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-SHIPPED_LIBRARY = ROOT / "checkpoints" / "skills" / "skills.json"
+SHIPPED_LIBRARY = artifacts.shipped("skills/skills.json")
 LABELS = {"random": "Random", "partition": "Partition", "random_skill": "Random Skill",
           "play_to_coach": "Play-to-Coach"}
 
@@ -57,8 +57,7 @@ def find_library(config, options):
                 why = (f"the shipped `{path}` was discovered with sim.{field}={theirs!r}, this "
                        f"run has sim.{field}={ours!r}")
                 continue
-        shown = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
-        return library_lib.load_json(path), f"`{shown}`"
+        return library_lib.load_json(path), f"`{artifacts.shown(path)}`"
     key = jax.random.PRNGKey(config.seed + 1)
     lib = library_lib.synthetic_library(config, config.teach.library.num_synthetic, key,
                                         config.teach.library.bank_fraction)
