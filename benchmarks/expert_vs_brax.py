@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import functools
 import json
 import os
 import pathlib
@@ -29,8 +28,6 @@ import tempfile
 import time
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 
 from mjxcoach import config as config_lib
 from mjxcoach.io.rundir import open_run_dir
@@ -110,45 +107,18 @@ def run_ours(config):
             **_eval(config, env, policy)}
 
 
-def _device_put_replicated(x, devices):
-    """``jax.device_put_replicated`` (gone from jax's API in 0.10; brax 0.14 still calls it)."""
-    mesh = jax.sharding.Mesh(np.array(devices), ("d",))
-    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d"))
-    return jax.tree.map(lambda a: jax.device_put(jnp.stack([a] * len(devices)), sharding), x)
-
-
 def run_brax(config):
-    from brax.training.agents.ppo import networks as ppo_networks
-    from brax.training.agents.ppo import train as brax_ppo
+    from mjxcoach.rl import brax_ppo
 
-    try:
-        jax.device_put_replicated  # noqa: B018
-    except AttributeError:
-        jax.device_put_replicated = _device_put_replicated
-
-    p, n = config.rl.ppo, config.rl.network
     env = atacom.ConstraintMonitor(AirHockeyEnv(config.sim), config)
-    episode_length = evaluate.num_eval_steps(config)
     calls = []
 
     def progress(step, metrics):
         calls.append((time.perf_counter(), int(step)))
 
-    factory = functools.partial(ppo_networks.make_ppo_networks,
-                                policy_hidden_layer_sizes=tuple(n.policy_hidden),
-                                value_hidden_layer_sizes=tuple(n.value_hidden))
     t0 = time.perf_counter()
-    make_policy, params, _ = brax_ppo.train(
-        environment=env, num_timesteps=int(p.total_env_steps), episode_length=episode_length,
-        num_envs=int(p.num_envs), unroll_length=int(p.rollout_length),
-        batch_size=int(p.num_envs) // int(p.num_minibatches),
-        num_minibatches=int(p.num_minibatches), num_updates_per_batch=int(p.num_epochs),
-        learning_rate=float(p.learning_rate), entropy_cost=float(p.ent_coef),
-        discounting=float(p.gamma), gae_lambda=float(p.gae_lambda),
-        clipping_epsilon=float(p.clip_eps), max_grad_norm=float(p.max_grad_norm),
-        reward_scaling=float(p.reward_scale), normalize_observations=True,
-        network_factory=factory, num_evals=5, num_eval_envs=16, seed=int(config.seed),
-        progress_fn=progress)
+    make_policy, params, _ = brax_ppo.train(env, config, num_evals=5, num_eval_envs=16,
+                                            progress_fn=progress)
     wall = time.perf_counter() - t0
     # the fastest interval between progress calls after the first one (which compiles)
     sps = max((b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(calls[1:], calls[2:]))

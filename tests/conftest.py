@@ -32,11 +32,17 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 # module-scoped fixtures are built once. These files compile the same MJX programs (the shipped
 # experts evaluated and rolled out on the same serves at the same sizes): one worker runs them
 # one after another, so each program is compiled once and then read from the persistent cache.
-SHARED_PROGRAMS = {"test_checkpoints.py", "test_skills_stage.py", "test_notebooks.py"}
+SHARED_PROGRAMS = {"test_checkpoints.py", "test_skills_stage.py"}
+# a notebook runs beside the tests that compile its programs at its sizes (the others alone)
+NOTEBOOK_GROUPS = {"02_expert.ipynb": "shipped_experts", "03_skills.ipynb": "shipped_experts",
+                   "05_imitation.ipynb": "test_imitation_eval.py"}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
         name = item.path.name
         group = "shipped_experts" if name in SHARED_PROGRAMS else name
+        if name == "test_notebooks.py":
+            notebook = item.name.split("[", 1)[-1].rstrip("]")
+            group = NOTEBOOK_GROUPS.get(notebook, f"notebook {notebook}")
         item.add_marker(pytest.mark.xdist_group(group))

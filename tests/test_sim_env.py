@@ -189,19 +189,27 @@ def test_long_random_rollout_has_no_nans(sim):
     assert not (np.asarray(state.info["goal"]) & ~np.asarray(state.info["hit"])).any()
 
 
-def test_brax_training_wrappers_apply(sim):
-    from brax.envs.wrappers import training
+@pytest.mark.slow
+def test_brax_ppo_trains_the_env(sim):
+    """brax's own PPO (brax.training.agents.ppo.train, through its episode, vmap and auto-reset
+    wrappers) trains AirHockeyEnv on the pinned versions: a tiny budget on the CPU."""
+    from mjxcoach.rl import brax_ppo
 
     env = sim[0]
-    wrapped = training.wrap(env, episode_length=100)  # episode + vmap + auto-reset
-    keys = jax.random.split(jax.random.PRNGKey(3), 4)
-    # trace (not compile) reset and a step through the wrappers: structure and shapes
-    def reset_step(keys):
-        return wrapped.step(wrapped.reset(keys), jnp.zeros((4, env.action_size)))
-
-    out = jax.eval_shape(reset_step, keys)
-    assert out.obs.shape == (4, env.observation_size) and out.done.shape == (4,)
-    assert out.info["hitting_state"].shape == (4, 4) and "truncation" in out.info
+    config = get_config("quick", ["rl.ppo.num_envs=4", "rl.ppo.rollout_length=4",
+                                  "rl.ppo.num_minibatches=2", "rl.ppo.num_epochs=1",
+                                  "rl.ppo.total_env_steps=64"])
+    seen = []  # brax's training metrics every 16 env steps (its evaluation left out)
+    make_policy, params, _ = brax_ppo.train(
+        env, config, episode_length=20, num_evals=1, run_evals=False, log_training_metrics=True,
+        training_metrics_steps=16, progress_fn=lambda step, m: seen.append((int(step), dict(m))))
+    assert [step for step, _ in seen][:4] == [16, 32, 48, 64] and seen[-1][0] == 64
+    losses = [float(m["training/entropy_loss"]) for _, m in seen]
+    assert np.isfinite(losses).all()
+    # the trained policy maps the env's observations to its actions
+    obs = jnp.zeros((1, env.observation_size))
+    action, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(1))
+    assert action.shape == (1, env.action_size) and bool(jnp.all(jnp.abs(action) <= 1.0))
 
 
 def test_goal_family_and_the_aim_gate_the_goal_term(sim):
