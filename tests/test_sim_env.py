@@ -199,13 +199,13 @@ def test_brax_ppo_trains_the_env(sim):
     config = get_config("quick", ["rl.ppo.num_envs=4", "rl.ppo.rollout_length=4",
                                   "rl.ppo.num_minibatches=2", "rl.ppo.num_epochs=1",
                                   "rl.ppo.total_env_steps=64"])
-    seen = []  # brax's training metrics every 16 env steps (its evaluation left out)
+    seen = []  # brax's progress calls, with its training metrics (its evaluation left out)
     make_policy, params, _ = brax_ppo.train(
         env, config, episode_length=20, num_evals=1, run_evals=False, log_training_metrics=True,
         training_metrics_steps=16, progress_fn=lambda step, m: seen.append((int(step), dict(m))))
     assert [step for step, _ in seen][:4] == [16, 32, 48, 64] and seen[-1][0] == 64
-    losses = [float(m["training/entropy_loss"]) for _, m in seen]
-    assert np.isfinite(losses).all()
+    logged = [m for _, m in seen if any(k.startswith("training/") for k in m)]
+    assert logged and all(np.isfinite(float(v)) for m in logged for v in m.values())
     # the trained policy maps the env's observations to its actions
     obs = jnp.zeros((1, env.observation_size))
     action, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(1))
