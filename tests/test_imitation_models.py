@@ -1,8 +1,10 @@
 """RUBI models against oracles: scikit-learn's LogisticRegression, hmmlearn's CategoricalHMM,
 brute-force enumeration of HMM paths and of deterministic MDP policies."""
 
+import functools
 import itertools
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -158,18 +160,19 @@ def test_em_step_equals_hmmlearn_and_never_decreases():
                                                              kind="categorical")
     ref = CategoricalHMM(n_components=K, n_features=16, n_iter=1, init_params="",
                          params="ste", tol=0.0)
-    ref.startprob_ = np.exp(np.asarray(p0.log_initial, np.float64))
-    ref.transmat_ = np.exp(np.asarray(p0.log_transitions[0], np.float64))
+    # HMMParams holds probabilities, as hmmlearn does (and their floored logs for inference)
+    ref.startprob_ = np.asarray(p0.initial, np.float64)
+    ref.transmat_ = np.asarray(p0.transitions[0], np.float64)
     ref.emissionprob_ = np.asarray(p0.emission, np.float64)
+    np.testing.assert_allclose(np.asarray(p0.log_transitions), np.log(p0.transitions), rtol=1e-6)
     ref.startprob_ /= ref.startprob_.sum()
     ref.transmat_ /= ref.transmat_.sum(1, keepdims=True)
     ref.emissionprob_ /= ref.emissionprob_.sum(1, keepdims=True)
     pat = np.asarray(iohmm.pattern_index(jnp.asarray(bits.reshape(-1, 4))))
     ref.fit(pat[:, None], lengths=[T] * N)
-    np.testing.assert_allclose(np.exp(np.asarray(p1.log_transitions[0])), ref.transmat_,
-                               atol=1e-4)
+    np.testing.assert_allclose(np.asarray(p1.transitions[0]), ref.transmat_, atol=1e-4)
     np.testing.assert_allclose(np.asarray(p1.emission), ref.emissionprob_, atol=1e-4)
-    np.testing.assert_allclose(np.exp(np.asarray(p1.log_initial)), ref.startprob_, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(p1.initial), ref.startprob_, atol=1e-4)
     np.testing.assert_allclose(float(ll0), ref.monitor_.history[0], rtol=1e-5)
 
     # EM never decreases the likelihood: 3 actions, Bernoulli emissions, 12 steps
@@ -182,6 +185,21 @@ def test_em_step_equals_hmmlearn_and_never_decreases():
         trace.append(float(ll))
     assert np.all(np.diff(trace) >= -1e-4 * np.abs(trace[1:])), trace
     assert trace[-1] > trace[0] + 1.0
+
+    # fit_em from given starting parameters is em_step iterated from them (one start, or two)
+    start = iohmm.random_params(jax.random.key(1), K, 3, 4, "bernoulli")
+    fit = functools.partial(iohmm.fit_em, None, bits, act3, mask, jnp.ones(N), K, 3, 12, 0,
+                            "bernoulli")
+    best, traces, index = fit(init=start)
+    chex.assert_trees_all_close(best, p, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(traces[0, :12]), trace, rtol=1e-5)
+    other = iohmm.random_params(jax.random.key(2), K, 3, 4, "bernoulli")
+    _, two, index = fit(init=jax.tree.map(lambda a, b: jnp.stack([a, b]), other, start))
+    np.testing.assert_allclose(np.asarray(two[1]), np.asarray(traces[0]), rtol=1e-5)
+    assert int(index) == int(np.argmax(np.asarray(two[:, -1])))
+    with pytest.raises(ValueError, match=r"init\.transitions has shape \(2, 2, 2\): must be "
+                       r"\(3, 2, 2\)"):
+        fit(init=start._replace(transitions=start.transitions[:2]))
 
 
 # ---------------------------------------------------------------- planning

@@ -28,9 +28,21 @@ _NEG = -1e30  # log(0) that keeps arithmetic finite
 
 
 class HMMParams(NamedTuple):
-    log_initial: jax.Array  # [K]
-    log_transitions: jax.Array  # [A, K, K], rows sum to 1 in probability
+    """All three in probabilities, as hmmlearn's ``startprob_``, ``transmat_`` (one per action)
+    and ``emissionprob_``; inference works with their logs (:attr:`log_initial`,
+    :attr:`log_transitions`, floored at 1e-30 so that arithmetic stays finite)."""
+
+    initial: jax.Array  # [K], sums to 1
+    transitions: jax.Array  # [A, K, K]: transitions[a, i, j] = p(z_t = j | z_{t-1} = i, a_t = a)
     emission: jax.Array  # bernoulli: [K, C] P(channel on); categorical: [K, 2^C] probabilities
+
+    @property
+    def log_initial(self) -> jax.Array:
+        return jnp.log(jnp.maximum(self.initial, 1e-30))
+
+    @property
+    def log_transitions(self) -> jax.Array:
+        return jnp.log(jnp.maximum(self.transitions, 1e-30))
 
 
 class Posterior(NamedTuple):
@@ -153,20 +165,19 @@ def viterbi_paths(params: HMMParams, observations, action, mask, kind: str = "be
 def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "bernoulli"):
     """One Baum-Welch step. weight [N] (0/1: the fold's training sessions) -> (params, loglik
     of the *input* params). Rows of actions never taken keep their previous values."""
-    A, K, _ = params.log_transitions.shape
+    A, K, _ = params.transitions.shape
     post = posteriors(params, observations, action, mask, kind)
     w = weight[:, None] * mask  # [N, T]
     loglik = jnp.sum(weight * post.log_marginal)
     gamma = jnp.exp(post.smoothed) * w[..., None]  # [N, T, K]
 
     init = jnp.sum(gamma[:, 0], 0)
-    log_initial = jnp.log(jnp.maximum(init / jnp.maximum(init.sum(), 1e-30), 1e-30))
+    initial = init / jnp.maximum(init.sum(), 1e-30)
     onehot = jax.nn.one_hot(action, A) * weight[:, None, None]  # [N, T, A]
     counts = jnp.einsum("nta,ntij->aij", onehot, post.transitions)
     rows = counts.sum(-1, keepdims=True)
     trans = jnp.where(rows > 0, counts / jnp.maximum(rows, 1e-30),
                       jnp.exp(params.log_transitions))
-    log_transitions = jnp.log(jnp.maximum(trans, 1e-30))
     occupancy = gamma.sum((0, 1))  # [K]
     if kind == "bernoulli":
         on = jnp.einsum("ntk,ntc->kc", gamma, observations)
@@ -178,7 +189,7 @@ def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "
         on = jnp.einsum("ntk,ntp->kp", gamma, pat)
         emission = jnp.where(occupancy[:, None] > 0, on / jnp.maximum(occupancy[:, None], 1e-30),
                              params.emission)
-    return HMMParams(log_initial, log_transitions, emission), loglik
+    return HMMParams(initial, trans, emission), loglik
 
 
 def _dirichlet_ones(key, shape):
@@ -200,19 +211,28 @@ def random_params(key, num_states: int, num_actions: int, num_channels: int,
         emission = jax.random.uniform(k3, (num_states, num_channels), minval=0.02, maxval=0.5)
     else:
         emission = _dirichlet_ones(k3, (num_states, 2**num_channels))
-    return HMMParams(jnp.log(init), jnp.log(trans), emission)
+    return HMMParams(init, trans, emission)
 
 
 def fit_em(key, observations, action, mask, weight, num_states: int, num_actions: int,
-           num_iters: int, num_restarts: int, kind: str = "bernoulli"):
+           num_iters: int, num_restarts: int, kind: str = "bernoulli",
+           init: HMMParams | None = None):
     """EM from ``num_restarts`` random starts (vmapped), ``num_iters`` steps each; returns
     (best params, log-likelihood traces [restarts, iters + 1] (the start's first),
-    index of the best restart)."""
+    index of the best restart).
+
+    observations [N, T, C] 0/1, action [N, T] int, mask [N, T] bool, weight [N] (0/1: the
+    sessions fitted). ``init``: start from these parameters instead of random ones: one start
+    (leaves shaped as :class:`HMMParams`), or several (a leading start axis on every leaf);
+    ``key`` and ``num_restarts`` are then unused."""
     C = observations.shape[-1]
+    if init is None:
+        starts = jax.vmap(lambda k: random_params(k, num_states, num_actions, C, kind))(
+            jax.random.split(key, num_restarts))
+    else:
+        starts = _check_init(init, num_states, num_actions, C, kind)
 
-    def run(k):
-        p0 = random_params(k, num_states, num_actions, C, kind)
-
+    def run(p0):
         def body(p, _):
             p, ll = em_step(p, observations, action, mask, weight, kind)
             return p, ll
@@ -221,9 +241,24 @@ def fit_em(key, observations, action, mask, weight, num_states: int, num_actions
         post = posteriors(p, observations, action, mask, kind)
         return p, jnp.concatenate([trace, jnp.sum(weight * post.log_marginal)[None]])
 
-    params, traces = jax.vmap(run)(jax.random.split(key, num_restarts))
+    params, traces = jax.vmap(run)(starts)
     best = jnp.argmax(traces[:, -1])
     return jax.tree.map(lambda x: x[best], params), traces, best
+
+
+def _check_init(init: HMMParams, K: int, A: int, C: int, kind: str) -> HMMParams:
+    """``init`` with a leading start axis, its shapes checked (a ValueError names the field)."""
+    emission = (K, C) if kind == "bernoulli" else (K, 2**C)
+    shapes = {"initial": (K,), "transitions": (A, K, K), "emission": emission}
+    single = jnp.ndim(init.initial) == 1
+    lead = () if single else tuple(jnp.shape(init.initial))[:1]
+    for name, shape in shapes.items():
+        got = tuple(jnp.shape(getattr(init, name)))
+        if got != lead + shape:
+            raise ValueError(f"fit_em init.{name} has shape {got}: must be {shape} (one start) "
+                             f"or (starts, {', '.join(map(str, shape))}) with as many starts "
+                             "as init.initial")
+    return jax.tree.map(lambda x: jnp.asarray(x)[None], init) if single else init
 
 
 def action_probabilities(params: HMMParams, policy, observations, action, mask,

@@ -95,8 +95,36 @@ def scan_until(body, carry, length: int, stop, outputs: bool = True):
                                buffers, out)
         return i + 1, carry, buffers
 
-    _, carry, buffers = lax.while_loop(cond, step, (jnp.zeros((), jnp.int32), carry, buffers))
+    init = batched_together((jnp.zeros((), jnp.int32), carry, buffers))
+    _, carry, buffers = lax.while_loop(cond, step, init)
     return carry, buffers
+
+
+def batched_together(tree):
+    """``tree`` with the same values, each array leaf made to depend on all of them (plus an
+    exact zero): under ``vmap``, a loop carry batched in one leaf is then batched in every leaf
+    from the start. A batched ``while_loop`` batches all of its carry anyway, but finds that out
+    by a fixpoint that re-batches the whole body (an MJX step) once per round; from a carry
+    batched throughout it settles in its first round (the held-out evaluation of the expert
+    population binds about a sixth fewer primitives while tracing)."""
+    leaves = [x for x in jax.tree.leaves(tree) if _plain_array(x) and x.size]
+    if not leaves:
+        return tree
+    flag = jnp.zeros((), bool)
+    for x in leaves:  # x[0] != x[0]: False, or True for NaN; & False: always False
+        first = jnp.ravel(x)[0]
+        flag = flag | (first != first)
+    flag = flag & False
+
+    # a select of x or x: exact (NaN, -0.0), and XLA folds it away with the constant False
+    return jax.tree.map(lambda x: jnp.where(flag, x, x) if _plain_array(x) else x, tree)
+
+
+def _plain_array(x) -> bool:
+    """A JAX or NumPy array of numbers or booleans (not a PRNG key, not a Python scalar)."""
+    dtype = getattr(x, "dtype", None)
+    return dtype is not None and hasattr(x, "shape") and (
+        jnp.issubdtype(dtype, jnp.number) or dtype == jnp.bool_)
 
 
 def in_goal(xy: jax.Array, config) -> jax.Array:
