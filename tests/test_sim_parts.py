@@ -177,3 +177,24 @@ def test_ahc_table_and_mid_table_goal_build(config):
         assert m.geom_pos[rim][0] == pytest.approx(c.table.length / 2)
     k, b = mjcf.contact_solref(0.8, 0.014)
     assert k < 0 and b < 0
+
+
+def test_batched_together_keeps_values_and_batches_every_leaf_under_vmap():
+    from mjxcoach.sim.env import batched_together
+
+    tree = {"f": jnp.array([np.nan, -0.0, -np.inf, 1.5]), "i": jnp.arange(3),
+            "b": jnp.ones(2, bool), "key": jax.random.key(0), "n": 7, "empty": jnp.zeros((0, 2))}
+    out = batched_together(tree)
+    np.testing.assert_array_equal(np.signbit(out["f"]), np.signbit(tree["f"]))  # -0.0 kept
+    for name in ("f", "i", "b", "empty"):
+        np.testing.assert_array_equal(out[name], tree[name])
+        assert out[name].dtype == tree[name].dtype
+    assert out["n"] == 7 and jax.random.key_data(out["key"]).tolist() == jax.random.key_data(
+        tree["key"]).tolist()
+    # under vmap, a leaf that does not depend on the mapped input is batched once tied to one
+    # that does (vmap refuses an unmapped out_axes for it)
+    xs = jnp.arange(4.0)
+    free = jax.vmap(lambda x: (x, jnp.zeros(3)), out_axes=(0, None))(xs)
+    assert free[1].shape == (3,)
+    with pytest.raises(ValueError, match="out_axes"):
+        jax.vmap(lambda x: batched_together((x, jnp.zeros(3))), out_axes=(0, None))(xs)
