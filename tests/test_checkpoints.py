@@ -14,26 +14,19 @@ from mjxcoach.io import artifacts
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EXPERTS = artifacts.shipped("experts")
 SKILLS = artifacts.shipped("skills/skills.json")
-N_SERVES = 8  # a CPU-sized sample of the held-out serves (notebook 02 evaluates as many)
 
 
 @pytest.mark.skipif(not (EXPERTS / "population.json").exists(), reason="no shipped population")
-def test_shipped_population_still_scores_on_held_out_serves():
+def test_shipped_population_loads_as_indexed():
+    # Its held-out re-evaluation (success within binomial slack of the recorded rate, no new
+    # violation) is the last cell of notebooks/02_expert.ipynb, which tests/test_notebooks.py
+    # runs on 8 serves: evaluating it here as well traced the suite's costliest program twice.
     from mjxcoach.rl import population
-    from mjxcoach.rl.stage import evaluate_members, load_shipped
+    from mjxcoach.rl.stage import load_shipped
 
     index = json.loads((EXPERTS / "population.json").read_text())
-    config = config_lib.get_config("quick", [f"rl.eval.num_serves={N_SERVES}"])
-    members, trained = load_shipped(config, EXPERTS)
+    members, trained = load_shipped(config_lib.get_config("quick"), EXPERTS)
     assert [m.family for m in members] == [r["family"] for r in index["experts"]]
-    _, evals = evaluate_members(trained, members)
-    for row, (main, _) in zip(index["experts"], evals):
-        # binomial slack for 16 serves around the recorded rate (3 sd, at least one serve)
-        p = row["eval"]["success_rate"]
-        slack = max(3 * np.sqrt(p * (1 - p) / N_SERVES), 1 / N_SERVES)
-        assert main["success_rate"] >= p - slack, (row["family"], main, row["eval"])
-        assert main["max_violation"] <= max(row["eval"]["max_violation"], 0.0) + \
-            float(trained.rl.constraints.tolerance)
     assert isinstance(population.trained_config(members).sim.reward.aim, str)
 
 
