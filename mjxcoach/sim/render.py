@@ -1,4 +1,4 @@
-"""Top-down pictures of the table (matplotlib, Agg) and rollout GIFs (PIL).
+"""Top-down pictures of the table (matplotlib, on the caller's backend) and rollout GIFs (PIL).
 
 ``render_state`` draws the table, rims, goal rectangle, puck, mallets and arm links;
 ``render_rollout_gif`` animates stacked states from a scan over env steps; ``draw_arrow`` is the
@@ -13,7 +13,6 @@ import pathlib
 
 import numpy as np
 
-from mjxcoach.io import figures  # noqa: F401  (selects the Agg backend)
 from mjxcoach.sim import arm
 
 _TABLE = "#dfe9f3"
