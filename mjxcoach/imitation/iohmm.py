@@ -159,6 +159,8 @@ def posteriors(params: HMMParams, observations, action, mask, kind: str = "berno
 
 
 def viterbi_paths(params: HMMParams, observations, action, mask, kind: str = "bernoulli"):
+    """Most likely hidden-state path of each session: observations [N, T, C], action [N, T],
+    mask [N, T] -> paths [N, T] int (padding seconds repeat the last state)."""
     return _over_sessions(hmm_viterbi, params, observations, action, mask, kind)
 
 

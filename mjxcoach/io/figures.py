@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt
 
 
 def save_figure(fig, path: os.PathLike, dpi: int = 120) -> pathlib.Path:
+    """Save a matplotlib figure to ``path`` (folders made), close it, return the path."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi, bbox_inches="tight")

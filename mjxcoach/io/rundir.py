@@ -147,6 +147,8 @@ def append_jsonl(path: os.PathLike, record: dict) -> None:
 
 
 def read_jsonl(path: os.PathLike) -> list[dict]:
+    """Every record of a ``metrics.jsonl`` (a line cut by an interruption is skipped); [] when
+    the file does not exist."""
     path = pathlib.Path(path)
     if not path.exists():
         return []

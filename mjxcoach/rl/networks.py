@@ -105,6 +105,9 @@ def normalize(stats: RunningStats, obs: jax.Array) -> jax.Array:
 
 # --- the saved expert -----------------------------------------------------------------------
 class Expert(NamedTuple):
+    """A trained expert: the ActorCritic's Flax params and the running observation statistics
+    its policy normalises with (mean and variance, each (observation_size,))."""
+
     params: dict
     obs_stats: RunningStats
 

@@ -22,6 +22,8 @@ AHC_INIT_QPOS = (-1.1564, 1.3004, 1.4432)
 
 
 def default_config() -> ml_collections.ConfigDict:
+    """The ``sim`` section: table, serves, players, physics, reward, tracking (SI units; every
+    key's comment says what it means)."""
     c = ml_collections.ConfigDict()
 
     c.table = ml_collections.ConfigDict()

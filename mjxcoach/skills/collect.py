@@ -23,6 +23,9 @@ from mjxcoach.sim.env import aim_index, family_of_bank, scan_until, with_aim
 
 
 class Repels(NamedTuple):
+    """One row per served puck of a collection (positions in m, velocities in m/s, table
+    frame)."""
+
     s0: jax.Array  # (N, 4) serve: puck (x, y, vx, vy) as served
     s_h: jax.Array  # (N, 4) hitting state: puck right after the learner-side hit (0 if none)
     success: jax.Array  # (N,) bool: repelled into the goal (by any path)

@@ -43,6 +43,10 @@ FAMILIES = analytic.FAMILIES  # ("direct", "bank_left", "bank_right")
 
 
 class SkillLibrary(NamedTuple):
+    """K teachable skills: a serve and the hitting state an expert repelled it with (positions
+    in m, velocities in m/s, table frame), their data support and the expert's success near
+    the serve, and the shot family."""
+
     s0: jax.Array  # (K, 4) serve: x, y, vx, vy
     s_h: jax.Array  # (K, 4) hitting state: x, y, vx, vy
     support: jax.Array  # (K,)
@@ -110,6 +114,8 @@ def save_json(library: SkillLibrary, path: os.PathLike, spec: analytic.TableSpec
 
 
 def load_json(path: os.PathLike) -> SkillLibrary:
+    """A ``skills.json`` (as :func:`save_json` writes it) -> :class:`SkillLibrary`; a file
+    that is not one is refused naming what is wrong (:class:`~mjxcoach.config.InputError`)."""
     path = pathlib.Path(path)
     try:
         data = json.loads(path.read_text())

@@ -261,7 +261,8 @@ def power(values, per_group=None, alpha: float = 0.05) -> pd.DataFrame:
 
 
 def group_summary(values, groups, name: str = "improvement") -> pd.DataFrame:
-    """Mean, sd, sem, n per group (Fig. 6's bars and error bars)."""
+    """Mean, sd, sem, n per group (Fig. 6's bars and error bars): ``values`` (n,) and their
+    ``groups`` (n,) -> one row per group."""
     names = np.array([g if isinstance(g, str) else GROUPS[int(g)] for g in groups])
     values = np.asarray(values, np.float64)
     rows = []

@@ -55,6 +55,8 @@ MASTERY_STREAK = 3  # Table I: three consecutive successes when trained with tha
 
 
 class Protocol(NamedTuple):
+    """Rounds per phase (practice, trial, training, evaluation) and participants per group."""
+
     practice: int = 5
     trial: int = 30
     training: int = 100
@@ -102,6 +104,8 @@ class StudyOutcomes(NamedTuple):
 
 
 def protocol_from_config(teach_config, participants_per_group: int | None = None) -> Protocol:
+    """The ``teach.protocol`` rounds per phase, with ``participants_per_group`` (default the
+    config's) novices in each of the four groups."""
     p = teach_config.protocol
     n = p.participants_per_group if participants_per_group is None else participants_per_group
     return Protocol(p.practice, p.trial, p.training, p.evaluation, n)
