@@ -52,17 +52,16 @@ def _jax_fns(c, C):
     d, ind, ev = c.direct, c.indirect, c.evaluate
     bs = int(ev.batch_size)
     direct = E._direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)
-    indirect = E._indirect_loco_fn(C, int(ind.num_states), int(ind.em_iters), int(ind.restarts),
-                                   ind.emission, ind.reward, bs)
+    indirect = E._indirect_loco_fn(C, E.IndirectSpec.from_config(ind), bs)
     select = E._selection_fn(C, int(d.num_scales), int(ev.selection_newton_iters), bs,
-                             float(ev.smooth_sigma_s))
+                             E.config_sigma(ev))
 
     def run(s, key):
-        feats = F.session_features(s, int(d.num_scales))
+        feats = F.session_features(s, int(d.num_scales), d.kernel)
         p_dir, _, _ = direct(feats, s.action, s.mask, s.child, jnp.array([d.ridge], jnp.float32))
         p_ind, _, _, _ = indirect(key, s.observations, s.action, s.teacher_action, s.mask,
-                                  s.child, jnp.float32(ind.gamma))
-        first, second, _ = select(feats, s.action, s.mask, s.child,
+                                  s.child, planning.Planning.from_config(ind))
+        first, second, _ = select(feats, E.target_action(s, ev.target), s.mask, s.child,
                                   jnp.float32(ev.selection_ridge))
         return p_dir[0], p_ind, first, second
 
@@ -106,8 +105,9 @@ def _np_ll(emission, obs):
     return obs @ np.log(p).T + (1 - obs) @ np.log1p(-p).T
 
 
-def _np_indirect_fold(p0s, obs, action, t_act, mask, weight, K, iters, gamma, reward_kind):
-    """EM for all restarts at once (the batch = restarts x sessions), then the planning."""
+def _np_indirect_fold(p0s, obs, action, t_act, mask, weight, K, iters, ind):
+    """EM for all restarts at once (the batch = restarts x sessions), then the planning
+    (``ind``: the imitation.indirect section)."""
     R = len(p0s)
     N, T, _ = obs.shape
     li = np.stack([np.asarray(p.log_initial, np.float64) for p in p0s])
@@ -127,13 +127,13 @@ def _np_indirect_fold(p0s, obs, action, t_act, mask, weight, K, iters, gamma, re
             R * N, T, K, K)
         marg, _, g, xi = _np_forward_backward(np.repeat(li, N, 0), ltt, ll)
         logliks[:, it] = (marg.reshape(R, N) * weight).sum(1)
+        xi = xi.reshape(R, N, T - 1, K, K) * mask[None, :, 1:, None, None]
+        counts = np.einsum("nta,rntij->raij", onehot[:, 1:], xi)
         if it == iters:
             break
         g = g.reshape(R, N, T, K) * w[..., None]
-        xi = xi.reshape(R, N, T - 1, K, K) * mask[None, :, 1:, None, None]
         init = g[:, :, 0].sum(1)
         li = np.log(np.maximum(init / init.sum(-1, keepdims=True), 1e-30))
-        counts = np.einsum("nta,rntij->raij", onehot[:, 1:], xi)
         rows = counts.sum(-1, keepdims=True)
         lt = np.log(np.maximum(np.where(rows > 0, counts / np.maximum(rows, 1e-30), np.exp(lt)),
                                1e-30))
@@ -141,7 +141,7 @@ def _np_indirect_fold(p0s, obs, action, t_act, mask, weight, K, iters, gamma, re
         on = np.einsum("rntk,ntc->rkc", g, obs)
         em = np.where(occ[..., None] > 0, on / np.maximum(occ[..., None], 1e-30), em)
     best = int(np.argmax(logliks[:, -1]))
-    li, lt, em = li[best], lt[best], em[best]
+    li, lt, em, counts = li[best], lt[best], em[best], counts[best]
     # Viterbi (Python loop over t) per session
     paths = np.zeros((N, T), int)
     for n in range(N):
@@ -157,10 +157,15 @@ def _np_indirect_fold(p0s, obs, action, t_act, mask, weight, K, iters, gamma, re
             z = back[t, z]
     r = np.asarray(planning.reward_eq2(jnp.asarray(paths), jnp.asarray(t_act),
                                        jnp.asarray(mask * weight[:, None], jnp.float32), K,
-                                       reward_kind))
+                                       ind.reward, ind.pairing))
     P = np.exp(lt)
     P = P / P.sum(-1, keepdims=True)
-    rsa = np.einsum("ask,k->sa", P, r)
+    # each action's rows toward the no-action rows (transition_prior), acting charged its cost
+    none, alpha, n = NUM_ACTIONS - 1, float(ind.transition_prior), counts.sum(-1, keepdims=True)
+    shrunk = np.where(n + alpha > 0, (counts + alpha * P[none]) / np.maximum(n + alpha, 1e-30), P)
+    P = np.concatenate([shrunk[:none], P[none:]], 0)
+    rsa = np.einsum("ask,k->sa", P, r) - float(ind.action_cost) * (np.arange(NUM_ACTIONS) != none)
+    gamma = float(ind.gamma)
     policy = np.full(K, NUM_ACTIONS - 1)
     for _ in range(100):  # policy iteration
         Ppi = P[policy, np.arange(K)]
@@ -189,7 +194,7 @@ def reference(c, s: Sessions, key):
     d, ind, ev = c.direct, c.indirect, c.evaluate
     C = int(s.child.max()) + 1
     S = int(d.num_scales)
-    feats = np.asarray(F.session_features(Sessions(*map(jnp.asarray, s)), S))
+    feats = np.asarray(F.session_features(Sessions(*map(jnp.asarray, s)), S, d.kernel))
     N, T, D = feats.shape
     mask, action, child = s.mask, s.action, s.child
     p_dir = np.zeros((N, T, NUM_ACTIONS))
@@ -209,15 +214,16 @@ def reference(c, s: Sessions, key):
         weight = (child != fold).astype(np.float64)
         probs = _np_indirect_fold(p0s, s.observations.astype(np.float64), action,
                                   s.teacher_action, mask, weight, int(ind.num_states),
-                                  int(ind.em_iters), float(ind.gamma), ind.reward)
+                                  int(ind.em_iters), ind)
         p_ind[child == fold] = probs[child == fold]
 
     G = F.NUM_CHANNELS
     groups = feats.reshape(N, T, G, S)
-    sigma = float(ev.smooth_sigma_s)
+    sigma = E.config_sigma(ev)
+    wanted = np.asarray(E.target_action(s, ev.target))
     first, second = np.zeros(NUM_ACTIONS, int), np.zeros(NUM_ACTIONS, int)
     for a in range(NUM_ACTIONS):
-        y = (action == a).astype(int)
+        y = (wanted == a).astype(int)
         target = np.asarray(E.gaussian_smooth(jnp.asarray(y, jnp.float32), jnp.asarray(mask),
                                               sigma))
         chosen = []
@@ -265,7 +271,7 @@ def main(argv=None):
     C = int(sessions.child.max()) + 1
     s = Sessions(*map(jnp.asarray, sessions))
     key = jax.random.key(1)
-    sigma = float(c.evaluate.smooth_sigma_s)
+    sigma = E.config_sigma(c.evaluate)
     run = _jax_fns(c, C)
 
     t0 = time.perf_counter()
@@ -278,10 +284,11 @@ def main(argv=None):
         times.append(time.perf_counter() - t0)
     jax_s = float(np.median(times))
     p_dir, p_ind, first, second = map(np.asarray, out)
+    t1 = lambda probs: E.table1_correlations(probs, sessions, sigma, c.evaluate.target).tolist()
     rows = [dict(benchmark="imitation_speed", side="jax", seconds=jax_s,
                  compile_and_first_s=first_call,
-                 table1_direct=E.table1_correlations(p_dir, sessions, sigma).tolist(),
-                 table1_indirect=E.table1_correlations(p_ind, sessions, sigma).tolist(),
+                 table1_direct=t1(p_dir),
+                 table1_indirect=t1(p_ind),
                  first=first.tolist(), second=second.tolist())]
     try:
         import sklearn  # noqa: F401
@@ -294,8 +301,8 @@ def main(argv=None):
         ref_s = time.perf_counter() - t0
         rows.append(dict(benchmark="imitation_speed", side="reference (sklearn + numpy loop)",
                          seconds=ref_s,
-                         table1_direct=E.table1_correlations(r_dir, sessions, sigma).tolist(),
-                         table1_indirect=E.table1_correlations(r_ind, sessions, sigma).tolist(),
+                         table1_direct=t1(r_dir),
+                         table1_indirect=t1(r_ind),
                          first=r_first.tolist(), second=r_second.tolist(),
                          speedup=ref_s / jax_s,
                          max_prob_diff_direct=float(np.abs(r_dir - p_dir)[sessions.mask].max()),

@@ -1,5 +1,6 @@
 """RUBI data side: the coded-sessions loader's errors and fixes, the triad simulator's rules, the
-box-kernel features (against a brute-force loop, and online == offline)."""
+kernel features of both shapes (against a brute-force loop and by hand, and online ==
+offline)."""
 
 import jax
 import jax.numpy as jnp
@@ -79,10 +80,11 @@ def test_loader_missing_columns_and_conflicts(tmp_path):
     np.testing.assert_array_equal(s.teacher_action[0, :3], [data.FEEDBACK, data.ASK, data.HINT])
 
 
-def test_features_brute_force_and_online(cohort):
+@pytest.mark.parametrize("kernel", features.KERNELS)
+def test_features_brute_force_and_online(cohort, kernel):
     _, sessions, _ = cohort
     s = data.Sessions(*map(jnp.asarray, sessions))
-    f = np.asarray(features.session_features(s))
+    f = np.asarray(features.session_features(s, kernel=kernel))
     x = np.asarray(features.channels(s.observations, s.action))
     assert f.shape == (8, x.shape[1], 128)
     n = 2
@@ -90,14 +92,28 @@ def test_features_brute_force_and_online(cohort):
         for c in range(8):
             for w in (1, 4, 16):
                 past = x[n, max(t - w, 0):t, c]
-                # hand rule: mean of the strictly past w seconds, zeros before the start
-                assert f[n, t, c * 16 + w - 1] == pytest.approx(past.sum() / w, abs=1e-6)
+                # hand rule: mean (box) or max (any) of the strictly past w seconds, zeros
+                # before the start
+                want = past.sum() / w if kernel == "box" else float(past.max(initial=0.0))
+                assert f[n, t, c * 16 + w - 1] == pytest.approx(want, abs=1e-6)
     # the deployed robot's online buffer gives the same features
     buf = jnp.zeros((16, 8))
     for t in range(30):
-        np.testing.assert_allclose(np.asarray(features.features_from_buffer(buf)), f[n, t],
-                                   atol=1e-6)
+        np.testing.assert_allclose(
+            np.asarray(features.features_from_buffer(buf, kernel=kernel)), f[n, t], atol=1e-6)
         buf = features.push(buf, jnp.asarray(x[n, t]))
+
+
+def test_kernels_by_hand():
+    # events at seconds 0 and 2; at t = 4 the last 4 s (0..3) hold both, the last 2 s (2, 3) one
+    x = jnp.zeros((6, 1)).at[0, 0].set(1.0).at[2, 0].set(1.0)
+    box = np.asarray(features.history_features(x, 4, "box"))
+    anyk = np.asarray(features.history_features(x, 4, "any"))
+    np.testing.assert_allclose(box[4], [0.0, 0.5, 1 / 3, 0.5])
+    np.testing.assert_allclose(anyk[4], [0.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(anyk[1], [1.0, 1.0, 1.0, 1.0])  # t = 1 sees second 0 only
+    with pytest.raises(ValueError, match="kernel 'gauss': must be one of box, any"):
+        features.kernel_bank(4, "gauss")
 
 
 def test_triad_rules(cohort):
@@ -115,6 +131,18 @@ def test_triad_rules(cohort):
         assert set(np.diff(ts)) == {period}
     # ground-truth probabilities are distributions; feedback follows correct touches
     np.testing.assert_allclose(truth.policy_probs.sum(-1), 1.0, atol=1e-5)
+    # her own policy: the joint one less what the robot does (she does not repeat its action)
+    own, joint, r = truth.teacher_probs, truth.policy_probs, s.robot_action
+    np.testing.assert_allclose(own.sum(-1), 1.0, atol=1e-5)
+    robot = (r != data.NONE) & m
+    np.testing.assert_allclose(np.take_along_axis(own, r[..., None], -1)[robot], 0.0)
+    np.testing.assert_allclose(own[robot][:, data.NONE], np.take_along_axis(
+        joint, r[..., None], -1)[robot][:, 0], atol=1e-6)
+    others = np.ones_like(own, bool)
+    np.put_along_axis(others, r[..., None], False, -1)
+    others[..., data.NONE] = False
+    np.testing.assert_allclose(own[others & m[..., None]], joint[others & m[..., None]], atol=1e-6)
+    np.testing.assert_allclose(own[~robot & m], joint[~robot & m], atol=1e-6)
     after_right = np.zeros_like(m)
     after_right[:, 1:] = s.observations[:, :-1, 0] > 0
     fb = s.action == data.FEEDBACK

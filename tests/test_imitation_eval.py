@@ -1,9 +1,9 @@
 """RUBI evaluation: on a simulated cohort with a known teacher the direct model recovers her
-policy (Table I, Table II), the rhythm measure, and the stage end to end on a coded-sessions CSV.
-
-Measured on the quick cohort (seed 11): direct LOCO correlations ~0.4 for repeat, feedback and no
-action, close to the ground-truth policy's own ceiling; the indirect model stays near 0 (as in
-the paper's Table I).
+policy (Table I, Table II, against her own actions and the merged ones), the indirect model's
+deployable policy acts about as often as she does, the rhythm measure tells the direct model from
+a coin flip and the fixed-frequency robot, and the stage runs end to end on a coded-sessions CSV.
+The options (kernel shape, smoothing width, target, reward reading, pairing) each meet a
+hand-computed case here or in test_imitation_models / test_imitation_data.
 """
 
 import json
@@ -35,7 +35,7 @@ def staged(tmp_path_factory):
     csv = data.write_sessions(tmp / "coded.csv", sessions)
     run = open_run_dir(tmp / "run", config)
     section = stage.run(config, run, StageOptions(data=str(csv)))
-    oracle = evaluate.table1_correlations(truth.policy_probs, sessions, 2.0)
+    oracle = evaluate.table1_correlations(truth.teacher_probs, sessions, 2.0)
     return run, section, oracle
 
 
@@ -43,12 +43,18 @@ def test_stage_writes_the_public_files(staged):
     run, section, _ = staged
     t1 = pd.read_csv(run.path / "table1.csv")
     t2 = pd.read_csv(run.path / "table2.csv")
-    assert list(t1.columns) == ["action", "direct", "indirect"]
+    assert list(t1.columns) == ["action", "direct", "indirect", "direct_merged",
+                                "indirect_merged", "paper_direct", "paper_indirect"]
     assert list(t1.action) == [*data.ACTIONS, "average"]
-    assert list(t2.columns) == ["action", "first", "second"]
+    assert t1.paper_direct.iloc[-1] == 0.2912  # the paper's Table I, side by side
+    assert list(t2.columns) == ["action", "first", "second", "first_merged", "second_merged",
+                                "paper_first", "paper_second"]
     assert broken_links(section, run.path) == []
     rhythm = json.loads((run.path / "rhythm.json").read_text())
-    assert {"direct", "indirect", "baseline"} <= set(rhythm)
+    assert {"direct", "indirect", "baseline", "coin_flip", "coin_flip_demeaned"} <= set(rhythm)
+    grid = pd.read_csv(run.path / "indirect_grid.csv")
+    assert set(grid.reward) == {"no_intervention", "as_printed"}
+    assert "The simulated teacher" not in section  # coded data: no ground truth to state
     for fig in ("fig4_kernels", "fig5_relationships", "spectra", "loop"):
         assert (run.figures / f"{fig}.png").exists()
         assert f"figures/{fig}.png" in section
@@ -63,13 +69,29 @@ def test_direct_model_recovers_the_teacher(staged):
     t1 = pd.read_csv(run.path / "table1.csv").set_index("action")
     direct, indirect = t1.direct[list(data.ACTIONS)].to_numpy(), t1.indirect.to_numpy()[:5]
     fb, rep = data.FEEDBACK, data.REPEAT
-    # feedback after correct touches is learned nearly as well as the true policy predicts
-    assert direct[fb] > 0.3 and direct[fb] > 0.8 * oracle[fb]
-    assert direct[rep] > 0.25 and direct.mean() > 0.25
+    # feedback after correct touches, and hints after long without one, are learned nearly as
+    # well as knowing her rules predicts them
+    for a in (fb, data.HINT):
+        assert direct[a] > 0.3 and direct[a] > 0.8 * oracle[a]
+    # over all five actions, more than half of it (her own repeats follow the robot's by one
+    # second, which a model fitted to the merged repeats blurs with the robot's own clock)
+    assert direct.mean() > 0.5 * np.nanmean(oracle)
+    # the merged "repeat" is mostly the robot's clock, which the history features predict: it
+    # scores higher than her own repeats, which the clock does not time
+    assert t1.direct_merged["repeat"] > direct[rep] + 0.1
     # an action the indirect policy never takes has no correlation (NaN), as the average skips
     assert direct.mean() > np.nanmean(indirect) + 0.1
     assert t1.indirect["average"] == pytest.approx(np.nanmean(indirect), abs=1e-6)
     assert t1.direct["average"] == pytest.approx(direct.mean(), abs=1e-6)
+
+
+def test_indirect_policy_acts_about_as_often_as_the_teacher(staged):
+    run, section, _ = staged
+    diag = json.loads((run.path / "indirect.json").read_text())
+    ratio = diag["acting_share"] / diag["demonstrations_rate"]
+    assert 0.5 <= ratio <= 2.0, diag
+    assert "none" in [data.ACTIONS[a] for a in diag["policy"]]
+    assert "The indirect model (deployable" in section
 
 
 def test_table2_selects_the_contingencies(staged):
@@ -94,11 +116,62 @@ def test_fig5_salient_channel_falls_back_to_the_papers():
         data.REPEAT: 6, data.FEEDBACK: 2, data.HINT: evaluate.PAPER_SALIENT[data.HINT]}
 
 
-def test_rhythm_beats_the_fixed_frequency_baseline(staged):
+def test_rhythm_tells_the_direct_model_from_a_coin_flip_and_the_baseline(staged):
     run, _, _ = staged
     rhythm = json.loads((run.path / "rhythm.json").read_text())
-    assert rhythm["direct"] > rhythm["baseline"]
+    lead = {k: rhythm[f"{k}_demeaned"] for k in ("direct", "coin_flip", "baseline")}
+    assert lead["direct"] > lead["coin_flip"] and lead["direct"] > lead["baseline"], lead
     assert 0.0 <= rhythm["baseline"] <= 1.0
+    # with the 0-frequency term kept, the coin flip alone scores near the top (why it is second)
+    assert rhythm["coin_flip"] > 0.9
+
+
+def test_coin_flip_spectrum_closed_form():
+    # independent Bernoulli(p) seconds: E|X_k|^2 = n p (1 - p) for k > 0, + (n p)^2 at k = 0
+    p, n = 0.2, 120
+    rng = np.random.default_rng(0)
+    x = rng.random((400, 2 * n)) < p
+    sampled = evaluate.power_spectrum(x, np.ones_like(x), n)
+    np.testing.assert_allclose(sampled[1:].mean(), n * p * (1 - p), rtol=0.03)
+    assert sampled[0] == pytest.approx(n * p * (1 - p) + (n * p) ** 2, rel=0.03)
+    exact = evaluate.coin_flip_spectrum(p, n)
+    np.testing.assert_allclose(exact[1:], n * p * (1 - p))
+    assert exact[0] == pytest.approx(n * p * (1 - p) + (n * p) ** 2)
+    demeaned = evaluate.power_spectrum(x, np.ones_like(x), n, demean=True)
+    assert evaluate.coin_flip_spectrum(p, n, demean=True)[0] == 0.0 == pytest.approx(
+        demeaned[0], abs=1e-9)
+    # removing the mean changes only the 0-frequency term
+    np.testing.assert_allclose(demeaned[1:].mean(), n * p * (1 - p), rtol=0.04)
+
+
+def test_target_and_smoothing_width_by_hand():
+    # one session: the robot says the name at 0, the teacher gives feedback at 3; a model
+    # predicting repeat exactly where the robot acted correlates 1 with the merged repeats
+    # and has no correlation with her own (she never repeats)
+    T = 8
+    robot = np.full((1, T), data.NONE).astype(np.int32)
+    robot[0, 0] = data.REPEAT
+    teacher = np.full((1, T), data.NONE).astype(np.int32)
+    teacher[0, 3] = data.FEEDBACK
+    s = data.Sessions(np.zeros((1, T, 4), np.float32), data.joint_action(teacher, robot),
+                      teacher, robot, np.ones((1, T), bool), np.zeros(1, np.int32))
+    assert list(np.asarray(evaluate.target_action(s, "teacher"))[0]) == list(teacher[0])
+    probs = np.asarray(jax.nn.one_hot(jnp.asarray(s.action), 5))
+    sigma = 1e-3  # no smoothing: the 0/1 series themselves
+    merged = evaluate.table1_correlations(probs, s, sigma, "merged")
+    own = evaluate.table1_correlations(probs, s, sigma, "teacher")
+    assert merged[data.REPEAT] == pytest.approx(1.0, abs=1e-5)
+    assert np.isnan(own[data.REPEAT])  # she never repeats: no correlation
+    assert own[data.FEEDBACK] == pytest.approx(1.0, abs=1e-5)
+    # "width 2 seconds" as a full width at half maximum: the kernel is at half its peak 1 s out
+    sig = evaluate.smoothing_sigma(2.0, "fwhm")
+    assert sig == pytest.approx(2.0 / 2.3548, rel=1e-4)
+    assert evaluate.smoothing_sigma(2.0, "sigma") == 2.0
+    spike = jnp.zeros((1, 21)).at[0, 10].set(1.0)
+    sm = np.asarray(evaluate.gaussian_smooth(spike, jnp.ones((1, 21), bool), sig))[0]
+    assert sm[11] / sm[10] == pytest.approx(0.5, rel=1e-4)
+    with pytest.raises(ValueError, match="must be one of teacher, merged"):
+        evaluate.target_action(s, "robot")
 
 
 def test_spectrum_and_smoothing_by_hand():

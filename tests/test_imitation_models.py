@@ -206,13 +206,57 @@ def test_em_step_equals_hmmlearn_and_never_decreases():
 
 
 def test_reward_eq2_hand_worked():
-    # state 0 visited 4 s, teacher idle in 3 of them -> R = 1 - 3/4; state 1: idle 1 of 2 -> 0.5
+    # state 0 visited 4 s, teacher idle in 3 of them -> 3/4 (the text's reading), 1 - 3/4 (the
+    # formula as printed); state 1: idle 1 of 2 -> 0.5; state 2 never visited: the overall rate
     path = jnp.array([[0, 0, 0, 0, 1, 1]])
     omega = jnp.array([[4, 4, 4, 2, 4, 3]])
     r = planning.reward_eq2(path, omega, jnp.ones((1, 6)), 3)
-    np.testing.assert_allclose(np.asarray(r), [0.25, 0.5, 2 / 6])  # state 2: overall rate
-    r2 = planning.reward_eq2(path, omega, jnp.ones((1, 6)), 3, kind="no_intervention")
-    np.testing.assert_allclose(np.asarray(r2), [0.75, 0.5, 4 / 6])
+    np.testing.assert_allclose(np.asarray(r), [0.75, 0.5, 4 / 6])
+    printed = planning.reward_eq2(path, omega, jnp.ones((1, 6)), 3, kind="as_printed")
+    np.testing.assert_allclose(np.asarray(printed), [0.25, 0.5, 2 / 6])
+    # paired with the state before: (V_0..V_4) = 0 0 0 0 1 with Omega_1..5 = 4 4 2 4 3 ->
+    # state 0 idle in 3 of 4 (seconds 1, 2, 4), state 1 in 0 of 1 (second 5)
+    before = planning.reward_eq2(path, omega, jnp.ones((1, 6)), 3, pairing="before")
+    np.testing.assert_allclose(np.asarray(before), [0.75, 0.0, 3 / 5])
+    with pytest.raises(ValueError, match="must be one of no_intervention, as_printed"):
+        planning.reward_eq2(path, omega, jnp.ones((1, 6)), 3, kind="eq2")
+
+
+def test_shrunk_transitions_and_counts_by_hand():
+    # 2 states, actions repeat (0) and none (4): none's row of state 0 is (0.8, 0.2); repeat was
+    # seen 2 s in state 0, both to state 1; with alpha = 2: (0 + 2 * 0.8, 2 + 2 * 0.2) / 4
+    P = jnp.tile(jnp.eye(2), (5, 1, 1)).at[4, 0].set(jnp.array([0.8, 0.2]))
+    counts = jnp.zeros((5, 2, 2)).at[0, 0, 1].set(2.0)
+    out = np.asarray(planning.shrink_transitions(P, counts, 2.0))
+    np.testing.assert_allclose(out[0, 0], [0.4, 0.6])
+    np.testing.assert_allclose(out[1, 0], [0.8, 0.2])  # never seen: the no-action row
+    np.testing.assert_allclose(out[4], np.asarray(P[4]))  # no action's rows are kept
+    np.testing.assert_allclose(np.asarray(planning.shrink_transitions(P, counts, 0.0))[1],
+                               np.eye(2))  # alpha 0, never seen: the estimate as it is
+    # the E-step's expected counts, normalised, are the next EM transitions
+    init, trans, emis, obs, act = _tiny_hmm(2, K=3, P=2, T=6, A=2)
+    params = iohmm.HMMParams(jnp.asarray(init), jnp.asarray(trans),
+                             jnp.asarray(emis[:, :1]))
+    o = jnp.asarray(obs % 2, jnp.float32)[None, :, None]
+    a, m, w = jnp.asarray(act)[None], jnp.ones((1, 6), bool), jnp.ones(1)
+    n = np.asarray(iohmm.expected_counts(params, o, a, m, w))
+    nxt, _ = iohmm.em_step(params, o, a, m, w)
+    seen = n.sum(-1) > 0
+    np.testing.assert_allclose((n / np.maximum(n.sum(-1, keepdims=True), 1e-30))[seen],
+                               np.asarray(nxt.transitions)[seen], atol=1e-5)
+    assert n.sum() == pytest.approx(5.0, abs=1e-4)  # one transition per second after the first
+
+
+def test_action_cost_keeps_the_robot_idle_where_acting_buys_little():
+    # state 0 -> acting reaches state 1 (reward 1) with p 0.55 instead of 0.5: worth 0.05 now
+    P = jnp.tile(jnp.array([[0.5, 0.5], [0.5, 0.5]]), (5, 1, 1)).at[0, 0].set(
+        jnp.array([0.45, 0.55]))
+    r = jnp.array([0.0, 1.0])
+    free = planning.policy_iteration(P, planning.state_action_reward(P, r), 0.0)[0]
+    costly = planning.policy_iteration(P, planning.state_action_reward(P, r, 0.1), 0.0)[0]
+    assert list(np.asarray(free)) == [0, 4] and list(np.asarray(costly)) == [4, 4]
+    np.testing.assert_allclose(np.asarray(planning.state_action_reward(P, r, 0.1))[0],
+                               [0.45, 0.4, 0.4, 0.4, 0.5])
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -220,7 +264,7 @@ def test_policy_iteration_is_optimal_by_enumeration(seed):
     rng = np.random.default_rng(seed)
     K, A, gamma = 3, 4, 0.9
     P = jnp.asarray(rng.dirichlet(np.ones(K) * 0.5, size=(A, K)), jnp.float32)
-    R = planning.state_action_reward(P, jnp.asarray(rng.random(K), jnp.float32))
+    R = planning.state_action_reward(P, jnp.asarray(rng.random(K), jnp.float32), 0.05 * seed)
     policy, v, _ = planning.policy_iteration(P, R, gamma)
     values = [np.asarray(planning.policy_evaluation(P, R, jnp.array(pi), gamma))
               for pi in itertools.product(range(A), repeat=K)]

@@ -97,7 +97,7 @@ def test_every_cohort_of_the_sharded_sweep_is_the_single_cohort_evaluation(swept
                                        [ev.table1[a][model] for a in ACTIONS], rtol=1e-5,
                                        atol=1e-5)
         np.testing.assert_allclose(four["table1_truth"][k],
-                                   evaluate.table1_correlations(truth.policy_probs, sessions, 2.0),
+                                   evaluate.table1_correlations(truth.teacher_probs, sessions, 2.0),
                                    rtol=1e-5, atol=1e-5)
         # the same feature groups are chosen in every cohort
         np.testing.assert_array_equal(four["table2_first"][k], [ev.table2[a][0] for a in ACTIONS])

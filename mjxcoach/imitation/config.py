@@ -51,7 +51,10 @@ def default_config() -> ml_collections.ConfigDict:
     c.robot.reminder_period_s = 10  # RUBI says the name every this many seconds (random phase)
 
     c.direct = ml_collections.ConfigDict()
-    c.direct.num_scales = 16  # box kernels of 1..16 s over 8 channels -> 128 features
+    c.direct.num_scales = 16  # kernels of 1..16 s over 8 channels -> 128 features
+    # kernel shape: box (mean over the last w s: the paper's "bank of filters") or any (was the
+    # channel on in the last w s: Table II's "in the last 1 second, 2 seconds, ...")
+    c.direct.kernel = "box"
     c.direct.ridge = 1.0  # lambda of sum(cross-entropy) + lambda/2 |W|^2 (sklearn C = 1/lambda)
     c.direct.ridges = (0.1, 1.0, 10.0, 100.0)  # ridge sweep reported beside Table I
     c.direct.max_iter = 300  # L-BFGS iterations (stops earlier at tol)
@@ -63,10 +66,28 @@ def default_config() -> ml_collections.ConfigDict:
     c.indirect.em_iters = 60  # EM iterations per restart
     c.indirect.restarts = 4  # EM restarts from random parameters (best likelihood kept)
     c.indirect.gamma = 0.9  # discount of the policy iteration
-    c.indirect.reward = "eq2"  # eq2 (as printed: 1 - P(no action | s)) or no_intervention
+    # eq. 2's reading: no_intervention (the text's: high reward where the teacher did nothing)
+    # or as_printed (1 - that: high reward where she acted)
+    c.indirect.reward = "no_intervention"
+    # the state a teacher action is paired with: same_second (V_t with Omega_t, eq. 2's index)
+    # or before (V_{t-1}: the state in which she decided to act)
+    c.indirect.pairing = "same_second"
+    # pseudo-seconds pulling each action's transition rows toward the no-action rows before
+    # planning (an action does what doing nothing does until the data shows otherwise); 0 = the
+    # EM estimates as they are (a state-action never seen keeps its random start)
+    c.indirect.transition_prior = 10.0
+    # reward units charged for every second of acting: the robot acts where that buys more
+    # teacher-idle time than the estimates' noise (0 = the paper's MDP, no cost)
+    c.indirect.action_cost = 0.05
 
     c.evaluate = ml_collections.ConfigDict()
-    c.evaluate.smooth_sigma_s = 2.0  # Gaussian kernel width of Table I
+    # Table I's target: teacher (her own actions, the paper's "actual actions of the teacher")
+    # or merged (teacher or robot, the 5 actions the models are fitted to)
+    c.evaluate.target = "teacher"
+    c.evaluate.smooth_width_s = 2.0  # Table I's "Gaussian kernel of width 2 seconds" (s)
+    # what that width is: sigma (the kernel's standard deviation) or fwhm (its full width at
+    # half maximum, sigma = width / 2.355)
+    c.evaluate.smooth_width = "sigma"
     c.evaluate.rhythm_window_s = 120  # non-overlapping 2-minute windows
     c.evaluate.rhythm_samples = 32  # sampled action sequences per model for its spectrum
     # ridge of the one-vs-rest models of Table II's group selection
@@ -111,7 +132,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     p = "imitation"
     require_positive(c, p, "cohort.num_children", "child.touch_rate", "direct.num_scales",
                      "direct.max_iter", "direct.tol", "indirect.num_states", "indirect.em_iters",
-                     "indirect.restarts", "evaluate.smooth_sigma_s", "evaluate.rhythm_window_s",
+                     "indirect.restarts", "evaluate.smooth_width_s", "evaluate.rhythm_window_s",
                      "evaluate.rhythm_samples", "evaluate.selection_ridge",
                      "evaluate.selection_newton_iters", "loop.iterations",
                      "robot.reminder_period_s", "teacher.hint_after_s")
@@ -145,7 +166,13 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_range(c, p, "sweep.num_cohorts", 0, None)
     require_range(c, p, "sweep.cohort_batch", 0, None)
     require_choice(c, p, "indirect.emission", ("bernoulli", "categorical"))
-    require_choice(c, p, "indirect.reward", ("eq2", "no_intervention"))
+    require_choice(c, p, "indirect.reward", ("no_intervention", "as_printed"))
+    require_choice(c, p, "indirect.pairing", ("same_second", "before"))
+    require_range(c, p, "indirect.transition_prior", 0.0, None)
+    require_range(c, p, "indirect.action_cost", 0.0, None)
+    require_choice(c, p, "direct.kernel", ("box", "any"))
+    require_choice(c, p, "evaluate.target", ("teacher", "merged"))
+    require_choice(c, p, "evaluate.smooth_width", ("sigma", "fwhm"))
     require_range(c, p, "indirect.gamma", 0.0, 0.999)
     require(c.indirect.num_states >= 2, f"{p}.indirect.num_states", c.indirect.num_states,
             "must be >= 2")

@@ -1,20 +1,34 @@
 """Evaluation of the paper's section VI: Table I, Table II, Fig. 5 and the rhythm of teaching.
 
+**The target** (``evaluate.target``). The models predict the triad's five actions, teacher or
+robot merged (section V: "five possible actions that can be performed by either the teacher or
+RUBI"); the paper scores them against "a smoothed version of the actual actions of the teacher"
+(section VI-A). ``teacher`` (default) is that: the teacher's own actions, without the robot's
+reminders. ``merged`` scores against the merged action the models were fitted to, whose "repeat"
+is mostly the robot's own 10 s clock. Table I and Table II report both, the target first.
+
 * Table I: leave-one-child-out (LOCO). Each child's probabilities come from the model fitted on the
   other children; per action, the Pearson correlation, pooled over every real second of every
-  held-out child, between P(action) and the joint action's 0/1 series smoothed by a Gaussian
-  kernel of standard deviation ``smooth_sigma_s`` = 2 s (truncated at 4 sigma, within a session).
+  held-out child, between P(action) and the target's 0/1 series smoothed by a Gaussian kernel
+  (truncated at 4 sigma, within a session). "Temporal smoothing is performed using a Gaussian
+  kernel of width 2 seconds": ``evaluate.smooth_width`` reads that width as the kernel's
+  standard deviation (``sigma``, default: the bandwidth of a Gaussian smoothing kernel, as kernel
+  smoothing names it) or as its full width at half maximum (``fwhm``: sigma = 2 s / 2.355).
 * Table II: for each action versus the rest, a binary logistic model on one feature group (one
   channel over its 16 scales); the group with the best LOCO correlation is the first, then the
   second group that does best together with the first.
-* Fig. 5: P(action) of the direct model and the coded rate against the time since the last event
-  of the action's most salient channel: the first group Table II selects for it (the paper's
-  channel if none is selected).
-* Rhythm: the power spectrum |FFT|^2 of the binary action / no-action series over non-overlapping
-  2-minute windows, averaged over windows; cosine similarity of the demonstrations' spectrum with
-  each model's (from action series sampled from its LOCO probabilities) and with the robot's
-  fixed-frequency baseline. As in the paper the spectra keep the 0-frequency term (which alone
-  makes any two spectra similar); ``*_demeaned`` values drop each window's mean first.
+* Fig. 5: P(action) of the direct model and the target's rate against the time since the last
+  event of the action's most salient channel: the first group Table II selects for it (the
+  paper's channel if none is selected).
+* Rhythm: the power spectrum |FFT|^2 of the target's binary action / no-action series over
+  non-overlapping 2-minute windows, averaged over windows; cosine similarity of the
+  demonstrations' spectrum with each model's (from action series sampled from its LOCO
+  probabilities), with the robot's fixed-frequency baseline and with a **coin flip** at the
+  demonstrations' action rate (independent seconds: its expected spectrum is flat, computed in
+  closed form). The lead measure drops each window's mean first (``*_demeaned``): the paper's
+  spectra keep the 0-frequency term, which alone makes any two sparse series similar (a coin
+  flip scores above the paper's baseline on it), so that measure is reported second, beside the
+  paper's three numbers.
 
 The model fits are jitted once per shape and run over folds, ridges and candidate groups with
 ``lax.map`` in batches of ``batch_size`` (vmapped inside a batch; 0 = all at once, the GPU choice).
@@ -33,13 +47,19 @@ from mjxcoach.imitation import features as features_lib
 from mjxcoach.imitation import iohmm, logistic, planning
 from mjxcoach.imitation.data import ACTIONS, FEEDBACK, HINT, NONE, NUM_ACTIONS, REPEAT, Sessions
 
+TARGETS = ("teacher", "merged")
+SMOOTH_WIDTHS = ("sigma", "fwhm")
+
 
 class Evaluation(NamedTuple):
     direct_probs: np.ndarray  # [N, T, 5] LOCO
     indirect_probs: np.ndarray  # [N, T, 5] LOCO
+    target: str  # what Table I / II score against (TARGETS); the other is in *_other
     table1: dict  # action -> {"direct": r, "indirect": r}; plus "Average"
+    table1_other: dict  # the same against the other target
     ridge_sweep: dict  # ridge -> [5] direct correlations
     table2: dict  # action -> (first group, second group) indices into features.GROUP_LABELS
+    table2_other: dict  # the same against the other target
     selection_scores: np.ndarray  # [5, 2, 8] LOCO correlation of each candidate group per round
     rhythm: dict
     relationships: dict  # Fig. 5 curves
@@ -47,6 +67,37 @@ class Evaluation(NamedTuple):
     indirect_rewards: np.ndarray  # [C, K]
     direct_model: logistic.LogisticParams  # fitted on every session (the deployable model)
     indirect_model: tuple  # (HMMParams, policy [K]) fitted on every session
+    indirect_diagnostics: dict  # what the deployable indirect model is (indirect_diagnostics)
+
+
+def smoothing_sigma(width: float, kind: str = "sigma") -> float:
+    """The Gaussian's standard deviation for a smoothing width read as ``kind``
+    (:data:`SMOOTH_WIDTHS`): the width itself, or a full width at half maximum."""
+    if kind not in SMOOTH_WIDTHS:
+        raise ValueError(f"smooth_width {kind!r}: must be one of {', '.join(SMOOTH_WIDTHS)}")
+    return float(width) if kind == "sigma" else float(width) / (2.0 * np.sqrt(2.0 * np.log(2.0)))
+
+
+def config_sigma(ev) -> float:
+    """Table I's smoothing sigma from the ``imitation.evaluate`` section."""
+    return smoothing_sigma(float(ev.smooth_width_s), ev.smooth_width)
+
+
+def target_action(sessions: Sessions, target: str = "teacher"):
+    """The [N, T] action series Table I scores against (:data:`TARGETS`)."""
+    if target not in TARGETS:
+        raise ValueError(f"target {target!r}: must be one of {', '.join(TARGETS)}")
+    return sessions.teacher_action if target == "teacher" else sessions.action
+
+
+def truth_probs(truth, target: str = "teacher"):
+    """The simulator's ground-truth probabilities of ``target``'s action (a ``triad.Truth``):
+    the teacher's own policy, or the merged one."""
+    return truth.teacher_probs if target == "teacher" else truth.policy_probs
+
+
+def other_target(target: str) -> str:
+    return TARGETS[1 - TARGETS.index(target)]
 
 
 def _batched_map(f, xs, batch_size: int):
@@ -162,34 +213,51 @@ def _selection_fn(C: int, S: int, newton_iters: int, batch_size: int, sigma: flo
     return run
 
 
-def fit_indirect(key, obs, action, teacher_action, mask, weight, gamma, K: int, iters: int,
-                 restarts: int, kind: str, reward: str):
+class IndirectSpec(NamedTuple):
+    """The static settings of the indirect approach (``imitation.indirect``); the planning
+    ones (:class:`~mjxcoach.imitation.planning.Planning`) are traced instead."""
+
+    num_states: int
+    em_iters: int
+    restarts: int
+    emission: str
+    reward: str
+    pairing: str
+
+    @classmethod
+    def from_config(cls, ind) -> IndirectSpec:
+        return cls(int(ind.num_states), int(ind.em_iters), int(ind.restarts), ind.emission,
+                   ind.reward, ind.pairing)
+
+
+def fit_indirect(key, obs, action, teacher_action, mask, weight, plan: planning.Planning,
+                 spec: IndirectSpec):
     """The indirect approach on weighted sessions: EM for the action-conditioned HMM, Viterbi
-    paths, the reward of eq. 2, the MDP of the learned transitions, policy iteration.
+    paths, the reward of eq. 2, the MDP of the learned transitions (each action's rows shrunk
+    toward the no-action rows, acting charged its cost), policy iteration.
     Returns (HMM params, policy (K,), reward (K,))."""
-    params, _, _ = iohmm.fit_em(key, obs, action, mask, weight, K, NUM_ACTIONS, iters, restarts,
-                                kind)
+    K, kind = spec.num_states, spec.emission
+    params, _, _ = iohmm.fit_em(key, obs, action, mask, weight, K, NUM_ACTIONS, spec.em_iters,
+                                spec.restarts, kind)
     path = iohmm.viterbi_paths(params, obs, action, mask, kind)
-    r = planning.reward_eq2(path, teacher_action, mask * weight[:, None], K, reward)
-    P = jnp.exp(params.log_transitions)
-    P = P / P.sum(-1, keepdims=True)
-    policy, _, _ = planning.policy_iteration(P, planning.state_action_reward(P, r), gamma)
-    return params, policy, r
+    r = planning.reward_eq2(path, teacher_action, mask * weight[:, None], K, spec.reward,
+                            spec.pairing)
+    counts = iohmm.expected_counts(params, obs, action, mask, weight, kind)
+    return params, planning.plan(params.transitions, counts, r, plan), r
 
 
 @functools.cache
-def _indirect_loco_fn(C: int, K: int, iters: int, restarts: int, kind: str, reward: str,
-                      batch_size: int):
+def _indirect_loco_fn(C: int, spec: IndirectSpec, batch_size: int):
     """Folds 0..C-1 hold out that child; fold C holds out none (the deployable model)."""
 
     @jax.jit
-    def run(key, obs, action, teacher_action, mask, child, gamma):
+    def run(key, obs, action, teacher_action, mask, child, plan):
         def fold(args):
             c, k = args
             weight = (child != c).astype(jnp.float32)
-            params, policy, r = fit_indirect(k, obs, action, teacher_action, mask, weight, gamma,
-                                             K, iters, restarts, kind, reward)
-            probs = iohmm.action_probabilities(params, policy, obs, action, mask, kind)
+            params, policy, r = fit_indirect(k, obs, action, teacher_action, mask, weight, plan,
+                                             spec)
+            probs = iohmm.action_probabilities(params, policy, obs, action, mask, spec.emission)
             return probs, params, policy, r
 
         keys = jax.random.split(key, C + 1)
@@ -219,10 +287,20 @@ def table1_jax(probs, action, mask, sigma: float):
                       for a in range(NUM_ACTIONS)])
 
 
-def table1_correlations(probs, sessions: Sessions, sigma: float):
-    """Table I column as numpy: [N, T, 5] probabilities -> [5]."""
-    return np.asarray(table1_jax(jnp.asarray(probs, jnp.float32), jnp.asarray(sessions.action),
+def table1_correlations(probs, sessions: Sessions, sigma: float, target: str = "teacher"):
+    """Table I column as numpy: [N, T, 5] probabilities -> [5], against ``target``."""
+    action = jnp.asarray(target_action(sessions, target))
+    return np.asarray(table1_jax(jnp.asarray(probs, jnp.float32), action,
                                  jnp.asarray(sessions.mask), sigma), np.float64)
+
+
+def table1(probs: dict, sessions: Sessions, sigma: float, target: str) -> dict:
+    """Table I against ``target`` for named [N, T, 5] probabilities: action -> {name: r}, plus
+    "Average" over the actions that have a correlation (an action never coded has none)."""
+    cols = {name: table1_correlations(p, sessions, sigma, target) for name, p in probs.items()}
+    out = {a: {name: float(r[i]) for name, r in cols.items()} for i, a in enumerate(ACTIONS)}
+    out["Average"] = {name: mean_of_defined(r) for name, r in cols.items()}
+    return out
 
 
 def power_spectrum(binary, mask, window: int, demean: bool = False):
@@ -247,26 +325,40 @@ def cosine(a, b) -> float:
     return float(a @ b / norm)
 
 
-def rhythm(sessions: Sessions, model_probs: dict, window: int, samples: int, seed: int = 0):
-    """Cosine similarity of the action/no-action spectra: demonstrations vs each model and vs the
-    robot's fixed-frequency baseline."""
+def coin_flip_spectrum(rate: float, window: int, demean: bool = False) -> np.ndarray:
+    """The expected |rfft|^2 of ``window`` independent Bernoulli(rate) seconds: ``window *
+    rate (1 - rate)`` at every frequency, plus ``(window * rate)^2`` at 0 unless ``demean``
+    (removing the window's mean zeroes the 0-frequency term and leaves the others)."""
+    spec = np.full(window // 2 + 1, window * rate * (1.0 - rate))
+    spec[0] = 0.0 if demean else spec[0] + (window * rate) ** 2
+    return spec
+
+
+def rhythm(sessions: Sessions, model_probs: dict, window: int, samples: int, seed: int = 0,
+           target: str = "teacher"):
+    """Cosine similarity of the action/no-action spectra: the demonstrations (``target``'s
+    series) vs each model, the robot's fixed-frequency baseline and a coin flip at the
+    demonstrations' action rate."""
     mask = np.asarray(sessions.mask)
-    demo = (np.asarray(sessions.action) != NONE) & mask
+    demo = (np.asarray(target_action(sessions, target)) != NONE) & mask
     base = (np.asarray(sessions.robot_action) != NONE) & mask
+    rate = float(demo[mask].mean()) if mask.any() else float("nan")
     rng = np.random.default_rng(seed)
     out, spectra = {}, {}
     for demean in (False, True):
         sfx = "_demeaned" if demean else ""
         spectra["demonstrations" + sfx] = power_spectrum(demo, mask, window, demean)
         spectra["baseline" + sfx] = power_spectrum(base, mask, window, demean)
+        spectra["coin_flip" + sfx] = coin_flip_spectrum(rate, window, demean)
         for name, probs in model_probs.items():
             p_act = 1.0 - np.asarray(probs)[..., NONE]
             draws = [(rng.random(p_act.shape) < p_act) & mask for _ in range(samples)]
             spectra[name + sfx] = np.mean(
                 [power_spectrum(d, mask, window, demean) for d in draws], 0)
-        for name in ("baseline", *model_probs):
+        for name in ("baseline", "coin_flip", *model_probs):
             out[name + sfx] = cosine(spectra["demonstrations" + sfx], spectra[name + sfx])
     out["window_s"] = window
+    out["action_rate"] = rate
     out["num_windows"] = int(sum(int(m.sum()) // window for m in mask))
     return out, spectra
 
@@ -285,6 +377,14 @@ def seconds_since(x, mask, cap: int = 30):
     return out
 
 
+# the paper's numbers, for the side-by-side tables of the report
+PAPER_TABLE1 = {  # Table I: action -> (direct, indirect)
+    "repeat": (0.3118, 0.0014), "ask": (0.2259, -0.0014), "hint": (0.2247, -0.0037),
+    "feedback": (0.3463, -0.0343), "none": (0.3472, 0.0699), "Average": (0.2912, 0.0201)}
+PAPER_TABLE2 = {  # Table II: action -> (first, second) indices into features.GROUP_LABELS
+    "repeat": (4, 1), "ask": (5, 4), "hint": (6, 7), "feedback": (0, 1), "none": (4, 0)}
+PAPER_RHYTHM = {"direct": 0.9687, "indirect": 0.9420, "baseline": 0.9115}
+
 # Fig. 5's three actions; each is drawn against its most salient channel, the first feature group
 # Table II selects for it; the paper's channel where no group was selected (an action never coded)
 FIG5 = ((REPEAT, "Repeat object name"), (FEEDBACK, "Give feedback"), (HINT, "Give a hint"))
@@ -298,14 +398,15 @@ def salient_channels(table2_first) -> dict:
             for a, _ in FIG5}
 
 
-def relationships(probs, sessions: Sessions, channels: dict | None = None, cap: int = 30):
+def relationships(probs, sessions: Sessions, channels: dict | None = None, cap: int = 30,
+                  target: str = "teacher"):
     """Fig. 5 curves: for each action of :data:`FIG5` and its channel (``channels``, default
-    :data:`PAPER_SALIENT`), mean model P(action) and the coded rate per value of 'seconds since
-    the channel was last on'."""
+    :data:`PAPER_SALIENT`), mean model P(action) and the coded rate of ``target``'s action per
+    value of 'seconds since the channel was last on'."""
     channels = PAPER_SALIENT if channels is None else channels
     chans = np.asarray(features_lib.channels(sessions.observations, sessions.action))
     mask = np.asarray(sessions.mask)
-    act = np.asarray(sessions.action)
+    act = np.asarray(target_action(sessions, target))
     out = {}
     for a, title in FIG5:
         c = channels[a]
@@ -325,14 +426,102 @@ def relationships(probs, sessions: Sessions, channels: dict | None = None, cap: 
     return out
 
 
+def indirect_diagnostics(config, sessions: Sessions, hmm: iohmm.HMMParams, policy) -> dict:
+    """What the deployable indirect model (fitted on every session) is made of, and how its
+    policy moves with the planning choices: per hidden state its share of the Viterbi seconds,
+    emission, reward, policy action and the seconds of each action seen in it; the share of
+    seconds it acts in (belief-weighted, as deployed) beside the demonstrations' action rate; and
+    policy + acting share re-planned on the same HMM for each transition prior, discount, reward
+    reading and pairing (:func:`sensitivity_grid`)."""
+    ind = config.indirect
+    kind, K = ind.emission, int(ind.num_states)
+    s = Sessions(*map(jnp.asarray, sessions))
+    weight = jnp.ones(s.mask.shape[0], jnp.float32)
+    path, counts = _viterbi_and_counts(kind)(hmm, s.observations, s.action, s.mask, weight)
+    mask = np.asarray(s.mask)
+    occupancy = np.bincount(np.asarray(path)[mask], minlength=K) / max(mask.sum(), 1)
+    reward = planning.reward_eq2(path, s.teacher_action, s.mask.astype(jnp.float32), K,
+                                 ind.reward, ind.pairing)
+    demo = float((np.asarray(target_action(sessions, config.evaluate.target)) != NONE)[mask]
+                 .mean())
+    return dict(
+        occupancy=occupancy.tolist(), emission=np.asarray(hmm.emission).tolist(),
+        reward=np.asarray(reward).tolist(), policy=np.asarray(policy).tolist(),
+        action_seconds=np.asarray(counts.sum(-1)).T.tolist(),  # [K, A]
+        acting_share=acting_share(hmm, policy, s, kind),
+        demonstrations_rate=demo,
+        merged_rate=float((np.asarray(sessions.action) != NONE)[mask].mean()),
+        grid=sensitivity_grid(config, s, hmm, path, counts))
+
+
+# the planning choices the sensitivity grid re-plans with (the HMM stays as fitted)
+GRID_PRIORS = (0.0, 1.0, 10.0, 100.0)
+GRID_GAMMAS = (0.0, 0.5, 0.9)
+GRID_COSTS = (0.0, 0.05)
+
+
+def sensitivity_grid(config, s: Sessions, hmm, path, counts) -> list[dict]:
+    """Policy and acting share of the deployable HMM re-planned under every transition prior of
+    :data:`GRID_PRIORS`, discount of :data:`GRID_GAMMAS` and action cost of :data:`GRID_COSTS`
+    (each plus the configured one), reward reading and pairing."""
+    ind = config.indirect
+    K = int(ind.num_states)
+    grid = lambda values, key: sorted(set(values) | {float(getattr(ind, key))})
+    rows = []
+    for reward in planning.REWARDS:
+        for pairing in planning.PAIRINGS:
+            r = planning.reward_eq2(path, s.teacher_action, s.mask.astype(jnp.float32), K,
+                                    reward, pairing)
+            for prior in grid(GRID_PRIORS, "transition_prior"):
+                for cost in grid(GRID_COSTS, "action_cost"):
+                    for gamma in grid(GRID_GAMMAS, "gamma"):
+                        pol = _plan(hmm.transitions, counts, r, planning.Planning(
+                            *map(jnp.float32, (gamma, prior, cost))))
+                        rows.append(dict(
+                            reward=reward, pairing=pairing, prior=prior, action_cost=cost,
+                            gamma=gamma, policy=[ACTIONS[a] for a in np.asarray(pol)],
+                            acting_share=acting_share(hmm, pol, s, ind.emission)))
+    return rows
+
+
+_plan = jax.jit(planning.plan)
+
+
+@functools.cache
+def _viterbi_and_counts(kind: str):
+    @jax.jit
+    def run(hmm, obs, action, mask, weight):
+        return (iohmm.viterbi_paths(hmm, obs, action, mask, kind),
+                iohmm.expected_counts(hmm, obs, action, mask, weight, kind))
+
+    return run
+
+
+@functools.cache
+def _action_probs_fn(kind: str):
+    return jax.jit(lambda hmm, policy, obs, action, mask: iohmm.action_probabilities(
+        hmm, policy, obs, action, mask, kind))
+
+
+def acting_share(hmm, policy, sessions: Sessions, kind: str = "bernoulli") -> float:
+    """The share of real seconds in which a robot playing ``policy`` on its filtered belief
+    (a state drawn from the belief each second, as deployed) takes an action, on ``sessions``."""
+    probs = _action_probs_fn(kind)(hmm, jnp.asarray(policy), jnp.asarray(sessions.observations),
+                                   jnp.asarray(sessions.action), jnp.asarray(sessions.mask))
+    mask = np.asarray(sessions.mask)
+    return float((1.0 - np.asarray(probs)[..., NONE])[mask].mean())
+
+
 def evaluate(config, sessions: Sessions, key) -> Evaluation:
     """Everything of section VI for one cohort. ``config`` is the imitation section."""
     d, ind, ev = config.direct, config.indirect, config.evaluate
     S = int(d.num_scales)
     C = _num_children(sessions)
     bs = int(ev.batch_size)
+    target, other = ev.target, other_target(ev.target)
+    sigma = config_sigma(ev)
     s = Sessions(*map(jnp.asarray, sessions))
-    feats = features_lib.session_features(s, S)
+    feats = features_lib.session_features(s, S, d.kernel)
     ridges = tuple(sorted(set(float(r) for r in d.ridges) | {float(d.ridge)}))
 
     direct_all, direct_full, _ = _direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)(
@@ -343,28 +532,28 @@ def evaluate(config, sessions: Sessions, key) -> Evaluation:
     direct_model = jax.tree.map(lambda a: np.asarray(a[i_ridge]), direct_full)
     k_ind, _ = jax.random.split(key)
     indirect, policies, rewards, (hmm_full, policy_full) = _indirect_loco_fn(
-        C, int(ind.num_states), int(ind.em_iters), int(ind.restarts), ind.emission, ind.reward,
-        bs)(k_ind, s.observations, s.action, s.teacher_action, s.mask, s.child,
-            jnp.float32(ind.gamma))
+        C, IndirectSpec.from_config(ind), bs)(
+        k_ind, s.observations, s.action, s.teacher_action, s.mask, s.child,
+        planning.Planning.from_config(ind))
     indirect = np.asarray(indirect)
-    first, second, scores = _selection_fn(C, S, int(ev.selection_newton_iters), bs,
-                                          float(ev.smooth_sigma_s))(
-        feats, s.action, s.mask, s.child, jnp.float32(ev.selection_ridge))
+    select = _selection_fn(C, S, int(ev.selection_newton_iters), bs, sigma)
+    selections = {t: select(feats, jnp.asarray(target_action(s, t)), s.mask, s.child,
+                            jnp.float32(ev.selection_ridge)) for t in (target, other)}
+    first, _, scores = selections[target]
 
-    sigma = float(ev.smooth_sigma_s)
-    r_dir = table1_correlations(direct, sessions, sigma)
-    r_ind = table1_correlations(indirect, sessions, sigma)
-    table1 = {a: {"direct": float(r_dir[i]), "indirect": float(r_ind[i])}
-              for i, a in enumerate(ACTIONS)}
-    # the average over the actions that have a correlation (an action never coded has none)
-    table1["Average"] = {"direct": mean_of_defined(r_dir), "indirect": mean_of_defined(r_ind)}
-    sweep = {r: table1_correlations(direct_all[i], sessions, sigma).tolist()
+    models = {"direct": direct, "indirect": indirect}
+    sweep = {r: table1_correlations(direct_all[i], sessions, sigma, target).tolist()
              for i, r in enumerate(ridges)}
-    table2 = {a: (int(first[i]), int(second[i])) for i, a in enumerate(ACTIONS)}
-    rh, spectra = rhythm(sessions, {"direct": direct, "indirect": indirect},
-                         int(ev.rhythm_window_s), int(ev.rhythm_samples))
+    table2 = {t: {a: (int(f[i]), int(sc[i])) for i, a in enumerate(ACTIONS)}
+              for t, (f, sc, _) in selections.items()}
+    rh, spectra = rhythm(sessions, models, int(ev.rhythm_window_s), int(ev.rhythm_samples),
+                         target=target)
     rh["spectra"] = {k: v.tolist() for k, v in spectra.items()}
-    return Evaluation(direct, indirect, table1, sweep, table2, np.asarray(scores), rh,
-                      relationships(direct, sessions, salient_channels(first)),
+    hmm_full = jax.tree.map(np.asarray, hmm_full)
+    return Evaluation(direct, indirect, target, table1(models, sessions, sigma, target),
+                      table1(models, sessions, sigma, other), sweep, table2[target],
+                      table2[other], np.asarray(scores), rh,
+                      relationships(direct, sessions, salient_channels(first), target=target),
                       np.asarray(policies), np.asarray(rewards),
-                      direct_model, (jax.tree.map(np.asarray, hmm_full), np.asarray(policy_full)))
+                      direct_model, (hmm_full, np.asarray(policy_full)),
+                      indirect_diagnostics(config, sessions, hmm_full, np.asarray(policy_full)))

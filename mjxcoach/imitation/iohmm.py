@@ -164,6 +164,20 @@ def viterbi_paths(params: HMMParams, observations, action, mask, kind: str = "be
     return _over_sessions(hmm_viterbi, params, observations, action, mask, kind)
 
 
+def _transition_counts(post: Posterior, action, weight, num_actions: int):
+    onehot = jax.nn.one_hot(action, num_actions) * weight[:, None, None]  # [N, T, A]
+    return jnp.einsum("nta,ntij->aij", onehot, post.transitions)
+
+
+def expected_counts(params: HMMParams, observations, action, mask, weight,
+                    kind: str = "bernoulli"):
+    """Expected number of seconds of each (action, state before, state after) under the
+    posterior, over the sessions weighted by ``weight`` [N] -> [A, K, K] (the E-step's counts,
+    whose normalised rows are the next EM estimate of the transitions)."""
+    post = posteriors(params, observations, action, mask, kind)
+    return _transition_counts(post, action, weight, params.transitions.shape[0])
+
+
 def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "bernoulli"):
     """One Baum-Welch step. weight [N] (0/1: the fold's training sessions) -> (params, loglik
     of the *input* params). Rows of actions never taken keep their previous values."""
@@ -175,8 +189,7 @@ def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "
 
     init = jnp.sum(gamma[:, 0], 0)
     initial = init / jnp.maximum(init.sum(), 1e-30)
-    onehot = jax.nn.one_hot(action, A) * weight[:, None, None]  # [N, T, A]
-    counts = jnp.einsum("nta,ntij->aij", onehot, post.transitions)
+    counts = _transition_counts(post, action, weight, A)
     rows = counts.sum(-1, keepdims=True)
     trans = jnp.where(rows > 0, counts / jnp.maximum(rows, 1e-30),
                       jnp.exp(params.log_transitions))

@@ -27,19 +27,19 @@ from jax.scipy.special import logsumexp
 
 from mjxcoach.imitation import evaluate as evaluate_lib
 from mjxcoach.imitation import features as features_lib
-from mjxcoach.imitation import iohmm, logistic, triad
+from mjxcoach.imitation import iohmm, logistic, planning, triad
 from mjxcoach.imitation.data import NONE, NUM_ACTIONS, Sessions
 
 
-def direct_robot(num_scales: int = 16) -> triad.Robot:
-    """params = LogisticParams over the 128 history features."""
+def direct_robot(num_scales: int = 16, kernel: str = "box") -> triad.Robot:
+    """params = LogisticParams over the 128 history features (``kernel``: their shape)."""
 
     def init(params, key):
         del params, key
         return jnp.zeros((num_scales, features_lib.NUM_CHANNELS))
 
     def act(params, buffer, key):
-        f = features_lib.features_from_buffer(buffer, num_scales)
+        f = features_lib.features_from_buffer(buffer, num_scales, kernel)
         return jax.random.categorical(key, logistic.logits(params, f)).astype(jnp.int32)
 
     def update(params, buffer, action, observation):
@@ -89,21 +89,21 @@ def _fit_direct_fn(max_iter: int, tol: float):
 
 
 @functools.cache
-def _fit_indirect_fn(K: int, iters: int, restarts: int, kind: str, reward: str):
+def _fit_indirect_fn(spec: evaluate_lib.IndirectSpec):
     @jax.jit
-    def fit(key, obs, action, teacher_action, mask, weight, gamma):
+    def fit(key, obs, action, teacher_action, mask, weight, plan):
         params, policy, _ = evaluate_lib.fit_indirect(key, obs, action, teacher_action, mask,
-                                                      weight, gamma, K, iters, restarts, kind,
-                                                      reward)
+                                                      weight, plan, spec)
         return IndirectRobotParams(params, policy)
 
     return fit
 
 
 @functools.cache
-def _simulator(config_key, model: str, num_scales: int, kind: str):
+def _simulator(config_key, model: str):
     config = _CONFIGS[config_key]
-    robot = direct_robot(num_scales) if model == "direct" else indirect_robot(kind)
+    robot = (direct_robot(int(config.direct.num_scales), config.direct.kernel)
+             if model == "direct" else indirect_robot(config.indirect.emission))
     return triad.make_simulate(config, robot)
 
 
@@ -147,7 +147,7 @@ def close_the_loop(config, key, model: str, baseline=None, progress=None) -> lis
     store = [Sessions(*map(np.asarray, sessions))]
     rows = [dict(iteration=0, model=model, robot="fixed_frequency",
                  **iteration_metrics(sessions, truth.desired_action, window))]
-    sim = _simulator(key_cfg, model, S, ind.emission)
+    sim = _simulator(key_cfg, model)
     for it in range(1, iters + 1):
         key, k_fit, k_sim = jax.random.split(key, 3)
         recorded = store if lp.aggregate else store[-1:]
@@ -157,16 +157,16 @@ def close_the_loop(config, key, model: str, baseline=None, progress=None) -> lis
         filled = np.repeat(np.arange(iters) < len(recorded), C)
         weight = full.mask & filled[:, None]
         if model == "direct":
-            feats = features_lib.session_features(Sessions(*map(jnp.asarray, full)), S)
+            feats = features_lib.session_features(Sessions(*map(jnp.asarray, full)), S,
+                                                  d.kernel)
             params = _fit_direct_fn(int(d.max_iter), float(d.tol))(
                 feats, jnp.asarray(full.action), jnp.asarray(weight, jnp.float32),
                 jnp.float32(d.ridge))
         else:
-            params = _fit_indirect_fn(int(ind.num_states), int(ind.em_iters), int(ind.restarts),
-                                      ind.emission, ind.reward)(
+            params = _fit_indirect_fn(evaluate_lib.IndirectSpec.from_config(ind))(
                 k_fit, jnp.asarray(full.observations), jnp.asarray(full.action),
                 jnp.asarray(full.teacher_action), jnp.asarray(full.mask),
-                jnp.asarray(filled, jnp.float32), jnp.float32(ind.gamma))
+                jnp.asarray(filled, jnp.float32), planning.Planning.from_config(ind))
         new, new_truth = sim(k_sim, params)
         new = Sessions(*map(np.asarray, new))
         store.append(new)

@@ -2,39 +2,128 @@
 
 The MDP's states are the HMM's hidden states, its dynamics the learned per-action transitions
 ``P[a, s, s'] = transitions[a][s, s']``. The reward of a state comes from the Viterbi path ``V``
-of the training sessions and the teacher's own actions ``Omega`` (eq. 2, as printed)::
+of the training sessions and the teacher's own actions ``Omega``. Eq. 2 as printed is::
 
     R(s) = 1 - #{t: V_t = s and Omega_t = no action} / #{t: V_t = s}
 
-i.e. the rate at which the teacher intervened in state ``s``. The paper's text says the opposite
-("low rewards to states in which the teacher was likely to act"); ``kind="no_intervention"``
-gives that reading, ``1 - R(s)``. A state the Viterbi path never visits gets the overall rate.
+the rate at which the teacher intervened in state ``s``: high reward where she acted. The paper's
+text says the opposite three times: "we defined R by assigning low rewards to states in which the
+teacher was likely to act and high rewards to states in which the teacher did nothing", "the
+robot was encouraged to learn a policy that would minimize the need for teacher intervention",
+and "the teacher's actions are assumed to be an error signal" (section V-B). Two readings
+(``indirect.reward``):
+
+* ``no_intervention`` (default): the text's, ``R(s) = #{V_t = s, Omega_t = none} / #{V_t = s}``;
+* ``as_printed``: the formula as printed, ``1 -`` that.
+
+The text is the default because it states the intent in three places and eq. 2 once; with the
+printed sign a policy that makes the teacher step in everywhere would be the best one.
+
+Which state a second's action is paired with (``indirect.pairing``): ``same_second`` (default)
+pairs ``V_t`` with ``Omega_t`` as eq. 2 writes both with index ``t`` ("we then pair each state along
+this path with the corresponding action from the coded data"); in this HMM the action of second
+``t`` moves ``z_{t-1}`` to ``z_t``, so that is the state the triad is in once she acted.
+``before`` pairs ``V_{t-1}`` with ``Omega_t``: the state in which she decided to act.
+A state the Viterbi path never visits gets the overall rate.
+
 The reward of taking ``a`` in ``s`` is that of the state it leads to,
 ``R(s, a) = sum_s' P[a, s, s'] R(s')`` (the paper's R: S x A: "performing a particular action and
 arriving at a particular state").
+
+**The transitions the planner trusts** (``indirect.transition_prior``, alpha). EM estimates the
+row ``P[a, s, :]`` from the expected number of seconds the triad took action ``a`` in state ``s``;
+a row the data never visits keeps its random EM start, and one seen a few times is mostly noise.
+Policy iteration picks, in every state, the action whose row looks best, so it exploits exactly
+those rows: without a prior it can end up giving feedback (an action only ever seen right after a
+correct answer) in every state. Before planning each row of an action other than "no
+action" is shrunk toward the no-action row of the same state with alpha pseudo-seconds::
+
+    P~[a, s, :] = (n[a, s, :] + alpha P[none, s, :]) / (n[a, s] + alpha)
+
+i.e. an action does what doing nothing does until the data shows otherwise (the paper's
+assumption that the robot's actions act like the teacher's covers only what she was seen doing).
+alpha = 0 plans with the EM estimates as they are.
+
+**Acting costs something** (``indirect.action_cost``, c): ``R(s, a) - c`` for every action but "no
+action". Without it, an action whose (shrunk) row leads to a better state by any amount, however
+small, beats doing nothing, and the policy acts in states where the data shows no reason to: the
+differences between the actions' rows there are of the size of the noise of the estimates. The
+default, 0.05 (five teacher-idle seconds in a hundred), is about two binomial standard errors of
+a state's reward measured over 200 seconds (``sqrt(0.85 * 0.15 / 200) = 0.025``), so the robot
+acts where acting is worth more than the data can blur. c = 0 is the paper's MDP. Policy iteration
+starts from the all-"no action" policy and keeps its action on ties, so a state where acting
+changes nothing stays idle.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from mjxcoach.imitation.data import NONE
 
+REWARDS = ("no_intervention", "as_printed")
+PAIRINGS = ("same_second", "before")
 
-def reward_eq2(path, teacher_action, weight, num_states: int, kind: str = "eq2"):
-    """Eq. 2. path, teacher_action, weight: [N, T] (weight 0 on padding / held-out) -> R [K]."""
+
+def reward_eq2(path, teacher_action, weight, num_states: int, kind: str = "no_intervention",
+               pairing: str = "same_second"):
+    """Eq. 2 in the reading ``kind`` (:data:`REWARDS`), each teacher action paired with the state
+    of the same second or the one before (:data:`PAIRINGS`). path, teacher_action, weight:
+    [N, T] (weight 0 on padding / held-out) -> R [K]."""
+    if kind not in REWARDS or pairing not in PAIRINGS:
+        raise ValueError(f"reward {kind!r} / pairing {pairing!r}: must be one of "
+                         f"{', '.join(REWARDS)} / {', '.join(PAIRINGS)}")
+    if pairing == "before":
+        path, teacher_action = path[:, :-1], teacher_action[:, 1:]
+        weight = weight[:, 1:] * weight[:, :-1]
     visits = jax.nn.one_hot(path, num_states) * weight[..., None]
     idle = visits * (teacher_action == NONE)[..., None]
     n = visits.sum((0, 1))
     overall = 1.0 - idle.sum() / jnp.maximum(visits.sum(), 1e-30)
     r = jnp.where(n > 0, 1.0 - idle.sum((0, 1)) / jnp.maximum(n, 1e-30), overall)
-    return r if kind == "eq2" else 1.0 - r
+    return r if kind == "as_printed" else 1.0 - r
 
 
-def state_action_reward(transitions, state_reward):
-    """[A, K, K] probabilities, [K] -> R(s, a) [K, A]."""
-    return jnp.einsum("ask,k->sa", transitions, state_reward)
+def shrink_transitions(transitions, counts, prior):
+    """Each action's rows pulled toward the no-action rows (module docstring): transitions
+    [A, K, K] probabilities, counts [A, K, K] expected seconds (``iohmm.expected_counts``),
+    prior = alpha pseudo-seconds -> [A, K, K]. The no-action rows are kept; a row with neither
+    counts nor prior keeps its estimate."""
+    n = counts.sum(-1, keepdims=True)
+    shrunk = (counts + prior * transitions[NONE][None]) / jnp.maximum(n + prior, 1e-30)
+    out = jnp.where(n + prior > 0, shrunk, transitions)
+    return out.at[NONE].set(transitions[NONE])
+
+
+class Planning(NamedTuple):
+    """The traced planning settings (``imitation.indirect``): discount, transition prior
+    (pseudo-seconds), action cost (reward units per second of acting)."""
+
+    gamma: jax.Array
+    transition_prior: jax.Array
+    action_cost: jax.Array
+
+    @classmethod
+    def from_config(cls, ind) -> Planning:
+        return cls(*(jnp.float32(getattr(ind, f)) for f in cls._fields))
+
+
+def state_action_reward(transitions, state_reward, action_cost=0.0):
+    """[A, K, K] probabilities, [K] -> R(s, a) [K, A], less ``action_cost`` for every action
+    but no action."""
+    acting = jnp.arange(transitions.shape[0]) != NONE
+    return jnp.einsum("ask,k->sa", transitions, state_reward) - action_cost * acting
+
+
+def plan(transitions, counts, state_reward, planning: Planning):
+    """The deployable policy: shrink the transitions (:func:`shrink_transitions`), charge the
+    action cost, policy iteration -> policy [K]."""
+    P = shrink_transitions(transitions, counts, planning.transition_prior)
+    rsa = state_action_reward(P, state_reward, planning.action_cost)
+    return policy_iteration(P, rsa, planning.gamma)[0]
 
 
 def policy_evaluation(transitions, reward_sa, policy, gamma):

@@ -4,7 +4,8 @@ teacher, as a distribution over cohorts rather than one draw.
 Per cohort (one key): simulate a cohort with the fixed-frequency robot and the configured teacher
 (``triad``), then the evaluation of :func:`mjxcoach.imitation.evaluate.evaluate` restricted to its
 jittable core: direct LOCO (ridge ``direct.ridge``), indirect LOCO, Table II's sequential group
-selection, and Table I for both models and for the simulator's ground-truth policy (the ceiling).
+selection, and Table I for both models and for the simulator's ground-truth policy (the ceiling),
+all against the target ``evaluate.target``.
 The key splits exactly as ``evaluate`` splits it, so one cohort of the sweep equals
 ``evaluate(config, simulate_cohort(config, k_sim), k_eval)``.
 
@@ -28,7 +29,7 @@ from jax.sharding import PartitionSpec
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.imitation import evaluate as evaluate_lib
 from mjxcoach.imitation import features as features_lib
-from mjxcoach.imitation import triad
+from mjxcoach.imitation import planning, triad
 from mjxcoach.io.rundir import json_safe
 
 FIELD = "imitation.sweep.num_cohorts"
@@ -51,28 +52,29 @@ def make_cohort_eval(config):
     C = int(config.cohort.num_children)
     S = int(d.num_scales)
     bs = int(ev.batch_size)
-    sigma = float(ev.smooth_sigma_s)
+    sigma = evaluate_lib.config_sigma(ev)
     simulate = triad.make_simulate(config, triad.fixed_frequency_robot())
     direct = evaluate_lib._direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)
-    indirect = evaluate_lib._indirect_loco_fn(C, int(ind.num_states), int(ind.em_iters),
-                                              int(ind.restarts), ind.emission, ind.reward, bs)
+    indirect = evaluate_lib._indirect_loco_fn(C, evaluate_lib.IndirectSpec.from_config(ind), bs)
     select = evaluate_lib._selection_fn(C, S, int(ev.selection_newton_iters), bs, sigma)
     period = jnp.float32(config.robot.reminder_period_s)
     ridge = jnp.asarray([d.ridge], jnp.float32)
-    gamma = jnp.float32(ind.gamma)
+    plan = planning.Planning.from_config(ind)
     selection_ridge = jnp.float32(ev.selection_ridge)
 
     def one(key):
         k_sim, k_eval = jax.random.split(key)
         s, truth = simulate(k_sim, period)
-        feats = features_lib.session_features(s, S)
+        feats = features_lib.session_features(s, S, d.kernel)
+        target = evaluate_lib.target_action(s, ev.target)
         p_dir, _, _ = direct(feats, s.action, s.mask, s.child, ridge)
         k_ind, _ = jax.random.split(k_eval)  # as evaluate.evaluate splits its key
         p_ind, _, _, _ = indirect(k_ind, s.observations, s.action, s.teacher_action, s.mask,
-                                  s.child, gamma)
-        first, second, _ = select(feats, s.action, s.mask, s.child, selection_ridge)
-        t1 = lambda p: evaluate_lib.table1_jax(p, s.action, s.mask, sigma)
-        return SweepMetrics(t1(p_dir[0]), t1(p_ind), t1(truth.policy_probs), first, second)
+                                  s.child, plan)
+        first, second, _ = select(feats, target, s.mask, s.child, selection_ridge)
+        t1 = lambda p: evaluate_lib.table1_jax(p, target, s.mask, sigma)
+        oracle = evaluate_lib.truth_probs(truth, ev.target)
+        return SweepMetrics(t1(p_dir[0]), t1(p_ind), t1(oracle), first, second)
 
     return one
 

@@ -65,6 +65,7 @@ class Truth(NamedTuple):
 
     desired_action: jax.Array  # the teacher's wanted action each second
     policy_probs: jax.Array  # P(joint action | history): the ground-truth teaching policy
+    teacher_probs: jax.Array  # P(the teacher's own action | history, the robot's action)
     knowledge: jax.Array  # each child's initial knowledge
 
 
@@ -134,6 +135,9 @@ def _step(child: ChildParams, tp: TeacherParams, robot: Robot, robot_params, c: 
     teacher_action = jnp.where(intervene, desired, NONE).astype(jnp.int32)
     action = jnp.where(desired != NONE, desired, robot_action).astype(jnp.int32)
     truth = probs.at[NONE].set(0.0).at[robot_action].add(probs[NONE])
+    # she stays idle where she wants none or what the robot is doing already
+    own = jnp.where(robot_action != NONE,
+                    probs.at[robot_action].set(0.0).at[NONE].add(probs[robot_action]), probs)
 
     prompt = (action == REPEAT) | (action == ASK)
     since_prompt = jnp.where(prompt, 0.0, c.since_prompt)
@@ -159,13 +163,13 @@ def _step(child: ChildParams, tp: TeacherParams, robot: Robot, robot_params, c: 
         since_right=jnp.where(right, 0.0, c.since_right + 1), prev_obs=obs, prev_action=action,
         robot_state=robot.update(robot_params, c.robot_state, action, obs), key=key,
     )
-    return carry, (obs, action, teacher_action, robot_action, desired, truth)
+    return carry, (obs, action, teacher_action, robot_action, desired, truth, own)
 
 
 def simulate_child(key, child: ChildParams, tp: TeacherParams, robot: Robot, robot_params,
                    num_seconds: int):
     """One session of ``num_seconds``: obs [T, 4], action, teacher_action, robot_action,
-    desired [T], truth [T, 5]."""
+    desired [T], truth [T, 5] (joint action), own [T, 5] (the teacher's own action)."""
     k_robot, k_run = jax.random.split(key)
     c0 = _Carry(
         knowledge=jnp.asarray(child.knowledge, jnp.float32), far=jnp.bool_(False),
@@ -214,7 +218,7 @@ def make_simulate(config, robot: Robot, num_children: int | None = None):
         lengths = jax.random.randint(k_len, (C,), lo, hi + 1)
         children = child_params(base_child, knowledge)
         sim = jax.vmap(simulate_child, in_axes=(0, 0, None, None, None, None))
-        obs, action, t_act, r_act, desired, truth = sim(
+        obs, action, t_act, r_act, desired, truth, own = sim(
             jax.random.split(k_sim, C), children, tp, robot, robot_params, T)
         mask = jnp.arange(T)[None, :] < lengths[:, None]
         none = jnp.int32(NONE)
@@ -223,7 +227,7 @@ def make_simulate(config, robot: Robot, num_children: int | None = None):
             action=jnp.where(mask, action, none), teacher_action=jnp.where(mask, t_act, none),
             robot_action=jnp.where(mask, r_act, none), mask=mask,
             child=jnp.arange(C, dtype=jnp.int32))
-        return sessions, Truth(jnp.where(mask, desired, none), truth, knowledge)
+        return sessions, Truth(jnp.where(mask, desired, none), truth, own, knowledge)
 
     return simulate
 
