@@ -270,8 +270,10 @@ def _indirect_lines(diag: dict, c, ev) -> list[str]:
     return [
         "## The indirect model (deployable: fitted on every session)", "",
         _md_table(states, ".3f"), "",
-        f"Reward `{ind.reward}` (eq. 2 as the text reads it; `as_printed` is the formula's "
-        f"sign), pairing `{ind.pairing}`, discount {ind.gamma}, transition prior "
+        f"Reward `{ind.reward}` (`imitation.indirect.reward`: `no_intervention` is eq. 2 as "
+        "the paper's text reads it three times, \"low rewards to states in which the teacher "
+        "was likely to act\"; `as_printed` is the printed formula's sign, which rewards making "
+        f"her step in), pairing `{ind.pairing}`, discount {ind.gamma}, transition prior "
         f"{ind.transition_prior} pseudo-seconds toward the no-action rows, action cost "
         f"{ind.action_cost} (`mjxcoach.imitation.planning`). Played on its filtered belief, "
         "as deployed, the "
