@@ -131,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     from mjxcoach import config as config_lib
     from mjxcoach import pipeline
     from mjxcoach.io.rundir import RunDirError, fresh_run_path
+    from mjxcoach.rl.evaluate import NonFiniteError
 
     if args.config is not None and args.preset is not None:
         _fail(f"--config {args.config} carries its own preset; drop --preset {args.preset} "
@@ -175,6 +176,9 @@ def main(argv: list[str] | None = None) -> int:
             pipeline.run_stage(args.stage, config, path, options)
     except (RunDirError, pipeline.StageNotReady, config_lib.InputError, FileNotFoundError) as e:
         _fail(str(e))
+    except NonFiniteError as e:  # a diverged training: what was measured is kept
+        print(f"{PROG}: error: {e}; finished work is kept in {path}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished work is kept in {path}. "
               f"Continue with: {_command()} {args.stage} --resume --run-dir {path}",

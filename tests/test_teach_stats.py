@@ -37,7 +37,8 @@ def test_anova_matches_statsmodels_type2(sizes):
         assert row.eta2 == pytest.approx(ref.loc[name, "sum_sq"] / total, rel=1e-8)
         assert row.df2 == ref.loc["Residual", "df"]
     assert list(ours.columns) == ["effect", "F", "df1", "df2", "p", "eta2", "difference",
-                                  "cohens_d"]
+                                  "cohens_d", "note"]
+    assert (ours.note == "").all()
 
 
 def test_batched_anova_equals_one_at_a_time():
@@ -305,3 +306,32 @@ def test_paper_vs_simulated_summarises_replications_one_at_a_time():
     t = sps.ttest_ind(mastered[:, 3, :7], mastered[:, 1, :7], axis=-1)
     assert rows.loc[("mastered", "t test p"), "expected"] == pytest.approx(t.pvalue.mean())
     assert rows.loc[("mastered", "difference"), "paper"] == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("constant", [True, False])
+def test_no_variance_is_undefined_not_significant(constant):
+    """Every participant of a group scores the same (all zero, or a floor per group): F, p, q, t
+    and d are undefined (NaN with the reason), never inf or p = 0; power never counts them."""
+    n = 3
+    cells = np.zeros(4) if constant else np.array([0.0, 0.0, 0.1, 0.1])
+    values = np.repeat(cells, n)
+    groups = np.repeat(GROUPS, n)
+    anova = stats.anova_2x2(values, groups)
+    assert anova[["F", "p", "cohens_d"]].isna().all().all()
+    assert (anova.note == stats.NO_VARIANCE).all()
+    if not constant:  # a real difference with no noise: eta2 is still a share of variance
+        assert anova.set_index("effect").eta2["decomposition"] == pytest.approx(1.0)
+    tukey = stats.tukey_hsd(values, groups)
+    assert tukey.p_adj.isna().all() and not tukey.reject.any()
+    assert (tukey.note == stats.NO_VARIANCE).all()
+    table1 = stats.mastered_test(values, groups)
+    assert np.isnan(table1.t.iloc[0]) and np.isnan(table1.p.iloc[0])
+    batch = stats.anova_2x2_batch(np.tile(cells[:, None], (2, 1, n)))
+    assert np.isnan(batch["F"]).all() and np.isnan(batch["p"]).all()
+    assert np.isnan(stats.mastered_test_batch(np.tile(cells[:, None], (2, 1, n)))["p"]).all()
+    power = stats.power(np.tile(cells[:, None], (5, 1, n)))
+    assert (power.power == 0.0).all()
+    if not constant:  # rounding-size noise (relative to the values) is still no variance
+        noisy = values + 1e-12 * np.arange(len(values))
+        assert stats.anova_2x2(noisy, groups).F.isna().all()
+        assert stats.anova_2x2(values + 1e-3 * np.arange(len(values)), groups).F.notna().all()

@@ -438,7 +438,7 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
     assert expected in section and "figures/improvement.png" in section
     anova = pd.read_csv(run.path / "anova.csv")
     assert list(anova.columns) == ["effect", "F", "df1", "df2", "p", "eta2", "difference",
-                                   "cohens_d"]
+                                   "cohens_d", "note"]
     versus = pd.read_csv(run.path / "paper_vs_simulated.csv")
     assert set(versus["measure"]) == {"decomposition", "bandit", "decomposition:bandit",
                                       "mastered"} and "Paper vs simulated" in section

@@ -2,7 +2,7 @@
 
 Modules: :mod:`~mjxcoach.imitation.data` (coded-sessions schema, the 5 actions, validating CSV
 loader), :mod:`~mjxcoach.imitation.triad` (teacher-child-robot simulator, ground-truth teacher),
-:mod:`~mjxcoach.imitation.features` (128 temporal-kernel history features, box or any-in-window, Fig. 4),
+:mod:`~mjxcoach.imitation.features` (128 temporal-kernel history features, Fig. 4),
 :mod:`~mjxcoach.imitation.logistic` (direct approach: multinomial ridge logistic regression),
 :mod:`~mjxcoach.imitation.iohmm` (indirect approach: action-conditioned HMM, EM, Viterbi),
 :mod:`~mjxcoach.imitation.planning` (eq. 2 reward, policy / value iteration),

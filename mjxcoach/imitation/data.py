@@ -103,6 +103,45 @@ def teacher_action_from_channels(channels: np.ndarray) -> np.ndarray:
     return out
 
 
+def _numeric(column, whole: bool = False) -> bool:
+    """The CSV parser read the column as numbers (integers if ``whole``), not as text."""
+    import pandas as pd
+
+    kind = column.dtype
+    if pd.api.types.is_bool_dtype(kind):  # "True"/"False" are not 0/1
+        return False
+    return pd.api.types.is_integer_dtype(kind) or (not whole and pd.api.types.is_float_dtype(kind))
+
+
+def _strip(column):
+    """``column.str.strip()`` done once per distinct value (a coded column holds few: 0/1, the
+    seconds, the ids), so a large file costs one hashing pass, not a Python call per cell."""
+    import pandas as pd
+
+    codes, values = pd.factorize(column)
+    stripped = np.array([v.strip() for v in values], dtype=object)
+    return pd.Series(stripped[codes] if len(values) else np.array([], object), index=column.index)
+
+
+def _sessions_in_order(child, session, t):
+    """The (child, session) keys in order of first appearance and, for each, its row indices
+    sorted by t (stable): one sort of all rows, linear in the file but for that sort."""
+    import pandas as pd
+
+    c_codes, c_names = pd.factorize(child)
+    s_codes, s_names = pd.factorize(session)
+    code = c_codes.astype(np.int64) * len(s_names) + s_codes
+    unique, first, inverse = np.unique(code, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # the keys in order of first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    row_rank = rank[inverse.reshape(-1)]
+    perm = np.lexsort((t, row_rank))  # by key, then by t; stable on equal t
+    groups = np.split(perm, np.flatnonzero(np.diff(row_rank[perm])) + 1)
+    keys = [(c_names[u // len(s_names)], s_names[u % len(s_names)]) for u in unique[order]]
+    return keys, groups
+
+
 def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = None):
     """Read and validate a coded-sessions CSV -> ``(Sessions, LoadInfo)``.
 
@@ -113,7 +152,9 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
 
     path = pathlib.Path(path)
     try:
-        df = pd.read_csv(path, dtype=str, keep_default_na=False)
+        # numbers parse in C; a column with anything else stays text and is checked as text
+        df = pd.read_csv(path, keep_default_na=False,
+                         dtype={"child_id": str, "session_id": str})
     except FileNotFoundError:
         raise DataError(f"{path}: no such file") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
@@ -129,29 +170,35 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
 
     values = {}
     for col in CHANNELS:
-        raw = df[col].str.strip()
-        ok = raw.isin(("0", "1", "0.0", "1.0"))
+        if _numeric(df[col]):
+            raw = df[col].to_numpy()
+            ok, on = np.isin(raw, (0, 1)), raw == 1
+        else:
+            text = _strip(df[col].astype(str))
+            ok, on = text.isin(("0", "1", "0.0", "1.0")).to_numpy(), text.isin(("1", "1.0"))
         if not ok.all():
-            i = int(np.flatnonzero(~ok.to_numpy())[0])
-            raise DataError(f"{path}: line {line[i]}, column {col}: value {df[col].iloc[i]!r} "
-                            "is not 0 or 1")
-        values[col] = raw.isin(("1", "1.0")).to_numpy()
-    t_raw = df["t"].str.strip()
-    t_num = pd.to_numeric(t_raw, errors="coerce").to_numpy()
+            i = int(np.flatnonzero(~ok)[0])
+            raise DataError(f"{path}: line {line[i]}, column {col}: value "
+                            f"{str(df[col].iloc[i])!r} is not 0 or 1")
+        values[col] = np.asarray(on, bool)
+    if _numeric(df["t"]):
+        t_num = df["t"].to_numpy(np.float64)
+    else:
+        t_num = pd.to_numeric(_strip(df["t"].astype(str)), errors="coerce").to_numpy()
     with np.errstate(invalid="ignore"):  # beyond 2**53 a float has no whole seconds to tell
         bad = ~np.isfinite(t_num) | (np.round(t_num) != t_num) | (np.abs(t_num) > 2.0**53)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise DataError(f"{path}: line {line[i]}, column t: value {df['t'].iloc[i]!r} is not "
-                        "a whole number of seconds")
-    t = t_num.astype(np.int64)
+        raise DataError(f"{path}: line {line[i]}, column t: value {str(df['t'].iloc[i])!r} is "
+                        "not a whole number of seconds")
+    t = df["t"].to_numpy(np.int64) if _numeric(df["t"], whole=True) else t_num.astype(np.int64)
     for col in ("child_id", "session_id"):
-        empty = (df[col].str.strip() == "").to_numpy()
+        empty = (_strip(df[col]) == "").to_numpy()
         if empty.any():
             raise DataError(f"{path}: line {line[int(np.flatnonzero(empty)[0])]}, column {col}: "
                             "empty")
-    child = df["child_id"].str.strip().to_numpy()
-    session = df["session_id"].str.strip().to_numpy()
+    child = _strip(df["child_id"]).to_numpy()
+    session = _strip(df["session_id"]).to_numpy()
 
     teacher = np.stack([values[c] for c in TEACHER_CHANNELS], -1)
     n_teacher = teacher.sum(-1)
@@ -167,12 +214,10 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
                       "repeat)".format(line[conflicts[0]]), stacklevel=2)
     overlaps = int(np.sum(values["robot_name"] & (n_teacher > 0) & ~values["teacher_repeat"]))
 
-    keys = list(dict.fromkeys(zip(child, session)))
+    keys, groups = _sessions_in_order(child, session, t)
     child_ids = tuple(dict.fromkeys(child))
     lengths, rows = [], []
-    for key in keys:
-        idx = np.flatnonzero((child == key[0]) & (session == key[1]))
-        idx = idx[np.argsort(t[idx], kind="stable")]
+    for key, idx in zip(keys, groups):
         ts = t[idx]
         dup = np.flatnonzero(np.diff(ts) == 0)
         if len(dup):

@@ -5,6 +5,12 @@ rollout GIF.
 ``eval.json`` holds exactly the public keys (``success_rate``, ``max_violation``,
 ``mean_time_to_goal_s``, ``n_serves``); ``eval_details.json`` adds hit rate, violation rate and
 the constraint-wise worst values.
+
+**A rollout that is not finite fails.** An episode whose observation, reward or constraint values
+stop being finite (a diverged policy: NaN weights give NaN actions) counts as a miss and as an
+infinite violation, never as 0 (a max over NaN can drop it): ``EvalResult.finite`` says which,
+``summary`` reports ``max_violation`` as null and counts them (``non_finite_serves``), and the
+expert stage stops with :class:`NonFiniteError` once it has written what it measured.
 """
 
 from __future__ import annotations
@@ -22,6 +28,11 @@ from mjxcoach.sim import serves as serves_lib
 from mjxcoach.sim.env import FAMILIES, family_of_bank, scan_until, with_aim
 
 
+class NonFiniteError(RuntimeError):
+    """An evaluated policy's rollouts are not finite (training diverged); the message says on
+    how many serves and where to look. The command line prints it as one line."""
+
+
 class EvalResult(NamedTuple):
     """One entry per serve."""
 
@@ -36,6 +47,7 @@ class EvalResult(NamedTuple):
     hitting_state: jax.Array  # (n, 4) puck right after the hit
     episode_return: jax.Array  # (n,)
     episode_length: jax.Array  # (n,) env steps until done
+    finite: jax.Array  # (n,) every observation, reward and constraint of the episode finite
 
 
 class Trajectory(NamedTuple):
@@ -71,6 +83,7 @@ class _Tally(NamedTuple):
     hitting_state: jax.Array
     episode_return: jax.Array
     length: jax.Array  # env steps until the first done
+    finite: jax.Array  # every observation, reward and constraint so far finite
 
 
 def _start(env, serve, key, aim):
@@ -87,7 +100,7 @@ def _episode_tally(env, policy, limits, serve, key, num_steps, aim=None) -> _Tal
     zero = jnp.zeros(())
     tally = _Tally(zero, zero, jnp.full(c0.shape, -jnp.inf), jnp.zeros((), bool),
                    state.info["bank"], state.info["hit"], state.info["hitting_state"], zero,
-                   jnp.zeros((), jnp.int32))
+                   jnp.zeros((), jnp.int32), jnp.all(jnp.isfinite(state.obs)))
 
     def body(carry, _):
         state, alive, t = carry
@@ -95,11 +108,14 @@ def _episode_tally(env, policy, limits, serve, key, num_steps, aim=None) -> _Tal
         ps = nstate.pipeline_state
         c = cons.constraints(base.arm_q(ps), base.arm_qd(ps), limits)
         goal = nstate.metrics["goal"]
+        finite = (t.finite & jnp.all(jnp.isfinite(nstate.obs)) & jnp.isfinite(nstate.reward)
+                  & jnp.all(jnp.isfinite(c)))
         t = _Tally(t.goal_steps + goal, t.goal_time + goal * nstate.info["time"],
                    jnp.maximum(t.worst, c), nstate.info["goal"], nstate.info["bank"],
                    nstate.info["hit"], nstate.info["hitting_state"], t.episode_return
-                   + nstate.reward, t.length + 1)
-        return (nstate, nstate.done < 0.5, t), None
+                   + nstate.reward, t.length + 1, finite)
+        # a non-finite state ends the episode (its done flag may be NaN, which is not done)
+        return (nstate, (nstate.done < 0.5) & finite, t), None
 
     (_, _, tally), _ = scan_until(body, (state, jnp.ones((), bool), tally), num_steps,
                                   lambda carry: ~carry[1], outputs=False)
@@ -139,14 +155,17 @@ def make_evaluate(config, env, policy: Callable, num_steps: int | None = None,
 
     def one(serve, key, aim):
         t = _episode_tally(env, policy, limits, serve, key, num_steps, aim)
-        goal = t.goal_steps > 0.5
-        family = jnp.where(t.goal_any, family_of_bank(t.bank), -1)
+        ok = t.finite  # a non-finite episode is a miss and an infinite violation
+        goal = (t.goal_steps > 0.5) & ok
+        goal_any = t.goal_any & ok
+        family = jnp.where(goal_any, family_of_bank(t.bank), -1)
+        worst = jnp.where(ok, t.worst, jnp.inf)
         return EvalResult(
-            serve=serve, success=goal, goal=t.goal_any, family=family, hit=t.hit,
+            serve=serve, success=goal, goal=goal_any, family=family, hit=t.hit & ok,
             time_to_goal=jnp.where(goal, t.goal_time / jnp.maximum(t.goal_steps, 1), jnp.nan),
-            max_violation=jnp.maximum(jnp.max(t.worst), 0.0), worst_constraint=t.worst,
+            max_violation=jnp.maximum(jnp.max(worst), 0.0), worst_constraint=worst,
             hitting_state=t.hitting_state, episode_return=t.episode_return,
-            episode_length=t.length)
+            episode_length=t.length, finite=ok)
 
     def evaluate(serves: jax.Array, key: jax.Array, aim=None) -> EvalResult:
         """``aim`` (int, may be traced): the env's ``info["aim"]`` (default: the config's)."""
@@ -170,9 +189,11 @@ def summary(result: EvalResult, tolerance: float) -> tuple[dict, dict]:
     """-> (eval.json dict with the public keys, details dict)."""
     r = jax.tree.map(np.asarray, result)
     t = r.time_to_goal[r.success]
+    finite = r.finite.all()
     main = {
         "success_rate": float(r.success.mean()),
-        "max_violation": float(r.max_violation.max()),
+        # None (null) where a rollout is not finite: undefined, never a safe-looking 0
+        "max_violation": float(r.max_violation.max()) if finite else None,
         "mean_time_to_goal_s": float(t.mean()) if t.size else None,
         "n_serves": int(r.success.shape[0]),
     }
@@ -185,8 +206,21 @@ def summary(result: EvalResult, tolerance: float) -> tuple[dict, dict]:
         "mean_return": float(r.episode_return.mean()),
         "mean_episode_steps": float(r.episode_length.mean()),
         "worst_constraint": {n: float(v) for n, v in zip(cons.NAMES, r.worst_constraint.max(0))},
+        "non_finite_serves": int((~r.finite).sum()),
     }
     return main, details
+
+
+def check_finite(result: EvalResult, what: str) -> None:
+    """Raise :class:`NonFiniteError` where any rollout of ``result`` is not finite."""
+    bad = int((~np.asarray(result.finite)).sum())
+    if bad:
+        n = int(np.asarray(result.finite).size)
+        raise NonFiniteError(
+            f"{what}: the policy's rollouts are not finite on {bad} of {n} held-out serves "
+            "(training diverged: see metrics.jsonl for the update where the loss or the "
+            "parameters stopped being finite); eval.json counts them as misses and reports "
+            "max_violation as null")
 
 
 # --- figures ----------------------------------------------------------------------------------

@@ -143,8 +143,10 @@ def run(config, run, options) -> str:
                   f"expert, {training['wall_s']:.0f} s for the population)")
 
     result, evals = evaluate_members(config, members)
+    violations = [e[0]["max_violation"] for e in evals]
     main = {"success_rate": min(e[0]["success_rate"] for e in evals),
-            "max_violation": max(e[0]["max_violation"] for e in evals),
+            # null where any member's rollouts are not finite (evaluate.summary)
+            "max_violation": None if None in violations else max(violations),
             "mean_time_to_goal_s": _mean([e[0]["mean_time_to_goal_s"] for e in evals]),
             "n_serves": evals[0][0]["n_serves"]}
     run.write_json("eval.json", main)
@@ -153,6 +155,8 @@ def run(config, run, options) -> str:
     for m, (e, d) in zip(members, evals):
         run.log(**{f"eval/{m.family}/{k}": v for k, v in e.items()},
                 **{f"eval/{m.family}/goal_rate": d["goal_rate"]})
+    for i, m in enumerate(members):  # a diverged member stops the stage, its numbers written
+        evaluate.check_finite(ppo.select(result, i), f"expert {m.family}")
 
     names = _member_names(config, records)
     figs = {}

@@ -147,10 +147,15 @@ def _figures(run, table, frame, curves_by_group, power_table):
 
 
 def _markdown_table(frame: pd.DataFrame, floatfmt: str = "{:.3g}") -> str:
+    """A markdown table; NaN is "n/a", and a ``note`` column (statistics that are undefined,
+    e.g. with no variance within the groups) is shown only where some row has one."""
+    if "note" in frame.columns and not frame["note"].fillna("").astype(str).str.len().any():
+        frame = frame.drop(columns="note")
     cols = list(frame.columns)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for rec in frame.itertuples(index=False):
-        cells = [floatfmt.format(v) if isinstance(v, float) else str(v) for v in rec]
+        cells = [("n/a" if np.isnan(v) else floatfmt.format(v)) if isinstance(v, float)
+                 else str(v) for v in rec]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

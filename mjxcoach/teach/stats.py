@@ -28,6 +28,13 @@ play_to_coach) x factor ``bandit`` (ZPDES: partition, play_to_coach), one value 
 * :func:`mastered_test` - Table I: skills mastered, Partition vs Play-to-Coach (Student's t
   test; the paper reports mean +- sd and "differs significantly").
 * :func:`power` - the fraction of replications with p < alpha per effect.
+
+**Undefined, not infinite.** Where the groups do not vary within (every participant of a cell
+scores the same, e.g. a floor effect), the error variance is zero and F, p, q and d have no
+value: they are NaN, never inf or p = 0, and the row's ``note`` says why
+(:data:`NO_VARIANCE`); such a study never counts as significant in :func:`power`. "Zero" is
+relative to the data's scale (a residual sd below 1e-9 of the values' root mean square, the
+size of float64 rounding in the cell means).
 """
 
 from __future__ import annotations
@@ -42,9 +49,16 @@ from scipy import stats
 from mjxcoach.teach.config import GROUPS
 
 EFFECTS = ("decomposition", "bandit", "decomposition:bandit")
-ANOVA_COLUMNS = ["effect", "F", "df1", "df2", "p", "eta2", "difference", "cohens_d"]
+ANOVA_COLUMNS = ["effect", "F", "df1", "df2", "p", "eta2", "difference", "cohens_d", "note"]
 TUKEY_COLUMNS = ["comparison", "group1", "group2", "meandiff", "p_adj", "lower", "upper",
-                 "reject", "cohens_d"]
+                 "reject", "cohens_d", "note"]
+NO_VARIANCE = "undefined: no variance within the groups (every participant of a group the same)"
+
+
+def _no_variance(mse, values):
+    """The error variance is zero up to rounding, relative to the values' scale."""
+    scale = np.mean(np.square(values), axis=-1) if np.ndim(values) else values**2
+    return np.asarray(mse) <= 1e-18 * np.maximum(scale, 1e-300)
 # Participants per group that real data must have: 1 per cell and N > 4 make the ANOVA
 # estimable, but a group of 1 has no sd (Cohen's d, error bars), so 2.
 MIN_PER_GROUP = 2
@@ -89,14 +103,16 @@ def anova_2x2(values, groups) -> pd.DataFrame:
     difference = {"decomposition": (cell[2] + cell[3] - cell[0] - cell[1]) / 2,
                   "bandit": (cell[1] + cell[3] - cell[0] - cell[2]) / 2,
                   "decomposition:bandit": (cell[3] - cell[1]) - (cell[2] - cell[0])}
+    undefined = bool(_no_variance(mse, y))
     rows = []
     for effect in EFFECTS:
-        f = ss[effect] / mse if mse > 0 else np.inf
+        f = np.nan if undefined else ss[effect] / mse
         rows.append({"effect": effect, "F": f, "df1": 1, "df2": df2,
-                     "p": float(stats.f.sf(f, 1, df2)),
+                     "p": np.nan if undefined else float(stats.f.sf(f, 1, df2)),
                      "eta2": ss[effect] / ss_total if ss_total > 0 else np.nan,
                      "difference": float(difference[effect]),
-                     "cohens_d": float(difference[effect] / np.sqrt(mse)) if mse > 0 else np.nan})
+                     "cohens_d": np.nan if undefined else float(difference[effect] / np.sqrt(mse)),
+                     "note": NO_VARIANCE if undefined else ""})
     return pd.DataFrame(rows, columns=ANOVA_COLUMNS)
 
 
@@ -126,9 +142,10 @@ def anova_2x2_batch(values) -> dict[str, np.ndarray]:
                            (c[..., 3] - c[..., 1]) - (c[..., 2] - c[..., 0])], -1)
     with np.errstate(divide="ignore", invalid="ignore"):
         mse = ss_e / df2
-        f = ss / mse[..., None]
+        undefined = _no_variance(mse, y.reshape(y.shape[:-2] + (-1,)))[..., None]
+        f = np.where(undefined, np.nan, ss / mse[..., None])
         eta2 = ss / ss_t[..., None]
-        d = difference / np.sqrt(mse)[..., None]
+        d = np.where(undefined, np.nan, difference / np.sqrt(mse)[..., None])
     return {"F": f, "p": stats.f.sf(f, 1, df2), "eta2": eta2, "df2": df2,
             "difference": difference, "cohens_d": d}
 
@@ -137,8 +154,10 @@ def cohens_d(x, y) -> float:
     """(mean(y) - mean(x)) / pooled sd."""
     x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
     nx, ny = len(x), len(y)
-    pooled = np.sqrt(((nx - 1) * x.var(ddof=1) + (ny - 1) * y.var(ddof=1)) / (nx + ny - 2))
-    return float((y.mean() - x.mean()) / pooled) if pooled > 0 else np.nan
+    pooled = ((nx - 1) * x.var(ddof=1) + (ny - 1) * y.var(ddof=1)) / (nx + ny - 2)
+    if _no_variance(pooled, np.concatenate([x, y])):
+        return np.nan
+    return float((y.mean() - x.mean()) / np.sqrt(pooled))
 
 
 def _tukey_rows(values, labels, order, comparison, alpha, error=None):
@@ -156,18 +175,20 @@ def _tukey_rows(values, labels, order, comparison, alpha, error=None):
     else:
         mse, df = error
     q_crit = stats.studentized_range.ppf(1 - alpha, k, df) if k > 1 else np.nan
+    undefined = bool(_no_variance(mse, values))
     rows = []
     for g1, g2 in itertools.combinations(present, 2):
         x, y = groups[g1], groups[g2]
         diff = y.mean() - x.mean()
         se = np.sqrt(mse / 2 * (1 / len(x) + 1 / len(y)))
-        q = abs(diff) / se if se > 0 else np.inf
-        p = float(stats.studentized_range.sf(q, k, df)) if k > 1 else np.nan
+        q = np.nan if undefined else abs(diff) / se
+        p = float(stats.studentized_range.sf(q, k, df)) if k > 1 and not undefined else np.nan
         half = q_crit * se
-        d = diff / np.sqrt(mse) if error is not None and mse > 0 else cohens_d(x, y)
+        d = diff / np.sqrt(mse) if error is not None and not undefined else cohens_d(x, y)
         rows.append({"comparison": comparison, "group1": g1, "group2": g2, "meandiff": diff,
                      "p_adj": min(p, 1.0), "lower": diff - half, "upper": diff + half,
-                     "reject": bool(p < alpha), "cohens_d": float(d)})
+                     "reject": bool(p < alpha), "cohens_d": float(d),
+                     "note": NO_VARIANCE if undefined else ""})
     return rows
 
 
@@ -202,7 +223,7 @@ def tukey_hsd(values, groups, alpha: float = 0.05, error: str = "full") -> pd.Da
 
 
 MASTERED_COLUMNS = ["group1", "group2", "mean1", "sd1", "mean2", "sd2", "difference", "t", "df",
-                    "p", "cohens_d"]
+                    "p", "cohens_d", "note"]
 
 
 def mastered_test(mastered, groups, group1: str = "partition",
@@ -215,27 +236,35 @@ def mastered_test(mastered, groups, group1: str = "partition",
     if len(x) < 2 or len(y) < 2:
         raise ValueError(f"the Table I test needs >= 2 participants in {group1} and {group2} "
                          f"(got {len(x)} and {len(y)})")
-    res = stats.ttest_ind(y, x)
+    undefined = np.isnan(cohens_d(x, y))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # no variance: undefined, below
+        res = stats.ttest_ind(y, x)
     return pd.DataFrame([{
         "group1": group1, "group2": group2, "mean1": x.mean(), "sd1": x.std(ddof=1),
         "mean2": y.mean(), "sd2": y.std(ddof=1), "difference": y.mean() - x.mean(),
-        "t": float(res.statistic), "df": len(x) + len(y) - 2, "p": float(res.pvalue),
-        "cohens_d": cohens_d(x, y)}], columns=MASTERED_COLUMNS)
+        "t": np.nan if undefined else float(res.statistic), "df": len(x) + len(y) - 2,
+        "p": np.nan if undefined else float(res.pvalue), "cohens_d": cohens_d(x, y),
+        "note": NO_VARIANCE if undefined else ""}], columns=MASTERED_COLUMNS)
 
 
 def mastered_test_batch(mastered) -> dict[str, np.ndarray]:
     """Balanced batch of Table I: ``mastered`` (..., 4, n) in GROUPS order -> {"partition",
     "play_to_coach"} (..., n) and "difference", "t", "p" (...): Student's t test of
-    Play-to-Coach vs Partition per study, as :func:`mastered_test` (p NaN where neither group
-    varies and they are equal)."""
+    Play-to-Coach vs Partition per study, as :func:`mastered_test` (t and p NaN where
+    neither group varies)."""
     values = np.asarray(mastered, np.float64)
     x = values[..., GROUPS.index("partition"), :]
     y = values[..., GROUPS.index("play_to_coach"), :]
     with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # equal counts: no variance
         res = stats.ttest_ind(y, x, axis=-1)
+    n = x.shape[-1]
+    pooled = (x.var(-1, ddof=1) + y.var(-1, ddof=1)) / 2 if n > 1 else np.zeros(x.shape[:-1])
+    undefined = _no_variance(pooled, np.concatenate([x, y], -1))
     return {"partition": x, "play_to_coach": y, "difference": y.mean(-1) - x.mean(-1),
-            "t": res.statistic, "p": res.pvalue}
+            "t": np.where(undefined, np.nan, res.statistic),
+            "p": np.where(undefined, np.nan, res.pvalue)}
 
 
 def power(values, per_group=None, alpha: float = 0.05) -> pd.DataFrame:
@@ -253,10 +282,12 @@ def power(values, per_group=None, alpha: float = 0.05) -> pd.DataFrame:
             raise ValueError(f"per_group={n} is invalid: must be in [2, {n_max}]")
         res = anova_2x2_batch(values[..., :n])
         for i, effect in enumerate(EFFECTS):
+            f, p = res["F"][..., i], res["p"][..., i]
+            defined = ~np.isnan(p)  # a study with no variance has no F or p (never significant)
             rows.append({"per_group": n, "effect": effect,
-                         "power": float((res["p"][..., i] < alpha).mean()),
-                         "mean_F": float(np.nanmean(res["F"][..., i])),
-                         "median_p": float(np.nanmedian(res["p"][..., i]))})
+                         "power": float((p < alpha).mean()),
+                         "mean_F": float(f[defined].mean()) if defined.any() else np.nan,
+                         "median_p": float(np.median(p[defined])) if defined.any() else np.nan})
     return pd.DataFrame(rows)
 
 
