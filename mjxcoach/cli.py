@@ -91,6 +91,43 @@ def _few_words(doc: str, limit: int = 90) -> str:
     return first[:limit].rsplit(" ", 1)[0] + " ..."
 
 
+def _check_paths(args) -> None:
+    """Input files exist and are files, the run directory is (or can be made) a directory, and
+    the device count is positive: one-line errors before any work or any folder is made."""
+    for flag, value in (("--data", args.data), ("--questionnaires", args.questionnaires),
+                        ("--config", args.config)):
+        if value is None:
+            continue
+        path = pathlib.Path(value)
+        if path.is_dir():
+            _fail(f"{flag} {value} is a directory: give a file")
+        if not path.exists():
+            _fail(f"{flag} {value}: cannot be read (no such file)")
+    if args.run_dir is not None:
+        run_dir = pathlib.Path(args.run_dir)
+        for part in (run_dir, *run_dir.parents):
+            if part.exists() and not part.is_dir():
+                _fail(f"--run-dir {args.run_dir}: {part} is a file, not a directory")
+    if args.devices is not None and args.devices < 1:
+        _fail(f"--devices {args.devices}: must be >= 1 (default: every visible device)")
+
+
+def _resume_command(argv: list[str], path) -> str:
+    """The command that continues this run exactly as it ran: its own arguments (preset,
+    --set, ...) with ``--resume --run-dir PATH``."""
+    import shlex
+
+    kept, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == "--run-dir":
+            skip = True
+        elif arg != "--resume" and not arg.startswith("--run-dir="):
+            kept.append(arg)
+    return shlex.join([*_command().split(), *kept, "--resume", "--run-dir", str(path)])
+
+
 def _fail(message: str) -> None:
     print(f"{PROG}: error: {message}", file=sys.stderr)
     raise SystemExit(2)
@@ -124,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     matplotlib.use("Agg")  # a run draws into files; no display needed
     parser = _parser()
     parser.error = _fail  # one-line errors, exit code 2
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     if args.stage is not None and args.stage not in STAGE_CHOICES:
         _fail(f"unknown stage {args.stage!r}; choose one of {', '.join(STAGE_CHOICES)}")
@@ -153,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         pipeline.check_options(args.stage, options)
+        _check_paths(args)
         if args.config is not None:
             config = config_lib.load_config(args.config, args.overrides)
         else:
@@ -181,8 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished work is kept in {path}. "
-              f"Continue with: {_command()} {args.stage} --resume --run-dir {path}",
-              file=sys.stderr)
+              f"Continue with: {_resume_command(argv, path)}", file=sys.stderr)
         return 130
     print(f"done: {path / 'report.md'}")
     return 0

@@ -52,6 +52,34 @@ def test_bad_cli_input_is_one_line_exit_2(args, needle):
     assert len(lines) == 1 and needle in lines[0], out.stderr
 
 
+def test_bad_paths_are_one_line_exit_2_and_leave_no_folder(tmp_path, capsys):
+    from mjxcoach import cli
+
+    (tmp_path / "file").write_text("x")
+    cases = [(["imitation", "--data", str(tmp_path)], f"--data {tmp_path} is a directory"),
+             (["study", "--data", str(tmp_path / "none.csv")], "cannot be read (no such file)"),
+             (["sim", "--run-dir", str(tmp_path / "file")], f"{tmp_path / 'file'} is a file"),
+             (["sim", "--run-dir", str(tmp_path / "file" / "run")], "is a file, not a directory"),
+             (["sim", "--devices", "0", "--run-dir", str(tmp_path / "r0")], "--devices 0: must "
+              "be >= 1")]
+    for args, needle in cases:  # in this process: the checks run before any work
+        with pytest.raises(SystemExit) as exit_:
+            cli.main(args)
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert exit_.value.code == 2 and len(lines) == 1 and needle in lines[0], (args, lines)
+    assert not (tmp_path / "r0").exists()
+
+
+def test_the_interrupt_message_resumes_the_run_as_it_ran():
+    from mjxcoach import cli
+
+    argv = ["expert", "--preset", "paper", "--set", "seed=3", "--run-dir=runs/x", "--resume"]
+    assert cli._resume_command(argv, "runs/x") == ("python train.py expert --preset paper --set "
+                                                   "seed=3 --resume --run-dir runs/x")
+    assert cli._resume_command(["--run-dir", "a b", "sim"], "a b") == (
+        "python train.py sim --resume --run-dir 'a b'")
+
+
 def test_unreadable_study_data_is_one_line_exit_2(tmp_path):
     (tmp_path / "empty.csv").write_text("")
     out = _train("study", "--data", str(tmp_path / "empty.csv"), "--run-dir",
