@@ -23,7 +23,14 @@ import time
 import ml_collections
 
 from mjxcoach.config import InputError
-from mjxcoach.io.rundir import RunDir, RunDirError, atomic_write_text, json_text, open_run_dir
+from mjxcoach.io.rundir import (
+    RunDir,
+    RunDirError,
+    atomic_write_text,
+    json_text,
+    open_run_dir,
+    read_jsonl,
+)
 
 # stage -> (module, one sentence for --help: what it does and what it writes)
 STAGES = {
@@ -159,16 +166,28 @@ def run_stage(stage: str, config: ml_collections.ConfigDict, path, options: Stag
     return section
 
 
+SECTION_FILE = "section.md"  # a finished stage's report section, for the combined report
+
+
+def _finished_stages(top) -> set[str]:
+    """The stages a run's metrics record as done whose section is on disk."""
+    rows = read_jsonl(top.metrics_path) if top.metrics_path.exists() else []
+    return {r["stage"] for r in rows if r.get("status") == "done"
+            and (top.path / str(r["stage"]) / SECTION_FILE).exists()}
+
+
 def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> str:
     """Every implemented stage in order, each in ``path/<stage>``; one combined report.
 
     The top-level ``metrics.jsonl`` gets one line per stage as it ends: ``stage``, ``status``
-    (done, skipped, failed or interrupted), ``elapsed_s``, ``run_dir`` (and ``error``).
+    (done, skipped, failed, interrupted, or kept: with ``options.resume``, a stage that had
+    finished is not run again), ``elapsed_s``, ``run_dir`` (and ``error``).
     """
     check_options("all", options)
     top, _ = _open(path, config, options, "all")
     sections, inputs = [], {}
     start = time.time()
+    finished = _finished_stages(top) if options.resume else set()
     for stage in ALL_ORDER:
         try:
             module = _module(stage)
@@ -178,6 +197,14 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
             top.log(stage=stage, status="skipped", elapsed_s=0.0, run_dir=None, error=str(e))
             continue
         sub = top.path / stage
+        if stage in finished:  # --resume: a stage that finished keeps its results
+            section = (sub / SECTION_FILE).read_text()
+            print(f"[{stage}] finished earlier: kept {sub}")
+            top.log(stage=stage, status="kept", elapsed_s=0.0, run_dir=str(sub))
+            sections.append(f"## {stage} ([folder]({stage}/))\n\n"
+                            f"{rebase_links(_demote(section), stage)}")
+            inputs[stage] = sub
+            continue
         stage_run = open_run_dir(sub, config, resume=options.resume)
         stage_options = dataclasses.replace(options, inputs=dict(inputs))
         print(f"[{stage}] {STAGES[stage][1]} -> {sub}")
@@ -191,6 +218,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
             raise
         elapsed = time.time() - t0
         _write_report(stage_run, [f"# {stage}", section], config, elapsed)
+        atomic_write_text(sub / SECTION_FILE, section)  # what a resumed `all` reuses
         top.log(stage=stage, status="done", elapsed_s=round(elapsed, 3), run_dir=str(sub))
         sections.append(f"## {stage} ([folder]({stage}/))\n\n"
                         f"{rebase_links(_demote(section), stage)}")

@@ -321,6 +321,15 @@ def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
     # each stage keeps its own metrics; the second got the first's folder as its input
     assert read_jsonl(top / "one" / "metrics.jsonl") == [{"step": 1}]
     assert seen == {"one": {}, "two": {"one": top / "one"}}
+    # --resume keeps the finished stages (not run again, their sections in the report) and
+    # runs the one that failed
+    seen.clear()
+    monkeypatch.setitem(pipeline.STAGES, "three", ("fake_ok", ""))
+    pipeline.run_all(config, top, pipeline.StageOptions(resume=True))
+    assert list(seen) == ["three"] and seen["three"] == {"one": top / "one", "two": top / "two"}
+    assert [(r["stage"], r["status"]) for r in read_jsonl(top / "metrics.jsonl")[4:]] == [
+        ("one", "kept"), ("two", "kept"), ("gone", "skipped"), ("three", "done")]
+    assert (top / "report.md").read_text().count("fine") == 3
 
 
 def test_every_link_of_the_combined_report_resolves(tmp_path, monkeypatch):
