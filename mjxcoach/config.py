@@ -17,6 +17,7 @@ import ast
 import difflib
 import importlib
 import json
+import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -188,8 +189,49 @@ def set_value(config: ml_collections.ConfigDict, key: str, value: Any) -> None:
         raise ConfigError(
             f"{key}={value!r} is invalid: must be a {type(current).__name__} like {current!r}"
         )
+    problem = _leaf_problem(current, value)
+    if problem:
+        raise ConfigError(f"{key}={value!r} is invalid: {problem}")
     with node.unlocked():
         node[parts[-1]] = value
+
+
+INT_LIMIT = 2**31 - 1  # every whole-number field ends up in a 32-bit JAX integer
+
+
+def _kind(x) -> str:
+    """number, str, bool or tuple/N (a tuple of N)."""
+    if isinstance(x, bool):
+        return "bool"
+    if isinstance(x, int | float):
+        return "number"
+    if isinstance(x, tuple):
+        return f"tuple/{len(x)}"
+    return type(x).__name__
+
+
+def _leaf_problem(current, value) -> str:
+    """What is wrong with ``value`` for a field whose default is ``current`` ("" if nothing):
+    numbers finite and within the 32-bit range, a tuple's elements of the default's kind
+    (numbers stay numbers, pairs stay pairs)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "must be a finite number"
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > INT_LIMIT:
+        return f"must lie within +-{INT_LIMIT} (a 32-bit integer)"
+    if isinstance(value, tuple) and isinstance(current, tuple) and current:
+        kinds = {_kind(x) for x in current}
+        if len(kinds) == 1:
+            (want,) = kinds
+            for x in value:
+                if _kind(x) != want:
+                    shown = {"tuple/2": "pairs"}.get(want, want.replace("tuple/", "") + "-tuples"
+                                                     if want.startswith("tuple/") else want + "s")
+                    return f"must be a tuple of {shown} like {current!r} (got {x!r})"
+        for x in value:
+            inner = _leaf_problem(current[0] if isinstance(current[0], tuple) else None, x)
+            if inner:
+                return inner
+    return ""
 
 
 def _as_tuple(value):

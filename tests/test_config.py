@@ -141,3 +141,19 @@ def test_a_saved_config_is_a_base(tmp_path):
         config_lib.load_config(path)
     with pytest.raises(config_lib.InputError, match="cannot be read"):
         config_lib.load_config(tmp_path / "missing.json")
+
+
+@pytest.mark.parametrize("override, needle", [
+    ("rl.ppo.learning_rate=1e999", "rl.ppo.learning_rate=inf is invalid: must be a finite number"),
+    ("seed=99999999999999999999", "must lie within +-2147483647"),
+    ("sim.num_envs=100000000000", "sim.num_envs=100000000000 is invalid: must lie within"),
+    ("imitation.cohort.session_seconds=('a','b')", "must be a tuple of numbers like (210, 270)"),
+    ("sim.expert.joint_limits=((1,2),(3,),(4,5))", "must be a tuple of pairs"),
+    ("imitation.direct.ridges=(1.0,1e999)", "must be a finite number"),
+])
+def test_values_of_the_wrong_kind_or_size_are_one_line_errors(override, needle):
+    with pytest.raises(ConfigError) as err:
+        config_lib.get_config("quick", [override])
+    assert needle in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(ConfigError, match="max_time_s=nan is invalid: must be a finite number"):
+        config_lib.get_config("quick", {"sim.physics.max_time_s": float("nan")})  # as JSON can
