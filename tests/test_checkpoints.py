@@ -75,7 +75,13 @@ def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path,
     assert not use_shipped(quick, plain, missing)  # nothing ships: train
     (tmp_path / "population.json").write_text("{}")
     assert use_shipped(quick, plain, tmp_path)
-    assert "using the shipped" in capsys.readouterr().out  # says so in one line
+    out = capsys.readouterr().out
+    assert "using the shipped" in out and "do not apply" not in out  # says so in one line
+    # training values set for a run that then loads the shipped population: said, by name
+    tuned = config_lib.get_config("quick", ["rl.ppo.learning_rate=0.1", "rl.eval.num_serves=8"])
+    assert use_shipped(tuned, plain, tmp_path)
+    line = capsys.readouterr().out.strip()
+    assert line.endswith("rl.ppo.learning_rate (set here) do not apply to it") and "\n" not in line
     assert not use_shipped(never, plain, tmp_path)
     assert not use_shipped(paper, plain, tmp_path)  # larger presets train
     assert use_shipped(paper, StageOptions(from_checkpoint=True), tmp_path)
@@ -100,3 +106,30 @@ def test_expert_for_another_observation_layout_is_refused_by_name(tmp_path):
         load_shipped(config, tmp_path)
     with pytest.raises(networks.ExpertError, match="no shipped expert population"):
         load_shipped(config, tmp_path / "none")
+
+
+def test_a_damaged_checkpoint_is_named_and_the_one_before_resumes(tmp_path):
+    from mjxcoach.io.checkpoints import CheckpointError, Checkpoints, load_pytree, save_pytree
+
+    like = {"w": np.zeros(3, np.float32), "step": np.zeros((), np.int32)}
+    ckpt = Checkpoints(tmp_path / "ckpt")
+    for step in (1, 2):
+        ckpt.save(step, {"w": np.full(3, step, np.float32), "step": np.int32(step)})
+
+    def damage(folder):  # a killed write: every file of it cut to nothing
+        for f in folder.rglob("*"):
+            if f.is_file():
+                f.write_bytes(b"")
+
+    damage(tmp_path / "ckpt" / "2")
+    with pytest.warns(UserWarning, match=r"damaged checkpoint .*ckpt/2 .*resuming from step 1"):
+        step, state = ckpt.restore_latest(like)
+    assert step == 1 and state["w"].tolist() == [1.0, 1.0, 1.0]
+    damage(tmp_path / "ckpt" / "1")
+    with pytest.raises(CheckpointError, match="every checkpoint under .* is damaged"):
+        ckpt.restore_latest(like)
+    ckpt.close()
+    save_pytree(tmp_path / "one", like)
+    damage(tmp_path / "one")
+    with pytest.raises(CheckpointError, match=r"checkpoint .*one cannot be read"):
+        load_pytree(tmp_path / "one", like)

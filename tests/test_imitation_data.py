@@ -78,6 +78,11 @@ def test_loader_missing_columns_and_conflicts(tmp_path):
         s, info = data.load_sessions(path)
     assert info.num_teacher_conflicts == 2 and info.conflict_rows == (2, 4)
     np.testing.assert_array_equal(s.teacher_action[0, :3], [data.FEEDBACK, data.ASK, data.HINT])
+    # a row with an extra field: one line naming it
+    path.write_text(path.read_text().rstrip("\n") + ",1\n")
+    with pytest.raises(DataError) as err:
+        data.load_sessions(path)
+    assert "line 4" in str(err.value) and "\n" not in str(err.value)
 
 
 @pytest.mark.parametrize("kernel", features.KERNELS)

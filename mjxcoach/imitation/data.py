@@ -158,7 +158,8 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
     except FileNotFoundError:
         raise DataError(f"{path}: no such file") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: not a readable CSV ({e})") from None
+        why = " ".join(str(e).split())  # pandas' message may span lines; ours is one line
+        raise DataError(f"{path}: not a readable CSV ({why})") from None
     df.columns = [c.strip() for c in df.columns]
     missing = [c for c in COLUMNS if c not in df.columns]
     if missing:

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import os
 import pathlib
+import warnings
 from typing import Any
 
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
+
+from mjxcoach.config import InputError
 
 
 class Checkpoints:
@@ -37,8 +40,37 @@ class Checkpoints:
         args = ocp.args.StandardRestore(_abstract(like) if like is not None else None)
         return self._manager.restore(int(step), args=args)
 
+    def restore_latest(self, like: Any = None) -> tuple[int | None, Any]:
+        """``(step, state)`` of the newest checkpoint that reads back, ``(None, None)`` where
+        there is none. A damaged one (a truncated file, a killed write) is named in a warning
+        and the one before it is tried; :class:`CheckpointError` where every one is damaged."""
+        damaged = []
+        for step in sorted(self._manager.all_steps(), reverse=True):
+            try:
+                state = self.restore(step, like)
+            except Exception as e:  # orbax raises several kinds for a damaged checkpoint
+                damaged.append(f"{self.directory / str(step)} ({_first_line(e)})")
+                continue
+            if damaged:
+                warnings.warn(f"damaged checkpoint {damaged[0]}; resuming from step {step} "
+                              "instead", stacklevel=2)
+            return int(step), state
+        if damaged:
+            raise CheckpointError(f"every checkpoint under {self.directory} is damaged: "
+                                  f"{'; '.join(damaged)}; start the run again without --resume")
+        return None, None
+
     def close(self) -> None:
         self._manager.close()
+
+
+class CheckpointError(InputError):
+    """A checkpoint cannot be read back; the message names it."""
+
+
+def _first_line(error: Exception) -> str:
+    text = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {text[0] if text else ''}"[:200]
 
 
 def _to_numpy(tree: Any) -> Any:
@@ -61,5 +93,8 @@ def load_pytree(path: os.PathLike, like: Any = None) -> Any:
     path = pathlib.Path(path).absolute()
     if not path.exists():
         raise FileNotFoundError(f"no checkpoint at {path}")
-    with ocp.StandardCheckpointer() as ckptr:
-        return ckptr.restore(path, _abstract(like) if like is not None else None)
+    try:
+        with ocp.StandardCheckpointer() as ckptr:
+            return ckptr.restore(path, _abstract(like) if like is not None else None)
+    except Exception as e:  # a damaged checkpoint: name it, not orbax's internals
+        raise CheckpointError(f"checkpoint {path} cannot be read ({_first_line(e)})") from e

@@ -389,8 +389,8 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
     ckpt = Checkpoints(run.sub("checkpoints")) if run is not None else None
     start = 0
     if resume and ckpt is not None and ckpt.latest_step() is not None:
-        start = int(ckpt.latest_step())
-        state = _unpack(state, ckpt.restore(start, like=_pack(state)))
+        step, packed = ckpt.restore_latest(like=_pack(state))  # a damaged one: the one before
+        start, state = int(step), _unpack(state, packed)
     mesh = sharding_lib.make_mesh(devices)
     if mesh.devices.size > 1:
         env_axis = 1 if batched else 0

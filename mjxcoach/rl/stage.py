@@ -90,9 +90,22 @@ def use_shipped(config, options, shipped: pathlib.Path = SHIPPED) -> bool:
         return False
     if not population_lib.is_population(shipped):
         return False
+    ignored = ignored_training_overrides(config)
     print(f"[expert] quick preset on a CPU: using the shipped {shipped.name}/ population instead "
-          "of training (train here with --set rl.shipped=never)")
+          "of training (train here with --set rl.shipped=never)"
+          + (f"; {', '.join(ignored)} (set here) do not apply to it" if ignored else ""))
     return True
+
+
+def ignored_training_overrides(config) -> list[str]:
+    """The ``rl.*`` training values set away from the preset's (``rl.eval.*`` and
+    ``rl.shipped`` aside): a shipped population was trained with its own, so they do not apply
+    when it is loaded."""
+    from mjxcoach import config as config_lib
+
+    base = dict(config_lib.flat_items(config_lib.get_config(config.preset).rl, "rl."))
+    return [key for key, value in config_lib.flat_items(config.rl, "rl.")
+            if not key.startswith(("rl.eval.", "rl.shipped")) and base.get(key) != value]
 
 
 def load_shipped(config, shipped: pathlib.Path = SHIPPED):

@@ -251,7 +251,7 @@ def fit(config, data, key, run=None, resume: bool = False, progress: bool = True
     state = init(key)
     ckpt = Checkpoints(run.sub("vqvae_checkpoints")) if run is not None else None
     if ckpt is not None and resume and ckpt.latest_step() is not None:
-        state = TrainState(*ckpt.restore(like=list(state)))
+        state = TrainState(*ckpt.restore_latest(like=list(state))[1])
     n_chunks = -(-config.num_steps // config.steps_per_chunk)
     done = int(state.step) // config.steps_per_chunk
     chunk = jax.jit(train_chunk)
