@@ -246,3 +246,18 @@ def test_resume_after_one_chunk_equals_uninterrupted(tmp_path):
 def test_bad_rl_config_names_the_field(override, field):
     with pytest.raises(config_lib.ConfigError, match=field.replace(".", r"\.")):
         config_lib.get_config("quick", [override])
+
+
+def test_a_diverged_chunk_names_its_first_bad_update():
+    from mjxcoach.rl.evaluate import NonFiniteError
+
+    good = {"policy_loss": np.zeros(4), "grad_norm": np.ones(4)}
+    params = {"w": jnp.ones(3)}
+    ppo.check_finite_chunk(good, params, chunk=2, updates_per_chunk=4)  # finite: no error
+    bad = {"policy_loss": np.array([0.0, 0.0, np.nan, np.nan]), "grad_norm": np.ones(4)}
+    # chunk 2 (0-based) holds updates 9..12: the first NaN is its third, update 11
+    with pytest.raises(NonFiniteError, match=r"diverged at update 11 \(chunk 3\): policy_loss "
+                       r"stopped being finite; the checkpoint of chunk 2 is kept"):
+        ppo.check_finite_chunk(bad, params, chunk=2, updates_per_chunk=4)
+    with pytest.raises(NonFiniteError, match="the parameters stopped being finite"):
+        ppo.check_finite_chunk(good, {"w": jnp.array([1.0, jnp.inf])}, 0, 4)

@@ -324,6 +324,27 @@ def make_trainer(config, env: Env) -> Trainer:
     return Trainer(init, train_chunk, train, network, env, num_updates, upc, num_chunks, batch)
 
 
+def check_finite_chunk(metrics: dict, params, chunk: int, updates_per_chunk: int) -> None:
+    """Raise :class:`~mjxcoach.rl.evaluate.NonFiniteError` where a chunk's metrics (losses,
+    gradient norm, returns: arrays whose last axis is the chunk's updates) or the parameters
+    after it are not finite, naming the first update and what diverged."""
+    from mjxcoach.rl.evaluate import NonFiniteError
+
+    bad = {k: np.asarray(v) for k, v in metrics.items() if not np.isfinite(np.asarray(v)).all()}
+    params_ok = all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(params))
+    if not bad and params_ok:
+        return
+    first = min((int(np.argmax(~np.isfinite(v).reshape(-1, v.shape[-1]).all(0)))
+                 for v in bad.values() if v.ndim), default=0)
+    update = chunk * updates_per_chunk + first + 1
+    what = ", ".join(sorted(bad)) + ("" if params_ok else (", and the parameters" if bad
+                                                           else "the parameters"))
+    raise NonFiniteError(
+        f"expert training diverged at update {update} (chunk {chunk + 1}): {what} stopped being "
+        f"finite; the checkpoint of chunk {chunk} is kept. Lower rl.ppo.learning_rate (or the "
+        "initial log-std) and start a new run")
+
+
 def make_train(config, env: Env) -> Callable:
     """``train(key) -> (TrainState, metrics)``, pure; ``jax.vmap(train)(keys)`` for seeds."""
     return make_trainer(config, env).train
@@ -429,6 +450,9 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
                 records.append(rec)
                 if run is not None:
                     run.log(**rec)
+        # a diverged chunk is logged (its lines show where) but never checkpointed: the last
+        # good checkpoint stays the one a resume starts from
+        check_finite_chunk(metrics, state.params, c, trainer.updates_per_chunk)
         if ckpt is not None:
             ckpt.save(c + 1, _pack(state))
         last = records[-1]
