@@ -197,6 +197,7 @@ def set_value(config: ml_collections.ConfigDict, key: str, value: Any) -> None:
 
 
 INT_LIMIT = 2**31 - 1  # every whole-number field ends up in a 32-bit JAX integer
+FLOAT_LIMIT = 3.4e38  # and every real one in a 32-bit float (beyond: inf, then NaN)
 
 
 def _kind(x) -> str:
@@ -212,10 +213,12 @@ def _kind(x) -> str:
 
 def _leaf_problem(current, value) -> str:
     """What is wrong with ``value`` for a field whose default is ``current`` ("" if nothing):
-    numbers finite and within the 32-bit range, a tuple's elements of the default's kind
+    numbers finite and within the 32-bit ranges, a tuple's elements of the default's kind
     (numbers stay numbers, pairs stay pairs)."""
     if isinstance(value, float) and not math.isfinite(value):
         return "must be a finite number"
+    if isinstance(value, float) and abs(value) > FLOAT_LIMIT:
+        return f"must lie within +-{FLOAT_LIMIT:.1e} (a 32-bit float)"
     if isinstance(value, int) and not isinstance(value, bool) and abs(value) > INT_LIMIT:
         return f"must lie within +-{INT_LIMIT} (a 32-bit integer)"
     if isinstance(value, tuple) and isinstance(current, tuple) and current:

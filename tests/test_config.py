@@ -150,6 +150,8 @@ def test_a_saved_config_is_a_base(tmp_path):
     ("imitation.cohort.session_seconds=('a','b')", "must be a tuple of numbers like (210, 270)"),
     ("sim.expert.joint_limits=((1,2),(3,),(4,5))", "must be a tuple of pairs"),
     ("imitation.direct.ridges=(1.0,1e999)", "must be a finite number"),
+    ("rl.atacom.slack_beta=1e39", "rl.atacom.slack_beta=1e+39 is invalid: must lie within "
+     "+-3.4e+38 (a 32-bit float)"),
 ])
 def test_values_of_the_wrong_kind_or_size_are_one_line_errors(override, needle):
     with pytest.raises(ConfigError) as err:
