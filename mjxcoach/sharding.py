@@ -85,3 +85,32 @@ def map_chunks(fn, keys, chunk: int, devices: int | None = None, progress: bool 
             batch = shard_batch(batch, mesh)
         parts.append(jax.device_get(fn(batch)))
     return parts
+
+
+def device_memory_bytes() -> int | None:
+    """What the first device can hold: its allocator's limit on an accelerator, the machine's
+    physical memory on the CPU (None where neither is known)."""
+    import os
+
+    device = jax.devices()[0]
+    stats = device.memory_stats() if hasattr(device, "memory_stats") else None
+    if stats and stats.get("bytes_limit"):
+        return int(stats["bytes_limit"])
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_batch_fits(one_state: Any, batch: int, field: str, devices: int = 1) -> None:
+    """Refuse a batch whose states alone (``one_state``: a pytree of arrays or shape structs
+    for one element, e.g. ``jax.eval_shape(env.reset, key)``) exceed the devices' memory: a
+    lower bound of what the run needs, checked before anything is allocated."""
+    per = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize
+              for x in jax.tree.leaves(one_state))
+    need, have = per * int(batch), device_memory_bytes()
+    if have is not None and need > have * max(int(devices), 1):
+        raise ConfigError(
+            f"{field}={batch} is invalid: its states alone need {need / 2**30:.1f} GiB "
+            f"({per / 1024:.1f} KiB each), more than the {have * max(int(devices), 1) / 2**30:.1f}"
+            " GiB this machine's devices hold; use a smaller batch")

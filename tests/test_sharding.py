@@ -82,3 +82,17 @@ def test_mesh_and_divisibility_errors_name_the_field():
     if mesh.devices.size > 1:
         with pytest.raises(ConfigError, match="rl.ppo.num_envs"):
             sharding.check_divisible(mesh.devices.size + 1, mesh, "rl.ppo.num_envs")
+
+
+def test_a_batch_beyond_the_machines_memory_is_refused_before_allocating():
+    import jax
+    import jax.numpy as jnp
+
+    one = {"qpos": jax.ShapeDtypeStruct((1000,), jnp.float32)}  # 4 KB per element
+    sharding.check_batch_fits(one, 16, "sim.num_envs")  # 64 KB: fits
+    have = sharding.device_memory_bytes()
+    assert have is not None and have > 2**20
+    too_many = 2 * have // 4000 + 1  # twice the memory, in elements
+    with pytest.raises(ConfigError, match=rf"sim.num_envs={too_many} is invalid: its states "
+                       r"alone need .* GiB \(3.9 KiB each\), more than"):
+        sharding.check_batch_fits(one, too_many, "sim.num_envs")

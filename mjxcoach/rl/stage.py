@@ -24,6 +24,7 @@ import time
 import jax
 import numpy as np
 
+from mjxcoach import sharding as sharding_lib
 from mjxcoach.io import artifacts
 from mjxcoach.io.figures import save_figure
 from mjxcoach.io.rundir import atomic_write_text, json_text, read_jsonl
@@ -61,6 +62,9 @@ def train_population(config, run, options):
     trainer = ppo.make_trainer(train_config, env)
     aims = population_lib.member_aims(config.rl)
     families = tuple(config.rl.population.aims)
+    one = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # traced, not allocated
+    sharding_lib.check_batch_fits(one, int(config.rl.ppo.num_envs) * len(aims),
+                                  "rl.ppo.num_envs", options.devices or jax.device_count())
     print(f"[expert] {len(aims)} experts ({', '.join(families)} x {config.rl.ppo.num_seeds} "
           f"seed(s)), {trainer.num_updates} PPO updates x {trainer.steps_per_update} env steps "
           f"each ({trainer.num_chunks} chunks), rounds spawned "

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import save_figure
 from mjxcoach.sim import render, scripted, serves
@@ -74,6 +75,8 @@ def run(config, run, options) -> str:
     env = AirHockeyEnv(c)
     n = int(c.num_envs)
     k_serve, k_reset = jax.random.split(jax.random.PRNGKey(int(config.seed)))
+    one = jax.eval_shape(env.reset_with_serve, k_reset, jnp.zeros(2))  # traced, not allocated
+    sharding_lib.check_batch_fits(one, n, "sim.num_envs")
     serve_v = serves.sample_serves(k_serve, n, c)
     state = jax.jit(jax.vmap(env.reset_with_serve))(jax.random.split(k_reset, n), serve_v)
     state0 = state
