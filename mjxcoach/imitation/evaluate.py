@@ -444,14 +444,15 @@ def indirect_diagnostics(config, sessions: Sessions, hmm: iohmm.HMMParams, polic
                                  ind.reward, ind.pairing)
     demo = float((np.asarray(target_action(sessions, config.evaluate.target)) != NONE)[mask]
                  .mean())
+    belief = belief_share(hmm, s, kind)  # the policy does not move the belief: once
     return dict(
         occupancy=occupancy.tolist(), emission=np.asarray(hmm.emission).tolist(),
         reward=np.asarray(reward).tolist(), policy=np.asarray(policy).tolist(),
         action_seconds=np.asarray(counts.sum(-1)).T.tolist(),  # [K, A]
-        acting_share=acting_share(hmm, policy, s, kind),
+        acting_share=acting_share(belief, policy),
         demonstrations_rate=demo,
         merged_rate=float((np.asarray(sessions.action) != NONE)[mask].mean()),
-        grid=sensitivity_grid(config, s, hmm, path, counts))
+        grid=sensitivity_grid(config, s, hmm, path, counts, belief))
 
 
 # the planning choices the sensitivity grid re-plans with (the HMM stays as fitted)
@@ -460,10 +461,11 @@ GRID_GAMMAS = (0.0, 0.5, 0.9)
 GRID_COSTS = (0.0, 0.05)
 
 
-def sensitivity_grid(config, s: Sessions, hmm, path, counts) -> list[dict]:
+def sensitivity_grid(config, s: Sessions, hmm, path, counts, belief) -> list[dict]:
     """Policy and acting share of the deployable HMM re-planned under every transition prior of
     :data:`GRID_PRIORS`, discount of :data:`GRID_GAMMAS` and action cost of :data:`GRID_COSTS`
-    (each plus the configured one), reward reading and pairing."""
+    (each plus the configured one), reward reading and pairing; ``belief``: its
+    :func:`belief_share` on ``s``."""
     ind = config.indirect
     K = int(ind.num_states)
     grid = lambda values, key: sorted(set(values) | {float(getattr(ind, key))})
@@ -480,7 +482,7 @@ def sensitivity_grid(config, s: Sessions, hmm, path, counts) -> list[dict]:
                         rows.append(dict(
                             reward=reward, pairing=pairing, prior=prior, action_cost=cost,
                             gamma=gamma, policy=[ACTIONS[a] for a in np.asarray(pol)],
-                            acting_share=acting_share(hmm, pol, s, ind.emission)))
+                            acting_share=acting_share(belief, pol)))
     return rows
 
 
@@ -498,18 +500,23 @@ def _viterbi_and_counts(kind: str):
 
 
 @functools.cache
-def _action_probs_fn(kind: str):
-    return jax.jit(lambda hmm, policy, obs, action, mask: iohmm.action_probabilities(
-        hmm, policy, obs, action, mask, kind))
+def _beliefs_fn(kind: str):
+    return jax.jit(lambda hmm, obs, action, mask: iohmm.prior_beliefs(hmm, obs, action, mask,
+                                                                      kind))
 
 
-def acting_share(hmm, policy, sessions: Sessions, kind: str = "bernoulli") -> float:
-    """The share of real seconds in which a robot playing ``policy`` on its filtered belief
-    (a state drawn from the belief each second, as deployed) takes an action, on ``sessions``."""
-    probs = _action_probs_fn(kind)(hmm, jnp.asarray(policy), jnp.asarray(sessions.observations),
-                                   jnp.asarray(sessions.action), jnp.asarray(sessions.mask))
-    mask = np.asarray(sessions.mask)
-    return float((1.0 - np.asarray(probs)[..., NONE])[mask].mean())
+def belief_share(hmm, sessions: Sessions, kind: str = "bernoulli") -> np.ndarray:
+    """[K]: the mean over real seconds of the belief a deployed robot acts on (it plays the
+    policy's action of a state drawn from it each second)."""
+    beliefs = _beliefs_fn(kind)(hmm, jnp.asarray(sessions.observations),
+                                jnp.asarray(sessions.action), jnp.asarray(sessions.mask))
+    return np.asarray(beliefs)[np.asarray(sessions.mask)].mean(0)
+
+
+def acting_share(belief: np.ndarray, policy) -> float:
+    """The share of seconds a robot playing ``policy`` takes an action, from its
+    :func:`belief_share`."""
+    return float(np.sum(np.asarray(belief) * (np.asarray(policy) != NONE)))
 
 
 def evaluate(config, sessions: Sessions, key) -> Evaluation:

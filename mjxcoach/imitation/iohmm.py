@@ -276,16 +276,21 @@ def _check_init(init: HMMParams, K: int, A: int, C: int, kind: str) -> HMMParams
     return jax.tree.map(lambda x: jnp.asarray(x)[None], init) if single else init
 
 
+def prior_beliefs(params: HMMParams, observations, action, mask, kind: str = "bernoulli"):
+    """p(z_{t-1} = s | history before t) (the initial distribution at t = 0), the belief a
+    robot acts on at t, batched over sessions -> [N, T, K]."""
+
+    def one(log_initial, transitions, ll, m):
+        _, filt, _ = hmm_filter(log_initial, transitions, ll, m)
+        return jnp.concatenate([jnp.exp(log_initial)[None], jnp.exp(filt[:-1])], 0)
+
+    return _over_sessions(one, params, observations, action, mask, kind)
+
+
 def action_probabilities(params: HMMParams, policy, observations, action, mask,
                          kind: str = "bernoulli"):
     """P(model picks a at t) = sum_s p(z_{t-1} = s | history) [policy(s) = a] (initial
     distribution at t = 0), batched over sessions -> [N, T, A]."""
     A = params.log_transitions.shape[0]
-    onehot = jax.nn.one_hot(policy, A)  # [K, A]
-
-    def one(log_initial, transitions, ll, m):
-        _, filt, _ = hmm_filter(log_initial, transitions, ll, m)
-        belief = jnp.concatenate([jnp.exp(log_initial)[None], jnp.exp(filt[:-1])], 0)
-        return belief @ onehot
-
-    return _over_sessions(one, params, observations, action, mask, kind)
+    beliefs = prior_beliefs(params, observations, action, mask, kind)
+    return beliefs @ jax.nn.one_hot(policy, A)  # [K, A]
