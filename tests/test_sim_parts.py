@@ -198,3 +198,72 @@ def test_batched_together_keeps_values_and_batches_every_leaf_under_vmap():
     assert free[1].shape == (3,)
     with pytest.raises(ValueError, match="out_axes"):
         jax.vmap(lambda x: batched_together((x, jnp.zeros(3))), out_axes=(0, None))(xs)
+
+
+def _farthest_past_a_rim(c, speed, angles, seconds=0.25):
+    """C MuJoCo (MJX agrees on a rim bounce: test_sim_env): the puck thrown from the table's
+    centre at ``speed`` toward each rim at each incidence angle (degrees from the rim line);
+    the largest distance its centre ever gets past a rim (< 0: it stayed on the table)."""
+    import math
+
+    m = mujoco.MjModel.from_xml_string(build_mjcf(c))
+    ix, iy = m.joint("puck_x").qposadr[0], m.joint("puck_y").qposadr[0]
+    dx, dy = m.joint("puck_x").dofadr[0], m.joint("puck_y").dofadr[0]
+    half = np.array([c.table.length / 2, c.table.width / 2])
+    worst = -np.inf
+    for normal in ((-1, 0), (1, 0), (0, 1), (0, -1)):
+        along = (normal[1], -normal[0])
+        for angle in np.radians(angles):
+            d = mujoco.MjData(m)
+            d.qvel[[dx, dy]] = speed * (math.sin(angle) * np.array(normal)
+                                        + math.cos(angle) * np.array(along))
+            for _ in range(round(seconds / c.physics.dt)):
+                mujoco.mj_step(m, d)
+                worst = max(worst, (np.abs(d.qpos[[ix, iy]]) - half).max())
+    return worst
+
+
+@pytest.mark.parametrize("over", [[], ["sim.physics.contact_time_s=0.01"],
+                                  ["sim.table.rim_restitution=1.0"],
+                                  ["sim.table.rim_restitution=0.05"]])
+def test_the_rim_holds_the_fastest_accepted_puck_from_every_angle(over):
+    from mjxcoach.sim import config as sim_config
+
+    c = get_config("quick", [*over, "sim.expert.enabled=false"]).sim
+    limit = sim_config.rim_speed_limit(c)
+    # at the bound, from 4 rims x 30 angles (corners included), the centre stays on the table
+    assert _farthest_past_a_rim(c, limit, np.linspace(3, 90, 30)) < 0
+    # and the bound is tight: 10 % faster, head-on, the centre crosses the rim
+    assert _farthest_past_a_rim(c, 1.1 * limit, [90.0]) > 0
+
+
+def test_peak_overlap_is_the_closed_form_as_dt_shrinks():
+    import math
+
+    k, b = mjcf.contact_solref(0.8, 0.014)
+    w0, zeta = math.sqrt(-k), -b / (2 * math.sqrt(-k))
+    wd = w0 * math.sqrt(1 - zeta**2)
+    t = math.atan2(wd, zeta * w0) / wd  # the overlap's velocity first vanishes
+    closed = math.exp(-zeta * w0 * t) * math.sin(wd * t) / wd
+    fine = mjcf.peak_overlap_per_speed(0.8, 0.014, 0.014 / 1000)
+    assert fine == pytest.approx(0.99 ** -0.5 * closed, rel=2e-3)  # impedance 0.99: k, b x 0.99
+    assert mjcf.peak_overlap_per_speed(0.8, 0.014, 0.002) > fine  # Euler overshoots
+
+
+@pytest.mark.parametrize("over, field", [
+    (["sim.serve.speed_x=(0.5, 8.0)"], "sim.serve.speed_x"),
+    (["sim.hand.enabled=true", "sim.hand.max_speed=4.5"], "sim.hand.max_speed"),
+    (["sim.expert.joint_vel_limits=(2.0, 2.0, 2.0)"], "sim.expert.joint_vel_limits"),
+    (["sim.physics.contact_time_s=0.03"], "sim.expert.joint_vel_limits"),
+])
+def test_a_puck_faster_than_the_rim_holds_is_refused(over, field):
+    from mjxcoach.sim import config as sim_config
+
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.") + r"=.*leave the table"):
+        get_config("quick", over)
+    # what the defaults allow is within the bound (the strike: V + e (V + v_serve))
+    c = get_config("quick").sim
+    serve, strike = sim_config.fastest_puck(c)
+    assert serve < strike <= sim_config.rim_speed_limit(c)
+    v = sim_config.mallet_speed_limit(c)
+    assert strike == pytest.approx(v + c.table.mallet_restitution * (v + serve))

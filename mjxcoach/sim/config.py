@@ -11,6 +11,7 @@ from __future__ import annotations
 import ml_collections
 
 from mjxcoach.config import require, require_positive, require_range
+from mjxcoach.sim.mjcf import peak_overlap_per_speed
 
 # The Air Hockey Challenge (AHC) planar robot, at the AHC table scale (1.948 m long).
 AHC_TABLE_LENGTH = 1.948
@@ -137,8 +138,10 @@ NAMED = {
         # each table with its mid-table goal (the default geometry)
         "paper": {"table.length": 1.6, "table.width": 0.72, "goal.center": (0.4, 0.0),
                   "goal.size": (0.2, 0.3), **_scaled_arm(1.6)},
+        # the AHC arm's mallet reaches 4.6 m/s, a strike up to 8.4 m/s: a 10 ms impact (not
+        # 14 ms) keeps such a puck on the table (rim_speed_limit)
         "ahc": {"table.length": 1.948, "table.width": 1.038, "goal.center": (0.487, 0.0),
-                "goal.size": (0.2, 0.3), **_scaled_arm(1.948)},
+                "goal.size": (0.2, 0.3), "physics.contact_time_s": 0.01, **_scaled_arm(1.948)},
     },
     "goal": {  # on the paper's table
         "mid_table": {"goal.center": (0.4, 0.0), "goal.size": (0.2, 0.3)},
@@ -155,6 +158,58 @@ PRESETS = {
     "paper": {"num_envs": 1024},
     "full": {"num_envs": 8192},
 }
+
+
+# The rim is a spring-damper: a puck reaching it at normal speed v overlaps it by at most v
+# times mjcf.peak_overlap_per_speed (MuJoCo's Euler step at this dt). The puck stays on the
+# table (its centre inside the rims) while the overlap stays below its radius; RIM_SAFETY
+# leaves room for what that bound leaves out (the air cushion's damping only slows the puck).
+RIM_SAFETY = 0.98
+
+
+def rim_speed_limit(c: ml_collections.ConfigDict) -> float:
+    """Fastest puck (m/s, normal to a rim) that the rim of the ``sim`` section ``c`` turns back
+    with the puck's centre on the table."""
+    per_speed = peak_overlap_per_speed(c.table.rim_restitution, c.physics.contact_time_s,
+                                       c.physics.dt)
+    return RIM_SAFETY * c.table.puck_radius / per_speed
+
+
+def mallet_speed_limit(c: ml_collections.ConfigDict) -> float:
+    """Fastest the learner's mallet can move (m/s): the hand's ``max_speed``, or for the arm
+    the tip speed with every joint at its velocity limit and the arm straight (joint i moves
+    the mallet at its speed times the length of the links beyond it)."""
+    if c.hand.enabled:
+        return float(c.hand.max_speed)
+    lengths, limits = c.expert.link_lengths, c.expert.joint_vel_limits
+    return float(sum(w * sum(lengths[i:]) for i, w in enumerate(limits)))
+
+
+def fastest_puck(c: ml_collections.ConfigDict) -> tuple[float, float]:
+    """(fastest serve, fastest strike) in m/s. An episode ends at the mallet's second touch
+    (sim.env), so the puck is struck at most once: a mallet at speed ``V`` that keeps its speed
+    through the impact (the actuators hold it) sends a puck arriving at ``v`` away at
+    ``V + e (V + v)``, ``e`` the mallet restitution."""
+    serve = (max(c.serve.speed_x) ** 2 + max(abs(v) for v in c.serve.vy) ** 2) ** 0.5
+    if not (c.hand.enabled or c.expert.enabled):
+        return serve, 0.0
+    e, mallet = c.table.mallet_restitution, mallet_speed_limit(c)
+    return serve, mallet + e * (mallet + serve)
+
+
+def _require_rim_holds(c: ml_collections.ConfigDict) -> None:
+    limit, (serve, strike) = rim_speed_limit(c), fastest_puck(c)
+    hold = (f"the rim turns a puck back with its centre on the table up to {limit:.3g} m/s "
+            f"at sim.physics.contact_time_s={c.physics.contact_time_s:g} and "
+            f"sim.table.rim_restitution={c.table.rim_restitution:g} (a shorter contact time, "
+            "with a smaller sim.physics.dt, holds faster pucks)")
+    require(serve <= limit, "sim.serve.speed_x", tuple(c.serve.speed_x),
+            f"a serve of up to {serve:.3g} m/s (with sim.serve.vy) would leave the table: {hold}")
+    field, value = (("sim.hand.max_speed", c.hand.max_speed) if c.hand.enabled else
+                    ("sim.expert.joint_vel_limits", tuple(c.expert.joint_vel_limits)))
+    require(strike <= limit, field, value,
+            f"the mallet reaches {mallet_speed_limit(c):.3g} m/s, so a strike sends the puck at "
+            f"up to {strike:.3g} m/s and it would leave the table: {hold}")
 
 
 def validate(c: ml_collections.ConfigDict) -> None:
@@ -226,3 +281,4 @@ def validate(c: ml_collections.ConfigDict) -> None:
             "sim.expert.link_masses", c.expert.link_masses, "must be 3 positive masses")
     require(len(c.expert.link_lengths) == 3 and min(c.expert.link_lengths) > 0,
             "sim.expert.link_lengths", c.expert.link_lengths, "must be 3 positive lengths")
+    _require_rim_holds(c)

@@ -27,12 +27,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 PUCK_JOINTS = ("puck_x", "puck_y", "puck_yaw")
 ARM_JOINTS = ("arm_q1", "arm_q2", "arm_q3")
 HAND_JOINTS = ("hand_x", "hand_y")
 RIMS = ("rim_learner", "rim_coach", "rim_left", "rim_right")
 # solimp with dmin = dmax: a constant impedance, so the contact is the spring-damper it says.
-_SOLIMP = "0.99 0.99 0.001 0.5 2"
+_IMPEDANCE = 0.99
+_SOLIMP = f"{_IMPEDANCE} {_IMPEDANCE} 0.001 0.5 2"
 
 
 def _unilateral(zeta: float) -> tuple[float, float]:
@@ -53,6 +56,32 @@ def contact_solref(restitution: float, contact_time_s: float) -> tuple[float, fl
     zeta = 0.5 * (lo + hi)
     omega_0 = _unilateral(zeta)[1] / contact_time_s
     return -(omega_0**2), -(2.0 * zeta * omega_0)
+
+
+def peak_overlap_per_speed(restitution: float, contact_time_s: float, dt: float,
+                           phases: int = 256) -> float:
+    """Deepest overlap per unit normal speed (s) of that contact as MuJoCo's Euler step
+    integrates it: an impact at normal speed ``v`` overlaps by at most ``v`` times this.
+
+    One contact row with a constant impedance ``d`` accelerates the overlap ``x`` by
+    ``-d (k x + b v)`` (MuJoCo's soft constraint: ``a = (1 - d) a0 + d a_ref``); semi-implicit
+    Euler updates the velocity, then the position; the first step inside may overlap anywhere
+    in ``(0, v dt]``, so the worst of ``phases`` such starts is returned. The dynamics are
+    linear, hence the bound per unit speed. As ``dt -> 0`` it tends to the closed form
+    ``exp(-zeta w0 t*) sin(wd t*) / wd`` at ``t* = atan2(wd, zeta w0) / wd``; below a
+    thousandth of the contact time, ``dt`` is taken as that (Euler overshoots less at a finer
+    step, so the bound still holds, in at most ~10,000 steps)."""
+    dt = max(dt, contact_time_s / 1000)
+    k, b = contact_solref(restitution, contact_time_s)
+    x = dt * (np.arange(phases) + 1.0) / phases  # overlap after the first step inside, v = 1
+    v, peak = np.ones(phases), x.copy()
+    for _ in range(int(10 * contact_time_s / dt) + 10):  # the peak comes within the impact
+        v = v + dt * _IMPEDANCE * (k * x + b * v)
+        if not (v > 0).any():
+            break
+        x = np.where(v > 0, x + dt * v, x)
+        peak = np.maximum(peak, x)
+    return float(peak.max())
 
 
 def _f(x: float) -> str:
