@@ -190,6 +190,10 @@ def set_value(config: ml_collections.ConfigDict, key: str, value: Any) -> None:
             f"{key}={value!r} is invalid: must be a {type(current).__name__} like {current!r}"
         )
     problem = _leaf_problem(current, value)
+    variable = getattr(_section(parts[0]), "VARIABLE_LENGTH", ()) if len(parts) > 1 else ()
+    if (not problem and isinstance(current, tuple) and current
+            and ".".join(parts[1:]) not in variable and len(value) != len(current)):
+        problem = f"must have {len(current)} values like {current!r}"
     if problem:
         raise ConfigError(f"{key}={value!r} is invalid: {problem}")
     with node.unlocked():

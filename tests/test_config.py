@@ -159,3 +159,28 @@ def test_values_of_the_wrong_kind_or_size_are_one_line_errors(override, needle):
     assert needle in str(err.value) and "\n" not in str(err.value)
     with pytest.raises(ConfigError, match="max_time_s=nan is invalid: must be a finite number"):
         config_lib.get_config("quick", {"sim.physics.max_time_s": float("nan")})  # as JSON can
+
+
+
+def test_every_tuple_field_of_another_length_is_refused_or_works():
+    """Each tuple field given one value fewer, one more, none, or inner tuples one shorter: a
+    one-line ConfigError naming the field, or (only for the fields of any length) a config
+    that holds the value; never another exception."""
+    fields = {k: v for k, v in config_lib.flat_items(config_lib.get_config("quick"))
+              if isinstance(v, tuple)}
+    fixed = {k for k in fields if ".".join(k.split(".")[1:]) not in getattr(
+        config_lib._section(k.split(".")[0]), "VARIABLE_LENGTH", ())}
+    assert {"sim.serve.speed_x", "sim.goal.center", "teach.learner.motor.trust"} <= fixed
+    assert "rl.network.policy_hidden" not in fixed
+    for key, value in fields.items():
+        variants = [value[:-1], value + value[-1:], ()] if value else [(1,), ("a",), ((1,),)]
+        if value and isinstance(value[0], tuple):
+            variants.append(tuple(v[:-1] for v in value))
+        for variant in variants:
+            try:
+                config = config_lib.get_config("quick", {key: variant})
+            except ConfigError as err:
+                assert key in str(err) and "\n" not in str(err)
+            else:
+                assert key not in fixed, (key, variant)
+                assert dict(config_lib.flat_items(config))[key] == variant

@@ -113,6 +113,9 @@ def default_config() -> ml_collections.ConfigDict:
     return c
 
 
+# tuple fields of any length (every other tuple keeps its default length: mjxcoach.config)
+VARIABLE_LENGTH = ("direct.ridges", "loop.models")
+
 PRESETS: dict[str, dict] = {
     "quick": {},
     "paper": {"loop.iterations": 5},

@@ -91,6 +91,9 @@ def default_config() -> ml_collections.ConfigDict:
     return c
 
 
+# tuple fields of any length (every other tuple keeps its default length: mjxcoach.config)
+VARIABLE_LENGTH = ("network.policy_hidden", "network.value_hidden", "population.aims")
+
 PRESETS: dict[str, dict] = {
     # CPU, a few minutes, need not be good.
     "quick": {"ppo.num_envs": 16, "ppo.rollout_length": 32, "ppo.total_env_steps": 16 * 32 * 20,

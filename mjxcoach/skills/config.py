@@ -40,6 +40,9 @@ def default_config() -> ml_collections.ConfigDict:
     return c
 
 
+# tuple fields of any length (every other tuple keeps its default length: mjxcoach.config)
+VARIABLE_LENGTH = ("vqvae.hidden",)
+
 PRESETS = {
     "quick": {"collect.n_serves": 256, "vqvae.num_steps": 1000},
     "paper": {"collect.n_serves": 4096, "vqvae.num_steps": 5000},

@@ -142,6 +142,9 @@ def default_config() -> ml_collections.ConfigDict:
 # mjxcoach.teach.calibration (grid search over the learning_rate x generalisation medians, loss
 # = squared error of the expected eta^2 against the paper's; the module docstring says how);
 # `python -m mjxcoach.teach.calibration --out FILE` reruns it and its check.
+# tuple fields of any length (every other tuple keeps its default length: mjxcoach.config)
+VARIABLE_LENGTH = ("power.per_group", "power.learners", "power.zpdes")
+
 NAMED = {
     "learner.strategy": {
         "fitted_to_paper": {"learner.strategy.learning_rate": (0.3, 0.5),
@@ -182,7 +185,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
             "must be an integer in [1, 8]: rounds per call of the round model, which plays "
             "2^L - 1 rounds for L")
     require_range(c, p, "power.alpha", 1e-6, 0.5)
-    require(all(isinstance(v, str) for v in c.power.learners), "teach.power.learners",
+    require(len(c.power.learners) > 0 and all(isinstance(v, str) for v in c.power.learners),
+            "teach.power.learners",
             c.power.learners, "must be names like 'strategy', 'motor', 'strategy:fitted_to_paper'")
     for variant in c.power.learners:
         model, _, population = variant.partition(":")
@@ -193,7 +197,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
                 c.power.learners, f"{variant!r}: the {model} learner's named populations are "
                 f"{', '.join(named) or 'none'}")
     for setting in c.power.zpdes:
-        require(len(setting) == 4 and all(isinstance(v, int | float) for v in setting),
+        require(isinstance(setting, tuple) and len(setting) == 4
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in setting),
                 "teach.power.zpdes", c.power.zpdes,
                 "must be (zone_size, window, tau, temperature) tuples")
         require(int(setting[1]) % 2 == 0, "teach.power.zpdes", c.power.zpdes,
