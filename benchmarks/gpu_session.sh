@@ -54,6 +54,8 @@
 # PART 32: the power sweep (100,000 replications x both learner theories) and the analytic vs
 #          MJX agreement on 1,024 rounds per learner theory -> $OUT/study_power.json (~5 min;
 #          the wheels need pandas and matplotlib and their dependencies besides the usual)
+# PART 33: the three CSV loaders on 20 MB and 200 MB files against pandas.read_csv (time and
+#          peak memory, CPU only) -> $OUT/loader_scaling.json (~4 min)
 # Done on 2026-12-15: part 13 (13:30, H200), part 20 (15:38, H100), part 26 with ppo_both.py
 # (20:53, H100: part 12 done; flat-optimizer and sgd-unroll combined 2.7 % slower than main),
 # parts 30 and 27 with ppo_value.py and ppo_other.py (23:07, H200: the loop is 80.5 % of the
@@ -206,6 +208,8 @@ case "${1:-1}" in
   32) timeout 400 python3 benchmarks/study_throughput.py --replications 1 1000 \
         --mjx-replications 0 --agreement 1024 --power 100000 --power-chunk 25000 --repeats 2 \
         --json --out "$OUT/study_power.json" 2>&1 | quiet | tee "$OUT/study_power_log.txt" ;;
+  33) timeout 500 python3 benchmarks/loader_scaling.py --sizes 20,200 --dir /tmp --json \
+        --out "$OUT/loader_scaling.json" 2>&1 | quiet | tee "$OUT/loader_log.txt" ;;
   18) EXPERT_TAG=mb4 EXPERT_ARGS="--set rl.ppo.num_minibatches=4" train_expert 220
       ppo_reset1
       MJX_TAG=l1 mjx_study 150 1 ;;

@@ -222,6 +222,34 @@ def test_questionnaire_line_numbers_count_blank_lines(tmp_path):
         q.load(path)
 
 
+@pytest.mark.parametrize("edit, needle", [
+    (None, None),
+    (lambda rows: rows[6].update(sus_2="0_1"), None),  # Python's float reads it; pandas' not
+    (lambda rows: rows[6].update(participant="p1"),
+     "line 8, column 'participant': 'p1' is listed twice (lines 2 and 8)"),
+    (lambda rows: rows[7].update(tlx_mental=" 1e1", sus_3="x"), "line 9, column 'sus_3': 'x'"),
+])
+def test_questionnaires_read_in_chunks_as_in_one_piece(tmp_path, monkeypatch, edit, needle):
+    """Rows parsed 3 at a time (duplicates across chunks, a column of numbers in one chunk and
+    text in the next) give the same answers or the same first error as the file in one piece."""
+    from mjxcoach.teach import study as study_lib
+
+    path = _answers(tmp_path, edit)
+    outcomes = []
+    for rows in (3, 10_000):
+        monkeypatch.setattr(study_lib, "CHUNK_ROWS", rows)
+        try:
+            outcomes.append(q.load(path))
+        except DataError as err:
+            outcomes.append(str(err))
+    if needle is None:
+        pd.testing.assert_frame_equal(outcomes[0], outcomes[1])
+        assert outcomes[0]["sus_2"].dtype == float and len(outcomes[0]) == 8
+        assert outcomes[0]["sus_2"][6] == 1.0
+    else:
+        assert outcomes[0] == outcomes[1] and needle in outcomes[0]
+
+
 def _random_answers(tmp_path, per_group=4, seed=5):
     rng = np.random.default_rng(seed)
     rows = []

@@ -187,6 +187,36 @@ def test_inconsistent_rounds_are_errors_naming_line_and_column(tmp_path, edit, n
     assert needle in str(err.value) and str(err.value).startswith(f"{path}: ")
 
 
+@pytest.mark.parametrize("edit, needle", [
+    (None, None),
+    (_edit(9, round=" +1"), "line 9, column 'round': participant 'random1' has round 1 twice "
+                            "(lines 6 and 9)"),  # across chunks of 3 rows
+    (_edit(13, group="random"), "line 13, column 'group': participant 'partition0' is already "
+                                "in group 'partition'"),
+    (_edit(14, serve_vx="1_0", outcome="2"), "line 14, column 'outcome': '2' must be 0 or 1"),
+    (_edit(7, round="2.0"), "line 7, column 'round': '2.0' must be an integer >= 1"),
+])
+def test_rounds_read_in_chunks_as_in_one_piece(tmp_path, monkeypatch, edit, needle):
+    """Rows checked 3 at a time (the state across chunks: groups, round numbers) give the same
+    table or the same first error as the file in one piece."""
+    frame = _rounds() if edit is None else edit(_rounds())
+    path = tmp_path / "r.csv"
+    frame.to_csv(path, index=False)
+    outcomes = []
+    for rows in (3, 10_000):
+        monkeypatch.setattr(study, "CHUNK_ROWS", rows)
+        try:
+            outcomes.append(study.load_rounds(path))
+        except study.DataError as err:
+            outcomes.append(str(err))
+    if needle is None:
+        pd.testing.assert_frame_equal(outcomes[0], outcomes[1])
+        assert outcomes[0]["round"].tolist() == [1, 2, 3, 4] * 8
+        assert outcomes[0]["serve_vx"].dtype == float and outcomes[0]["outcome"].dtype == int
+    else:
+        assert outcomes[0] == outcomes[1] and needle in outcomes[0], outcomes
+
+
 def test_rounds_line_numbers_count_blank_lines(tmp_path):
     path = tmp_path / "r.csv"
     _rounds().to_csv(path, index=False)

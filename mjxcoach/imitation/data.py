@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxcoach.config import InputError
+from mjxcoach.io.tables import strip_text
 
 TEACHER_CHANNELS = ("teacher_repeat", "teacher_ask", "teacher_hint", "teacher_feedback")
 OBSERVATIONS = ("child_right", "child_wrong", "child_after_right", "child_far")
@@ -113,16 +114,6 @@ def _numeric(column, whole: bool = False) -> bool:
     return pd.api.types.is_integer_dtype(kind) or (not whole and pd.api.types.is_float_dtype(kind))
 
 
-def _strip(column):
-    """``column.str.strip()`` done once per distinct value (a coded column holds few: 0/1, the
-    seconds, the ids), so a large file costs one hashing pass, not a Python call per cell."""
-    import pandas as pd
-
-    codes, values = pd.factorize(column)
-    stripped = np.array([v.strip() for v in values], dtype=object)
-    return pd.Series(stripped[codes] if len(values) else np.array([], object), index=column.index)
-
-
 def _sessions_in_order(child, session, t):
     """The (child, session) keys in order of first appearance and, for each, its row indices
     sorted by t (stable): one sort of all rows, linear in the file but for that sort."""
@@ -175,7 +166,7 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
             raw = df[col].to_numpy()
             ok, on = np.isin(raw, (0, 1)), raw == 1
         else:
-            text = _strip(df[col].astype(str))
+            text = strip_text(df[col].astype(str))
             ok, on = text.isin(("0", "1", "0.0", "1.0")).to_numpy(), text.isin(("1", "1.0"))
         if not ok.all():
             i = int(np.flatnonzero(~ok)[0])
@@ -185,7 +176,7 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
     if _numeric(df["t"]):
         t_num = df["t"].to_numpy(np.float64)
     else:
-        t_num = pd.to_numeric(_strip(df["t"].astype(str)), errors="coerce").to_numpy()
+        t_num = pd.to_numeric(strip_text(df["t"].astype(str)), errors="coerce").to_numpy()
     with np.errstate(invalid="ignore"):  # beyond 2**53 a float has no whole seconds to tell
         bad = ~np.isfinite(t_num) | (np.round(t_num) != t_num) | (np.abs(t_num) > 2.0**53)
     if bad.any():
@@ -194,12 +185,12 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
                         "not a whole number of seconds")
     t = df["t"].to_numpy(np.int64) if _numeric(df["t"], whole=True) else t_num.astype(np.int64)
     for col in ("child_id", "session_id"):
-        empty = (_strip(df[col]) == "").to_numpy()
+        empty = (strip_text(df[col]) == "").to_numpy()
         if empty.any():
             raise DataError(f"{path}: line {line[int(np.flatnonzero(empty)[0])]}, column {col}: "
                             "empty")
-    child = _strip(df["child_id"]).to_numpy()
-    session = _strip(df["session_id"]).to_numpy()
+    child = strip_text(df["child_id"]).to_numpy()
+    session = strip_text(df["session_id"]).to_numpy()
 
     teacher = np.stack([values[c] for c in TEACHER_CHANNELS], -1)
     n_teacher = teacher.sum(-1)

@@ -24,11 +24,12 @@ from __future__ import annotations
 
 import os
 
+import numpy as np
 import pandas as pd
 
 from mjxcoach.teach import stats
 from mjxcoach.teach.config import GROUPS
-from mjxcoach.teach.study import DataError, read_csv_columns, require_groups
+from mjxcoach.teach.study import DataError, iter_csv_columns, require_groups
 
 TLX = ("tlx_mental", "tlx_physical", "tlx_temporal", "tlx_performance", "tlx_effort",
        "tlx_frustration")
@@ -40,43 +41,74 @@ COLUMNS = ("participant", "group", *TLX, *SUS, *MDMT_CAPABILITY)
 SCORES = ("nasa_tlx", "sus", "mdmt_capability")
 
 
-def load(path: os.PathLike) -> pd.DataFrame:
-    """Read and validate the answers CSV; returns it with numeric answer columns."""
-    frame = read_csv_columns(path, COLUMNS)
-    out = {"participant": [], "group": []}
-    out.update({c: [] for c in RANGES})
-    line_of: dict[str, int] = {}
-    for line, rec in zip(frame.index, frame.to_dict("records")):
-        def fail(column, why, line=line):
-            raise DataError(f"{path}: line {line}, column {column!r}: {why}")
+def _check_row(path, line: int, rec: dict, first_line: int | None) -> dict:
+    """One row's answers as numbers, or the DataError naming its line and first bad column.
+    ``first_line``: where this participant was first listed (None: here)."""
+    def fail(column, why):
+        raise DataError(f"{path}: line {line}, column {column!r}: {why}")
 
-        participant = rec["participant"].strip()
-        if not participant:
-            fail("participant", "missing")
-        first = line_of.setdefault(participant, line)
-        if first != line:
-            fail("participant", f"{participant!r} is listed twice (lines {first} and {line}); "
-                                "one row per participant")
-        group = rec["group"].strip()
-        if group not in GROUPS:
-            fail("group", f"{group!r} is not one of {', '.join(GROUPS)}")
-        out["participant"].append(participant)
-        out["group"].append(group)
+    participant = str(rec["participant"]).strip()
+    if not participant:
+        fail("participant", "missing")
+    if first_line is not None and first_line != line:
+        fail("participant", f"{participant!r} is listed twice (lines {first_line} and {line}); "
+                            "one row per participant")
+    group = str(rec["group"]).strip()
+    if group not in GROUPS:
+        fail("group", f"{group!r} is not one of {', '.join(GROUPS)}")
+    values = {}
+    for column, (lo, hi) in RANGES.items():
+        raw = str(rec[column]).strip()
+        if raw == "":
+            fail(column, "missing answer")
+        try:
+            x = float(raw)
+        except ValueError:
+            fail(column, f"{raw!r} is not a number")
+        if not lo <= x <= hi:  # also rejects nan
+            fail(column, f"{raw} is out of range [{lo}, {hi}]")
+        values[column] = x
+    return values
+
+
+def load(path: os.PathLike) -> pd.DataFrame:
+    """Read and validate the answers CSV; returns it with numeric answer columns.
+
+    Each chunk of rows is checked column by column (numbers parsed by the CSV reader where a
+    column is clean); only the rows that fail are checked one by one, to name the first
+    problem, so a large file costs time and memory linear in its size."""
+    parts, first_line = [], {}
+    for frame in iter_csv_columns(path, COLUMNS, numeric=tuple(RANGES)):
+        lines = frame.index.to_numpy()
+        who, group = frame["participant"], frame["group"]
+        ok = (who != "").to_numpy() & group.isin(GROUPS).to_numpy()
+        seen = np.fromiter((p in first_line for p in who.to_numpy(object).tolist()), bool,
+                           len(who))
+        ok &= ~(who.duplicated().to_numpy() | seen)
+        answers = {}
         for column, (lo, hi) in RANGES.items():
-            raw = rec[column].strip()
-            if raw == "":
-                fail(column, "missing answer")
-            try:
-                x = float(raw)
-            except ValueError:
-                fail(column, f"{raw!r} is not a number")
-            if not lo <= x <= hi:  # also rejects nan
-                fail(column, f"{raw} is out of range [{lo}, {hi}]")
-            out[column].append(x)
-    if not out["participant"]:
+            x = frame[column]
+            if not pd.api.types.is_numeric_dtype(x) or pd.api.types.is_bool_dtype(x):
+                x = pd.to_numeric(x.astype(str), errors="coerce")  # stripped already
+            x = np.array(x, dtype=float)  # a copy: the slow path writes into it
+            ok &= (x >= lo) & (x <= hi)  # NaN (not a number, missing) fails
+            answers[column] = x
+        for i in np.flatnonzero(~ok):  # the slow path: name the problem, or accept the row
+            rec = frame.iloc[i].to_dict()
+            earlier = first_line.get(who.iloc[i])
+            if earlier is None:
+                same = np.flatnonzero(who.to_numpy()[:i] == who.iloc[i])
+                earlier = int(lines[same[0]]) if len(same) else None
+            for column, x in _check_row(path, int(lines[i]), rec, earlier).items():
+                answers[column][i] = x
+        first_line.update(zip(who, lines.tolist()))
+        parts.append(pd.DataFrame({"participant": who.to_numpy(object),
+                                   "group": group.to_numpy(object), **answers}))
+    if not parts or not sum(len(p) for p in parts):
         raise DataError(f"{path}: no data rows")
+    out = pd.concat(parts, ignore_index=True)
     require_groups(path, dict(zip(out["participant"], out["group"])))
-    return pd.DataFrame(out)
+    return out
 
 
 def score(answers: pd.DataFrame) -> pd.DataFrame:

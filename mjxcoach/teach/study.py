@@ -46,6 +46,7 @@ import numpy as np
 import pandas as pd
 
 from mjxcoach.config import InputError, require
+from mjxcoach.io.tables import strip_text
 from mjxcoach.sim import analytic
 from mjxcoach.teach import curricula, learners, stats
 from mjxcoach.teach import zpdes as zpdes_lib
@@ -338,33 +339,65 @@ def logs_to_frame(logs: StudyLogs) -> pd.DataFrame:
     return frame[played.ravel()].reset_index(drop=True)
 
 
-def read_csv_columns(path: os.PathLike, columns) -> pd.DataFrame:
-    """A CSV as strings (no NaN conversion), indexed by line number in the file (the header is
-    line 1, as in :mod:`mjxcoach.imitation.data`; blank lines are dropped but counted). Every
-    one of ``columns`` must be present; an unreadable file is a :class:`DataError`."""
+CHUNK_ROWS = 20_000  # rows parsed at a time: a large file costs memory by the chunk
+
+
+def _csv_error(path, error: Exception) -> DataError:
+    """The one-line DataError for what pandas raised reading ``path``."""
+    if isinstance(error, FileNotFoundError):
+        return DataError(f"{path}: no such file")
+    if isinstance(error, UnicodeDecodeError):
+        return DataError(f"{path}: not a UTF-8 text file ({error.reason} at byte {error.start})")
+    if isinstance(error, pd.errors.ParserError):
+        why = " ".join(str(error).split())  # pandas' message may span lines; ours is one line
+        return DataError(f"{path}: not a readable CSV ({why})")
+    return DataError(f"{path}: cannot be read ({getattr(error, 'strerror', None) or error})")
+
+
+def iter_csv_columns(path: os.PathLike, columns, numeric=(), chunk_rows=None):
+    """A CSV's ``columns`` (others are not kept) in frames of ``chunk_rows`` rows (default
+    ``CHUNK_ROWS``), each indexed by line number in the file (the header is line 1, as in
+    :mod:`mjxcoach.imitation.data`; blank lines are dropped but counted). Every cell is a
+    string as written (no NaN conversion), but a column of ``numeric`` that parses as numbers
+    throughout a chunk comes as numbers. Every one of ``columns`` must be present; an
+    unreadable file is a :class:`DataError`."""
+    wanted = set(columns)
     try:
-        frame = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True,
-                            skip_blank_lines=False)
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
+        header = pd.read_csv(path, nrows=0)
     except pd.errors.EmptyDataError:
         raise DataError(f"{path}: empty file; expected a header line with "
                         f"{', '.join(columns)}") from None
-    except UnicodeDecodeError as e:
-        raise DataError(f"{path}: not a UTF-8 text file ({e.reason} at byte {e.start})") from None
-    except pd.errors.ParserError as e:
-        why = " ".join(str(e).split())  # pandas' message may span lines; ours is one line
-        raise DataError(f"{path}: not a readable CSV ({why})") from None
-    except OSError as e:  # a folder, no permission
-        raise DataError(f"{path}: cannot be read ({e.strerror or e})") from None
-    frame.columns = [str(c).strip() for c in frame.columns]
-    missing = [c for c in columns if c not in frame.columns]
+    except (OSError, UnicodeDecodeError, pd.errors.ParserError) as e:
+        raise _csv_error(path, e) from None
+    missing = [c for c in columns if c not in {str(h).strip() for h in header.columns}]
+    text = {h: str for h in header.columns if str(h).strip() not in set(numeric)}
+    options = dict(keep_default_na=False, skipinitialspace=True, skip_blank_lines=False,
+                   usecols=lambda name: str(name).strip() in wanted, dtype=text)
+    try:
+        with pd.read_csv(path, chunksize=chunk_rows or CHUNK_ROWS, **options) as reader:
+            for frame in reader:
+                if missing:  # after the first chunk: an unreadable one says so first
+                    break
+                frame.columns = [str(c).strip() for c in frame.columns]
+                frame.index = frame.index + 2
+                blank = np.ones(len(frame), bool)
+                for name in frame.columns:
+                    if pd.api.types.is_numeric_dtype(frame[name]):  # no cell blank
+                        blank[:] = False
+                    else:
+                        frame[name] = strip_text(frame[name])
+                        blank &= (frame[name] == "").to_numpy()
+                yield frame[~blank]
+    except (OSError, UnicodeDecodeError, pd.errors.ParserError) as e:
+        raise _csv_error(path, e) from None
     if missing:
         raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
                         f"{', '.join(columns)}")
-    frame.index = np.arange(len(frame)) + 2
-    blank = (frame.apply(lambda column: column.str.strip()) == "").all(axis=1)
-    return frame[~blank]
+
+
+def read_csv_columns(path: os.PathLike, columns) -> pd.DataFrame:
+    """The whole of :func:`iter_csv_columns` (as strings) in one frame."""
+    return pd.concat(list(iter_csv_columns(path, columns)))
 
 
 def require_groups(path: os.PathLike, group_of: dict[str, str]) -> None:
@@ -384,6 +417,67 @@ def require_groups(path: os.PathLike, group_of: dict[str, str]) -> None:
                         f"{', '.join(GROUPS)}; {', '.join(short)}")
 
 
+def _check_round(path, line: int, rec: dict, group_of: dict, line_of: dict) -> dict:
+    """One rounds row as values, or the DataError naming its line and first bad column.
+    ``group_of``: participant -> group and ``line_of``: (participant, round) -> line, of the
+    rows so far (this one's entries are added)."""
+    rec = {k: str(v) for k, v in rec.items()}
+
+    def fail(column, why, line=line):
+        raise DataError(f"{path}: line {line}, column {column!r}: {why}")
+
+    participant = rec["participant"].strip()
+    if not participant:
+        fail("participant", "missing")
+    group = rec["group"].strip()
+    if group not in GROUPS:
+        fail("group", f"{group!r} is not one of {', '.join(GROUPS)}")
+    if group_of.setdefault(participant, group) != group:
+        fail("group", f"participant {participant!r} is already in group "
+                      f"{group_of[participant]!r}")
+    stage = rec["stage"].strip()
+    if stage not in STAGES:
+        fail("stage", f"{stage!r} is not one of {', '.join(STAGES)}")
+    number = int(rec["round"]) if re.fullmatch(r"\s*[+-]?\d+\s*", rec["round"]) else -1
+    if number < 1:
+        fail("round", f"{rec['round']!r} must be an integer >= 1")
+    first = line_of.setdefault((participant, number), line)
+    if first != line:
+        fail("round", f"participant {participant!r} has round {number} twice (lines "
+                      f"{first} and {line}); each round number once per participant")
+    values = {}
+    for column in ("serve_vx", "serve_vy"):
+        try:
+            values[column] = float(rec[column])
+        except ValueError:
+            fail(column, f"{rec[column]!r} is not a number")
+        if not np.isfinite(values[column]):
+            fail(column, "must be finite")
+    for column in ("instruction", "outcome"):
+        if rec[column].strip() not in ("0", "1"):
+            fail(column, f"{rec[column]!r} must be 0 or 1")
+        values[column] = int(rec[column])
+    decomposition, _ = curricula.FACTORS[group]
+    skill = rec["skill"].strip()
+    if skill and stage != "training":
+        fail("skill", f"{skill!r} given in the {stage} stage (only training rounds teach)")
+    if skill and group == "random":
+        fail("skill", f"{skill!r} given in the random group, which is taught no skill or "
+                      "bin; must be empty")
+    prefix = "skill" if decomposition else "bin"
+    if skill and not re.fullmatch(prefix + r"\d+", skill):
+        fail("skill", f"{skill!r} in the {group} group: must be empty or {prefix} + a "
+                      f"number, like {prefix}03")
+    if values["instruction"] and not decomposition:
+        fail("instruction", f"1 in the {group} group, which shows no hitting state; "
+                            "must be 0 (only random_skill and play_to_coach instruct)")
+    if values["instruction"] and stage != "training":
+        fail("instruction", f"1 in the {stage} stage; must be 0 (instructions are shown "
+                            "in training rounds only)")
+    return {"participant": participant, "group": group, "stage": stage, "round": number,
+            "skill": skill, **values}
+
+
 def load_rounds(path: os.PathLike) -> pd.DataFrame:
     """Read and validate a rounds CSV (format above); errors name the line and column.
 
@@ -394,81 +488,65 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
     ``play_to_coach`` (the other variants show no hitting state). Each participant is in one
     group, has each round number once, has trial and evaluation rounds, and each group has at
     least ``stats.MIN_PER_GROUP`` participants (:func:`require_groups`).
-    """
-    frame = read_csv_columns(path, ROUND_COLUMNS)
-    if frame.empty:
-        raise DataError(f"{path}: no data rows")
-    out = {c: [] for c in ROUND_COLUMNS}
-    group_of: dict[str, str] = {}
-    line_of: dict[tuple[str, int], int] = {}
-    for line, rec in zip(frame.index, frame.to_dict("records")):
-        def fail(column, why, line=line):
-            raise DataError(f"{path}: line {line}, column {column!r}: {why}")
 
-        participant = rec["participant"].strip()
-        if not participant:
-            fail("participant", "missing")
-        group = rec["group"].strip()
-        if group not in GROUPS:
-            fail("group", f"{group!r} is not one of {', '.join(GROUPS)}")
-        if group_of.setdefault(participant, group) != group:
-            fail("group", f"participant {participant!r} is already in group "
-                          f"{group_of[participant]!r}")
-        stage = rec["stage"].strip()
-        if stage not in STAGES:
-            fail("stage", f"{stage!r} is not one of {', '.join(STAGES)}")
-        try:
-            number = int(rec["round"])
-        except ValueError:
-            number = -1
-        if number < 1:
-            fail("round", f"{rec['round']!r} must be an integer >= 1")
-        first = line_of.setdefault((participant, number), line)
-        if first != line:
-            fail("round", f"participant {participant!r} has round {number} twice (lines "
-                          f"{first} and {line}); each round number once per participant")
-        values = {}
-        for column in ("serve_vx", "serve_vy"):
-            try:
-                values[column] = float(rec[column])
-            except ValueError:
-                fail(column, f"{rec[column]!r} is not a number")
-            if not np.isfinite(values[column]):
-                fail(column, "must be finite")
-        for column in ("instruction", "outcome"):
-            if rec[column].strip() not in ("0", "1"):
-                fail(column, f"{rec[column]!r} must be 0 or 1")
-            values[column] = int(rec[column])
-        decomposition, _ = curricula.FACTORS[group]
-        skill = rec["skill"].strip()
-        if skill and stage != "training":
-            fail("skill", f"{skill!r} given in the {stage} stage (only training rounds teach)")
-        if skill and group == "random":
-            fail("skill", f"{skill!r} given in the random group, which is taught no skill or "
-                          "bin; must be empty")
-        prefix = "skill" if decomposition else "bin"
-        if skill and not re.fullmatch(prefix + r"\d+", skill):
-            fail("skill", f"{skill!r} in the {group} group: must be empty or {prefix} + a "
-                          f"number, like {prefix}03")
-        if values["instruction"] and not decomposition:
-            fail("instruction", f"1 in the {group} group, which shows no hitting state; "
-                                "must be 0 (only random_skill and play_to_coach instruct)")
-        if values["instruction"] and stage != "training":
-            fail("instruction", f"1 in the {stage} stage; must be 0 (instructions are shown "
-                                "in training rounds only)")
-        out["participant"].append(participant)
-        out["group"].append(group)
-        out["stage"].append(stage)
-        out["round"].append(number)
-        out["skill"].append(skill)
-        for column, value in values.items():
-            out[column].append(value)
-    result = pd.DataFrame(out)
-    for participant, rows in result.groupby("participant"):
-        for stage in ("trial", "evaluation"):
-            if not (rows["stage"] == stage).any():
-                raise DataError(f"{path}: participant {participant!r} has no {stage} rounds "
-                                "(improvement = evaluation - trial)")
+    Each chunk of rows is checked column by column; only the rows that fail are checked one by
+    one (:func:`_check_round`), to name the first problem, so a large file costs time and
+    memory linear in its size.
+    """
+    parts, group_of, line_of = [], {}, {}
+    decomposes = {g: curricula.FACTORS[g][0] for g in GROUPS}
+    for frame in iter_csv_columns(path, ROUND_COLUMNS, numeric=("serve_vx", "serve_vy")):
+        lines = frame.index.to_numpy()
+        who, group, stage, skill = (frame[c] for c in ("participant", "group", "stage", "skill"))
+        codes, distinct = pd.factorize(frame["round"])  # few distinct round numbers
+        whole = [int(v) if re.fullmatch(r"[+-]?\d+", v) else -1 for v in distinct]
+        number = np.asarray(whole, np.int64)[codes] if len(whole) else np.zeros(0, np.int64)
+        values = {c: np.array(pd.to_numeric(frame[c], errors="coerce"), dtype=float)
+                  for c in ("serve_vx", "serve_vy")}
+        ok = (who != "").to_numpy() & group.isin(GROUPS).to_numpy() & stage.isin(STAGES).to_numpy()
+        ok &= np.isfinite(values["serve_vx"]) & np.isfinite(values["serve_vy"]) & (number >= 1)
+        for c in ("instruction", "outcome"):
+            ok &= frame[c].isin(("0", "1")).to_numpy()
+            values[c] = (frame[c] == "1").to_numpy(int)
+        decomposition = group.map(decomposes).fillna(False).to_numpy(bool)
+        training = (stage == "training").to_numpy()
+        taught = (skill != "").to_numpy()
+        codes, distinct = pd.factorize(skill)  # few distinct skill names
+        kind = np.asarray([2 if re.fullmatch(r"skill\d+", v) else int(bool(
+            re.fullmatch(r"bin\d+", v))) for v in distinct] or [0])[codes]
+        named = np.where(decomposition, kind == 2, kind == 1)
+        ok &= ~taught | (training & (group != "random").to_numpy() & named)
+        ok &= (values["instruction"] == 0) | (decomposition & training)
+        # across rows: one group per participant, each round number once per participant
+        names, groups = who.to_numpy(object).tolist(), group.to_numpy(object).tolist()
+        ok &= np.fromiter((group_of.setdefault(p, g) == g for p, g in zip(names, groups)), bool,
+                          len(names))
+        ok &= np.fromiter((line_of.setdefault((p, r), n) == n
+                           for p, r, n in zip(names, number.tolist(), lines.tolist())), bool,
+                          len(names))
+        columns = {"participant": who.to_numpy(object), "group": group.to_numpy(object),
+                   "stage": stage.to_numpy(object), "round": number,
+                   "serve_vx": values["serve_vx"], "serve_vy": values["serve_vy"],
+                   "skill": skill.to_numpy(object), "instruction": values["instruction"],
+                   "outcome": values["outcome"]}
+        for i in np.flatnonzero(~ok):  # the slow path: name the problem, or accept the row
+            # (the dicts hold each key's first row, so they read as they did before row i)
+            row = _check_round(path, int(lines[i]), frame.iloc[i].to_dict(), group_of, line_of)
+            for c, v in row.items():
+                columns[c][i] = v
+        parts.append(pd.DataFrame(columns)[list(ROUND_COLUMNS)])
+    result = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
+    if result.empty:
+        raise DataError(f"{path}: no data rows")
+    missing = {}
+    for stage in ("trial", "evaluation"):
+        has = (result["stage"] == stage).groupby(result["participant"]).any()
+        for participant in has.index[~has.to_numpy()]:
+            missing.setdefault(participant, stage)
+    if missing:  # the first participant in sorted order, trial before evaluation
+        participant = sorted(missing)[0]
+        raise DataError(f"{path}: participant {participant!r} has no {missing[participant]} "
+                        "rounds (improvement = evaluation - trial)")
     require_groups(path, group_of)
     return result
 
