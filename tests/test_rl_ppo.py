@@ -232,6 +232,17 @@ def test_resume_after_one_chunk_equals_uninterrupted(tmp_path):
     chex.assert_trees_all_equal(full, resumed)  # same structure, every leaf bit-equal
     assert [r["episode_return"] for r in rec_full] == [
         r["episode_return"] for r in rec_1 + rec_2]
+    # the last checkpoint cut to nothing (a killed write): the resume names it, starts from the
+    # one before, and ends where the uninterrupted run did
+    for f in (tmp_path / "a" / "checkpoints" / "2").rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"")
+    with pytest.warns(UserWarning, match=r"damaged checkpoint .*2 .*resuming from step 1"):
+        again, rec_3 = ppo.fit(trainer, key, open_run_dir(tmp_path / "a", config, resume=True),
+                               resume=True, progress=False)
+    chex.assert_trees_all_equal(full, again)
+    assert [r["chunk"] for r in rec_3] == [1, 1]
+    assert (tmp_path / "a" / "checkpoints-damaged" / "2").is_dir()  # kept, out of the way
 
 
 @pytest.mark.parametrize("override, field", [

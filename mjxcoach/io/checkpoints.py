@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import shutil
 import warnings
 from typing import Any
 
@@ -44,16 +45,24 @@ class Checkpoints:
         """``(step, state)`` of the newest checkpoint that reads back, ``(None, None)`` where
         there is none. A damaged one (a truncated file, a killed write) is named in a warning
         and the one before it is tried; :class:`CheckpointError` where every one is damaged."""
-        damaged = []
+        damaged, steps = [], []
         for step in sorted(self._manager.all_steps(), reverse=True):
             try:
                 state = self.restore(step, like)
             except Exception as e:  # orbax raises several kinds for a damaged checkpoint
                 damaged.append(f"{self.directory / str(step)} ({_first_line(e)})")
+                steps.append(step)
                 continue
-            if damaged:
+            if damaged:  # kept, out of the way: the resumed run saves those steps again
+                aside = self.directory.with_name(self.directory.name + "-damaged")
+                for bad in steps:
+                    target = aside / str(bad)
+                    shutil.rmtree(target, ignore_errors=True)
+                    aside.mkdir(parents=True, exist_ok=True)
+                    shutil.move(str(self.directory / str(bad)), str(target))
+                self._manager.reload()
                 warnings.warn(f"damaged checkpoint {damaged[0]}; resuming from step {step} "
-                              "instead", stacklevel=2)
+                              f"instead (the damaged one moved to {aside})", stacklevel=2)
             return int(step), state
         if damaged:
             raise CheckpointError(f"every checkpoint under {self.directory} is damaged: "
