@@ -9,6 +9,7 @@ import statsmodels.api as sm
 from statsmodels.formula.api import ols
 from statsmodels.stats.multicomp import pairwise_tukeyhsd
 
+from mjxcoach.io import tables
 from mjxcoach.teach import questionnaires as q
 from mjxcoach.teach import stats
 from mjxcoach.teach.config import GROUPS
@@ -232,12 +233,10 @@ def test_questionnaire_line_numbers_count_blank_lines(tmp_path):
 def test_questionnaires_read_in_chunks_as_in_one_piece(tmp_path, monkeypatch, edit, needle):
     """Rows parsed 3 at a time (duplicates across chunks, a column of numbers in one chunk and
     text in the next) give the same answers or the same first error as the file in one piece."""
-    from mjxcoach.teach import study as study_lib
-
     path = _answers(tmp_path, edit)
     outcomes = []
     for rows in (3, 10_000):
-        monkeypatch.setattr(study_lib, "CHUNK_ROWS", rows)
+        monkeypatch.setattr(tables, "CHUNK_ROWS", rows)
         try:
             outcomes.append(q.load(path))
         except DataError as err:

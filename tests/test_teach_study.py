@@ -9,6 +9,7 @@ from linkcheck import broken_links
 
 from mjxcoach import pipeline, sharding
 from mjxcoach.config import ConfigError, get_config
+from mjxcoach.io import tables
 from mjxcoach.io.rundir import open_run_dir
 from mjxcoach.sim import analytic
 from mjxcoach.skills.library import learner_hitting_states, synthetic_library
@@ -204,7 +205,7 @@ def test_rounds_read_in_chunks_as_in_one_piece(tmp_path, monkeypatch, edit, need
     frame.to_csv(path, index=False)
     outcomes = []
     for rows in (3, 10_000):
-        monkeypatch.setattr(study, "CHUNK_ROWS", rows)
+        monkeypatch.setattr(tables, "CHUNK_ROWS", rows)
         try:
             outcomes.append(study.load_rounds(path))
         except study.DataError as err:

@@ -238,7 +238,8 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
         t_act[n, :L] = teacher_action_from_channels(teacher[idx])
         r_act[n, :L] = np.where(values["robot_name"][idx], REPEAT, NONE)
         mask[n, :L] = True
-    child_index = np.array([child_ids.index(k[0]) for k in keys], np.int32)
+    position = {c: i for i, c in enumerate(child_ids)}  # not child_ids.index: O(children)
+    child_index = np.array([position[k[0]] for k in keys], np.int32)
     sessions = Sessions(obs, joint_action(t_act, r_act).astype(np.int32), t_act, r_act, mask,
                         child_index)
     info = LoadInfo(child_ids, tuple(keys), len(df), len(conflicts),

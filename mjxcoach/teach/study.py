@@ -45,8 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from mjxcoach.config import InputError, require
-from mjxcoach.io.tables import strip_text
+from mjxcoach.config import require
+from mjxcoach.io.tables import DataError, iter_csv_columns
 from mjxcoach.sim import analytic
 from mjxcoach.teach import curricula, learners, stats
 from mjxcoach.teach import zpdes as zpdes_lib
@@ -304,10 +304,6 @@ ROUND_COLUMNS = ("participant", "group", "stage", "round", "serve_vx", "serve_vy
                  "instruction", "outcome")
 
 
-class DataError(InputError):
-    """A data file is malformed; the message names the row and column."""
-
-
 def arm_name(arm: int, decomposition: bool) -> str:
     return "" if arm < 0 else (f"skill{arm:02d}" if decomposition else f"bin{arm:02d}")
 
@@ -337,67 +333,6 @@ def logs_to_frame(logs: StudyLogs) -> pd.DataFrame:
         "strike_angle": strike[..., 0].ravel(), "strike_speed": strike[..., 1].ravel(),
     })
     return frame[played.ravel()].reset_index(drop=True)
-
-
-CHUNK_ROWS = 20_000  # rows parsed at a time: a large file costs memory by the chunk
-
-
-def _csv_error(path, error: Exception) -> DataError:
-    """The one-line DataError for what pandas raised reading ``path``."""
-    if isinstance(error, FileNotFoundError):
-        return DataError(f"{path}: no such file")
-    if isinstance(error, UnicodeDecodeError):
-        return DataError(f"{path}: not a UTF-8 text file ({error.reason} at byte {error.start})")
-    if isinstance(error, pd.errors.ParserError):
-        why = " ".join(str(error).split())  # pandas' message may span lines; ours is one line
-        return DataError(f"{path}: not a readable CSV ({why})")
-    return DataError(f"{path}: cannot be read ({getattr(error, 'strerror', None) or error})")
-
-
-def iter_csv_columns(path: os.PathLike, columns, numeric=(), chunk_rows=None):
-    """A CSV's ``columns`` (others are not kept) in frames of ``chunk_rows`` rows (default
-    ``CHUNK_ROWS``), each indexed by line number in the file (the header is line 1, as in
-    :mod:`mjxcoach.imitation.data`; blank lines are dropped but counted). Every cell is a
-    string as written (no NaN conversion), but a column of ``numeric`` that parses as numbers
-    throughout a chunk comes as numbers. Every one of ``columns`` must be present; an
-    unreadable file is a :class:`DataError`."""
-    wanted = set(columns)
-    try:
-        header = pd.read_csv(path, nrows=0)
-    except pd.errors.EmptyDataError:
-        raise DataError(f"{path}: empty file; expected a header line with "
-                        f"{', '.join(columns)}") from None
-    except (OSError, UnicodeDecodeError, pd.errors.ParserError) as e:
-        raise _csv_error(path, e) from None
-    missing = [c for c in columns if c not in {str(h).strip() for h in header.columns}]
-    text = {h: str for h in header.columns if str(h).strip() not in set(numeric)}
-    options = dict(keep_default_na=False, skipinitialspace=True, skip_blank_lines=False,
-                   usecols=lambda name: str(name).strip() in wanted, dtype=text)
-    try:
-        with pd.read_csv(path, chunksize=chunk_rows or CHUNK_ROWS, **options) as reader:
-            for frame in reader:
-                if missing:  # after the first chunk: an unreadable one says so first
-                    break
-                frame.columns = [str(c).strip() for c in frame.columns]
-                frame.index = frame.index + 2
-                blank = np.ones(len(frame), bool)
-                for name in frame.columns:
-                    if pd.api.types.is_numeric_dtype(frame[name]):  # no cell blank
-                        blank[:] = False
-                    else:
-                        frame[name] = strip_text(frame[name])
-                        blank &= (frame[name] == "").to_numpy()
-                yield frame[~blank]
-    except (OSError, UnicodeDecodeError, pd.errors.ParserError) as e:
-        raise _csv_error(path, e) from None
-    if missing:
-        raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
-                        f"{', '.join(columns)}")
-
-
-def read_csv_columns(path: os.PathLike, columns) -> pd.DataFrame:
-    """The whole of :func:`iter_csv_columns` (as strings) in one frame."""
-    return pd.concat(list(iter_csv_columns(path, columns)))
 
 
 def require_groups(path: os.PathLike, group_of: dict[str, str]) -> None:
