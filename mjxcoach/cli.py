@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
             pipeline.run_all(config, path, options)
         else:
             pipeline.run_stage(args.stage, config, path, options)
-    except (RunDirError, pipeline.StageNotReady, config_lib.InputError, FileNotFoundError) as e:
+    except (RunDirError, config_lib.InputError, FileNotFoundError) as e:
         _fail(str(e))
     except NonFiniteError as e:  # a diverged training: what was measured is kept
         print(f"{PROG}: error: {e}; finished work is kept in {path}", file=sys.stderr)

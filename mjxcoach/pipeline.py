@@ -64,10 +64,6 @@ DATA_OPTIONS = {
 FROM_CHECKPOINT = ("expert", "skills")
 
 
-class StageNotReady(RuntimeError):
-    """The stage's package has no ``stage.py`` yet."""
-
-
 @dataclasses.dataclass(frozen=True)
 class StageOptions:
     resume: bool = False
@@ -136,17 +132,7 @@ def _discard_if_empty(run: RunDir) -> None:
 
 
 def _module(stage: str):
-    name = STAGES[stage][0]
-    try:
-        return importlib.import_module(name)
-    except ModuleNotFoundError as e:
-        if e.name == name:
-            raise StageNotReady(f"stage {stage!r} is not implemented yet ({name})") from None
-        raise
-
-
-def available_stages() -> list[str]:
-    return [s for s in ALL_ORDER if importlib.util.find_spec(STAGES[s][0]) is not None]
+    return importlib.import_module(STAGES[stage][0])
 
 
 def run_stage(stage: str, config: ml_collections.ConfigDict, path, options: StageOptions) -> str:
@@ -177,10 +163,10 @@ def _finished_stages(top) -> set[str]:
 
 
 def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> str:
-    """Every implemented stage in order, each in ``path/<stage>``; one combined report.
+    """Every stage in order, each in ``path/<stage>``; one combined report.
 
     The top-level ``metrics.jsonl`` gets one line per stage as it ends: ``stage``, ``status``
-    (done, skipped, failed, interrupted, or kept: with ``options.resume``, a stage that had
+    (done, failed, interrupted, or kept: with ``options.resume``, a stage that had
     finished is not run again), ``elapsed_s``, ``run_dir`` (and ``error``).
     """
     check_options("all", options)
@@ -189,13 +175,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
     start = time.time()
     finished = _finished_stages(top) if options.resume else set()
     for stage in ALL_ORDER:
-        try:
-            module = _module(stage)
-        except StageNotReady as e:
-            sections.append(f"## {stage}\n\nSkipped: {e}.")
-            print(f"[{stage}] skipped: {e}")
-            top.log(stage=stage, status="skipped", elapsed_s=0.0, run_dir=None, error=str(e))
-            continue
+        module = _module(stage)
         sub = top.path / stage
         if stage in finished:  # --resume: a stage that finished keeps its results
             section = (sub / SECTION_FILE).read_text()

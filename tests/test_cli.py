@@ -303,21 +303,19 @@ def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
     for name, fn in (("fake_ok", ok_run), ("fake_bad", bad_run)):
         monkeypatch.setitem(sys.modules, name, types.SimpleNamespace(run=fn))
     monkeypatch.setattr(pipeline, "STAGES", {"one": ("fake_ok", ""), "two": ("fake_ok", ""),
-                                             "gone": ("mjxcoach._no_such_stage", ""),
                                              "three": ("fake_bad", "")})
-    monkeypatch.setattr(pipeline, "ALL_ORDER", ("one", "two", "gone", "three"))
+    monkeypatch.setattr(pipeline, "ALL_ORDER", ("one", "two", "three"))
     config = config_lib.get_config("quick")
     top = tmp_path / "run"
     with pytest.raises(config_lib.InputError, match="bad file"):
         pipeline.run_all(config, top, pipeline.StageOptions())
     records = read_jsonl(top / "metrics.jsonl")
     assert [(r["stage"], r["status"]) for r in records] == [
-        ("one", "done"), ("two", "done"), ("gone", "skipped"), ("three", "failed")]
-    assert [r["run_dir"] for r in records] == [str(top / "one"), str(top / "two"), None,
+        ("one", "done"), ("two", "done"), ("three", "failed")]
+    assert [r["run_dir"] for r in records] == [str(top / "one"), str(top / "two"),
                                                str(top / "three")]
     assert all(isinstance(r["elapsed_s"], float) and r["elapsed_s"] >= 0 for r in records)
-    assert "not implemented" in records[2]["error"]
-    assert records[3]["error"] == "InputError: bad file"
+    assert records[2]["error"] == "InputError: bad file"
     # each stage keeps its own metrics; the second got the first's folder as its input
     assert read_jsonl(top / "one" / "metrics.jsonl") == [{"step": 1}]
     assert seen == {"one": {}, "two": {"one": top / "one"}}
@@ -327,8 +325,8 @@ def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
     monkeypatch.setitem(pipeline.STAGES, "three", ("fake_ok", ""))
     pipeline.run_all(config, top, pipeline.StageOptions(resume=True))
     assert list(seen) == ["three"] and seen["three"] == {"one": top / "one", "two": top / "two"}
-    assert [(r["stage"], r["status"]) for r in read_jsonl(top / "metrics.jsonl")[4:]] == [
-        ("one", "kept"), ("two", "kept"), ("gone", "skipped"), ("three", "done")]
+    assert [(r["stage"], r["status"]) for r in read_jsonl(top / "metrics.jsonl")[3:]] == [
+        ("one", "kept"), ("two", "kept"), ("three", "done")]
     assert (top / "report.md").read_text().count("fine") == 3
 
 

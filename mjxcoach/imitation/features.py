@@ -89,6 +89,3 @@ def push(buffer, x):
     """Shift the online buffer by one second, x = the channels of the second just ended."""
     return jnp.concatenate([x[None], buffer[:-1]], 0)
 
-
-def feature_names(num_scales: int = 16) -> list[str]:
-    return [f"{c}@{w}s" for c in CHANNEL_NAMES for w in range(1, num_scales + 1)]

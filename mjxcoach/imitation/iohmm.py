@@ -137,10 +137,6 @@ def hmm_viterbi(log_initial, log_trans_t, log_likelihoods, mask=None):
     return jnp.concatenate([path[::-1], last[None]]).astype(jnp.int32)
 
 
-def sequence_log_likelihoods(params: HMMParams, observations, kind):
-    return emission_log_likelihoods(params.emission, observations, kind)
-
-
 def _over_sessions(inference, params: HMMParams, observations, action, mask, kind: str):
     """``inference(log_initial, transitions [T, K, K], log_likelihoods [T, K], mask [T])`` on
     each session (the transitions follow that session's actions), vmapped over sessions."""

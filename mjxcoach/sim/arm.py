@@ -61,7 +61,3 @@ def pinv(jac: jax.Array, rtol: float = 1e-3) -> jax.Array:
     inv = jnp.where(keep, 1.0 / jnp.where(keep, lam, 1.0), 0.0)
     return jac.T @ (u * inv) @ u.T
 
-
-def mallet_velocity(q: jax.Array, qd: jax.Array, link_lengths, base_x: float) -> jax.Array:
-    """Mallet centre velocity (vx, vy) for joint velocities ``qd``; single q of shape (3,)."""
-    return jacobian(q, link_lengths, base_x) @ qd

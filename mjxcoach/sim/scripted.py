@@ -162,8 +162,3 @@ def make_arm_policy(env, speed: float = 1.2, bank: int = 0, params: StrikerParam
     """``policy(state) -> action``: the arm strikes every puck toward the goal at ``speed``."""
     return _goal_policy(env, arm_strike_action, speed, bank, params)
 
-
-def strike_targets(puck_xy: jax.Array, speed: float, config, bank: int = 0) -> jax.Array:
-    """Target post-hit velocities aimed at the goal for a batch of hitting points (..., 2)."""
-    return speed * jax.vmap(lambda p: aim_at_goal(p, config, bank))(puck_xy.reshape(-1, 2)
-                                                                     ).reshape(puck_xy.shape)

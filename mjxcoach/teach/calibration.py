@@ -60,9 +60,7 @@ from mjxcoach.teach.config import GROUPS, STRATEGY_FIELDS
 # Section VII-A, in stats.EFFECTS order (decomposition, bandit, decomposition:bandit); F(1, 24).
 PAPER_ETA2 = np.array([0.146, 0.035, 0.100])
 PAPER_F = np.array([4.858, 1.151, 3.338])
-PAPER_P = np.array([0.037, 0.294, 0.080])
 PAPER_PARTICIPANTS = 28
-PAPER_D = 2 * np.sqrt(PAPER_F / PAPER_PARTICIPANTS)  # |d| = 0.833 (reported), 0.405, 0.691
 
 # Which cells (GROUPS order: random, partition, random_skill, play_to_coach) form the "+" half
 # of each effect's contrast; the other two form the "-" half.
@@ -204,14 +202,6 @@ def grid(base: learners.Population, **values) -> learners.Population:
     names = list(values)
     combos = np.array(list(itertools.product(*(values[k] for k in names))), np.float32)
     return _broadcast(base, len(combos), {k: combos[:, i] for i, k in enumerate(names)})
-
-
-def random_candidates(key, base: learners.Population, num: int, **ranges) -> learners.Population:
-    """``num`` candidates with medians uniform in ``ranges`` (``trust=(0.5, 0.99), ...``)."""
-    keys = jax.random.split(key, len(ranges))
-    medians = {k: jax.random.uniform(sub, (num,), minval=lo, maxval=hi)
-               for sub, (k, (lo, hi)) in zip(keys, ranges.items())}
-    return _broadcast(base, num, medians)
 
 
 def search(estimate, key, candidates: learners.Population, replications: int,

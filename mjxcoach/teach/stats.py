@@ -62,7 +62,6 @@ def _no_variance(mse, values):
 # Participants per group that real data must have: 1 per cell and N > 4 make the ANOVA
 # estimable, but a group of 1 has no sd (Cohen's d, error bars), so 2.
 MIN_PER_GROUP = 2
-FACTOR_LEVELS = {"decomposition": ("random", "partition"), "bandit": ("random", "random_skill")}
 
 
 def factors(groups) -> tuple[np.ndarray, np.ndarray]:
