@@ -42,16 +42,16 @@ COLUMNS = ("participant", "group", *TLX, *SUS, *MDMT_CAPABILITY)
 SCORES = ("nasa_tlx", "sus", "mdmt_capability")
 
 
-def _check_row(path, line: int, rec: dict, first_line: int | None) -> dict:
+def _check_row(path, line: int, rec: dict, first_line: int) -> dict:
     """One row's answers as numbers, or the DataError naming its line and first bad column.
-    ``first_line``: where this participant was first listed (None: here)."""
+    ``first_line``: where this participant was first listed (``line``: here)."""
     def fail(column, why):
         raise DataError(f"{path}: line {line}, column {column!r}: {why}")
 
     participant = str(rec["participant"]).strip()
     if not participant:
         fail("participant", "missing")
-    if first_line is not None and first_line != line:
+    if first_line != line:
         fail("participant", f"{participant!r} is listed twice (lines {first_line} and {line}); "
                             "one row per participant")
     group = str(rec["group"]).strip()
@@ -78,14 +78,14 @@ def load(path: os.PathLike) -> pd.DataFrame:
     Each chunk of rows is checked column by column (numbers parsed by the CSV reader where a
     column is clean); only the rows that fail are checked one by one, to name the first
     problem, so a large file costs time and memory linear in its size."""
-    parts, first_line = [], {}
+    parts, line_of = [], {}  # participant -> the line it is first listed on
     for frame in iter_csv_columns(path, COLUMNS, numeric=tuple(RANGES)):
         lines = frame.index.to_numpy()
         who, group = frame["participant"], frame["group"]
-        ok = (who != "").to_numpy() & group.isin(GROUPS).to_numpy()
-        seen = np.fromiter((p in first_line for p in who.to_numpy(object).tolist()), bool,
-                           len(who))
-        ok &= ~(who.duplicated().to_numpy() | seen)
+        first = np.fromiter((line_of.setdefault(p, n) for p, n in
+                             zip(who.to_numpy(object).tolist(), lines.tolist())), np.int64,
+                            len(who))
+        ok = (who != "").to_numpy() & group.isin(GROUPS).to_numpy() & (first == lines)
         answers = {}
         for column, (lo, hi) in RANGES.items():
             x = frame[column]
@@ -96,16 +96,11 @@ def load(path: os.PathLike) -> pd.DataFrame:
             answers[column] = x
         for i in np.flatnonzero(~ok):  # the slow path: name the problem, or accept the row
             rec = frame.iloc[i].to_dict()
-            earlier = first_line.get(who.iloc[i])
-            if earlier is None:
-                same = np.flatnonzero(who.to_numpy()[:i] == who.iloc[i])
-                earlier = int(lines[same[0]]) if len(same) else None
-            for column, x in _check_row(path, int(lines[i]), rec, earlier).items():
+            for column, x in _check_row(path, int(lines[i]), rec, int(first[i])).items():
                 answers[column][i] = x
-        first_line.update(zip(who, lines.tolist()))
         parts.append(pd.DataFrame({"participant": who.to_numpy(object),
                                    "group": group.to_numpy(object), **answers}))
-    if not parts or not sum(len(p) for p in parts):
+    if not sum(len(p) for p in parts):
         raise DataError(f"{path}: no data rows")
     out = pd.concat(parts, ignore_index=True)
     require_groups(path, dict(zip(out["participant"], out["group"])))
