@@ -55,11 +55,10 @@ class Checkpoints:
                 continue
             if damaged:  # kept, out of the way: the resumed run saves those steps again
                 aside = self.directory.with_name(self.directory.name + "-damaged")
+                aside.mkdir(parents=True, exist_ok=True)
                 for bad in steps:
-                    target = aside / str(bad)
-                    shutil.rmtree(target, ignore_errors=True)
-                    aside.mkdir(parents=True, exist_ok=True)
-                    shutil.move(str(self.directory / str(bad)), str(target))
+                    shutil.rmtree(aside / str(bad), ignore_errors=True)
+                    shutil.move(str(self.directory / str(bad)), str(aside / str(bad)))
                 self._manager.reload()
                 warnings.warn(f"damaged checkpoint {damaged[0]}; resuming from step {step} "
                               f"instead (the damaged one moved to {aside})", stacklevel=2)
