@@ -1,0 +1,142 @@
+"""Write ``BENCHMARKS.md`` from the kept rows (``benchmarks/results/<benchmark>.jsonl``).
+
+One table of the latest finished run per benchmark and device, the target and whether it is
+met, then what bounds each target not met, how to reproduce every line, and the latest runs
+that did not finish. The file is this script's output only: edit the suite or the rows, never
+the file.
+
+    python benchmarks/report.py            # rewrite BENCHMARKS.md
+    python benchmarks/report.py --check    # exit 1 where BENCHMARKS.md is not what it writes
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import suite as suite_lib  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+TARGET = ROOT / "BENCHMARKS.md"
+CLASS_ORDER = {"gpu": 0, "multi": 1, "cpu": 2}
+
+HEADER = """# Benchmarks
+
+Written by `python benchmarks/report.py` from the rows in `benchmarks/results/<benchmark>.jsonl`
+(one line per run: commit, device, versions, date, the script's rows); run the suite with
+`python benchmarks/run.py --suite cpu|gpu|multi [--only NAME]`, then the report. Every benchmark
+runs its competitor in the same process, so each ratio is within one run. Absolute times count
+only from a GPU machine: a CPU line gives ratios and figures that are not times, and a target
+that is a time is not judged there (—). The suite, its sizes, targets and time limits are
+declared in `benchmarks/suite.py`.
+"""
+
+
+def read(results: pathlib.Path = RESULTS) -> list[dict]:
+    records = []
+    for path in sorted(results.glob("*.jsonl")):
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if line.strip():
+                try:
+                    records.append(json.loads(line))
+                except json.JSONDecodeError as e:
+                    raise SystemExit(f"{path}:{n}: not a JSON line ({e.msg})") from None
+    return records
+
+
+def latest(records: list[dict]) -> tuple[dict, dict]:
+    """({(benchmark, device): latest ok record}, {(benchmark, device): a later unfinished one})."""
+    done, unfinished = {}, {}
+    for r in sorted(records, key=lambda r: r["date"]):
+        key = (r["benchmark"], r["device"])
+        if r["status"] == "ok":
+            done[key] = r
+            unfinished.pop(key, None)
+        else:
+            unfinished[key] = r
+    return done, unfinished
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|") if text else ""
+
+
+def _run_words(r: dict) -> str:
+    commit = f"`{r['commit']}`" if r.get("commit") else "commit unknown"
+    dirty = {True: ", uncommitted changes", None: ", tree state unknown"}.get(r.get("dirty"), "")
+    ref = f", ref `{r['ref']}`" if r.get("ref") else ""
+    return f"{r['date'][:10]}, {commit}{dirty}{ref}"
+
+
+def _met(met) -> str:
+    return {True: "**met**", False: "**not met**", None: "—"}[met]
+
+
+def render(records: list[dict]) -> str:
+    done, unfinished = latest(records)
+    order = {b.name: i for i, b in enumerate(suite_lib.SUITE)}
+    unknown = sorted({k[0] for k in done} - set(order))
+    if unknown:
+        raise SystemExit(f"rows of benchmarks not in the suite: {', '.join(unknown)}")
+    keys = sorted(done, key=lambda k: (order[k[0]], CLASS_ORDER[done[k]["suite"]], k[1]))
+    out = [HEADER, "## Latest results", "",
+           "| benchmark | device | ours | competitor (same run) | ratio | target | met | run |",
+           "|---|---|---|---|---|---|---|---|"]
+    missed = []
+    for key in keys:
+        r, bench = done[key], suite_lib.BY_NAME[key[0]]
+        line = bench.line(r["rows"], r["suite"])
+        if line.met is False:
+            missed.append((bench, r))
+        out.append(f"| {bench.title} | {r['device']} | {_cell(line.ours)} | "
+                   f"{_cell(line.competitor)} | {_cell(line.ratio)} | {_cell(bench.target)} | "
+                   f"{_met(line.met)} | {_run_words(r)} |")
+    out += ["", "## What bounds the targets not met", ""]
+    for bench, r in missed:
+        out.append(f"* **{bench.title}** ({r['device']}): "
+                   + (bench.limits or "not yet explained") + ".")
+    if not missed:
+        out.append("Every judged target is met.")
+    out += ["", "## Reproduce", "",
+            "| benchmark | suite | command (what `run.py` runs) | time limit |",
+            "|---|---|---|---|"]
+    for bench in suite_lib.SUITE:
+        for cls in suite_lib.CLASSES:
+            if cls in bench.args:
+                out.append(f"| {bench.name} | {cls} | `{' '.join(bench.command(cls))}` | "
+                           f"{bench.limit_s[cls]} s |")
+    noted = [k for k in keys if done[k].get("note")]
+    if noted:
+        out += ["", "## Notes on these runs", ""]
+        for key in noted:
+            out.append(f"* **{suite_lib.BY_NAME[key[0]].title}** ({key[1]}): "
+                       f"{done[key]['note']}")
+    if unfinished:
+        out += ["", "## Latest runs that did not finish", ""]
+        for key in sorted(unfinished, key=lambda k: (order.get(k[0], 99), k[1])):
+            r = unfinished[key]
+            out.append(f"* {key[0]} on {r['device']}: {r['status']} ({_run_words(r)})")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="compare, do not write")
+    ap.add_argument("--results", default=str(RESULTS))
+    args = ap.parse_args(argv)
+    text = render(read(pathlib.Path(args.results)))
+    if args.check:
+        if TARGET.read_text() != text:
+            raise SystemExit("BENCHMARKS.md is not what benchmarks/report.py writes from the "
+                             "rows; run `python benchmarks/report.py`")
+        return
+    TARGET.write_text(text)
+    print(f"wrote {TARGET}")
+
+
+if __name__ == "__main__":
+    main()

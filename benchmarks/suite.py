@@ -1,0 +1,343 @@
+"""The declared benchmark suite: what each benchmark runs, at which sizes per device class, its
+target, its time limit, and how its raw rows read as one line of ``BENCHMARKS.md``.
+
+A device class is ``cpu`` (no accelerator), ``gpu`` (one GPU) or ``multi`` (several GPUs of one
+host). A benchmark runs on a class only where it declares arguments for it. Every benchmark is a
+script that runs its competitor in the same process and writes its rows as JSON to ``--out``;
+``benchmarks/run.py`` runs them and keeps the rows, ``benchmarks/report.py`` writes the report.
+
+Absolute times count only on an accelerator's machine: on the ``cpu`` class a line gives the
+ratios and the figures that are not times, and a target that is a time is not judged there.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+
+CLASSES = ("cpu", "gpu", "multi")
+TOLERANCE = 0.01  # rl.constraints.tolerance: a violation above it counts
+
+
+@dataclasses.dataclass(frozen=True)
+class Line:
+    """One benchmark's run as the report shows it; ``met`` is None where no target applies."""
+
+    ours: str
+    competitor: str = ""
+    ratio: str = ""
+    met: bool | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Benchmark:
+    name: str
+    title: str
+    script: str  # relative to the repository root
+    args: Mapping[str, Sequence[str]]  # per device class; a class missing is not run there
+    limit_s: Mapping[str, int]  # the longest a run may take, per device class
+    target: str
+    line: Callable[[list[dict], str], Line]  # (rows, device class) -> the report's line
+    limits: str = ""  # what bounds the figure where the target is missed
+
+    def command(self, cls: str) -> list[str]:
+        return ["python", self.script, *self.args[cls]]
+
+
+# ------------------------------------------------------------------------------- formatting
+
+
+def si(x: float) -> str:
+    """3.53e6 -> '3.53 M', 9.66e5 -> '966k', 41.5 -> '41.5'."""
+    for scale, unit in ((1e9, " G"), (1e6, " M"), (1e3, "k")):
+        if abs(x) >= scale:
+            v = x / scale
+            return f"{v:.3g}{unit}" if v < 100 else f"{v:.0f}{unit}"
+    return f"{x:.3g}"
+
+
+def times(x: float) -> str:
+    """A ratio: 16,012 -> '16,012×', 3.3 -> '3.3×'."""
+    return f"{x:,.0f}×" if x >= 100 else f"{x:.3g}×"
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+def _commas(numbers) -> str:
+    return ", ".join(f"{n:,}" for n in numbers)
+
+
+def _pick(rows, **match):
+    return [r for r in rows if all(r.get(k) == v for k, v in match.items())]
+
+
+# --------------------------------------------------------------------------------- the lines
+
+
+def sim_line(rows, cls):
+    best = max(rows, key=lambda r: r["physics_steps_per_s"])
+    rate, ratio = best["physics_steps_per_s"], best["ratio_vs_cpu_mujoco"]
+    threads = best.get("cpu_threads")
+    if cls == "cpu":
+        return Line(f"MJX at batches {_commas(r['batch'] for r in rows)}, the best at "
+                    f"{best['batch']:,}", f"C MuJoCo, {threads} threads",
+                    f"{ratio:.2f}×")
+    return Line(f"**{si(rate)} physics steps/s** at batch {best['batch']:,} "
+                f"({si(best['env_steps_per_s'])} env steps/s), compile {best['compile_s']:.1f} s",
+                f"C MuJoCo, {threads} threads: {si(best['cpu_mujoco_physics_steps_per_s'])} /s",
+                f"**{ratio:.1f}×**", rate >= 20e6 and ratio >= 10)
+
+
+def _numpy_seconds_per_study(rows):
+    ref = _pick(rows, model="numpy")[0]
+    return ref["seconds"] / ref["replications"], ref["participant_rounds_per_s"]
+
+
+def study_line(rows, cls):
+    per_study, _ = _numpy_seconds_per_study(rows)
+    runs = sorted(_pick(rows, model="analytic"), key=lambda r: r["replications"])
+    parts, ratios = [], []
+    for r in runs:
+        speedup = per_study * r["replications"] / r["seconds"]
+        ratios.append(f"{times(speedup)} ({r['replications']:,})")
+        parts.append(f"{r['replications']:,}: {r['seconds']:.3f} s")
+    big = runs[-1]
+    ratio = per_study * big["replications"] / big["seconds"]
+    if cls == "cpu":
+        return Line(f"replications {_commas(r['replications'] for r in runs)}",
+                    "NumPy + Python loop", ", ".join(ratios))
+    return Line(f"**{parts[-1]}** after a {big['compile_s']:.1f} s compile; "
+                + "; ".join(parts[:-1]), f"NumPy + Python loop: {per_study:.2f} s a study",
+                ", ".join(ratios),
+                big["replications"] >= 1000 and big["seconds"] < 60 and ratio >= 100)
+
+
+def study_mjx_line(rows, cls):
+    per_study, _ = _numpy_seconds_per_study(rows)
+    r = max(_pick(rows, model="mjx"), key=lambda r: r.get("lookahead", 1))
+    look = r.get("lookahead", 1)
+    if cls == "cpu":
+        return Line(f"1 replication, lookahead {look}", "NumPy loop (analytic rounds)",
+                    times(per_study / r["seconds"]))
+    return Line(f"**{r['seconds']:.1f} s**, lookahead {look}, after a {r['compile_s']:.1f} s "
+                f"compile ({r['participant_rounds_per_s']:.3g} participant-rounds/s)",
+                f"NumPy loop (analytic rounds): {per_study:.2f} s", "", r["seconds"] < 60)
+
+
+def study_power_line(rows, cls):
+    _, numpy_rate = _numpy_seconds_per_study(rows)
+    agree = _pick(rows, model="agreement")
+    theories = [a for a in agree if a.get("learner") not in (None, "random")]
+    words = ", ".join(f"{a.get('learner', 'learner-like')} {pct(a['agreement'])}" for a in agree)
+    agreed = bool(theories) and all(a["agreement"] >= 0.95 for a in theories)
+    power = _pick(rows, model="power")
+    p = power[0]
+    ratio = times(p["participant_rounds_per_s"] / numpy_rate)
+    what = f"{p['replications']:,} replications × {len(p['learners'])} learner theories"
+    agreement = f"; analytic vs MJX agreement ({agree[0]['rounds']:,} rounds each): {words}" \
+        if agree else ""
+    if cls == "cpu":
+        return Line(what + agreement, "NumPy loop", ratio, agreed if agree else None)
+    return Line(f"{what}: **{p['seconds']:.1f} s** after a {p['compile_s']:.1f} s compile"
+                + agreement, f"NumPy loop: {si(numpy_rate)} participant-rounds/s", ratio,
+                p["replications"] >= 100_000 and p["seconds"] <= 60 and agreed)
+
+
+def expert_line(rows, cls):
+    r = rows[0]
+    held = r["held_out"]
+    success = " / ".join(pct(h["success_rate"]) for h in held.values())
+    worst = max(h["max_violation"] for h in held.values())
+    serves = min(h["n_serves"] for h in held.values())
+    ok = all(h["success_rate"] >= 0.95 for h in held.values()) and worst <= TOLERANCE
+    quality = (f"held-out success {' / '.join(held)}: **{success}** of {serves:,} serves, "
+               f"max violation {worst:.3g}")
+    if cls == "cpu":
+        return Line(quality, met=ok)
+    return Line(f"{r['members']} experts, {si(r['env_steps_per_member'])} env steps each: "
+                f"**{r['population_train_wall_s']:.0f} s** "
+                f"({si(r['train_env_steps_per_s_after_compile'])} env steps/s); " + quality,
+                met=ok and r["population_train_wall_s"] <= 300)
+
+
+def _method(rows, name, **match):
+    found = _pick(rows, method=name, **match)
+    return found[0] if found else None
+
+
+def ppo_share_line(rows, cls):
+    raw = _method(rows, "raw_atacom_env")
+    ours = [r for r in _pick(rows, method="ours_atacom") if r.get("reset_every", 32) == 32]
+    share = ours[0]["steps_per_s"] / raw["steps_per_s"]
+    if cls == "cpu":
+        return Line(f"{raw['num_envs']:,} envs", "the raw ATACOM env, same batch",
+                    f"{pct(share)} of raw")
+    return Line(f"**{si(ours[0]['steps_per_s'])} env steps/s** at {raw['num_envs']:,} envs",
+                f"the raw ATACOM env: {si(raw['steps_per_s'])} /s", f"**{pct(share)}** of raw",
+                share >= 0.70)
+
+
+def expert_vs_brax_line(rows, cls):
+    ours, brax = _method(rows, "ours_atacom"), _method(rows, "brax_no_atacom")
+
+    def quality(r):
+        return (f"max violation {r['max_violation']:.2g}, {pct(r['violation_rate'])} of serves "
+                f"violate, success {pct(r['success_rate'])}")
+
+    ratio = f"{ours['steps_per_s'] / brax['steps_per_s']:.2f}× brax's steps/s"
+    if cls == "cpu":
+        return Line(f"ours + ATACOM: {quality(ours)}", f"brax PPO, no ATACOM: {quality(brax)}",
+                    ratio)
+    return Line(f"ours + ATACOM: **{si(ours['steps_per_s'])} steps/s**; {quality(ours)}",
+                f"brax PPO, no ATACOM: {si(brax['steps_per_s'])} steps/s; {quality(brax)}",
+                ratio)
+
+
+def imitation_reference_line(rows, cls):
+    ours = next(r for r in rows if r["side"] == "jax")
+    ref = next(r for r in rows if r["side"].startswith("reference"))
+    speedup = ref["seconds"] / ours["seconds"]
+    check = (f"the same feature selection: {ref['same_selection']}; largest probability "
+             f"difference {ref['max_prob_diff_direct']:.2g} direct, "
+             f"{ref['max_prob_diff_indirect']:.2g} indirect")
+    if cls == "cpu":
+        return Line(check, "scikit-learn + NumPy-loop HMM", f"**{speedup:.1f}×**",
+                    speedup >= 10)
+    return Line(f"**{ours['seconds']:.2f} s** after a {ours['compile_and_first_s']:.1f} s compile;"
+                f" {check}", f"scikit-learn + NumPy-loop HMM: {ref['seconds']:.1f} s",
+                f"**{speedup:.1f}×**", speedup >= 10)
+
+
+def imitation_sweep_line(rows, cls):
+    sweep = next(r for r in rows if r["side"].startswith("jax sweep"))
+    n = int(sweep["side"].rsplit("x", 1)[1])
+    if cls == "cpu":
+        return Line(f"{n:,} cohorts in one batched call")
+    return Line(f"{n:,} cohorts in one batched call: **{sweep['seconds']:.1f} s** "
+                f"({sweep['cohorts_per_s']:.1f} cohorts/s) after a {sweep['compile_s']:.1f} s "
+                f"compile", met=n >= 1000)
+
+
+def loaders_line(rows, cls):
+    size = max(r["file_mb"] for r in rows)
+    big = [r for r in rows if r["file_mb"] >= 0.9 * size]
+    kinds = ", ".join(r["kind"] for r in big)
+    memory = ", ".join(f"{r['loader']['peak_per_file']:.1f}×" for r in big)
+    times = ", ".join(f"{r['time_ratio']:.1f}×" for r in big)
+    small_memory = all(r["loader"]["peak_per_file"] <= 10 for r in big)
+    sessions = next((r for r in big if r["kind"] == "sessions"), None)
+    lo = min(r["file_mb"] for r in big)
+    words = f"{kinds} at {lo:.0f}–{size:.0f} MB: peak memory {memory} the file"
+    if cls == "cpu":
+        return Line(words, "`pandas.read_csv` (parsing only)", f"time {times} read_csv's",
+                    small_memory if size >= 100 else None)
+    seconds = ", ".join(f"{r['loader']['seconds']:.1f} s" for r in big)
+    fast = sessions is not None and size >= 190 and sessions["loader"]["seconds"] < 60
+    return Line(f"{words}; {seconds}", "`pandas.read_csv` (parsing only)",
+                f"time {times} read_csv's", fast and small_memory)
+
+
+def scaling_line(rows, cls):
+    by = {}
+    for r in rows:
+        by.setdefault(r["workload"], []).append(r)
+    parts, ok = [], True
+    for workload, rs in by.items():
+        parts.append(f"{workload}: " + ", ".join(f"{r['devices']} → {pct(r['efficiency'])}"
+                                                 for r in rs))
+        four = [r for r in rs if r["devices"] == 4]
+        if workload in ("sim", "study"):
+            ok = ok and bool(four) and four[0]["efficiency"] >= 0.85
+    return Line("; ".join(parts), "1 device of the same host", "", ok)
+
+
+# --------------------------------------------------------------------------------- the suite
+
+SUITE: tuple[Benchmark, ...] = (
+    Benchmark(
+        "sim_throughput", "simulator: physics steps/s", "benchmarks/sim_throughput.py",
+        {"cpu": ("--batches", "32,128,512"), "gpu": ("--batches", "4096,65536,262144")},
+        {"cpu": 300, "gpu": 150},
+        "≥ 20 M physics steps/s at the best batch and ≥ 10× C MuJoCo on all the host's threads",
+        sim_line),
+    Benchmark(
+        "study_throughput", "study: analytic rounds, replications of the 28-participant study",
+        "benchmarks/study_throughput.py",
+        {"cpu": ("--replications", "1", "10", "--skip-mjx", "--agreement", "0"),
+         "gpu": ("--replications", "1", "100", "1000", "--skip-mjx", "--agreement", "0")},
+        {"cpu": 300, "gpu": 150},
+        "1,000 replications < 60 s after compilation and ≥ 100× the NumPy loop", study_line),
+    Benchmark(
+        "study_mjx", "study: one replication with MJX rounds", "benchmarks/study_throughput.py",
+        {"gpu": ("--replications", "1", "--mjx-replications", "1", "--mjx-lookahead", "4",
+                 "--agreement", "0", "--repeats", "1")},
+        {"gpu": 300},
+        "one replication < 60 s", study_mjx_line,
+        limits="185 rounds in sequence, each an MJX rollout: the time is the number of "
+               "sequential physics steps times MJX's per-step latency, whatever the batch "
+               "(`teach.rounds.lookahead` plays several rounds per call)"),
+    Benchmark(
+        "study_power", "study: the power sweep over both learner theories, and analytic vs "
+        "MJX round outcomes per theory", "benchmarks/study_throughput.py",
+        {"cpu": ("--replications", "1", "--mjx-replications", "0", "--agreement", "128",
+                 "--power", "100", "--power-chunk", "50", "--repeats", "1"),
+         "gpu": ("--replications", "1", "--mjx-replications", "0", "--agreement", "1024",
+                 "--power", "100000", "--power-chunk", "25000", "--repeats", "2")},
+        {"cpu": 600, "gpu": 400},
+        "100,000 replications × both theories ≤ 60 s; ≥ 95 % of each theory's rounds end the "
+        "same with analytic and MJX rounds", study_power_line),
+    Benchmark(
+        "train_expert", "expert: `train.py expert --preset paper` (the population)",
+        "benchmarks/train_expert.py", {"gpu": ("--preset", "paper")}, {"gpu": 580},
+        "each shot family ≥ 95 % of 1,000 held-out serves into the goal, no violation above "
+        "tolerance, the population ≤ 5 min", expert_line),
+    Benchmark(
+        "ppo_share", "expert: the PPO loop against the raw ATACOM env, paper sizes, 8 updates",
+        "benchmarks/expert_vs_brax.py",
+        {"cpu": ("--preset", "paper", "--num-envs", "256", "--minibatches", "16", "--steps",
+                 "49152", "--updates-per-chunk", "2", "--eval-serves", "16", "--skip", "brax"),
+         "gpu": ("--preset", "paper", "--num-envs", "4096", "--minibatches", "16", "--steps",
+                 "1048576", "--eval-serves", "64", "--skip", "brax")},
+        {"cpu": 600, "gpu": 150},
+        "the training loop ≥ 70 % of the raw env's env steps/s at the same batch",
+        ppo_share_line,
+        limits="the 4 epochs × 16 minibatches of SGD (64 sequential optimiser steps), GAE and "
+               "the policy's forward passes in the rollout"),
+    Benchmark(
+        "expert_vs_brax", "expert: ours + ATACOM against brax PPO, same envs and step budget",
+        "benchmarks/expert_vs_brax.py",
+        {"cpu": (), "gpu": ("--preset", "paper", "--num-envs", "4096", "--minibatches", "16",
+                            "--steps", "1048576", "--eval-serves", "256")},
+        {"cpu": 600, "gpu": 300},
+        "none (a throughput and constraint comparison, not a quality one)",
+        expert_vs_brax_line),
+    Benchmark(
+        "imitation_reference", "imitation: the full evaluation of the 8-child cohort",
+        "benchmarks/imitation_speed.py", {"cpu": ("--repeats", "1"), "gpu": ("--repeats", "1")},
+        {"cpu": 600, "gpu": 240},
+        "≥ 10× the scikit-learn + NumPy-loop reference, the same feature selection",
+        imitation_reference_line),
+    Benchmark(
+        "imitation_sweep", "imitation: simulated cohorts in one batched call",
+        "benchmarks/imitation_speed.py",
+        {"gpu": ("--no-reference", "--cohorts", "1000", "--cohort-batch", "50", "--repeats",
+                 "1")},
+        {"gpu": 300},
+        "the 1,000-cohort sweep in one batched call", imitation_sweep_line),
+    Benchmark(
+        "loaders", "data: the three CSV loaders on large valid files",
+        "benchmarks/loader_scaling.py",
+        {"cpu": ("--sizes", "20,200"), "gpu": ("--sizes", "20,200")},
+        {"cpu": 600, "gpu": 500},
+        "a 200 MB coded-sessions file in under a minute; peak memory ≤ 10× the file",
+        loaders_line),
+    Benchmark(
+        "scaling", "scaling: the same batched work on 1, 2, 4 (8) GPUs of one host",
+        "benchmarks/scaling.py", {"multi": ()}, {"multi": 600},
+        "≥ 85 % weak-scaling efficiency from 1 to 4 GPUs for the sim and the study",
+        scaling_line),
+)
+
+BY_NAME = {b.name: b for b in SUITE}
