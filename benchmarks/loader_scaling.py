@@ -124,13 +124,14 @@ def _child(imports: str, call: str) -> tuple[float, int]:
 def measure(kind: str, path: pathlib.Path) -> dict:
     size = path.stat().st_size
     row = {"kind": kind, "file_mb": round(size / 1e6, 1)}
+    raw = {}
     for who, call in (("loader", f"load({str(path)!r})"),
                       ("read_csv", f"pd.read_csv({str(path)!r})")):
-        seconds, kb = _child(LOADERS[kind], call)
+        seconds, kb = raw[who] = _child(LOADERS[kind], call)
         extra_mb = max(kb, 0) / 1e3
         row[who] = {"seconds": round(seconds, 2), "mb_per_s": round(size / 1e6 / seconds, 1),
                     "peak_mb": round(extra_mb, 0), "peak_per_file": round(extra_mb * 1e6 / size, 2)}
-    row["time_ratio"] = round(row["loader"]["seconds"] / row["read_csv"]["seconds"], 2)
+    row["time_ratio"] = round(raw["loader"][0] / raw["read_csv"][0], 2)  # unrounded times
     row["memory_ratio"] = round(row["loader"]["peak_mb"] / max(row["read_csv"]["peak_mb"], 1), 2)
     return row
 

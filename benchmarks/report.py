@@ -2,11 +2,11 @@
 
 One table of the latest finished run per benchmark and device, the target and whether it is
 met, then what bounds each target not met, how to reproduce every line, and the latest runs
-that did not finish. The file is this script's output only: edit the suite or the rows, never
-the file.
+that did not finish; and the short table between the README's ``benchmarks`` markers. Both
+are this script's output only: edit the suite or the rows, never the text.
 
-    python benchmarks/report.py            # rewrite BENCHMARKS.md
-    python benchmarks/report.py --check    # exit 1 where BENCHMARKS.md is not what it writes
+    python benchmarks/report.py            # rewrite BENCHMARKS.md and the README's table
+    python benchmarks/report.py --check    # exit 1 where either is not what it writes
 """
 
 from __future__ import annotations
@@ -22,6 +22,8 @@ import suite as suite_lib  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 TARGET = ROOT / "BENCHMARKS.md"
+README = ROOT / "README.md"
+BEGIN, END = "<!-- benchmarks:begin -->", "<!-- benchmarks:end -->"
 CLASS_ORDER = {"gpu": 0, "multi": 1, "cpu": 2}
 
 HEADER = """# Benchmarks
@@ -76,13 +78,38 @@ def _met(met) -> str:
     return {True: "**met**", False: "**not met**", None: "—"}[met]
 
 
-def render(records: list[dict]) -> str:
-    done, unfinished = latest(records)
+def _ordered(done: dict) -> list[tuple[str, str]]:
     order = {b.name: i for i, b in enumerate(suite_lib.SUITE)}
     unknown = sorted({k[0] for k in done} - set(order))
     if unknown:
         raise SystemExit(f"rows of benchmarks not in the suite: {', '.join(unknown)}")
-    keys = sorted(done, key=lambda k: (order[k[0]], CLASS_ORDER[done[k]["suite"]], k[1]))
+    return sorted(done, key=lambda k: (order[k[0]], CLASS_ORDER[done[k]["suite"]], k[1]))
+
+
+def render_short(records: list[dict]) -> str:
+    """The README's table: the latest GPU line of each benchmark (CPU lines are ratios)."""
+    done, _ = latest(records)
+    out = ["| benchmark | device | ours | met |", "|---|---|---|---|"]
+    for key in _ordered(done):
+        r = done[key]
+        if r["suite"] != "cpu":
+            line = suite_lib.BY_NAME[key[0]].line(r["rows"], r["suite"])
+            out.append(f"| {key[0]} | {r['device']} | {_cell(line.ours)} | {_met(line.met)} |")
+    return "\n".join(out)
+
+
+def with_short_table(readme: str, records: list[dict]) -> str:
+    """``readme`` with the text between its markers replaced by :func:`render_short`."""
+    if BEGIN not in readme or END not in readme:
+        raise SystemExit(f"README.md lacks the markers {BEGIN} and {END}")
+    head, rest = readme.split(BEGIN, 1)
+    return head + BEGIN + "\n" + render_short(records) + "\n" + END + rest.split(END, 1)[1]
+
+
+def render(records: list[dict]) -> str:
+    done, unfinished = latest(records)
+    order = {b.name: i for i, b in enumerate(suite_lib.SUITE)}
+    keys = _ordered(done)
     out = [HEADER, "## Latest results", "",
            "| benchmark | device | ours | competitor (same run) | ratio | target | met | run |",
            "|---|---|---|---|---|---|---|---|"]
@@ -128,14 +155,17 @@ def main(argv=None):
     ap.add_argument("--check", action="store_true", help="compare, do not write")
     ap.add_argument("--results", default=str(RESULTS))
     args = ap.parse_args(argv)
-    text = render(read(pathlib.Path(args.results)))
+    records = read(pathlib.Path(args.results))
+    texts = {TARGET: render(records), README: with_short_table(README.read_text(), records)}
     if args.check:
-        if TARGET.read_text() != text:
-            raise SystemExit("BENCHMARKS.md is not what benchmarks/report.py writes from the "
-                             "rows; run `python benchmarks/report.py`")
+        stale = [p.name for p, text in texts.items() if p.read_text() != text]
+        if stale:
+            raise SystemExit(f"{', '.join(stale)}: not what benchmarks/report.py writes from "
+                             "the rows; run `python benchmarks/report.py`")
         return
-    TARGET.write_text(text)
-    print(f"wrote {TARGET}")
+    for path, text in texts.items():
+        path.write_text(text)
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ sim and the study). Each workload shards its batched axis with ``mjxcoach.shardi
 * study - participant-rounds/s of whole studies (replications sharded, analytic rounds);
 * ppo   - training env steps/s of ``mjxcoach.rl.ppo.fit`` (envs sharded, gradients all-reduced).
 
-    python benchmarks/scaling.py --json --out benchmarks/results/scaling.json     # GPU host
+    python benchmarks/scaling.py --json --out scaling.json     # GPU host
     XLA_FLAGS=--xla_force_host_platform_device_count=2 python benchmarks/scaling.py \\
         --sim-batch 16 --study-replications 2 --ppo-envs 8 --devices 1,2           # CPU check
 """

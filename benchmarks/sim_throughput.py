@@ -1,9 +1,9 @@
 """Throughput of the MJX air-hockey env (jit + vmap) against C MuJoCo on all CPU cores.
 
-GPU machine (the numbers for BENCHMARKS.md):
+On a GPU (``python benchmarks/run.py --suite gpu --only sim_throughput`` runs the suite's sizes):
 
     python benchmarks/sim_throughput.py --batches 1024,4096,16384,65536,262144 --json \
-        --out benchmarks/results/sim_throughput.json
+        --out sim.json
 
 Solver variants (the default is Newton, 1 iteration, 3 line-search steps; the MJX line search is
 a fixed-length scan and more Newton iterations add a while loop per physics step):

@@ -174,7 +174,8 @@ def ppo_share_line(rows, cls):
     if cls == "cpu":
         return Line(f"{raw['num_envs']:,} envs", "the raw ATACOM env, same batch",
                     f"{pct(share)} of raw")
-    return Line(f"**{si(ours[0]['steps_per_s'])} env steps/s** at {raw['num_envs']:,} envs",
+    return Line(f"**{si(ours[0]['steps_per_s'])} env steps/s** at {raw['num_envs']:,} envs, "
+                f"{pct(share)} of the raw env",
                 f"the raw ATACOM env: {si(raw['steps_per_s'])} /s", f"**{pct(share)}** of raw",
                 share >= 0.70)
 

@@ -1,0 +1,145 @@
+"""The benchmark suite's runner and report: BENCHMARKS.md is the report of the committed rows,
+every kept row reads as a report line, and a run appends one complete record."""
+
+import importlib.util
+import json
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def _module(name, as_name):
+    """``benchmarks/<name>.py`` as module ``as_name`` (the runner and the report import
+    ``suite`` by that name, so it is loaded as ``suite``: one module for all three)."""
+    if as_name in sys.modules:
+        return sys.modules[as_name]
+    spec = importlib.util.spec_from_file_location(as_name, ROOT / "benchmarks" / f"{name}.py")
+    module = sys.modules[as_name] = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+suite = _module("suite", "suite")
+run, report = _module("run", "benchmarks_run"), _module("report", "benchmarks_report")
+
+
+def test_benchmarks_md_and_the_readme_table_are_the_report_of_the_committed_rows():
+    records = report.read()
+    assert (ROOT / "BENCHMARKS.md").read_text() == report.render(records), (
+        "BENCHMARKS.md differs from `python benchmarks/report.py` output")
+    readme = (ROOT / "README.md").read_text()
+    assert readme == report.with_short_table(readme, records), (
+        "README.md's benchmark table differs from `python benchmarks/report.py` output")
+
+
+def test_every_kept_record_reads_as_a_line_and_is_complete():
+    records = report.read()
+    assert records
+    for r in records:
+        assert r["benchmark"] in suite.BY_NAME and r["suite"] in suite.CLASSES
+        for key in ("device", "commit", "dirty", "date", "command", "status", "rows"):
+            assert key in r, (r["benchmark"], key)
+        if r["status"] == "ok":
+            line = suite.BY_NAME[r["benchmark"]].line(r["rows"], r["suite"])
+            assert line.ours and line.met in (True, False, None)
+
+
+def test_a_line_judges_its_target_from_the_rows():
+    rows = [{"batch": 4096, "physics_steps_per_s": 19e6, "env_steps_per_s": 1.9e6,
+             "compile_s": 5.0, "cpu_threads": 16, "cpu_mujoco_physics_steps_per_s": 1e6,
+             "ratio_vs_cpu_mujoco": 19.0}]
+    assert suite.sim_line(rows, "gpu").met is False  # 19 M < 20 M
+    rows[0].update(physics_steps_per_s=21e6, ratio_vs_cpu_mujoco=9.9)
+    assert suite.sim_line(rows, "gpu").met is False  # 9.9x < 10x
+    rows[0].update(ratio_vs_cpu_mujoco=10.5)
+    assert suite.sim_line(rows, "gpu").met is True
+    assert suite.sim_line(rows, "cpu").met is None  # a time is not judged on a CPU
+    assert "21" not in suite.sim_line(rows, "cpu").ours  # nor shown
+
+
+def test_latest_finished_run_wins_and_a_later_failure_is_listed():
+    base = {"benchmark": "loaders", "suite": "cpu", "device": "cpu, 2 threads", "commit": "a",
+            "dirty": False, "command": "x", "rows": []}
+    done, unfinished = report.latest([
+        {**base, "date": "2026-01-02", "status": "ok", "commit": "new"},
+        {**base, "date": "2026-01-01", "status": "ok", "commit": "old"},
+        {**base, "date": "2026-01-03", "status": "timeout (5 s)"}])
+    key = ("loaders", "cpu, 2 threads")
+    assert done[key]["commit"] == "new" and unfinished[key]["status"] == "timeout (5 s)"
+
+
+def test_select_names_what_is_allowed():
+    with pytest.raises(SystemExit, match="allowed: sim_throughput"):
+        run.select("cpu", "nope")
+    with pytest.raises(SystemExit, match="not declared for --suite cpu"):
+        run.select("cpu", "study_mjx")
+    assert [b.name for b in run.select("multi", None)] == ["scaling"]
+
+
+def _tiny_loaders(limit_s):
+    return suite.Benchmark("loaders", "t", "benchmarks/loader_scaling.py",
+                           {"cpu": ("--sizes", "0.02", "--kinds", "sessions")},
+                           {"cpu": limit_s}, "", suite.loaders_line)
+
+
+def test_a_run_appends_one_record_with_its_rows(tmp_path):
+    fields = run.run_one(_tiny_loaders(120), "cpu", ROOT)
+    assert fields["status"] == "ok", fields
+    (row,) = fields["rows"]
+    assert row["kind"] == "sessions" and row["loader"]["seconds"] > 0
+    commit, dirty = run.git_state(ROOT, None)
+    head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=ROOT,
+                          capture_output=True, text=True).stdout.strip()
+    assert commit == head and dirty in (True, False)
+    record = {"benchmark": "loaders", **fields}
+    path = run.append(tmp_path, record)
+    run.append(tmp_path, record)
+    lines = path.read_text().splitlines()
+    assert len(lines) == 2 and json.loads(lines[1]) == json.loads(json.dumps(record))
+    assert suite.loaders_line(fields["rows"], "cpu").ours.startswith("sessions")
+
+
+def test_a_run_past_its_limit_is_kept_as_a_timeout():
+    sleeper = suite.Benchmark("sleep", "t", "-c", {"cpu": ("import time; time.sleep(60)",)},
+                              {"cpu": 1}, "", suite.loaders_line)
+    fields = run.run_one(sleeper, "cpu", ROOT)
+    assert fields["status"] == "timeout (1 s)" and fields["rows"] == []
+
+
+def test_a_tree_that_is_not_a_checkout_keeps_the_given_commit(tmp_path):
+    assert run.git_state(tmp_path, "abc123") == ("abc123", None)
+
+
+def test_a_ref_runs_in_its_own_worktree():
+    head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=ROOT,
+                          capture_output=True, text=True).stdout.strip()
+    with run.checkout("HEAD") as tree:
+        assert tree != ROOT and (tree / "benchmarks" / "suite.py").exists()
+        assert run.git_state(tree, None) == (head, False)
+    assert not tree.exists()
+
+
+def test_time_limit_leaves_what_does_not_fit(capsys):
+    records = run.main(["--suite", "cpu", "--only", "loaders,sim_throughput", "--time-limit",
+                        "1", "--results", "/nonexistent"])
+    assert records == []
+    assert "--only sim_throughput,loaders" in capsys.readouterr().out
+
+
+def test_report_check_fails_on_a_hand_edited_file(tmp_path, monkeypatch):
+    monkeypatch.setattr(report, "TARGET", tmp_path / "BENCHMARKS.md")
+    monkeypatch.setattr(report, "README", tmp_path / "README.md")
+    (tmp_path / "BENCHMARKS.md").write_text("# edited\n")
+    (tmp_path / "README.md").write_text(f"x\n{report.BEGIN}\nold\n{report.END}\ny\n")
+    with pytest.raises(SystemExit, match="BENCHMARKS.md, README.md: not what"):
+        report.main(["--check"])
+    report.main([])
+    report.main(["--check"])  # now it is
+
+
+if __name__ == "__main__":
+    sys.exit(pytest.main([__file__]))
