@@ -53,12 +53,9 @@ def _config(args):
 def raw_throughput(env, num_envs: int, steps: int = 100) -> float:
     """Env steps/s of ``steps`` vmapped steps with random actions (compile excluded).
 
-    The final state is an output, as in ``sim_throughput.py``. Until 2026-12-15 only the
-    rewards were: XLA then dropped the work they do not depend on (observations, metrics,
-    fields of the physics state nothing reads within a step), work training cannot skip. That
-    loop compiled to 525 fusions against 875 with the state kept (ATACOM env, XLA CPU), and
-    its figure was 15 % above the simulator benchmark's on the same GPU (1.39 M against
-    1.20 M env steps/s at 4,096 envs, one H200), most likely for that reason.
+    The final state is an output, as in ``sim_throughput.py``: were only the rewards returned,
+    XLA would drop the work they do not depend on (observations, metrics, fields of the physics
+    state nothing reads within a step), work a trainer cannot skip.
     """
 
     @jax.jit
