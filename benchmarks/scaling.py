@@ -81,7 +81,7 @@ def study_rate(config, n: int, per_device: int, repeats: int) -> float:
 
 def ppo_rate(config, n: int, per_device: int, chunks: int) -> float:
     from mjxcoach.rl import ppo
-    from mjxcoach.rl.stage import build_env
+    from mjxcoach.rl.atacom import build_env
 
     envs = per_device * n
     rl = config.rl.ppo

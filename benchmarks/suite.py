@@ -139,7 +139,7 @@ def study_power_line(rows, cls):
     agreement = f"; analytic vs MJX agreement ({agree[0]['rounds']:,} rounds each): {words}" \
         if agree else ""
     if cls == "cpu":
-        return Line(what + agreement, "NumPy loop", ratio, agreed if agree else None)
+        return Line(what + agreement, "NumPy loop", ratio)
     return Line(f"{what}: **{p['seconds']:.1f} s** after a {p['compile_s']:.1f} s compile"
                 + agreement, f"NumPy loop: {si(numpy_rate)} participant-rounds/s", ratio,
                 p["replications"] >= 100_000 and p["seconds"] <= 60 and agreed)

@@ -8,8 +8,8 @@ import jax
 import numpy as np
 import pytest
 
+from mjxcoach import artifacts
 from mjxcoach import config as config_lib
-from mjxcoach.io import artifacts
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EXPERTS = artifacts.shipped("experts")
@@ -90,7 +90,8 @@ def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path,
 
 def test_expert_for_another_observation_layout_is_refused_by_name(tmp_path):
     from mjxcoach.rl import networks, population
-    from mjxcoach.rl.stage import build_env, load_shipped
+    from mjxcoach.rl.atacom import build_env
+    from mjxcoach.rl.stage import load_shipped
 
     config = config_lib.get_config("quick")
     env = build_env(config)

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from linkcheck import broken_report_links
 
+from mjxcoach import artifacts, pipeline
 from mjxcoach import config as config_lib
-from mjxcoach import pipeline
 from mjxcoach.rl import networks
 from mjxcoach.sim import analytic
-from mjxcoach.skills import discover, library
+from mjxcoach.skills import library
 from mjxcoach.skills import stage as skills_stage
 
 TINY = ["skills.collect.n_serves=12", "skills.vqvae.num_codes=16", "skills.vqvae.num_steps=200",
@@ -53,11 +53,11 @@ def test_mismatched_expert_checkpoint_says_what_to_change(tmp_path):
     expert = networks.Expert(network.init(jax.random.PRNGKey(0), obs), networks.stats_init(10))
     networks.save_expert(tmp_path / "expert", expert, trained)
     ours = config_lib.get_config("quick")
-    with pytest.raises(discover.SkillDiscoveryError, match=r"sim\.table\.length=1\.948.*1\.6"):
-        skills_stage.load_experts(tmp_path / "expert", ours)
+    with pytest.raises(artifacts.ArtifactError, match=r"sim\.table\.length=1\.948.*1\.6"):
+        artifacts.load_experts(tmp_path / "expert", ours)
     missing = config_lib.get_config("quick", [f"skills.expert_checkpoint={tmp_path / 'none'}"])
-    with pytest.raises(networks.ExpertError, match="skills.expert_checkpoint"):
-        skills_stage._experts(missing, pipeline.StageOptions())
+    with pytest.raises(artifacts.ArtifactError, match="skills.expert_checkpoint"):
+        artifacts.find_experts(missing)
 
 
 def test_run_that_loaded_the_shipped_expert_falls_through_to_it(tmp_path):
@@ -69,18 +69,18 @@ def test_run_that_loaded_the_shipped_expert_falls_through_to_it(tmp_path):
     (run / "config.json").write_text("{}")
     (run / "eval.json").write_text(json.dumps({"success_rate": 1.0}))
     config = config_lib.get_config("quick")
-    source, _ = skills_stage._experts(config, pipeline.StageOptions(inputs={"expert": run}))
-    if (skills_stage.SHIPPED_EXPERT / "population.json").exists():
-        assert str(skills_stage.SHIPPED_EXPERT) in source
+    source, members = artifacts.find_experts(config, run)
+    shipped = artifacts.shipped(artifacts.EXPERTS_DIR)
+    if (shipped / "population.json").exists():
+        assert artifacts.shown(shipped) in source and members
     else:
-        assert "scripted" in source
+        assert members is None
 
 
 @pytest.mark.skipif(not (skills_stage.SHIPPED / "skills.json").exists(),
                     reason="no shipped skill library yet")
 def test_from_checkpoint_copies_the_shipped_library_and_trains_nothing(tmp_path):
     from mjxcoach.io.rundir import read_jsonl
-    from mjxcoach.teach import stage as teach_stage
 
     config = config_lib.get_config("quick", TINY)  # TINY's 4 skills: the copy must keep 15
     run = tmp_path / "skills"
@@ -98,7 +98,7 @@ def test_from_checkpoint_copies_the_shipped_library_and_trains_nothing(tmp_path)
     assert [r.get("source") for r in records] == ["shipped"], records
     assert "mjxcoach/checkpoints/skills/" in (run / "report.md").read_text()
     # the study stage of an `all` run reads this run's copy, not the shipped file directly
-    lib, where = teach_stage.find_library(config, pipeline.StageOptions(inputs={"skills": run}))
+    lib, where = artifacts.find_library(config, run)
     assert str(run / "skills.json") in where and lib.num_skills == 15
 
 
@@ -107,12 +107,12 @@ def test_from_checkpoint_without_a_matching_shipped_library_is_refused_by_name(t
 
     config = config_lib.get_config("quick")
     run = open_run_dir(tmp_path / "run", config)
-    with pytest.raises(discover.SkillDiscoveryError, match=r"no shipped skill library at .*none"
+    with pytest.raises(artifacts.ArtifactError, match=r"no shipped skill library at .*none"
                        r".*missing skills\.json, regions\.json, skills_sheet\.png"):
         skills_stage.load_shipped(config, run, tmp_path / "none")
     if (skills_stage.SHIPPED / "config.json").exists():  # discovered on the paper's table
         ahc = config_lib.get_config("quick", ["sim.table=ahc"])
-        with pytest.raises(discover.SkillDiscoveryError,
+        with pytest.raises(artifacts.ArtifactError,
                            match=r"sim\.table\.length=1\.6 but this run has sim\.table\.length"
                            r"=1\.948"):
             skills_stage.load_shipped(ahc, run)

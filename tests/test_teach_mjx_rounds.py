@@ -12,11 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjxcoach import artifacts
 from mjxcoach.config import from_json, get_config
-from mjxcoach.io import artifacts
 from mjxcoach.sim import analytic as analytic_lib
 from mjxcoach.skills import library as library_lib
-from mjxcoach.skills.stage import shipped_table_mismatch
 from mjxcoach.teach import learners, mjx_rounds
 
 SKILLS = artifacts.shipped("skills")
@@ -35,7 +34,8 @@ def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx():
     serve, strike = (jnp.concatenate(x) for x in zip(*rounds))
     n = serve.shape[0]
     # the shipped skills, executed without noise from the learner's contact point (one call)
-    shipped = (SKILLS / "skills.json").exists() and shipped_table_mismatch(config)[0] is None
+    shipped = ((SKILLS / "skills.json").exists()
+               and artifacts.library_table_mismatch(config)[0] is None)
     if shipped:
         library = library_lib.load_json(SKILLS / "skills.json")
         spec = analytic_lib.table_spec(from_json((SKILLS / "config.json").read_text()).sim)

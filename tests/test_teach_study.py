@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from linkcheck import broken_links
 
-from mjxcoach import pipeline, sharding
+from mjxcoach import artifacts, pipeline, sharding
 from mjxcoach.config import ConfigError, get_config
 from mjxcoach.io import tables
 from mjxcoach.io.rundir import open_run_dir
@@ -465,7 +465,8 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
     assert power_rows["learner"].unique().tolist() == ["strategy", "motor"]
     assert "Sensitivity" in section and "80 % power" in section
     # the library: the shipped mjxcoach/checkpoints/skills/ once it ships, else a synthetic one
-    expected = "skills/skills.json" if stage.SHIPPED_LIBRARY.exists() else "synthetic library"
+    expected = ("skills/skills.json" if artifacts.shipped("skills/skills.json").exists()
+                else "synthetic library")
     assert expected in section and "figures/improvement.png" in section
     anova = pd.read_csv(run.path / "anova.csv")
     assert list(anova.columns) == ["effect", "F", "df1", "df2", "p", "eta2", "difference",
@@ -508,13 +509,14 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
                   pipeline.StageOptions(data=str(tmp_path / "nope.csv")))
 
 
-@pytest.mark.skipif(not stage.SHIPPED_LIBRARY.exists(), reason="no shipped skill library yet")
+@pytest.mark.skipif(not artifacts.shipped("skills/skills.json").exists(),
+                    reason="no shipped skill library yet")
 def test_shipped_library_only_for_its_own_table():
     """The shipped skills hold serves and hitting states of the paper's table: a study on the
     Air Hockey Challenge table falls back to the synthetic library and says why."""
-    lib, source = stage.find_library(get_config("quick"), pipeline.StageOptions())
+    lib, source = artifacts.find_library(get_config("quick"))
     assert source == "`mjxcoach/checkpoints/skills/skills.json`"
     ahc = get_config("quick", ["sim.table=ahc"])
-    lib, source = stage.find_library(ahc, pipeline.StageOptions())
+    lib, source = artifacts.find_library(ahc)
     assert source.startswith("the synthetic library") and "sim.table.length=1.6" in source
     assert lib.num_skills == ahc.teach.library.num_synthetic

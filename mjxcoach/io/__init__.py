@@ -1,5 +1,5 @@
 """Input and output: run directories (``config.json``, ``metrics.jsonl``, ``figures/``,
-``report.md``), orbax checkpoints, figures, and the shipped artifacts (package data).
+``report.md``), orbax checkpoints, figures (where artifacts come from: ``mjxcoach.artifacts``).
 """
 
 from mjxcoach import lazy_exports
@@ -9,7 +9,6 @@ _NAMES = {
     "json_text": "rundir",
     "Checkpoints": "checkpoints", "save_pytree": "checkpoints", "load_pytree": "checkpoints",
     "save_figure": "figures",
-    "shipped": "artifacts",
 }
 __all__ = sorted(_NAMES)
 __getattr__, __dir__ = lazy_exports("mjxcoach.io", _NAMES)

@@ -236,3 +236,14 @@ class ConstraintMonitor(Wrapper):
         nstate = self.env.step(state, action)
         metrics = {**state.metrics, **nstate.metrics, **self._violations(nstate)}
         return nstate.replace(metrics=metrics)
+
+
+def build_env(config):
+    """The expert's env (no auto-reset): ``AirHockeyEnv`` under ATACOM
+    (``rl.atacom.enabled``), or only monitored (:class:`ConstraintMonitor`)."""
+    from mjxcoach.sim import AirHockeyEnv  # noqa: PLC0415
+
+    base = AirHockeyEnv(config.sim)
+    if config.rl.atacom.enabled:
+        return AtacomEnv(base, config)
+    return ConstraintMonitor(base, config)

@@ -87,7 +87,7 @@ def stack_experts(experts: list[networks.Expert]) -> networks.Expert:
 def make_evaluate_population(config, env, network):
     """``evaluate(experts (stacked), aims (M,), serves, key) -> EvalResult (M, n, ...)``: the
     held-out evaluation of every expert in one vmapped, jitted call (``env`` = the expert env
-    of ``rl.stage.build_env``)."""
+    of ``rl.atacom.build_env``)."""
 
     def one(expert, aim, serves, key):
         policy = networks.expert_policy(network, expert)

@@ -24,8 +24,8 @@ import time
 import jax
 import numpy as np
 
+from mjxcoach import artifacts
 from mjxcoach import sharding as sharding_lib
-from mjxcoach.io import artifacts
 from mjxcoach.io.figures import save_figure
 from mjxcoach.io.rundir import atomic_write_text, json_text, read_jsonl
 from mjxcoach.rl import atacom, evaluate, networks, ppo
@@ -33,17 +33,7 @@ from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import population as population_lib
 from mjxcoach.sim.env import FAMILIES, aim_index
 
-SHIPPED = artifacts.shipped("experts")
-
-
-def build_env(config):
-    """The expert's env (no auto-reset): AirHockeyEnv under ATACOM, or only monitored."""
-    from mjxcoach.sim import AirHockeyEnv
-
-    base = AirHockeyEnv(config.sim)
-    if config.rl.atacom.enabled:
-        return atacom.AtacomEnv(base, config)
-    return atacom.ConstraintMonitor(base, config)
+SHIPPED = artifacts.shipped(artifacts.EXPERTS_DIR)
 
 
 def _dedupe(records: list[dict]) -> list[dict]:
@@ -58,7 +48,7 @@ def _dedupe(records: list[dict]) -> list[dict]:
 def train_population(config, run, options):
     """Train every member in one program (chunks, resume); -> (members, records, chosen)."""
     train_config = population_lib.training_config(config)
-    env = build_env(train_config)
+    env = atacom.build_env(train_config)
     trainer = ppo.make_trainer(train_config, env)
     aims = population_lib.member_aims(config.rl)
     families = tuple(config.rl.population.aims)
@@ -124,7 +114,7 @@ def load_shipped(config, shipped: pathlib.Path = SHIPPED):
             "expert --preset paper` and copy its run's experts/ folder there")
     members, _ = population_lib.load(shipped)
     trained = population_lib.trained_config(members)
-    env = build_env(trained)
+    env = atacom.build_env(trained)
     for m in members:
         networks.check_fits(m.expert, env, shipped / m.family)
     with trained.unlocked():
@@ -134,7 +124,7 @@ def load_shipped(config, shipped: pathlib.Path = SHIPPED):
 
 def evaluate_members(config, members):
     """Held-out evaluation of every member in one vmapped call -> (EvalResult (M, n), evals)."""
-    env = build_env(config)
+    env = atacom.build_env(config)
     serves = evaluate.held_out_serves(config)
     evaluate_all = population_lib.make_evaluate_population(config, env, members[0].network)
     experts = population_lib.stack_experts([m.expert for m in members])
@@ -186,7 +176,7 @@ def run(config, run, options) -> str:
         figs[f"hitting_states ({m.family})"] = save_figure(
             evaluate.plot_hitting_states(one, config.sim, title=m.family),
             run.figures / f"hitting_states_{m.family}.png")
-    env = build_env(config)
+    env = atacom.build_env(config)
     serves = evaluate.held_out_serves(config)
 
     @jax.jit

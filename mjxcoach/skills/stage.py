@@ -4,164 +4,45 @@ Writes ``repels.npz`` (every rolled-out serve: s0, s_h, success, family, expert)
 ``regions.json`` (expert success per serve region), ``skills.json`` (the fields of
 ``mjxcoach.skills.library``), VQ-VAE checkpoints, figures (the dataset, codebook usage, one
 instruction picture per skill as in the paper's Fig. 2 and a sheet with all of them) and a
-report section.
-With ``--from-checkpoint`` it trains nothing: it copies the shipped ``mjxcoach/checkpoints/skills/``
-(``skills.json``, ``regions.json``, ``figures/skills_sheet.png``) into the run directory, after
-checking that the library was discovered on this run's table (``_MUST_MATCH``); the study stage
-of an ``all`` run then reads that ``skills.json``.
+report section. The experts rolled out are found by ``mjxcoach.artifacts.find_experts`` (its
+order is documented there); where none exists, the scripted arm striker stands in.
+With ``--from-checkpoint`` it trains nothing: it copies the shipped
+``mjxcoach/checkpoints/skills/`` (``skills.json``, ``regions.json``,
+``figures/skills_sheet.png``) into the run directory, after checking that the library was
+discovered on this run's table (``artifacts.MUST_MATCH``); the study stage of an ``all`` run
+then reads that ``skills.json``.
 """
 
 from __future__ import annotations
 
-import json
 import pathlib
 import shutil
 
 import jax
 import numpy as np
 
-from mjxcoach import config as config_lib
-from mjxcoach.io import artifacts
+from mjxcoach import artifacts
 from mjxcoach.io.figures import save_figure
-from mjxcoach.rl import networks
+from mjxcoach.rl import atacom
 from mjxcoach.rl import population as population_lib
-from mjxcoach.rl import stage as rl_stage
-from mjxcoach.rl.networks import ExpertError
 from mjxcoach.sim import AirHockeyEnv, analytic
 from mjxcoach.skills import collect, discover, vqvae
-from mjxcoach.skills.library import FAMILIES, SkillLibrary, load_json, save_json, skill_paths
+from mjxcoach.skills.library import FAMILIES, SkillLibrary, save_json, skill_paths
 
-SHIPPED_EXPERT = artifacts.shipped("experts")
-SHIPPED = artifacts.shipped("skills")
-# what --from-checkpoint copies: file in SHIPPED -> path inside the run directory
-SHIPPED_FILES = {"skills.json": "skills.json", "regions.json": "regions.json",
-                 "skills_sheet.png": "figures/skills_sheet.png"}
-
-
-def _expert_folder(path: pathlib.Path):
-    """The population (or single expert) folder at ``path``: itself, or the ``experts/`` of a
-    run directory; None where there is none (a run that loaded the shipped population)."""
-    for folder in (path / "experts", path):
-        if population_lib.is_population(folder) or (folder / "sizes.json").exists():
-            return folder
-    return None
-
-
-def _experts(config, options):
-    """(description, members) of the experts to roll out, or (description, None) for the
-    scripted striker.
-
-    The population (or single expert) named in ``skills.expert_checkpoint``, else this run's
-    expert stage, else the shipped ``mjxcoach/checkpoints/experts/``; if none exists, the
-    scripted arm striker stands in (and the report says so).
-    """
-    candidates = []
-    if config.skills.expert_checkpoint:
-        named = pathlib.Path(config.skills.expert_checkpoint)
-        if _expert_folder(named) is None:
-            raise ExpertError(
-                f"skills.expert_checkpoint={config.skills.expert_checkpoint!r}: no expert there "
-                "(expected an experts/ folder with population.json, or one expert's folder with "
-                "sizes.json, config.json and params/, as `train.py expert` writes)")
-        candidates.append(named)
-    if "expert" in options.inputs:
-        run_expert = pathlib.Path(options.inputs["expert"])
-        score = _eval_success(run_expert)
-        if score is not None and score < config.skills.min_expert_success:
-            print(f"[skills] this run's experts repel {score:.0%} of held-out serves (the "
-                  f"weakest; < skills.min_expert_success={config.skills.min_expert_success:.0%})"
-                  ": using the shipped population, or the scripted striker where none ships, "
-                  "instead")
-        else:
-            candidates.append(run_expert)
-    candidates.append(SHIPPED_EXPERT)
-    for path in candidates:
-        folder = _expert_folder(path)
-        if folder is not None:
-            members = load_experts(folder, config)
-            names = ", ".join(m.family for m in members)
-            return f"the expert population at `{folder}` ({names})", members
-    return ("the scripted arm striker (no trained expert checkpoint yet), with a random aim per "
-            "serve: direct or banked off either side rim, 1.0-1.6 m/s", None)
-
-
-# fields of the sim config an expert must have been trained with to be used in this env
-_MUST_MATCH = ("table.length", "table.width", "goal.center", "goal.size",
-               "serve.distance_from_coach_end", "expert.link_lengths", "expert.base_x",
-               "physics.control_dt")
-
-
-def load_experts(folder, config) -> list:
-    """The members (``rl.population.Member``) of a saved population, or of one saved expert
-    (its family: the ``sim.reward.aim`` it was trained with); their sim config must match
-    ours."""
-    folder = pathlib.Path(folder)
-    if population_lib.is_population(folder):
-        members, _ = population_lib.load(folder)
-    else:
-        expert, trained, network = networks.load_expert(folder)
-        members = [population_lib.Member(trained.sim.reward.aim, expert, trained, network)]
-    env = rl_stage.build_env(population_lib.trained_config(members))  # the same for all
-    for m in members:
-        key, ours, theirs = table_mismatch(config, m.config)
-        if key is not None:
-            raise discover.SkillDiscoveryError(
-                f"the expert at {folder} ({m.family}) was trained with sim.{key}={theirs!r} but "
-                f"this run has sim.{key}={ours!r}: train experts for this table (python "
-                f"train.py expert --set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
-        networks.check_fits(m.expert, env, folder)
-    return members
-
-
-def table_mismatch(config, other):
-    """(key, ours, theirs) of the first ``_MUST_MATCH`` field that differs, else Nones."""
-    for key in _MUST_MATCH:
-        ours, theirs = config.sim, other.sim
-        for part in key.split("."):
-            ours, theirs = ours[part], theirs[part]
-        if ours != theirs:
-            return key, ours, theirs
-    return None, None, None
-
-
-def shipped_table_mismatch(config, shipped: pathlib.Path = SHIPPED):
-    """:func:`table_mismatch` against the table the library in ``shipped`` was discovered on
-    (its ``config.json``); Nones where the folder has no config.json."""
-    if not (shipped / "config.json").exists():
-        return None, None, None
-    return table_mismatch(config, config_lib.from_json((shipped / "config.json").read_text()))
+SHIPPED = artifacts.shipped(artifacts.SKILLS_DIR)
 
 
 def load_shipped(config, run, shipped: pathlib.Path = SHIPPED) -> SkillLibrary:
-    """Copy the shipped skill library (``SHIPPED_FILES``) into ``run``; -> the library.
+    """Copy the shipped skill library (``artifacts.LIBRARY_FILES``) into ``run``; -> the library.
 
     Refused, naming the folder or field, when a file is missing or the library was discovered
-    on another table than this run's.
+    on another table than this run's (``artifacts.check_library_folder``).
     """
-    missing = [name for name in SHIPPED_FILES if not (shipped / name).exists()]
-    if missing:
-        raise discover.SkillDiscoveryError(
-            f"--from-checkpoint: no shipped skill library at {shipped} (missing "
-            f"{', '.join(missing)}); discover one with `python train.py skills --preset paper` "
-            "and copy its run's skills.json, regions.json, config.json and "
-            "figures/skills_sheet.png there, or run without --from-checkpoint")
-    library = load_json(shipped / "skills.json")  # validates it before anything is copied
-    key, ours, theirs = shipped_table_mismatch(config, shipped)
-    if key is not None:
-        raise discover.SkillDiscoveryError(
-            f"--from-checkpoint: the shipped skill library at {shipped} was discovered with "
-            f"sim.{key}={theirs!r} but this run has sim.{key}={ours!r}: run with "
-            f"--set sim.{key}={theirs!r}, or without --from-checkpoint to discover skills "
-            "for this table")
-    for name, target in SHIPPED_FILES.items():
+    library = artifacts.check_library_folder(config, shipped)
+    for name, target in artifacts.LIBRARY_FILES.items():
         (run.path / target).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(shipped / name, run.path / target)
     return library
-
-
-def _eval_success(run_dir: pathlib.Path) -> float | None:
-    path = run_dir / "eval.json"
-    return json.loads(path.read_text())["success_rate"] if path.exists() else None
 
 
 def run(config, run, options) -> str:
@@ -170,7 +51,10 @@ def run(config, run, options) -> str:
     c = config.skills
     key = jax.random.PRNGKey(config.seed)
     k_serve, k_aim, k_roll, k_vq = jax.random.split(key, 4)
-    source, members = _experts(config, options)
+    source, members = artifacts.find_experts(config, options.inputs.get("expert"))
+    if members is None:
+        source = ("the scripted arm striker (no trained expert checkpoint yet), with a random "
+                  "aim per serve: direct or banked off either side rim, 1.0-1.6 m/s")
     print(f"[skills] rolling out {source}")
     serves = collect.make_serves(config, k_serve)
     if members is None:
@@ -179,7 +63,7 @@ def run(config, run, options) -> str:
         repels = collect.make_collect(env, collect.scripted_expert(env))(serves, k_roll, aims)
         families = ()
     else:
-        env = rl_stage.build_env(population_lib.trained_config(members))
+        env = atacom.build_env(population_lib.trained_config(members))
         repels = collect.collect_population(env, members[0].network, members, serves, k_roll)
         families = tuple(m.family for m in members)
     repels = jax.device_get(repels)

@@ -35,7 +35,7 @@ weighted :func:`distance` from a reference population to break ties. The ``fitte
 strategy population of ``teach.config.NAMED`` is ``search`` over
 ``grid(base, learning_rate=(0.2, 0.25, ..., 0.55), generalisation=(0.12, 0.14, 0.16, 0.18,
 0.2, 0.22, 0.25, 0.28))`` with ``PRNGKey(3)``, 150 replications, ``reference=base``,
-``prior_weight=1e-3``, on the quick config's synthetic library (``stage.find_library`` without
+``prior_weight=1e-3``, on the quick config's synthetic library (``artifacts.find_library`` without
 a skills.json); numbers there and in ``mjxcoach.teach.learners``. ``python -m
 mjxcoach.teach.calibration --out FILE`` reruns that search and the check on fresh replications
 (default population vs the best, synthetic and shipped library) and writes them as JSON.
@@ -229,9 +229,9 @@ def main(argv=None) -> dict:
     """Rerun the ``fitted_to_paper`` search on the quick config's synthetic library, then check
     the default population against the best on ``--check`` fresh replications (other keys), on
     the synthetic and the shipped library; print and optionally write the figures as JSON."""
+    from mjxcoach.artifacts import shipped  # noqa: PLC0415
     from mjxcoach.config import get_config  # noqa: PLC0415 - only for the command line
     from mjxcoach.skills import library as library_lib  # noqa: PLC0415
-    from mjxcoach.teach.stage import SHIPPED_LIBRARY  # noqa: PLC0415
 
     ap = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
     ap.add_argument("--replications", type=int, default=150, help="per candidate, the search")
@@ -258,8 +258,8 @@ def main(argv=None) -> dict:
     pair = _broadcast(base, 2, {k: jnp.asarray([float(getattr(base.median, k)), v])
                                 for k, v in best.items()})
     libraries = {"synthetic": synthetic}
-    if SHIPPED_LIBRARY.exists():
-        libraries["shipped"] = library_lib.load_json(SHIPPED_LIBRARY)
+    if shipped("skills/skills.json").exists():
+        libraries["shipped"] = library_lib.load_json(shipped("skills/skills.json"))
     for name, library in libraries.items():
         e = make_estimate(config, library, chunk=2)(jax.random.PRNGKey(7), pair, args.check)
         for i, who in enumerate(("default", "fitted_to_paper")):

@@ -1,8 +1,8 @@
 """`python train.py study`: simulate (or, with --data, analyse) a teaching study.
 
-Simulated: the skill library comes from the skills stage of this run
-(``options.inputs["skills"]/skills.json``), else the shipped
-``mjxcoach/checkpoints/skills/skills.json``, else the synthetic library (the report says which).
+Simulated: the skill library comes from ``mjxcoach.artifacts.find_library`` (the skills stage
+of this run, else the shipped library where it fits this run's table, else the synthetic
+library; the report says which).
 Batched, compiled calls of ``teach.power.chunk`` replications each (0: one call for all) simulate
 ``teach.power.replications`` whole studies with ``max(teach.power.per_group,
 participants_per_group)`` participants per group (participants are independent given their group);
@@ -25,43 +25,17 @@ import jax
 import numpy as np
 import pandas as pd
 
+from mjxcoach import artifacts
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
-from mjxcoach.io import artifacts
 from mjxcoach.io.figures import plt, save_figure
 from mjxcoach.sim import analytic
 from mjxcoach.skills import library as library_lib
 from mjxcoach.teach import compare, power, questionnaires, stats, study
 from mjxcoach.teach.config import GROUPS
 
-SHIPPED_LIBRARY = artifacts.shipped("skills/skills.json")
 LABELS = {"random": "Random", "partition": "Partition", "random_skill": "Random Skill",
           "play_to_coach": "Play-to-Coach"}
-
-
-def find_library(config, options):
-    """(library, where it came from) following the order in the module docstring."""
-    skills_dir = options.inputs.get("skills")
-    candidates = ([pathlib.Path(skills_dir) / "skills.json"] if skills_dir else []) + [
-        SHIPPED_LIBRARY]
-    why = "no skills.json found"
-    for path in candidates:
-        if not path.exists():
-            continue
-        if path == SHIPPED_LIBRARY:
-            # the shipped library holds serves and hitting states of its own table
-            from mjxcoach.skills.stage import shipped_table_mismatch  # noqa: PLC0415
-
-            field, ours, theirs = shipped_table_mismatch(config, path.parent)
-            if field is not None:
-                why = (f"the shipped `{path}` was discovered with sim.{field}={theirs!r}, this "
-                       f"run has sim.{field}={ours!r}")
-                continue
-        return library_lib.load_json(path), f"`{artifacts.shown(path)}`"
-    key = jax.random.PRNGKey(config.seed + 1)
-    lib = library_lib.synthetic_library(config, config.teach.library.num_synthetic, key,
-                                        config.teach.library.bank_fraction)
-    return lib, f"the synthetic library ({why}; `mjxcoach.skills.library`)"
 
 
 def round_function(config):
@@ -199,7 +173,7 @@ def run(config, run, options) -> str:
         curves = {g: frame[frame["group"] == g].groupby("round")["outcome"].mean().to_numpy()
                   for g in GROUPS if (frame["group"] == g).any()}
     else:
-        library, where = find_library(config, options)
+        library, where = artifacts.find_library(config, options.inputs.get("skills"))
         library_lib.save_json(library, run.path / "skills.json",
                               analytic.table_spec(config.sim))
         n = teach.protocol.participants_per_group

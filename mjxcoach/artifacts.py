@@ -1,0 +1,228 @@
+"""Where the expert population and the skill library come from, and whether they fit this run.
+
+Shipped artifacts are package data under ``mjxcoach/checkpoints/`` (found with
+:mod:`importlib.resources`, so an installed wheel finds them as a clone does):
+
+* ``experts/``: the expert population (``mjxcoach.rl.population``);
+* ``skills/``: the skill library (``skills.json``, ``regions.json``, ``config.json``,
+  ``skills_sheet.png``).
+
+This module is the one place that finds them, in one documented order each:
+
+* **the experts a stage rolls out** (:func:`find_experts`, the skills stage):
+  ``skills.expert_checkpoint`` where set (a population's ``experts/``, one expert's folder, or a
+  run directory holding either), else the population trained in the same run (where its
+  weakest expert repels at least ``skills.min_expert_success`` of held-out serves), else the
+  shipped population, else none (the caller's scripted striker stands in);
+* **the skill library of a study** (:func:`find_library`, the study stage): the skills stage of
+  the same run, else the shipped library where it was discovered on this run's table, else the
+  synthetic library (``mjxcoach.skills.library.synthetic_library``).
+
+An artifact fits when the sim fields in :data:`MUST_MATCH` are this run's (the table, goal,
+serve distance, arm and control step it was made on) and, for an expert, when its network's
+observation and action sizes are those of this run's env (``mjxcoach.rl.networks.check_fits``).
+Each refusal names the field, both values and what to run instead.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import json
+import os
+import pathlib
+
+from mjxcoach import config as config_lib
+
+EXPERTS_DIR = "experts"
+SKILLS_DIR = "skills"
+# the files of a shipped skill library: name in skills/ -> path inside a run directory
+LIBRARY_FILES = {"skills.json": "skills.json", "regions.json": "regions.json",
+                 "skills_sheet.png": "figures/skills_sheet.png"}
+# fields of the sim config an artifact must have been made with to be used in this run's env
+MUST_MATCH = ("table.length", "table.width", "goal.center", "goal.size",
+              "serve.distance_from_coach_end", "expert.link_lengths", "expert.base_x",
+              "physics.control_dt")
+
+
+class ArtifactError(config_lib.InputError):
+    """An expert or skill library that is missing or does not fit this run (one line: what,
+    where, and what to run instead)."""
+
+
+# ------------------------------------------------------------------------------------ paths
+
+
+def root() -> pathlib.Path:
+    """The folder of shipped artifacts (the package data folder ``checkpoints``)."""
+    return pathlib.Path(str(importlib.resources.files("mjxcoach") / "checkpoints"))
+
+
+def shipped(name: str) -> pathlib.Path:
+    """A shipped artifact's path (``"experts"``, ``"skills"``, ``"skills/skills.json"``); it
+    may not exist (a checkout or build without it)."""
+    return root() / name
+
+
+def shown(path: os.PathLike) -> str:
+    """``path`` as a report shows it: from the folder holding the package (e.g.
+    ``mjxcoach/checkpoints/skills/skills.json``) when it is under it, else as given."""
+    path = pathlib.Path(path)
+    base = pathlib.Path(str(importlib.resources.files("mjxcoach"))).resolve().parent
+    resolved = path.resolve()
+    return str(resolved.relative_to(base)) if resolved.is_relative_to(base) else str(path)
+
+
+# ------------------------------------------------------------------------------ fit checks
+
+
+def table_mismatch(config, other):
+    """(key, ours, theirs) of the first :data:`MUST_MATCH` field where the sim sections of
+    ``config`` and ``other`` differ, else Nones."""
+    for key in MUST_MATCH:
+        ours, theirs = config.sim, other.sim
+        for part in key.split("."):
+            ours, theirs = ours[part], theirs[part]
+        if ours != theirs:
+            return key, ours, theirs
+    return None, None, None
+
+
+def library_table_mismatch(config, folder: os.PathLike | None = None):
+    """:func:`table_mismatch` against the config a library folder (default: the shipped one)
+    was discovered with (its ``config.json``); Nones where the folder has none."""
+    path = pathlib.Path(folder if folder is not None else shipped(SKILLS_DIR)) / "config.json"
+    if not path.exists():
+        return None, None, None
+    return table_mismatch(config, config_lib.from_json(path.read_text()))
+
+
+# ---------------------------------------------------------------------------------- experts
+
+
+def expert_folder(path: os.PathLike) -> pathlib.Path | None:
+    """The population (or single expert) folder at ``path``: itself, or the ``experts/`` of a
+    run directory; None where there is none (a run that loaded the shipped population)."""
+    from mjxcoach.rl import population  # noqa: PLC0415
+
+    path = pathlib.Path(path)
+    for folder in (path / EXPERTS_DIR, path):
+        if population.is_population(folder) or (folder / "sizes.json").exists():
+            return folder
+    return None
+
+
+def load_experts(folder: os.PathLike, config) -> list:
+    """The members (``rl.population.Member``) of a saved population, or of one saved expert
+    (its family: the ``sim.reward.aim`` it was trained with), checked to fit ``config``'s
+    table (:data:`MUST_MATCH`) and their own env's observation and action sizes."""
+    from mjxcoach.rl import atacom, networks, population  # noqa: PLC0415
+
+    folder = pathlib.Path(folder)
+    if population.is_population(folder):
+        members, _ = population.load(folder)
+    else:
+        expert, trained, network = networks.load_expert(folder)
+        members = [population.Member(trained.sim.reward.aim, expert, trained, network)]
+    env = atacom.build_env(population.trained_config(members))  # the same for all
+    for m in members:
+        key, ours, theirs = table_mismatch(config, m.config)
+        if key is not None:
+            raise ArtifactError(
+                f"the expert at {folder} ({m.family}) was trained with sim.{key}={theirs!r} but "
+                f"this run has sim.{key}={ours!r}: train experts for this table (python "
+                f"train.py expert --set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
+        networks.check_fits(m.expert, env, folder)
+    return members
+
+
+def _weakest_success(run_dir: pathlib.Path) -> float | None:
+    path = run_dir / "eval.json"
+    return json.loads(path.read_text())["success_rate"] if path.exists() else None
+
+
+def find_experts(config, run_expert: os.PathLike | None = None):
+    """(description, members) of the experts to roll out, in the module's order, or
+    (the reason, None) where there is none.
+
+    ``run_expert``: the expert stage's directory of the same run, if any.
+    """
+    candidates = []
+    named = config.skills.expert_checkpoint
+    if named:
+        if expert_folder(named) is None:
+            raise ArtifactError(
+                f"skills.expert_checkpoint={named!r}: no expert there (expected an experts/ "
+                "folder with population.json, or one expert's folder with sizes.json, "
+                "config.json and params/, as `train.py expert` writes)")
+        candidates.append(pathlib.Path(named))
+    if run_expert is not None:
+        score = _weakest_success(pathlib.Path(run_expert))
+        least = config.skills.min_expert_success
+        if score is not None and score < least:
+            print(f"[skills] this run's experts repel {score:.0%} of held-out serves (the "
+                  f"weakest; < skills.min_expert_success={least:.0%}): using the shipped "
+                  "population, or the scripted striker where none ships, instead")
+        else:
+            candidates.append(pathlib.Path(run_expert))
+    candidates.append(shipped(EXPERTS_DIR))
+    for path in candidates:
+        folder = expert_folder(path)
+        if folder is not None:
+            members = load_experts(folder, config)
+            names = ", ".join(m.family for m in members)
+            return f"the expert population at `{shown(folder)}` ({names})", members
+    return "no trained expert checkpoint yet", None
+
+
+# ---------------------------------------------------------------------------- skill library
+
+
+def check_library_folder(config, folder: os.PathLike | None = None):
+    """The skill library in ``folder`` (default: the shipped one), with every
+    :data:`LIBRARY_FILES` present and discovered on this run's table; else an ArtifactError."""
+    from mjxcoach.skills import library  # noqa: PLC0415
+
+    folder = pathlib.Path(folder if folder is not None else shipped(SKILLS_DIR))
+    missing = [name for name in LIBRARY_FILES if not (folder / name).exists()]
+    if missing:
+        raise ArtifactError(
+            f"--from-checkpoint: no shipped skill library at {folder} (missing "
+            f"{', '.join(missing)}); discover one with `python train.py skills --preset paper` "
+            "and copy its run's skills.json, regions.json, config.json and "
+            "figures/skills_sheet.png there, or run without --from-checkpoint")
+    lib = library.load_json(folder / "skills.json")  # validated before anything is used
+    key, ours, theirs = library_table_mismatch(config, folder)
+    if key is not None:
+        raise ArtifactError(
+            f"--from-checkpoint: the shipped skill library at {folder} was discovered with "
+            f"sim.{key}={theirs!r} but this run has sim.{key}={ours!r}: run with "
+            f"--set sim.{key}={theirs!r}, or without --from-checkpoint to discover skills "
+            "for this table")
+    return lib
+
+
+def find_library(config, run_skills: os.PathLike | None = None):
+    """(library, where it came from) in the module's order; ``run_skills``: the skills
+    stage's directory of the same run, if any."""
+    import jax  # noqa: PLC0415
+
+    from mjxcoach.skills import library  # noqa: PLC0415
+
+    candidates = ([pathlib.Path(run_skills) / "skills.json"] if run_skills else []) + [
+        shipped(f"{SKILLS_DIR}/skills.json")]
+    why = "no skills.json found"
+    for path in candidates:
+        if not path.exists():
+            continue
+        if path == shipped(f"{SKILLS_DIR}/skills.json"):
+            # the shipped library holds serves and hitting states of its own table
+            field, ours, theirs = library_table_mismatch(config, path.parent)
+            if field is not None:
+                why = (f"the shipped `{shown(path)}` was discovered with sim.{field}="
+                       f"{theirs!r}, this run has sim.{field}={ours!r}")
+                continue
+        return library.load_json(path), f"`{shown(path)}`"
+    key = jax.random.PRNGKey(config.seed + 1)
+    lib = library.synthetic_library(config, config.teach.library.num_synthetic, key,
+                                    config.teach.library.bank_fraction)
+    return lib, f"the synthetic library ({why}; `mjxcoach.skills.library`)"
