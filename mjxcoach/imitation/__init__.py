@@ -9,7 +9,8 @@ loader), :mod:`~mjxcoach.imitation.triad` (teacher-child-robot simulator, ground
 :mod:`~mjxcoach.imitation.evaluate` (Table I, Table II, Fig. 5, rhythm),
 :mod:`~mjxcoach.imitation.loop` (closing the loop), :mod:`~mjxcoach.imitation.sweep` (Table I / II
 over many simulated cohorts, the cohort axis sharded over devices),
-:mod:`~mjxcoach.imitation.stage` (``python train.py imitation``).
+:mod:`~mjxcoach.imitation.stage` (``python train.py imitation``) with its report's text in
+:mod:`~mjxcoach.imitation.report`.
 """
 
 from mjxcoach import lazy_exports
