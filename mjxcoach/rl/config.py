@@ -65,7 +65,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.ppo.reward_scale = 0.1  # rewards are multiplied by this before the update
     # seeds trained side by side by vmap (per aim of rl.population.aims); the one with the best
     # mean success rate over its last 5 metrics lines is evaluated and saved
-    # (rl.stage._best_seed)
+    # (rl.population.best_members)
     c.ppo.num_seeds = 1
 
     # The expert population (the paper: "for each policy trained using ATACOM"): one expert per

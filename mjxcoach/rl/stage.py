@@ -28,7 +28,7 @@ from mjxcoach import artifacts
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.io.figures import save_figure
 from mjxcoach.io.rundir import atomic_write_text, json_text, read_jsonl
-from mjxcoach.rl import atacom, evaluate, networks, ppo
+from mjxcoach.rl import atacom, evaluate, networks, ppo, report
 from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import population as population_lib
 from mjxcoach.sim.env import FAMILIES, aim_index
@@ -142,12 +142,10 @@ def run(config, run, options) -> str:
         members, config = load_shipped(config)  # evaluate in the population's own env
         records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
         chosen = [row["member"] for row in population_lib.read_index(SHIPPED)["experts"]]
-        training = None
-        source = "the shipped population `mjxcoach/checkpoints/experts/`"
+        training = updates = None
     else:
         members, records, chosen, training = train_population(config, run, options)
-        source = (f"trained here ({rl_config_lib.schedule(config.rl)[0]} PPO updates per "
-                  f"expert, {training['wall_s']:.0f} s for the population)")
+        updates = rl_config_lib.schedule(config.rl)[0]
 
     result, evals = evaluate_members(config, members)
     violations = [e[0]["max_violation"] for e in evals]
@@ -156,6 +154,8 @@ def run(config, run, options) -> str:
             "max_violation": None if None in violations else max(violations),
             "mean_time_to_goal_s": _mean([e[0]["mean_time_to_goal_s"] for e in evals]),
             "n_serves": evals[0][0]["n_serves"]}
+    names = _member_names(config, records)
+
     run.write_json("eval.json", main)
     run.write_json("eval_details.json", {m.family: {**e[0], **e[1]}
                                          for m, e in zip(members, evals)})
@@ -164,8 +164,17 @@ def run(config, run, options) -> str:
                 **{f"eval/{m.family}/goal_rate": d["goal_rate"]})
     for i, m in enumerate(members):  # a diverged member stops the stage, its numbers written
         evaluate.check_finite(ppo.select(result, i), f"expert {m.family}")
+    figs = _figures(config, run, members, result, records, names)
+    if not shipped:
+        _save_population(config, run, members, evals, chosen, training, records)
 
-    names = _member_names(config, records)
+    return report.section(members, evals, records, names, figs, training, updates,
+                          config.rl.atacom.enabled)
+
+
+def _figures(config, run, members, result, records, names) -> dict:
+    """Learning curves, hitting states per expert, constraint margins and a rollout GIF per
+    expert (one rollout of the first held-out serve each) -> figure name -> path."""
     figs = {}
     if records:
         figs["learning_curve"] = save_figure(
@@ -193,47 +202,19 @@ def run(config, run, options) -> str:
         figs[f"rollout ({m.family})"] = evaluate.write_rollout_gif(
             run.figures / f"rollout_{m.family}.gif", traj, config,
             frames=int(config.rl.eval.gif_frames))
+    return figs
 
-    if not shipped:
-        out = population_lib.save(run.path / "experts", members, evals, chosen, training,
-                                  int(config.rl.ppo.num_seeds))
-        for m, i in zip(members, chosen):
-            atomic_write_text(out / m.family / "metrics.jsonl",
-                              "".join(json_text(r) + "\n" for r in records
-                                      if r.get("seed", 0) == i))
-        atomic_write_text(out / "metrics.jsonl", "".join(json_text(r) + "\n" for r in records))
 
-    lines = [
-        f"Expert population: {source}; ATACOM {'on' if config.rl.atacom.enabled else 'off'}. "
-        "Success counts goals of the expert's own shot family on the held-out serves of the "
-        "paper's distribution; \"any path\" counts every goal.",
-        "",
-        "| expert | held-out serves | success rate | any path | direct / bank left / bank "
-        "right | max violation | violation rate | hit rate | mean time to goal |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
-    for m, (e, d) in zip(members, evals):
-        ttg = e["mean_time_to_goal_s"]
-        shares = " / ".join(f"{d['family_share'][f]:.0%}" for f in FAMILIES)
-        lines.append(
-            f"| {m.family} | {e['n_serves']} | {e['success_rate']:.1%} | {d['goal_rate']:.1%} "
-            f"| {shares} | {e['max_violation']:.4f} | {d['violation_rate']:.1%} | "
-            f"{d['hit_rate']:.1%} | {'n/a' if ttg is None else f'{ttg:.2f} s'} |")
-    lines.append("")
-    if records:
-        last = {}
-        for r in records:
-            last[r.get("seed", 0)] = r
-        steps = int(max(r["env_steps"] for r in last.values()))
-        lines += [f"Training: {steps} env steps per expert; last update's success per member: "
-                  + ", ".join(f"{names.get(s, s)} "
-                              f"{r['success_rate']:.0%}" for s, r in sorted(last.items()))
-                  + f"; {records[-1]['steps_per_s']:.0f} env steps/s (all members).", ""]
-    lines += [f"![{k}](figures/{pathlib.Path(p).name})" for k, p in figs.items()]
-    if not shipped:
-        lines += ["", "The population is in [experts/](experts/) (copy it to "
-                  "`mjxcoach/checkpoints/experts/` to ship it)."]
-    return "\n".join(lines)
+def _save_population(config, run, members, evals, chosen, training, records) -> None:
+    """The trained population in ``experts/`` (``population_lib.save``), with the metrics of
+    each chosen member beside it and those of all members."""
+    out = population_lib.save(run.path / "experts", members, evals, chosen, training,
+                              int(config.rl.ppo.num_seeds))
+    for m, i in zip(members, chosen):
+        atomic_write_text(out / m.family / "metrics.jsonl",
+                          "".join(json_text(r) + "\n" for r in records
+                                  if r.get("seed", 0) == i))
+    atomic_write_text(out / "metrics.jsonl", "".join(json_text(r) + "\n" for r in records))
 
 
 def _mean(values):

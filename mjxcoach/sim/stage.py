@@ -18,7 +18,7 @@ from tqdm import tqdm
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import save_figure
-from mjxcoach.sim import render, scripted, serves
+from mjxcoach.sim import render, report, scripted, serves
 from mjxcoach.sim.env import AirHockeyEnv
 
 STRIKE_SPEED = {"arm": 1.2, "hand": 1.5}  # m/s after the hit: within each striker's reach
@@ -78,8 +78,39 @@ def run(config, run, options) -> str:
     one = jax.eval_shape(env.reset_with_serve, k_reset, jnp.zeros(2))  # traced, not allocated
     sharding_lib.check_batch_fits(one, n, "sim.num_envs")
     serve_v = serves.sample_serves(k_serve, n, c)
-    state = jax.jit(jax.vmap(env.reset_with_serve))(jax.random.split(k_reset, n), serve_v)
-    state0 = state
+    state0 = jax.jit(jax.vmap(env.reset_with_serve))(jax.random.split(k_reset, n), serve_v)
+    out, frames, env_sps = _repel_all(c, env, striker, state0, run)
+
+    goal, hit = np.asarray(out.goal), np.asarray(out.hit)
+    t_end = np.asarray(out.time)
+    result = {
+        "n_serves": n,
+        "striker": striker,
+        "success_rate": float(goal.mean()),
+        "hit_rate": float(hit.mean()),
+        "mean_time_to_goal_s": float(t_end[goal].mean()) if goal.any() else None,
+        "env_steps_per_s": env_sps,
+        "physics_steps_per_s": None if env_sps is None else env_sps * env.n_substeps,
+        "device": str(jax.devices()[0].platform),
+    }
+    frames = {k: np.concatenate([f[k] for f in frames]) for k in frames[0]}
+    end = int(np.ceil(float(t_end[0]) / c.physics.control_dt)) + 5 if out.finished[0] else None
+    frames = {k: v[:end] for k, v in frames.items()}
+
+    run.write_json("sim.json", result)
+    render.render_rollout_gif(c, frames, run.figures / "rollout.gif", every=2)
+    _table_figure(c, env, state0, serve_v, np.asarray(out.hitting_state), hit, run)
+
+    return report.section(c, result)
+
+
+def _repel_all(c, env, striker, state, run):
+    """Step every serve in compiled chunks until all are done (or ``sim.physics.max_time_s``),
+    logging each chunk -> (Outcome, the first serve's frames per chunk, env steps/s).
+
+    The steps/s leave out chunk 0 (it includes the compilation): None when only it ran.
+    """
+    n = int(c.num_envs)
     z = jnp.zeros(n, bool)
     out = Outcome(z, z, z, jnp.zeros(n, jnp.float32), jnp.zeros((n, 4), jnp.float32))
     chunk = make_repel(env, striker)
@@ -99,45 +130,7 @@ def run(config, run, options) -> str:
                 finished=int(out.finished.sum()), goals=int(out.goal.sum()))
         if bool(out.finished.all()) and i > 0:
             break
-
-    goal, hit = np.asarray(out.goal), np.asarray(out.hit)
-    t_end = np.asarray(out.time)
-    env_sps = timed_steps / timed_s if timed_s > 0 else None  # None: one (compiling) chunk only
-    result = {
-        "n_serves": n,
-        "striker": striker,
-        "success_rate": float(goal.mean()),
-        "hit_rate": float(hit.mean()),
-        "mean_time_to_goal_s": float(t_end[goal].mean()) if goal.any() else None,
-        "env_steps_per_s": env_sps,
-        "physics_steps_per_s": None if env_sps is None else env_sps * env.n_substeps,
-        "device": str(jax.devices()[0].platform),
-    }
-    run.write_json("sim.json", result)
-
-    frames = {k: np.concatenate([f[k] for f in frames]) for k in frames[0]}
-    end = int(np.ceil(float(t_end[0]) / c.physics.control_dt)) + 5 if out.finished[0] else None
-    frames = {k: v[:end] for k, v in frames.items()}
-    render.render_rollout_gif(c, frames, run.figures / "rollout.gif", every=2)
-    _table_figure(c, env, state0, serve_v, np.asarray(out.hitting_state), hit, run)
-
-    rate = f"{100 * result['success_rate']:.0f}%"
-    ttg = result["mean_time_to_goal_s"]
-    speed = "- | -" if env_sps is None else (
-        f"{env_sps:,.0f} | {result['physics_steps_per_s']:,.0f}")
-    return "\n".join([
-        f"Served {n} pucks (|v_x| in {tuple(c.serve.speed_x)} m/s, v_y in {tuple(c.serve.vy)} "
-        f"m/s) and repelled them with the scripted {striker} striker aimed at the goal.",
-        "",
-        "| serves | success | hit | mean time to goal | env steps/s | physics steps/s |",
-        "|---|---|---|---|---|---|",
-        f"| {n} | {rate} | {100 * result['hit_rate']:.0f}% | "
-        f"{'-' if ttg is None else f'{ttg:.2f} s'} | {speed} ({result['device']}) |",
-        "",
-        "![table](figures/table.png)",
-        "",
-        "Rollout of the first serve: [figures/rollout.gif](figures/rollout.gif)",
-    ])
+    return out, frames, (timed_steps / timed_s if timed_s > 0 else None)
 
 
 def _table_figure(c, env, state, serve_v, hitting_states, hit, run):

@@ -26,7 +26,7 @@ from mjxcoach.io.figures import save_figure
 from mjxcoach.rl import atacom
 from mjxcoach.rl import population as population_lib
 from mjxcoach.sim import AirHockeyEnv, analytic
-from mjxcoach.skills import collect, discover, vqvae
+from mjxcoach.skills import collect, discover, report, vqvae
 from mjxcoach.skills.library import FAMILIES, SkillLibrary, save_json, skill_paths
 
 SHIPPED = artifacts.shipped(artifacts.SKILLS_DIR)
@@ -51,6 +51,33 @@ def run(config, run, options) -> str:
     c = config.skills
     key = jax.random.PRNGKey(config.seed)
     k_serve, k_aim, k_roll, k_vq = jax.random.split(key, 4)
+    source, repels, families = _collect(config, options, k_serve, k_aim, k_roll)
+    np.savez(run.path / "repels.npz", **repels._asdict())
+    regions = collect.success_by_region(repels, config.sim)
+    run.write_json("regions.json", regions)
+    success = np.asarray(repels.success)
+    run.log(stage="collect", n_serves=len(success), success_rate=float(success.mean()))
+    if not success.any():  # raised once repels.npz and regions.json are written
+        raise discover.SkillDiscoveryError(
+            f"the expert repelled none of the {len(success)} serves into the goal; train it "
+            "longer (python train.py expert --preset paper) or use the shipped skill library "
+            "(python train.py skills --from-checkpoint)")
+    data = np.concatenate([repels.s0, repels.s_h], axis=1)[success]
+    model, params, normalizer, history = vqvae.fit(c.vqvae, data, k_vq, run=run,
+                                                   resume=options.resume)
+    spec = analytic.table_spec(config.sim)
+    library = discover.build_library(c, model, params, normalizer, repels, spec, families)
+    codes = np.asarray(vqvae.assign(model, params, normalizer.normalize(data)))
+
+    save_json(library, run.path / "skills.json", spec)
+    figs = _figures(config, run, library, repels, codes, c.vqvae.num_codes)
+
+    return report.trained(source, success, c.vqvae, history, codes, library, figs)
+
+
+def _collect(config, options, k_serve, k_aim, k_roll):
+    """Roll the experts (``artifacts.find_experts``; else the scripted arm striker) out over the
+    serves -> (what was rolled out, in words; the repels on the host; the members' families)."""
     source, members = artifacts.find_experts(config, options.inputs.get("expert"))
     if members is None:
         source = ("the scripted arm striker (no trained expert checkpoint yet), with a random "
@@ -66,44 +93,7 @@ def run(config, run, options) -> str:
         env = atacom.build_env(population_lib.trained_config(members))
         repels = collect.collect_population(env, members[0].network, members, serves, k_roll)
         families = tuple(m.family for m in members)
-    repels = jax.device_get(repels)
-    np.savez(run.path / "repels.npz", **repels._asdict())
-    regions = collect.success_by_region(repels, config.sim)
-    run.write_json("regions.json", regions)
-    success = np.asarray(repels.success)
-    run.log(stage="collect", n_serves=len(success), success_rate=float(success.mean()))
-    if not success.any():
-        raise discover.SkillDiscoveryError(
-            f"the expert repelled none of the {len(success)} serves into the goal; train it "
-            "longer (python train.py expert --preset paper) or use the shipped skill library "
-            "(python train.py skills --from-checkpoint)")
-    data = np.concatenate([repels.s0, repels.s_h], axis=1)[success]
-    model, params, normalizer, history = vqvae.fit(c.vqvae, data, k_vq, run=run,
-                                                   resume=options.resume)
-    spec = analytic.table_spec(config.sim)
-    library = discover.build_library(c, model, params, normalizer, repels, spec, families)
-    save_json(library, run.path / "skills.json", spec)
-    codes = np.asarray(vqvae.assign(model, params, normalizer.normalize(data)))
-    figs = _figures(config, run, library, repels, codes, c.vqvae.num_codes)
-    last = history[-1] if history else {}
-    lines = [
-        f"Rolled out {source} on {len(success)} serves: {success.mean():.1%} repelled into the "
-        f"goal; {int(success.sum())} successful repels train the VQ-VAE (K = {c.vqvae.num_codes}"
-        f", {'EMA' if c.vqvae.ema else 'gradient'} codebook, dead-code restart "
-        f"{'on' if c.vqvae.dead_code_restart else 'off'}).",
-        "",
-        f"VQ-VAE after {last.get('step', 0)} steps: reconstruction "
-        f"{last.get('reconstruction', 0):.3f} (eq. 3, normalised units), perplexity "
-        f"{last.get('perplexity', 0):.1f}, "
-        f"{int(last.get('codes_in_use', 0))} codes in use; {len(np.unique(codes))} codes hold "
-        f"the data.",
-        "",
-        f"Library: {library.num_skills} skills ([skills.json](skills.json)).",
-        "",
-        *_skill_table(library),
-    ]
-    lines += ["", *(f"![{name}]({path})" for name, path in figs)]
-    return "\n".join(lines)
+    return source, jax.device_get(repels), families
 
 
 def _run_shipped(config, run) -> str:
@@ -114,34 +104,7 @@ def _run_shipped(config, run) -> str:
           "no VQ-VAE training)")
     run.log(stage="skills", source="shipped", checkpoint=str(SHIPPED),
             num_skills=library.num_skills)
-    lines = [
-        f"Skill library: the shipped checkpoint `{where}` (--from-checkpoint; no expert "
-        f"rollouts, no VQ-VAE training): {library.num_skills} skills "
-        "([skills.json](skills.json)), expert success by serve region in "
-        "[regions.json](regions.json).",
-        "",
-        *_skill_table(library),
-        "",
-        "![all skills](figures/skills_sheet.png)",
-    ]
-    return "\n".join(lines)
-
-
-def _skill_table(library: SkillLibrary) -> list[str]:
-    lines = [
-        "| skill | family | serve (vx, vy) m/s | hit position (x, y) m | hit velocity (vx, vy) "
-        "m/s | support | expert success |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for k in range(library.num_skills):
-        s0, sh = np.asarray(library.s0[k]), np.asarray(library.s_h[k])
-        lines.append(f"| {k} | {FAMILIES[int(library.family[k])]} | ({s0[2]:.2f}, {s0[3]:.2f}) "
-                     f"| ({sh[0]:.2f}, {sh[1]:.2f}) | ({sh[2]:.2f}, {sh[3]:.2f}) | "
-                     f"{int(library.support[k])} | {float(library.expert_success[k]):.2f} |")
-    counts = np.bincount(np.asarray(library.family), minlength=len(FAMILIES))
-    lines += ["", "Families: " + ", ".join(f"{n} {f.replace('_', ' ')}"
-                                           for f, n in zip(FAMILIES, counts)) + "."]
-    return lines
+    return report.shipped(where, library)
 
 
 def _figures(config, run, library: SkillLibrary, repels, codes, num_codes):
