@@ -1,6 +1,6 @@
 """The three CSV loaders on large files: time and peak memory against the file's size.
 
-Each loader (``imitation.data.load_sessions`` for coded sessions, ``teach.study.load_rounds``
+Each loader (``imitation.data.load_sessions`` for coded sessions, ``teach.data.load_rounds``
 for a study's rounds, ``teach.questionnaires.load`` for answers) reads a valid file of each size
 in a fresh process; the competitor, in the same run and on the same file, is ``pandas.read_csv``
 alone (parsing without any checking: the floor). Each row gives seconds, MB/s, the peak
@@ -32,7 +32,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 KINDS = ("sessions", "rounds", "questionnaires")
 LOADERS = {
     "sessions": "from mjxcoach.imitation.data import load_sessions as load",
-    "rounds": "from mjxcoach.teach.study import load_rounds as load",
+    "rounds": "from mjxcoach.teach.data import load_rounds as load",
     "questionnaires": "from mjxcoach.teach.questionnaires import load",
 }
 # the child resets its peak resident memory after the imports (Linux: /proc/self/clear_refs)

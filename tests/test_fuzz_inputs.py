@@ -11,7 +11,8 @@ from hypothesis import strategies as st
 from mjxcoach import config as config_lib
 from mjxcoach.config import InputError
 from mjxcoach.imitation import data as imitation_data
-from mjxcoach.teach import questionnaires, study
+from mjxcoach.teach import data as rounds_data
+from mjxcoach.teach import questionnaires
 
 KEYS = sorted(config_lib.all_keys(config_lib.default_config()))
 SCALARS = st.one_of(
@@ -48,7 +49,7 @@ def test_any_override_text_is_accepted_or_a_one_line_error(text, strings):
 
 HEADERS = {
     "imitation": ",".join(imitation_data.COLUMNS),
-    "study": ",".join(study.ROUND_COLUMNS),
+    "study": ",".join(rounds_data.ROUND_COLUMNS),
     "questionnaires": ",".join(questionnaires.COLUMNS),
 }
 CELL = st.one_of(st.sampled_from(["0", "1", "1.0", "", " 1", "a", "-3", "1e999", "nan",
@@ -69,7 +70,7 @@ def test_any_file_is_loaded_or_a_one_line_error(loader, draw, header, raw):
     with tempfile.TemporaryDirectory() as tmp:
         path = pathlib.Path(tmp) / "data.csv"
         path.write_bytes(content.encode("utf-8", "surrogatepass") + (raw if not rows else b""))
-        load = {"imitation": imitation_data.load_sessions, "study": study.load_rounds,
+        load = {"imitation": imitation_data.load_sessions, "study": rounds_data.load_rounds,
                 "questionnaires": questionnaires.load}[loader]
         try:
             load(path)

@@ -10,10 +10,10 @@ from statsmodels.formula.api import ols
 from statsmodels.stats.multicomp import pairwise_tukeyhsd
 
 from mjxcoach.io import tables
+from mjxcoach.io.tables import DataError
 from mjxcoach.teach import questionnaires as q
 from mjxcoach.teach import stats
 from mjxcoach.teach.config import GROUPS
-from mjxcoach.teach.study import DataError
 
 
 def _data(n_per_group, seed=0, effect=0.8):

@@ -14,6 +14,7 @@ from mjxcoach.io.rundir import open_run_dir
 from mjxcoach.sim import analytic
 from mjxcoach.skills.library import learner_hitting_states, synthetic_library
 from mjxcoach.teach import curricula, learners, power, questionnaires, stage, study, zpdes
+from mjxcoach.teach import data as rounds_data
 from mjxcoach.teach.config import GROUPS
 
 TINY = {"teach.protocol.practice": 2, "teach.protocol.trial": 8, "teach.protocol.training": 24,
@@ -72,11 +73,11 @@ def test_logged_outcomes_are_the_round_model_of_the_logged_strikes(tiny):
 def test_rounds_csv_round_trip_reproduces_the_outcomes(tiny, tmp_path):
     _, _, logs, _ = tiny
     one = jax.tree.map(lambda x: np.asarray(x)[1], logs)
-    frame = study.logs_to_frame(one)
-    assert list(frame.columns[:9]) == list(study.ROUND_COLUMNS)
+    frame = rounds_data.logs_to_frame(one)
+    assert list(frame.columns[:9]) == list(rounds_data.ROUND_COLUMNS)
     path = tmp_path / "rounds.csv"
     frame.to_csv(path, index=False)
-    table = study.participant_table(study.load_rounds(path))
+    table = study.participant_table(rounds_data.load_rounds(path))
     out = study.outcomes(one)
     np.testing.assert_allclose(table["improvement"], out.improvement, atol=1e-6)
     np.testing.assert_array_equal(table["mastered"], out.mastered)
@@ -104,15 +105,15 @@ def test_mastery_counts_three_in_a_row_per_arm():
 ])
 def test_rounds_csv_errors_name_line_and_column(tiny, tmp_path, column, value, needle):
     _, _, logs, _ = tiny
-    frame = study.logs_to_frame(jax.tree.map(lambda x: np.asarray(x)[0], logs)).astype(str)
+    frame = rounds_data.logs_to_frame(jax.tree.map(lambda x: np.asarray(x)[0], logs)).astype(str)
     frame.loc[2, column] = value
     frame.to_csv(tmp_path / "r.csv", index=False)
-    with pytest.raises(study.DataError) as err:
-        study.load_rounds(tmp_path / "r.csv")
+    with pytest.raises(rounds_data.DataError) as err:
+        rounds_data.load_rounds(tmp_path / "r.csv")
     assert needle in str(err.value)
     frame.drop(columns="outcome").to_csv(tmp_path / "r.csv", index=False)
-    with pytest.raises(study.DataError, match="missing column"):
-        study.load_rounds(tmp_path / "r.csv")
+    with pytest.raises(rounds_data.DataError, match="missing column"):
+        rounds_data.load_rounds(tmp_path / "r.csv")
 
 
 def _rounds(per_group=2):
@@ -137,7 +138,7 @@ def _rounds(per_group=2):
 
 def test_small_rounds_csv_loads_to_the_hand_counted_table(tmp_path):
     _rounds().to_csv(tmp_path / "r.csv", index=False)
-    table = study.participant_table(study.load_rounds(tmp_path / "r.csv"))
+    table = study.participant_table(rounds_data.load_rounds(tmp_path / "r.csv"))
     assert table["improvement"].tolist() == [1.0] * 8
     # one arm trained per taught participant, none for Random; two successes: not mastered
     assert table["trained_arms"].tolist() == [0, 0] + [1] * 6
@@ -183,8 +184,8 @@ def test_inconsistent_rounds_are_errors_naming_line_and_column(tmp_path, edit, n
     frame = edit(_rounds())
     path = tmp_path / "r.csv"
     frame.to_csv(path, index=False)
-    with pytest.raises(study.DataError) as err:
-        study.load_rounds(path)
+    with pytest.raises(rounds_data.DataError) as err:
+        rounds_data.load_rounds(path)
     assert needle in str(err.value) and str(err.value).startswith(f"{path}: ")
 
 
@@ -207,8 +208,8 @@ def test_rounds_read_in_chunks_as_in_one_piece(tmp_path, monkeypatch, edit, need
     for rows in (3, 10_000):
         monkeypatch.setattr(tables, "CHUNK_ROWS", rows)
         try:
-            outcomes.append(study.load_rounds(path))
-        except study.DataError as err:
+            outcomes.append(rounds_data.load_rounds(path))
+        except rounds_data.DataError as err:
             outcomes.append(str(err))
     if needle is None:
         pd.testing.assert_frame_equal(outcomes[0], outcomes[1])
@@ -224,11 +225,11 @@ def test_rounds_line_numbers_count_blank_lines(tmp_path):
     lines = path.read_text().splitlines(keepends=True)
     lines[9] = lines[9].replace(",partition,", ",control,")  # line 10
     path.write_text("".join(lines[:5] + ["\n", " , \n"] + lines[5:]))  # now line 12
-    with pytest.raises(study.DataError, match="line 12, column 'group': 'control'"):
-        study.load_rounds(path)
+    with pytest.raises(rounds_data.DataError, match="line 12, column 'group': 'control'"):
+        rounds_data.load_rounds(path)
 
 
-@pytest.mark.parametrize("load", [study.load_rounds, questionnaires.load])
+@pytest.mark.parametrize("load", [rounds_data.load_rounds, questionnaires.load])
 @pytest.mark.parametrize("content, needle", [
     (b"", "empty file; expected a header line with participant, group"),
     (b'participant,group\n"p1,random\n', "not a readable CSV (Error tokenizing data"),
@@ -242,10 +243,21 @@ def test_unreadable_csv_is_a_one_line_data_error(tmp_path, load, content, needle
         path.mkdir()
     elif content is not None:
         path.write_bytes(content)
-    with pytest.raises(study.DataError) as err:
+    with pytest.raises(rounds_data.DataError) as err:
         load(path)
     message = str(err.value)
     assert message.startswith(f"{path}: ") and needle in message and "\n" not in message
+
+
+@pytest.mark.parametrize("load, columns", [(rounds_data.load_rounds, rounds_data.ROUND_COLUMNS),
+                                           (questionnaires.load, questionnaires.COLUMNS)])
+def test_a_first_row_longer_than_the_header_is_named(tmp_path, load, columns):
+    # pandas would read its extra fields as an index and shift every column
+    path = tmp_path / "data.csv"
+    path.write_text(",".join(columns) + "\n" + ",".join(["1"] * (len(columns) + 2)) + "\n")
+    with pytest.raises(rounds_data.DataError, match=f"line 2 has more fields than the "
+                                                    f"header's {len(columns)}$"):
+        load(path)
 
 
 def test_bad_questionnaires_fail_before_the_study_is_simulated(tmp_path, monkeypatch):

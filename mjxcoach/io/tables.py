@@ -63,6 +63,11 @@ def iter_csv_columns(path: os.PathLike, columns, numeric=(), chunk_rows=None):
             for frame in reader:
                 if missing:  # after the first chunk: an unreadable one says so first
                     break
+                if not isinstance(frame.index, pd.RangeIndex):
+                    # pandas reads a first row longer than the header as index + columns (a
+                    # later long row is its ParserError)
+                    raise DataError(f"{path}: line 2 has more fields than the header's "
+                                    f"{len(header.columns)}")
                 frame.columns = [str(c).strip() for c in frame.columns]
                 frame.index = frame.index + 2
                 blank = np.ones(len(frame), bool)

@@ -2,9 +2,11 @@
 
 Modules: :mod:`~mjxcoach.teach.zpdes` (Algorithm 1), :mod:`~mjxcoach.teach.curricula` (the four
 variants), :mod:`~mjxcoach.teach.learners`, :mod:`~mjxcoach.sim.analytic` (analytic round model),
-:mod:`~mjxcoach.teach.study` (protocol, batched rollout, rounds.csv),
+:mod:`~mjxcoach.teach.study` (protocol, batched rollout), :mod:`~mjxcoach.teach.data`
+(``rounds.csv``: written, read and checked),
 :mod:`~mjxcoach.teach.stats` (ANOVA, Tukey, power), :mod:`~mjxcoach.teach.questionnaires`,
-:mod:`~mjxcoach.teach.stage` (``python train.py study``).
+:mod:`~mjxcoach.teach.stage` (``python train.py study``) with its report's text in
+:mod:`~mjxcoach.teach.report`.
 """
 
 from mjxcoach import lazy_exports
@@ -12,8 +14,8 @@ from mjxcoach import lazy_exports
 _NAMES = {
     # a study: simulate it, or analyse real rounds
     "make_study": "study", "Protocol": "study", "protocol_from_config": "study",
-    "outcomes": "study", "logs_to_frame": "study", "participant_table": "study",
-    "learning_curves": "study", "load_rounds": "study",
+    "outcomes": "study", "logs_to_frame": "data", "participant_table": "study",
+    "learning_curves": "study", "load_rounds": "data",
     "simulate_replications": "stage",
     # learner theories
     "Learner": "learners", "make_learner": "learners", "make_strategy_learner": "learners",

@@ -30,7 +30,7 @@ import pandas as pd
 from mjxcoach.io.tables import DataError, iter_csv_columns
 from mjxcoach.teach import stats
 from mjxcoach.teach.config import GROUPS
-from mjxcoach.teach.study import require_groups
+from mjxcoach.teach.data import require_groups
 
 TLX = ("tlx_mental", "tlx_physical", "tlx_temporal", "tlx_performance", "tlx_effort",
        "tlx_frustration")

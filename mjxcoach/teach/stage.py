@@ -20,6 +20,7 @@ Writes ``rounds.csv``, ``participants.csv``, ``summary.csv``, ``anova.csv``, ``t
 from __future__ import annotations
 
 import pathlib
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -31,7 +32,8 @@ from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import plt, save_figure
 from mjxcoach.sim import analytic
 from mjxcoach.skills import library as library_lib
-from mjxcoach.teach import compare, power, questionnaires, stats, study
+from mjxcoach.teach import compare, power, questionnaires, report, stats, study
+from mjxcoach.teach import data as rounds_data
 from mjxcoach.teach.config import GROUPS
 
 LABELS = {"random": "Random", "partition": "Partition", "random_skill": "Random Skill",
@@ -120,20 +122,6 @@ def _figures(run, table, frame, curves_by_group, power_table):
     return figs
 
 
-def _markdown_table(frame: pd.DataFrame, floatfmt: str = "{:.3g}") -> str:
-    """A markdown table; NaN is "n/a", and a ``note`` column (statistics that are undefined,
-    e.g. with no variance within the groups) is shown only where some row has one."""
-    if "note" in frame.columns and not frame["note"].fillna("").astype(str).str.len().any():
-        frame = frame.drop(columns="note")
-    cols = list(frame.columns)
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for rec in frame.itertuples(index=False):
-        cells = [("n/a" if np.isnan(v) else floatfmt.format(v)) if isinstance(v, float)
-                 else str(v) for v in rec]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
 def check_same_participants(rounds: pd.DataFrame, scores: pd.DataFrame, data, answers) -> None:
     """With both --data and --questionnaires: every participant who answered played the rounds,
     in the same group (a participant without answers is allowed: the questionnaire analysis
@@ -150,146 +138,117 @@ def check_same_participants(rounds: pd.DataFrame, scores: pd.DataFrame, data, an
                               f"{group} there but in {played[q]} in --data {data}")
 
 
+class Simulated(NamedTuple):
+    """The tables only a simulated study has, over all its replications."""
+    per_group: int  # participants per group simulated: max(protocol's, teach.power.per_group)
+    power: pd.DataFrame  # power.csv
+    sizes: pd.DataFrame  # power_n80.csv
+    sensitivity: pd.DataFrame  # sensitivity.csv
+    expected: pd.DataFrame  # expected.csv: per-group means and sds
+    versus: pd.DataFrame  # paper_vs_simulated.csv
+
+
 def run(config, run, options) -> str:
     teach = config.teach
-    power_table = expected = versus = sizes = sensitivity = None
-    scores = None
-    if options.questionnaires:  # before the study: a bad file fails at once
-        try:
-            scores = questionnaires.score(questionnaires.load(options.questionnaires))
-        except study.DataError as e:
-            raise ConfigError(str(e)) from None
+    library = sim = q_anova = q_tukey = None
+    scores = _read_questionnaires(options)  # before the study: a bad file fails at once
     if options.data:
-        path = pathlib.Path(options.data)
-        if not path.exists():
-            raise ConfigError(f"--data {path}: no such file")
-        try:
-            frame = study.load_rounds(path)
-        except study.DataError as e:
-            raise ConfigError(str(e)) from None
-        if scores is not None:
-            check_same_participants(frame, scores, path, options.questionnaires)
-        source = f"real study data `{path}` ({frame['participant'].nunique()} participants)"
+        frame = _read_rounds(options, scores)
+        source = report.data_source(pathlib.Path(options.data),
+                                    frame["participant"].nunique())
         curves = {g: frame[frame["group"] == g].groupby("round")["outcome"].mean().to_numpy()
                   for g in GROUPS if (frame["group"] == g).any()}
     else:
         library, where = artifacts.find_library(config, options.inputs.get("skills"))
+        frame, curves, sim = _simulate(config, library, options.devices)
+        source = report.simulated_source(where, library.num_skills, teach)
+        # what the simulation made is kept before any analysis runs
         library_lib.save_json(library, run.path / "skills.json",
                               analytic.table_spec(config.sim))
-        n = teach.protocol.participants_per_group
-        n_max = max(n, *teach.power.per_group)
-        sweep = power.run_sweep(config, library, teach.power.replications, n_max,
-                                round_function(config), chunk=teach.power.chunk,
-                                devices=options.devices)
-        one = first_per_group(jax.tree.map(lambda x: np.asarray(x)[None], sweep.logs), n_max, n)
-        frame = study.logs_to_frame(one)
-        curves = dict(zip(GROUPS, study.learning_curves(one)))
-        per_group_values, mastered_all = sweep.improvement[0, 0], sweep.mastered[0, 0]
-        power_table = power.power_table(sweep, teach.power.per_group)
-        power_table.to_csv(run.path / "power.csv", index=False)
-        sizes = power.n_for_power(sweep)
-        sizes.to_csv(run.path / "power_n80.csv", index=False)
-        sensitivity = power.sensitivity(sweep, n)
-        sensitivity.to_csv(run.path / "sensitivity.csv", index=False)
-        expected = pd.DataFrame({
-            "group": list(GROUPS),
-            "improvement_mean": per_group_values.mean((0, 2)),
-            "improvement_sd": per_group_values.std((0, 2), ddof=1),
-            "mastered_mean": mastered_all.mean((0, 2)),
-            "mastered_sd": mastered_all.std((0, 2), ddof=1)})
-        expected.to_csv(run.path / "expected.csv", index=False)
-        versus = compare.paper_vs_simulated(per_group_values, mastered_all, n,
-                                            teach.power.alpha)
-        versus.to_csv(run.path / "paper_vs_simulated.csv", index=False)
-        source = (f"simulated with {where}, {library.num_skills} skills, the "
-                  f"{teach.learner.model} learner, {teach.rounds.model} round model; power "
-                  f"from {teach.power.replications} replications")
-    frame.to_csv(run.path / "rounds.csv", index=False)
+        _write_tables(run, rounds=frame, power=sim.power, power_n80=sim.sizes,
+                      sensitivity=sim.sensitivity, expected=sim.expected,
+                      paper_vs_simulated=sim.versus)
     table = study.participant_table(frame)
-    table.to_csv(run.path / "participants.csv", index=False)
     summary = stats.group_summary(table["improvement"], table["group"])
     for column in ("trial_rate", "evaluation_rate", "mastered"):
         extra = stats.group_summary(table[column], table["group"], column)
         summary = summary.merge(extra.drop(columns="n"), on="group")
-    summary.to_csv(run.path / "summary.csv", index=False)
     anova = stats.anova_2x2(table["improvement"], table["group"])
-    anova.to_csv(run.path / "anova.csv", index=False)
     tukey = stats.tukey_hsd(table["improvement"], table["group"])
-    tukey.to_csv(run.path / "tukey.csv", index=False)
     mastered = table[["participant", "group", "mastered", "trained_arms"]]
-    mastered.to_csv(run.path / "mastered.csv", index=False)
     table_one = stats.mastered_test(table["mastered"], table["group"])
-    table_one.to_csv(run.path / "mastered_test.csv", index=False)
-    figs = _figures(run, table, frame, curves, power_table)
+    if scores is not None:
+        q_anova, q_tukey = questionnaires.analyse(scores), questionnaires.tukey(scores)
 
+    if sim is None:
+        _write_tables(run, rounds=frame)
+    _write_tables(run, participants=table, summary=summary, anova=anova, tukey=tukey,
+                  mastered=mastered, mastered_test=table_one)
+    if scores is not None:
+        _write_tables(run, questionnaires=scores, questionnaire_anova=q_anova,
+                      questionnaire_tukey=q_tukey)
+    figs = _figures(run, table, frame, curves, None if sim is None else sim.power)
     for rec in anova.itertuples(index=False):
         run.log(effect=rec.effect, F=rec.F, p=rec.p, eta2=rec.eta2)
-    lines = [f"Source: {source}.", "",
-             "Success-rate improvement (evaluation - trial) and skills mastered per group:", "",
-             _markdown_table(summary[["group", "n", "trial_rate_mean", "evaluation_rate_mean",
-                                      "improvement_mean", "improvement_sd", "mastered_mean",
-                                      "mastered_sd"]]),
-             "", "2x2 ANOVA on the improvement ([anova.csv](anova.csv)):", "",
-             _markdown_table(anova), "",
-             "Tukey HSD, factor levels, error term of the 2x2 model ([tukey.csv](tukey.csv)):",
-             "", _markdown_table(tukey[tukey["comparison"] != "groups"]), "",
-             "Table I, skills mastered, Partition vs Play-to-Coach (Student's t test; "
-             "[mastered_test.csv](mastered_test.csv)):", "", _markdown_table(table_one),
-             "", f"![improvement]({figs['improvement'].relative_to(run.path)})",
-             f"![learning curves]({figs['learning_curves'].relative_to(run.path)})"]
-    if "skill_selection" in figs:
-        lines.append(f"![skill selection]({figs['skill_selection'].relative_to(run.path)})")
-    if expected is not None:
-        lines += ["", f"Expected values over all {teach.power.replications} simulated studies "
-                  f"({n_max} per group; [expected.csv](expected.csv)):", "",
-                  _markdown_table(expected)]
-    if versus is not None:
-        lines += ["", f"Paper vs simulated: the paper's findings as predictions the simulation "
-                  f"was not fitted to; expected values over {teach.power.replications} "
-                  f"simulated studies of {n} per group with the 95 % interval of that "
-                  "expectation, and the 95 % range of one study "
-                  "([paper_vs_simulated.csv](paper_vs_simulated.csv); `difference` for the "
-                  "paper is the sign it reports, NaN where it reports none):", "",
-                  _markdown_table(versus)]
-    if power_table is not None:
-        main = power_table[power_table["zpdes"] == power_table["zpdes"].iloc[0]]
-        main = main.assign(power=[f"{p:.2f} [{lo:.2f}, {hi:.2f}]" for p, lo, hi in zip(
-            main["power"], main["power_lo"], main["power_hi"])])
-        main = main.assign(learner=pd.Categorical(main["learner"], main["learner"].unique()))
-        wide = main.pivot(index=["learner", "per_group"], columns="measure", values="power")
-        lines += ["", f"Power per learner theory (fraction of {teach.power.replications} "
-                  f"simulated studies with p < {teach.power.alpha}, Wilson 95 % interval; "
-                  "`mastered` is Table I's t test; every ZPDES setting in "
-                  "[power.csv](power.csv)):", "",
-                  _markdown_table(wide[list(power.MEASURES)].reset_index()),
-                  f"![power]({figs['power'].relative_to(run.path)})", "",
-                  "Participants per group for 80 % power: read off the simulated sizes "
-                  "(`n_simulated`, NaN where none reaches it) and from the noncentral F / t "
-                  "with the expected difference and sd (`n_noncentral`, normal errors "
-                  "assumed; [power_n80.csv](power_n80.csv)):", "",
-                  _markdown_table(sizes.drop(columns="zpdes") if sizes["zpdes"].nunique() == 1
-                                  else sizes)]
-    if sensitivity is not None:
-        table = sensitivity[["conclusion", "learner", "zpdes", "difference", "difference_lo",
-                             "difference_hi", "reproduced", "verdict"]]
-        if table["zpdes"].nunique() == 1:
-            table = table.drop(columns="zpdes")
-        lines += ["", f"Sensitivity: which of the paper's conclusions hold under which learner "
-                  f"theory (expected signed difference with its 95 % interval over "
-                  f"{teach.power.replications} studies of {n} per group; `reproduced` = how "
-                  "often one such study gives the paper's result; "
-                  "[sensitivity.csv](sensitivity.csv)). A simulated result is evidence only "
-                  "for its learner model:", "", _markdown_table(table)]
+
+    lines = report.study_lines(source, summary, anova, tukey, table_one, figs, run.path)
+    if sim is not None:
+        lines += report.simulated_lines(sim, teach, figs, run.path)
     if scores is not None:
-        scores.to_csv(run.path / "questionnaires.csv", index=False)
-        q_anova = questionnaires.analyse(scores)
-        q_anova.to_csv(run.path / "questionnaire_anova.csv", index=False)
-        q_tukey = questionnaires.tukey(scores)
-        q_tukey.to_csv(run.path / "questionnaire_tukey.csv", index=False)
-        lines += ["", f"Questionnaires `{options.questionnaires}` (NASA-TLX raw, SUS, MDMT "
-                  "capability), 2x2 ANOVA ([questionnaire_anova.csv](questionnaire_anova.csv)):",
-                  "", _markdown_table(q_anova), "",
-                  "Tukey HSD, factor levels, with Cohen's d "
-                  "([questionnaire_tukey.csv](questionnaire_tukey.csv)):", "",
-                  _markdown_table(q_tukey[q_tukey["comparison"] != "groups"])]
+        lines += report.questionnaire_lines(options.questionnaires, q_anova, q_tukey)
     return "\n".join(lines)
+
+
+def _write_tables(run, **tables: pd.DataFrame) -> None:
+    for name, t in tables.items():
+        t.to_csv(run.path / f"{name}.csv", index=False)
+
+
+def _read_questionnaires(options):
+    """The scored --questionnaires file (None without one); a bad file is a ConfigError."""
+    if not options.questionnaires:
+        return None
+    try:
+        return questionnaires.score(questionnaires.load(options.questionnaires))
+    except rounds_data.DataError as e:
+        raise ConfigError(str(e)) from None
+
+
+def _read_rounds(options, scores) -> pd.DataFrame:
+    """The --data rounds, checked against the questionnaires' participants where both are
+    given; a missing or bad file is a ConfigError."""
+    path = pathlib.Path(options.data)
+    if not path.exists():
+        raise ConfigError(f"--data {path}: no such file")
+    try:
+        frame = rounds_data.load_rounds(path)
+    except rounds_data.DataError as e:
+        raise ConfigError(str(e)) from None
+    if scores is not None:
+        check_same_participants(frame, scores, path, options.questionnaires)
+    return frame
+
+
+def _simulate(config, library, devices):
+    """Simulate the replications (``power.run_sweep``) -> (rounds frame of the study written,
+    learning curve per group, :class:`Simulated`)."""
+    teach = config.teach
+    n = teach.protocol.participants_per_group
+    n_max = max(n, *teach.power.per_group)
+    sweep = power.run_sweep(config, library, teach.power.replications, n_max,
+                            round_function(config), chunk=teach.power.chunk, devices=devices)
+    one = first_per_group(jax.tree.map(lambda x: np.asarray(x)[None], sweep.logs), n_max, n)
+    frame = rounds_data.logs_to_frame(one)
+    curves = dict(zip(GROUPS, study.learning_curves(one)))
+    per_group_values, mastered_all = sweep.improvement[0, 0], sweep.mastered[0, 0]
+    power_table = power.power_table(sweep, teach.power.per_group)
+    sizes = power.n_for_power(sweep)
+    sensitivity = power.sensitivity(sweep, n)
+    expected = pd.DataFrame({
+        "group": list(GROUPS),
+        "improvement_mean": per_group_values.mean((0, 2)),
+        "improvement_sd": per_group_values.std((0, 2), ddof=1),
+        "mastered_mean": mastered_all.mean((0, 2)),
+        "mastered_sd": mastered_all.std((0, 2), ddof=1)})
+    versus = compare.paper_vs_simulated(per_group_values, mastered_all, n, teach.power.alpha)
+    return frame, curves, Simulated(n_max, power_table, sizes, sensitivity, expected, versus)

@@ -1,0 +1,112 @@
+"""The study stage's report section (``python train.py study``): markdown tables of the analysis
+frames and the prose around them, composed from the tables the stage computed and wrote."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from mjxcoach.teach import power
+
+
+def markdown_table(frame: pd.DataFrame, floatfmt: str = "{:.3g}") -> str:
+    """A markdown table; NaN is "n/a", and a ``note`` column (statistics that are undefined,
+    e.g. with no variance within the groups) is shown only where some row has one."""
+    if "note" in frame.columns and not frame["note"].fillna("").astype(str).str.len().any():
+        frame = frame.drop(columns="note")
+    cols = list(frame.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for rec in frame.itertuples(index=False):
+        cells = [("n/a" if np.isnan(v) else floatfmt.format(v)) if isinstance(v, float)
+                 else str(v) for v in rec]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def data_source(path, participants: int) -> str:
+    """Where the rounds of a ``--data`` study come from."""
+    return f"real study data `{path}` ({participants} participants)"
+
+
+def simulated_source(where: str, num_skills: int, teach) -> str:
+    """How a simulated study was simulated (``where``: the skill library's origin)."""
+    return (f"simulated with {where}, {num_skills} skills, the "
+            f"{teach.learner.model} learner, {teach.rounds.model} round model; power "
+            f"from {teach.power.replications} replications")
+
+
+def study_lines(source: str, summary, anova, tukey, table_one, figures: dict,
+                root) -> list[str]:
+    """The study's own results: group summary, ANOVA, Tukey HSD, Table I's test and the figure
+    links (``figures``: name -> path; links are relative to the run directory ``root``)."""
+    lines = [f"Source: {source}.", "",
+             "Success-rate improvement (evaluation - trial) and skills mastered per group:", "",
+             markdown_table(summary[["group", "n", "trial_rate_mean", "evaluation_rate_mean",
+                                     "improvement_mean", "improvement_sd", "mastered_mean",
+                                     "mastered_sd"]]),
+             "", "2x2 ANOVA on the improvement ([anova.csv](anova.csv)):", "",
+             markdown_table(anova), "",
+             "Tukey HSD, factor levels, error term of the 2x2 model ([tukey.csv](tukey.csv)):",
+             "", markdown_table(tukey[tukey["comparison"] != "groups"]), "",
+             "Table I, skills mastered, Partition vs Play-to-Coach (Student's t test; "
+             "[mastered_test.csv](mastered_test.csv)):", "", markdown_table(table_one),
+             "", f"![improvement]({figures['improvement'].relative_to(root)})",
+             f"![learning curves]({figures['learning_curves'].relative_to(root)})"]
+    if "skill_selection" in figures:
+        lines.append(f"![skill selection]({figures['skill_selection'].relative_to(root)})")
+    return lines
+
+
+def simulated_lines(sim, teach, figures: dict, root) -> list[str]:
+    """What a simulated study adds (``sim``: the stage's ``Simulated`` tables): expected values,
+    paper vs simulated, power per learner theory, participants for 80 % power, sensitivity."""
+    replications, n = teach.power.replications, teach.protocol.participants_per_group
+    lines = ["", f"Expected values over all {replications} simulated studies "
+             f"({sim.per_group} per group; [expected.csv](expected.csv)):", "",
+             markdown_table(sim.expected)]
+    lines += ["", f"Paper vs simulated: the paper's findings as predictions the simulation "
+              f"was not fitted to; expected values over {replications} "
+              f"simulated studies of {n} per group with the 95 % interval of that "
+              "expectation, and the 95 % range of one study "
+              "([paper_vs_simulated.csv](paper_vs_simulated.csv); `difference` for the "
+              "paper is the sign it reports, NaN where it reports none):", "",
+              markdown_table(sim.versus)]
+    main = sim.power[sim.power["zpdes"] == sim.power["zpdes"].iloc[0]]
+    main = main.assign(power=[f"{p:.2f} [{lo:.2f}, {hi:.2f}]" for p, lo, hi in zip(
+        main["power"], main["power_lo"], main["power_hi"])])
+    main = main.assign(learner=pd.Categorical(main["learner"], main["learner"].unique()))
+    wide = main.pivot(index=["learner", "per_group"], columns="measure", values="power")
+    sizes = sim.sizes
+    lines += ["", f"Power per learner theory (fraction of {replications} "
+              f"simulated studies with p < {teach.power.alpha}, Wilson 95 % interval; "
+              "`mastered` is Table I's t test; every ZPDES setting in "
+              "[power.csv](power.csv)):", "",
+              markdown_table(wide[list(power.MEASURES)].reset_index()),
+              f"![power]({figures['power'].relative_to(root)})", "",
+              "Participants per group for 80 % power: read off the simulated sizes "
+              "(`n_simulated`, NaN where none reaches it) and from the noncentral F / t "
+              "with the expected difference and sd (`n_noncentral`, normal errors "
+              "assumed; [power_n80.csv](power_n80.csv)):", "",
+              markdown_table(sizes.drop(columns="zpdes") if sizes["zpdes"].nunique() == 1
+                             else sizes)]
+    table = sim.sensitivity[["conclusion", "learner", "zpdes", "difference", "difference_lo",
+                             "difference_hi", "reproduced", "verdict"]]
+    if table["zpdes"].nunique() == 1:
+        table = table.drop(columns="zpdes")
+    lines += ["", f"Sensitivity: which of the paper's conclusions hold under which learner "
+              f"theory (expected signed difference with its 95 % interval over "
+              f"{replications} studies of {n} per group; `reproduced` = how "
+              "often one such study gives the paper's result; "
+              "[sensitivity.csv](sensitivity.csv)). A simulated result is evidence only "
+              "for its learner model:", "", markdown_table(table)]
+    return lines
+
+
+def questionnaire_lines(path, q_anova, q_tukey) -> list[str]:
+    """The questionnaires' 2x2 ANOVA and Tukey HSD (``path``: the --questionnaires file)."""
+    return ["", f"Questionnaires `{path}` (NASA-TLX raw, SUS, MDMT "
+            "capability), 2x2 ANOVA ([questionnaire_anova.csv](questionnaire_anova.csv)):",
+            "", markdown_table(q_anova), "",
+            "Tukey HSD, factor levels, with Cohen's d "
+            "([questionnaire_tukey.csv](questionnaire_tukey.csv)):", "",
+            markdown_table(q_tukey[q_tukey["comparison"] != "groups"])]
