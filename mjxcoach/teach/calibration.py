@@ -36,24 +36,20 @@ strategy population of ``teach.config.NAMED`` is ``search`` over
 ``grid(base, learning_rate=(0.2, 0.25, ..., 0.55), generalisation=(0.12, 0.14, 0.16, 0.18,
 0.2, 0.22, 0.25, 0.28))`` with ``PRNGKey(3)``, 150 replications, ``reference=base``,
 ``prior_weight=1e-3``, on the quick config's synthetic library (``artifacts.find_library`` without
-a skills.json); numbers there and in ``mjxcoach.teach.learners``. ``python -m
-mjxcoach.teach.calibration --out FILE`` reruns that search and the check on fresh replications
-(default population vs the best, synthetic and shipped library) and writes them as JSON.
+a skills.json). ``python scripts/fit_to_paper.py --out FILE`` reruns that search and the check
+on fresh replications (default population vs the best, synthetic and shipped library) and
+writes them as JSON (the last run: ``scripts/fit_to_paper.json``).
 """
 
 from __future__ import annotations
 
-import argparse
 import itertools
-import pathlib
-import time
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjxcoach.io.rundir import atomic_write_text, json_text
 from mjxcoach.teach import learners, stats, study
 from mjxcoach.teach.config import GROUPS, STRATEGY_FIELDS
 
@@ -185,7 +181,10 @@ def make_estimate(config, library, per_group: int | None = None, round_fn=None,
     return estimate
 
 
-def _broadcast(base: learners.Population, size: int, medians: dict) -> learners.Population:
+def candidates_from(base: learners.Population, size: int,
+                    medians: dict) -> learners.Population:
+    """``size`` candidate populations: ``base`` with the given medians (each a scalar or a
+    ``(size,)`` array), every other leaf broadcast to ``(size,)``."""
     unknown = set(medians) - set(STRATEGY_FIELDS)
     if unknown:
         raise ValueError(f"unknown learner field(s) {sorted(unknown)}: expected some of "
@@ -201,7 +200,7 @@ def grid(base: learners.Population, **values) -> learners.Population:
     the last field varying fastest."""
     names = list(values)
     combos = np.array(list(itertools.product(*(values[k] for k in names))), np.float32)
-    return _broadcast(base, len(combos), {k: combos[:, i] for i, k in enumerate(names)})
+    return candidates_from(base, len(combos), {k: combos[:, i] for i, k in enumerate(names)})
 
 
 def search(estimate, key, candidates: learners.Population, replications: int,
@@ -223,58 +222,3 @@ def medians_of(candidates: learners.Population, index: int, names) -> dict[str, 
 # The search behind teach.config.NAMED["learner.strategy"]["fitted_to_paper"] (module docstring).
 PAPER_GRID = {"learning_rate": (0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55),
               "generalisation": (0.12, 0.14, 0.16, 0.18, 0.2, 0.22, 0.25, 0.28)}
-
-
-def main(argv=None) -> dict:
-    """Rerun the ``fitted_to_paper`` search on the quick config's synthetic library, then check
-    the default population against the best on ``--check`` fresh replications (other keys), on
-    the synthetic and the shipped library; print and optionally write the figures as JSON."""
-    from mjxcoach.artifacts import shipped  # noqa: PLC0415
-    from mjxcoach.config import get_config  # noqa: PLC0415 - only for the command line
-    from mjxcoach.skills import library as library_lib  # noqa: PLC0415
-
-    ap = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
-    ap.add_argument("--replications", type=int, default=150, help="per candidate, the search")
-    ap.add_argument("--check", type=int, default=500, help="fresh replications, the check")
-    ap.add_argument("--out", default=None, help="write the results as JSON to this file")
-    args = ap.parse_args(argv)
-    config = get_config("quick")
-    synthetic = library_lib.synthetic_library(
-        config, config.teach.library.num_synthetic, jax.random.PRNGKey(config.seed + 1),
-        config.teach.library.bank_fraction)
-    base = learners.population_from_config(config.teach.learner.strategy)
-    candidates = grid(base, **PAPER_GRID)
-    t0 = time.perf_counter()
-    result = search(make_estimate(config, synthetic), jax.random.PRNGKey(3), candidates,
-                    args.replications, reference=base, prior_weight=1e-3)
-    best = medians_of(candidates, result.best, PAPER_GRID)
-    print(f"search ({len(result.loss)} candidates x {args.replications} replications, "
-          f"{time.perf_counter() - t0:.0f} s): best {best}, "
-          f"eta^2 {np.round(result.expected.eta2[result.best], 3).tolist()}")
-    out = {"search": {"grid": PAPER_GRID, "replications": args.replications, "best": best,
-                      "eta2": result.expected.eta2[result.best].tolist(),
-                      "loss": float(result.loss[result.best])},
-           "paper_eta2": PAPER_ETA2.tolist(), "check": {}}
-    pair = _broadcast(base, 2, {k: jnp.asarray([float(getattr(base.median, k)), v])
-                                for k, v in best.items()})
-    libraries = {"synthetic": synthetic}
-    if shipped("skills/skills.json").exists():
-        libraries["shipped"] = library_lib.load_json(shipped("skills/skills.json"))
-    for name, library in libraries.items():
-        e = make_estimate(config, library, chunk=2)(jax.random.PRNGKey(7), pair, args.check)
-        for i, who in enumerate(("default", "fitted_to_paper")):
-            row = {f: np.round(np.asarray(getattr(e, f)[i]), 4).tolist()
-                   for f in ("eta2", "eta2_sem", "cohens_d", "power", "improvement",
-                             "mastered")}
-            out["check"][f"{name}/{who}"] = row
-            print(f"{name:>9} {who:<16} eta^2 {row['eta2']} d {row['cohens_d']} "
-                  f"power {row['power']} mastered {row['mastered']}")
-    out["check_replications"] = args.check
-    if args.out:
-        path = pathlib.Path(args.out)
-        atomic_write_text(path, json_text(out, indent=1) + "\n")
-    return out
-
-
-if __name__ == "__main__":
-    main()

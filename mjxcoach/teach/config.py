@@ -141,7 +141,7 @@ def default_config() -> ml_collections.ConfigDict:
 # needs to reproduce the paper's effect sizes: slower, more serve-specific learning. Found by
 # mjxcoach.teach.calibration (grid search over the learning_rate x generalisation medians, loss
 # = squared error of the expected eta^2 against the paper's; the module docstring says how);
-# `python -m mjxcoach.teach.calibration --out FILE` reruns it and its check.
+# `python scripts/fit_to_paper.py --out FILE` reruns it and its check.
 # tuple fields of any length (every other tuple keeps its default length: mjxcoach.config)
 VARIABLE_LENGTH = ("power.per_group", "power.learners", "power.zpdes")
 
