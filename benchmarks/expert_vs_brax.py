@@ -88,7 +88,7 @@ def _eval(config, env, policy):
 
 def run_ours(config):
     env = atacom.AtacomEnv(AirHockeyEnv(config.sim), config)
-    trainer = ppo.make_trainer(config, env)
+    trainer = ppo.make_trainer(config.rl, env)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         state, records = ppo.fit(trainer, jax.random.PRNGKey(config.seed),

@@ -69,7 +69,7 @@ def study_rate(config, n: int, per_device: int, repeats: int) -> float:
     from mjxcoach.skills.library import synthetic_library
     from mjxcoach.teach import study
 
-    library = synthetic_library(config)
+    library = synthetic_library(config.sim)
     protocol = study.protocol_from_config(config.teach)
     simulate = jax.jit(jax.vmap(study.make_study(config, library, protocol)))
     reps = per_device * n
@@ -89,7 +89,7 @@ def ppo_rate(config, n: int, per_device: int, chunks: int) -> float:
                  "rl.ppo.total_env_steps": envs * rl.rollout_length * rl.updates_per_chunk
                  * (chunks + 1)}
     config = get_config(config.preset, overrides)
-    trainer = ppo.make_trainer(config, build_env(config))
+    trainer = ppo.make_trainer(config.rl, build_env(config))
     _, records = ppo.fit(trainer, jax.random.PRNGKey(0), progress=False, devices=n)
     return float(np.median([r["steps_per_s"] for r in records[rl.updates_per_chunk:]]))
 

@@ -348,7 +348,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     config = get_config("quick")
-    library = synthetic_library(config, config.teach.library.num_synthetic, jax.random.PRNGKey(1))
+    library = synthetic_library(config.sim, config.teach.library.num_synthetic,
+                                jax.random.PRNGKey(1))
     protocol = study.protocol_from_config(config.teach)
     rounds_per_study = protocol.num_participants * protocol.num_rounds
     device = jax.devices()[0]
@@ -370,7 +371,7 @@ def main(argv=None):
     if not args.skip_mjx:
         from mjxcoach.teach import mjx_rounds
 
-        round_fn = mjx_rounds.make_round_fn(config)
+        round_fn = mjx_rounds.make_round_fn(config.sim)
         outcomes = {}
         for lookahead in args.mjx_lookahead:
             c = get_config("quick", {"teach.rounds.lookahead": lookahead})
@@ -418,7 +419,7 @@ def main(argv=None):
            success_rate=float(np.mean(outcomes)))
 
     if args.agreement and not args.skip_mjx:
-        sources = {"random": mjx_rounds.sample_rounds(jax.random.PRNGKey(7), config,
+        sources = {"random": mjx_rounds.sample_rounds(jax.random.PRNGKey(7), config.sim,
                                                       args.agreement)}
         for name in learners.THEORIES:
             sources[name] = mjx_rounds.learner_rounds(jax.random.PRNGKey(8), config, library,

@@ -223,6 +223,6 @@ def find_library(config, run_skills: os.PathLike | None = None):
                 continue
         return library.load_json(path), f"`{shown(path)}`"
     key = jax.random.PRNGKey(config.seed + 1)
-    lib = library.synthetic_library(config, config.teach.library.num_synthetic, key,
+    lib = library.synthetic_library(config.sim, config.teach.library.num_synthetic, key,
                                     config.teach.library.bank_fraction)
     return lib, f"the synthetic library ({why}; `mjxcoach.skills.library`)"

@@ -46,7 +46,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     config = get_config("quick")
     synthetic = library_lib.synthetic_library(
-        config, config.teach.library.num_synthetic, jax.random.PRNGKey(config.seed + 1),
+        config.sim, config.teach.library.num_synthetic, jax.random.PRNGKey(config.seed + 1),
         config.teach.library.bank_fraction)
     base = learners.population_from_config(config.teach.learner.strategy)
     candidates = grid(base, **PAPER_GRID)

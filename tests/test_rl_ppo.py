@@ -147,7 +147,7 @@ def _final_distance(trainer, state, targets, shift=0.0):
 
 def test_ppo_solves_point_mass():
     config = _config()
-    trainer = ppo.make_trainer(config, PointMass())
+    trainer = ppo.make_trainer(config.rl, PointMass())
     state, metrics = jax.jit(trainer.train)(jax.random.PRNGKey(0))
     targets = jnp.linspace(-0.5, 0.5, 21)
     untrained = _final_distance(trainer, trainer.init(jax.random.PRNGKey(0)), targets)
@@ -190,14 +190,14 @@ def test_population_members_train_as_they_would_alone_and_keep_their_aims():
     key, aims = jax.random.PRNGKey(1), [-1, 1]
     keys = jax.random.split(key, 2)
     short = ppo.make_trainer(_config(**{"rl.ppo.total_env_steps": 32 * 20 * 2,
-                                        "rl.ppo.updates_per_chunk": 2}), AimedPointMass())
+                                        "rl.ppo.updates_per_chunk": 2}).rl, AimedPointMass())
     state, records = ppo.fit(short, key, aims=aims, progress=False)
     assert [r["aim"] for r in records] == [-1, -1, 1, 1]
     for i, aim in enumerate(aims):
         alone, _ = jax.jit(short.train_chunk)(jax.jit(short.init)(keys[i], jnp.int32(aim)))
         mine = ppo.select(state, i)
         chex.assert_trees_all_close(alone.params, mine.params, rtol=1e-5, atol=1e-6)
-    trainer = ppo.make_trainer(_config(**{"rl.ppo.updates_per_chunk": 60}), AimedPointMass())
+    trainer = ppo.make_trainer(_config(**{"rl.ppo.updates_per_chunk": 60}).rl, AimedPointMass())
     state, _ = ppo.fit(trainer, key, aims=aims, progress=False)
     targets = jnp.linspace(-0.2, 0.2, 9)
     for i, aim in enumerate(aims):
@@ -213,7 +213,7 @@ def test_reset_reuse_counts_envs_ending_twice_per_pre_drawn_state(reset_every, r
     config = _config(**{"rl.ppo.num_envs": 4, "rl.ppo.num_minibatches": 2,
                         "rl.ppo.total_env_steps": 4 * 20, "rl.ppo.updates_per_chunk": 1,
                         "rl.ppo.reset_every": reset_every})
-    _, metrics = jax.jit(ppo.make_trainer(config, PointMass()).train)(jax.random.PRNGKey(0))
+    _, metrics = jax.jit(ppo.make_trainer(config.rl, PointMass()).train)(jax.random.PRNGKey(0))
     assert float(metrics["reset_reuse"][0]) == reuse
     assert float(metrics["episodes"][0]) == 8
 
@@ -221,7 +221,7 @@ def test_reset_reuse_counts_envs_ending_twice_per_pre_drawn_state(reset_every, r
 def test_resume_after_one_chunk_equals_uninterrupted(tmp_path):
     config = _config(**{"rl.ppo.total_env_steps": 32 * 20 * 4, "rl.ppo.updates_per_chunk": 2,
                         "rl.ppo.reset_every": 10})
-    trainer = ppo.make_trainer(config, PointMass())
+    trainer = ppo.make_trainer(config.rl, PointMass())
     key = jax.random.PRNGKey(3)
     full, rec_full = ppo.fit(trainer, key, open_run_dir(tmp_path / "a", config), progress=False)
     run = open_run_dir(tmp_path / "b", config)

@@ -22,7 +22,7 @@ SCRIPT = textwrap.dedent("""
     from mjxcoach.teach.stage import simulate_replications
     config = get_config("quick", {"teach.protocol.practice": 1, "teach.protocol.trial": 4,
                                   "teach.protocol.training": 8, "teach.protocol.evaluation": 4})
-    lib = synthetic_library(config, n=6)
+    lib = synthetic_library(config.sim, n=6)
     one, _ = simulate_replications(config, lib, 2, 8, chunk=8, progress=False, devices=1)
     four, _ = simulate_replications(config, lib, 2, 8, chunk=8, progress=False, devices=4)
     for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(four)):
@@ -41,7 +41,7 @@ PPO_SCRIPT = textwrap.dedent("""
     from test_rl_ppo import PointMass, _config
     from mjxcoach.rl import ppo
     config = _config(**{"rl.ppo.total_env_steps": 32 * 20 * 4, "rl.ppo.updates_per_chunk": 2})
-    trainer = ppo.make_trainer(config, PointMass())
+    trainer = ppo.make_trainer(config.rl, PointMass())
     key = jax.random.PRNGKey(0)
     one, rec_one = ppo.fit(trainer, key, progress=False, devices=1)
     four, rec_four = ppo.fit(trainer, key, progress=False, devices=4)

@@ -18,7 +18,7 @@ REPLICATIONS = 3
 @pytest.fixture(scope="module")
 def setup():
     config = get_config("quick", TINY)
-    library = synthetic_library(config, 4, jax.random.PRNGKey(config.seed + 1),
+    library = synthetic_library(config.sim, 4, jax.random.PRNGKey(config.seed + 1),
                                 config.teach.library.bank_fraction)
     estimate = calibration.make_estimate(config, library, chunk=2)  # one compile for all tests
     base = learners.population_from_config(config.teach.learner.strategy)

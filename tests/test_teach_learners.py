@@ -18,7 +18,7 @@ TINY = {"teach.protocol.practice": 1, "teach.protocol.trial": 4, "teach.protocol
 @pytest.fixture(scope="module")
 def setup():
     config = get_config("quick", TINY)
-    library = synthetic_library(config, 3, jax.random.PRNGKey(config.seed + 1), 0.4)
+    library = synthetic_library(config.sim, 3, jax.random.PRNGKey(config.seed + 1), 0.4)
     spec = analytic.table_spec(config.sim, config.teach.rounds.max_bounces)
     motor = learners.make_learner(config, 100, "motor")
     return config, library, spec, motor

@@ -26,8 +26,8 @@ def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx():
     config = get_config("quick")
     # random learner-like rounds, and novices' strikes of both learner theories (a shown
     # instruction half the time), 24 each
-    rounds = [mjx_rounds.sample_rounds(jax.random.PRNGKey(3), config, 24)]
-    synthetic = library_lib.synthetic_library(config, 6, jax.random.PRNGKey(1))
+    rounds = [mjx_rounds.sample_rounds(jax.random.PRNGKey(3), config.sim, 24)]
+    synthetic = library_lib.synthetic_library(config.sim, 6, jax.random.PRNGKey(1))
     for model in learners.THEORIES:
         rounds.append(mjx_rounds.learner_rounds(jax.random.PRNGKey(4), config, synthetic, model,
                                                 24, from_study=False))

@@ -83,7 +83,7 @@ def test_one_sweep_equals_each_learner_and_setting_simulated_alone():
         "teach.power.replications": 3, "teach.power.per_group": (2,),
         "teach.power.zpdes": ((3, 2, 2, 0.5),), "teach.learner.model": "motor",
         "teach.power.learners": ("motor",)})  # several learners: tests/test_teach_study.py
-    library = synthetic_library(config, 3, jax.random.PRNGKey(1), 0.4)
+    library = synthetic_library(config.sim, 3, jax.random.PRNGKey(1), 0.4)
     sweep = power.run_sweep(config, library, progress=False)
     assert sweep.learners == ("motor",) and len(sweep.zpdes) == 2
     assert sweep.improvement.shape == (1, 2, 3, 4, 2)

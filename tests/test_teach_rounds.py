@@ -130,7 +130,7 @@ def test_direct_and_bank_shots_score(spec):
 
 def test_library_json_round_trip_and_errors(tmp_path):
     config = get_config("quick")
-    library = lib.synthetic_library(config, 6, jax.random.PRNGKey(0))  # as test_teach_zpdes
+    library = lib.synthetic_library(config.sim, 6, jax.random.PRNGKey(0))  # as test_teach_zpdes
     assert library.s0.shape == (6, 4) and library.s_h.shape == (6, 4)
     lo, hi = config.sim.serve.speed_x
     assert np.all((-library.s0[:, 2] >= lo) & (-library.s0[:, 2] <= hi))
@@ -177,7 +177,7 @@ def test_skills_executed_from_the_learners_contact_point_score(goal):
     direction copied as it is (the expert's hit, elsewhere on the table) often does not."""
     config = get_config("quick", [f"sim.goal={goal}"])
     spec = analytic.table_spec(config.sim)
-    library = lib.synthetic_library(config, 15, jax.random.PRNGKey(0))
+    library = lib.synthetic_library(config.sim, 15, jax.random.PRNGKey(0))
     # move the hitting states to the expert's reach (0.3 m in front of the learner's line)
     hits = jax.vmap(analytic.serve_to_hit, (None, 0))(
         spec._replace(hit_x=spec.hit_x + 0.3), library.s0[:, 2:])

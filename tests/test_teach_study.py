@@ -26,7 +26,7 @@ TINY = {"teach.protocol.practice": 2, "teach.protocol.trial": 8, "teach.protocol
 @pytest.fixture(scope="module")
 def tiny():
     config = get_config("quick", TINY)
-    library = synthetic_library(config, 4, jax.random.PRNGKey(config.seed + 1),
+    library = synthetic_library(config.sim, 4, jax.random.PRNGKey(config.seed + 1),
                                 config.teach.library.bank_fraction)
     logs, protocol = stage.simulate_replications(config, library, 3, 2, progress=False)
     return config, library, logs, protocol
@@ -380,7 +380,7 @@ def test_vmapped_zpdes_sweep_matches_separate_studies():
     configs = [get_config("quick", {**TINY, "teach.zpdes.zone_size": n, "teach.zpdes.window": d,
                                     "teach.zpdes.tau": tau, "teach.zpdes.temperature": temp})
                for n, d, tau, temp in settings]
-    library = synthetic_library(configs[0], 4, jax.random.PRNGKey(1))
+    library = synthetic_library(configs[0].sim, 4, jax.random.PRNGKey(1))
     key = jax.random.PRNGKey(2)
     separate = [jax.jit(study.make_study(c, library, protocol, **maxima))(key) for c in configs]
     sweep = zpdes.zpdes_params(*(jnp.asarray(col) for col in zip(*settings)))

@@ -238,7 +238,7 @@ def test_params_checked_when_concrete_and_clipped_when_traced(teacher7):
 @pytest.fixture(scope="module")
 def setup():
     config = get_config("quick")
-    library = synthetic_library(config, 6, jax.random.PRNGKey(0))
+    library = synthetic_library(config.sim, 6, jax.random.PRNGKey(0))
     return config, library, curricula.serve_range(config.sim)
 
 

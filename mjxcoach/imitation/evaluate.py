@@ -426,14 +426,14 @@ def relationships(probs, sessions: Sessions, channels: dict | None = None, cap: 
     return out
 
 
-def indirect_diagnostics(config, sessions: Sessions, hmm: iohmm.HMMParams, policy) -> dict:
+def indirect_diagnostics(imitation, sessions: Sessions, hmm: iohmm.HMMParams, policy) -> dict:
     """What the deployable indirect model (fitted on every session) is made of, and how its
     policy moves with the planning choices: per hidden state its share of the Viterbi seconds,
     emission, reward, policy action and the seconds of each action seen in it; the share of
     seconds it acts in (belief-weighted, as deployed) beside the demonstrations' action rate; and
     policy + acting share re-planned on the same HMM for each transition prior, discount, reward
     reading and pairing (:func:`sensitivity_grid`)."""
-    ind = config.indirect
+    ind = imitation.indirect
     kind, K = ind.emission, int(ind.num_states)
     s = Sessions(*map(jnp.asarray, sessions))
     weight = jnp.ones(s.mask.shape[0], jnp.float32)
@@ -442,7 +442,7 @@ def indirect_diagnostics(config, sessions: Sessions, hmm: iohmm.HMMParams, polic
     occupancy = np.bincount(np.asarray(path)[mask], minlength=K) / max(mask.sum(), 1)
     reward = planning.reward_eq2(path, s.teacher_action, s.mask.astype(jnp.float32), K,
                                  ind.reward, ind.pairing)
-    demo = float((np.asarray(target_action(sessions, config.evaluate.target)) != NONE)[mask]
+    demo = float((np.asarray(target_action(sessions, imitation.evaluate.target)) != NONE)[mask]
                  .mean())
     belief = belief_share(hmm, s, kind)  # the policy does not move the belief: once
     return dict(
@@ -452,7 +452,7 @@ def indirect_diagnostics(config, sessions: Sessions, hmm: iohmm.HMMParams, polic
         acting_share=acting_share(belief, policy),
         demonstrations_rate=demo,
         merged_rate=float((np.asarray(sessions.action) != NONE)[mask].mean()),
-        grid=sensitivity_grid(config, s, hmm, path, counts, belief))
+        grid=sensitivity_grid(imitation, s, hmm, path, counts, belief))
 
 
 # the planning choices the sensitivity grid re-plans with (the HMM stays as fitted)
@@ -461,12 +461,12 @@ GRID_GAMMAS = (0.0, 0.5, 0.9)
 GRID_COSTS = (0.0, 0.05)
 
 
-def sensitivity_grid(config, s: Sessions, hmm, path, counts, belief) -> list[dict]:
+def sensitivity_grid(imitation, s: Sessions, hmm, path, counts, belief) -> list[dict]:
     """Policy and acting share of the deployable HMM re-planned under every transition prior of
     :data:`GRID_PRIORS`, discount of :data:`GRID_GAMMAS` and action cost of :data:`GRID_COSTS`
     (each plus the configured one), reward reading and pairing; ``belief``: its
     :func:`belief_share` on ``s``."""
-    ind = config.indirect
+    ind = imitation.indirect
     K = int(ind.num_states)
     grid = lambda values, key: sorted(set(values) | {float(getattr(ind, key))})
     rows = []
@@ -519,9 +519,9 @@ def acting_share(belief: np.ndarray, policy) -> float:
     return float(np.sum(np.asarray(belief) * (np.asarray(policy) != NONE)))
 
 
-def evaluate(config, sessions: Sessions, key) -> Evaluation:
-    """Everything of section VI for one cohort. ``config`` is the imitation section."""
-    d, ind, ev = config.direct, config.indirect, config.evaluate
+def evaluate(imitation, sessions: Sessions, key) -> Evaluation:
+    """Everything of section VI for one cohort. ``imitation`` is the imitation section."""
+    d, ind, ev = imitation.direct, imitation.indirect, imitation.evaluate
     S = int(d.num_scales)
     C = _num_children(sessions)
     bs = int(ev.batch_size)
@@ -563,4 +563,4 @@ def evaluate(config, sessions: Sessions, key) -> Evaluation:
                       relationships(direct, sessions, salient_channels(first), target=target),
                       np.asarray(policies), np.asarray(rewards),
                       direct_model, (hmm_full, np.asarray(policy_full)),
-                      indirect_diagnostics(config, sessions, hmm_full, np.asarray(policy_full)))
+                      indirect_diagnostics(imitation, sessions, hmm_full, np.asarray(policy_full)))

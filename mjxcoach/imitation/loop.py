@@ -101,10 +101,10 @@ def _fit_indirect_fn(spec: evaluate_lib.IndirectSpec):
 
 @functools.cache
 def _simulator(config_key, model: str):
-    config = _CONFIGS[config_key]
-    robot = (direct_robot(int(config.direct.num_scales), config.direct.kernel)
-             if model == "direct" else indirect_robot(config.indirect.emission))
-    return triad.make_simulate(config, robot)
+    imitation = _CONFIGS[config_key]
+    robot = (direct_robot(int(imitation.direct.num_scales), imitation.direct.kernel)
+             if model == "direct" else indirect_robot(imitation.indirect.emission))
+    return triad.make_simulate(imitation, robot)
 
 
 _CONFIGS: dict = {}
@@ -128,21 +128,21 @@ def iteration_metrics(sessions: Sessions, desired, window: int) -> dict:
     )
 
 
-def close_the_loop(config, key, model: str, baseline=None, progress=None) -> list[dict]:
+def close_the_loop(imitation, key, model: str, baseline=None, progress=None) -> list[dict]:
     """Run ``loop.iterations`` record-retrain-redeploy rounds for ``model`` (direct|indirect).
     ``baseline``: the iteration-0 (Sessions, Truth) recorded with the fixed-frequency robot
     (simulated if None). Returns one metrics dict per iteration, the baseline first."""
-    d, ind, lp = config.direct, config.indirect, config.loop
+    d, ind, lp = imitation.direct, imitation.indirect, imitation.loop
     S = int(d.num_scales)
     iters = int(lp.iterations)
-    key_cfg = config.to_json()
-    _CONFIGS[key_cfg] = config
+    key_cfg = imitation.to_json()
+    _CONFIGS[key_cfg] = imitation
     if baseline is None:
         key, k0 = jax.random.split(key)
-        baseline = triad.simulate_cohort(config, k0)
+        baseline = triad.simulate_cohort(imitation, k0)
     sessions, truth = baseline
     C, T = np.asarray(sessions.mask).shape
-    window = int(config.evaluate.rhythm_window_s)
+    window = int(imitation.evaluate.rhythm_window_s)
     # a fixed-size store of every cohort recorded (zero weight until filled): one compile
     store = [Sessions(*map(np.asarray, sessions))]
     rows = [dict(iteration=0, model=model, robot="fixed_frequency",

@@ -7,7 +7,7 @@ jittable core: direct LOCO (ridge ``direct.ridge``), indirect LOCO, Table II's s
 selection, and Table I for both models and for the simulator's ground-truth policy (the ceiling),
 all against the target ``evaluate.target``.
 The key splits exactly as ``evaluate`` splits it, so one cohort of the sweep equals
-``evaluate(config, simulate_cohort(config, k_sim), k_eval)``.
+``evaluate(imitation, simulate_cohort(imitation, k_sim), k_eval)``.
 
 The cohort axis runs ``lax.map`` in vmapped batches of ``cohort_batch`` on each device, and is
 split over a 1-D mesh of ``devices`` devices with ``jax.shard_map``: each device runs the same
@@ -45,19 +45,19 @@ class SweepMetrics(NamedTuple):
     table2_second: jax.Array  # second feature group per action
 
 
-def make_cohort_eval(config):
-    """``one(key) -> SweepMetrics`` for one simulated cohort (pure; ``config`` is the imitation
-    section). Shapes and loop lengths are fixed here."""
-    d, ind, ev = config.direct, config.indirect, config.evaluate
-    C = int(config.cohort.num_children)
+def make_cohort_eval(imitation):
+    """``one(key) -> SweepMetrics`` for one simulated cohort (pure; ``imitation`` is the
+    imitation section). Shapes and loop lengths are fixed here."""
+    d, ind, ev = imitation.direct, imitation.indirect, imitation.evaluate
+    C = int(imitation.cohort.num_children)
     S = int(d.num_scales)
     bs = int(ev.batch_size)
     sigma = evaluate_lib.config_sigma(ev)
-    simulate = triad.make_simulate(config, triad.fixed_frequency_robot())
+    simulate = triad.make_simulate(imitation, triad.fixed_frequency_robot())
     direct = evaluate_lib._direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)
     indirect = evaluate_lib._indirect_loco_fn(C, evaluate_lib.IndirectSpec.from_config(ind), bs)
     select = evaluate_lib._selection_fn(C, S, int(ev.selection_newton_iters), bs, sigma)
-    period = jnp.float32(config.robot.reminder_period_s)
+    period = jnp.float32(imitation.robot.reminder_period_s)
     ridge = jnp.asarray([d.ridge], jnp.float32)
     plan = planning.Planning.from_config(ind)
     selection_ridge = jnp.float32(ev.selection_ridge)
@@ -87,7 +87,7 @@ def check_num_cohorts(num_cohorts: int, devices: int | None = None, field: str =
     return mesh
 
 
-def make_sweep(config, num_cohorts: int, cohort_batch: int = 10, devices: int | None = None,
+def make_sweep(imitation, num_cohorts: int, cohort_batch: int = 10, devices: int | None = None,
                field: str = FIELD):
     """``sweep(keys [num_cohorts]) -> SweepMetrics [num_cohorts, 5]``, the cohort axis split
     over ``devices`` devices (default all visible; ``num_cohorts`` must be a multiple of them,
@@ -97,7 +97,7 @@ def make_sweep(config, num_cohorts: int, cohort_batch: int = 10, devices: int | 
     mesh = check_num_cohorts(num_cohorts, devices, field)
     local = int(num_cohorts) // mesh.devices.size
     batch = local if cohort_batch <= 0 else min(int(cohort_batch), local)
-    one = make_cohort_eval(config)
+    one = make_cohort_eval(imitation)
 
     def per_device(keys):
         return evaluate_lib._batched_map(one, keys, batch)
@@ -126,11 +126,11 @@ def make_sweep(config, num_cohorts: int, cohort_batch: int = 10, devices: int | 
     return sweep
 
 
-def run_sweep(config, num_cohorts: int, key, devices: int | None = None,
+def run_sweep(imitation, num_cohorts: int, key, devices: int | None = None,
               cohort_batch: int = 10, field: str = FIELD) -> SweepMetrics:
     """``num_cohorts`` simulated cohorts from ``key`` (split into one key per cohort) -> numpy
     SweepMetrics [num_cohorts, 5]."""
-    sweep = make_sweep(config, num_cohorts, cohort_batch, devices, field)
+    sweep = make_sweep(imitation, num_cohorts, cohort_batch, devices, field)
     out = sweep(jax.random.split(key, num_cohorts))
     return SweepMetrics(*(np.asarray(x) for x in jax.device_get(out)))
 

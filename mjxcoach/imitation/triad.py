@@ -183,32 +183,32 @@ def simulate_child(key, child: ChildParams, tp: TeacherParams, robot: Robot, rob
     return out
 
 
-def child_params(config, knowledge) -> ChildParams:
-    ch = config.child
+def child_params(imitation, knowledge) -> ChildParams:
+    ch = imitation.child
     f = lambda v: jnp.full(jnp.shape(knowledge), v, jnp.float32)
     return ChildParams(jnp.asarray(knowledge, jnp.float32), f(ch.touch_rate), f(ch.prompt_boost),
                        f(ch.hint_boost), f(ch.wander), f(ch.come_back), f(ch.after_right),
                        f(ch.learn))
 
 
-def teacher_params(config) -> TeacherParams:
-    t = config.teacher
+def teacher_params(imitation) -> TeacherParams:
+    t = imitation.teacher
     return TeacherParams(*(jnp.float32(getattr(t, name)) for name in TeacherParams._fields))
 
 
-def make_simulate(config, robot: Robot, num_children: int | None = None):
+def make_simulate(imitation, robot: Robot, num_children: int | None = None):
     """``simulate(key, robot_params, teacher=None) -> (Sessions, Truth)`` for a cohort of
     ``num_children`` (default ``cohort.num_children``), one session each, each of a length drawn
-    in ``cohort.session_seconds`` and padded to a multiple of 60 s. ``config`` is the imitation
-    section; the teacher's parameters default to ``config.teacher`` and are traced."""
+    in ``cohort.session_seconds`` and padded to a multiple of 60 s. ``imitation`` is the imitation
+    section; the teacher's parameters default to ``imitation.teacher`` and are traced."""
     from mjxcoach.imitation.data import padded_length
 
-    C = int(num_children or config.cohort.num_children)
-    lo, hi = (int(x) for x in config.cohort.session_seconds)
+    C = int(num_children or imitation.cohort.num_children)
+    lo, hi = (int(x) for x in imitation.cohort.session_seconds)
     T = padded_length(hi)
-    k_lo, k_hi = (float(x) for x in config.child.knowledge)
-    default_teacher = teacher_params(config)
-    base_child = config
+    k_lo, k_hi = (float(x) for x in imitation.child.knowledge)
+    default_teacher = teacher_params(imitation)
+    base_child = imitation
 
     @jax.jit
     def simulate(key, robot_params, teacher: TeacherParams | None = None):
@@ -232,13 +232,13 @@ def make_simulate(config, robot: Robot, num_children: int | None = None):
     return simulate
 
 
-def simulate_cohort(config, key, num_children: int | None = None):
+def simulate_cohort(imitation, key, num_children: int | None = None):
     """The default cohort: the fixed-frequency robot, the configured teacher -> (Sessions, Truth)
     as numpy arrays."""
     import numpy as np
 
-    sim = _cached_baseline(config, num_children)
-    sessions, truth = sim(key, jnp.float32(config.robot.reminder_period_s))
+    sim = _cached_baseline(imitation, num_children)
+    sessions, truth = sim(key, jnp.float32(imitation.robot.reminder_period_s))
     to_np = lambda t: type(t)(*map(np.asarray, t))
     return to_np(sessions), to_np(truth)
 
@@ -246,9 +246,11 @@ def simulate_cohort(config, key, num_children: int | None = None):
 _BASELINE_CACHE: dict = {}
 
 
-def _cached_baseline(config, num_children):
-    spec = (tuple(config.cohort.session_seconds), num_children or config.cohort.num_children,
-            repr(sorted(config.child.to_dict().items())), repr(sorted(config.teacher.items())))
+def _cached_baseline(imitation, num_children):
+    spec = (tuple(imitation.cohort.session_seconds),
+            num_children or imitation.cohort.num_children,
+            repr(sorted(imitation.child.to_dict().items())),
+            repr(sorted(imitation.teacher.items())))
     if spec not in _BASELINE_CACHE:
-        _BASELINE_CACHE[spec] = make_simulate(config, fixed_frequency_robot(), num_children)
+        _BASELINE_CACHE[spec] = make_simulate(imitation, fixed_frequency_robot(), num_children)
     return _BASELINE_CACHE[spec]

@@ -50,7 +50,7 @@ def train(env, config, episode_length: int | None = None, **kwargs):
                                 value_hidden_layer_sizes=tuple(n.value_hidden))
     args = dict(
         environment=env, num_timesteps=int(p.total_env_steps),
-        episode_length=int(episode_length or evaluate.num_eval_steps(config)),
+        episode_length=int(episode_length or evaluate.num_eval_steps(config.sim)),
         num_envs=int(p.num_envs), unroll_length=int(p.rollout_length),
         batch_size=int(p.num_envs) // int(p.num_minibatches),
         num_minibatches=int(p.num_minibatches), num_updates_per_batch=int(p.num_epochs),

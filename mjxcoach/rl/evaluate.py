@@ -66,8 +66,9 @@ def held_out_serves(config, n: int | None = None) -> jax.Array:
     return serves_lib.sample_serves(jax.random.PRNGKey(config.rl.eval.seed), n, config.sim)
 
 
-def num_eval_steps(config) -> int:
-    return int(math.ceil(config.sim.physics.max_time_s / config.sim.physics.control_dt)) + 1
+def num_eval_steps(sim) -> int:
+    """Steps of an evaluation episode: ``sim.physics.max_time_s / control_dt`` rounded up, + 1."""
+    return int(math.ceil(sim.physics.max_time_s / sim.physics.control_dt)) + 1
 
 
 class _Tally(NamedTuple):
@@ -150,7 +151,7 @@ def make_evaluate(config, env, policy: Callable, num_steps: int | None = None,
     goal. Serves run in vmapped batches of ``batch_size`` (bounded memory for large
     evaluations).
     """
-    num_steps = num_eval_steps(config) if num_steps is None else num_steps
+    num_steps = num_eval_steps(config.sim) if num_steps is None else num_steps
     limits = cons.from_config(config.sim, config.rl)
 
     def one(serve, key, aim):
@@ -179,7 +180,7 @@ def make_evaluate(config, env, policy: Callable, num_steps: int | None = None,
 def make_rollout(config, env, policy: Callable, num_steps: int | None = None):
     """``rollout(serve (2,), key, aim=None) -> Trajectory`` of one episode (for figures and the
     GIF)."""
-    num_steps = num_eval_steps(config) if num_steps is None else num_steps
+    num_steps = num_eval_steps(config.sim) if num_steps is None else num_steps
     limits = cons.from_config(config.sim, config.rl)
     return lambda serve, key, aim=None: _episode(env, policy, limits, serve, key, num_steps,
                                                  aim)
@@ -302,12 +303,13 @@ def plot_margins(traj: Trajectory, control_dt: float):
     return fig
 
 
-def write_rollout_gif(path, traj: Trajectory, config, frames: int = 60):
-    """A top-down GIF of one rollout until its done step (``mjxcoach.sim.render``)."""
+def write_rollout_gif(path, traj: Trajectory, sim, frames: int = 60):
+    """A top-down GIF of one rollout until its done step (``mjxcoach.sim.render``); ``sim`` is
+    the sim section."""
     from mjxcoach.sim import render
 
     n = max(int(np.asarray(traj.alive).sum()), 1)
     every = max(1, math.ceil(n / frames))
     return render.render_rollout_gif(
-        config.sim, {"puck": np.asarray(traj.puck)[:n], "arm_q": np.asarray(traj.q)[:n]},
+        sim, {"puck": np.asarray(traj.puck)[:n], "arm_q": np.asarray(traj.q)[:n]},
         path, every=every)

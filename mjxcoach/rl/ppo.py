@@ -1,4 +1,4 @@
-"""PPO as one compiled program (purejaxrl style): ``make_train(config, env) -> train(key)``.
+"""PPO as one compiled program (purejaxrl style): ``make_train(rl, env) -> train(key)``.
 
 Nesting: update (``lax.scan`` over updates) -> rollout (``lax.scan`` over env steps of vmapped
 envs with auto-reset) -> GAE (reverse scan) -> epochs (scan) -> minibatches (scan). Sizes are
@@ -171,9 +171,10 @@ class Trainer(NamedTuple):
     steps_per_update: int
 
 
-def make_trainer(config, env: Env) -> Trainer:
-    """PPO for ``env`` (a single brax env whose actions live in [-1, 1]^action_size)."""
-    p = config.rl.ppo
+def make_trainer(rl, env: Env) -> Trainer:
+    """PPO for ``env`` (a single brax env whose actions live in [-1, 1]^action_size); ``rl`` is
+    the rl section (``get_config().rl``)."""
+    p = rl.ppo
     num_envs, horizon = int(p.num_envs), int(p.rollout_length)
     batch = num_envs * horizon
     num_mb, num_epochs = int(p.num_minibatches), int(p.num_epochs)
@@ -181,12 +182,12 @@ def make_trainer(config, env: Env) -> Trainer:
         raise ValueError(f"rl.ppo.num_minibatches={num_mb} must divide num_envs * rollout_length"
                          f" = {batch}")
     mb_size = batch // num_mb
-    num_updates, upc, num_chunks = rl_config_lib.schedule(config.rl)
+    num_updates, upc, num_chunks = rl_config_lib.schedule(rl)
     anneal = bool(p.anneal_lr)
     normalize_adv = bool(p.normalize_advantages)
 
     env = AutoResetEnv(env)
-    network = networks.make_network(config.rl, env.action_size)
+    network = networks.make_network(rl, env.action_size)
     adam = optax.scale_by_adam(eps=1e-5)
     v_reset, v_step = jax.vmap(env.reset), jax.vmap(env.step)
     obs_size = env.observation_size
@@ -203,7 +204,7 @@ def make_trainer(config, env: Env) -> Trainer:
         return TrainState(params=params, opt_state=adam.init(params),
                           obs_stats=networks.stats_init(obs_size), env_state=env_state,
                           book=EpisodeBook(zeros, zeros, zeros), key=k_run,
-                          update=jnp.zeros((), jnp.int32), hyper=hyper_from_config(config.rl))
+                          update=jnp.zeros((), jnp.int32), hyper=hyper_from_config(rl))
 
     v_fresh = jax.vmap(env.fresh)
     reset_every = int(p.reset_every)
@@ -343,9 +344,9 @@ def check_finite_chunk(metrics: dict, params, chunk: int, updates_per_chunk: int
         "initial log-std) and start a new run")
 
 
-def make_train(config, env: Env) -> Callable:
+def make_train(rl, env: Env) -> Callable:
     """``train(key) -> (TrainState, metrics)``, pure; ``jax.vmap(train)(keys)`` for seeds."""
-    return make_trainer(config, env).train
+    return make_trainer(rl, env).train
 
 
 def expert_of(state: TrainState) -> networks.Expert:

@@ -49,7 +49,7 @@ def train_population(config, run, options):
     """Train every member in one program (chunks, resume); -> (members, records, chosen)."""
     train_config = population_lib.training_config(config)
     env = atacom.build_env(train_config)
-    trainer = ppo.make_trainer(train_config, env)
+    trainer = ppo.make_trainer(train_config.rl, env)
     aims = population_lib.member_aims(config.rl)
     families = tuple(config.rl.population.aims)
     one = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # traced, not allocated
@@ -200,7 +200,7 @@ def _figures(config, run, members, result, records, names) -> dict:
                 evaluate.plot_margins(traj, config.sim.physics.control_dt),
                 run.figures / "constraint_margins.png")
         figs[f"rollout ({m.family})"] = evaluate.write_rollout_gif(
-            run.figures / f"rollout_{m.family}.gif", traj, config,
+            run.figures / f"rollout_{m.family}.gif", traj, config.sim,
             frames=int(config.rl.eval.gif_frames))
     return figs
 

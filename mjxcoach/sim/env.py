@@ -127,9 +127,9 @@ def _plain_array(x) -> bool:
         jnp.issubdtype(dtype, jnp.number) or dtype == jnp.bool_)
 
 
-def in_goal(xy: jax.Array, config) -> jax.Array:
+def in_goal(xy: jax.Array, sim) -> jax.Array:
     """Whether the puck centre ``xy`` (..., 2) lies in the goal rectangle."""
-    (gx, gy), (sx, sy) = config.goal.center, config.goal.size
+    (gx, gy), (sx, sy) = sim.goal.center, sim.goal.size
     return (jnp.abs(xy[..., 0] - gx) <= sx / 2) & (jnp.abs(xy[..., 1] - gy) <= sy / 2)
 
 
@@ -147,19 +147,20 @@ def _index(adr: list[int]):
 
 
 class AirHockeyEnv(Env):
-    """brax ``Env`` of the MJX air-hockey table; ``config`` is the sim section."""
+    """brax ``Env`` of the MJX air-hockey table; ``sim`` is the sim section (kept as
+    ``self.config``)."""
 
-    def __init__(self, config):
-        sim_config.validate(config)
-        self.config = config
-        self.xml = mjcf.build_mjcf(config)
+    def __init__(self, sim):
+        sim_config.validate(sim)
+        self.config = sim
+        self.xml = mjcf.build_mjcf(sim)
         self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
-        ph = config.physics
+        ph = sim.physics
         self.dt = float(ph.control_dt)
         self.n_substeps = int(round(ph.control_dt / ph.dt))
-        self.expert_enabled = bool(config.expert.enabled)
-        self.hand_enabled = bool(config.hand.enabled)
+        self.expert_enabled = bool(sim.expert.enabled)
+        self.hand_enabled = bool(sim.hand.enabled)
 
         def adr(names):
             ids = [mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in names]
@@ -171,13 +172,13 @@ class AirHockeyEnv(Env):
             self._arm_q, self._arm_v = adr(mjcf.ARM_JOINTS)
         if self.hand_enabled:
             self._hand_q, self._hand_v = adr(mjcf.HAND_JOINTS)
-        self._touch_dist = config.table.puck_radius + config.table.mallet_radius
-        self._half_l = config.table.length / 2
-        self._wall_y = config.table.width / 2 - config.table.puck_radius
-        self._end_x = self._half_l - config.table.puck_radius
-        (gx, _), (sx, _) = config.goal.center, config.goal.size
+        self._touch_dist = sim.table.puck_radius + sim.table.mallet_radius
+        self._half_l = sim.table.length / 2
+        self._wall_y = sim.table.width / 2 - sim.table.puck_radius
+        self._end_x = self._half_l - sim.table.puck_radius
+        (gx, _), (sx, _) = sim.goal.center, sim.goal.size
         self._goal_flush = gx + sx / 2 >= self._end_x  # the goal reaches the coach end wall
-        self._spec = analytic.table_spec(config)
+        self._spec = analytic.table_spec(sim)
 
     # --- accessors (use these instead of indexing qpos) -------------------------------------
     def puck_state(self, data) -> jax.Array:

@@ -88,9 +88,9 @@ def _f(x: float) -> str:
     return f"{float(x):.6g}"
 
 
-def build_mjcf(config) -> str:
-    """MJCF text for the sim section ``config`` (``get_config().sim``)."""
-    t, ph = config.table, config.physics
+def build_mjcf(sim) -> str:
+    """MJCF text for the sim section ``sim`` (``get_config().sim``)."""
+    t, ph = sim.table, sim.physics
     half_l, half_w = t.length / 2, t.width / 2
     r_p, r_m = t.puck_radius, t.mallet_radius
     m_p = t.puck_mass
@@ -127,7 +127,7 @@ def build_mjcf(config) -> str:
     pairs = [pair(name, t.rim_restitution) for name in RIMS]
     actuators = []
 
-    e = config.expert
+    e = sim.expert
     if e.enabled:
         lengths, masses = e.link_lengths, e.link_masses
         lines, close = [], []
@@ -152,7 +152,7 @@ def build_mjcf(config) -> str:
         world += lines + close
         pairs.append(pair("arm_mallet", t.mallet_restitution))
 
-    h = config.hand
+    h = sim.hand
     if h.enabled:
         # the rims as stiff joint limits: the hardest the solver allows at this timestep
         stiff = f'solreflimit="{_f(2 * ph.dt)} 1" solimplimit="{_SOLIMP}"'

@@ -27,15 +27,15 @@ def draw_arrow(ax, xy, v, color, scale: float = 0.25, **kw):
                        arrowprops=dict(arrowstyle="-|>", color=color, lw=2, **kw))
 
 
-def draw_table(ax, config):
+def draw_table(ax, sim):
     import matplotlib.patches as patches
 
-    t = config.table
+    t = sim.table
     half_l, half_w = t.length / 2, t.width / 2
     ax.add_patch(patches.Rectangle((-half_l, -half_w), t.length, t.width, fc=_TABLE, ec=_RIM,
                                    lw=4, zorder=0))
     ax.plot([0, 0], [-half_w, half_w], color="#9fb3c8", lw=1, zorder=1)
-    (gx, gy), (sx, sy) = config.goal.center, config.goal.size
+    (gx, gy), (sx, sy) = sim.goal.center, sim.goal.size
     # the paper's Fig. 1: "the goal region ... bounded by the green box"
     ax.add_patch(patches.Rectangle((gx - sx / 2, gy - sy / 2), sx, sy, fc="#d5f5e3", ec="#1e8449",
                                    lw=1.5, alpha=0.9, zorder=1, label="goal"))
@@ -50,18 +50,18 @@ def draw_table(ax, config):
     ax.text(half_l, half_w + 0.015, "coach", fontsize=8, va="bottom", ha="right")
 
 
-def render_state(config, puck_xy, arm_q=None, hand_xy=None, ax=None):
+def render_state(sim, puck_xy, arm_q=None, hand_xy=None, ax=None):
     """Top-down picture of one state; returns the matplotlib Axes."""
     import matplotlib.patches as patches
     import matplotlib.pyplot as plt
 
     if ax is None:
         _, ax = plt.subplots(figsize=(6.4, 3.2))
-    draw_table(ax, config)
-    t = config.table
+    draw_table(ax, sim)
+    t = sim.table
     if arm_q is not None:
         joints = np.asarray(arm.joint_positions(np.asarray(arm_q, np.float32),
-                                                config.expert.link_lengths, config.expert.base_x))
+                                                sim.expert.link_lengths, sim.expert.base_x))
         ax.plot(joints[:, 0], joints[:, 1], "-o", color="#7f8c8d", lw=4, ms=5, zorder=2)
         lo_x, hi_x = ax.get_xlim()
         ax.set_xlim(min(lo_x, joints[:, 0].min() - 0.05), hi_x)
@@ -76,7 +76,7 @@ def render_state(config, puck_xy, arm_q=None, hand_xy=None, ax=None):
     return ax
 
 
-def render_rollout_gif(config, frames, path: os.PathLike, every: int = 1):
+def render_rollout_gif(sim, frames, path: os.PathLike, every: int = 1):
     """Write an animated GIF of a rollout.
 
     ``frames``: a dict (or NamedTuple) of stacked arrays with ``puck`` (T, >=2) and optionally
@@ -93,9 +93,9 @@ def render_rollout_gif(config, frames, path: os.PathLike, every: int = 1):
     fig, ax = plt.subplots(figsize=(5.2, 2.7), dpi=80)
     for i in range(0, len(puck), every):
         ax.clear()
-        render_state(config, puck[i], None if arm_q is None else np.asarray(arm_q)[i],
+        render_state(sim, puck[i], None if arm_q is None else np.asarray(arm_q)[i],
                      None if hand is None else np.asarray(hand)[i], ax=ax)
-        ax.set_title(f"t = {i * config.physics.control_dt:.2f} s", fontsize=8)
+        ax.set_title(f"t = {i * sim.physics.control_dt:.2f} s", fontsize=8)
         buf = io.BytesIO()
         fig.savefig(buf, format="png")
         buf.seek(0)
@@ -104,5 +104,5 @@ def render_rollout_gif(config, frames, path: os.PathLike, every: int = 1):
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(path, save_all=True, append_images=images[1:],
-                   duration=int(1000 * every * config.physics.control_dt), loop=0)
+                   duration=int(1000 * every * sim.physics.control_dt), loop=0)
     return path

@@ -33,33 +33,33 @@ class StrikerParams(NamedTuple):
     lead_s: float = 0.01  # s: the velocity actuator's lag, compensated by looking ahead
 
 
-def default_striker(config) -> StrikerParams:
-    return StrikerParams(hit_x=-config.table.length / 2 + 0.25)
+def default_striker(sim) -> StrikerParams:
+    return StrikerParams(hit_x=-sim.table.length / 2 + 0.25)
 
 
-def aim_at_goal(puck_xy: jax.Array, config, bank: int = 0) -> jax.Array:
+def aim_at_goal(puck_xy: jax.Array, sim, bank: int = 0) -> jax.Array:
     """Unit direction from ``puck_xy`` to the goal centre: direct (``bank=0``) or banked off the
     +y (``bank=+1``) or -y (``bank=-1``) side rim. A bank leaves the rim flatter by the rim
     restitution e, so its x run splits as ``dx = cot(theta) ((w - side y) + (w - side g_y) / e)``
     (w: the rim line the puck centre bounces on; as ``analytic.bank_angle``)."""
-    gx, gy = config.goal.center
+    gx, gy = sim.goal.center
     x, y = puck_xy[..., 0], puck_xy[..., 1]
     if bank:
-        w = config.table.width / 2 - config.table.puck_radius
-        run_y = (w - bank * y) + (w - bank * gy) / config.table.rim_restitution
+        w = sim.table.width / 2 - sim.table.puck_radius
+        run_y = (w - bank * y) + (w - bank * gy) / sim.table.rim_restitution
         angle = bank * jnp.arctan2(run_y, gx - x)
     else:
         angle = jnp.arctan2(gy - y, gx - x)
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
 
 
-def predict_crossing(puck: jax.Array, hit_x: float, config):
+def predict_crossing(puck: jax.Array, hit_x: float, sim):
     """When and where the puck (x, y, vx, vy) crosses ``x = hit_x``; its velocity there.
 
     Returns ``(t, state)`` with ``t = inf`` when it will not (moving away or stopping first).
     Straight motion with speed decaying as ``exp(-air_damping t)``, one side-rim bounce.
     """
-    a = config.table.air_damping
+    a = sim.table.air_damping
     x, y, vx, vy = puck
     dist = hit_x - x
     # x(t) = x + vx (1 - exp(-a t)) / a; solve x(t) = hit_x
@@ -75,29 +75,29 @@ def predict_crossing(puck: jax.Array, hit_x: float, config):
     tau = (1 - jnp.exp(-a * t_fin)) / a if a > 0 else t_fin  # distance / speed travelled
     decay = jnp.exp(-a * t_fin)
     y_free = y + vy * tau
-    wall = config.table.width / 2 - config.table.puck_radius
+    wall = sim.table.width / 2 - sim.table.puck_radius
     over = jnp.abs(y_free) - wall
-    e = config.table.rim_restitution
+    e = sim.table.rim_restitution
     y_hit = jnp.where(over > 0, jnp.sign(y_free) * (wall - e * over), y_free)
     vy_hit = jnp.where(over > 0, -e * vy, vy) * decay
     state = jnp.stack([jnp.asarray(hit_x, jnp.float32), y_hit, vx * decay, vy_hit])
     return t, state
 
 
-def plan_strike(puck: jax.Array, mallet_xy: jax.Array, target: jax.Array, config,
+def plan_strike(puck: jax.Array, mallet_xy: jax.Array, target: jax.Array, sim,
                 params: StrikerParams) -> jax.Array:
     """Mallet velocity command (2,) for one control step of the strike plan."""
-    t_c, p = predict_crossing(puck, params.hit_x, config)
-    e = config.table.mallet_restitution
+    t_c, p = predict_crossing(puck, params.hit_x, sim)
+    e = sim.table.mallet_restitution
     v = p[2:]
     delta = target - v
     lam = jnp.linalg.norm(delta) + 1e-9
     n = delta / lam
     s = lam / (1 + e) + jnp.dot(v, n)
-    d = config.table.puck_radius + config.table.mallet_radius
+    d = sim.table.puck_radius + sim.table.mallet_radius
     contact = p[:2] - n * d  # mallet centre at impact
     # run-up length: s * run_time, shortened so the launch point stays on the table
-    half = jnp.array([config.table.length / 2, config.table.width / 2]) - config.table.mallet_radius
+    half = jnp.array([sim.table.length / 2, sim.table.width / 2]) - sim.table.mallet_radius
     # moving from `contact` along -n, axis i meets the boundary after (half_i + sign(n_i) c_i)/|n_i|
     room = jnp.min(jnp.where(jnp.abs(n) > 1e-6,
                              (half + jnp.sign(n) * contact) / jnp.maximum(jnp.abs(n), 1e-6),

@@ -14,53 +14,53 @@ import jax
 import jax.numpy as jnp
 
 
-def serve_start_x(config) -> float:
-    return config.table.length / 2 - config.serve.distance_from_coach_end
+def serve_start_x(sim) -> float:
+    return sim.table.length / 2 - sim.serve.distance_from_coach_end
 
 
-def serve_state(serve: jax.Array, config) -> jax.Array:
+def serve_state(serve: jax.Array, sim) -> jax.Array:
     """s0 = puck (x, y, vx, vy) for serve velocities ``serve`` (..., 2)."""
     serve = jnp.asarray(serve, jnp.float32)
-    xy = jnp.broadcast_to(jnp.array([serve_start_x(config), 0.0], jnp.float32), serve.shape)
+    xy = jnp.broadcast_to(jnp.array([serve_start_x(sim), 0.0], jnp.float32), serve.shape)
     return jnp.concatenate([xy, serve], axis=-1)
 
 
-def spawn_states(rng: jax.Array, n: int, config) -> jax.Array:
+def spawn_states(rng: jax.Array, n: int, sim) -> jax.Array:
     """``n`` puck states (n, 4) spawned as the paper's Fig. 5 trains (``serve.spawn =
     "opposite_half"``): position uniform on the coach's half (x in ``serve.spawn_x``, the puck
     centre anywhere between the side rims), velocity toward a point uniform on the learner's
     hitting zone (x = ``hitting_zone_x``, |y| up to the rims) at a speed uniform in
     ``serve.speed_x``."""
     k_x, k_y, k_target, k_speed = jax.random.split(rng, 4)
-    wall = config.table.width / 2 - config.table.puck_radius
-    x = jax.random.uniform(k_x, (n,), jnp.float32, *config.serve.spawn_x)
+    wall = sim.table.width / 2 - sim.table.puck_radius
+    x = jax.random.uniform(k_x, (n,), jnp.float32, *sim.serve.spawn_x)
     y = jax.random.uniform(k_y, (n,), jnp.float32, -wall, wall)
     target_y = jax.random.uniform(k_target, (n,), jnp.float32, -wall, wall)
-    d = jnp.stack([hitting_zone_x(config) - x, target_y - y], -1)
+    d = jnp.stack([hitting_zone_x(sim) - x, target_y - y], -1)
     d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
-    speed = jax.random.uniform(k_speed, (n,), jnp.float32, *config.serve.speed_x)
+    speed = jax.random.uniform(k_speed, (n,), jnp.float32, *sim.serve.speed_x)
     return jnp.concatenate([jnp.stack([x, y], -1), speed[:, None] * d], -1)
 
 
-def hitting_zone_x(config) -> float:
+def hitting_zone_x(sim) -> float:
     """x of the line the spawned pucks aim at: the middle of the learner's half."""
-    return -config.table.length / 4
+    return -sim.table.length / 4
 
 
-def sample_serves(rng: jax.Array, n: int, config) -> jax.Array:
+def sample_serves(rng: jax.Array, n: int, sim) -> jax.Array:
     """``n`` serves (n, 2) from the serve distribution: (-uniform(speed_x), uniform(vy))."""
     k_speed, k_vy = jax.random.split(rng)
-    lo, hi = config.serve.speed_x
+    lo, hi = sim.serve.speed_x
     speed = jax.random.uniform(k_speed, (n,), jnp.float32, lo, hi)
-    vlo, vhi = config.serve.vy
+    vlo, vhi = sim.serve.vy
     vy = jax.random.uniform(k_vy, (n,), jnp.float32, vlo, vhi)
     return jnp.stack([-speed, vy], axis=-1)
 
 
-def serve_grid(n_x: int, n_y: int, config) -> jax.Array:
+def serve_grid(n_x: int, n_y: int, sim) -> jax.Array:
     """A regular grid of serves (n_x * n_y, 2) spanning the serve ranges (speed-major order)."""
-    speed = jnp.linspace(*config.serve.speed_x, n_x, dtype=jnp.float32)
-    vy = jnp.linspace(*config.serve.vy, n_y, dtype=jnp.float32)
+    speed = jnp.linspace(*sim.serve.speed_x, n_x, dtype=jnp.float32)
+    vy = jnp.linspace(*sim.serve.vy, n_y, dtype=jnp.float32)
     s, v = jnp.meshgrid(speed, vy, indexing="ij")
     return jnp.stack([-s.ravel(), v.ravel()], axis=-1)
 
@@ -89,16 +89,16 @@ def bin_index(serve, speed_x, vy, num_bins: int) -> jax.Array:
     return i * n_v + j
 
 
-def partition_bins(config) -> jax.Array:
+def partition_bins(sim) -> jax.Array:
     """Bin bounds (num_bins, 2, 2): ``bins[i] = [[speed_lo, speed_hi], [vy_lo, vy_hi]]``.
 
     The paper's Partition variant: the (|vx|, vy) range cut into a :func:`bin_shape` grid (16
     bins: 4 x 4), speed-major (bin ``i`` has speed index ``i // n_vy`` and vy index
     ``i % n_vy``).
     """
-    n_s, n_v = bin_shape(config.serve.num_bins)
-    s_edges = jnp.linspace(*config.serve.speed_x, n_s + 1, dtype=jnp.float32)
-    v_edges = jnp.linspace(*config.serve.vy, n_v + 1, dtype=jnp.float32)
+    n_s, n_v = bin_shape(sim.serve.num_bins)
+    s_edges = jnp.linspace(*sim.serve.speed_x, n_s + 1, dtype=jnp.float32)
+    v_edges = jnp.linspace(*sim.serve.vy, n_v + 1, dtype=jnp.float32)
     i, j = jnp.meshgrid(jnp.arange(n_s), jnp.arange(n_v), indexing="ij")
     i, j = i.ravel(), j.ravel()
     speed = jnp.stack([s_edges[i], s_edges[i + 1]], axis=-1)
@@ -106,14 +106,14 @@ def partition_bins(config) -> jax.Array:
     return jnp.stack([speed, vy], axis=1)
 
 
-def sample_in_bin(rng: jax.Array, bin_index, config) -> jax.Array:
+def sample_in_bin(rng: jax.Array, bin_index, sim) -> jax.Array:
     """One serve (2,) uniform in bin ``bin_index`` of :func:`partition_bins`."""
-    bounds = partition_bins(config)[bin_index]
+    bounds = partition_bins(sim)[bin_index]
     u = jax.random.uniform(rng, (2,), jnp.float32)
     speed, vy = bounds[:, 0] + u * (bounds[:, 1] - bounds[:, 0])
     return jnp.stack([-speed, vy])
 
 
-def bin_of_serve(serve: jax.Array, config) -> jax.Array:
+def bin_of_serve(serve: jax.Array, sim) -> jax.Array:
     """Index of the partition bin holding ``serve`` (..., 2) (edges clipped into range)."""
-    return bin_index(serve, config.serve.speed_x, config.serve.vy, config.serve.num_bins)
+    return bin_index(serve, sim.serve.speed_x, sim.serve.vy, sim.serve.num_bins)

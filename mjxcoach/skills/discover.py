@@ -133,17 +133,17 @@ def expert_success_near(skill_serves, all_serves, all_success, k: int = 16) -> n
     return np.asarray(out)
 
 
-def build_library(config, model, params, normalizer, repels, spec,
+def build_library(skills, model, params, normalizer, repels, spec,
                   member_families: tuple = ()) -> SkillLibrary:
     """The library from all rolled-out episodes ``repels`` (``skills.collect.Repels``: s0, s_h,
-    success, family, expert). ``config`` is the ``skills`` section, ``spec`` the table's
+    success, family, expert). ``skills`` is the ``skills`` section, ``spec`` the table's
     ``analytic.TableSpec``, ``member_families`` the aim (``sim.reward.aim``) of each expert of
     the population (empty for the scripted striker); the VQ-VAE was fitted on the successful
     rows."""
     s0, s_h = np.asarray(repels.s0), np.asarray(repels.s_h)
     success = np.asarray(repels.success, bool)
     family, expert = np.asarray(repels.family), np.asarray(repels.expert)
-    n = int(config.library.num_skills)
+    n = int(skills.library.num_skills)
     if not success.any():
         raise SkillDiscoveryError(
             f"the experts repelled none of the {len(success)} serves into the goal: there are "
@@ -157,11 +157,11 @@ def build_library(config, model, params, normalizer, repels, spec,
     states = snap_to_members(states, assigned, normalizer.normalize(data), family[success],
                              code_family, spec, normalizer)
     merged, merged_support, merged_family = merge_similar(
-        states, support, float(config.library.merge_threshold), code_family)
+        states, support, float(skills.library.merge_threshold), code_family)
     if len(merged) < n:
         raise SkillDiscoveryError(
             f"only {len(merged)} distinct skills remain after merging (skills.library."
-            f"merge_threshold={config.library.merge_threshold}, {int(success.sum())} successful "
+            f"merge_threshold={skills.library.merge_threshold}, {int(success.sum())} successful "
             f"repels), fewer than skills.library.num_skills={n}: lower the merge threshold or "
             "num_skills, or collect more serves (skills.collect.n_serves)"
         )

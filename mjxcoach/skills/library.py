@@ -159,7 +159,7 @@ def load_json(path: os.PathLike) -> SkillLibrary:
                         jnp.asarray(family, jnp.int32))
 
 
-def synthetic_library(config, n: int = 15, key: jax.Array | None = None,
+def synthetic_library(sim, n: int = 15, key: jax.Array | None = None,
                       bank_fraction: float = 0.4, num_checks: int = 64) -> SkillLibrary:
     """A plausible library from the analytic round model, until the VQ-VAE exists.
 
@@ -167,12 +167,12 @@ def synthetic_library(config, n: int = 15, key: jax.Array | None = None,
     reaches the learner's hitting line, with a strike aimed at the goal centre either directly or
     banked off the nearer side rim (``bank_fraction`` of the skills). ``expert_success`` is the
     analytic success rate of that strike under a small angular noise (0.02 rad, ``num_checks``
-    draws); ``support`` is a made-up count proportional to it. ``config`` is the whole config.
+    draws); ``support`` is a made-up count proportional to it. ``sim`` is the sim section.
     """
 
     key = jax.random.PRNGKey(0) if key is None else key
-    spec = analytic.table_spec(config.sim)
-    serve = (tuple(config.sim.serve.speed_x), tuple(config.sim.serve.vy))
+    spec = analytic.table_spec(sim)
+    serve = (tuple(sim.serve.speed_x), tuple(sim.serve.vy))
     s0, s_h, success, family = _synthetic(spec, serve, key, n, int(round(bank_fraction * n)),
                                           num_checks)
     support = jnp.round(10 + 40 * success).astype(jnp.int32)

@@ -158,18 +158,18 @@ class TrainState(NamedTuple):
     key: jax.Array
 
 
-def make_train(config, data_dim: int):
-    """``config`` is the ``skills.vqvae`` section. Returns (model, init, train_chunk).
+def make_train(vqvae, data_dim: int):
+    """``vqvae`` is the ``skills.vqvae`` section. Returns (model, init, train_chunk).
 
     ``init(key) -> TrainState``; ``train_chunk(state, data) -> (state, metrics)`` runs
     ``steps_per_chunk`` steps in one ``lax.scan`` (data: normalised (N, data_dim)).
     """
-    model = VQVAE(data_dim, config.num_codes, config.code_dim, tuple(config.hidden))
-    k = config.num_codes
-    beta, squared, ema = float(config.beta), bool(config.squared), bool(config.ema)
-    decay, restart = float(config.ema_decay), bool(config.dead_code_restart)
-    threshold, batch = float(config.dead_code_threshold), int(config.batch_size)
-    optimizer = optax.adam(config.learning_rate)
+    model = VQVAE(data_dim, vqvae.num_codes, vqvae.code_dim, tuple(vqvae.hidden))
+    k = vqvae.num_codes
+    beta, squared, ema = float(vqvae.beta), bool(vqvae.squared), bool(vqvae.ema)
+    decay, restart = float(vqvae.ema_decay), bool(vqvae.dead_code_restart)
+    threshold, batch = float(vqvae.dead_code_threshold), int(vqvae.batch_size)
+    optimizer = optax.adam(vqvae.learning_rate)
     if ema:  # the codebook follows its EMA statistics, not gradients
         optimizer = optax.multi_transform(
             {"net": optimizer, "code": optax.set_to_zero()}, _codebook_labels
@@ -214,7 +214,7 @@ def make_train(config, data_dim: int):
 
     def train_chunk(state: TrainState, data):
         state, metrics = jax.lax.scan(lambda s, _: _step(s, data), state, None,
-                                      length=config.steps_per_chunk)
+                                      length=vqvae.steps_per_chunk)
         return state, jax.tree.map(jnp.mean, metrics)
 
     return model, init, train_chunk
@@ -231,7 +231,7 @@ def decode_codes(model: VQVAE, params) -> jax.Array:
     return model.apply(params, _codebook(params), method=VQVAE.decode)
 
 
-def fit(config, data, key, run=None, resume: bool = False, progress: bool = True):
+def fit(vqvae, data, key, run=None, resume: bool = False, progress: bool = True):
     """Train on raw (N, 8) (s0, s_h) data. Returns (model, params, normalizer, history).
 
     With ``run`` (a RunDir) each chunk appends metrics to metrics.jsonl and saves an orbax
@@ -245,15 +245,15 @@ def fit(config, data, key, run=None, resume: bool = False, progress: bool = True
     if data.ndim != 2 or data.shape[0] == 0:
         raise ValueError(f"VQ-VAE data must be a non-empty (N, 8) array of (s0, s_h); got "
                          f"shape {data.shape}")
-    normalizer = fit_normalizer(data, float(config.min_std))
+    normalizer = fit_normalizer(data, float(vqvae.min_std))
     x = normalizer.normalize(jnp.asarray(data))
-    model, init, train_chunk = make_train(config, data.shape[1])
+    model, init, train_chunk = make_train(vqvae, data.shape[1])
     state = init(key)
     ckpt = Checkpoints(run.sub("vqvae_checkpoints")) if run is not None else None
     if ckpt is not None and resume and ckpt.latest_step() is not None:
         state = TrainState(*ckpt.restore_latest(like=list(state))[1])
-    n_chunks = -(-config.num_steps // config.steps_per_chunk)
-    done = int(state.step) // config.steps_per_chunk
+    n_chunks = -(-vqvae.num_steps // vqvae.steps_per_chunk)
+    done = int(state.step) // vqvae.steps_per_chunk
     chunk = jax.jit(train_chunk)
     history = []
     bar = tqdm(total=n_chunks, initial=done, desc="vq-vae", disable=not progress)

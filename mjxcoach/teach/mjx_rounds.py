@@ -1,12 +1,12 @@
 """The physics round model: the learner's hand mallet in ``AirHockeyEnv`` strikes the puck (MJX).
 
-``make_round_fn(config)(serve, strike_velocity) -> bool`` plays one round in MJX: the env is
+``make_round_fn(sim)(serve, strike_velocity) -> bool`` plays one round in MJX: the env is
 reset with the serve, the scripted striker (``mjxcoach.sim.scripted.hand_strike_action``) drives
 the hand mallet so that the struck puck leaves with ``strike_velocity`` (the learner's strike),
 and the round succeeds when the env reports the puck in the goal after the hit, before the
 episode ends (time limit ``sim.physics.max_time_s``, a miss, a stall or a second touch). The
 arm is switched off and the hand on. It is pure JAX and vmaps like the analytic model, so
-``make_study(..., round_fn=make_round_fn(config))`` runs a whole study on physics.
+``make_study(..., round_fn=make_round_fn(config.sim))`` runs a whole study on physics.
 
 The analytic model uses the same hitting line as the striker (``analytic.table_spec``), and
 :func:`agreement` measures how often the two give the same outcome.
@@ -30,8 +30,8 @@ def learner_sim_config(sim_config):
     return c
 
 
-def make_round_fn(config, corrections: int = 1):
-    """``round_fn(serve (2,), strike_velocity (2,)) -> bool`` on MJX; ``config`` = whole config.
+def make_round_fn(sim, corrections: int = 1):
+    """``round_fn(serve (2,), strike_velocity (2,)) -> bool`` on MJX; ``sim`` is the sim section.
 
     The scripted striker does not give the puck exactly the commanded velocity (the contact is
     soft and its timing approximate). With ``corrections`` > 0 the round is first played up to
@@ -41,14 +41,15 @@ def make_round_fn(config, corrections: int = 1):
     """
     from mjxcoach.sim.env import AirHockeyEnv, scan_until  # MJX is heavy: only when asked
 
-    sim = learner_sim_config(config.sim)
-    env = AirHockeyEnv(sim)
-    params = scripted.default_striker(sim)
-    num_steps = int(round(sim.physics.max_time_s / sim.physics.control_dt))
-    spec = analytic.table_spec(config.sim)
-    slowest = jnp.array([-min(sim.serve.speed_x), max(abs(v) for v in sim.serve.vy)])
+    learner_sim = learner_sim_config(sim)
+    env = AirHockeyEnv(learner_sim)
+    params = scripted.default_striker(learner_sim)
+    num_steps = int(round(learner_sim.physics.max_time_s / learner_sim.physics.control_dt))
+    spec = analytic.table_spec(sim)
+    slowest = jnp.array([-min(learner_sim.serve.speed_x),
+                         max(abs(v) for v in learner_sim.serve.vy)])
     latest_hit = float(analytic.serve_to_hit(spec, slowest).time)
-    probe = min(num_steps, int(latest_hit / sim.physics.control_dt) + 15)
+    probe = min(num_steps, int(latest_hit / learner_sim.physics.control_dt) + 15)
 
     def play(serve, command, length):
         state = env.reset_with_serve(jax.random.PRNGKey(0), jnp.asarray(serve, jnp.float32))
@@ -79,13 +80,14 @@ def make_round_fn(config, corrections: int = 1):
     return round_fn
 
 
-def sample_rounds(key, config, n: int, angle_sd: float = 0.15):
-    """``n`` random (serve, strike velocity) pairs like a learner's: aimed near the goal
-    (direct or banked) with angular noise ``angle_sd``, speeds 0.8-2 m/s."""
-    spec = analytic.table_spec(config.sim)
+def sample_rounds(key, sim, n: int, angle_sd: float = 0.15):
+    """``n`` random (serve, strike velocity) pairs like a learner's on the table of the sim
+    section ``sim``: aimed near the goal (direct or banked) with angular noise ``angle_sd``,
+    speeds 0.8-2 m/s."""
+    spec = analytic.table_spec(sim)
     k_serve, k_kind, k_noise, k_speed = jax.random.split(key, 4)
-    lo, hi = config.sim.serve.speed_x
-    vlo, vhi = config.sim.serve.vy
+    lo, hi = sim.serve.speed_x
+    vlo, vhi = sim.serve.vy
     u = jax.random.uniform(k_serve, (n, 2))
     serve = jnp.stack([-(lo + (hi - lo) * u[:, 0]), vlo + (vhi - vlo) * u[:, 1]], -1)
     hit = jax.vmap(analytic.serve_to_hit, (None, 0))(spec, serve)
@@ -142,7 +144,7 @@ def learner_rounds(key, config, library, model: str | None = None, n: int = 256,
 def agreement(config, serve, strike, mjx_round_fn=None):
     """(fraction of equal outcomes, analytic outcomes, MJX outcomes) over a batch of rounds."""
     spec = analytic.table_spec(config.sim, config.teach.rounds.max_bounces)
-    mjx_round_fn = make_round_fn(config) if mjx_round_fn is None else mjx_round_fn
+    mjx_round_fn = make_round_fn(config.sim) if mjx_round_fn is None else mjx_round_fn
     analytic_out = jax.jit(jax.vmap(lambda s, v: analytic.round_outcome(spec, s, v)))(serve, strike)
     physics = jax.jit(jax.vmap(mjx_round_fn))(serve, strike)
     return jnp.mean((analytic_out == physics).astype(jnp.float32)), analytic_out, physics

@@ -66,28 +66,30 @@ def learner_config(config, name: str):
     return c
 
 
-def zpdes_settings(config) -> tuple[list[tuple], list[str]]:
-    """The config's ZPDES setting first, then ``teach.power.zpdes``; with their labels."""
-    z = config.teach.zpdes
+def zpdes_settings(teach) -> tuple[list[tuple], list[str]]:
+    """The config's ZPDES setting (``teach.zpdes``) first, then ``teach.power.zpdes``; with their
+    labels. ``teach`` is the teach section."""
+    z = teach.zpdes
     settings = [(int(z.zone_size), int(z.window), int(z.tau), float(z.temperature))]
-    for s in config.teach.power.zpdes:
+    for s in teach.power.zpdes:
         settings.append((int(s[0]), int(s[1]), int(s[2]), float(s[3])))
     labels = [f"Z{a} d{b} tau{c} T{d:g}" for a, b, c, d in settings]
     return settings, labels
 
 
-def learner_names(config) -> tuple[str, ...]:
-    """The study's own learner (``teach.learner.model``) first, then ``teach.power.learners``."""
-    own = config.teach.learner.model
-    return (own, *(v for v in config.teach.power.learners if v != own))
+def learner_names(teach) -> tuple[str, ...]:
+    """The study's own learner (``teach.learner.model``) first, then ``teach.power.learners``;
+    ``teach`` is the teach section."""
+    own = teach.learner.model
+    return (own, *(v for v in teach.power.learners if v != own))
 
 
 def make_sweep(config, library, per_group_max: int, round_fn=None):
     """``(sweep, learner names, ZPDES labels)``: ``sweep(keys) -> (improvement, mastered)``
     (M, Z, R, 4, n) ``, logs`` (the StudyLogs of ``keys[0]`` for the first learner and
     setting), one jitted function for every learner variant and ZPDES setting of ``config``."""
-    names = learner_names(config)
-    settings, labels = zpdes_settings(config)
+    names = learner_names(config.teach)
+    settings, labels = zpdes_settings(config.teach)
     maxima = {k: max(s[i] for s in settings)
               for i, k in enumerate(("max_zone_size", "max_window", "max_tau"))}
     params = zpdes_lib.zpdes_params(*(jnp.asarray(col) for col in zip(*settings)))

@@ -44,7 +44,7 @@ def round_function(config):
     if config.teach.rounds.model == "mjx":
         from mjxcoach.teach import mjx_rounds  # noqa: PLC0415 - heavy, only when asked
 
-        return mjx_rounds.make_round_fn(config)
+        return mjx_rounds.make_round_fn(config.sim)
     return None
 
 
