@@ -7,7 +7,10 @@ Shipped artifacts are package data under ``mjxcoach/checkpoints/`` (found with
 * ``skills/``: the skill library (``skills.json``, ``regions.json``, ``config.json``,
   ``skills_sheet.png``).
 
-This module is the one place that finds them, in one documented order each:
+This module is the one place that finds and loads them, in one documented order each:
+
+* **the expert population the expert stage evaluates instead of training**
+  (:func:`load_shipped_population`; whether it does is the stage's ``rl.shipped`` rule);
 
 * **the experts a stage rolls out** (:func:`find_experts`, the skills stage):
   ``skills.expert_checkpoint`` where set (a population's ``experts/``, one expert's folder, or a
@@ -133,6 +136,30 @@ def load_experts(folder: os.PathLike, config) -> list:
                 f"train.py expert --set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
         networks.check_fits(m.expert, env, folder)
     return members
+
+
+def load_shipped_population(config, folder: os.PathLike | None = None):
+    """-> (members, config to evaluate in): the shipped population (or the one in ``folder``),
+    each expert checked against the env it was trained in.
+
+    The config is the one the population was trained with (its env), with this run's
+    ``rl.eval``.
+    """
+    from mjxcoach.rl import atacom, networks, population  # noqa: PLC0415
+
+    folder = pathlib.Path(folder if folder is not None else shipped(EXPERTS_DIR))
+    if not population.is_population(folder):
+        raise ArtifactError(
+            f"no shipped expert population at {folder}; train one with `python train.py "
+            "expert --preset paper` and copy its run's experts/ folder there")
+    members, _ = population.load(folder)
+    trained = population.trained_config(members)
+    env = atacom.build_env(trained)
+    for m in members:
+        networks.check_fits(m.expert, env, folder / m.family)
+    with trained.unlocked():
+        trained.rl.eval = config.rl.eval
+    return members, trained
 
 
 def _weakest_success(run_dir: pathlib.Path) -> float | None:

@@ -22,10 +22,9 @@ def test_shipped_population_loads_as_indexed():
     # violation) is the last cell of notebooks/02_expert.ipynb, which tests/test_notebooks.py
     # runs on 8 serves: evaluating it here as well traced the suite's costliest program twice.
     from mjxcoach.rl import population
-    from mjxcoach.rl.stage import load_shipped
 
     index = json.loads((EXPERTS / "population.json").read_text())
-    members, trained = load_shipped(config_lib.get_config("quick"), EXPERTS)
+    members, trained = artifacts.load_shipped_population(config_lib.get_config("quick"))
     assert [m.family for m in members] == [r["family"] for r in index["experts"]]
     assert isinstance(population.trained_config(members).sim.reward.aim, str)
 
@@ -85,13 +84,12 @@ def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path,
     assert not use_shipped(never, plain, tmp_path)
     assert not use_shipped(paper, plain, tmp_path)  # larger presets train
     assert use_shipped(paper, StageOptions(from_checkpoint=True), tmp_path)
-    assert use_shipped(always, plain, missing)  # then load_shipped says nothing ships
+    assert use_shipped(always, plain, missing)  # then load_shipped_population says none ships
 
 
 def test_expert_for_another_observation_layout_is_refused_by_name(tmp_path):
     from mjxcoach.rl import networks, population
     from mjxcoach.rl.atacom import build_env
-    from mjxcoach.rl.stage import load_shipped
 
     config = config_lib.get_config("quick")
     env = build_env(config)
@@ -104,9 +102,9 @@ def test_expert_for_another_observation_layout_is_refused_by_name(tmp_path):
     population.save(tmp_path, [member], [({}, {})], [0], {})
     with pytest.raises(networks.ExpertError, match=f"observes {old_size} values.*observes "
                        f"{env.observation_size}"):
-        load_shipped(config, tmp_path)
-    with pytest.raises(networks.ExpertError, match="no shipped expert population"):
-        load_shipped(config, tmp_path / "none")
+        artifacts.load_shipped_population(config, tmp_path)
+    with pytest.raises(artifacts.ArtifactError, match="no shipped expert population"):
+        artifacts.load_shipped_population(config, tmp_path / "none")
 
 
 def test_a_damaged_checkpoint_is_named_and_the_one_before_resumes(tmp_path):

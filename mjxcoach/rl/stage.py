@@ -102,26 +102,6 @@ def ignored_training_overrides(config) -> list[str]:
             if not key.startswith(("rl.eval.", "rl.shipped")) and base.get(key) != value]
 
 
-def load_shipped(config, shipped: pathlib.Path = SHIPPED):
-    """-> (members, config to evaluate in): the shipped population, checked against the env.
-
-    The config is the one the population was trained with (its env), with this run's
-    ``rl.eval``.
-    """
-    if not population_lib.is_population(shipped):
-        raise networks.ExpertError(
-            f"no shipped expert population at {shipped}; train one with `python train.py "
-            "expert --preset paper` and copy its run's experts/ folder there")
-    members, _ = population_lib.load(shipped)
-    trained = population_lib.trained_config(members)
-    env = atacom.build_env(trained)
-    for m in members:
-        networks.check_fits(m.expert, env, shipped / m.family)
-    with trained.unlocked():
-        trained.rl.eval = config.rl.eval
-    return members, trained
-
-
 def evaluate_members(config, members):
     """Held-out evaluation of every member in one vmapped call -> (EvalResult (M, n), evals)."""
     env = atacom.build_env(config)
@@ -139,7 +119,7 @@ def evaluate_members(config, members):
 def run(config, run, options) -> str:
     shipped = use_shipped(config, options)
     if shipped:
-        members, config = load_shipped(config)  # evaluate in the population's own env
+        members, config = artifacts.load_shipped_population(config)  # in its own env
         records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
         chosen = [row["member"] for row in population_lib.read_index(SHIPPED)["experts"]]
         training = updates = None

@@ -174,7 +174,7 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
         for c in ("instruction", "outcome"):
             ok &= frame[c].isin(("0", "1")).to_numpy()
             values[c] = (frame[c] == "1").to_numpy(int)
-        decomposition = group.map(decomposes).fillna(False).to_numpy(bool)
+        decomposition = group.isin([g for g, d in decomposes.items() if d]).to_numpy()
         training = (stage == "training").to_numpy()
         taught = (skill != "").to_numpy()
         codes, distinct = pd.factorize(skill)  # few distinct skill names
