@@ -25,6 +25,7 @@ TARGET = ROOT / "BENCHMARKS.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- benchmarks:begin -->", "<!-- benchmarks:end -->"
 CLASS_ORDER = {"gpu": 0, "multi": 1, "cpu": 2}
+ORDER = {b.name: i for i, b in enumerate(suite_lib.SUITE)}  # the report's order: the suite's
 
 HEADER = """# Benchmarks
 
@@ -79,11 +80,10 @@ def _met(met) -> str:
 
 
 def _ordered(done: dict) -> list[tuple[str, str]]:
-    order = {b.name: i for i, b in enumerate(suite_lib.SUITE)}
-    unknown = sorted({k[0] for k in done} - set(order))
+    unknown = sorted({k[0] for k in done} - set(ORDER))
     if unknown:
         raise SystemExit(f"rows of benchmarks not in the suite: {', '.join(unknown)}")
-    return sorted(done, key=lambda k: (order[k[0]], CLASS_ORDER[done[k]["suite"]], k[1]))
+    return sorted(done, key=lambda k: (ORDER[k[0]], CLASS_ORDER[done[k]["suite"]], k[1]))
 
 
 def render_short(records: list[dict]) -> str:
@@ -108,7 +108,6 @@ def with_short_table(readme: str, records: list[dict]) -> str:
 
 def render(records: list[dict]) -> str:
     done, unfinished = latest(records)
-    order = {b.name: i for i, b in enumerate(suite_lib.SUITE)}
     keys = _ordered(done)
     out = [HEADER, "## Latest results", "",
            "| benchmark | device | ours | competitor (same run) | ratio | target | met | run |",
@@ -144,7 +143,7 @@ def render(records: list[dict]) -> str:
                        f"{done[key]['note']}")
     if unfinished:
         out += ["", "## Latest runs that did not finish", ""]
-        for key in sorted(unfinished, key=lambda k: (order.get(k[0], 99), k[1])):
+        for key in sorted(unfinished, key=lambda k: (ORDER.get(k[0], 99), k[1])):
             r = unfinished[key]
             out.append(f"* {key[0]} on {r['device']}: {r['status']} ({_run_words(r)})")
     return "\n".join(out) + "\n"

@@ -114,19 +114,28 @@ def expert_folder(path: os.PathLike) -> pathlib.Path | None:
     return None
 
 
-def load_experts(folder: os.PathLike, config) -> list:
-    """The members (``rl.population.Member``) of a saved population, or of one saved expert
-    (its family: the ``sim.reward.aim`` it was trained with), checked to fit ``config``'s
-    table (:data:`MUST_MATCH`) and their own env's observation and action sizes."""
+def _load_members(folder: pathlib.Path):
+    """(members, the config they were trained with, its env) of the population, or the one
+    expert, saved in ``folder`` (one config and env for all members)."""
     from mjxcoach.rl import atacom, networks, population  # noqa: PLC0415
 
-    folder = pathlib.Path(folder)
     if population.is_population(folder):
         members, _ = population.load(folder)
     else:
         expert, trained, network = networks.load_expert(folder)
         members = [population.Member(trained.sim.reward.aim, expert, trained, network)]
-    env = atacom.build_env(population.trained_config(members))  # the same for all
+    trained = population.trained_config(members)
+    return members, trained, atacom.build_env(trained)
+
+
+def load_experts(folder: os.PathLike, config) -> list:
+    """The members (``rl.population.Member``) of a saved population, or of one saved expert
+    (its family: the ``sim.reward.aim`` it was trained with), checked to fit ``config``'s
+    table (:data:`MUST_MATCH`) and their own env's observation and action sizes."""
+    from mjxcoach.rl import networks  # noqa: PLC0415
+
+    folder = pathlib.Path(folder)
+    members, _, env = _load_members(folder)
     for m in members:
         key, ours, theirs = table_mismatch(config, m.config)
         if key is not None:
@@ -145,16 +154,14 @@ def load_shipped_population(config, folder: os.PathLike | None = None):
     The config is the one the population was trained with (its env), with this run's
     ``rl.eval``.
     """
-    from mjxcoach.rl import atacom, networks, population  # noqa: PLC0415
+    from mjxcoach.rl import networks, population  # noqa: PLC0415
 
     folder = pathlib.Path(folder if folder is not None else shipped(EXPERTS_DIR))
     if not population.is_population(folder):
         raise ArtifactError(
             f"no shipped expert population at {folder}; train one with `python train.py "
             "expert --preset paper` and copy its run's experts/ folder there")
-    members, _ = population.load(folder)
-    trained = population.trained_config(members)
-    env = atacom.build_env(trained)
+    members, trained, env = _load_members(folder)
     for m in members:
         networks.check_fits(m.expert, env, folder / m.family)
     with trained.unlocked():
