@@ -240,6 +240,16 @@ def loaders_line(rows, cls):
                 f"time {times} read_csv's", fast and small_memory)
 
 
+def coach_line(rows, cls):
+    r = rows[-1]
+    words = (f"{r['fps_median']:.0f} frames/s drawn (slowest round {r['fps_min_round']:.0f}); "
+             f"pointer to screen {r['latency_ms_p50']:.0f} ms median, "
+             f"{r['latency_ms_p95']:.0f} ms p95 ({r['rounds']} rounds, {r['hits']} hit)")
+    cursor = f"the page's own cursor: {r['cursor_ms_p50']:.0f} ms median"
+    extra = max(r["latency_ms_p50"] - r["cursor_ms_p50"], 0.0)
+    return Line(words, cursor, f"+{extra:.0f} ms", r["fps_min_round"] >= 0.99 * 60)
+
+
 def scaling_line(rows, cls):
     by = {}
     for r in rows:
@@ -334,6 +344,14 @@ SUITE: tuple[Benchmark, ...] = (
         {"cpu": 600, "gpu": 500},
         "a 200 MB coded-sessions file in under a minute; peak memory ≤ 10× the file",
         loaders_line),
+    Benchmark(
+        "coach", "browser coach: the participant's page in headless Chromium",
+        "benchmarks/coach_latency.py", {"cpu": ("--rounds", "8")}, {"cpu": 300},
+        "the page draws ≥ 60 frames/s (the display's rate, within 1 %) in every round; "
+        "pointer-to-screen latency measured",
+        coach_line,
+        "the physics applies a pointer command at the next control period (20 ms), so the "
+        "latency is the cursor's plus up to one control period and a websocket round trip"),
     Benchmark(
         "scaling", "scaling: the same batched work on 1, 2, 4 (8) GPUs of one host",
         "benchmarks/scaling.py", {"multi": ()}, {"multi": 600},

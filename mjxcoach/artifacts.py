@@ -260,3 +260,23 @@ def find_library(config, run_skills: os.PathLike | None = None):
     lib = library.synthetic_library(config.sim, config.teach.library.num_synthetic, key,
                                     config.teach.library.bank_fraction)
     return lib, f"the synthetic library ({why}; `mjxcoach.skills.library`)"
+
+
+def coach_library(config, path: os.PathLike | None = None):
+    """(library, where it came from) for the browser coach: the skills.json at ``path`` (the
+    file, or the folder holding it; checked against this run's table when its folder holds the
+    config it was discovered with), else :func:`find_library`'s."""
+    from mjxcoach.skills import library  # noqa: PLC0415
+
+    if path is None:
+        return find_library(config)
+    path = pathlib.Path(path)
+    file = path / "skills.json" if path.is_dir() else path
+    if not file.exists():
+        raise ArtifactError(f"--library {path}: no skills.json there")
+    key, ours, theirs = library_table_mismatch(config, file.parent)
+    if key is not None:
+        raise ArtifactError(
+            f"--library {path}: discovered with sim.{key}={theirs!r} but this study has "
+            f"sim.{key}={ours!r}: run with --set sim.{key}={theirs!r}")
+    return library.load_json(file), f"`{shown(file)}`"

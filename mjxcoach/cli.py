@@ -12,6 +12,7 @@ import pathlib
 import sys
 
 STAGE_CHOICES = ("sim", "expert", "skills", "study", "imitation", "all")
+COACH_EXTRA = "the browser coach needs its web stack: pip install 'mjxcoach[coach]'"
 PROG = "train.py"  # how the user called it: train.py, or the mjxcoach console script
 
 
@@ -21,7 +22,9 @@ def _parser() -> argparse.ArgumentParser:
     stages = "\n".join(f"  {name:<10} {text}" for name, (_, text) in pipeline.STAGES.items())
     epilog = (
         f"stages:\n{stages}\n  {'all':<10} every stage above in order (the default), each in a "
-        "sub-folder of the run directory, with one report.md\n\n"
+        "sub-folder of the run directory, with one report.md\n"
+        f"  {'coach':<10} coach real people in the browser: Play-to-Coach's study protocol on "
+        f"a local web server (`{PROG} coach --help`)\n\n"
         "presets: quick (CPU, minutes; the default), paper (the papers' sizes), full (GPU scale)\n"
         "every run directory holds config.json, metrics.jsonl, figures/ and report.md"
     )
@@ -162,6 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     parser.error = _fail  # one-line errors, exit code 2
     argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["coach"]:
+        return coach(argv[1:])
     args = parser.parse_args(argv)
     if args.stage is not None and args.stage not in STAGE_CHOICES:
         _fail(f"unknown stage {args.stage!r}; choose one of {', '.join(STAGE_CHOICES)}")
@@ -228,3 +233,89 @@ def main(argv: list[str] | None = None) -> int:
 
 def _command() -> str:
     return "python train.py" if PROG == "train.py" else PROG
+
+
+def _coach_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=f"{PROG} coach", description=(
+            "Coach real people in the browser: the robot serves, the coach picks the skill to "
+            "teach, the participant plays with a mouse, pen or touch screen. Every round is "
+            "committed to the study folder's database before the next serve; a restarted "
+            "server resumes every participant."),
+        epilog=f"`{PROG} coach export --study-dir DIR` writes rounds.csv and answers.csv, which "
+               f"`{PROG} study --data DIR/export/rounds.csv --questionnaires "
+               "DIR/export/answers.csv` analyses")
+    p.add_argument("action", nargs="?", default="serve", choices=("serve", "export"),
+                   help="serve (default): run the server; export: write the study's CSVs")
+    p.add_argument("--preset", default=None, help="quick (a short pilot; the default) | paper "
+                   "(the paper's 5, 30, 100, 50 rounds and rests)")
+    p.add_argument("--config", default=None, metavar="FILE", help="a saved config.json")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config field, e.g. --set teach.coach.rounds='(1,5,10,5)'")
+    p.add_argument("--study-dir", default=None,
+                   help="the study's folder (default runs/coach-<preset>); an existing study "
+                   "is continued")
+    p.add_argument("--library", default=None, metavar="PATH",
+                   help="the skill library to teach: a skills.json or the folder holding it "
+                   "(default: the shipped library, mjxcoach/checkpoints/skills)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default "
+                   "127.0.0.1: this machine only; 0.0.0.0 for the lab's network)")
+    p.add_argument("--port", type=int, default=8765, help="port (default 8765)")
+    p.add_argument("--token", default=None, help="the experimenter's token (default: a new "
+                   "random one, printed at start)")
+    p.add_argument("--out", default=None, help="export: folder for the CSVs (default "
+                   "STUDY_DIR/export)")
+    return p
+
+
+def coach(argv: list[str]) -> int:
+    """``train.py coach [serve|export] ...``: the browser coach (mjxcoach.teach.coach)."""
+    parser = _coach_parser()
+    parser.error = _fail
+    args = parser.parse_args(argv)
+    from mjxcoach import artifacts  # noqa: PLC0415
+    from mjxcoach import config as config_lib  # noqa: PLC0415
+
+    if args.config is not None and args.preset is not None:
+        _fail(f"--config {args.config} carries its own preset; drop --preset {args.preset}")
+    if not 1 <= args.port <= 65535:
+        _fail(f"--port {args.port}: must be in [1, 65535]")
+    try:
+        if args.config is not None:
+            config = config_lib.load_config(args.config, args.overrides)
+        else:
+            config = config_lib.get_config(args.preset or "quick", args.overrides)
+    except (config_lib.InputError, FileNotFoundError) as e:
+        _fail(str(e))
+    study_dir = pathlib.Path(args.study_dir or f"runs/coach-{config.preset}")
+    try:
+        from mjxcoach.teach.coach import store  # noqa: PLC0415
+    except ImportError:
+        _fail(COACH_EXTRA)
+    if args.action == "export":
+        if not (study_dir / store.DB_NAME).exists():
+            _fail(f"--study-dir {study_dir}: no study there (no {store.DB_NAME})")
+        rounds, answers = store.export(store.Store(study_dir), args.out or study_dir / "export")
+        print(f"wrote {rounds} and {answers}\nanalyse: {_command()} study --data {rounds} "
+              f"--questionnaires {answers}")
+        return 0
+    try:
+        import starlette  # noqa: F401, PLC0415
+        import uvicorn  # noqa: F401, PLC0415
+        import websockets  # noqa: F401, PLC0415
+    except ImportError:
+        _fail(COACH_EXTRA)
+    from mjxcoach.teach.coach import server  # noqa: PLC0415
+
+    try:
+        library, where = artifacts.coach_library(config, args.library)
+        coach_ = server.Coach(config, library, study_dir, where, args.token)
+    except (config_lib.InputError, store.StoreError, ValueError) as e:
+        _fail(str(e))
+    print(f"teaching {library.num_skills} skills from {where}")
+    try:
+        server.serve(coach_, args.host, args.port)
+    except KeyboardInterrupt:
+        pass
+    print(f"stopped; every committed round is in {coach_.store.path}")
+    return 0

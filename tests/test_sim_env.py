@@ -290,3 +290,43 @@ def test_fig5_spawns_cover_the_opposite_half_toward_the_learner():
     # spread: every quarter of the half and both sides of the table get spawns
     assert np.histogram(s0[:, 0], 4, (lo, hi))[0].min() > 800
     assert (s0[:, 1] > 0.2).mean() > 0.1 and (s0[:, 1] < -0.2).mean() > 0.1
+
+
+def test_live_c_mujoco_round_has_the_env_outcome(sim, hand_policy):
+    """The browser coach's C MuJoCo round (mjxcoach.sim.live), given the env's own actions,
+    follows the MJX puck within 1 mm through the hit and has its outcome: goal, touches, shot
+    family and hitting state."""
+    from mjxcoach.sim.live import LiveRound
+
+    env, _, step = sim
+    c = env.config
+    sv = np.asarray(serves.serve_grid(4, 2, c))
+    state = _reset(sim, sv)
+    actions, pucks, done = [], [], np.zeros(B, bool)
+    finished = {}
+    for _ in range(int(c.physics.max_time_s / c.physics.control_dt)):
+        action = hand_policy(state)
+        state = step(state, action)
+        actions.append(np.asarray(action))
+        pucks.append(np.asarray(jax.vmap(env.puck_state)(state.pipeline_state)))
+        for i in np.flatnonzero((np.asarray(state.done) > 0) & ~done):
+            finished[i] = (len(actions), {k: np.asarray(state.info[k][i]) for k in
+                                          ("goal", "n_touches", "bank", "hitting_state")})
+        done |= np.asarray(state.done) > 0
+        if done.all():
+            break
+    assert done.all() and np.mean([f["goal"] for _, f in finished.values()]) >= 0.75
+    live = LiveRound(c)
+    for i in range(B):
+        live.reset(sv[i])
+        steps, info = finished[i]
+        for t in range(steps):
+            over = live.step(actions[t][i])
+            np.testing.assert_allclose(live.puck()[:2], pucks[t][i][:2], atol=1e-3)
+            assert over == (t == steps - 1)
+        assert (live.goal, int(live.books.n_touches), live.bank) == (
+            bool(info["goal"]), int(info["n_touches"]), int(info["bank"]))
+        np.testing.assert_allclose(live.hitting_state, info["hitting_state"], atol=2e-3)
+        # the 240 Hz record: one sample per tracker tick, the puck's path
+        times = np.array(live.samples)[:, 0]
+        assert np.all(np.diff(times) > 0) and abs(len(times) - live.time * 240) <= 2

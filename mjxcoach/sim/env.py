@@ -48,12 +48,12 @@ from brax.envs.base import Env, State
 from jax import lax
 from mujoco import mjx
 
-from mjxcoach.sim import analytic, arm, mjcf, serves, tracking
+from mjxcoach.sim import analytic, arm, mjcf, rules, serves, tracking
 from mjxcoach.sim import config as sim_config
 
 METRIC_NAMES = ("goal", "hit", "puck_velocity_to_goal", "approach")
 FAMILIES = sim_config.FAMILIES  # ("direct", "bank_left", "bank_right")
-RIM_TOLERANCE = 0.001  # m: a puck centre this close to its rim line is touching the rim
+RIM_TOLERANCE = rules.RIM_TOLERANCE
 # info keys that belong to the player, not the round: kept across resets
 PERSISTENT_INFO = ("aim",)
 
@@ -129,8 +129,7 @@ def _plain_array(x) -> bool:
 
 def in_goal(xy: jax.Array, sim) -> jax.Array:
     """Whether the puck centre ``xy`` (..., 2) lies in the goal rectangle."""
-    (gx, gy), (sx, sy) = sim.goal.center, sim.goal.size
-    return (jnp.abs(xy[..., 0] - gx) <= sx / 2) & (jnp.abs(xy[..., 1] - gy) <= sy / 2)
+    return rules.in_goal(xy, sim.goal.center, sim.goal.size, jnp)
 
 
 def _strong(x):
@@ -174,10 +173,7 @@ class AirHockeyEnv(Env):
             self._hand_q, self._hand_v = adr(mjcf.HAND_JOINTS)
         self._touch_dist = sim.table.puck_radius + sim.table.mallet_radius
         self._half_l = sim.table.length / 2
-        self._wall_y = sim.table.width / 2 - sim.table.puck_radius
-        self._end_x = self._half_l - sim.table.puck_radius
-        (gx, _), (sx, _) = sim.goal.center, sim.goal.size
-        self._goal_flush = gx + sx / 2 >= self._end_x  # the goal reaches the coach end wall
+        self._rules = rules.geometry(sim)
         self._spec = analytic.table_spec(sim)
 
     # --- accessors (use these instead of indexing qpos) -------------------------------------
@@ -322,38 +318,23 @@ class AirHockeyEnv(Env):
                 info[key] = jnp.where(fresh, value, info[key])
         data = data0.replace(ctrl=self._ctrl(action))
         track = c.tracking.enabled
-        hysteresis = c.physics.touch_hysteresis
-
-        wall, end_x, flush = self._wall_y, self._end_x, self._goal_flush
 
         def substep(carry, _):
-            data, touching, n_touches, hs, hs_set, goal, bank, end_wall = carry
+            data, books = carry
             data = mjx.step(self.mjx_model, data)
             puck = self.puck_state(data)
+            gap = None
             if self.expert_enabled or self.hand_enabled:
                 gap = jnp.min(jnp.linalg.norm(self.mallet_positions(data) - puck[:2], axis=-1))
                 gap = gap - self._touch_dist
-                onset = (gap < 0) & ~touching
-                released = touching & (gap > hysteresis)
-                touching = (touching | onset) & ~released
-                n_touches = n_touches + onset.astype(jnp.int32)
-                record = released & ~hs_set & (n_touches == 1)
-                hs = jnp.where(record, puck, hs)
-                hs_set = hs_set | record
-            struck = n_touches > 0
-            # the first side rim the struck puck touches before the goal: the shot's family
-            side = jnp.where(puck[1] >= wall - RIM_TOLERANCE, 1,
-                             jnp.where(puck[1] <= -wall + RIM_TOLERANCE, -1, 0))
-            bank = jnp.where(struck & ~goal & (bank == 0), side, bank).astype(jnp.int32)
-            end_wall = end_wall | (struck & (puck[0] >= end_x - RIM_TOLERANCE))
-            goal = goal | (struck & in_goal(puck[:2], c) & (flush | ~end_wall))
-            carry = (data, touching, n_touches, hs, hs_set, goal, bank, end_wall)
-            return carry, (puck if track else None)
+            return (data, rules.substep(books, puck, gap, self._rules, jnp)), (
+                puck if track else None)
 
-        carry0 = (data, info["touching"], info["n_touches"], info["hitting_state"],
-                  info["hitting_state_set"], info["goal"], info["bank"], info["end_wall"])
-        (data, touching, n_touches, hs, hs_set, goal, bank, end_wall), pucks = lax.scan(
-            substep, carry0, None, length=self.n_substeps)
+        books0 = rules.Books(info["touching"], info["n_touches"], info["hitting_state"],
+                             info["hitting_state_set"], info["goal"], info["bank"],
+                             info["end_wall"])
+        (data, books), pucks = lax.scan(substep, (data, books0), None, length=self.n_substeps)
+        touching, n_touches, hs, hs_set, goal, bank, end_wall = books
 
         puck = self.puck_state(data)
         hit = n_touches > 0
@@ -371,11 +352,8 @@ class AirHockeyEnv(Env):
         }
         reward = sum(raw[k] * getattr(c.reward, k) for k in METRIC_NAMES)
 
-        speed = jnp.linalg.norm(puck[2:])
-        stall_time = jnp.where(speed < c.physics.stall_speed, info["stall_time"] + self.dt, 0.0)
-        missed = puck[0] < -self._half_l + c.physics.miss_line
-        done = (goal | missed | (stall_time >= c.physics.stall_time_s - 1e-6)
-                | (data.time >= c.physics.max_time_s - 1e-6) | (n_touches >= 2))
+        stall_time = rules.stall_time(info["stall_time"], puck, self.dt, self._rules, jnp)
+        done = rules.done(books, puck, stall_time, data.time, self._rules)
 
         rng = info["rng"]
         new_info = dict(info, hit=hit, n_touches=n_touches, touching=touching,

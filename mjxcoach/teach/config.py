@@ -69,6 +69,18 @@ def default_config() -> ml_collections.ConfigDict:
     c.protocol.evaluation = 50  # rounds after teaching (the paper: 50)
     c.protocol.participants_per_group = 7  # the paper: 7 in each of the four groups
 
+    c.coach = ml_collections.ConfigDict()
+    # rounds of a real participant in the browser coach (`train.py coach`): practice, trial,
+    # training, evaluation (the paper: 5, 30, 100, 50); separate from teach.protocol, the
+    # simulated study's, so a pilot can be short
+    c.coach.rounds = (5, 30, 100, 50)
+    c.coach.rest_between_stages_s = 300.0  # s of rest between stages (the paper: 5 min)
+    c.coach.rest_in_training_s = 120.0  # s of the rest within training (the paper: 2 min)
+    # training rounds before the rest within training: the paper gives one 2-minute rest
+    # "during the training stage" and not where; 0 = half way, -1 = no rest within training
+    c.coach.rest_in_training_after = 0
+    c.coach.serve_delay_s = 1.0  # s the page shows the coming serve before the robot strikes
+    c.coach.frames_per_control_step = 2  # state frames sent to the page per control step
     c.zpdes = ml_collections.ConfigDict()
     c.zpdes.zone_size = 5  # |Z|
     c.zpdes.window = 4  # d of eq. 6 (even)
@@ -153,7 +165,9 @@ NAMED = {
 }
 
 PRESETS: dict[str, dict] = {
-    "quick": {"power.replications": 50, "power.per_group": (4, 7, 10)},
+    "quick": {"power.replications": 50, "power.per_group": (4, 7, 10),
+              "coach.rounds": (2, 4, 8, 4), "coach.rest_between_stages_s": 10.0,
+              "coach.rest_in_training_s": 5.0},
     "paper": {"power.replications": 1000, "power.per_group": (4, 7, 10, 15, 20)},
     "full": {"power.replications": 10000, "power.per_group": (4, 7, 10, 15, 20, 30)},
 }
@@ -184,6 +198,22 @@ def validate(c: ml_collections.ConfigDict) -> None:
             "teach.rounds.lookahead", c.rounds.lookahead,
             "must be an integer in [1, 8]: rounds per call of the round model, which plays "
             "2^L - 1 rounds for L")
+    rounds = tuple(c.coach.rounds)
+    require(len(rounds) == 4 and all(isinstance(n, int) and n >= 0 for n in rounds)
+            and min(rounds[1:]) > 0, "teach.coach.rounds", c.coach.rounds,
+            "must be 4 integers (practice, trial, training, evaluation), practice >= 0 and "
+            "the others > 0")
+    require_range(c, p, "coach.rest_between_stages_s", 0.0, None)
+    require_range(c, p, "coach.rest_in_training_s", 0.0, None)
+    require(isinstance(c.coach.rest_in_training_after, int)
+            and -1 <= c.coach.rest_in_training_after < rounds[2],
+            "teach.coach.rest_in_training_after", c.coach.rest_in_training_after,
+            f"must be an integer in [-1, {rounds[2] - 1}]: training rounds before the rest "
+            "(0: half way, -1: none)")
+    require_range(c, p, "coach.serve_delay_s", 0.0, 10.0)
+    require(isinstance(c.coach.frames_per_control_step, int)
+            and c.coach.frames_per_control_step >= 1, "teach.coach.frames_per_control_step",
+            c.coach.frames_per_control_step, "must be an integer >= 1")
     require_range(c, p, "power.alpha", 1e-6, 0.5)
     require(len(c.power.learners) > 0 and all(isinstance(v, str) for v in c.power.learners),
             "teach.power.learners",

@@ -1,0 +1,103 @@
+"""The browser coach in a real headless Chromium (Debian's package), driven by Playwright
+against `train.py coach` on 127.0.0.1: synthetic pointer moves strike the served puck; the
+export holds what the page saw. A second test kills the server with SIGKILL mid-study,
+restarts it, and the participant's page resumes with every committed round kept."""
+
+import csv
+import signal
+
+import pytest
+
+from mjxcoach.teach.coach import driver
+
+playwright = pytest.importorskip("playwright.sync_api")
+CHROMIUM = driver.chromium()
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(CHROMIUM is None, reason="needs chromium")]
+TOKEN = "test-token"
+# a short pilot: straight serves (so a scripted pointer can aim), no rests, a short serve delay
+SETTINGS = ["teach.coach.rounds=(1,2,2,2)", "teach.coach.rest_between_stages_s=0.0",
+            "teach.coach.rest_in_training_s=0.0", "teach.coach.serve_delay_s=0.2",
+            "sim.serve.vy=(-0.01,0.01)", "sim.serve.speed_x=(0.6,0.7)"]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with playwright.sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=driver.CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def _open(browser, server, link):
+    page = browser.new_page(viewport={"width": 900, "height": 1000})
+    page.goto(server.url(link))
+    return page
+
+
+def test_a_short_protocol_played_in_chromium_is_exported_as_played(browser, tmp_path):
+    from mjxcoach.teach import data, questionnaires
+
+    server = driver.Server(tmp_path / "study", driver.free_port(), TOKEN, SETTINGS)
+    try:
+        p = server.api("/api/participants", {"participant": "P01", "group": "partition"})
+        page = _open(browser, server, p["link"])
+        driver.wait_phase(page, "instructions")
+        page.click("#start")
+        played = [driver.play_round(page) for _ in range(7)]
+        # the served puck moves toward the participant; hits register; a goal counts
+        first, serve_x = played[0][0], driver.state(page)["table"]["serve_x"]
+        assert abs(first[0][0] - serve_x) < 0.05 and min(x for x, _ in first) < serve_x - 0.5
+        assert any(r["hit"] for _, r in played) and any(r["goal"] for _, r in played), [
+            r for _, r in played]
+        driver.wait_phase(page, "questionnaire")
+        for name in questionnaires.SUS + questionnaires.MDMT_CAPABILITY:
+            page.check(f"input[name={name}][value='3']")
+        page.fill("#tlx_effort", "70")  # a range input
+        page.click("#answers button[type=submit]")
+        driver.wait_phase(page, "done")
+        stats = page.evaluate("coachStats")
+        assert not stats["errors"], stats["errors"]
+        exported = server.api("/api/export", {})
+    finally:
+        server.kill()
+    rows = list(csv.DictReader(open(exported["rounds"])))
+    assert [int(r["round"]) for r in rows] == [r["round"] for _, r in played]
+    assert [int(r["outcome"]) for r in rows] == [int(r["goal"]) for _, r in played]
+    assert [r["stage"] for r in rows] == ["practice"] + ["trial"] * 2 + ["training"] * 2 + [
+        "evaluation"] * 2
+    assert all(r["skill"].startswith("bin") for r in rows if r["stage"] == "training")
+    for r, (_, result) in zip(rows, played):  # a hit puck has a strike; an unhit one none
+        assert (r["strike_speed"] != "") == result["hit"]
+    answers = list(csv.DictReader(open(exported["answers"])))
+    assert len(answers) == 1 and answers[0]["tlx_effort"] == "70" and answers[0]["sus_1"] == "3"
+    assert list(answers[0]) == list(questionnaires.COLUMNS)
+    assert set(rows[0]) >= set(data.ROUND_COLUMNS)
+
+
+def test_a_killed_server_restarts_and_the_participant_resumes(browser, tmp_path):
+    from mjxcoach.teach.coach import store
+
+    study, port = tmp_path / "study", driver.free_port()
+    server = driver.Server(study, port, TOKEN, SETTINGS)
+    try:
+        p = server.api("/api/participants", {"participant": "P02", "group": "play_to_coach"})
+        page = _open(browser, server, p["link"])
+        driver.wait_phase(page, "instructions")
+        page.click("#start")
+        before = [driver.play_round(page)[1] for _ in range(2)]
+        lesson = driver.wait_phase(page, "lesson")["status"]["lesson"]
+        page.click("#ready")  # round 3 in flight when the server dies
+        driver.wait_phase(page, "playing")
+        server.kill(signal.SIGKILL)
+        server = driver.Server(study, port, TOKEN, SETTINGS)
+        # the page reconnects by itself and is offered round 3 again, the same lesson
+        resumed = driver.wait(page, lambda s: s["status"]["phase"] == "lesson"
+                              and s["status"]["played"] == 2, timeout=60)["status"]["lesson"]
+        assert resumed == lesson
+        after = driver.play_round(page)[1]
+    finally:
+        server.kill()
+    rows = store.Store(study).rounds("P02")
+    assert [r["round"] for r in rows] == [1, 2, 3]
+    assert [r["outcome"] for r in rows] == [int(r["goal"]) for r in before + [after]]
+    assert all(store.Store(study).trajectory("P02", r["round"]) for r in rows)
