@@ -288,6 +288,7 @@ def coach(argv: list[str]) -> int:
     except (config_lib.InputError, FileNotFoundError) as e:
         _fail(str(e))
     study_dir = pathlib.Path(args.study_dir or f"runs/coach-{config.preset}")
+    _compilation_cache(config.io)  # a restarted server reads its teacher instead of compiling
     try:
         from mjxcoach.teach.coach import store  # noqa: PLC0415
     except ImportError:

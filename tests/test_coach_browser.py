@@ -1,7 +1,7 @@
 """The browser coach in a real headless Chromium (Debian's package), driven by Playwright
-against `train.py coach` on 127.0.0.1: synthetic pointer moves strike the served puck; the
-export holds what the page saw. A second test kills the server with SIGKILL mid-study,
-restarts it, and the participant's page resumes with every committed round kept."""
+against `train.py coach` on 127.0.0.1: synthetic pointer moves strike the served puck, the
+server is killed with SIGKILL mid-study and restarted, the participant resumes, and the export
+holds what the page saw (one test: one server start and one page less)."""
 
 import csv
 import signal
@@ -34,16 +34,34 @@ def _open(browser, server, link):
     return page
 
 
-def test_a_short_protocol_played_in_chromium_is_exported_as_played(browser, tmp_path):
+def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_played(
+        browser, tmp_path):
+    """A short protocol, played with synthetic pointer moves: the served puck moves, hits
+    register, a goal counts. Mid-protocol the server is killed (SIGKILL) with a round in
+    flight; restarted, it offers the participant's page (which reconnects by itself) that same
+    round, with every committed round kept. Then the questionnaires; the export holds exactly
+    what the page saw."""
     from mjxcoach.teach import data, questionnaires
+    from mjxcoach.teach.coach import store
 
-    server = driver.Server(tmp_path / "study", driver.free_port(), TOKEN, SETTINGS)
+    study, port = tmp_path / "study", driver.free_port()
+    server = driver.Server(study, port, TOKEN, SETTINGS)
     try:
         p = server.api("/api/participants", {"participant": "P01", "group": "partition"})
         page = _open(browser, server, p["link"])
         driver.wait_phase(page, "instructions")
         page.click("#start")
-        played = [driver.play_round(page) for _ in range(7)]
+        played = [driver.play_round(page) for _ in range(3)]
+        lesson = driver.wait_phase(page, "lesson")["status"]["lesson"]
+        page.click("#ready")  # round 4 in flight when the server dies
+        driver.wait_phase(page, "playing")
+        server.kill(signal.SIGKILL)
+        assert [r["round"] for r in store.Store(study).rounds("P01")] == [1, 2, 3]
+        server = driver.Server(study, port, TOKEN, SETTINGS)
+        resumed = driver.wait(page, lambda s: s["status"]["phase"] == "lesson"
+                              and s["status"]["played"] == 3, timeout=60)["status"]["lesson"]
+        assert resumed == lesson
+        played += [driver.play_round(page) for _ in range(4)]
         # the served puck moves toward the participant; hits register; a goal counts
         first, serve_x = played[0][0], driver.state(page)["table"]["serve_x"]
         assert abs(first[0][0] - serve_x) < 0.05 and min(x for x, _ in first) < serve_x - 0.5
@@ -55,49 +73,21 @@ def test_a_short_protocol_played_in_chromium_is_exported_as_played(browser, tmp_
         page.fill("#tlx_effort", "70")  # a range input
         page.click("#answers button[type=submit]")
         driver.wait_phase(page, "done")
-        stats = page.evaluate("coachStats")
-        assert not stats["errors"], stats["errors"]
+        errors = page.evaluate("coachStats.errors")
+        assert errors == [], errors
         exported = server.api("/api/export", {})
     finally:
         server.kill()
     rows = list(csv.DictReader(open(exported["rounds"])))
-    assert [int(r["round"]) for r in rows] == [r["round"] for _, r in played]
+    assert [int(r["round"]) for r in rows] == [r["round"] for _, r in played] == list(range(1, 8))
     assert [int(r["outcome"]) for r in rows] == [int(r["goal"]) for _, r in played]
     assert [r["stage"] for r in rows] == ["practice"] + ["trial"] * 2 + ["training"] * 2 + [
         "evaluation"] * 2
     assert all(r["skill"].startswith("bin") for r in rows if r["stage"] == "training")
     for r, (_, result) in zip(rows, played):  # a hit puck has a strike; an unhit one none
         assert (r["strike_speed"] != "") == result["hit"]
+    assert all(len(store.Store(study).trajectory("P01", int(r["round"]))) > 10 for r in rows)
     answers = list(csv.DictReader(open(exported["answers"])))
     assert len(answers) == 1 and answers[0]["tlx_effort"] == "70" and answers[0]["sus_1"] == "3"
     assert list(answers[0]) == list(questionnaires.COLUMNS)
     assert set(rows[0]) >= set(data.ROUND_COLUMNS)
-
-
-def test_a_killed_server_restarts_and_the_participant_resumes(browser, tmp_path):
-    from mjxcoach.teach.coach import store
-
-    study, port = tmp_path / "study", driver.free_port()
-    server = driver.Server(study, port, TOKEN, SETTINGS)
-    try:
-        p = server.api("/api/participants", {"participant": "P02", "group": "play_to_coach"})
-        page = _open(browser, server, p["link"])
-        driver.wait_phase(page, "instructions")
-        page.click("#start")
-        before = [driver.play_round(page)[1] for _ in range(2)]
-        lesson = driver.wait_phase(page, "lesson")["status"]["lesson"]
-        page.click("#ready")  # round 3 in flight when the server dies
-        driver.wait_phase(page, "playing")
-        server.kill(signal.SIGKILL)
-        server = driver.Server(study, port, TOKEN, SETTINGS)
-        # the page reconnects by itself and is offered round 3 again, the same lesson
-        resumed = driver.wait(page, lambda s: s["status"]["phase"] == "lesson"
-                              and s["status"]["played"] == 2, timeout=60)["status"]["lesson"]
-        assert resumed == lesson
-        after = driver.play_round(page)[1]
-    finally:
-        server.kill()
-    rows = store.Store(study).rounds("P02")
-    assert [r["round"] for r in rows] == [1, 2, 3]
-    assert [r["outcome"] for r in rows] == [int(r["goal"]) for r in before + [after]]
-    assert all(store.Store(study).trajectory("P02", r["round"]) for r in rows)

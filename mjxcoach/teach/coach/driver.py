@@ -48,6 +48,10 @@ class Server:
             argv += ["--set", s]
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
             [str(ROOT), os.environ.get("PYTHONPATH", "")]))
+        import jax  # noqa: PLC0415
+
+        if jax.config.jax_compilation_cache_dir:  # the caller's compilation cache, shared
+            env["JAX_COMPILATION_CACHE_DIR"] = str(jax.config.jax_compilation_cache_dir)
         self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                      text=True, env=env)
         deadline = time.time() + timeout
