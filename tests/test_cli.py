@@ -19,8 +19,32 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def _train(*args):
+    """``python train.py ARGS`` as a user runs it (a new process: its exit code and stderr)."""
     return subprocess.run([sys.executable, "train.py", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
+
+
+class _Out:
+    def __init__(self, returncode, stdout, stderr):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+@pytest.fixture
+def cli_main(capsys):
+    """``train.py ARGS`` in this process (the same ``cli.main``, without a new interpreter's
+    imports): its exit code, stdout and stderr."""
+    from mjxcoach import cli
+
+    def run(*args):
+        capsys.readouterr()
+        try:
+            code = cli.main(list(args))
+        except SystemExit as e:
+            code = e.code
+        out = capsys.readouterr()
+        return _Out(code, out.out, out.err)
+
+    return run
 
 
 @pytest.mark.parametrize(
@@ -45,8 +69,8 @@ def _train(*args):
          "imitation"),
     ],
 )
-def test_bad_cli_input_is_one_line_exit_2(args, needle):
-    out = _train(*args)
+def test_bad_cli_input_is_one_line_exit_2(args, needle, cli_main):
+    out = _train(*args) if args == ["bogus"] else cli_main(*args)  # one as a user runs it
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], out.stderr
@@ -80,9 +104,9 @@ def test_the_interrupt_message_resumes_the_run_as_it_ran():
         "python train.py sim --resume --run-dir 'a b'")
 
 
-def test_unreadable_study_data_is_one_line_exit_2(tmp_path):
+def test_unreadable_study_data_is_one_line_exit_2(tmp_path, cli_main):
     (tmp_path / "empty.csv").write_text("")
-    out = _train("study", "--data", str(tmp_path / "empty.csv"), "--run-dir",
+    out = cli_main("study", "--data", str(tmp_path / "empty.csv"), "--run-dir",
                  str(tmp_path / "run"))
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
@@ -91,7 +115,7 @@ def test_unreadable_study_data_is_one_line_exit_2(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
-def test_imitation_strict_data_makes_a_conflict_an_error(tmp_path):
+def test_imitation_strict_data_makes_a_conflict_an_error(tmp_path, cli_main):
     from mjxcoach.imitation import data
 
     rows = [{"child_id": c, "session_id": 1, "t": t, **{ch: 0 for ch in data.CHANNELS}}
@@ -99,7 +123,7 @@ def test_imitation_strict_data_makes_a_conflict_an_error(tmp_path):
     rows[1].update(teacher_ask=1, teacher_hint=1)  # child a, second 1: two teacher actions
     path = tmp_path / "coded.csv"
     pd.DataFrame(rows, columns=list(data.COLUMNS)).to_csv(path, index=False)
-    out = _train("imitation", "--data", str(path), "--set", "imitation.data.strict=true",
+    out = cli_main("imitation", "--data", str(path), "--set", "imitation.data.strict=true",
                  "--run-dir", str(tmp_path / "run"))
     assert out.returncode == 2, out.stderr
     last = out.stderr.strip().splitlines()[-1]
@@ -146,8 +170,8 @@ def test_help_lists_every_stage():
         assert f"  {stage} " in out.stdout
 
 
-def test_stage_help_lists_its_options_and_config_keys():
-    out = _train("study", "--preset", "paper", "--help")
+def test_stage_help_lists_its_options_and_config_keys(cli_main):
+    out = cli_main("study", "--preset", "paper", "--help")
     assert out.returncode == 0, out.stderr
     config = config_lib.get_config("paper")
     keys = config_lib.all_keys(config.teach, "teach.") + config_lib.all_keys(config.sim, "sim.")
@@ -163,7 +187,7 @@ def test_stage_help_lists_its_options_and_config_keys():
     assert "rl.ppo" not in out.stdout and "imitation." not in out.stdout  # sections it reads
     assert "--data FILE" in out.stdout and "--questionnaires FILE" in out.stdout
     assert "--from-checkpoint" not in out.stdout
-    expert = _train("expert", "--help").stdout
+    expert = cli_main("expert", "--help").stdout
     assert "--from-checkpoint" in expert and "--data" not in expert
     assert f"rl.ppo.num_envs = {config_lib.get_config('quick').rl.ppo.num_envs!r}" in expert
 
@@ -265,10 +289,10 @@ def test_run_dir_never_silently_overwritten(tmp_path):
     assert fresh_run_path(tmp_path / "r") == tmp_path / "r-1"
 
 
-def test_data_for_all_is_refused_before_any_stage_runs(tmp_path):
+def test_data_for_all_is_refused_before_any_stage_runs(tmp_path, cli_main):
     # study reads --data as rounds, imitation as coded sessions: one of them would fail, and
     # only after sim, expert and skills had run
-    out = _train("all", "--data", "rounds.csv", "--run-dir", str(tmp_path / "run"))
+    out = cli_main("all", "--data", "rounds.csv", "--run-dir", str(tmp_path / "run"))
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "not by all" in lines[0], out.stderr

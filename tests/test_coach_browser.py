@@ -75,6 +75,13 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
         driver.wait_phase(page, "done")
         errors = page.evaluate("coachStats.errors")
         assert errors == [], errors
+        # the experimenter's page lists the participant live and exports the study
+        desk = browser.new_page()
+        desk.goto(server.url(f"/experimenter?token={TOKEN}"))
+        desk.wait_for_selector("#people tr:has-text('P01'):has-text('7 / 7')")
+        assert "done" in desk.inner_text("#people") and "partition" in desk.inner_text("#people")
+        desk.click("#export")
+        desk.wait_for_selector("#note:has-text('rounds.csv')")
         exported = server.api("/api/export", {})
     finally:
         server.kill()
