@@ -38,7 +38,21 @@ NOTEBOOK_GROUPS = {"02_expert.ipynb": "shipped_experts", "03_skills.ipynb": "shi
                    "05_imitation.ipynb": "test_imitation_eval.py"}
 
 
+# The groups that take longest, longest first: they are sent to the workers first (with
+# `--no-loadscope-reorder`, pyproject.toml), so the short groups fill in around them and the
+# suite does not end with one worker running a long group alone. xdist's own order (the most
+# tests first) sent the notebooks, one test each, last. A group not listed goes after these,
+# in collection order; the order only shapes the schedule, never what runs.
+LONGEST_FIRST = ("shipped_experts", "test_sim_env.py", "test_imitation_eval.py",
+                 "test_teach_study.py", "test_teach_mjx_rounds.py", "test_imitation_sweep.py",
+                 "test_sharding.py", "test_readme_api.py", "test_rl_ppo.py",
+                 "notebook 01_sim.ipynb", "test_coach_browser.py", "test_skills_vqvae.py",
+                 "test_rl_expert.py", "notebook 04_teaching_study.ipynb",
+                 "test_imitation_models.py")
+
+
 def pytest_collection_modifyitems(config, items):
+    groups = {}
     for item in items:
         name = item.path.name
         group = "shipped_experts" if name in SHARED_PROGRAMS else name
@@ -46,3 +60,6 @@ def pytest_collection_modifyitems(config, items):
             notebook = item.name.split("[", 1)[-1].rstrip("]")
             group = NOTEBOOK_GROUPS.get(notebook, f"notebook {notebook}")
         item.add_marker(pytest.mark.xdist_group(group))
+        groups[item.nodeid] = group
+    rank = {g: i for i, g in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(groups[item.nodeid], len(rank)))  # stable
