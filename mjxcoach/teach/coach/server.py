@@ -319,7 +319,6 @@ class Coach:
         p.session.record(lesson, live.goal)
         result = {"type": "result", "round": lesson.round, "goal": live.goal,
                   "hit": live.hit, "bank": live.bank}
-        p.task = None
         await self.send(p, result)
 
     def frame(self, live: LiveRound, p: Participant, echo=None) -> dict:
@@ -348,7 +347,7 @@ def make_app(coach: Coach):
                                  "server started)", status_code=403)
 
     async def participant_page(request):
-        if coach.store.participant_by_secret(request.path_params["secret"]) is None:
+        if request.path_params["secret"] not in coach.participants:
             return PlainTextResponse("no such participant link", status_code=404)
         return FileResponse(STATIC / "participant.html")
 

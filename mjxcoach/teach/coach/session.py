@@ -83,16 +83,13 @@ class Teaching:
         self.library = library
         self.serves = curricula.serve_range(config.sim)
         z = config.teach.zpdes
-        self.teachers = {}
-        for group in GROUPS:
-            t = curricula.make_teacher(group, library, self.serves,
-                                       int(config.sim.serve.num_bins), int(z.zone_size),
-                                       int(z.window), int(z.tau))
-            self.teachers[group] = t
+        # one factorial teacher: the groups differ only in its two factors at init
+        self.teacher = curricula.make_factorial_teacher(
+            library, self.serves, int(config.sim.serve.num_bins), int(z.zone_size),
+            int(z.window), int(z.tau))
         self._params = zpdes_params(z.zone_size, z.window, z.tau, z.temperature)
-        one = next(iter(self.teachers.values()))  # select/update are the same for all groups
-        self._select = jax.jit(one.select)
-        self._update = jax.jit(one.update)
+        self._select = jax.jit(self.teacher.select)
+        self._update = jax.jit(self.teacher.update)
         self._random_serve = jax.jit(lambda k: curricula.random_serve(k, self.serves))
         spec = analytic.table_spec(config.sim, config.teach.rounds.max_bounces)
         self.paths = skill_paths(spec, library)
@@ -103,7 +100,7 @@ class Teaching:
         self._random_serve(key)
 
     def init(self, group: str, key):
-        return self.teachers[group].init(key, self._params)
+        return self.teacher.init(key, *curricula.FACTORS[group], self._params)
 
 
 class Session:

@@ -105,10 +105,6 @@ class Store:
         return [{"participant": p, "secret": s, "group": g, "seed": seed, "status": st,
                  "answers": json.loads(a) if a else None} for p, s, g, seed, st, a in rows]
 
-    def participant_by_secret(self, secret: str) -> dict | None:
-        return next((p for p in self.participants() if secrets.compare_digest(
-            p["secret"], str(secret))), None)
-
     def set_status(self, participant: str, status: str) -> None:
         with self._lock:
             self._db.execute("UPDATE participants SET status = ? WHERE participant = ?",
