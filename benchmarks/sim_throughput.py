@@ -11,6 +11,10 @@ a fixed-length scan and more Newton iterations add a while loop per physics step
     python benchmarks/sim_throughput.py --batches 65536,262144 --json \
         --set sim.physics.solver_iterations=4 --set sim.physics.ls_iterations=4
 
+MJX's two implementations side by side (``sim.physics.impl``; ``warp`` needs warp-lang):
+
+    python benchmarks/sim_throughput.py --impls jax,warp --batches 4096,65536,1048576 --json
+
 CPU smoke run (small default batches):
 
     python benchmarks/sim_throughput.py
@@ -22,10 +26,14 @@ Actions are a fixed random command per env (the arm sweeps, the puck bounces and
 MuJoCo figure steps the same MJCF with ``mujoco.rollout`` on ``--threads`` threads (default: all
 cores) from the same kind of initial states, also the median of repeats.
 
-``--json`` prints one JSON object per line: device, batch, env_steps_per_s, physics_steps_per_s,
-cpu_mujoco_physics_steps_per_s, ratio_vs_cpu_mujoco, and the setup, including XLA's estimate
-of flops and bytes accessed per physics step (memory traffic bounds the GPU figure:
-bandwidth / bytes per step). ``--profile DIR`` writes a jax.profiler trace per batch.
+``--json`` prints one JSON object per line: device, impl, batch, env_steps_per_s,
+physics_steps_per_s, cpu_mujoco_physics_steps_per_s, ratio_vs_cpu_mujoco, and the setup.
+**Roofline.** Memory traffic bounds the GPU figure: the device's bandwidth (measured in the same
+run: a jitted read-and-write of a 1 GiB array) divided by the bytes one physics step moves is
+the most physics steps per second the memory could feed. The bytes are XLA's cost analysis of
+one vmapped ``mjx.step`` for ``jax``; for ``warp``, whose kernels XLA does not see, the data it
+steps, read and written once (a lower bound on what its kernels move). ``roofline_fraction`` is
+the measured rate over that bound. ``--profile DIR`` writes a jax.profiler trace per batch.
 """
 
 from __future__ import annotations
@@ -51,11 +59,15 @@ sys.path.insert(0, str(ROOT))
 
 from mjxcoach.config import get_config  # noqa: E402
 from mjxcoach.sim import AirHockeyEnv, mjcf, serves  # noqa: E402
+from mjxcoach.sim.env import shared_warp_leaves  # noqa: E402
 
 
 def _parse():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--batches", default="64,256", help="comma-separated batch sizes")
+    p.add_argument("--impls", default="jax",
+                   help="comma-separated sim.physics.impl values (jax, warp); an impl whose "
+                        "package is missing is left out, with a line that says so")
     p.add_argument("--steps", type=int, default=50, help="env steps per timed run")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=os.cpu_count(), help="C MuJoCo threads")
@@ -83,7 +95,10 @@ def batch_states(env: AirHockeyEnv, one, batch: int):
     m = env.mj_model
     dofs = [int(m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)])
             for n in mjcf.PUCK_JOINTS[:2]]
-    state = jax.tree.map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), one)
+    def copies(x, shared):  # Warp's buffers shared by every world get no batch axis (a copy:
+        return jnp.copy(x) if shared else jnp.broadcast_to(x, (batch, *x.shape))  # donated)
+
+    state = jax.tree.map(copies, one, shared_warp_leaves(one))
     serve = serves.sample_serves(jax.random.PRNGKey(2), batch, env.config)
     qvel = state.pipeline_state.qvel.at[:, jnp.array(dofs)].set(serve)
     return state.replace(pipeline_state=state.pipeline_state.replace(qvel=qvel))
@@ -121,19 +136,41 @@ def mjx_throughput(env: AirHockeyEnv, one, batch: int, steps: int, repeats: int,
 
 
 def physics_step_cost(env: AirHockeyEnv, one, batch: int = 1024) -> dict:
-    """XLA's estimate of flops and bytes accessed by one vmapped ``mjx.step``, per env (the
-    line-search scan body counted once): what bounds the GPU figure."""
+    """Bytes one physics step moves per env (what bounds the GPU figure): XLA's cost analysis
+    of one vmapped ``mjx.step`` (the line-search scan body counted once) for ``jax``, with its
+    flops; for ``warp`` the per-world data read and written once (a lower bound)."""
     from mujoco import mjx
 
     data = batch_states(env, one, batch).pipeline_state
+    if env.impl == "warp":
+        shared = jax.tree.leaves(shared_warp_leaves(data))
+        per_world = sum(x.nbytes for x, s in zip(jax.tree.leaves(data), shared, strict=True)
+                        if hasattr(x, "nbytes") and not s) / batch
+        return {"bytes_per_physics_step": 2.0 * per_world,
+                "bytes_source": "warp data read and written once (lower bound)"}
     step = jax.jit(jax.vmap(lambda d: mjx.step(env.mjx_model, d)))
     try:
         c = step.lower(data).compile().cost_analysis()
         c = c[0] if isinstance(c, list | tuple) else c
         return {"xla_flops_per_physics_step": float(c.get("flops", 0.0)) / batch,
-                "xla_bytes_per_physics_step": float(c.get("bytes accessed", 0.0)) / batch}
+                "bytes_per_physics_step": float(c.get("bytes accessed", 0.0)) / batch,
+                "bytes_source": "XLA cost analysis"}
     except Exception:  # noqa: BLE001  (cost analysis is optional on some backends)
         return {}
+
+
+def memory_bandwidth(nbytes: int = 1 << 30, repeats: int = 5) -> float:
+    """The device's bandwidth in bytes/s: a jitted ``2 x + 1`` over ``nbytes`` of float32,
+    which reads and writes each byte once (the median of ``repeats``)."""
+    x = jnp.ones(nbytes // 4, jnp.float32)
+    f = jax.jit(lambda x: 2.0 * x + 1.0)
+    jax.block_until_ready(f(x))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(x))
+        times.append(time.perf_counter() - t0)
+    return 2.0 * x.nbytes / statistics.median(times)
 
 
 def cpu_mujoco_throughput(env: AirHockeyEnv, one, threads: int, batch: int, nstep: int,
@@ -166,40 +203,69 @@ def cpu_mujoco_throughput(env: AirHockeyEnv, one, threads: int, batch: int, nste
     return batch * nstep / statistics.median(times)
 
 
+def _impls(names: str) -> list[str]:
+    import importlib.util
+
+    impls = []
+    for impl in [n.strip() for n in names.split(",") if n.strip()]:
+        if impl == "warp" and importlib.util.find_spec("warp") is None:
+            print("warp left out: warp-lang is not installed (pip install 'mjxcoach[warp]')",
+                  file=sys.stderr)
+            continue
+        impls.append(impl)
+    return impls
+
+
 def main():
     args = _parse()
-    config = get_config(args.preset, args.overrides).sim
-    env = AirHockeyEnv(config)
+    batches = [int(b) for b in args.batches.split(",") if b]
     threads = max(1, args.threads)
     cpu_batch = args.cpu_batch or 64 * threads
-    one = jax.jit(env.reset)(jax.random.PRNGKey(0))
-    cpu = cpu_mujoco_throughput(env, one, threads, cpu_batch, args.cpu_steps, args.repeats)
-    setup = {
-        "date": datetime.date.today().isoformat(), "jax": jax.__version__,
-        "mujoco": mujoco.__version__, "host": platform.node(), "cpu_threads": threads,
-        "n_substeps": env.n_substeps, "physics_dt": config.physics.dt,
-        "solver_iterations": config.physics.solver_iterations,
-        "ls_iterations": config.physics.ls_iterations, "npair": int(env.mj_model.npair),
-        "nv": int(env.mj_model.nv), "expert": env.expert_enabled, "hand": env.hand_enabled,
-        "steps": args.steps, **physics_step_cost(env, one),
-    }
-    rows = []
-    if not args.json:
-        print(f"device {_device()}; C MuJoCo on {threads} threads: {cpu:,.0f} physics steps/s")
-        print(f"{'batch':>8} {'env steps/s':>14} {'physics steps/s':>16} {'x C MuJoCo':>11} "
-              f"{'compile s':>10}")
-    for batch in [int(b) for b in args.batches.split(",") if b]:
-        prof = None if not args.profile else str(pathlib.Path(args.profile) / f"batch{batch}")
-        r = mjx_throughput(env, one, batch, args.steps, args.repeats, prof)
-        row = {"device": _device(), "batch": batch, **r,
-               "cpu_mujoco_physics_steps_per_s": cpu,
-               "ratio_vs_cpu_mujoco": r["physics_steps_per_s"] / cpu, **setup}
-        rows.append(row)
-        if args.json:
-            print(json.dumps(row), flush=True)
-        else:
-            print(f"{batch:>8} {r['env_steps_per_s']:>14,.0f} {r['physics_steps_per_s']:>16,.0f} "
-                  f"{row['ratio_vs_cpu_mujoco']:>11.2f} {r['compile_s']:>10.1f}", flush=True)
+    bandwidth = memory_bandwidth()
+    rows, cpu = [], None
+    for impl in _impls(args.impls):
+        config = get_config(args.preset, [*args.overrides, f"sim.physics.impl={impl}",
+                                          f"sim.physics.warp_worlds={max(batches)}"]).sim
+        env = AirHockeyEnv(config)
+        one = jax.jit(env.reset)(jax.random.PRNGKey(0))
+        if cpu is None:  # the same MJCF whatever the implementation
+            cpu = cpu_mujoco_throughput(env, one, threads, cpu_batch, args.cpu_steps,
+                                        args.repeats)
+            if not args.json:
+                print(f"device {_device()}, {bandwidth / 1e9:,.0f} GB/s; C MuJoCo on "
+                      f"{threads} threads: {cpu:,.0f} physics steps/s")
+                print(f"{'impl':>5} {'batch':>8} {'env steps/s':>14} {'physics steps/s':>16} "
+                      f"{'x C MuJoCo':>11} {'roofline':>9} {'compile s':>10}")
+        cost = physics_step_cost(env, one)
+        setup = {
+            "date": datetime.date.today().isoformat(), "jax": jax.__version__,
+            "mujoco": mujoco.__version__, "host": platform.node(), "cpu_threads": threads,
+            "n_substeps": env.n_substeps, "physics_dt": config.physics.dt,
+            "solver_iterations": config.physics.solver_iterations,
+            "ls_iterations": config.physics.ls_iterations, "npair": int(env.mj_model.npair),
+            "nv": int(env.mj_model.nv), "expert": env.expert_enabled,
+            "hand": env.hand_enabled, "steps": args.steps, "bandwidth_bytes_per_s": bandwidth,
+            **cost,
+        }
+        for batch in batches:
+            prof = None if not args.profile else str(
+                pathlib.Path(args.profile) / f"{impl}_batch{batch}")
+            r = mjx_throughput(env, one, batch, args.steps, args.repeats, prof)
+            bound = bandwidth / cost["bytes_per_physics_step"] if cost else None
+            row = {"device": _device(), "impl": impl, "batch": batch, **r,
+                   "cpu_mujoco_physics_steps_per_s": cpu,
+                   "ratio_vs_cpu_mujoco": r["physics_steps_per_s"] / cpu,
+                   "roofline_physics_steps_per_s": bound,
+                   "roofline_fraction": r["physics_steps_per_s"] / bound if bound else None,
+                   **setup}
+            rows.append(row)
+            if args.json:
+                print(json.dumps(row), flush=True)
+            else:
+                roof = f"{row['roofline_fraction']:.1%}" if bound else "-"
+                print(f"{impl:>5} {batch:>8} {r['env_steps_per_s']:>14,.0f} "
+                      f"{r['physics_steps_per_s']:>16,.0f} {row['ratio_vs_cpu_mujoco']:>11.2f} "
+                      f"{roof:>9} {r['compile_s']:>10.1f}", flush=True)
     if args.out:
         out = pathlib.Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)

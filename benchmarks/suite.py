@@ -80,14 +80,25 @@ def sim_line(rows, cls):
     best = max(rows, key=lambda r: r["physics_steps_per_s"])
     rate, ratio = best["physics_steps_per_s"], best["ratio_vs_cpu_mujoco"]
     threads = best.get("cpu_threads")
+    impls = sorted({r.get("impl", "jax") for r in rows})
+    which = f" ({best.get('impl', 'jax')})" if len(impls) > 1 else ""
     if cls == "cpu":
-        return Line(f"MJX at batches {_commas(r['batch'] for r in rows)}, the best at "
-                    f"{best['batch']:,}", f"C MuJoCo, {threads} threads",
-                    f"{ratio:.2f}×")
-    return Line(f"**{si(rate)} physics steps/s** at batch {best['batch']:,} "
-                f"({si(best['env_steps_per_s'])} env steps/s), compile {best['compile_s']:.1f} s",
+        batches = _commas(sorted({r["batch"] for r in rows}))
+        return Line(f"MJX ({', '.join(impls)}) at batches {batches}, the best{which} at "
+                    f"{best['batch']:,}", f"C MuJoCo, {threads} threads", f"{ratio:.2f}×")
+    roofs = []
+    for impl in impls:  # each implementation's best batch against its memory roofline
+        top = max((r for r in rows if r.get("impl", "jax") == impl),
+                  key=lambda r: r["physics_steps_per_s"])
+        if top.get("roofline_fraction"):
+            roofs.append(f"{impl} {si(top['physics_steps_per_s'])}/s, "
+                         f"{top['roofline_fraction']:.0%} of its roofline")
+    roof = f"; {'; '.join(roofs)}" if roofs else ""
+    return Line(f"**{si(rate)} physics steps/s**{which} at batch {best['batch']:,} "
+                f"({si(best['env_steps_per_s'])} env steps/s), compile {best['compile_s']:.1f} s"
+                f"{roof}",
                 f"C MuJoCo, {threads} threads: {si(best['cpu_mujoco_physics_steps_per_s'])} /s",
-                f"**{ratio:.1f}×**", rate >= 20e6 and ratio >= 10)
+                f"**{ratio:.1f}×**", rate >= 50e6 and ratio >= 15)
 
 
 def _numpy_seconds_per_study(rows):
@@ -269,10 +280,11 @@ def scaling_line(rows, cls):
 SUITE: tuple[Benchmark, ...] = (
     Benchmark(
         "sim_throughput", "simulator: physics steps/s", "benchmarks/sim_throughput.py",
-        {"cpu": ("--batches", "32,128,512"), "gpu": ("--batches", "4096,65536,262144")},
-        {"cpu": 300, "gpu": 150},
-        "≥ 20 M physics steps/s at the best batch and ≥ 10× C MuJoCo on all the host's threads",
-        sim_line),
+        {"cpu": ("--batches", "32,128,512"),
+         "gpu": ("--impls", "jax,warp", "--batches", "4096,65536,262144,1048576")},
+        {"cpu": 300, "gpu": 400},
+        "≥ 50 M physics steps/s at the best batch and ≥ 15× C MuJoCo on all the host's "
+        "threads, on one GPU", sim_line),
     Benchmark(
         "study_throughput", "study: analytic rounds, replications of the 28-participant study",
         "benchmarks/study_throughput.py",

@@ -49,16 +49,21 @@ def test_every_kept_record_reads_as_a_line_and_is_complete():
 
 
 def test_a_line_judges_its_target_from_the_rows():
-    rows = [{"batch": 4096, "physics_steps_per_s": 19e6, "env_steps_per_s": 1.9e6,
+    rows = [{"batch": 4096, "physics_steps_per_s": 49e6, "env_steps_per_s": 4.9e6,
              "compile_s": 5.0, "cpu_threads": 16, "cpu_mujoco_physics_steps_per_s": 1e6,
-             "ratio_vs_cpu_mujoco": 19.0}]
-    assert suite.sim_line(rows, "gpu").met is False  # 19 M < 20 M
-    rows[0].update(physics_steps_per_s=21e6, ratio_vs_cpu_mujoco=9.9)
-    assert suite.sim_line(rows, "gpu").met is False  # 9.9x < 10x
-    rows[0].update(ratio_vs_cpu_mujoco=10.5)
+             "ratio_vs_cpu_mujoco": 49.0}]
+    assert suite.sim_line(rows, "gpu").met is False  # 49 M < 50 M
+    rows[0].update(physics_steps_per_s=51e6, ratio_vs_cpu_mujoco=14.9)
+    assert suite.sim_line(rows, "gpu").met is False  # 14.9x < 15x
+    rows[0].update(ratio_vs_cpu_mujoco=15.5)
     assert suite.sim_line(rows, "gpu").met is True
     assert suite.sim_line(rows, "cpu").met is None  # a time is not judged on a CPU
-    assert "21" not in suite.sim_line(rows, "cpu").ours  # nor shown
+    assert "51" not in suite.sim_line(rows, "cpu").ours  # nor shown
+    # two implementations: the best one judged and named, each beside its own roofline
+    warp = dict(rows[0], impl="warp", physics_steps_per_s=60e6, roofline_fraction=0.25)
+    line = suite.sim_line([dict(rows[0], impl="jax", roofline_fraction=0.1), warp], "gpu")
+    assert line.met is True and "(warp) at batch 4,096" in line.ours
+    assert "jax 51 M/s, 10% of its roofline; warp 60 M/s, 25% of its roofline" in line.ours
 
 
 def test_latest_finished_run_wins_and_a_later_failure_is_listed():

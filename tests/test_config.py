@@ -40,6 +40,8 @@ def test_named_subsection_expands():
         ("sim.num_envs=0", "sim.num_envs"),
         ("sim.physics.control_dt=0.003", "sim.physics.control_dt"),
         ("sim.table.rim_restitution=1.5", "sim.table.rim_restitution"),
+        ("sim.physics.impl=cuda", "sim.physics.impl"),
+        ("sim.physics.warp_worlds=0", "sim.physics.warp_worlds"),
         ("imitation.cohort.session_seconds=(300,)", "imitation.cohort.session_seconds"),
         ("imitation.cohort.session_seconds=(200.5, 300)", "imitation.cohort.session_seconds"),
         ("imitation.child.knowledge=(0.2, 0.5, 0.9)", "imitation.child.knowledge"),
@@ -59,6 +61,18 @@ def test_teach_power_chunk_is_a_count_of_replications(value):
     with pytest.raises(ConfigError, match=r"teach\.power\.chunk.*(>= 0|must be a int)"):
         config_lib.get_config("quick", [f"teach.power.chunk={value}"])
     assert config_lib.get_config("quick", ["teach.power.chunk=0"]).teach.power.chunk == 0
+
+
+def test_warp_without_warp_lang_is_one_line_naming_the_extra(monkeypatch):
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "warp" else find_spec(name, *a))
+    with pytest.raises(ConfigError) as err:
+        config_lib.get_config("quick", ["sim.physics.impl=warp"])
+    assert str(err.value) == ("sim.physics.impl='warp' is invalid: needs warp-lang: "
+                              "pip install 'mjxcoach[warp]'")
 
 
 def test_teach_replications_is_gone():  # it was validated but never read

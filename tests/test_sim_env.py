@@ -176,6 +176,52 @@ def test_scripted_hit_scores_and_records_the_hitting_state(sim, hand_policy):
     np.testing.assert_array_equal(np.asarray(in_goal(edge, c)), [True, False, False])
 
 
+@pytest.mark.slow
+def test_warp_implementation_steps_the_table_as_jax_does(sim, hand_policy):
+    """The same serves and mallet commands under sim.physics.impl="warp" (MuJoCo Warp, here
+    its CPU build) and "jax": the puck within 1 mm through a rim bounce and a mallet hit, the
+    same touches, hitting states within 1 mm."""
+    pytest.importorskip("warp")
+    env, reset, step = sim
+    config = get_config("quick", ["sim.hand.enabled=true", "sim.physics.impl=warp",
+                                  f"sim.physics.warp_worlds={B}"]).sim
+    warp = AirHockeyEnv(config)
+    assert (warp.naconmax, warp.njmax) == (warp.mj_model.npair * B, 6 + 5)  # 6 pairs, 5 limits
+    sv = np.array(serves.serve_grid(4, 2, env.config))
+    sv[0] = [-0.6, 0.35]  # meets the +y rim at step 49, then the hand hits it at step 57
+    keys = jax.random.split(jax.random.PRNGKey(0), B)
+    ours, theirs = reset(keys, jnp.asarray(sv)), jax.jit(jax.vmap(warp.reset_with_serve))(
+        keys, jnp.asarray(sv))
+    warp_step = jax.jit(jax.vmap(warp.step))
+    pucks = []
+    for _ in range(70):  # 1.4 s: every serve bounced or hit, most both
+        action = hand_policy(ours)
+        ours, theirs = step(ours, action), warp_step(theirs, action)
+        pucks.append((np.asarray(ours.obs[:, :4]), np.asarray(theirs.obs[:, :4])))
+    jax_puck, warp_puck = map(np.array, zip(*pucks))
+    assert np.asarray(ours.info["hit"]).all() and jax_puck[:, 0, 3].min() < -0.2
+    np.testing.assert_allclose(warp_puck[..., :2], jax_puck[..., :2], atol=1e-3)
+    np.testing.assert_allclose(warp_puck[..., 2:], jax_puck[..., 2:], atol=2e-2)
+    for key in ("hit", "n_touches", "goal", "bank"):
+        np.testing.assert_array_equal(np.asarray(theirs.info[key]), np.asarray(ours.info[key]))
+    np.testing.assert_allclose(np.asarray(theirs.info["hitting_state"]),
+                               np.asarray(ours.info["hitting_state"]), atol=1e-3)
+    # merging (auto-reset, frozen episodes) and loop carries keep Warp's shared contact buffer
+    # unbatched, under vmap as the PPO loop and the rollouts use them
+    from mjxcoach.sim.env import batched_together, select
+
+    fresh = jax.jit(jax.vmap(warp.reset_with_serve))(keys, jnp.asarray(sv))
+    pick = jnp.arange(B) % 2 == 0
+    merged = jax.jit(jax.vmap(select))(pick, fresh, theirs)
+    np.testing.assert_array_equal(np.asarray(merged.pipeline_state.qpos),
+                                  np.where(pick[:, None], np.asarray(fresh.pipeline_state.qpos),
+                                           np.asarray(theirs.pipeline_state.qpos)))
+    tied = jax.jit(jax.vmap(batched_together))(merged)
+    for x in (merged, tied):
+        assert x.pipeline_state._impl.contact__dist.shape == (warp.naconmax,)
+        np.testing.assert_array_equal(np.asarray(x.obs), np.asarray(merged.obs))
+
+
 def test_long_random_rollout_has_no_nans(sim):
     env, _, step = sim
     state = _reset(sim, np.asarray(serves.sample_serves(jax.random.PRNGKey(5), B, env.config)))

@@ -138,9 +138,14 @@ def load(directory: os.PathLike) -> tuple[list[Member], dict]:
     return members, index
 
 
-def trained_config(members: list[Member]):
-    """The config the population was trained with (any member's, with sim.reward.aim "any")."""
+def trained_config(members: list[Member], run_config=None):
+    """The config the population was trained with (any member's, with sim.reward.aim "any").
+    With ``run_config``, its physics implementation (``sim.physics.impl``, ``warp_worlds``)
+    applies: how the table is stepped is the run's choice, not the experts'."""
     c = config_lib.from_json(members[0].config.to_json())
     with c.unlocked():
         c.sim.reward.aim = "any"
+        if run_config is not None:
+            c.sim.physics.impl = run_config.sim.physics.impl
+            c.sim.physics.warp_worlds = run_config.sim.physics.warp_worlds
     return c

@@ -8,6 +8,8 @@ the puck into.
 
 from __future__ import annotations
 
+import importlib.util
+
 import ml_collections
 
 from mjxcoach.config import require, require_positive, require_range
@@ -89,6 +91,12 @@ def default_config() -> ml_collections.ConfigDict:
     c.physics.solver_iterations = 1  # Newton converges in one step on these few rows
     c.physics.ls_iterations = 3  # line-search iterations of the solver
     c.physics.tolerance = 1e-8  # solver early exit (MuJoCo's opt.tolerance)
+    # MJX implementation: "jax" (pure JAX, differentiable, any device) or "warp" (MuJoCo Warp's
+    # CUDA kernels called from JAX; the `warp` extra). Same MJCF, same outcomes.
+    c.physics.impl = "jax"
+    # Warp only: the most worlds (envs) one batched call steps at once. Warp keeps one contact
+    # buffer for all of them: contacts per world (from the MJCF) x this many.
+    c.physics.warp_worlds = 65536
     c.physics.max_time_s = 5.0  # episode time limit
     c.physics.stall_speed = 0.02  # m/s: a puck slower than this for stall_time_s has stalled
     c.physics.stall_time_s = 0.5  # s a puck slower than stall_speed takes to count as stalled
@@ -150,6 +158,7 @@ NAMED = {
 }
 
 SPAWNS = ("fixed", "opposite_half")
+IMPLS = ("jax", "warp")  # sim.physics.impl
 FAMILIES = ("direct", "bank_left", "bank_right")  # bank_left: off the +y rim, the learner's left
 AIMS = ("any",) + FAMILIES
 
@@ -256,6 +265,12 @@ def validate(c: ml_collections.ConfigDict) -> None:
             c.physics.contact_time_s, f"must be >= 2 * sim.physics.dt = {2 * c.physics.dt}")
     require_range(c, p, "physics.miss_line", 0.0, c.table.length / 2)
     require_range(c, p, "physics.tolerance", 0.0, 1.0)
+    require(c.physics.impl in IMPLS, "sim.physics.impl", c.physics.impl,
+            f"must be one of {', '.join(IMPLS)}")
+    if c.physics.impl == "warp":
+        require(importlib.util.find_spec("warp") is not None, "sim.physics.impl", "warp",
+                "needs warp-lang: pip install 'mjxcoach[warp]'")
+    require_positive(c, p, "physics.warp_worlds")
     require_positive(c, p, "expert.velocity_gain", "hand.velocity_gain", "expert.armature")
     require(len(c.expert.joint_vel_limits) == 3 and min(c.expert.joint_vel_limits) > 0,
             "sim.expert.joint_vel_limits", c.expert.joint_vel_limits, "must be 3 values > 0")

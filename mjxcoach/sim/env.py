@@ -33,12 +33,21 @@ player, not of the round: it survives resets (``mjxcoach.rl.ppo.AutoResetEnv`` k
 population of experts is one vmap over ``info["aim"]``. ``info["goal"]`` is the round's outcome
 whatever the path (a goal of another family still ends the round, unpaid).
 
+**Physics implementation.** ``sim.physics.impl`` picks MJX's implementation: ``jax`` (pure
+JAX, any device, differentiable) or ``warp`` (MuJoCo Warp's kernels called from JAX; needs
+warp-lang). Both step the same MJCF. Warp keeps one contact buffer for every world of a batched
+call: :func:`warp_sizes` sizes it from the MJCF's contact pairs for ``sim.physics.warp_worlds``
+worlds. Warp data is merged with :func:`select` (``mjx.Data.where``), never leaf by leaf: its
+shared buffers have no batch axis.
+
 A goal that does not touch the coach end wall counts only on the puck's way in: once the struck
 puck has touched that wall it can no longer score (a rebound into a mid-table goal is not a
 repel into it).
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -107,7 +116,9 @@ def batched_together(tree):
     by a fixpoint that re-batches the whole body (an MJX step) once per round; from a carry
     batched throughout it settles in its first round (the held-out evaluation of the expert
     population binds about a sixth fewer primitives while tracing)."""
-    leaves = [x for x in jax.tree.leaves(tree) if _plain_array(x) and x.size]
+    shared = jax.tree.leaves(shared_warp_leaves(tree))
+    leaves = [x for x, s in zip(jax.tree.leaves(tree), shared, strict=True)
+              if _plain_array(x) and x.size and not s]
     if not leaves:
         return tree
     flag = jnp.zeros((), bool)
@@ -117,7 +128,68 @@ def batched_together(tree):
     flag = flag & False
 
     # a select of x or x: exact (NaN, -0.0), and XLA folds it away with the constant False
-    return jax.tree.map(lambda x: jnp.where(flag, x, x) if _plain_array(x) else x, tree)
+    def tie(x, s):
+        return jnp.where(flag, x, x) if _plain_array(x) and not s else x
+
+    return jax.tree.map(tie, tree, shared_warp_leaves(tree))
+
+
+def shared_warp_leaves(tree):
+    """A pytree of bools shaped like ``tree``: True at the leaves of MuJoCo Warp data that every
+    world of a batched call shares (the contact buffer, its counters). They have no batch axis
+    and must keep none: they are not merged, broadcast or batched with the rest."""
+    def mark(node):
+        if not isinstance(node, mjx.Data):
+            return jax.tree.map(lambda _: False, node)
+        warp = node.impl == mjx.Impl.WARP
+        return jax.tree_util.tree_map_with_path(
+            lambda path, _: warp and _warp_field(path) in _warp_shared_fields(), node)
+
+    return jax.tree.map(mark, tree, is_leaf=lambda node: isinstance(node, mjx.Data))
+
+
+def _warp_field(path) -> str:
+    names = [getattr(k, "name", None) for k in path]
+    return "__".join(n for n in names[names.index("_impl") + 1:] if n) if "_impl" in names else ""
+
+
+@functools.cache
+def _warp_shared_fields() -> frozenset:
+    try:
+        from mujoco.mjx.warp import types as warp_types  # noqa: PLC0415
+    except ImportError:  # no warp-lang: no Warp data either
+        return frozenset()
+    return frozenset(k for k, batched in warp_types._BATCH_DIM["Data"].items() if not batched)
+
+
+def select(pred: jax.Array, on_true: State, on_false: State) -> State:
+    """``on_true`` where ``pred`` else ``on_false``, for brax states over MJX data of either
+    implementation (the pipeline state through ``mjx.Data.where``)."""
+    data = select_data(pred, on_true.pipeline_state, on_false.pipeline_state)
+    rest = jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true.replace(pipeline_state=None),
+                        on_false.replace(pipeline_state=None))
+    return rest.replace(pipeline_state=data)
+
+
+def select_data(pred: jax.Array, on_true, on_false):
+    """``on_true`` where ``pred`` else ``on_false`` for a pipeline state: ``mjx.Data`` of
+    either implementation (``Data.where``), or any other pytree leaf by leaf."""
+    if isinstance(on_false, mjx.Data):
+        return on_false.where(pred, on_true)
+    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
+
+
+def warp_sizes(mj_model: mujoco.MjModel, worlds: int) -> tuple[int, int]:
+    """(naconmax, njmax) for MuJoCo Warp: every contact pair of the MJCF (``<pair>``, the only
+    contacts it has) touching at once in each of ``worlds`` worlds, and per world the rows of
+    those contacts (1 at condim 1, 2 (condim - 1) for a pyramidal cone) plus one per limited
+    joint."""
+    if mj_model.npair == 0 or (mj_model.geom_contype | mj_model.geom_conaffinity).any():
+        raise ValueError("warp_sizes counts explicit contact pairs only; this MJCF collides "
+                         "geoms by contype/conaffinity too")
+    rows = np.where(mj_model.pair_dim == 1, 1, 2 * (mj_model.pair_dim - 1))
+    njmax = int(rows.sum()) + int(np.sum(mj_model.jnt_limited))
+    return int(mj_model.npair) * int(worlds), njmax
 
 
 def _plain_array(x) -> bool:
@@ -154,8 +226,19 @@ class AirHockeyEnv(Env):
         self.config = sim
         self.xml = mjcf.build_mjcf(sim)
         self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
-        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
         ph = sim.physics
+        self.impl = str(ph.impl)
+        self.mjx_model = mjx.put_model(self.mj_model, impl=self.impl)
+        if self.impl == "warp":
+            from mujoco.mjx.third_party.mujoco_warp import OverflowType  # noqa: PLC0415
+
+            # one Newton iteration converges on these few rows (sim.physics.solver_iterations):
+            # Warp's note that the iteration limit was reached is expected; a contact or
+            # constraint overflow is still reported
+            quiet = ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+            warn = int(self.mjx_model.opt._impl.warn_overflow) & quiet
+            self.mjx_model = self.mjx_model.tree_replace({"opt._impl.warn_overflow": warn})
+            self.naconmax, self.njmax = warp_sizes(self.mj_model, ph.warp_worlds)
         self.dt = float(ph.control_dt)
         self.n_substeps = int(round(ph.control_dt / ph.dt))
         self.expert_enabled = bool(sim.expert.enabled)
@@ -240,7 +323,11 @@ class AirHockeyEnv(Env):
         if self.hand_enabled:
             hand0 = jnp.array([-self._half_l + c.hand.init_x_from_learner_end, 0.0], jnp.float32)
             qpos = qpos.at[self._hand_q].set(hand0)
-        data = mjx.make_data(self.mjx_model)
+        if self.impl == "warp":
+            data = mjx.make_data(self.mj_model, impl="warp", naconmax=self.naconmax,
+                                 njmax=self.njmax)
+        else:
+            data = mjx.make_data(self.mjx_model)
         data = data.replace(qpos=qpos, qvel=qvel, time=jnp.zeros((), jnp.float32))
         data = jax.tree.map(_strong, mjx.forward(self.mjx_model, data))
         info = self._fresh_info(data, rng)

@@ -90,7 +90,7 @@ def _collect(config, options, k_serve, k_aim, k_roll):
         repels = collect.make_collect(env, collect.scripted_expert(env))(serves, k_roll, aims)
         families = ()
     else:
-        env = atacom.build_env(population_lib.trained_config(members))
+        env = atacom.build_env(population_lib.trained_config(members, config))
         repels = collect.collect_population(env, members[0].network, members, serves, k_roll)
         families = tuple(m.family for m in members)
     return source, jax.device_get(repels), families
