@@ -329,6 +329,17 @@ SUITE: tuple[Benchmark, ...] = (
         limits="the 4 epochs × 16 minibatches of SGD (64 sequential optimiser steps), GAE and "
                "the policy's forward passes in the rollout"),
     Benchmark(
+        "ppo_share_warp", "expert: the PPO loop against the raw ATACOM env, paper sizes, "
+        "8 updates, on MuJoCo Warp (sim.physics.impl=warp)", "benchmarks/expert_vs_brax.py",
+        {"gpu": ("--preset", "paper", "--num-envs", "4096", "--minibatches", "16", "--steps",
+                 "1048576", "--eval-serves", "64", "--skip", "brax", "--set",
+                 "sim.physics.impl=warp", "--set", "sim.physics.warp_worlds=16384")},
+        {"gpu": 200},
+        "the training loop ≥ 70 % of the raw env's env steps/s at the same batch",
+        ppo_share_line,
+        limits="the 4 epochs × 16 minibatches of SGD (64 sequential optimiser steps), GAE and "
+               "the policy's forward passes in the rollout"),
+    Benchmark(
         "expert_vs_brax", "expert: ours + ATACOM against brax PPO, same envs and step budget",
         "benchmarks/expert_vs_brax.py",
         {"cpu": (), "gpu": ("--preset", "paper", "--num-envs", "4096", "--minibatches", "16",

@@ -208,11 +208,11 @@ def test_warp_implementation_steps_the_table_as_jax_does(sim, hand_policy):
                                np.asarray(ours.info["hitting_state"]), atol=1e-3)
     # merging (auto-reset, frozen episodes) and loop carries keep Warp's shared contact buffer
     # unbatched, under vmap as the PPO loop and the rollouts use them
-    from mjxcoach.sim.env import batched_together, select
+    from mjxcoach.sim.env import batched_together, where_tree
 
     fresh = jax.jit(jax.vmap(warp.reset_with_serve))(keys, jnp.asarray(sv))
     pick = jnp.arange(B) % 2 == 0
-    merged = jax.jit(jax.vmap(select))(pick, fresh, theirs)
+    merged = jax.jit(jax.vmap(where_tree))(pick, fresh, theirs)
     np.testing.assert_array_equal(np.asarray(merged.pipeline_state.qpos),
                                   np.where(pick[:, None], np.asarray(fresh.pipeline_state.qpos),
                                            np.asarray(theirs.pipeline_state.qpos)))

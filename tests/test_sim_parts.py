@@ -1,6 +1,7 @@
 """Sim pieces without an MJX compilation: serves, partition bins, tracking, striker maths,
 rendering, and the sim-specific config errors."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -198,6 +199,35 @@ def test_batched_together_keeps_values_and_batches_every_leaf_under_vmap():
     assert free[1].shape == (3,)
     with pytest.raises(ValueError, match="out_axes"):
         jax.vmap(lambda x: batched_together((x, jnp.zeros(3))), out_axes=(0, None))(xs)
+
+
+def test_frozen_scan_equals_the_early_stopping_loop_under_vmap():
+    """scan_until's fixed-length form (taken for a carry holding Warp data) gives the
+    while-loop's carry and outputs, members stopping at different steps, even for a body that
+    would go on changing a stopped carry."""
+    from mjxcoach.sim.env import _frozen_scan, scan_until
+
+    def body(carry, _):  # counts up by its rate; stops past 10; keeps moving if not stopped
+        x, rate = carry
+        return (x + rate, rate), {"x": x + rate, "twice": 2 * x}
+
+    def stop(carry):
+        return carry[0] > 10
+
+    rates = jnp.array([1.0, 3.0, 0.5, 20.0])
+    for outputs in (True, False):
+        def run(rate, loop, outputs=outputs):
+            b = body if outputs else (lambda c, _: (body(c, _)[0], None))
+            shapes = jax.eval_shape(b, (0.0, rate), None)[1] if outputs else None
+            if loop:
+                return scan_until(b, (jnp.float32(0.0), rate), 16, stop, outputs=outputs)
+            return _frozen_scan(b, (jnp.float32(0.0), rate), 16, stop, shapes)
+
+        want = jax.vmap(lambda r: run(r, True))(rates)
+        got = jax.vmap(lambda r: run(r, False))(rates)
+        chex.assert_trees_all_close(got, want)
+    # stopped once past 10, or at the time limit (16 steps of 0.5)
+    np.testing.assert_array_equal(want[0][0], [11.0, 12.0, 8.0, 20.0])
 
 
 def _farthest_past_a_rim(c, speed, angles, seconds=0.25):

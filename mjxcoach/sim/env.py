@@ -37,7 +37,7 @@ whatever the path (a goal of another family still ends the round, unpaid).
 JAX, any device, differentiable) or ``warp`` (MuJoCo Warp's kernels called from JAX; needs
 warp-lang). Both step the same MJCF. Warp keeps one contact buffer for every world of a batched
 call: :func:`warp_sizes` sizes it from the MJCF's contact pairs for ``sim.physics.warp_worlds``
-worlds. Warp data is merged with :func:`select` (``mjx.Data.where``), never leaf by leaf: its
+worlds. Warp data is merged with :func:`where_tree` (``mjx.Data.where``), never leaf by leaf: its
 shared buffers have no batch axis.
 
 A goal that does not touch the coach end wall counts only on the puck's way in: once the struck
@@ -91,6 +91,8 @@ def scan_until(body, carry, length: int, stop, outputs: bool = True):
     no outputs (None), and is traced once instead of twice (the buffers' shapes need a trace).
     """
     shapes = jax.eval_shape(body, carry, None)[1] if outputs else None
+    if any(jax.tree.leaves(shared_warp_leaves(carry))):
+        return _frozen_scan(body, carry, length, stop, shapes)
     buffers = jax.tree.map(lambda s: jnp.zeros((length, *s.shape), s.dtype), shapes)
 
     def cond(state):
@@ -107,6 +109,21 @@ def scan_until(body, carry, length: int, stop, outputs: bool = True):
     init = batched_together((jnp.zeros((), jnp.int32), carry, buffers))
     _, carry, buffers = lax.while_loop(cond, step, init)
     return carry, buffers
+
+
+def _frozen_scan(body, carry, length, stop, shapes):
+    """:func:`scan_until` as a ``lax.scan`` of ``length`` steps in which a member that has
+    stopped keeps its carry and outputs zeros: the same results, at the cost of the time limit.
+    For a carry holding MuJoCo Warp data, whose shared buffers a batched ``while_loop`` (which
+    batches all of its carry) would give a batch axis they must not have."""
+    def step(carry, _):
+        new, out = body(carry, None)
+        done = stop(carry)
+        out = jax.tree.map(lambda o: jnp.where(done, jnp.zeros_like(o), o), out)
+        return where_tree(done, carry, new), out
+
+    carry, outs = lax.scan(step, carry, None, length=length)
+    return carry, (outs if shapes is not None else None)
 
 
 def batched_together(tree):
@@ -162,13 +179,13 @@ def _warp_shared_fields() -> frozenset:
     return frozenset(k for k, batched in warp_types._BATCH_DIM["Data"].items() if not batched)
 
 
-def select(pred: jax.Array, on_true: State, on_false: State) -> State:
-    """``on_true`` where ``pred`` else ``on_false``, for brax states over MJX data of either
-    implementation (the pipeline state through ``mjx.Data.where``)."""
-    data = select_data(pred, on_true.pipeline_state, on_false.pipeline_state)
-    rest = jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true.replace(pipeline_state=None),
-                        on_false.replace(pipeline_state=None))
-    return rest.replace(pipeline_state=data)
+def where_tree(pred: jax.Array, on_true, on_false):
+    """``on_true`` where ``pred`` else ``on_false`` for any pytree; the ``mjx.Data`` in it
+    through ``Data.where`` (:func:`select_data`)."""
+    def pick(a, b):
+        return select_data(pred, a, b) if isinstance(a, mjx.Data) else jnp.where(pred, a, b)
+
+    return jax.tree.map(pick, on_true, on_false, is_leaf=lambda n: isinstance(n, mjx.Data))
 
 
 def select_data(pred: jax.Array, on_true, on_false):

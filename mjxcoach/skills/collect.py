@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxcoach.sim import serves as serves_lib
-from mjxcoach.sim.env import aim_index, family_of_bank, scan_until, select, with_aim
+from mjxcoach.sim.env import aim_index, family_of_bank, scan_until, where_tree, with_aim
 
 
 class Repels(NamedTuple):
@@ -49,7 +49,7 @@ def make_collect(env, policy, n_steps: int | None = None):
         def body(carry, _):
             state, done = carry
             nxt = env.step(state, policy(state, aux))
-            state = select(done, state, nxt)
+            state = where_tree(done, state, nxt)
             return (state, done | (nxt.done > 0)), None
 
         (state, _), _ = scan_until(body, (state, jnp.zeros((), bool)), n_steps,
