@@ -218,10 +218,9 @@ def test_frozen_scan_equals_the_early_stopping_loop_under_vmap():
     for outputs in (True, False):
         def run(rate, loop, outputs=outputs):
             b = body if outputs else (lambda c, _: (body(c, _)[0], None))
-            shapes = jax.eval_shape(b, (0.0, rate), None)[1] if outputs else None
             if loop:
                 return scan_until(b, (jnp.float32(0.0), rate), 16, stop, outputs=outputs)
-            return _frozen_scan(b, (jnp.float32(0.0), rate), 16, stop, shapes)
+            return _frozen_scan(b, (jnp.float32(0.0), rate), 16, stop)
 
         want = jax.vmap(lambda r: run(r, True))(rates)
         got = jax.vmap(lambda r: run(r, False))(rates)

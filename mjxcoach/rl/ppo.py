@@ -25,7 +25,7 @@ from brax.envs.base import Env, State, Wrapper
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import networks
-from mjxcoach.sim.env import PERSISTENT_INFO, select_data, with_aim
+from mjxcoach.sim.env import PERSISTENT_INFO, where_tree, with_aim
 
 
 class Hyper(NamedTuple):
@@ -110,7 +110,7 @@ class AutoResetEnv(Wrapper):
         done = nstate.done > 0.5
         pick = lambda a, b: jnp.where(done, a, b)
         info = jax.tree.map(pick, fresh.info, nstate.info)
-        data = select_data(done, fresh.pipeline_state, nstate.pipeline_state)
+        data = where_tree(done, fresh.pipeline_state, nstate.pipeline_state)
         return nstate.replace(pipeline_state=data, obs=pick(fresh.obs, nstate.obs), info=info)
 
 

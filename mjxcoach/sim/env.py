@@ -90,9 +90,9 @@ def scan_until(body, carry, length: int, stop, outputs: bool = True):
     episodes costs its longest one, not the time limit. ``outputs=False``: ``body`` returns
     no outputs (None), and is traced once instead of twice (the buffers' shapes need a trace).
     """
-    shapes = jax.eval_shape(body, carry, None)[1] if outputs else None
     if any(jax.tree.leaves(shared_warp_leaves(carry))):
-        return _frozen_scan(body, carry, length, stop, shapes)
+        return _frozen_scan(body, carry, length, stop)
+    shapes = jax.eval_shape(body, carry, None)[1] if outputs else None
     buffers = jax.tree.map(lambda s: jnp.zeros((length, *s.shape), s.dtype), shapes)
 
     def cond(state):
@@ -111,7 +111,7 @@ def scan_until(body, carry, length: int, stop, outputs: bool = True):
     return carry, buffers
 
 
-def _frozen_scan(body, carry, length, stop, shapes):
+def _frozen_scan(body, carry, length, stop):
     """:func:`scan_until` as a ``lax.scan`` of ``length`` steps in which a member that has
     stopped keeps its carry and outputs zeros: the same results, at the cost of the time limit.
     For a carry holding MuJoCo Warp data, whose shared buffers a batched ``while_loop`` (which
@@ -122,8 +122,7 @@ def _frozen_scan(body, carry, length, stop, shapes):
         out = jax.tree.map(lambda o: jnp.where(done, jnp.zeros_like(o), o), out)
         return where_tree(done, carry, new), out
 
-    carry, outs = lax.scan(step, carry, None, length=length)
-    return carry, (outs if shapes is not None else None)
+    return lax.scan(step, carry, None, length=length)
 
 
 def batched_together(tree):
@@ -133,8 +132,8 @@ def batched_together(tree):
     by a fixpoint that re-batches the whole body (an MJX step) once per round; from a carry
     batched throughout it settles in its first round (the held-out evaluation of the expert
     population binds about a sixth fewer primitives while tracing)."""
-    shared = jax.tree.leaves(shared_warp_leaves(tree))
-    leaves = [x for x, s in zip(jax.tree.leaves(tree), shared, strict=True)
+    shared = shared_warp_leaves(tree)
+    leaves = [x for x, s in zip(jax.tree.leaves(tree), jax.tree.leaves(shared), strict=True)
               if _plain_array(x) and x.size and not s]
     if not leaves:
         return tree
@@ -148,7 +147,7 @@ def batched_together(tree):
     def tie(x, s):
         return jnp.where(flag, x, x) if _plain_array(x) and not s else x
 
-    return jax.tree.map(tie, tree, shared_warp_leaves(tree))
+    return jax.tree.map(tie, tree, shared)
 
 
 def shared_warp_leaves(tree):
@@ -180,20 +179,13 @@ def _warp_shared_fields() -> frozenset:
 
 
 def where_tree(pred: jax.Array, on_true, on_false):
-    """``on_true`` where ``pred`` else ``on_false`` for any pytree; the ``mjx.Data`` in it
-    through ``Data.where`` (:func:`select_data`)."""
+    """``on_true`` where ``pred`` else ``on_false`` for any pytree (a brax state, a pipeline
+    state, a loop carry); the ``mjx.Data`` in it through ``Data.where``, which leaves Warp's
+    shared buffers as they are."""
     def pick(a, b):
-        return select_data(pred, a, b) if isinstance(a, mjx.Data) else jnp.where(pred, a, b)
+        return b.where(pred, a) if isinstance(b, mjx.Data) else jnp.where(pred, a, b)
 
     return jax.tree.map(pick, on_true, on_false, is_leaf=lambda n: isinstance(n, mjx.Data))
-
-
-def select_data(pred: jax.Array, on_true, on_false):
-    """``on_true`` where ``pred`` else ``on_false`` for a pipeline state: ``mjx.Data`` of
-    either implementation (``Data.where``), or any other pytree leaf by leaf."""
-    if isinstance(on_false, mjx.Data):
-        return on_false.where(pred, on_true)
-    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), on_true, on_false)
 
 
 def warp_sizes(mj_model: mujoco.MjModel, worlds: int) -> tuple[int, int]:
