@@ -84,18 +84,23 @@ def test_every_cohort_of_the_sharded_sweep_is_the_single_cohort_evaluation(swept
     _, four = swept
     for f in FIELDS:
         assert four[f].shape == (NUM, len(ACTIONS))
-    # eight different cohorts, not one cohort eight times
-    assert len({tuple(np.round(row, 4)) for row in four["table1_direct"]}) == NUM
+    # eight different cohorts, not one cohort eight times: any two differ by far more than the
+    # rounding allowed below
+    rows = four["table1_direct"]
+    gaps = np.nanmax(np.abs(rows[:, None] - rows[None]), -1)[np.triu_indices(NUM, 1)]
+    assert gaps.min() > 1e-2, gaps.min()
     c = get_config("quick", TINY).imitation
     for k, key in enumerate(jax.random.split(jax.random.key(0), NUM)):
         k_sim, k_eval = jax.random.split(key)
         sessions, truth = triad.simulate_cohort(c, k_sim)
         ev = evaluate.evaluate(c, sessions, k_eval)
-        # XLA may fuse the batched programs differently: rounding
+        # XLA fuses the batched programs differently, and the fits (20 L-BFGS steps, 3 EM
+        # steps, stopped before convergence) carry that rounding from step to step: 1e-4 on a
+        # correlation, where two cohorts differ by more than 1e-2
         for model in ("direct", "indirect"):
             np.testing.assert_allclose(four[f"table1_{model}"][k],
-                                       [ev.table1[a][model] for a in ACTIONS], rtol=1e-5,
-                                       atol=1e-5)
+                                       [ev.table1[a][model] for a in ACTIONS], rtol=0,
+                                       atol=1e-4)
         np.testing.assert_allclose(four["table1_truth"][k],
                                    evaluate.table1_correlations(truth.teacher_probs, sessions, 2.0),
                                    rtol=1e-5, atol=1e-5)
