@@ -50,3 +50,18 @@ def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx():
     assert 0.2 * n < physics.sum() < 0.8 * n  # both outcomes common: the comparison means something
     # issue 5's target: the analytic model gives MJX's outcome in >= 95 % of rounds
     assert np.mean(analytic == physics) >= 0.95, (analytic, physics)
+
+
+@pytest.mark.slow
+def test_mjx_rounds_on_warp_end_as_on_jax():
+    """The MJX round model under sim.physics.impl="warp" (MuJoCo Warp, here its CPU build): the
+    same rounds end the same as under "jax", the striker's correction rollout included."""
+    pytest.importorskip("warp")
+    n = 8
+    serve, strike = mjx_rounds.sample_rounds(jax.random.PRNGKey(3), get_config("quick").sim, n)
+    outcomes = {}
+    for impl in ("jax", "warp"):
+        config = get_config("quick", [f"sim.physics.impl={impl}", f"sim.physics.warp_worlds={n}"])
+        outcomes[impl] = np.asarray(mjx_rounds.agreement(config, serve, strike)[2])
+    assert 0 < outcomes["jax"].sum() < n  # goals and misses both
+    np.testing.assert_array_equal(outcomes["warp"], outcomes["jax"])
