@@ -64,6 +64,17 @@ def test_loader_errors_name_line_and_column(tmp_path, rows, match):
         data.load_sessions(_csv(tmp_path, rows))
 
 
+def test_unreadable_files_are_one_line_errors_naming_the_schema(tmp_path):
+    (tmp_path / "empty.csv").write_text("")
+    (tmp_path / "latin1.csv").write_bytes(",".join(data.COLUMNS).encode() + b"\n\xe9\n")
+    for name, match in [("empty.csv", f"empty file; expected a header line with "
+                                      f"{', '.join(data.COLUMNS)}"),
+                        ("latin1.csv", "not a UTF-8 text file"), ("none.csv", "no such file")]:
+        with pytest.raises(DataError, match=match) as err:
+            data.load_sessions(tmp_path / name)
+        assert "\n" not in str(err.value)
+
+
 def test_loader_missing_columns_and_conflicts(tmp_path):
     path = tmp_path / "bad.csv"
     pd.DataFrame([_row()]).drop(columns=["child_far", "robot_name"]).to_csv(path, index=False)

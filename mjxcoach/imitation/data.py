@@ -35,8 +35,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from mjxcoach.config import InputError
-from mjxcoach.io.tables import strip_text
+from mjxcoach.io.tables import READ_ERRORS, DataError, csv_error, strip_text
 
 TEACHER_CHANNELS = ("teacher_repeat", "teacher_ask", "teacher_hint", "teacher_feedback")
 OBSERVATIONS = ("child_right", "child_wrong", "child_after_right", "child_far")
@@ -80,10 +79,6 @@ class LoadInfo(NamedTuple):
     num_teacher_conflicts: int  # seconds with >1 teacher action, resolved by TEACHER_PRIORITY
     conflict_rows: tuple  # their CSV line numbers (first 20)
     num_robot_overlaps: int  # seconds where the robot's name and another teacher action coincide
-
-
-class DataError(InputError):
-    """A coded-sessions file breaks the schema; the message names the line and column."""
 
 
 def padded_length(seconds: int) -> int:
@@ -146,11 +141,8 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
         # numbers parse in C; a column with anything else stays text and is checked as text
         df = pd.read_csv(path, keep_default_na=False,
                          dtype={"child_id": str, "session_id": str})
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
-        why = " ".join(str(e).split())  # pandas' message may span lines; ours is one line
-        raise DataError(f"{path}: not a readable CSV ({why})") from None
+    except READ_ERRORS as e:
+        raise csv_error(path, e, COLUMNS) from None
     df.columns = [c.strip() for c in df.columns]
     missing = [c for c in COLUMNS if c not in df.columns]
     if missing:

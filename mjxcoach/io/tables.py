@@ -27,8 +27,15 @@ def strip_text(column: pd.Series) -> pd.Series:
 CHUNK_ROWS = 20_000  # rows parsed at a time: a large file costs memory by the chunk
 
 
-def _csv_error(path, error: Exception) -> DataError:
-    """The one-line DataError for what pandas raised reading ``path``."""
+# what reading a CSV with pandas may raise; csv_error turns each into a one-line DataError
+READ_ERRORS = (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError)
+
+
+def csv_error(path, error: Exception, columns=()) -> DataError:
+    """The one-line DataError for what pandas raised reading ``path`` (one of
+    :data:`READ_ERRORS`); ``columns``: the header an empty file should have had."""
+    if isinstance(error, pd.errors.EmptyDataError):
+        return DataError(f"{path}: empty file; expected a header line with {', '.join(columns)}")
     if isinstance(error, FileNotFoundError):
         return DataError(f"{path}: no such file")
     if isinstance(error, UnicodeDecodeError):
@@ -49,11 +56,8 @@ def iter_csv_columns(path: os.PathLike, columns, numeric=(), chunk_rows=None):
     wanted = set(columns)
     try:
         header = pd.read_csv(path, nrows=0)
-    except pd.errors.EmptyDataError:
-        raise DataError(f"{path}: empty file; expected a header line with "
-                        f"{', '.join(columns)}") from None
-    except (OSError, UnicodeDecodeError, pd.errors.ParserError) as e:
-        raise _csv_error(path, e) from None
+    except READ_ERRORS as e:
+        raise csv_error(path, e, columns) from None
     missing = [c for c in columns if c not in {str(h).strip() for h in header.columns}]
     text = {h: str for h in header.columns if str(h).strip() not in set(numeric)}
     options = dict(keep_default_na=False, skipinitialspace=True, skip_blank_lines=False,
@@ -78,8 +82,8 @@ def iter_csv_columns(path: os.PathLike, columns, numeric=(), chunk_rows=None):
                         frame[name] = strip_text(frame[name])
                         blank &= (frame[name] == "").to_numpy()
                 yield frame[~blank]
-    except (OSError, UnicodeDecodeError, pd.errors.ParserError) as e:
-        raise _csv_error(path, e) from None
+    except READ_ERRORS as e:
+        raise csv_error(path, e, columns) from None
     if missing:
         raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
                         f"{', '.join(columns)}")
