@@ -33,7 +33,13 @@ run: a jitted read-and-write of a 1 GiB array) divided by the bytes one physics 
 the most physics steps per second the memory could feed. The bytes are XLA's cost analysis of
 one vmapped ``mjx.step`` for ``jax``; for ``warp``, whose kernels XLA does not see, the data it
 steps, read and written once (a lower bound on what its kernels move). ``roofline_fraction`` is
-the measured rate over that bound. ``--profile DIR`` writes a jax.profiler trace per batch.
+the measured rate over that bound.
+
+**Kernels.** ``--kernels`` traces one more timed run per batch (jax.profiler; kept under
+``--profile DIR`` when given) and adds what the device did to the row: the kernels launched per
+physics step, the fraction of the traced time some kernel ran (``device_busy_fraction``: low
+means launch or host bound), the kernel time per physics step and the kernels that took the most
+of it. Across batches these say where throughput goes (which kernels grow faster than the batch).
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ import pathlib
 import platform
 import statistics
 import sys
+import tempfile
 import time
 
 import jax
@@ -81,6 +88,8 @@ def _parse():
     p.add_argument("--out", default=None, help="also write all rows to this JSON file")
     p.add_argument("--profile", default=None,
                    help="write a jax.profiler trace of one timed run per batch under this folder")
+    p.add_argument("--kernels", action="store_true",
+                   help="trace one timed run per batch and add its kernel summary to the row")
     return p.parse_args()
 
 
@@ -125,14 +134,62 @@ def mjx_throughput(env: AirHockeyEnv, one, batch: int, steps: int, repeats: int,
         t0 = time.perf_counter()
         state = jax.block_until_ready(rollout(state))
         times.append(time.perf_counter() - t0)
+    kernels = None
     if profile_dir:
         with jax.profiler.trace(profile_dir):
             state = jax.block_until_ready(rollout(state))
+        kernels = kernel_summary(profile_dir, steps * env.n_substeps)
     dt = statistics.median(times)
     ok = bool(np.isfinite(np.asarray(state.obs)).all())
     return {"env_steps_per_s": batch * steps / dt,
             "physics_steps_per_s": batch * steps * env.n_substeps / dt,
-            "compile_s": compile_s, "finite": ok}
+            "compile_s": compile_s, "finite": ok, "kernels": kernels}
+
+
+def _union_ns(intervals) -> float:
+    """Length of the union of (start, end) intervals."""
+    total, reach = 0.0, -np.inf
+    for start, end in sorted(intervals):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
+
+
+def kernel_summary(trace_dir, physics_steps: int, top: int = 6) -> dict | None:
+    """What the device ran in the newest jax.profiler trace under ``trace_dir`` of a run of
+    ``physics_steps`` batched physics steps: kernels per physics step, the fraction of the
+    traced span in which some kernel ran, kernel time per physics step, and the ``top`` kernels
+    by time. None where the trace has no device (GPU) plane."""
+    from jax.profiler import ProfileData
+
+    found = sorted(pathlib.Path(trace_dir).rglob("*.xplane.pb"), key=lambda f: f.stat().st_mtime)
+    if not found:
+        return None
+    data = ProfileData.from_file(str(found[-1]))
+    spans, by_name = [], {}
+    for plane in data.planes:
+        if not plane.name.startswith("/device:") or plane.name.startswith("/device:CPU"):
+            continue
+        for line in plane.lines:
+            if not line.name.startswith("Stream"):  # streams hold kernels; others are derived
+                continue
+            for event in line.events:
+                spans.append((event.start_ns, event.end_ns))
+                calls, ns = by_name.get(event.name, (0, 0.0))
+                by_name[event.name] = (calls + 1, ns + event.duration_ns)
+    if not spans:
+        return None
+    busy = _union_ns(spans)
+    span = max(e for _, e in spans) - min(s for s, _ in spans)
+    ranked = sorted(by_name.items(), key=lambda kv: -kv[1][1])[:top]
+    kernel_ns = sum(ns for _, ns in by_name.values())
+    return {"kernels_per_physics_step": len(spans) / physics_steps,
+            "device_busy_fraction": busy / span if span else 1.0,
+            "kernel_us_per_physics_step": kernel_ns / 1e3 / physics_steps,
+            "top": [{"name": name[:80], "share": ns / kernel_ns,
+                     "calls_per_physics_step": calls / physics_steps,
+                     "us_per_call": ns / 1e3 / calls} for name, (calls, ns) in ranked]}
 
 
 def physics_step_cost(env: AirHockeyEnv, one, batch: int = 1024) -> dict:
@@ -248,8 +305,10 @@ def main():
             **cost,
         }
         for batch in batches:
-            prof = None if not args.profile else str(
-                pathlib.Path(args.profile) / f"{impl}_batch{batch}")
+            prof = None
+            if args.profile or args.kernels:
+                prof = str(pathlib.Path(args.profile or tempfile.mkdtemp(prefix="sim-trace-"))
+                           / f"{impl}_batch{batch}")
             r = mjx_throughput(env, one, batch, args.steps, args.repeats, prof)
             bound = bandwidth / cost["bytes_per_physics_step"] if cost else None
             row = {"device": _device(), "impl": impl, "batch": batch, **r,
@@ -266,6 +325,12 @@ def main():
                 print(f"{impl:>5} {batch:>8} {r['env_steps_per_s']:>14,.0f} "
                       f"{r['physics_steps_per_s']:>16,.0f} {row['ratio_vs_cpu_mujoco']:>11.2f} "
                       f"{roof:>9} {r['compile_s']:>10.1f}", flush=True)
+                if r["kernels"]:
+                    k = r["kernels"]
+                    top = ", ".join(f"{t['name'][:40]} {t['share']:.0%}" for t in k["top"][:3])
+                    print(f"      {k['kernels_per_physics_step']:.0f} kernels/physics step, "
+                          f"busy {k['device_busy_fraction']:.0%}, "
+                          f"{k['kernel_us_per_physics_step']:.1f} us/physics step: {top}")
     if args.out:
         out = pathlib.Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -281,7 +281,7 @@ SUITE: tuple[Benchmark, ...] = (
     Benchmark(
         "sim_throughput", "simulator: physics steps/s", "benchmarks/sim_throughput.py",
         {"cpu": ("--batches", "32,128,512"),
-         "gpu": ("--impls", "jax,warp", "--batches", "4096,65536,262144,1048576")},
+         "gpu": ("--impls", "jax,warp", "--batches", "4096,65536,262144,1048576", "--kernels")},
         {"cpu": 300, "gpu": 400},
         "≥ 50 M physics steps/s at the best batch and ≥ 15× C MuJoCo on all the host's "
         "threads, on one GPU", sim_line),

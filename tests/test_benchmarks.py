@@ -66,6 +66,41 @@ def test_a_line_judges_its_target_from_the_rows():
     assert "jax 51 M/s, 10% of its roofline; warp 60 M/s, 25% of its roofline" in line.ours
 
 
+def test_kernel_summary_is_what_the_device_streams_ran(tmp_path):
+    from jax.profiler import ProfileData
+
+    sim = _module("sim_throughput", "benchmarks_sim_throughput")
+    us = 1_000_000  # picoseconds
+    # stream 1: kernel a over [0, 2] us and again over [5, 6]; stream 2: b over [1, 2.5]; the
+    # device's derived line and the host's plane are not kernels
+    text = f"""
+    planes {{ id: 1 name: "/device:GPU:0"
+      lines {{ id: 1 name: "Stream #1(Compute)" timestamp_ns: 1000
+        events {{ metadata_id: 1 offset_ps: 0 duration_ps: {2 * us} }}
+        events {{ metadata_id: 1 offset_ps: {5 * us} duration_ps: {us} }} }}
+      lines {{ id: 2 name: "Stream #2(Compute)" timestamp_ns: 1000
+        events {{ metadata_id: 2 offset_ps: {us} duration_ps: {3 * us // 2} }} }}
+      lines {{ id: 3 name: "XLA Ops" timestamp_ns: 1000
+        events {{ metadata_id: 1 offset_ps: 0 duration_ps: {9 * us} }} }}
+      event_metadata {{ key: 1 value {{ id: 1 name: "a" }} }}
+      event_metadata {{ key: 2 value {{ id: 2 name: "b" }} }} }}
+    planes {{ id: 2 name: "/host:CPU"
+      lines {{ id: 1 name: "python3" timestamp_ns: 0
+        events {{ metadata_id: 1 offset_ps: 0 duration_ps: {50 * us} }} }}
+      event_metadata {{ key: 1 value {{ id: 1 name: "host" }} }} }}
+    """
+    assert sim.kernel_summary(tmp_path, 2) is None  # no trace
+    (tmp_path / "run.xplane.pb").write_bytes(ProfileData.text_proto_to_serialized_xspace(text))
+    k = sim.kernel_summary(tmp_path, physics_steps=2)
+    assert k["kernels_per_physics_step"] == 1.5  # 3 kernels in 2 steps
+    assert k["device_busy_fraction"] == pytest.approx(3.5 / 6)  # [0, 2.5] and [5, 6] of [0, 6]
+    assert k["kernel_us_per_physics_step"] == pytest.approx(4.5 / 2)
+    assert [t["name"] for t in k["top"]] == ["a", "b"]
+    a, b = k["top"]
+    assert a["share"] == pytest.approx(3 / 4.5) and b["share"] == pytest.approx(1.5 / 4.5)
+    assert a["calls_per_physics_step"] == 1 and a["us_per_call"] == pytest.approx(1.5)
+
+
 def test_latest_finished_run_wins_and_a_later_failure_is_listed():
     base = {"benchmark": "loaders", "suite": "cpu", "device": "cpu, 2 threads", "commit": "a",
             "dirty": False, "command": "x", "rows": []}
