@@ -78,11 +78,11 @@ def shown(path: os.PathLike) -> str:
 # ------------------------------------------------------------------------------ fit checks
 
 
-def table_mismatch(config, other):
-    """(key, ours, theirs) of the first :data:`MUST_MATCH` field where the sim sections of
-    ``config`` and ``other`` differ, else Nones."""
+def table_mismatch(sim, other_sim):
+    """(key, ours, theirs) of the first :data:`MUST_MATCH` field where the sim sections
+    ``sim`` and ``other_sim`` differ, else Nones."""
     for key in MUST_MATCH:
-        ours, theirs = config.sim, other.sim
+        ours, theirs = sim, other_sim
         for part in key.split("."):
             ours, theirs = ours[part], theirs[part]
         if ours != theirs:
@@ -90,13 +90,14 @@ def table_mismatch(config, other):
     return None, None, None
 
 
-def library_table_mismatch(config, folder: os.PathLike | None = None):
-    """:func:`table_mismatch` against the config a library folder (default: the shipped one)
-    was discovered with (its ``config.json``); Nones where the folder has none."""
+def library_table_mismatch(sim, folder: os.PathLike | None = None):
+    """:func:`table_mismatch` of the sim section ``sim`` against the one a library folder
+    (default: the shipped one) was discovered with (its ``config.json``); Nones where the
+    folder has none."""
     path = pathlib.Path(folder if folder is not None else shipped(SKILLS_DIR)) / "config.json"
     if not path.exists():
         return None, None, None
-    return table_mismatch(config, config_lib.from_json(path.read_text()))
+    return table_mismatch(sim, config_lib.from_json(path.read_text()).sim)
 
 
 # ---------------------------------------------------------------------------------- experts
@@ -137,7 +138,7 @@ def load_experts(folder: os.PathLike, config) -> list:
     folder = pathlib.Path(folder)
     members, _, env = _load_members(folder)
     for m in members:
-        key, ours, theirs = table_mismatch(config, m.config)
+        key, ours, theirs = table_mismatch(config.sim, m.config.sim)
         if key is not None:
             raise ArtifactError(
                 f"the expert at {folder} ({m.family}) was trained with sim.{key}={theirs!r} but "
@@ -225,7 +226,7 @@ def check_library_folder(config, folder: os.PathLike | None = None):
             "and copy its run's skills.json, regions.json, config.json and "
             "figures/skills_sheet.png there, or run without --from-checkpoint")
     lib = library.load_json(folder / "skills.json")  # validated before anything is used
-    key, ours, theirs = library_table_mismatch(config, folder)
+    key, ours, theirs = library_table_mismatch(config.sim, folder)
     if key is not None:
         raise ArtifactError(
             f"--from-checkpoint: the shipped skill library at {folder} was discovered with "
@@ -250,7 +251,7 @@ def find_library(config, run_skills: os.PathLike | None = None):
             continue
         if path == shipped(f"{SKILLS_DIR}/skills.json"):
             # the shipped library holds serves and hitting states of its own table
-            field, ours, theirs = library_table_mismatch(config, path.parent)
+            field, ours, theirs = library_table_mismatch(config.sim, path.parent)
             if field is not None:
                 why = (f"the shipped `{shown(path)}` was discovered with sim.{field}="
                        f"{theirs!r}, this run has sim.{field}={ours!r}")
@@ -274,7 +275,7 @@ def coach_library(config, path: os.PathLike | None = None):
     file = path / "skills.json" if path.is_dir() else path
     if not file.exists():
         raise ArtifactError(f"--library {path}: no skills.json there")
-    key, ours, theirs = library_table_mismatch(config, file.parent)
+    key, ours, theirs = library_table_mismatch(config.sim, file.parent)
     if key is not None:
         raise ArtifactError(
             f"--library {path}: discovered with sim.{key}={theirs!r} but this study has "

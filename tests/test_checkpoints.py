@@ -132,3 +132,20 @@ def test_a_damaged_checkpoint_is_named_and_the_one_before_resumes(tmp_path):
     damage(tmp_path / "one")
     with pytest.raises(CheckpointError, match=r"checkpoint .*one cannot be read"):
         load_pytree(tmp_path / "one", like)
+
+
+@pytest.mark.skipif(not SKILLS.exists(), reason="no shipped skill library yet")
+def test_a_library_of_another_table_is_refused_or_passed_over_by_field(tmp_path):
+    import shutil
+
+    config = config_lib.get_config("quick", ["sim.table.width=1.2"])  # not the shipped table
+    assert artifacts.library_table_mismatch(config.sim) == ("table.width", 1.2, 0.72)
+    assert artifacts.library_table_mismatch(config_lib.get_config("quick").sim)[0] is None
+    folder = tmp_path / "lib"
+    shutil.copytree(SKILLS.parent, folder)
+    with pytest.raises(artifacts.ArtifactError, match=r"--library .* discovered with "
+                       r"sim.table.width=0.72 but this study has sim.table.width=1.2"):
+        artifacts.coach_library(config, folder)
+    lib, source = artifacts.find_library(config)  # the shipped one does not fit: synthetic
+    assert "synthetic" in source and "sim.table.width=0.72" in source
+    assert lib.num_skills == config.teach.library.num_synthetic

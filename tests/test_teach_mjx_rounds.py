@@ -35,7 +35,7 @@ def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx():
     n = serve.shape[0]
     # the shipped skills, executed without noise from the learner's contact point (one call)
     shipped = ((SKILLS / "skills.json").exists()
-               and artifacts.library_table_mismatch(config)[0] is None)
+               and artifacts.library_table_mismatch(config.sim)[0] is None)
     if shipped:
         library = library_lib.load_json(SKILLS / "skills.json")
         spec = analytic_lib.table_spec(from_json((SKILLS / "config.json").read_text()).sim)
