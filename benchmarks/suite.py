@@ -277,6 +277,13 @@ def scaling_line(rows, cls):
 
 # --------------------------------------------------------------------------------- the suite
 
+# the PPO loop's share of the raw env (ppo_share, and the same on MuJoCo Warp)
+_PPO_SHARE_GPU = ("--preset", "paper", "--num-envs", "4096", "--minibatches", "16", "--steps",
+                  "1048576", "--eval-serves", "64", "--skip", "brax")
+_PPO_SHARE_TARGET = "the training loop ≥ 70 % of the raw env's env steps/s at the same batch"
+_PPO_SHARE_LIMITS = ("the 4 epochs × 16 minibatches of SGD (64 sequential optimiser steps), GAE "
+                     "and the policy's forward passes in the rollout")
+
 SUITE: tuple[Benchmark, ...] = (
     Benchmark(
         "sim_throughput", "simulator: physics steps/s", "benchmarks/sim_throughput.py",
@@ -321,24 +328,14 @@ SUITE: tuple[Benchmark, ...] = (
         "benchmarks/expert_vs_brax.py",
         {"cpu": ("--preset", "paper", "--num-envs", "256", "--minibatches", "16", "--steps",
                  "49152", "--updates-per-chunk", "2", "--eval-serves", "16", "--skip", "brax"),
-         "gpu": ("--preset", "paper", "--num-envs", "4096", "--minibatches", "16", "--steps",
-                 "1048576", "--eval-serves", "64", "--skip", "brax")},
-        {"cpu": 600, "gpu": 150},
-        "the training loop ≥ 70 % of the raw env's env steps/s at the same batch",
-        ppo_share_line,
-        limits="the 4 epochs × 16 minibatches of SGD (64 sequential optimiser steps), GAE and "
-               "the policy's forward passes in the rollout"),
+         "gpu": _PPO_SHARE_GPU},
+        {"cpu": 600, "gpu": 150}, _PPO_SHARE_TARGET, ppo_share_line, limits=_PPO_SHARE_LIMITS),
     Benchmark(
         "ppo_share_warp", "expert: the PPO loop against the raw ATACOM env, paper sizes, "
         "8 updates, on MuJoCo Warp (sim.physics.impl=warp)", "benchmarks/expert_vs_brax.py",
-        {"gpu": ("--preset", "paper", "--num-envs", "4096", "--minibatches", "16", "--steps",
-                 "1048576", "--eval-serves", "64", "--skip", "brax", "--set",
-                 "sim.physics.impl=warp", "--set", "sim.physics.warp_worlds=16384")},
-        {"gpu": 200},
-        "the training loop ≥ 70 % of the raw env's env steps/s at the same batch",
-        ppo_share_line,
-        limits="the 4 epochs × 16 minibatches of SGD (64 sequential optimiser steps), GAE and "
-               "the policy's forward passes in the rollout"),
+        {"gpu": (*_PPO_SHARE_GPU, "--set", "sim.physics.impl=warp", "--set",
+                 "sim.physics.warp_worlds=16384")},
+        {"gpu": 200}, _PPO_SHARE_TARGET, ppo_share_line, limits=_PPO_SHARE_LIMITS),
     Benchmark(
         "expert_vs_brax", "expert: ours + ATACOM against brax PPO, same envs and step budget",
         "benchmarks/expert_vs_brax.py",
