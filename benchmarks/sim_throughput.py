@@ -279,6 +279,9 @@ def main():
     threads = max(1, args.threads)
     cpu_batch = args.cpu_batch or 64 * threads
     bandwidth = memory_bandwidth()
+    # --kernels alone: the traces go to a folder removed at the end (a trace per batch is large)
+    scratch = tempfile.TemporaryDirectory(prefix="sim-trace-") if args.kernels else None
+    traces = args.profile or (scratch.name if scratch else None)
     rows, cpu = [], None
     for impl in _impls(args.impls):
         config = get_config(args.preset, [*args.overrides, f"sim.physics.impl={impl}",
@@ -305,10 +308,7 @@ def main():
             **cost,
         }
         for batch in batches:
-            prof = None
-            if args.profile or args.kernels:
-                prof = str(pathlib.Path(args.profile or tempfile.mkdtemp(prefix="sim-trace-"))
-                           / f"{impl}_batch{batch}")
+            prof = None if traces is None else str(pathlib.Path(traces) / f"{impl}_batch{batch}")
             r = mjx_throughput(env, one, batch, args.steps, args.repeats, prof)
             bound = bandwidth / cost["bytes_per_physics_step"] if cost else None
             row = {"device": _device(), "impl": impl, "batch": batch, **r,
@@ -331,6 +331,8 @@ def main():
                     print(f"      {k['kernels_per_physics_step']:.0f} kernels/physics step, "
                           f"busy {k['device_busy_fraction']:.0%}, "
                           f"{k['kernel_us_per_physics_step']:.1f} us/physics step: {top}")
+    if scratch is not None:
+        scratch.cleanup()
     if args.out:
         out = pathlib.Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
