@@ -31,7 +31,7 @@ CHUNK_ROWS = 20_000  # rows parsed at a time: a large file costs memory by the c
 READ_ERRORS = (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError)
 
 
-def csv_error(path, error: Exception, columns=()) -> DataError:
+def csv_error(path, error: Exception, columns) -> DataError:
     """The one-line DataError for what pandas raised reading ``path`` (one of
     :data:`READ_ERRORS`); ``columns``: the header an empty file should have had."""
     if isinstance(error, pd.errors.EmptyDataError):
