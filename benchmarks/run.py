@@ -3,7 +3,8 @@
 Each benchmark runs as its own process, killed at its declared time limit. Each run appends
 one record to ``<results>/<benchmark>.jsonl``: the benchmark, the device class and the device,
 the git commit and whether the tree had uncommitted changes, the library versions, the UTC
-date, the command, its status (``ok``, ``timeout``, ``failed``) and the script's rows. Then
+date, the command, its status (``ok``, ``timeout``, ``failed``) and the script's rows (a run
+that did not finish keeps the rows its script wrote before it stopped). Then
 ``python benchmarks/report.py`` rewrites ``BENCHMARKS.md`` from the rows.
 
     python benchmarks/run.py --suite cpu                      # every CPU benchmark
@@ -99,6 +100,15 @@ def checkout(ref: str | None):
                            check=False, capture_output=True)
 
 
+def _rows_file(out: pathlib.Path):
+    """What a script wrote to ``--out``, or None; a script that writes its rows as it goes
+    leaves the finished ones there when it is stopped at its limit or fails later."""
+    try:
+        return json.loads(out.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
 def run_one(bench: suite_lib.Benchmark, cls: str, tree: pathlib.Path) -> dict:
     """Run one benchmark in ``tree``; -> the record's run fields (status, seconds, rows)."""
     command = bench.command(cls)
@@ -114,7 +124,7 @@ def run_one(bench: suite_lib.Benchmark, cls: str, tree: pathlib.Path) -> dict:
         except subprocess.TimeoutExpired:
             status = f"timeout ({bench.limit_s[cls]} s)"
         seconds = time.perf_counter() - t0
-        data = json.loads(out.read_text()) if status == "ok" and out.exists() else None
+        data = _rows_file(out)
     if status == "ok" and data is None:
         status = "failed (no rows written)"
     rows = data if isinstance(data, list) else (data or {}).get("rows", [])

@@ -318,6 +318,8 @@ def main():
                    "roofline_fraction": r["physics_steps_per_s"] / bound if bound else None,
                    **setup}
             rows.append(row)
+            if args.out:  # after each batch, so a run stopped at its limit keeps its rows
+                _write(pathlib.Path(args.out), rows)
             if args.json:
                 print(json.dumps(row), flush=True)
             else:
@@ -334,11 +336,17 @@ def main():
     if scratch is not None:
         scratch.cleanup()
     if args.out:
-        out = pathlib.Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        best = max(rows, key=lambda r: r["physics_steps_per_s"]) if rows else None
-        out.write_text(json.dumps({"benchmark": "sim_throughput", "rows": rows, "best": best},
-                                  indent=2) + "\n")
+        _write(pathlib.Path(args.out), rows)
+
+
+def _write(out: pathlib.Path, rows: list[dict]):
+    """The rows so far and the best of them, replacing ``out`` whole (never half-written)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    best = max(rows, key=lambda r: r["physics_steps_per_s"]) if rows else None
+    part = out.with_name(out.name + ".part")
+    part.write_text(json.dumps({"benchmark": "sim_throughput", "rows": rows, "best": best},
+                               indent=2) + "\n")
+    part.replace(out)
 
 
 if __name__ == "__main__":

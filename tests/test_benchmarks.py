@@ -143,10 +143,17 @@ def test_a_run_appends_one_record_with_its_rows(tmp_path):
     assert suite.loaders_line(fields["rows"], "cpu").ours.startswith("sessions")
 
 
-def test_a_run_past_its_limit_is_kept_as_a_timeout():
-    sleeper = suite.Benchmark("sleep", "t", "-c", {"cpu": ("import time; time.sleep(60)",)},
-                              {"cpu": 1}, "", suite.loaders_line)
+def test_a_run_past_its_limit_is_kept_as_a_timeout_with_the_rows_it_wrote():
+    # the script writes one finished row to --out, then runs past its limit
+    code = ("import json, pathlib, sys, time; out = sys.argv[sys.argv.index('--out') + 1]; "
+            "pathlib.Path(out).write_text(json.dumps({'rows': [{'batch': 7}]})); time.sleep(60)")
+    sleeper = suite.Benchmark("sleep", "t", "-c", {"cpu": (code,)}, {"cpu": 5}, "",
+                              suite.loaders_line)
     fields = run.run_one(sleeper, "cpu", ROOT)
+    assert fields["status"] == "timeout (5 s)" and fields["rows"] == [{"batch": 7}]
+    silent = suite.Benchmark("sleep", "t", "-c", {"cpu": ("import time; time.sleep(60)",)},
+                             {"cpu": 1}, "", suite.loaders_line)
+    fields = run.run_one(silent, "cpu", ROOT)
     assert fields["status"] == "timeout (1 s)" and fields["rows"] == []
 
 
