@@ -64,6 +64,8 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from suite import write_rows  # noqa: E402  (beside this script)
+
 from mjxcoach.config import get_config  # noqa: E402
 from mjxcoach.sim import AirHockeyEnv, mjcf, serves  # noqa: E402
 from mjxcoach.sim.env import shared_warp_leaves  # noqa: E402
@@ -319,7 +321,7 @@ def main():
                    **setup}
             rows.append(row)
             if args.out:  # after each batch, so a run stopped at its limit keeps its rows
-                _write(pathlib.Path(args.out), rows)
+                _write(args.out, rows)
             if args.json:
                 print(json.dumps(row), flush=True)
             else:
@@ -336,17 +338,12 @@ def main():
     if scratch is not None:
         scratch.cleanup()
     if args.out:
-        _write(pathlib.Path(args.out), rows)
+        _write(args.out, rows)
 
 
-def _write(out: pathlib.Path, rows: list[dict]):
-    """The rows so far and the best of them, replacing ``out`` whole (never half-written)."""
-    out.parent.mkdir(parents=True, exist_ok=True)
+def _write(out: str, rows: list[dict]):
     best = max(rows, key=lambda r: r["physics_steps_per_s"]) if rows else None
-    part = out.with_name(out.name + ".part")
-    part.write_text(json.dumps({"benchmark": "sim_throughput", "rows": rows, "best": best},
-                               indent=2) + "\n")
-    part.replace(out)
+    write_rows(out, {"benchmark": "sim_throughput", "rows": rows, "best": best})
 
 
 if __name__ == "__main__":

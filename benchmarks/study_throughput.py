@@ -47,6 +47,8 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
+from suite import write_rows  # noqa: E402  (beside this script)
+
 from mjxcoach.config import get_config  # noqa: E402
 from mjxcoach.sim import analytic  # noqa: E402
 from mjxcoach.skills.library import synthetic_library  # noqa: E402
@@ -360,6 +362,9 @@ def main(argv=None):
         rows.append(row)
         if args.json:
             print(json.dumps(row), flush=True)
+        if args.out:  # after each row, so a run stopped at its limit keeps the finished ones
+            write_rows(args.out, {"date": str(datetime.date.today()),
+                                  "device": device.device_kind, "rows": rows})
 
     sim = study.make_study(config, library, protocol)
     for r in args.replications:
@@ -467,10 +472,6 @@ def main(argv=None):
                   f"learner theories in {r['seconds']:.2f} s after a {r['compile_s']:.1f} s "
                   f"compile ({numpy_s / r['seconds']:.3g}x the NumPy loop's "
                   f"{numpy_s:.3g} s, extrapolated)")
-    if args.out:
-        pathlib.Path(args.out).write_text(json.dumps(
-            {"date": str(datetime.date.today()), "device": device.device_kind, "rows": rows},
-            indent=2))
     return rows
 
 

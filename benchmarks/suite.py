@@ -13,10 +13,24 @@ ratios and the figures that are not times, and a target that is a time is not ju
 from __future__ import annotations
 
 import dataclasses
+import json
+import pathlib
 from collections.abc import Callable, Mapping, Sequence
 
 CLASSES = ("cpu", "gpu", "multi")
 TOLERANCE = 0.01  # rl.constraints.tolerance: a violation above it counts
+
+
+def write_rows(out: str | pathlib.Path, payload: dict):
+    """Write a script's ``--out`` JSON whole (through a temporary file, never half-written).
+
+    A script that calls this after each row leaves its finished rows behind when
+    ``benchmarks/run.py`` stops it at its limit."""
+    out = pathlib.Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    part = out.with_name(out.name + ".part")
+    part.write_text(json.dumps(payload, indent=2) + "\n")
+    part.replace(out)
 
 
 @dataclasses.dataclass(frozen=True)
