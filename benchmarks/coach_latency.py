@@ -21,6 +21,8 @@ import tempfile
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+from suite import write_rows  # noqa: E402  (beside this script)
+
 from mjxcoach.teach.coach import driver  # noqa: E402
 
 SETTINGS = ["teach.coach.rest_between_stages_s=0.0", "teach.coach.rest_in_training_s=0.0",
@@ -83,7 +85,7 @@ def main(argv=None):
            "cursor_ms_p95": round(float(np.percentile(cur, 95)), 1)}
     print(json.dumps(row, indent=2))
     if args.out:
-        pathlib.Path(args.out).write_text(json.dumps({"rows": [row]}, indent=2))
+        write_rows(args.out, {"rows": [row]})
     return row
 
 

@@ -22,12 +22,12 @@ import argparse
 import datetime
 import json
 import os
-import pathlib
 import sys
 import tempfile
 import time
 
 import jax
+from suite import write_rows  # beside this script
 
 from mjxcoach import config as config_lib
 from mjxcoach.io.rundir import open_run_dir
@@ -155,10 +155,7 @@ def main(argv=None) -> int:
         if args.json:
             print(json.dumps(row), flush=True)
         if args.out:
-            out = pathlib.Path(args.out)
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(json.dumps({"benchmark": "expert_vs_brax", "rows": rows}, indent=2)
-                           + "\n")
+            write_rows(args.out, {"benchmark": "expert_vs_brax", "rows": rows})
 
     if "raw" not in args.skip:
         base = AirHockeyEnv(config.sim)

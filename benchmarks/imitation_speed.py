@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import pathlib
 import platform
 import sys
 import time
@@ -38,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.special import logsumexp as np_logsumexp
+from suite import write_rows  # beside this script
 
 from mjxcoach import config as config_lib
 from mjxcoach.imitation import evaluate as E
@@ -341,10 +341,7 @@ def main(argv=None):
         if args.json:
             print(json.dumps(json_safe(r)))
     if args.out:
-        out = pathlib.Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(json_safe({"benchmark": "imitation_speed", "rows": rows}),
-                                  indent=2) + "\n")
+        write_rows(args.out, json_safe({"benchmark": "imitation_speed", "rows": rows}))
     if not args.json:
         print(f"{'side':<36} {'seconds':>9}  notes")
         for r in rows:

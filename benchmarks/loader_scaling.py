@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 import pandas as pd
+from suite import write_rows  # beside this script
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 KINDS = ("sessions", "rounds", "questionnaires")
@@ -170,9 +171,9 @@ def main(argv=None):
                     print(json.dumps(row), flush=True)
                 path.unlink()
     if args.out:
-        pathlib.Path(args.out).write_text(json.dumps(
-            {"date": str(datetime.date.today()), "machine": platform.processor() or
-             platform.machine(), "cpus": __import__("os").cpu_count(), "rows": rows}, indent=2))
+        write_rows(args.out, {"date": str(datetime.date.today()), "machine":
+                              platform.processor() or platform.machine(),
+                              "cpus": __import__("os").cpu_count(), "rows": rows})
     return rows
 
 

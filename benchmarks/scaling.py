@@ -30,6 +30,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from suite import write_rows  # noqa: E402
+
 from mjxcoach import sharding  # noqa: E402
 from mjxcoach.config import get_config  # noqa: E402
 
@@ -138,8 +140,7 @@ def main():
                   f"{name:>6} {n:>2} devices: {rate:>14,.0f} {unit[name]}  "
                   f"efficiency {row['efficiency']:.0%}", flush=True)
     if args.out:
-        pathlib.Path(args.out).write_text(json.dumps({"benchmark": "scaling", "rows": rows},
-                                                     indent=2) + "\n")
+        write_rows(args.out, {"benchmark": "scaling", "rows": rows})
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ import sys
 import tempfile
 import time
 
+from suite import write_rows  # beside this script
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
@@ -77,7 +79,7 @@ def main(argv=None):
     if args.json:
         print(json.dumps(row))
     if args.out:
-        pathlib.Path(args.out).write_text(json.dumps({"rows": [row]}, indent=2))
+        write_rows(args.out, {"rows": [row]})
     return row
 
 
