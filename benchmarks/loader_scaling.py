@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import os
 import pathlib
 import platform
 import subprocess
@@ -173,7 +174,7 @@ def main(argv=None):
     if args.out:
         write_rows(args.out, {"date": str(datetime.date.today()), "machine":
                               platform.processor() or platform.machine(),
-                              "cpus": __import__("os").cpu_count(), "rows": rows})
+                              "cpus": os.cpu_count(), "rows": rows})
     return rows
 
 

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 
+import jax
 import pytest
 
 from mjxcoach import sharding
@@ -75,7 +76,7 @@ def test_ppo_sharded_over_4_devices_equals_one_device():
 
 def test_mesh_and_divisibility_errors_name_the_field():
     mesh = sharding.make_mesh()
-    assert mesh.devices.size == len(__import__("jax").devices())
+    assert mesh.devices.size == len(jax.devices())
     with pytest.raises(ConfigError, match="devices=99"):
         sharding.make_mesh(99)
     sharding.check_divisible(8 * mesh.devices.size, mesh, "rl.ppo.num_envs")
