@@ -186,8 +186,9 @@ def main(argv=None):
     with checkout(args.ref) as tree:
         commit, dirty = git_state(tree, args.commit)
         for bench in chosen:
+            # whole seconds gone, so a benchmark whose limit is the call's own still fits
             remaining = (None if args.time_limit is None
-                         else args.time_limit - (time.perf_counter() - start))
+                         else args.time_limit - int(time.perf_counter() - start))
             if remaining is not None and bench.limit_s[cls] > remaining:
                 left.append(bench.name)
                 continue
