@@ -1,9 +1,10 @@
 """Write ``BENCHMARKS.md`` from the kept rows (``benchmarks/results/<benchmark>.jsonl``).
 
 One table of the latest finished run per benchmark and device, the target and whether it is
-met, then what bounds each target not met, how to reproduce every line, and the latest runs
-that did not finish; and the short table between the README's ``benchmarks`` markers. Both
-are this script's output only: edit the suite or the rows, never the text.
+met, then what bounds each target not met, the profiles the rows hold (the simulator's kernels
+per implementation and batch), how to reproduce every line, and the latest runs that did not
+finish; and the short table between the README's ``benchmarks`` markers. Both are this
+script's output only: edit the suite or the rows, never the text.
 
     python benchmarks/report.py            # rewrite BENCHMARKS.md and the README's table
     python benchmarks/report.py --check    # exit 1 where either is not what it writes
@@ -106,6 +107,11 @@ def with_short_table(readme: str, records: list[dict]) -> str:
     return head + BEGIN + "\n" + render_short(records) + "\n" + END + rest.split(END, 1)[1]
 
 
+def _profile(r: dict) -> list[str]:
+    bench = suite_lib.BY_NAME[r["benchmark"]]
+    return bench.profile(r["rows"], r["suite"]) if bench.profile else []
+
+
 def render(records: list[dict]) -> str:
     done, unfinished = latest(records)
     keys = _ordered(done)
@@ -121,12 +127,20 @@ def render(records: list[dict]) -> str:
         out.append(f"| {bench.title} | {r['device']} | {_cell(line.ours)} | "
                    f"{_cell(line.competitor)} | {_cell(line.ratio)} | {_cell(bench.target)} | "
                    f"{_met(line.met)} | {_run_words(r)} |")
+    profiles = {key: done[key] for key in keys if _profile(done[key])}
     out += ["", "## What bounds the targets not met", ""]
     for bench, r in missed:
+        seen = " (its kernel profile is under Profiles)" if (bench.name, r["device"]) in profiles \
+            else ""
         out.append(f"* **{bench.title}** ({r['device']}): "
-                   + (bench.limits or "not yet explained") + ".")
+                   + (bench.limits or "not yet explained") + seen + ".")
     if not missed:
         out.append("Every judged target is met.")
+    if profiles:
+        out += ["", "## Profiles"]
+        for key, r in profiles.items():
+            out += ["", f"**{suite_lib.BY_NAME[key[0]].title}** ({r['device']}, "
+                    f"{_run_words(r)}):", "", *_profile(r)]
     out += ["", "## Reproduce", "",
             "| benchmark | suite | command (what `run.py` runs) | time limit |",
             "|---|---|---|---|"]

@@ -39,7 +39,9 @@ the measured rate over that bound.
 ``--profile DIR`` when given) and adds what the device did to the row: the kernels launched per
 physics step, the fraction of the traced time some kernel ran (``device_busy_fraction``: low
 means launch or host bound), the kernel time per physics step and the kernels that took the most
-of it. Across batches these say where throughput goes (which kernels grow faster than the batch).
+of it. Across batches these say where throughput goes (which kernels grow faster than the batch);
+``benchmarks/report.py`` shows them as the run's table under Profiles in ``BENCHMARKS.md``,
+with the kernel time per world-step (per physics step of one env), flat where the work scales.
 """
 
 from __future__ import annotations

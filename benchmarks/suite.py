@@ -53,6 +53,8 @@ class Benchmark:
     target: str
     line: Callable[[list[dict], str], Line]  # (rows, device class) -> the report's line
     limits: str = ""  # what bounds the figure where the target is missed
+    # (rows, device class) -> the report's profile table of a run, [] where its rows hold none
+    profile: Callable[[list[dict], str], list[str]] | None = None
 
     def command(self, cls: str) -> list[str]:
         return ["python", self.script, *self.args[cls]]
@@ -113,6 +115,29 @@ def sim_line(rows, cls):
                 f"{roof}",
                 f"C MuJoCo, {threads} threads: {si(best['cpu_mujoco_physics_steps_per_s'])} /s",
                 f"**{ratio:.1f}×**", rate >= 50e6 and ratio >= 15)
+
+
+def sim_profile(rows, cls):
+    """The kernel profile of a ``--kernels`` run, a row per implementation and batch: where the
+    device's time goes as the batch grows. Kernel time per world-step (kernel time per batched
+    physics step over the batch) stays flat while the work scales with the batch; where it
+    grows, the top kernels say which work stopped scaling. [] where no row has a profile."""
+    profiled = [r for r in rows if r.get("kernels")]
+    if cls == "cpu" or not profiled:
+        return []
+    out = ["| impl | batch | physics steps/s | of roofline | bytes / world-step | "
+           "kernels / physics step | device busy | kernel ns / world-step | top kernels |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(profiled, key=lambda r: (r.get("impl", "jax"), r["batch"])):
+        k = r["kernels"]
+        roof = f"{r['roofline_fraction']:.0%}" if r.get("roofline_fraction") else ""
+        nbytes = f"{si(r['bytes_per_physics_step'])}B" if r.get("bytes_per_physics_step") else ""
+        top = ", ".join(f"`{t['name'][:40]}` {t['share']:.0%}" for t in k["top"][:3])
+        out.append(f"| {r.get('impl', 'jax')} | {r['batch']:,} | {si(r['physics_steps_per_s'])} "
+                   f"| {roof} | {nbytes} | {k['kernels_per_physics_step']:.0f} | "
+                   f"{k['device_busy_fraction']:.0%} | "
+                   f"{1e3 * k['kernel_us_per_physics_step'] / r['batch']:.3g} | {top} |")
+    return out
 
 
 def _numpy_seconds_per_study(rows):
@@ -305,7 +330,7 @@ SUITE: tuple[Benchmark, ...] = (
          "gpu": ("--impls", "jax,warp", "--batches", "4096,65536,262144,1048576", "--kernels")},
         {"cpu": 300, "gpu": 400},
         "≥ 50 M physics steps/s at the best batch and ≥ 15× C MuJoCo on all the host's "
-        "threads, on one GPU", sim_line),
+        "threads, on one GPU", sim_line, profile=sim_profile),
     Benchmark(
         "study_throughput", "study: analytic rounds, replications of the 28-participant study",
         "benchmarks/study_throughput.py",

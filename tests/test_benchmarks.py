@@ -101,6 +101,33 @@ def test_kernel_summary_is_what_the_device_streams_ran(tmp_path):
     assert a["calls_per_physics_step"] == 1 and a["us_per_call"] == pytest.approx(1.5)
 
 
+def test_the_kernel_profile_is_per_world_step_and_shown_under_profiles():
+    def row(impl, batch, kernel_us, rate):
+        return {"impl": impl, "batch": batch, "physics_steps_per_s": rate,
+                "env_steps_per_s": rate / 10, "compile_s": 1.0, "cpu_threads": 16,
+                "cpu_mujoco_physics_steps_per_s": 4e6, "ratio_vs_cpu_mujoco": rate / 4e6,
+                "roofline_fraction": 0.2, "bytes_per_physics_step": 24e3,
+                "kernels": {"kernels_per_physics_step": 30.0, "device_busy_fraction": 0.9,
+                            "kernel_us_per_physics_step": kernel_us,
+                            "top": [{"name": "fusion_1", "share": 0.5}]}}
+    # 4,096 worlds in 100 us a step: 24.4 ns a world-step; 65,536 in 3,276.8 us: 50 ns
+    rows = [row("jax", 65536, 3276.8, 30e6), row("jax", 4096, 100.0, 20e6),
+            dict(row("warp", 4096, 50.0, 40e6), kernels=None)]
+    table = suite.sim_profile(rows, "gpu")
+    assert len(table) == 4  # header, rule, the two profiled rows in batch order
+    assert "| jax | 4,096 | 20 M | 20% | 24kB | 30 | 90% | 24.4 | `fusion_1` 50% |" == table[2]
+    assert table[3].startswith("| jax | 65,536 | 30 M |") and "| 50 |" in table[3]
+    assert suite.sim_profile(rows, "cpu") == [] and suite.sim_profile(rows[2:], "gpu") == []
+    record = {"benchmark": "sim_throughput", "suite": "gpu", "device": "card", "commit": "c",
+              "dirty": False, "date": "2026-01-01", "command": "x", "status": "ok",
+              "rows": rows}
+    text = report.render([record])  # 40 M < 50 M: not met, so the bound names the profile
+    assert "(card): not yet explained (its kernel profile is under Profiles)." in text
+    profiles = text.split("## Profiles", 1)[1]
+    assert table[2] in profiles and table[3] in profiles
+    assert "## Profiles" not in report.render([dict(record, rows=rows[2:])])
+
+
 def test_latest_finished_run_wins_and_a_later_failure_is_listed():
     base = {"benchmark": "loaders", "suite": "cpu", "device": "cpu, 2 threads", "commit": "a",
             "dirty": False, "command": "x", "rows": []}
