@@ -127,20 +127,20 @@ def render(records: list[dict]) -> str:
         out.append(f"| {bench.title} | {r['device']} | {_cell(line.ours)} | "
                    f"{_cell(line.competitor)} | {_cell(line.ratio)} | {_cell(bench.target)} | "
                    f"{_met(line.met)} | {_run_words(r)} |")
-    profiles = {key: done[key] for key in keys if _profile(done[key])}
+    profiles = {key: lines for key in keys if (lines := _profile(done[key]))}
     out += ["", "## What bounds the targets not met", ""]
     for bench, r in missed:
-        seen = " (its kernel profile is under Profiles)" if (bench.name, r["device"]) in profiles \
-            else ""
+        seen = (" (its kernel profile is under Profiles)"
+                if (bench.name, r["device"]) in profiles else "")
         out.append(f"* **{bench.title}** ({r['device']}): "
                    + (bench.limits or "not yet explained") + seen + ".")
     if not missed:
         out.append("Every judged target is met.")
     if profiles:
         out += ["", "## Profiles"]
-        for key, r in profiles.items():
-            out += ["", f"**{suite_lib.BY_NAME[key[0]].title}** ({r['device']}, "
-                    f"{_run_words(r)}):", "", *_profile(r)]
+        for key, lines in profiles.items():
+            out += ["", f"**{suite_lib.BY_NAME[key[0]].title}** ({key[1]}, "
+                    f"{_run_words(done[key])}):", "", *lines]
     out += ["", "## Reproduce", "",
             "| benchmark | suite | command (what `run.py` runs) | time limit |",
             "|---|---|---|---|"]

@@ -207,7 +207,7 @@ def test_time_limit_leaves_what_does_not_fit(capsys):
 def test_time_limit_runs_a_benchmark_whose_limit_is_the_calls(tmp_path, monkeypatch):
     monkeypatch.setattr(run, "run_one", lambda bench, cls, tree: {"status": "ok", "seconds": 0.0,
                                                                   "rows": []})
-    limit = next(b for b in suite.SUITE if b.name == "sim_throughput").limit_s["cpu"]
+    limit = suite.BY_NAME["sim_throughput"].limit_s["cpu"]
     records = run.main(["--suite", "cpu", "--only", "loaders,sim_throughput", "--time-limit",
                         str(limit), "--results", str(tmp_path)])
     assert [r["benchmark"] for r in records] == ["sim_throughput"]  # loaders' limit is longer
