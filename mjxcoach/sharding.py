@@ -102,13 +102,21 @@ def device_memory_bytes() -> int | None:
         return None
 
 
-def check_batch_fits(one_state: Any, batch: int, field: str, devices: int = 1) -> None:
+def check_batch_fits(one_state: Any, batch: int, field: str, devices: int = 1,
+                     shared: Any = None) -> None:
     """Refuse a batch whose states alone (``one_state``: a pytree of arrays or shape structs
     for one element, e.g. ``jax.eval_shape(env.reset, key)``) exceed the devices' memory: a
-    lower bound of what the run needs, checked before anything is allocated."""
-    per = sum(int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize
-              for x in jax.tree.leaves(one_state))
-    need, have = per * int(batch), device_memory_bytes()
+    lower bound of what the run needs, checked before anything is allocated. ``shared``: a
+    pytree of bools shaped like ``one_state``, True at leaves the whole batch holds once (e.g.
+    ``mjxcoach.sim.env.shared_warp_leaves``)."""
+    def nbytes(x):
+        return int(np.prod(x.shape)) * np.dtype(x.dtype).itemsize
+
+    leaves = jax.tree.leaves(one_state)
+    once = jax.tree.leaves(shared) if shared is not None else [False] * len(leaves)
+    per = sum(nbytes(x) for x, s in zip(leaves, once, strict=True) if not s)
+    need = per * int(batch) + sum(nbytes(x) for x, s in zip(leaves, once, strict=True) if s)
+    have = device_memory_bytes()
     if have is not None and need > have * max(int(devices), 1):
         raise ConfigError(
             f"{field}={batch} is invalid: its states alone need {need / 2**30:.1f} GiB "

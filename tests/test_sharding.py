@@ -3,6 +3,7 @@ device count is fixed when JAX starts)."""
 
 import os
 import pathlib
+import re
 import subprocess
 import sys
 import textwrap
@@ -97,3 +98,12 @@ def test_a_batch_beyond_the_machines_memory_is_refused_before_allocating():
     with pytest.raises(ConfigError, match=rf"sim.num_envs={too_many} is invalid: its states "
                        r"alone need .* GiB \(3.9 KiB each\), more than"):
         sharding.check_batch_fits(one, too_many, "sim.num_envs")
+    # a leaf the whole batch holds once (MuJoCo Warp's contact buffer) is not counted per element
+    one["contacts"] = jax.ShapeDtypeStruct((have // 8,), jnp.float32)  # half the memory
+    per = (have // 8 * 4 + 4000) / 1024
+    with pytest.raises(ConfigError, match=re.escape(f"({per:.1f} KiB each)")):
+        sharding.check_batch_fits(one, 2, "sim.num_envs")  # 2 x (half + 4 KB)
+    shared = {"qpos": False, "contacts": True}
+    sharding.check_batch_fits(one, 16, "sim.num_envs", shared=shared)  # half + 64 KB: fits
+    with pytest.raises(ConfigError, match=r"\(3.9 KiB each\)"):
+        sharding.check_batch_fits(one, have // 8000 + 1, "sim.num_envs", shared=shared)

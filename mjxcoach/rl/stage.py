@@ -25,12 +25,12 @@ import jax
 import numpy as np
 
 from mjxcoach import artifacts
-from mjxcoach import sharding as sharding_lib
 from mjxcoach.io.figures import save_figure
 from mjxcoach.io.rundir import atomic_write_text, json_text, read_jsonl
 from mjxcoach.rl import atacom, evaluate, networks, ppo, report
 from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import population as population_lib
+from mjxcoach.sim import env as env_lib
 from mjxcoach.sim.env import FAMILIES, aim_index
 
 SHIPPED = artifacts.shipped(artifacts.EXPERTS_DIR)
@@ -53,8 +53,8 @@ def train_population(config, run, options):
     aims = population_lib.member_aims(config.rl)
     families = tuple(config.rl.population.aims)
     one = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # traced, not allocated
-    sharding_lib.check_batch_fits(one, int(config.rl.ppo.num_envs) * len(aims),
-                                  "rl.ppo.num_envs", options.devices or jax.device_count())
+    env_lib.check_batch(one, int(config.rl.ppo.num_envs) * len(aims), "rl.ppo.num_envs",
+                        train_config.sim, options.devices or jax.device_count())
     print(f"[expert] {len(aims)} experts ({', '.join(families)} x {config.rl.ppo.num_seeds} "
           f"seed(s)), {trainer.num_updates} PPO updates x {trainer.steps_per_update} env steps "
           f"each ({trainer.num_chunks} chunks), rounds spawned "

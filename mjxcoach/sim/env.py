@@ -34,11 +34,13 @@ population of experts is one vmap over ``info["aim"]``. ``info["goal"]`` is the 
 whatever the path (a goal of another family still ends the round, unpaid).
 
 **Physics implementation.** ``sim.physics.impl`` picks MJX's implementation: ``jax`` (pure
-JAX, any device, differentiable) or ``warp`` (MuJoCo Warp's kernels called from JAX; needs
-warp-lang). Both step the same MJCF. Warp keeps one contact buffer for every world of a batched
-call: :func:`warp_sizes` sizes it from the MJCF's contact pairs for ``sim.physics.warp_worlds``
-worlds. Warp data is merged with :func:`where_tree` (``mjx.Data.where``), never leaf by leaf: its
-shared buffers have no batch axis.
+JAX, any device, differentiable), ``warp`` (MuJoCo Warp's kernels called from JAX; needs
+warp-lang) or ``auto`` (the default: ``warp`` on a GPU where warp-lang is installed, else
+``jax``; ``env.impl`` is the one chosen). Both step the same MJCF. Warp keeps one contact
+buffer for every world of a batched call: :func:`warp_sizes` sizes it from the MJCF's contact
+pairs for ``sim.physics.warp_worlds`` worlds (:func:`check_batch` refuses a larger batch).
+Warp data is merged with :func:`where_tree` (``mjx.Data.where``) and indexed with
+:func:`world`, never leaf by leaf: its shared buffers have no batch axis.
 
 A goal that does not touch the coach end wall counts only on the puck's way in: once the struck
 puck has touched that wall it can no longer score (a rebound into a mid-table goal is not a
@@ -57,6 +59,8 @@ from brax.envs.base import Env, State
 from jax import lax
 from mujoco import mjx
 
+from mjxcoach import sharding as sharding_lib
+from mjxcoach.config import ConfigError
 from mjxcoach.sim import analytic, arm, mjcf, rules, serves, tracking
 from mjxcoach.sim import config as sim_config
 
@@ -164,6 +168,28 @@ def shared_warp_leaves(tree):
     return jax.tree.map(mark, tree, is_leaf=lambda node: isinstance(node, mjx.Data))
 
 
+def world(tree, i):
+    """World ``i`` of a batched pytree (a brax state, a pipeline state): every leaf indexed,
+    except MuJoCo Warp's shared buffers, which have no batch axis and are kept whole."""
+    return jax.tree.map(lambda x, shared: x if shared else x[i], tree, shared_warp_leaves(tree))
+
+
+def check_batch(one_state, batch: int, field: str, sim, devices: int = 1) -> None:
+    """Refuse ``batch`` envs of ``one_state`` (one env's state or its shape structs) stepped in
+    one call over ``devices`` where they cannot run: their states exceed the devices' memory
+    (``mjxcoach.sharding.check_batch_fits``, Warp's shared buffers counted once), or, under
+    MuJoCo Warp, a device would step more worlds than ``sim.physics.warp_worlds`` sized its
+    contact buffer for."""
+    shared = shared_warp_leaves(one_state)
+    sharding_lib.check_batch_fits(one_state, batch, field, devices, shared)
+    worlds = -(-int(batch) // max(int(devices), 1))
+    if any(jax.tree.leaves(shared)) and worlds > int(sim.physics.warp_worlds):
+        raise ConfigError(
+            f"{field}={batch} is invalid under MuJoCo Warp: one call steps {worlds} worlds per "
+            f"device, more than sim.physics.warp_worlds={sim.physics.warp_worlds} (the worlds "
+            f"its contact buffer holds); set sim.physics.warp_worlds to at least {worlds}")
+
+
 def _warp_field(path) -> str:
     names = [getattr(k, "name", None) for k in path]
     return "__".join(n for n in names[names.index("_impl") + 1:] if n) if "_impl" in names else ""
@@ -236,7 +262,7 @@ class AirHockeyEnv(Env):
         self.xml = mjcf.build_mjcf(sim)
         self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
         ph = sim.physics
-        self.impl = str(ph.impl)
+        self.impl = sim_config.resolve_impl(str(ph.impl))
         self.mjx_model = mjx.put_model(self.mj_model, impl=self.impl)
         if self.impl == "warp":
             from mujoco.mjx.third_party.mujoco_warp import OverflowType  # noqa: PLC0415

@@ -15,9 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import save_figure
+from mjxcoach.sim import env as env_lib
 from mjxcoach.sim import render, report, scripted, serves
 from mjxcoach.sim.env import AirHockeyEnv
 
@@ -47,7 +47,7 @@ def make_repel(env: AirHockeyEnv, striker: str):
         out = Outcome(out.finished | new, keep(state.info["goal"], out.goal),
                       keep(state.info["hit"], out.hit), keep(state.info["time"], out.time),
                       keep(state.info["hitting_state"], out.hitting_state))
-        data0 = jax.tree.map(lambda x: x[0], state.pipeline_state)
+        data0 = env_lib.world(state.pipeline_state, 0)
         frame = {"puck": env.puck_state(data0)}
         if env.expert_enabled:
             frame["arm_q"] = env.arm_q(data0)
@@ -76,7 +76,7 @@ def run(config, run, options) -> str:
     n = int(c.num_envs)
     k_serve, k_reset = jax.random.split(jax.random.PRNGKey(int(config.seed)))
     one = jax.eval_shape(env.reset_with_serve, k_reset, jnp.zeros(2))  # traced, not allocated
-    sharding_lib.check_batch_fits(one, n, "sim.num_envs")
+    env_lib.check_batch(one, n, "sim.num_envs", c)
     serve_v = serves.sample_serves(k_serve, n, c)
     state0 = jax.jit(jax.vmap(env.reset_with_serve))(jax.random.split(k_reset, n), serve_v)
     out, frames, env_sps = _repel_all(c, env, striker, state0, run)
@@ -137,7 +137,7 @@ def _table_figure(c, env, state, serve_v, hitting_states, hit, run):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
-    data0 = jax.tree.map(lambda x: np.asarray(x[0]), state.pipeline_state)
+    data0 = jax.device_get(env_lib.world(state.pipeline_state, 0))
     start = np.array([serves.serve_start_x(c), 0.0])
     render.render_state(c, start, arm_q=env.arm_q(data0) if env.expert_enabled else None,
                         hand_xy=env.hand_state(data0)[:2] if env.hand_enabled else None, ax=ax)

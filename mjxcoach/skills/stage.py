@@ -26,6 +26,7 @@ from mjxcoach.io.figures import save_figure
 from mjxcoach.rl import atacom
 from mjxcoach.rl import population as population_lib
 from mjxcoach.sim import AirHockeyEnv, analytic
+from mjxcoach.sim import env as env_lib
 from mjxcoach.skills import collect, discover, report, vqvae
 from mjxcoach.skills.library import FAMILIES, SkillLibrary, save_json, skill_paths
 
@@ -84,13 +85,15 @@ def _collect(config, options, k_serve, k_aim, k_roll):
                   "aim per serve: direct or banked off either side rim, 1.0-1.6 m/s")
     print(f"[skills] rolling out {source}")
     serves = collect.make_serves(config, k_serve)
+    trained = config if members is None else population_lib.trained_config(members, config)
+    env = AirHockeyEnv(trained.sim) if members is None else atacom.build_env(trained)
+    one = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # traced, not allocated
+    env_lib.check_batch(one, serves.shape[0], "skills.collect.n_serves", trained.sim)
     if members is None:
-        env = AirHockeyEnv(config.sim)
         aims = collect.random_aims(k_aim, serves.shape[0])
         repels = collect.make_collect(env, collect.scripted_expert(env))(serves, k_roll, aims)
         families = ()
     else:
-        env = atacom.build_env(population_lib.trained_config(members, config))
         repels = collect.collect_population(env, members[0].network, members, serves, k_roll)
         families = tuple(m.family for m in members)
     return source, jax.device_get(repels), families
