@@ -323,14 +323,25 @@ _PPO_SHARE_TARGET = "the training loop ≥ 70 % of the raw env's env steps/s at 
 _PPO_SHARE_LIMITS = ("the 4 epochs × 16 minibatches of SGD (64 sequential optimiser steps), GAE "
                      "and the policy's forward passes in the rollout")
 
+_SIM_TARGET = ("≥ 50 M physics steps/s at the best batch and ≥ 15× C MuJoCo on all the host's "
+               "threads, on one GPU")
+_SIM_LIMITS = ("Warp: its constraint solver's kernels (line search, JᵀDJ, Cholesky); JAX, past "
+               "65,536 envs: XLA's slice and transpose fusions around the batched Cholesky, "
+               "whose time per world grows with the batch while cuBLAS's stays flat")
+
 SUITE: tuple[Benchmark, ...] = (
     Benchmark(
         "sim_throughput", "simulator: physics steps/s", "benchmarks/sim_throughput.py",
         {"cpu": ("--batches", "32,128,512"),
          "gpu": ("--impls", "jax,warp", "--batches", "4096,65536,262144,1048576", "--kernels")},
-        {"cpu": 300, "gpu": 400},
-        "≥ 50 M physics steps/s at the best batch and ≥ 15× C MuJoCo on all the host's "
-        "threads, on one GPU", sim_line, profile=sim_profile),
+        {"cpu": 300, "gpu": 400}, _SIM_TARGET, sim_line, limits=_SIM_LIMITS,
+        profile=sim_profile),
+    Benchmark(
+        "sim_throughput_large", "simulator: physics steps/s past a million envs, MuJoCo Warp",
+        "benchmarks/sim_throughput.py",
+        {"gpu": ("--impls", "warp", "--batches", "2097152,4194304", "--set",
+                 "sim.physics.warp_worlds=4194304")},
+        {"gpu": 300}, _SIM_TARGET, sim_line, limits=_SIM_LIMITS),
     Benchmark(
         "study_throughput", "study: analytic rounds, replications of the 28-participant study",
         "benchmarks/study_throughput.py",

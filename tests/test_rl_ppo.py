@@ -197,6 +197,12 @@ def test_population_members_train_as_they_would_alone_and_keep_their_aims():
         alone, _ = jax.jit(short.train_chunk)(jax.jit(short.init)(keys[i], jnp.int32(aim)))
         mine = ppo.select(state, i)
         chex.assert_trees_all_close(alone.params, mine.params, rtol=1e-5, atol=1e-6)
+    # members one after another (ppo.map_members sequential, as on MuJoCo Warp): the same chunk
+    inits = [jax.jit(short.init)(k, jnp.int32(a)) for k, a in zip(keys, aims, strict=True)]
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *inits)
+    (seq, seq_m), (par, par_m) = (jax.jit(ppo.map_members(short.train_chunk, s))(stacked)
+                                  for s in (True, False))
+    chex.assert_trees_all_close((seq.params, seq_m), (par.params, par_m), rtol=1e-5, atol=1e-6)
     trainer = ppo.make_trainer(_config(**{"rl.ppo.updates_per_chunk": 60}).rl, AimedPointMass())
     state, _ = ppo.fit(trainer, key, aims=aims, progress=False)
     targets = jnp.linspace(-0.2, 0.2, 9)

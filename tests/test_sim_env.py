@@ -208,7 +208,11 @@ def test_warp_implementation_steps_the_table_as_jax_does(sim, hand_policy):
                                np.asarray(ours.info["hitting_state"]), atol=1e-3)
     # merging (auto-reset, frozen episodes) and loop carries keep Warp's shared contact buffer
     # unbatched, under vmap as the PPO loop and the rollouts use them
-    from mjxcoach.sim.env import batched_together, where_tree
+    from mjxcoach.sim.env import batched_together, where_tree, world
+
+    third = world(theirs, 3)  # one world out of the batch (the sim stage's frames)
+    np.testing.assert_array_equal(np.asarray(third.obs), np.asarray(theirs.obs[3]))
+    assert third.pipeline_state._impl.contact__dist.shape == (warp.naconmax,)
 
     fresh = jax.jit(jax.vmap(warp.reset_with_serve))(keys, jnp.asarray(sv))
     pick = jnp.arange(B) % 2 == 0

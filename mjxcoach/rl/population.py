@@ -30,7 +30,7 @@ import numpy as np
 
 from mjxcoach import config as config_lib
 from mjxcoach.io.rundir import atomic_write_text, json_text
-from mjxcoach.rl import evaluate, networks
+from mjxcoach.rl import evaluate, networks, ppo
 from mjxcoach.sim.env import aim_index
 
 INDEX = "population.json"
@@ -89,11 +89,16 @@ def make_evaluate_population(config, env, network):
     held-out evaluation of every expert in one vmapped, jitted call (``env`` = the expert env
     of ``rl.atacom.build_env``)."""
 
-    def one(expert, aim, serves, key):
-        policy = networks.expert_policy(network, expert)
-        return evaluate.make_evaluate(config, env, policy)(serves, key, aim)
+    warp = config.sim.physics.impl == "warp"  # members in sequence (ppo.map_members)
 
-    return jax.jit(jax.vmap(one, in_axes=(0, 0, None, None)))
+    def evaluate_all(experts, aims, serves, key):
+        def one(expert, aim):
+            policy = networks.expert_policy(network, expert)
+            return evaluate.make_evaluate(config, env, policy)(serves, key, aim)
+
+        return ppo.map_members(one, warp)(experts, aims)
+
+    return jax.jit(evaluate_all)
 
 
 def save(directory: os.PathLike, members: list[Member], evals: list[tuple[dict, dict]],

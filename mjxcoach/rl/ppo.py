@@ -25,7 +25,7 @@ from brax.envs.base import Env, State, Wrapper
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import networks
-from mjxcoach.sim.env import PERSISTENT_INFO, where_tree, with_aim
+from mjxcoach.sim.env import PERSISTENT_INFO, shared_warp_leaves, where_tree, with_aim
 
 
 class Hyper(NamedTuple):
@@ -352,6 +352,16 @@ def expert_of(state: TrainState) -> networks.Expert:
     return networks.Expert(state.params, state.obs_stats)
 
 
+def map_members(fn, sequential: bool = False):
+    """``jax.vmap(fn)`` over the leading (member: seed or population) axis of every argument;
+    ``sequential``: ``lax.map`` of it, the same results one member at a time. MuJoCo Warp's
+    calls from JAX take one batch axis, the envs', so members on Warp run in sequence (each
+    member's state holds its own copy of Warp's shared buffers, sliced out with it)."""
+    if not sequential:
+        return jax.vmap(fn)
+    return lambda *args: jax.lax.map(lambda member: fn(*member), args)
+
+
 def select(tree, i):
     """Member ``i`` of a pytree stacked over seeds or population members (may be traced)."""
     return jax.tree.map(lambda x: x[i], tree)
@@ -392,9 +402,6 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
     if aims is not None:
         num_seeds = len(aims)
     batched = num_seeds > 1 or aims is not None
-    chunk_fn = jax.vmap(trainer.train_chunk) if batched else trainer.train_chunk
-    donate = (0,) if jax.default_backend() != "cpu" else ()
-    chunk = jax.jit(chunk_fn, donate_argnums=donate)
     keys = jax.random.split(key, num_seeds) if batched else key
     if batched:
         # member by member, then stacked: a vmapped init batches the networks' orthogonal
@@ -405,6 +412,10 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
                              *[init(k, a) for k, a in zip(keys, member_aims)])
     else:
         state = jax.jit(trainer.init)(keys)
+    warp = any(jax.tree.leaves(shared_warp_leaves(state.env_state)))
+    chunk_fn = map_members(trainer.train_chunk, warp) if batched else trainer.train_chunk
+    donate = (0,) if jax.default_backend() != "cpu" else ()
+    chunk = jax.jit(chunk_fn, donate_argnums=donate)
     ckpt = Checkpoints(run.sub("checkpoints")) if run is not None else None
     start = 0
     if resume and ckpt is not None and ckpt.latest_step() is not None:

@@ -91,10 +91,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.physics.solver_iterations = 1  # Newton converges in one step on these few rows
     c.physics.ls_iterations = 3  # line-search iterations of the solver
     c.physics.tolerance = 1e-8  # solver early exit (MuJoCo's opt.tolerance)
-    # MJX implementation: "jax" (pure JAX, differentiable, any device), "warp" (MuJoCo Warp's
-    # CUDA kernels called from JAX; the `warp` extra) or "auto": warp on a GPU where warp-lang
-    # is installed (the faster one there), else jax. Same MJCF, same outcomes.
-    c.physics.impl = "auto"
+    # MJX implementation: "jax" (pure JAX, differentiable, any device) or "warp" (MuJoCo Warp's
+    # CUDA kernels called from JAX; the `warp` extra). Same MJCF, same outcomes.
+    c.physics.impl = "jax"
     # Warp only: the most worlds (envs) one batched call steps at once. Warp keeps one contact
     # buffer for all of them: contacts per world (from the MJCF) x this many.
     c.physics.warp_worlds = 65536
@@ -159,7 +158,7 @@ NAMED = {
 }
 
 SPAWNS = ("fixed", "opposite_half")
-IMPLS = ("auto", "jax", "warp")  # sim.physics.impl
+IMPLS = ("jax", "warp")  # sim.physics.impl
 FAMILIES = ("direct", "bank_left", "bank_right")  # bank_left: off the +y rim, the learner's left
 AIMS = ("any",) + FAMILIES
 
@@ -298,14 +297,3 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require(len(c.expert.link_lengths) == 3 and min(c.expert.link_lengths) > 0,
             "sim.expert.link_lengths", c.expert.link_lengths, "must be 3 positive lengths")
     _require_rim_holds(c)
-
-
-def resolve_impl(impl: str) -> str:
-    """The MJX implementation ``sim.physics.impl`` names: ``auto`` is ``warp`` where JAX's
-    default device is a GPU and warp-lang is installed, else ``jax``."""
-    if impl != "auto":
-        return impl
-    import jax  # noqa: PLC0415
-
-    gpu = jax.default_backend() == "gpu"
-    return "warp" if gpu and importlib.util.find_spec("warp") is not None else "jax"

@@ -34,9 +34,8 @@ population of experts is one vmap over ``info["aim"]``. ``info["goal"]`` is the 
 whatever the path (a goal of another family still ends the round, unpaid).
 
 **Physics implementation.** ``sim.physics.impl`` picks MJX's implementation: ``jax`` (pure
-JAX, any device, differentiable), ``warp`` (MuJoCo Warp's kernels called from JAX; needs
-warp-lang) or ``auto`` (the default: ``warp`` on a GPU where warp-lang is installed, else
-``jax``; ``env.impl`` is the one chosen). Both step the same MJCF. Warp keeps one contact
+JAX, any device, differentiable; the default) or ``warp`` (MuJoCo Warp's kernels called from
+JAX; needs warp-lang). Both step the same MJCF. Warp keeps one contact
 buffer for every world of a batched call: :func:`warp_sizes` sizes it from the MJCF's contact
 pairs for ``sim.physics.warp_worlds`` worlds (:func:`check_batch` refuses a larger batch).
 Warp data is merged with :func:`where_tree` (``mjx.Data.where``) and indexed with
@@ -262,7 +261,7 @@ class AirHockeyEnv(Env):
         self.xml = mjcf.build_mjcf(sim)
         self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
         ph = sim.physics
-        self.impl = sim_config.resolve_impl(str(ph.impl))
+        self.impl = str(ph.impl)
         self.mjx_model = mjx.put_model(self.mj_model, impl=self.impl)
         if self.impl == "warp":
             from mujoco.mjx.third_party.mujoco_warp import OverflowType  # noqa: PLC0415
