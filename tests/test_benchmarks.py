@@ -122,7 +122,8 @@ def test_the_kernel_profile_is_per_world_step_and_shown_under_profiles():
               "dirty": False, "date": "2026-01-01", "command": "x", "status": "ok",
               "rows": rows}
     text = report.render([record])  # 40 M < 50 M: not met, so the bound names the profile
-    assert "(card): not yet explained (its kernel profile is under Profiles)." in text
+    limits = suite.BY_NAME["sim_throughput"].limits
+    assert f"(card): {limits} (its kernel profile is under Profiles)." in text
     profiles = text.split("## Profiles", 1)[1]
     assert table[2] in profiles and table[3] in profiles
     assert "## Profiles" not in report.render([dict(record, rows=rows[2:])])
