@@ -8,7 +8,8 @@ family only, with the same reward terms aimed at its own path (``mjxcoach.sim.en
 train on rounds spawned as ``rl.population.spawn`` says (the paper's Fig. 5: anywhere on the
 opposite half) and are evaluated together, vmapped over experts, on the paper's held-out
 serves. Per family the seed with the best training success over its last 5 metrics lines is
-kept.
+kept. On MuJoCo Warp (``sim.physics.impl=warp``), whose calls take one batch axis, the members
+run one after another instead (``mjxcoach.rl.ppo.map_members``).
 
 On disk (``experts/`` of a run, ``mjxcoach/checkpoints/experts/`` shipped)::
 

@@ -386,8 +386,9 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
     ``num_seeds > 1`` trains seeds side by side (vmap); metrics are logged for each seed with a
     ``seed`` field. ``aims`` (a sequence of ints, one per member, overriding ``num_seeds``)
     trains a population: member ``i`` has its own seed and the env aim ``aims[i]``
-    (``mjxcoach.sim.env.with_aim``), all in one vmapped program; its records also carry
-    ``aim``. With ``resume`` (and a checkpoint under ``run.path/checkpoints``) training
+    (``mjxcoach.sim.env.with_aim``), all in one vmapped program (on MuJoCo Warp, one member
+    after another: :func:`map_members`); its records also carry ``aim``. With ``resume`` (and
+    a checkpoint under ``run.path/checkpoints``) training
     continues from the latest chunk and ends where the uninterrupted run ends. Returns the final
     (batched, if num_seeds > 1) TrainState and the list of logged records.
 
