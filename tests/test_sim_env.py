@@ -208,7 +208,14 @@ def test_warp_implementation_steps_the_table_as_jax_does(sim, hand_policy):
                                np.asarray(ours.info["hitting_state"]), atol=1e-3)
     # merging (auto-reset, frozen episodes) and loop carries keep Warp's shared contact buffer
     # unbatched, under vmap as the PPO loop and the rollouts use them
-    from mjxcoach.sim.env import batched_together, where_tree, world
+    from mjxcoach.config import ConfigError
+    from mjxcoach.sim.env import batched_together, check_batch, where_tree, world
+
+    # a stage's batch: up to sim.physics.warp_worlds worlds a call, refused beyond (naming it)
+    one = jax.eval_shape(warp.reset, jax.random.PRNGKey(0))
+    check_batch(one, 2 * B, "sim.num_envs", config, devices=2)
+    with pytest.raises(ConfigError, match=rf"sim.num_envs={B + 1} .* sim.physics.warp_worlds"):
+        check_batch(one, B + 1, "sim.num_envs", config)
 
     third = world(theirs, 3)  # one world out of the batch (the sim stage's frames)
     np.testing.assert_array_equal(np.asarray(third.obs), np.asarray(theirs.obs[3]))

@@ -53,8 +53,10 @@ def train_population(config, run, options):
     aims = population_lib.member_aims(config.rl)
     families = tuple(config.rl.population.aims)
     one = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # traced, not allocated
+    devices = options.devices or jax.device_count()
+    # on Warp the members step one after another: a call steps one member's envs
     env_lib.check_batch(one, int(config.rl.ppo.num_envs) * len(aims), "rl.ppo.num_envs",
-                        train_config.sim, options.devices or jax.device_count())
+                        train_config.sim, devices, -(-int(config.rl.ppo.num_envs) // devices))
     print(f"[expert] {len(aims)} experts ({', '.join(families)} x {config.rl.ppo.num_seeds} "
           f"seed(s)), {trainer.num_updates} PPO updates x {trainer.steps_per_update} env steps "
           f"each ({trainer.num_chunks} chunks), rounds spawned "

@@ -173,19 +173,21 @@ def world(tree, i):
     return jax.tree.map(lambda x, shared: x if shared else x[i], tree, shared_warp_leaves(tree))
 
 
-def check_batch(one_state, batch: int, field: str, sim, devices: int = 1) -> None:
-    """Refuse ``batch`` envs of ``one_state`` (one env's state or its shape structs) stepped in
-    one call over ``devices`` where they cannot run: their states exceed the devices' memory
+def check_batch(one_state, batch: int, field: str, sim, devices: int = 1,
+                worlds: int | None = None) -> None:
+    """Refuse ``batch`` envs of ``one_state`` (one env's state or its shape structs) held over
+    ``devices`` where they cannot run: their states exceed the devices' memory
     (``mjxcoach.sharding.check_batch_fits``, Warp's shared buffers counted once), or, under
-    MuJoCo Warp, a device would step more worlds than ``sim.physics.warp_worlds`` sized its
-    contact buffer for."""
+    MuJoCo Warp, one call would step more ``worlds`` (default: the batch over the devices) than
+    ``sim.physics.warp_worlds`` sized its contact buffer for."""
     shared = shared_warp_leaves(one_state)
     sharding_lib.check_batch_fits(one_state, batch, field, devices, shared)
-    worlds = -(-int(batch) // max(int(devices), 1))
+    if worlds is None:
+        worlds = -(-int(batch) // max(int(devices), 1))
     if any(jax.tree.leaves(shared)) and worlds > int(sim.physics.warp_worlds):
         raise ConfigError(
-            f"{field}={batch} is invalid under MuJoCo Warp: one call steps {worlds} worlds per "
-            f"device, more than sim.physics.warp_worlds={sim.physics.warp_worlds} (the worlds "
+            f"{field}={batch} is invalid under MuJoCo Warp: one call steps {worlds} worlds on "
+            f"a device, more than sim.physics.warp_worlds={sim.physics.warp_worlds} (the worlds "
             f"its contact buffer holds); set sim.physics.warp_worlds to at least {worlds}")
 
 
