@@ -25,7 +25,7 @@ from brax.envs.base import Env, State, Wrapper
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import networks
-from mjxcoach.sim.env import PERSISTENT_INFO, shared_warp_leaves, where_tree, with_aim
+from mjxcoach.sim.env import PERSISTENT_INFO, holds_warp_data, where_tree, with_aim
 
 
 class Hyper(NamedTuple):
@@ -413,7 +413,7 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
                              *[init(k, a) for k, a in zip(keys, member_aims)])
     else:
         state = jax.jit(trainer.init)(keys)
-    warp = any(jax.tree.leaves(shared_warp_leaves(state.env_state)))
+    warp = holds_warp_data(state.env_state)
     chunk_fn = map_members(trainer.train_chunk, warp) if batched else trainer.train_chunk
     donate = (0,) if jax.default_backend() != "cpu" else ()
     chunk = jax.jit(chunk_fn, donate_argnums=donate)

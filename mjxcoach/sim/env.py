@@ -93,7 +93,7 @@ def scan_until(body, carry, length: int, stop, outputs: bool = True):
     episodes costs its longest one, not the time limit. ``outputs=False``: ``body`` returns
     no outputs (None), and is traced once instead of twice (the buffers' shapes need a trace).
     """
-    if any(jax.tree.leaves(shared_warp_leaves(carry))):
+    if holds_warp_data(carry):
         return _frozen_scan(body, carry, length, stop)
     shapes = jax.eval_shape(body, carry, None)[1] if outputs else None
     buffers = jax.tree.map(lambda s: jnp.zeros((length, *s.shape), s.dtype), shapes)
@@ -165,6 +165,11 @@ def shared_warp_leaves(tree):
             lambda path, _: warp and _warp_field(path) in _warp_shared_fields(), node)
 
     return jax.tree.map(mark, tree, is_leaf=lambda node: isinstance(node, mjx.Data))
+
+
+def holds_warp_data(tree) -> bool:
+    """Whether ``tree`` holds MuJoCo Warp data (leaves :func:`shared_warp_leaves` marks)."""
+    return any(jax.tree.leaves(shared_warp_leaves(tree)))
 
 
 def world(tree, i):
