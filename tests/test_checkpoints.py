@@ -48,7 +48,10 @@ def test_shipped_skill_library_loads_back_identically_and_has_every_family(tmp_p
 
 @pytest.mark.skipif(not SKILLS.exists(), reason="no shipped skill library yet")
 def test_every_shipped_skill_executed_by_the_studys_learner_scores():
-    """The analytic round model (the MJX hand mallet: tests/test_teach_mjx_rounds.py)."""
+    """A noise-free player on the learner's hitting line who reads the picture (plays the
+    drawn family from there, at the arrow's speed) scores every shipped skill, in the analytic
+    round model (the MJX hand mallet: tests/test_teach_mjx_rounds.py); copying the arrows as
+    drawn misses some, and the library report lists those."""
     from mjxcoach.sim import analytic
     from mjxcoach.skills import library
 
@@ -59,6 +62,12 @@ def test_every_shipped_skill_executed_by_the_studys_learner_scores():
     outcome = jax.vmap(analytic.round_outcome, (None, 0, 0))(spec, lib.s0[:, 2:],
                                                              executed[:, 2:])
     assert bool(outcome.all()), np.flatnonzero(~np.asarray(outcome))
+    copied = library.learner_hitting_states(spec, lib, copying=1.0)
+    scored = np.asarray(jax.vmap(analytic.round_outcome, (None, 0, 0))(
+        spec, lib.s0[:, 2:], copied[:, 2:]))
+    misses = library.reading_misses(spec, lib)
+    assert misses == {"read": [], "copied": np.flatnonzero(~scored).tolist()}
+    assert misses["copied"], "the shipped arrows all score when copied: the reading is moot"
 
 
 def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path, capsys):

@@ -33,8 +33,10 @@ def test_motor_learner_executes_an_instruction_from_its_own_contact_point(setup)
     params = _one(motor.sample(jax.random.PRNGKey(0), 1))._replace(
         angle_sd=jnp.float32(1e-6), angle_sd_floor=jnp.float32(1e-7),
         speed_sd=jnp.float32(1e-6), speed_sd_floor=jnp.float32(1e-7), bias=jnp.float32(0.0),
-        trust=jnp.float32(1.0), miss=jnp.float32(1e-6))
+        trust=jnp.float32(1.0), miss=jnp.float32(1e-6), copying=jnp.float32(0.0),
+        reading_noise=jnp.float32(1e-7))
     state = motor.init(params, jax.random.PRNGKey(1))
+    # it reads the picture: the drawn family played from its own contact point
     executed = np.asarray(learner_hitting_states(spec, library))
     for k in range(library.num_skills):
         shown = learners.Instruction(jnp.bool_(True), library.s_h[k], library.family[k])

@@ -65,8 +65,10 @@ def test_logged_outcomes_are_the_round_model_of_the_logged_strikes(tiny):
     again = jax.vmap(analytic.round_outcome, (None, 0, 0))(
         spec, jnp.asarray(logs.serve).reshape(-1, 2), jnp.asarray(velocity))
     played = np.asarray(logs.played).ravel()
-    np.testing.assert_array_equal(np.asarray(again)[played],
-                                  np.asarray(logs.outcome).ravel()[played])
+    missed = np.asarray(logs.missed).ravel()  # a missed puck fails whatever the strike
+    assert not np.asarray(logs.outcome).ravel()[missed].any()
+    hit = played & ~missed
+    np.testing.assert_array_equal(np.asarray(again)[hit], np.asarray(logs.outcome).ravel()[hit])
     assert 0.05 < np.asarray(logs.outcome).mean() < 0.95
 
 
@@ -405,14 +407,15 @@ def test_learner_follows_instruction_and_learns_from_success(tiny):
     params = learners.sample_params(jax.random.PRNGKey(0), config.teach.learner.strategy, 1)
     params = jax.tree.map(lambda x: x[0], params)._replace(
         motor_noise=jnp.float32(1e-6), exploration=jnp.float32(1e-6),
-        speed_noise=jnp.float32(1e-6), trust=jnp.float32(1.0))
+        speed_noise=jnp.float32(1e-6), trust=jnp.float32(1.0), miss=jnp.float32(1e-6),
+        copying=jnp.float32(0.0), reading_noise=jnp.float32(1e-7))
     state = learner.init(params, jax.random.PRNGKey(1))
     serve = library.s0[0, 2:4]
     s_h = library.s_h[0]
     shown = learners.Instruction(jnp.bool_(True), s_h, library.family[0])
     strike = learner.act(state, serve, shown, jax.random.PRNGKey(2))
-    # it executes the skill from its own contact point: the skill's family and speed re-aimed
-    # there (skills.library.learner_hitting_states), which scores
+    # it reads the picture from its own contact point: the drawn family played from there at
+    # the arrow's speed (skills.library.learner_hitting_states), which scores
     executed = np.asarray(learner_hitting_states(spec, library)[0])
     assert float(strike.angle) == pytest.approx(float(np.arctan2(executed[3], executed[2])),
                                                 abs=1e-4)
@@ -435,7 +438,7 @@ def test_learner_follows_instruction_and_learns_from_success(tiny):
 def test_trust_changes_only_when_the_instruction_is_followed(tiny):
     """Issue 5: trust changes when *following* an instruction succeeds or fails (closed form:
     + gain (1 - trust) after a success, - loss trust after a failure); not when it is ignored
-    or not shown."""
+    or not shown. Following is what the recording shows: the strike plays the shown family."""
     config, library, _, _ = tiny
     spec = analytic.table_spec(config.sim)
     learner = learners.make_strategy_learner(spec, curricula.serve_range(config.sim), 5, 100)
@@ -444,9 +447,12 @@ def test_trust_changes_only_when_the_instruction_is_followed(tiny):
         trust=jnp.float32(0.5), trust_gain=jnp.float32(0.2), trust_loss=jnp.float32(0.4))
     state = learner.init(params, jax.random.PRNGKey(1))
     serve, s_h = library.s0[0, 2:4], library.s_h[0]
-    shown, hidden = (learners.Instruction(jnp.bool_(b), s_h) for b in (True, False))
-    strike = learners.Strike(jnp.float32(0.1), jnp.float32(1.0), jnp.bool_(True))
-    ignored = strike._replace(followed=jnp.bool_(False))
+    shown, hidden = (learners.Instruction(jnp.bool_(b), s_h, library.family[0])
+                     for b in (True, False))
+    angles = np.asarray(analytic.family_angles(spec, analytic.serve_to_hit(spec, serve).position))
+    other = (int(library.family[0]) + 1) % 3
+    strike = learners.Strike(jnp.float32(angles[int(library.family[0])]), jnp.float32(1.0))
+    ignored = strike._replace(angle=jnp.float32(angles[other]))  # another family
     update = jax.jit(learner.update)
     trust = {name: float(update(state, serve, s, jnp.bool_(ok), i).trust)
              for name, (s, ok, i) in {"win": (strike, True, shown), "lose": (strike, False, shown),

@@ -267,3 +267,26 @@ def family_strike(spec: TableSpec, position, family, speed, target=None) -> jax.
     angles = family_angles(spec, position, target)
     angle = jnp.take_along_axis(angles, jnp.asarray(family)[..., None], -1)[..., 0]
     return jnp.asarray(speed)[..., None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
+
+
+def picture_angle(spec: TableSpec, position, arrow_velocity, family, copying=0.0):
+    """Strike angle a player who meets the puck at ``position`` reads off an instruction
+    picture (the expert's hitting state ``s_h`` drawn as an arrow, its path drawn to the goal).
+
+    Two readings, mixed by ``copying`` in [0, 1]:
+
+    * *infer the family* (``copying`` 0): play the drawn shot's family (direct, or off the rim
+      the path touches) from one's own contact point, aiming at the goal centre directly or at
+      its mirror image in that rim. That is the geometry the picture shows; the rim's
+      restitution is not shown, so the mirror is an elastic one (:func:`bank_angle` with
+      ``e = 1``), a few degrees off the ideal bank of :func:`family_angles`.
+    * *copy the arrow* (``copying`` 1): strike along the drawn arrow's direction, which was
+      right from the expert's contact point and need not be from one's own.
+    """
+    elastic = spec._replace(restitution=1.0)
+    angles = family_angles(elastic, position)
+    family = jnp.asarray(family, jnp.int32)
+    inferred = jnp.take_along_axis(angles, family[..., None], -1)[..., 0]
+    v = jnp.asarray(arrow_velocity)
+    arrow = jnp.arctan2(v[..., 1], v[..., 0])
+    return inferred + jnp.asarray(copying) * (arrow - inferred)

@@ -16,6 +16,7 @@ _NAMES = {
     "SkillLibrary": "library", "load_library": "library:load_json",
     "save_library": "library:save_json", "synthetic_library": "library",
     "learner_hitting_states": "library", "skill_paths": "library",
+    "reading_misses": "library",
 }
 __all__ = sorted(_NAMES)
 __getattr__, __dir__ = lazy_exports("mjxcoach.skills", _NAMES)

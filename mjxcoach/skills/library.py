@@ -14,12 +14,14 @@ entry; ``mjxcoach.sim.analytic.trace``). The skills stage (VQ-VAE) writes it; un
 :func:`synthetic_library` makes a plausible one from the analytic round model.
 
 **A skill a learner can execute.** The expert hits the puck where its arm meets it; a person
-meets it elsewhere (the study's learners on their own hitting line). A skill is therefore taught
-as what does not depend on the contact point: its serve, its family and its strike speed. A
-player who meets the served puck at ``p`` executes the skill by striking at that speed along
-the family's path from ``p`` to the goal centre (:func:`learner_hitting_states`); that is the
-instruction the study's learners follow, and every shipped skill executed so, without noise,
-scores in both round models (``tests/test_checkpoints.py``).
+meets it elsewhere (the study's learners on their own hitting line) and sees only the picture:
+the serve, the expert's hitting state as an arrow and its path to the goal. A player who meets
+the served puck at ``p`` reads the picture (:func:`~mjxcoach.sim.analytic.picture_angle`):
+it plays the drawn family from ``p`` (straight at the goal, or at the goal's mirror image in
+the rim the path touches) at the arrow's speed, or copies the arrow's direction, or a mix
+(the learner's ``copying``). Every shipped skill read so without noise scores in both round
+models (``tests/test_checkpoints.py``); the arrows that miss when copied as drawn are listed
+by :func:`reading_misses` and in the skills report.
 """
 
 from __future__ import annotations
@@ -84,14 +86,37 @@ def path_families(spec: analytic.TableSpec, s_h) -> jax.Array:
     return jax.vmap(analytic.trace, (None, 0, 0))(spec, s_h[:, :2], s_h[:, 2:]).family
 
 
-def learner_hitting_states(spec: analytic.TableSpec, library: SkillLibrary) -> jax.Array:
-    """(K, 4) each skill as executed by a player who meets its serve on ``spec.hit_x``: the
-    contact point and the strike of the skill's speed along its family's path to the goal
-    centre."""
+def learner_hitting_states(spec: analytic.TableSpec, library: SkillLibrary,
+                           copying: float = 0.0) -> jax.Array:
+    """(K, 4) each skill as a player who meets its serve on ``spec.hit_x`` reads it off the
+    picture and executes it without noise: the contact point and the strike of the arrow's
+    speed at :func:`~mjxcoach.sim.analytic.picture_angle` (``copying`` 0: the drawn family
+    from one's own contact point; 1: the arrow's direction copied)."""
     hits = jax.vmap(analytic.serve_to_hit, (None, 0))(spec, library.s0[:, 2:])
     speed = jnp.linalg.norm(library.s_h[:, 2:], axis=-1)
-    strike = analytic.family_strike(spec, hits.position, library.family, speed)
+    angle = analytic.picture_angle(spec, hits.position, library.s_h[:, 2:], library.family,
+                                   copying)
+    strike = speed[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
     return jnp.concatenate([hits.position, strike], -1)
+
+
+def missed_when_read(spec: analytic.TableSpec, library: SkillLibrary,
+                     copying: float = 0.0) -> np.ndarray:
+    """Indices of the skills that miss the goal (analytic round model) when a noise-free
+    player on the learner's hitting line reads their picture with ``copying``
+    (:func:`learner_hitting_states`): 0 plays the drawn family from there, 1 copies the arrow
+    as drawn."""
+    executed = learner_hitting_states(spec, library, copying)
+    scores = jax.vmap(analytic.round_outcome, (None, 0, 0))(spec, library.s0[:, 2:],
+                                                           executed[:, 2:])
+    return np.flatnonzero(~np.asarray(scores))
+
+
+def reading_misses(spec: analytic.TableSpec, library: SkillLibrary) -> dict:
+    """``{"read": [...], "copied": [...]}``: the skills that miss when their family is played
+    from the learner's contact point, and when their arrow is copied as drawn."""
+    return {"read": [int(k) for k in missed_when_read(spec, library, 0.0)],
+            "copied": [int(k) for k in missed_when_read(spec, library, 1.0)]}
 
 
 def save_json(library: SkillLibrary, path: os.PathLike, spec: analytic.TableSpec

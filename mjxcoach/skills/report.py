@@ -9,7 +9,7 @@ from mjxcoach.skills.library import FAMILIES, SkillLibrary
 
 
 def trained(source: str, success, vqvae_config, history: list[dict], codes,
-            library: SkillLibrary, figures) -> str:
+            library: SkillLibrary, figures, misses=None) -> str:
     """The section of a run that rolled out ``source`` (``success``: per serve) and fit the
     VQ-VAE (``history``: its logged steps; ``codes``: the code of each successful repel);
     ``figures``: (name, path relative to the run directory) pairs."""
@@ -29,13 +29,13 @@ def trained(source: str, success, vqvae_config, history: list[dict], codes,
         "",
         f"Library: {library.num_skills} skills ([skills.json](skills.json)).",
         "",
-        *skill_table(library),
+        *skill_table(library, misses),
     ]
     lines += ["", *(f"![{name}]({path})" for name, path in figures)]
     return "\n".join(lines)
 
 
-def shipped(where: str, library: SkillLibrary) -> str:
+def shipped(where: str, library: SkillLibrary, misses=None) -> str:
     """The section of a ``--from-checkpoint`` run that copied the library shipped in ``where``."""
     lines = [
         f"Skill library: the shipped checkpoint `{where}` (--from-checkpoint; no expert "
@@ -43,16 +43,17 @@ def shipped(where: str, library: SkillLibrary) -> str:
         "([skills.json](skills.json)), expert success by serve region in "
         "[regions.json](regions.json).",
         "",
-        *skill_table(library),
+        *skill_table(library, misses),
         "",
         "![all skills](figures/skills_sheet.png)",
     ]
     return "\n".join(lines)
 
 
-def skill_table(library: SkillLibrary) -> list[str]:
+def skill_table(library: SkillLibrary, misses=None) -> list[str]:
     """One row per skill (family, serve, hitting state, support, expert success), then the
-    count per family."""
+    count per family and, given ``misses`` (``skills.library.reading_misses``), the skills
+    that miss when read off the picture or copied as drawn from the learner's contact point."""
     lines = [
         "| skill | family | serve (vx, vy) m/s | hit position (x, y) m | hit velocity (vx, vy) "
         "m/s | support | expert success |",
@@ -66,4 +67,11 @@ def skill_table(library: SkillLibrary) -> list[str]:
     counts = np.bincount(np.asarray(library.family), minlength=len(FAMILIES))
     lines += ["", "Families: " + ", ".join(f"{n} {f.replace('_', ' ')}"
                                            for f, n in zip(FAMILIES, counts)) + "."]
+    if misses is not None:
+        def listed(ks):
+            return "skills " + ", ".join(str(k) for k in ks) if ks else "none"
+        lines += ["", "Read off the picture by a noise-free player on the learner's hitting "
+                  "line (`skills.library.reading_misses`, analytic round model): playing the "
+                  f"drawn family misses {listed(misses['read'])}; copying the arrow as drawn "
+                  f"misses {listed(misses['copied'])}."]
     return lines

@@ -28,7 +28,8 @@ from mjxcoach.rl import population as population_lib
 from mjxcoach.sim import AirHockeyEnv, analytic
 from mjxcoach.sim import env as env_lib
 from mjxcoach.skills import collect, discover, report, vqvae
-from mjxcoach.skills.library import FAMILIES, SkillLibrary, save_json, skill_paths
+from mjxcoach.skills.library import (FAMILIES, SkillLibrary, reading_misses, save_json,
+                                     skill_paths)
 
 SHIPPED = artifacts.shipped(artifacts.SKILLS_DIR)
 
@@ -73,7 +74,8 @@ def run(config, run, options) -> str:
     save_json(library, run.path / "skills.json", spec)
     figs = _figures(config, run, library, repels, codes, c.vqvae.num_codes)
 
-    return report.trained(source, success, c.vqvae, history, codes, library, figs)
+    return report.trained(source, success, c.vqvae, history, codes, library, figs,
+                          reading_misses(spec, library))
 
 
 def _collect(config, options, k_serve, k_aim, k_roll):
@@ -107,7 +109,8 @@ def _run_shipped(config, run) -> str:
           "no VQ-VAE training)")
     run.log(stage="skills", source="shipped", checkpoint=str(SHIPPED),
             num_skills=library.num_skills)
-    return report.shipped(where, library)
+    spec = analytic.table_spec(config.sim)
+    return report.shipped(where, library, reading_misses(spec, library))
 
 
 def _figures(config, run, library: SkillLibrary, repels, codes, num_codes):

@@ -40,6 +40,9 @@ STRATEGY_FIELDS = {
     "naivety": "unit",
     "bias": "normal",
     "preferred_speed": "positive",
+    "miss": "unit",
+    "copying": "unit",
+    "reading_noise": "positive",
 }
 MOTOR_FIELDS = {
     "angle_sd": "positive",
@@ -55,6 +58,8 @@ MOTOR_FIELDS = {
     "trust_loss": "unit",
     "preferred_speed": "positive",
     "value_rate": "unit",
+    "copying": "unit",
+    "reading_noise": "positive",
 }
 THEORIES = {"strategy": STRATEGY_FIELDS, "motor": MOTOR_FIELDS}
 
@@ -88,7 +93,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.zpdes.temperature = 1.0  # softmax temperature (the paper: 1)
 
     c.library = ml_collections.ConfigDict()
-    c.library.num_synthetic = 15  # skills of the synthetic library (until the VQ-VAE exists)
+    c.library.num_synthetic = 15  # skills of the synthetic library (used where no skills.json is found)
     c.library.bank_fraction = 0.4  # fraction of synthetic skills banked off a side rim
 
     c.rounds = ml_collections.ConfigDict()
@@ -117,6 +122,11 @@ def default_config() -> ml_collections.ConfigDict:
     s.naivety = (0.9, 0.5)  # initial strike: mix of 'aim at the goal' (0) and 'send it back' (1)
     s.bias = (0.0, 0.3)  # rad, personal offset of the initial aim
     s.preferred_speed = (1.4, 0.2)  # m/s, initial strike speed
+    s.miss = (0.05, 0.5)  # probability of missing the interception (constant: strategy theory)
+    # reading the instruction picture: 0 plays the drawn family from one's own contact point,
+    # 1 copies the drawn arrow's direction (sim.analytic.picture_angle); a mix in between
+    s.copying = (0.5, 1.0)
+    s.reading_noise = (0.03, 0.5)  # rad, sd of the angle read off the picture, per round
     m = c.learner.motor = ml_collections.ConfigDict()
     m.angle_sd = (0.3, 0.3)  # rad, initial angular sd of the strike at the reference serve speed
     m.angle_sd_floor = (0.06, 0.3)  # rad, the sd it tends to with practice
@@ -131,6 +141,18 @@ def default_config() -> ml_collections.ConfigDict:
     m.trust_loss = (0.05, 0.5)  # trust -= loss * trust after it fails
     m.preferred_speed = (1.4, 0.2)  # m/s, strike speed when playing its own way
     m.value_rate = (0.2, 0.5)  # step of its success estimate of a family after trying it
+    m.copying = (0.5, 1.0)  # reading the picture: 0 play the drawn family, 1 copy the arrow
+    m.reading_noise = (0.03, 0.5)  # rad, sd of the angle read off the picture, per round
+
+    c.fit = ml_collections.ConfigDict()  # learner theories fitted to rounds (teach.fit)
+    c.fit.held_out_every = 5  # every n-th round is held out of the fit and scores it (0: none)
+    c.fit.steps = 300  # Adam steps per restart
+    c.fit.learning_rate = 0.05  # Adam step size, in the population's z units
+    c.fit.restarts = 4  # starts per participant (the first at the population median)
+    c.fit.particles = 64  # particle-filter states per participant (outcome-only rounds)
+    c.fit.directions = 8  # evolution-strategies antithetic pairs per step (outcome-only fits)
+    c.fit.sigma = 0.3  # evolution-strategies perturbation, in z units
+    c.fit.recovery_per_group = 50  # simulated participants per group in the recovery (x 4)
 
     c.power = ml_collections.ConfigDict()
     c.power.replications = 50  # whole studies simulated for the power table
@@ -166,6 +188,8 @@ NAMED = {
 
 PRESETS: dict[str, dict] = {
     "quick": {"power.replications": 50, "power.per_group": (4, 7, 10),
+              "fit.steps": 60, "fit.restarts": 2, "fit.particles": 32,
+              "fit.recovery_per_group": 8,
               "coach.rounds": (2, 4, 8, 4), "coach.rest_between_stages_s": 10.0,
               "coach.rest_in_training_s": 5.0},
     "paper": {"power.replications": 1000, "power.per_group": (4, 7, 10, 15, 20)},
@@ -214,6 +238,15 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require(isinstance(c.coach.frames_per_control_step, int)
             and c.coach.frames_per_control_step >= 1, "teach.coach.frames_per_control_step",
             c.coach.frames_per_control_step, "must be an integer >= 1")
+    for name in ("steps", "restarts", "particles", "directions", "recovery_per_group"):
+        value = c.fit[name]
+        require(isinstance(value, int) and value >= 1, f"teach.fit.{name}", value,
+                "must be an integer >= 1")
+    require(isinstance(c.fit.held_out_every, int) and c.fit.held_out_every >= 0,
+            "teach.fit.held_out_every", c.fit.held_out_every,
+            "must be an integer >= 0 (0: no held-out rounds)")
+    require_range(c, p, "fit.learning_rate", 1e-6, 10.0)
+    require_range(c, p, "fit.sigma", 1e-4, 10.0)
     require_range(c, p, "power.alpha", 1e-6, 0.5)
     require(len(c.power.learners) > 0 and all(isinstance(v, str) for v in c.power.learners),
             "teach.power.learners",

@@ -10,7 +10,9 @@ One row per played round::
 trial, training, evaluation``; ``round`` the 1-based round number of the participant's session;
 ``skill`` the arm taught in a training round (``skill03`` for a skill of the library, ``bin07``
 for a Partition bin), empty where none; ``instruction`` 1 when the red arrow was shown;
-``outcome`` 1 for a success. Columns after ``outcome`` are optional.
+``outcome`` 1 for a success. Columns after ``outcome`` are optional: ``strike_angle`` (rad
+from +x) and ``strike_speed`` (m/s) of the puck just after the participant's hit, empty where
+the puck was missed (``mjxcoach.teach.fit`` reads them: :func:`load_strikes`).
 """
 
 from __future__ import annotations
@@ -50,7 +52,9 @@ def logs_to_frame(logs: StudyLogs) -> pd.DataFrame:
     names = np.array([[arm_name(int(a), bool(d)) for a in row]
                       for row, d in zip(arm, decomposition)], dtype=object)
     serve = np.asarray(logs.serve)
-    strike = np.asarray(logs.strike)
+    strike = np.asarray(logs.strike).copy()
+    if logs.missed is not None:  # a missed puck has no strike (as the coach records it)
+        strike[np.asarray(logs.missed, bool)] = np.nan
     width = len(str(num_p))
     frame = pd.DataFrame({
         "participant": np.repeat([f"p{i + 1:0{width}d}" for i in range(num_p)], num_t),
@@ -215,3 +219,31 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
                         "rounds (improvement = evaluation - trial)")
     require_groups(path, group_of)
     return result
+
+
+def load_strikes(path: os.PathLike, frame: pd.DataFrame) -> pd.DataFrame:
+    """``frame`` (from :func:`load_rounds` of ``path``) with the optional ``strike_angle`` and
+    ``strike_speed`` columns of ``path`` (NaN where empty: a missed puck), or ``frame`` as it
+    is when the file has none. A value that is neither empty nor a finite number is an error
+    naming its line and column."""
+    header = pd.read_csv(path, nrows=0).columns
+    if "strike_angle" not in header:
+        return frame
+    if "strike_speed" not in header:
+        raise DataError(f"{path}: column 'strike_angle' without 'strike_speed'; give both "
+                        "(empty where the puck was missed) or neither")
+    raw = pd.read_csv(path, usecols=["participant", "round", "strike_angle", "strike_speed"],
+                      dtype=str, keep_default_na=False)
+    out = {}
+    for column in ("strike_angle", "strike_speed"):
+        text = raw[column].str.strip()
+        value = pd.to_numeric(text, errors="coerce")
+        bad = (text != "") & ~np.isfinite(value.to_numpy(float))
+        if bad.any():
+            i = int(np.flatnonzero(bad.to_numpy())[0])
+            raise DataError(f"{path}: line {i + 2}, column {column!r}: {raw[column].iloc[i]!r} "
+                            "must be a number, or empty where the puck was missed")
+        out[column] = value.to_numpy(float)
+    keyed = pd.DataFrame({"participant": raw["participant"].str.strip(),
+                          "round": pd.to_numeric(raw["round"], errors="coerce"), **out})
+    return frame.merge(keyed, on=["participant", "round"], how="left")

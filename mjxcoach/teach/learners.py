@@ -120,6 +120,9 @@ class StrategyParams(NamedTuple):
     naivety: jax.Array
     bias: jax.Array
     preferred_speed: jax.Array
+    miss: jax.Array
+    copying: jax.Array
+    reading_noise: jax.Array
 
 
 assert tuple(StrategyParams._fields) == tuple(STRATEGY_FIELDS), "keep in step with the config"
@@ -160,12 +163,20 @@ class Learner(NamedTuple):
     """``init(params, key) -> state``, ``act(state, serve, instruction, key) -> Strike``,
     ``update(state, serve, strike, outcome, instruction) -> state`` and ``sample(key, n,
     population=None) -> params`` (leading axis ``n``; ``population`` a traced
-    :class:`Population` of the learner's fields, or None for its own)."""
+    :class:`Population` of the learner's fields, or None for its own).
+
+    ``log_prob(state, serve, instruction, strike) -> ()`` (optional): the log-probability of
+    an observed strike under ``act`` -- ``log P(missed)`` for a miss, else ``log P(hit)`` plus
+    the log-density of its angle (censored at the clip) and speed. ``update`` must then read
+    only what a recording shows (the strike's angle and speed, whether it missed, the outcome
+    and the instruction), never the latent ``followed``/``family`` of :class:`Strike`, so that
+    the state follows the data and ``mjxcoach.teach.fit`` computes the exact likelihood."""
 
     init: Any
     act: Any
     update: Any
     sample: Any = None
+    log_prob: Any = None
 
 
 class Population(NamedTuple):
@@ -209,26 +220,59 @@ def _logit(p):
     return jnp.log(p / (1 - p))
 
 
+def field_kinds(params_type) -> dict:
+    """field -> "positive" | "unit" | "normal" of a shipped theory's params type."""
+    return _theory_of(params_type)
+
+
+def params_from_z(population: Population, z):
+    """Parameters at standard-normal coordinates ``z`` (..., F) of ``population``: a positive
+    field is ``median * exp(spread * z)``, a unit one ``sigmoid(logit(median) + spread * z)``,
+    a normal one ``median + spread * z`` (``teach.config``). ``z ~ N(0, I)`` draws a
+    participant; ``mjxcoach.teach.fit`` fits in these coordinates."""
+    params_type = type(population.median)
+    z = jnp.asarray(z)
+    out = {}
+    for i, (name, kind) in enumerate(_theory_of(params_type).items()):
+        centre, spread = getattr(population.median, name), getattr(population.spread, name)
+        zi = z[..., i]
+        if kind == "positive":
+            out[name] = centre * jnp.exp(spread * zi)
+        elif kind == "unit":
+            out[name] = jax.nn.sigmoid(_logit(centre) + spread * zi)
+        else:
+            out[name] = centre + spread * zi
+    return params_type(**out)
+
+
+def z_from_params(population: Population, params) -> jax.Array:
+    """(..., F) the coordinates of ``params`` in ``population`` (inverse of
+    :func:`params_from_z`; 0 for a field of spread 0)."""
+    cols = []
+    for name, kind in _theory_of(type(population.median)).items():
+        centre, spread = getattr(population.median, name), getattr(population.spread, name)
+        value = jnp.asarray(getattr(params, name))
+        if kind == "positive":
+            u = jnp.log(value) - jnp.log(centre)
+        elif kind == "unit":
+            v = jnp.clip(value, 1e-7, 1 - 1e-7)
+            u = _logit(v) - _logit(centre)
+        else:
+            u = value - centre
+        cols.append(jnp.where(spread > 0, u / jnp.where(spread > 0, spread, 1.0), 0.0))
+    return jnp.stack(cols, -1)
+
+
 def sample_population(key, population: Population, n: int):
     """``n`` participants' parameters from ``population`` (scalar leaves; may be traced).
 
     Draws as described in ``mjxcoach.teach.config``; the same key gives the same standard
     normals whatever the medians, so populations compared with one key share their people.
     """
-    params_type = type(population.median)
-    fields = _theory_of(params_type)
+    fields = _theory_of(type(population.median))
     keys = jax.random.split(key, len(fields))
-    out = {}
-    for k, (name, kind) in zip(keys, fields.items()):
-        centre, spread = getattr(population.median, name), getattr(population.spread, name)
-        z = jax.random.normal(k, (n,))
-        if kind == "positive":
-            out[name] = centre * jnp.exp(spread * z)
-        elif kind == "unit":
-            out[name] = jax.nn.sigmoid(_logit(centre) + spread * z)
-        else:
-            out[name] = centre + spread * z
-    return params_type(**out)
+    z = jnp.stack([jax.random.normal(k, (n,)) for k in keys], -1)
+    return params_from_z(population, z)
 
 
 def sample_params(key, population, n: int, params_type=None):
@@ -267,24 +311,90 @@ FAILURE_AVERSION = 0.3  # a failure lowers the used strategy's logit by this x l
 strategy_angles = analytic.family_angles
 
 
-def _instructed(instruction: Instruction, angles):
-    """(angle, log speed, strategy) of the instructed strike from the learner's own contact
-    point: the skill's family and speed re-aimed from there (``skills.library``'s
-    ``learner_hitting_states``), so a learner who follows it exactly scores. ``angles``: (S,)
-    the families' angles from that point."""
+ANGLE_CLIP = 1.45  # rad: strikes are clipped to +-ANGLE_CLIP from +x (toward the goal end)
+
+
+def _instructed(spec, instruction: Instruction, position, copying, angles):
+    """(angle, log speed, family) of the instruction as read off the picture from the
+    learner's own contact point ``position``: the drawn family played from there, or the
+    arrow's direction copied, mixed by ``copying`` (``sim.analytic.picture_angle``), at the
+    arrow's speed. ``angles``: (S,) the families' angles from ``position``, used to name the
+    family of an arrow whose family is unknown (-1)."""
     v = instruction.hitting_state[2:4]
     arrow = jnp.arctan2(v[1], v[0])
     family = jnp.asarray(instruction.family, jnp.int32)
-    strategy = jnp.where(family >= 0, family, jnp.argmin(jnp.abs(angles - arrow)))
-    return angles[strategy], jnp.log(jnp.maximum(jnp.linalg.norm(v), 1e-3)), strategy
+    family = jnp.where(family >= 0, family, jnp.argmin(jnp.abs(angles - arrow)))
+    angle = analytic.picture_angle(spec, position, v, family, copying)
+    return angle, jnp.log(jnp.maximum(jnp.linalg.norm(v), 1e-3)), family
 
 
-def _trust_after(state_trust, p, strike: Strike, instruction: Instruction, success):
-    """Trust after a round: it changes only when the learner followed a shown instruction."""
-    followed = (jnp.asarray(instruction.shown, jnp.float32)
-                * jnp.asarray(strike.followed, jnp.float32))
+def strike_family(angles, angle) -> jax.Array:
+    """The family a strike of ``angle`` plays: the one whose geometric angle is nearest (what
+    a recording shows; the meant family is not observed)."""
+    return jnp.argmin(jnp.abs(angles - angle))
+
+
+def _trust_after(state_trust, p, strike: Strike, instruction: Instruction, success, angles,
+                 i_family):
+    """Trust after a round: it changes only when the learner played the shown instruction's
+    family (as the strike shows: :func:`strike_family`)."""
+    played_it = strike_family(angles, strike.angle) == i_family
+    followed = jnp.asarray(instruction.shown, jnp.float32) * played_it.astype(jnp.float32)
     return state_trust + followed * (success * p.trust_gain * (1 - state_trust)
                                      - (1 - success) * p.trust_loss * state_trust)
+
+
+class Plan(NamedTuple):
+    """What ``act`` draws from: a mixture over C components (following the instruction, or
+    each family of the learner's own), each a normal angle and log-normal speed."""
+
+    log_weight: jax.Array  # (C,)
+    family: jax.Array  # (C,) int32
+    followed: jax.Array  # (C,) bool
+    angle: jax.Array  # (C,) mean angle, rad
+    angle_sd: jax.Array  # (C,)
+    log_speed: jax.Array  # (C,)
+    speed_sd: jax.Array  # (C,)
+    miss: jax.Array  # () probability of missing the puck
+
+
+def _mixture_weights(shown, trust, own_logits):
+    """(1 + S,) log weights: follow with probability ``trust`` when shown, else own."""
+    follow = jnp.where(shown, trust, 0.0)
+    own = jax.nn.log_softmax(own_logits)
+    return jnp.concatenate([jnp.log(jnp.maximum(follow, 1e-30))[None],
+                            jnp.log1p(-jnp.minimum(follow, 1 - 1e-7)) + own])
+
+
+def _sample_plan(plan: Plan, key) -> Strike:
+    k_c, k_angle, k_speed, k_miss = jax.random.split(key, 4)
+    c = jax.random.categorical(k_c, plan.log_weight)
+    angle = plan.angle[c] + plan.angle_sd[c] * jax.random.normal(k_angle)
+    speed = jnp.exp(plan.log_speed[c] + plan.speed_sd[c] * jax.random.normal(k_speed))
+    missed = jax.random.uniform(k_miss) < plan.miss
+    return Strike(jnp.clip(angle, -ANGLE_CLIP, ANGLE_CLIP), speed, plan.followed[c], missed,
+                  plan.family[c])
+
+
+def _plan_log_prob(plan: Plan, strike: Strike) -> jax.Array:
+    """log P(strike) under ``plan``: a miss is ``log miss``; a hit adds the mixture density of
+    its angle (the clip's mass where it sits on it) and log speed (per m/s: minus log speed)."""
+    from jax.scipy.stats import norm  # noqa: PLC0415
+
+    angle = jnp.asarray(strike.angle, jnp.float32)
+    speed = jnp.maximum(jnp.asarray(strike.speed, jnp.float32), 1e-6)
+    z = (angle - plan.angle) / plan.angle_sd
+    edge = ANGLE_CLIP - 1e-4
+    log_angle = jnp.where(angle >= edge, norm.logcdf((plan.angle - ANGLE_CLIP) / plan.angle_sd),
+                          jnp.where(angle <= -edge,
+                                    norm.logcdf((-ANGLE_CLIP - plan.angle) / plan.angle_sd),
+                                    norm.logpdf(z) - jnp.log(plan.angle_sd)))
+    log_speed = (norm.logpdf((jnp.log(speed) - plan.log_speed) / plan.speed_sd)
+                 - jnp.log(plan.speed_sd) - jnp.log(speed))
+    hit = jax.nn.logsumexp(plan.log_weight + log_angle + log_speed)
+    missed = jnp.asarray(strike.missed, bool)
+    miss = jnp.clip(plan.miss, 1e-7, 1 - 1e-7)
+    return jnp.where(missed, jnp.log(miss), jnp.log1p(-miss) + hit)
 
 
 def _reference_speed(serves) -> float:
@@ -347,36 +457,45 @@ def make_strategy_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5
         return StrategyState(params, preference, offset, log_speed, params.trust, jnp.zeros(()),
                             jnp.zeros((), jnp.int32))
 
-    def act(state: StrategyState, serve, instruction: Instruction, key) -> Strike:
+    def plan(state: StrategyState, serve, instruction: Instruction) -> Plan:
         p = state.params
         _, w = kernel(state, serve)
-        angles = strategy_angles(spec, analytic.serve_to_hit(spec, serve).position)
-        i_angle, i_log_speed, i_strategy = _instructed(instruction, angles)
-        k_follow, k_strategy, k_angle, k_speed = jax.random.split(key, 4)
-        follow = instruction.shown & (jax.random.uniform(k_follow) < state.trust)
-        own = jax.random.categorical(k_strategy, w @ state.preference)
-        strategy = jnp.where(follow, i_strategy, own)
-        angle = angles[strategy] + w @ state.offset[:, strategy]
-        log_speed = w @ state.log_speed
-        pull = jnp.where(follow, state.trust, 0.0)
-        angle = angle + pull * (i_angle - angle)
+        position = analytic.serve_to_hit(spec, serve).position
+        angles = strategy_angles(spec, position)
+        i_angle, i_log_speed, i_strategy = _instructed(spec, instruction, position, p.copying,
+                                                       angles)
+        # components: 0 follows the instruction (pulled toward it by trust), 1 + s plays s
+        strategy = jnp.concatenate([i_strategy[None], jnp.arange(num_strategies)])
+        base = angles[strategy] + (w @ state.offset)[strategy]
+        log_speed = jnp.full(num_strategies + 1, w @ state.log_speed)
+        pull = jnp.zeros(num_strategies + 1).at[0].set(state.trust)
+        angle = base + pull * (i_angle - base)
         log_speed = log_speed + pull * (i_log_speed - log_speed)
         fatigue = 1.0 + p.fatigue * state.rounds / total_rounds
         motor = p.motor_noise * fatigue * jnp.linalg.norm(serve) / ref_speed
         explore = p.exploration * (1.0 + 2.0 * state.frustration) * (1.0 - pull)
-        angle = angle + jnp.sqrt(motor**2 + explore**2) * jax.random.normal(k_angle)
-        speed = jnp.exp(log_speed + p.speed_noise * jax.random.normal(k_speed))
-        return Strike(jnp.clip(angle, -1.45, 1.45), speed, follow, False, strategy)
+        angle_sd = jnp.sqrt(motor**2 + explore**2 + (pull * p.reading_noise) ** 2)
+        return Plan(_mixture_weights(instruction.shown, state.trust, w @ state.preference),
+                    strategy.astype(jnp.int32), jnp.arange(num_strategies + 1) == 0, angle,
+                    angle_sd, log_speed, jnp.full(num_strategies + 1, p.speed_noise), p.miss)
+
+    def act(state: StrategyState, serve, instruction: Instruction, key) -> Strike:
+        return _sample_plan(plan(state, serve, instruction), key)
+
+    def log_prob(state: StrategyState, serve, instruction: Instruction, strike: Strike):
+        return _plan_log_prob(plan(state, serve, instruction), strike)
 
     def update(state: StrategyState, serve, strike: Strike, outcome,
                instruction: Instruction) -> StrategyState:
         p = state.params
         phi, w = kernel(state, serve)
-        angles = strategy_angles(spec, analytic.serve_to_hit(spec, serve).position)
+        position = analytic.serve_to_hit(spec, serve).position
+        angles = strategy_angles(spec, position)
         success = jnp.asarray(outcome, jnp.float32)
         shown = jnp.asarray(instruction.shown, jnp.float32)
-        i_angle, i_log_speed, i_strategy = _instructed(instruction, angles)
-        used = jnp.argmin(jnp.abs(angles - strike.angle))  # the strategy the strike was
+        i_angle, i_log_speed, i_strategy = _instructed(spec, instruction, position, p.copying,
+                                                       angles)
+        used = strike_family(angles, strike.angle)  # the strategy the strike was
         one_hot = jax.nn.one_hot(used, num_strategies)
         i_hot = jax.nn.one_hot(i_strategy, num_strategies)
         step = p.learning_rate * phi
@@ -392,17 +511,21 @@ def make_strategy_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5
         mu_log_speed = w @ state.log_speed
         log_speed = (state.log_speed + step * success * (jnp.log(strike.speed) - mu_log_speed)
                      + copy * (i_log_speed - mu_log_speed))
-        trust = _trust_after(state.trust, p, strike, instruction, success)
+        trust = _trust_after(state.trust, p, strike, instruction, success, angles, i_strategy)
         frustration = jnp.where(success > 0, 0.5 * state.frustration,
                                 state.frustration + p.frustration * (1 - state.frustration))
-        return StrategyState(p, preference, offset, log_speed, trust, frustration,
-                            state.rounds + 1)
+        after = StrategyState(p, preference, offset, log_speed, trust, frustration,
+                              state.rounds + 1)
+        # a miss says nothing of the strategy: only the round count moves
+        missed = jnp.asarray(strike.missed, bool)
+        return jax.tree.map(lambda a, b: jnp.where(missed, b, a), after,
+                            state._replace(rounds=state.rounds + 1))
 
     if population is None:
         from mjxcoach.teach.config import default_config  # noqa: PLC0415
 
         population = default_config().learner.strategy
-    return Learner(init, act, update, _sampler(population, StrategyParams))
+    return Learner(init, act, update, _sampler(population, StrategyParams), log_prob)
 
 
 class MotorParams(NamedTuple):
@@ -419,6 +542,8 @@ class MotorParams(NamedTuple):
     trust_loss: jax.Array
     preferred_speed: jax.Array
     value_rate: jax.Array
+    copying: jax.Array
+    reading_noise: jax.Array
 
 
 assert tuple(MotorParams._fields) == tuple(MOTOR_FIELDS), "keep in step with the config"
@@ -451,37 +576,47 @@ def make_motor_learner(spec: analytic.TableSpec, serves, total_rounds: int = 185
         return MotorState(params, jnp.zeros(num_strategies), initial_value, params.trust,
                           jnp.zeros((), jnp.int32))
 
-    def act(state: MotorState, serve, instruction: Instruction, key) -> Strike:
+    def plan(state: MotorState, serve, instruction: Instruction) -> Plan:
         p = state.params
-        angles = strategy_angles(spec, analytic.serve_to_hit(spec, serve).position)
-        i_angle, i_log_speed, i_strategy = _instructed(instruction, angles)
-        k_follow, k_strategy, k_angle, k_speed, k_miss = jax.random.split(key, 5)
-        follow = instruction.shown & (jax.random.uniform(k_follow) < state.trust)
-        own = jax.random.categorical(k_strategy, state.value / CHOICE_TEMPERATURE)
-        strategy = jnp.where(follow, i_strategy, own)
+        position = analytic.serve_to_hit(spec, serve).position
+        angles = strategy_angles(spec, position)
+        i_angle, i_log_speed, i_strategy = _instructed(spec, instruction, position, p.copying,
+                                                       angles)
+        # components: 0 follows the instruction (its family, aimed as read), 1 + s plays s
+        strategy = jnp.concatenate([i_strategy[None], jnp.arange(num_strategies)])
+        follow = jnp.arange(num_strategies + 1) == 0
         level = (1.0 + state.practice[strategy]) ** -p.practice_rate
-        angle_sd = (p.angle_sd_floor + (p.angle_sd - p.angle_sd_floor) * level) * (
+        execution = (p.angle_sd_floor + (p.angle_sd - p.angle_sd_floor) * level) * (
             jnp.linalg.norm(serve) / ref_speed)
+        angle = jnp.where(follow, i_angle, angles[strategy]) + p.bias * level
+        angle_sd = jnp.sqrt(execution**2 + jnp.where(follow, p.reading_noise, 0.0) ** 2)
         speed_sd = p.speed_sd_floor + (p.speed_sd - p.speed_sd_floor) * level
-        angle = angles[strategy] + p.bias * level + angle_sd * jax.random.normal(k_angle)
         log_speed = jnp.where(follow, i_log_speed, jnp.log(p.preferred_speed))
-        speed = jnp.exp(log_speed + speed_sd * jax.random.normal(k_speed))
         miss = p.miss * (1.0 + state.rounds) ** -p.practice_rate
-        missed = jax.random.uniform(k_miss) < miss
-        return Strike(jnp.clip(angle, -1.45, 1.45), speed, follow, missed, strategy)
+        return Plan(_mixture_weights(instruction.shown, state.trust,
+                                     state.value / CHOICE_TEMPERATURE),
+                    strategy.astype(jnp.int32), follow, angle, angle_sd, log_speed, speed_sd,
+                    miss)
+
+    def act(state: MotorState, serve, instruction: Instruction, key) -> Strike:
+        return _sample_plan(plan(state, serve, instruction), key)
+
+    def log_prob(state: MotorState, serve, instruction: Instruction, strike: Strike):
+        return _plan_log_prob(plan(state, serve, instruction), strike)
 
     def update(state: MotorState, serve, strike: Strike, outcome,
                instruction: Instruction) -> MotorState:
         p = state.params
-        angles = strategy_angles(spec, analytic.serve_to_hit(spec, serve).position)
-        family = jnp.asarray(strike.family, jnp.int32)
-        used = jnp.where(family >= 0, family, jnp.argmin(jnp.abs(angles - strike.angle)))
+        position = analytic.serve_to_hit(spec, serve).position
+        angles = strategy_angles(spec, position)
+        _, _, i_strategy = _instructed(spec, instruction, position, p.copying, angles)
+        used = strike_family(angles, strike.angle)  # the family the strike played
         one_hot = jax.nn.one_hot(used, num_strategies)
         success = jnp.asarray(outcome, jnp.float32)
         hit = 1.0 - jnp.asarray(strike.missed, jnp.float32)  # a miss says nothing of the family
         practice = state.practice + hit * (p.transfer + (1.0 - p.transfer) * one_hot)
         value = state.value + hit * p.value_rate * one_hot * (success - state.value)
-        trust = _trust_after(state.trust, p, strike, instruction, success)
+        trust = _trust_after(state.trust, p, strike, instruction, success, angles, i_strategy)
         trust = jnp.where(hit > 0, trust, state.trust)
         return MotorState(p, practice, value, trust, state.rounds + 1)
 
@@ -489,4 +624,4 @@ def make_motor_learner(spec: analytic.TableSpec, serves, total_rounds: int = 185
         from mjxcoach.teach.config import default_config  # noqa: PLC0415
 
         population = default_config().learner.motor
-    return Learner(init, act, update, _sampler(population, MotorParams))
+    return Learner(init, act, update, _sampler(population, MotorParams), log_prob)

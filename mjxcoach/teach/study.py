@@ -81,6 +81,7 @@ class StudyLogs(NamedTuple):
     strike: jax.Array  # (P, T, 2) angle (rad), speed (m/s)
     played: jax.Array  # (P, T) bool: False for training rounds after ZPDES ran out of arms
     mastered: jax.Array  # (P, A) bool per arm
+    missed: jax.Array | None = None  # (P, T) bool: the learner missed the puck
 
 
 class StudyOutcomes(NamedTuple):
@@ -181,7 +182,7 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
     default_zpdes = zpdes_lib.zpdes_params(z.zone_size, z.window, z.tau, z.temperature)
     if learner is None:
         learner = learners.make_learner(config, protocol.num_rounds)
-    missing = [f for f in learners.Learner._fields if getattr(learner, f, None) is None]
+    missing = [f for f in ("init", "act", "update", "sample") if getattr(learner, f, None) is None]
     require(not missing, "learner", type(learner).__name__,
             f"must be a learners.Learner with init, act, update and sample; "
             f"{', '.join(missing)} missing")
@@ -234,7 +235,8 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
             mastered = jnp.where(counted, mastered.at[a].max(new_streak >= MASTERY_STREAK),
                                  mastered)
             log = (serve, arm, jnp.where(training, lesson.skill, -1), shown, outcome,
-                   jnp.stack([strike.angle, strike.speed]), played)
+                   jnp.stack([strike.angle, strike.speed]), played,
+                   jnp.asarray(strike.missed, bool))
             return (t_state, l_state, streak, mastered), log
 
         keys = jax.random.split(k_rounds, protocol.num_rounds)
@@ -251,9 +253,9 @@ def make_study(config, library, protocol: Protocol | None = None, round_fn=None,
         params = learner.sample(k_params, protocol.num_participants, learner_population)
         keys = jax.random.split(k_people, protocol.num_participants)
         logs, mastered = jax.vmap(participant, (0, 0, 0, None))(keys, groups, params, zpdes)
-        serve, arm, skill, shown, outcome, strike, played = logs
+        serve, arm, skill, shown, outcome, strike, played, missed = logs
         return StudyLogs(groups, stages, serve, arm, skill, shown, outcome, strike, played,
-                         mastered)
+                         mastered, missed)
 
     return simulate
 
