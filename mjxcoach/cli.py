@@ -53,6 +53,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="study and imitation only: real data, a study rounds CSV or an "
                    "imitation coded-sessions CSV")
     p.add_argument("--questionnaires", default=None, help="study only: questionnaires CSV")
+    p.add_argument("--fit", action="store_true",
+                   help="study only: fit the learner theories to --data (a pilot) and size a "
+                   "study with the fitted populations; without --data, the parameter and "
+                   "model recovery of the protocol")
     p.add_argument("--devices", type=int, default=None, help="number of devices (default all)")
     return p
 
@@ -192,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
 
     options = pipeline.StageOptions(
         resume=args.resume, from_checkpoint=args.from_checkpoint, data=args.data,
-        questionnaires=args.questionnaires, devices=args.devices,
+        questionnaires=args.questionnaires, devices=args.devices, fit=args.fit,
     )
     try:
         pipeline.check_options(args.stage, options)

@@ -71,6 +71,7 @@ class StageOptions:
     data: str | None = None
     questionnaires: str | None = None
     devices: int | None = None
+    fit: bool = False  # study: fit the learner theories (teach.pilot) / run their recovery
     # stage name -> run directory of an earlier stage of this run (for `all`)
     inputs: dict = dataclasses.field(default_factory=dict)
 
@@ -84,6 +85,10 @@ def check_options(stage: str, options: StageOptions) -> None:
                 f"{flag} ({what}) is read only by the {' and '.join(stages)} stage"
                 f"{'s' if len(stages) > 1 else ''}, not by {stage}: run "
                 + " or ".join(f"`python train.py {s} {flag} FILE`" for s in stages))
+    if options.fit and stage != "study":
+        raise InputError(f"--fit (fit the learner theories to a pilot) is read only by the "
+                         f"study stage, not by {stage}: run `python train.py study --fit "
+                         "--data FILE`")
     if options.from_checkpoint and stage not in (*FROM_CHECKPOINT, "all"):
         raise InputError(f"--from-checkpoint (start from the shipped mjxcoach/checkpoints/) is "
                          f"read only by the {' and '.join(FROM_CHECKPOINT)} stages (and all), "

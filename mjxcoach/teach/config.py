@@ -93,7 +93,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.zpdes.temperature = 1.0  # softmax temperature (the paper: 1)
 
     c.library = ml_collections.ConfigDict()
-    c.library.num_synthetic = 15  # skills of the synthetic library (used where no skills.json is found)
+    c.library.num_synthetic = 15  # skills of the synthetic library (where no skills.json is found)
     c.library.bank_fraction = 0.4  # fraction of synthetic skills banked off a side rim
 
     c.rounds = ml_collections.ConfigDict()

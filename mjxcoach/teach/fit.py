@@ -237,6 +237,9 @@ class FitSettings(NamedTuple):
     sigma: float = 0.3  # evolution-strategies step, in z units
 
 
+DEFAULT_SETTINGS = FitSettings()
+
+
 def settings_from_config(fit_config) -> FitSettings:
     return FitSettings(int(fit_config.steps), float(fit_config.learning_rate),
                        int(fit_config.restarts), int(fit_config.particles),
@@ -244,7 +247,7 @@ def settings_from_config(fit_config) -> FitSettings:
 
 
 def fit_participants(learner, population: learners_lib.Population, rounds: Rounds, key,
-                     round_fn, settings: FitSettings = FitSettings()) -> Fit:
+                     round_fn, settings: FitSettings = DEFAULT_SETTINGS) -> Fit:
     """MAP fit of every participant in ``rounds`` (leading axis P) under ``learner`` with the
     prior ``population`` (module docstring); exact gradients when every round's strike is
     recorded, evolution-strategies gradients otherwise."""
@@ -353,7 +356,7 @@ def _theory_population(config, theory):
 
 
 def parameter_recovery(config, library, key, per_group: int, strikes: bool = True,
-                       settings: FitSettings = FitSettings(), theories=tuple(THEORIES)):
+                       settings: FitSettings = DEFAULT_SETTINGS, theories=tuple(THEORIES)):
     """Rows (theory, parameter, identifiable, r, n, data) of true-vs-fitted correlations, and
     the fits ({theory: (true z, Fit)})."""
     rows, fits = [], {}
@@ -377,7 +380,7 @@ def parameter_recovery(config, library, key, per_group: int, strikes: bool = Tru
     return pd.DataFrame(rows), fits
 
 
-def compare_theories(config, rounds: Rounds, key, settings: FitSettings = FitSettings(),
+def compare_theories(config, rounds: Rounds, key, settings: FitSettings = DEFAULT_SETTINGS,
                      theories=tuple(THEORIES)) -> dict:
     """{theory: Fit} of every theory fitted to the same ``rounds``."""
     out = {}
@@ -390,7 +393,7 @@ def compare_theories(config, rounds: Rounds, key, settings: FitSettings = FitSet
 
 
 def model_recovery(config, library, key, per_group: int, strikes: bool = True,
-                   settings: FitSettings = FitSettings(), theories=tuple(THEORIES)):
+                   settings: FitSettings = DEFAULT_SETTINGS, theories=tuple(THEORIES)):
     """Rows (true theory, chosen theory, share, n, data): simulate participants of each
     theory, fit every theory, choose per participant by the held-out log-likelihood."""
     rows = []

@@ -110,3 +110,64 @@ def questionnaire_lines(path, q_anova, q_tukey) -> list[str]:
             "Tukey HSD, factor levels, with Cohen's d "
             "([questionnaire_tukey.csv](questionnaire_tukey.csv)):", "",
             markdown_table(q_tukey[q_tukey["comparison"] != "groups"])]
+
+
+def _identified(recovery: pd.DataFrame, theory: str, data: str) -> str:
+    rows = recovery[(recovery["theory"] == theory) & (recovery["data"] == data)]
+    names = [f"{r.parameter} (r = {r.r:.2f})" for r in rows.itertuples() if r.identifiable]
+    return ", ".join(names) if names else "none"
+
+
+def fit_lines(recovery: pd.DataFrame, model_recovery: pd.DataFrame, pilot, power_table,
+              teach) -> list[str]:
+    """The --fit section: recovery of the protocol, and with a pilot its fits, held-out model
+    comparison, predictive check and the power of a study with the fitted populations, as a
+    paragraph a researcher can paste into a preregistration."""
+    from mjxcoach.teach.fit import IDENTIFIABLE  # noqa: PLC0415
+
+    lines = ["", "## Learner models fitted to data", ""]
+    n = int(recovery["n"].max()) if len(recovery) else 0
+    lines += [f"Parameter recovery ([recovery.csv](recovery.csv)): {n} simulated participants "
+              "per theory on this protocol, each fitted by MAP (`teach.fit`); a parameter is "
+              f"identifiable where the correlation of true and fitted values is >= {IDENTIFIABLE}."]
+    for data in dict.fromkeys(recovery["data"]):
+        for theory in dict.fromkeys(recovery["theory"]):
+            lines.append(f"- {theory}, {data}: identifiable {_identified(recovery, theory, data)}")
+    lines += ["", "Model recovery ([model_recovery.csv](model_recovery.csv); the theory with the "
+              "highest held-out log-likelihood per simulated participant):", ""]
+    right = model_recovery[model_recovery["true_theory"] == model_recovery["chosen_theory"]]
+    lines += [markdown_table(right[["true_theory", "data", "share", "n"]]
+                             .rename(columns={"share": "chosen correctly"}))]
+    if pilot is None:
+        return lines
+    comparison = pilot.comparison
+    best = comparison.loc[comparison["held_out_log_lik"].idxmax()]
+    others = comparison[comparison["theory"] != pilot.chosen]
+    gap = float(best["held_out_log_lik"] - others["held_out_log_lik"].max()) if len(others) else 0
+    lines += ["", "### The pilot", ""]
+    lines += [f"{'; '.join(pilot.warnings)}." if pilot.warnings else "",
+              markdown_table(comparison), "",
+              "Fitted populations: [fitted.json](fitted.json); predictive check: "
+              "[predictive.csv](predictive.csv).", "",
+              "![predictive check](figures/predictive.png)", ""]
+    per_group = tuple(teach.power.per_group)
+    p = power_table[(power_table["measure"] == "decomposition")
+                    & (power_table["learner"] == pilot.chosen)]
+    powers = "; ".join(f"{int(r.per_group)} per group: {r.power:.0%} [{r.power_lo:.0%}, "
+                       f"{r.power_hi:.0%}]" for r in p.itertuples())
+    lines += [
+        "Preregistration text:", "",
+        f"> Learner models were fitted to a pilot of {len(pilot.ids)} participants "
+        f"({pilot.data} recorded per round) by maximum a posteriori estimation under the "
+        f"priors of the `{'`, `'.join(pilot.populations)}` theories, holding out every "
+        f"{teach.fit.held_out_every}th round. The `{pilot.chosen}` theory predicted the "
+        f"held-out rounds best (summed log-likelihood {best['held_out_log_lik']:.1f}, "
+        f"{gap:.1f} above the next; best for {int(best['best_for_participants'])} of "
+        f"{len(pilot.ids)} participants). On this protocol its identifiable parameters are "
+        f"{_identified(recovery, pilot.chosen, pilot.data)}. Simulating the four-group study "
+        f"({teach.power.replications} replications, alpha = {teach.power.alpha}) from its "
+        f"fitted population, the skill-decomposition effect on the improvement has power "
+        f"{powers} (group sizes {per_group}; [power.csv](power.csv)). This is evidence for "
+        "the design only as far as the fitted theory describes people.",
+    ]
+    return lines

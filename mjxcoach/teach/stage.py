@@ -32,7 +32,7 @@ from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import plt, save_figure
 from mjxcoach.sim import analytic
 from mjxcoach.skills import library as library_lib
-from mjxcoach.teach import compare, power, questionnaires, report, stats, study
+from mjxcoach.teach import compare, fit, pilot, power, questionnaires, report, stats, study
 from mjxcoach.teach import data as rounds_data
 from mjxcoach.teach.config import GROUPS
 
@@ -196,7 +196,41 @@ def run(config, run, options) -> str:
         lines += report.simulated_lines(sim, teach, figs, run.path)
     if scores is not None:
         lines += report.questionnaire_lines(options.questionnaires, q_anova, q_tukey)
+    if options.fit:
+        lines += _fit(config, run, options, frame if options.data else None, library)
     return "\n".join(lines)
+
+
+def _fit(config, run, options, frame, library) -> list[str]:
+    """--fit: the protocol's recovery; with --data, the theories fitted to the pilot, their
+    held-out comparison, predictive checks and the power of a study with the fitted
+    populations (``teach.pilot``)."""
+    if library is None:
+        library, _ = artifacts.find_library(config, options.inputs.get("skills"))
+    key = jax.random.PRNGKey(config.seed + 11)
+    pilot_result = predictive_table = power_table = None
+    kinds = (True, False)
+    if frame is not None:
+        path = pathlib.Path(options.data)
+        try:
+            rounds = rounds_data.load_strikes(path, frame)
+            pilot_result = pilot.fit_pilot(config, library, rounds, key)
+        except (rounds_data.DataError, ValueError) as e:
+            message = str(e) if str(path) in str(e) else f"--data {path}: {e}"
+            raise ConfigError(message) from None
+        for line in pilot_result.warnings:
+            print(f"[study] warning: {line}")
+        kinds = (pilot_result.data == "strikes",)
+        run.write_json("fitted.json", pilot.fitted_json(pilot_result))
+        predictive_table = pilot.predictive(config, library, pilot_result, rounds, key)
+        pilot.predictive_figure(predictive_table, run.figures / "predictive.png")
+        power_table, _ = pilot.power_with_fits(config, library, pilot_result, options.devices)
+        _write_tables(run, model_comparison=pilot_result.comparison,
+                      predictive=predictive_table, power=power_table)
+    print("[study] recovery: simulate the protocol from known parameters, fit, compare")
+    recovery, model_recovery = fit.recovery_tables(config, library, key, kinds)
+    _write_tables(run, recovery=recovery, model_recovery=model_recovery)
+    return report.fit_lines(recovery, model_recovery, pilot_result, power_table, config.teach)
 
 
 def _write_tables(run, **tables: pd.DataFrame) -> None:
