@@ -28,8 +28,7 @@ from mjxcoach.rl import population as population_lib
 from mjxcoach.sim import AirHockeyEnv, analytic
 from mjxcoach.sim import env as env_lib
 from mjxcoach.skills import collect, discover, report, vqvae
-from mjxcoach.skills.library import (FAMILIES, SkillLibrary, reading_misses, save_json,
-                                     skill_paths)
+from mjxcoach.skills.library import FAMILIES, SkillLibrary, reading_misses, save_json, skill_paths
 
 SHIPPED = artifacts.shipped(artifacts.SKILLS_DIR)
 
