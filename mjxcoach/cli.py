@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import pathlib
+import secrets
 import sys
 
 STAGE_CHOICES = ("sim", "expert", "skills", "study", "imitation", "all")
@@ -53,6 +54,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="study and imitation only: real data, a study rounds CSV or an "
                    "imitation coded-sessions CSV")
     p.add_argument("--questionnaires", default=None, help="study only: questionnaires CSV")
+    p.add_argument("--keep-incomplete", action="store_true",
+                   help="study --data only: keep participants whose status is aborted or "
+                   "incomplete (left out by default, each named in one line)")
     p.add_argument("--devices", type=int, default=None, help="number of devices (default all)")
     return p
 
@@ -193,6 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     options = pipeline.StageOptions(
         resume=args.resume, from_checkpoint=args.from_checkpoint, data=args.data,
         questionnaires=args.questionnaires, devices=args.devices,
+        keep_incomplete=args.keep_incomplete,
     )
     try:
         pipeline.check_options(args.stage, options)
@@ -261,8 +266,11 @@ def _coach_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default "
                    "127.0.0.1: this machine only; 0.0.0.0 for the lab's network)")
     p.add_argument("--port", type=int, default=8765, help="port (default 8765)")
-    p.add_argument("--token", default=None, help="the experimenter's token (default: a new "
-                   "random one, printed at start)")
+    p.add_argument("--token", default=None, help="the experimenter's token (default: the "
+                   "study's, kept hashed in the study folder; a new study makes a random one, "
+                   "printed at start)")
+    p.add_argument("--new-token", action="store_true", help="replace the study's experimenter "
+                   "token by a new random one (printed at start)")
     p.add_argument("--out", default=None, help="export: folder for the CSVs (default "
                    "STUDY_DIR/export)")
     return p
@@ -296,9 +304,14 @@ def coach(argv: list[str]) -> int:
     if args.action == "export":
         if not (study_dir / store.DB_NAME).exists():
             _fail(f"--study-dir {study_dir}: no study there (no {store.DB_NAME})")
-        rounds, answers = store.export(store.Store(study_dir), args.out or study_dir / "export")
-        print(f"wrote {rounds} and {answers}\nanalyse: {_command()} study --data {rounds} "
-              f"--questionnaires {answers}")
+        db = store.Store(study_dir)
+        try:
+            files = store.export(db, args.out or study_dir / "export")
+        finally:
+            db.close()
+        print("wrote " + ", ".join(str(f) for f in files))
+        print(f"analyse: {_command()} study --data {files.rounds} --questionnaires "
+              f"{files.answers}")
         return 0
     try:
         import starlette  # noqa: F401, PLC0415
@@ -310,13 +323,19 @@ def coach(argv: list[str]) -> int:
 
     try:
         library, where = artifacts.coach_library(config, args.library)
-        coach_ = server.Coach(config, library, study_dir, where, args.token)
+        if args.new_token and args.token:
+            _fail("--new-token makes a random token; drop --token (or --new-token)")
+        token = secrets.token_urlsafe(18) if args.new_token else args.token
+        coach_ = server.Coach(config, library, study_dir, where, token)
     except (config_lib.InputError, store.StoreError, ValueError) as e:
         _fail(str(e))
     print(f"teaching {library.num_skills} skills from {where}")
     try:
-        server.serve(coach_, args.host, args.port)
+        stopped = server.serve(coach_, args.host, args.port)
     except KeyboardInterrupt:
-        pass
-    print(f"stopped; every committed round is in {coach_.store.path}")
+        stopped = "SIGINT"
+    finally:
+        coach_.store.close()
+    print(f"stopped{f' ({stopped})' if stopped else ''}; every committed round is in "
+          f"{coach_.store.path}", flush=True)
     return 0

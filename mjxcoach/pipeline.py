@@ -71,6 +71,8 @@ class StageOptions:
     data: str | None = None
     questionnaires: str | None = None
     devices: int | None = None
+    # study --data: keep aborted and incomplete participants (they are left out otherwise)
+    keep_incomplete: bool = False
     # stage name -> run directory of an earlier stage of this run (for `all`)
     inputs: dict = dataclasses.field(default_factory=dict)
 
@@ -84,6 +86,10 @@ def check_options(stage: str, options: StageOptions) -> None:
                 f"{flag} ({what}) is read only by the {' and '.join(stages)} stage"
                 f"{'s' if len(stages) > 1 else ''}, not by {stage}: run "
                 + " or ".join(f"`python train.py {s} {flag} FILE`" for s in stages))
+    if options.keep_incomplete and (stage != "study" or options.data is None):
+        raise InputError("--keep-incomplete (keep aborted and incomplete participants of real "
+                         "data) is read only by the study stage with --data: run `python "
+                         "train.py study --data FILE --keep-incomplete`")
     if options.from_checkpoint and stage not in (*FROM_CHECKPOINT, "all"):
         raise InputError(f"--from-checkpoint (start from the shipped mjxcoach/checkpoints/) is "
                          f"read only by the {' and '.join(FROM_CHECKPOINT)} stages (and all), "

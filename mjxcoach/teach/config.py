@@ -16,6 +16,8 @@ when compared with the paper.
 
 from __future__ import annotations
 
+import re
+
 import ml_collections
 
 from mjxcoach.config import require, require_choice, require_positive, require_range
@@ -81,6 +83,28 @@ def default_config() -> ml_collections.ConfigDict:
     c.coach.rest_in_training_after = 0
     c.coach.serve_delay_s = 1.0  # s the page shows the coming serve before the robot strikes
     c.coach.frames_per_control_step = 2  # state frames sent to the page per control step
+    # the study's entry and exit (docs/coach.md): the consent text is this file of the study
+    # folder (plain text, paragraphs split by blank lines; without it the page shows a
+    # generic text and the server's log says so); "" = the generic text
+    c.coach.consent_file = "consent.md"
+    c.coach.comprehension = True  # check the instructions were understood before round 1
+    # device check before round 1: the display's measured refresh rate must reach this
+    # (frames/s; 0 = record only)
+    c.coach.min_refresh_hz = 50.0
+    c.coach.pointer_types = ("mouse", "pen", "touch")  # device check: the pointers allowed
+    c.coach.fullscreen = True  # ask the browser for fullscreen when the rounds begin
+    # online studies: `/join?PARAM=ID` makes a participant (balanced group) whose ID is the
+    # first of participant_id_params present; False: only the experimenter adds participants
+    c.coach.open_enrolment = False
+    # URL parameters a participant's ID is read from (Prolific passes PROLIFIC_PID); a
+    # participant's link carrying one records it as their external ID
+    c.coach.participant_id_params = ("PROLIFIC_PID", "participant_id")
+    # shown when the questionnaires are done: a fixed code (a recruitment platform's), or
+    # "" for a random code per participant
+    c.coach.completion_code = ""
+    # where the page then sends the participant ("{code}" is replaced by the code; "" = the
+    # page stays)
+    c.coach.completion_url = ""
     c.zpdes = ml_collections.ConfigDict()
     c.zpdes.zone_size = 5  # |Z|
     c.zpdes.window = 4  # d of eq. 6 (even)
@@ -155,7 +179,8 @@ def default_config() -> ml_collections.ConfigDict:
 # = squared error of the expected eta^2 against the paper's; the module docstring says how);
 # `python scripts/fit_to_paper.py --out FILE` reruns it and its check.
 # tuple fields of any length (every other tuple keeps its default length: mjxcoach.config)
-VARIABLE_LENGTH = ("power.per_group", "power.learners", "power.zpdes")
+VARIABLE_LENGTH = ("power.per_group", "power.learners", "power.zpdes",
+                   "coach.pointer_types", "coach.participant_id_params")
 
 NAMED = {
     "learner.strategy": {
@@ -214,6 +239,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require(isinstance(c.coach.frames_per_control_step, int)
             and c.coach.frames_per_control_step >= 1, "teach.coach.frames_per_control_step",
             c.coach.frames_per_control_step, "must be an integer >= 1")
+    _validate_coach_entry(c.coach)
     require_range(c, p, "power.alpha", 1e-6, 0.5)
     require(len(c.power.learners) > 0 and all(isinstance(v, str) for v in c.power.learners),
             "teach.power.learners",
@@ -251,3 +277,40 @@ def _require_prior(value, field: str, kind: str) -> None:
         require(centre > 0, field, value, "the median (first number) must be > 0")
     elif kind == "unit":
         require(0 < centre < 1, field, value, "the median (first number) must be in (0, 1)")
+
+
+POINTER_TYPES = ("mouse", "pen", "touch")
+URL_PARAMETER = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+COMPLETION_CODE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
+def _validate_coach_entry(c) -> None:
+    """The entry and exit keys of teach.coach."""
+    f = "teach.coach."
+    name = c.consent_file
+    require(isinstance(name, str) and (name == "" or (
+        "/" not in name and "\\" not in name and name not in (".", ".."))),
+        f + "consent_file", name, "must be a file name in the study folder (no folders) or "
+        "'' for the generic text")
+    for key in ("comprehension", "fullscreen", "open_enrolment"):
+        require(isinstance(c[key], bool), f + key, c[key], "must be True or False")
+    require(isinstance(c.min_refresh_hz, int | float) and not isinstance(c.min_refresh_hz, bool)
+            and 0 <= c.min_refresh_hz <= 500, f + "min_refresh_hz", c.min_refresh_hz,
+            "must be a number of frames per second in [0, 500] (0: record only)")
+    kinds = tuple(c.pointer_types)
+    require(len(kinds) > 0 and all(k in POINTER_TYPES for k in kinds), f + "pointer_types",
+            kinds, f"must be a non-empty tuple of {', '.join(POINTER_TYPES)}")
+    params = tuple(c.participant_id_params)
+    require(all(isinstance(v, str) and URL_PARAMETER.fullmatch(v) for v in params),
+            f + "participant_id_params", params, "must be URL parameter names (letters, "
+            "digits, '_', '.', '-'), e.g. ('PROLIFIC_PID',)")
+    require(not c.open_enrolment or params, f + "participant_id_params", params,
+            "must name at least one URL parameter when teach.coach.open_enrolment is True")
+    code = c.completion_code
+    require(isinstance(code, str) and (code == "" or COMPLETION_CODE.fullmatch(code)),
+            f + "completion_code", code, "must be '' (a random code per participant) or 1-64 "
+            "letters, digits, '_' or '-'")
+    url = c.completion_url
+    require(isinstance(url, str) and (url == "" or re.fullmatch(r"https?://[^\s<>\"']+", url)),
+            f + "completion_url", url, "must be '' or an http(s):// address without spaces "
+            "or quotes ('{code}' in it is replaced by the completion code)")

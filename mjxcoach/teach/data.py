@@ -10,29 +10,42 @@ One row per played round::
 trial, training, evaluation``; ``round`` the 1-based round number of the participant's session;
 ``skill`` the arm taught in a training round (``skill03`` for a skill of the library, ``bin07``
 for a Partition bin), empty where none; ``instruction`` 1 when the red arrow was shown;
-``outcome`` 1 for a success. Columns after ``outcome`` are optional.
+``outcome`` 1 for a success. Columns after ``outcome`` are optional; of them
+``strike_angle`` and ``strike_speed`` are the puck's velocity direction (rad) and speed (m/s)
+just after the participant's hit (empty when the puck was not hit), and ``status`` is the
+participant's (``complete``, ``aborted`` or ``incomplete``; the browser coach's export writes
+it): :func:`load_study_rounds` leaves out the participants a study cannot analyse.
 """
 
 from __future__ import annotations
 
 import os
 import re
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 
-from mjxcoach.io.tables import DataError, iter_csv_columns
+from mjxcoach.io.tables import READ_ERRORS, DataError, csv_error, iter_csv_columns
 from mjxcoach.teach import curricula, stats
 from mjxcoach.teach.config import GROUPS, STAGES
 from mjxcoach.teach.study import StudyLogs
 
-__all__ = ["ARM_NAME", "DataError", "ROUND_COLUMNS", "WHOLE", "arm_name", "load_rounds",
-           "logs_to_frame", "require_groups"]
+__all__ = ["ARM_NAME", "DataError", "ROUND_COLUMNS", "STATUSES", "WHOLE", "StudyRounds",
+           "arm_name", "load_rounds", "load_study_rounds", "logs_to_frame", "require_groups"]
 
 ROUND_COLUMNS = ("participant", "group", "stage", "round", "serve_vx", "serve_vy", "skill",
                  "instruction", "outcome")
 WHOLE = re.compile(r"\s*[+-]?\d+\s*")  # a round number
 ARM_NAME = {"skill": re.compile(r"skill\d+"), "bin": re.compile(r"bin\d+")}  # a taught arm
+STATUSES = ("complete", "aborted", "incomplete")  # the optional status column
+
+
+class StudyRounds(NamedTuple):
+    """A real study's rounds (:func:`load_study_rounds`)."""
+
+    frame: pd.DataFrame  # the rounds of the participants analysed (ROUND_COLUMNS)
+    left_out: dict  # participant -> why they were left out (in sorted order)
 
 
 def arm_name(arm: int, decomposition: bool) -> str:
@@ -146,6 +159,8 @@ def _check_round(path, line: int, rec: dict, group_of: dict, line_of: dict) -> d
 
 def load_rounds(path: os.PathLike) -> pd.DataFrame:
     """Read and validate a rounds CSV (format above); errors name the line and column.
+    Every participant is kept (a ``status`` column is checked but not applied); one without
+    trial or evaluation rounds is an error (:func:`load_study_rounds` leaves them out).
 
     Beyond the format of each value, the rows must agree with the group's variant
     (``curricula.FACTORS``): a ``skill`` only in training rounds, never in the ``random``
@@ -159,6 +174,72 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
     one (:func:`_check_round`), to name the first problem, so a large file costs time and
     memory linear in its size.
     """
+    return load_study_rounds(path, keep_incomplete=True).frame
+
+
+def _read_status(path) -> dict:
+    """participant -> status of the optional ``status`` column ({} without one)."""
+    try:
+        header = pd.read_csv(path, nrows=0)
+    except READ_ERRORS as e:
+        raise csv_error(path, e, ROUND_COLUMNS) from None
+    if "status" not in {str(h).strip() for h in header.columns}:
+        return {}
+    parts = [f for f in iter_csv_columns(path, ("participant", "status"))]
+    rows = pd.concat(parts) if parts else pd.DataFrame(columns=["participant", "status"])
+    bad = ~rows["status"].isin(STATUSES)
+    if bad.any():
+        line, value = rows.index[bad.to_numpy()][0], rows["status"][bad].iloc[0]
+        raise DataError(f"{path}: line {line}, column 'status': {value[:40]!r} is not one of "
+                        f"{', '.join(STATUSES)}")
+    distinct = rows.drop_duplicates()
+    twice = distinct["participant"].duplicated()
+    if twice.any():
+        line, who = distinct.index[twice.to_numpy()][0], distinct["participant"][twice].iloc[0]
+        raise DataError(f"{path}: line {line}, column 'status': participant {who[:40]!r} has "
+                        "another status on an earlier line; one status per participant")
+    status = dict(zip(distinct["participant"], distinct["status"]))
+    return status
+
+
+def load_study_rounds(path: os.PathLike, keep_incomplete: bool = False) -> StudyRounds:
+    """Read and validate a real study's rounds CSV (:func:`load_rounds`'s checks) and leave
+    out the participants it cannot analyse: those whose ``status`` is ``aborted`` or
+    ``incomplete`` and those without trial or evaluation rounds (improvement = evaluation -
+    trial). With ``keep_incomplete`` every status is kept, and a participant without trial or
+    evaluation rounds is an error naming them. The groups are checked
+    (:func:`require_groups`) on the participants kept."""
+    frame = _load_all(path)
+    status = _read_status(path)
+    missing = {}
+    for stage in ("trial", "evaluation"):
+        has = (frame["stage"] == stage).groupby(frame["participant"]).any()
+        for participant in has.index[~has.to_numpy()]:
+            missing.setdefault(participant, stage)
+    if keep_incomplete and missing:  # the first participant in sorted order, trial first
+        participant = sorted(missing)[0]
+        raise DataError(f"{path}: participant {participant!r} has no {missing[participant]} "
+                        "rounds (improvement = evaluation - trial)")
+    left_out = {}
+    for participant in sorted(set(missing) | {p for p, s in status.items()
+                                              if s != "complete" and not keep_incomplete}):
+        why = [status[participant]] if status.get(participant, "complete") != "complete" \
+            else []
+        if participant in missing:
+            why.append(f"no {missing[participant]} rounds")
+        left_out[participant] = "; ".join(why)
+    if left_out:
+        frame = frame[~frame["participant"].isin(left_out)].reset_index(drop=True)
+        if frame.empty:
+            raise DataError(f"{path}: every participant is left out ({len(left_out)}: "
+                            "aborted, incomplete or without trial or evaluation rounds)")
+    require_groups(path, dict(zip(frame["participant"], frame["group"])))
+    return StudyRounds(frame, left_out)
+
+
+def _load_all(path: os.PathLike) -> pd.DataFrame:
+    """Every row of a rounds CSV, each checked; the checks across a participant's rows
+    (their stages, the groups' sizes) are the callers'."""
     parts, group_of, line_of = [], {}, {}
     decomposes = {g: curricula.FACTORS[g][0] for g in GROUPS}
     for frame in iter_csv_columns(path, ROUND_COLUMNS, numeric=("serve_vx", "serve_vy")):
@@ -204,14 +285,4 @@ def load_rounds(path: os.PathLike) -> pd.DataFrame:
     result = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame()
     if result.empty:
         raise DataError(f"{path}: no data rows")
-    missing = {}
-    for stage in ("trial", "evaluation"):
-        has = (result["stage"] == stage).groupby(result["participant"]).any()
-        for participant in has.index[~has.to_numpy()]:
-            missing.setdefault(participant, stage)
-    if missing:  # the first participant in sorted order, trial before evaluation
-        participant = sorted(missing)[0]
-        raise DataError(f"{path}: participant {participant!r} has no {missing[participant]} "
-                        "rounds (improvement = evaluation - trial)")
-    require_groups(path, group_of)
     return result

@@ -19,6 +19,7 @@ Writes ``rounds.csv``, ``participants.csv``, ``summary.csv``, ``anova.csv``, ``t
 
 from __future__ import annotations
 
+import logging
 import pathlib
 from typing import NamedTuple
 
@@ -35,6 +36,8 @@ from mjxcoach.skills import library as library_lib
 from mjxcoach.teach import compare, power, questionnaires, report, stats, study
 from mjxcoach.teach import data as rounds_data
 from mjxcoach.teach.config import GROUPS
+
+log = logging.getLogger(__name__)
 
 LABELS = {"random": "Random", "partition": "Partition", "random_skill": "Random Skill",
           "play_to_coach": "Play-to-Coach"}
@@ -152,8 +155,9 @@ def run(config, run, options) -> str:
     teach = config.teach
     library = sim = q_anova = q_tukey = None
     scores = _read_questionnaires(options)  # before the study: a bad file fails at once
+    left_out = {}
     if options.data:
-        frame = _read_rounds(options, scores)
+        frame, left_out, scores = _read_rounds(options, scores)
         source = report.data_source(pathlib.Path(options.data),
                                     frame["participant"].nunique())
         curves = {g: frame[frame["group"] == g].groupby("round")["outcome"].mean().to_numpy()
@@ -192,6 +196,10 @@ def run(config, run, options) -> str:
         run.log(effect=rec.effect, F=rec.F, p=rec.p, eta2=rec.eta2)
 
     lines = report.study_lines(source, summary, anova, tukey, table_one, figs, run.path)
+    if left_out:
+        lines += ["", f"Left out of the analysis ({len(left_out)}; `--keep-incomplete` keeps "
+                  "aborted and incomplete participants who have trial and evaluation rounds):",
+                  ""] + [f"- {p}: {why}" for p, why in left_out.items()]
     if sim is not None:
         lines += report.simulated_lines(sim, teach, figs, run.path)
     if scores is not None:
@@ -214,19 +222,25 @@ def _read_questionnaires(options):
         raise ConfigError(str(e)) from None
 
 
-def _read_rounds(options, scores) -> pd.DataFrame:
-    """The --data rounds, checked against the questionnaires' participants where both are
-    given; a missing or bad file is a ConfigError."""
+def _read_rounds(options, scores):
+    """The --data rounds -> (frame, left out: participant -> why, scores): the participants
+    the study cannot analyse are left out, each named in one logged line, and so are their
+    questionnaire answers; the rest is checked against the questionnaires' participants where
+    both are given. A missing or bad file is a ConfigError."""
     path = pathlib.Path(options.data)
     if not path.exists():
         raise ConfigError(f"--data {path}: no such file")
     try:
-        frame = rounds_data.load_rounds(path)
+        frame, left_out = rounds_data.load_study_rounds(path, options.keep_incomplete)
     except rounds_data.DataError as e:
         raise ConfigError(str(e)) from None
+    for participant, why in left_out.items():
+        log.warning("--data %s: left out participant %r (%s)", path, participant, why)
     if scores is not None:
+        gone = scores["participant"].isin(left_out)
+        scores = scores[~gone].reset_index(drop=True)
         check_same_participants(frame, scores, path, options.questionnaires)
-    return frame
+    return frame, left_out, scores
 
 
 def _simulate(config, library, devices):

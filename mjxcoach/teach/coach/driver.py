@@ -39,11 +39,14 @@ def free_port() -> int:
 class Server:
     """``train.py coach`` in a subprocess on 127.0.0.1:``port``."""
 
-    def __init__(self, study_dir, port: int, token: str, settings=(), timeout: float = 120.0):
+    def __init__(self, study_dir, port: int, token: str, settings=(), timeout: float = 120.0,
+                 pass_token: bool = True):
+        """``pass_token``: give the server ``token`` with ``--token`` (else it uses the
+        study's; ``token`` is still what :meth:`api` sends)."""
         self.port, self.token = port, token
         argv = [sys.executable, "-c", "import sys; from mjxcoach.cli import main; "
                 "sys.exit(main(sys.argv[1:]))", "coach", "--study-dir", str(study_dir),
-                "--token", token, "--port", str(port)]
+                "--port", str(port), *(("--token", token) if pass_token else ())]
         for s in settings:
             argv += ["--set", s]
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
@@ -80,12 +83,15 @@ class Server:
     def url(self, link: str) -> str:
         return f"http://127.0.0.1:{self.port}{link}"
 
-    def kill(self, sig=None) -> None:
-        if sig is None:
-            self.proc.kill()
-        else:
-            self.proc.send_signal(sig)
-        self.proc.wait()
+    def kill(self, sig=None) -> str:
+        """Stop the server (SIGKILL, or ``sig``); returns what it printed."""
+        if self.proc.poll() is None:
+            if sig is None:
+                self.proc.kill()
+            else:
+                self.proc.send_signal(sig)
+        out, _ = self.proc.communicate(timeout=60)
+        return out or ""
 
 
 def state(page) -> dict:
