@@ -1,9 +1,12 @@
 """The browser coach in a real headless Chromium (Debian's package), driven by Playwright
-against `train.py coach` on 127.0.0.1: synthetic pointer moves strike the served puck, the
-server is killed with SIGKILL mid-study and restarted, the participant resumes, and the export
-holds what the page saw (one test: one server start and one page less)."""
+against `train.py coach` on 127.0.0.1: consent, demographics, the comprehension check and the
+device check, then synthetic pointer moves strike the served puck, the server is killed with
+SIGKILL mid-study and restarted, the participant resumes, the questionnaires refuse an
+untouched TLX slider, the completion code is shown, and the export holds what the page saw
+(one test: one server start and one page less)."""
 
 import csv
+import json
 import signal
 
 import pytest
@@ -17,7 +20,9 @@ TOKEN = "test-token"
 # a short pilot: straight serves (so a scripted pointer can aim), no rests, a short serve delay
 SETTINGS = ["teach.coach.rounds=(1,2,2,2)", "teach.coach.rest_between_stages_s=0.0",
             "teach.coach.rest_in_training_s=0.0", "teach.coach.serve_delay_s=0.2",
-            "sim.serve.vy=(-0.01,0.01)", "sim.serve.speed_x=(0.6,0.7)"]
+            "sim.serve.vy=(-0.01,0.01)", "sim.serve.speed_x=(0.6,0.7)",
+            # the device check's threshold: low, so a loaded test machine's headless page passes
+            "teach.coach.min_refresh_hz=20.0", "teach.coach.completion_code=TESTCODE"]
 
 
 @pytest.fixture(scope="module")
@@ -48,9 +53,9 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
     server = driver.Server(study, port, TOKEN, SETTINGS)
     try:
         p = server.api("/api/participants", {"participant": "P01", "group": "partition"})
-        page = _open(browser, server, p["link"])
-        driver.wait_phase(page, "instructions")
-        page.click("#start")
+        page = _open(browser, server, p["link"] + "?PROLIFIC_PID=5f0c0ffee")
+        first = driver.enter(page)  # consent -> demographics -> instructions -> device check
+        assert first["status"]["lesson"]["round"] == 1
         played = [driver.play_round(page) for _ in range(3)]
         lesson = driver.wait_phase(page, "lesson")["status"]["lesson"]
         page.click("#ready")  # round 4 in flight when the server dies
@@ -68,11 +73,34 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
         assert any(r["hit"] for _, r in played) and any(r["goal"] for _, r in played), [
             r for _, r in played]
         driver.wait_phase(page, "questionnaire")
-        for name in questionnaires.SUS + questionnaires.MDMT_CAPABILITY:
+        for name in questionnaires.SUS + questionnaires.EXPERIENCE:
             page.check(f"input[name={name}][value='3']")
-        page.fill("#tlx_effort", "70")  # a range input
+        for name in questionnaires.MDMT_CAPABILITY[:-1]:
+            page.check(f"input[name={name}][value='3']")
+        page.check("input[name=mdmt_meticulous][value='does_not_fit']")
+        for name in questionnaires.TLX[:-1]:  # every slider moved but the last
+            page.fill(f"#{name}", "70")
+        page.click("#answers button[type=submit]")
+        refused = page.inner_text("#missing")
+        assert "Frustration" in refused and "tlx_" not in refused, refused
+        assert driver.state(page)["status"]["phase"] == "questionnaire"
+        # the server refuses it too (a page that sent the untouched slider anyway)
+        answers = {n: 70 for n in questionnaires.TLX[:-1]} | {"tlx_frustration": None}
+        answers |= {n: 3 for n in questionnaires.SUS + questionnaires.EXPERIENCE}
+        answers |= {n: 3 for n in questionnaires.MDMT_CAPABILITY}
+        page.evaluate(f"send({{type: 'answers', answers: {json.dumps(answers)}}})")
+        driver.wait(page, lambda s: page.evaluate("coachStats.errors.length") > 0)
+        assert page.evaluate("coachStats.errors") == [
+            "please answer every question: Frustration is not answered"]
+        page.evaluate("coachStats.errors = []")
+        assert page.inner_text("#tlx_frustration_value") == "not answered"
+        assert page.inner_text("#tlx_effort_value") == "70"
+        page.fill("#tlx_frustration", "25")
+        page.fill("#open_improve", "more rounds")
         page.click("#answers button[type=submit]")
         driver.wait_phase(page, "done")
+        page.wait_for_selector("#completion-code")
+        assert page.inner_text("#completion-code") == "TESTCODE"
         errors = page.evaluate("coachStats.errors")
         assert errors == [], errors
         # the experimenter's page lists the participant live and exports the study
@@ -85,6 +113,11 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
         exported = server.api("/api/export", {})
     finally:
         server.kill()
+    people = list(csv.DictReader(open(exported["participants"])))
+    assert [(q["participant"], q["status"], q["external_id"], q["hand_used"],
+             q["non_dominant_hand"], q["completion_code"]) for q in people] == [
+        ("P01", "complete", "5f0c0ffee", "left", "1", "TESTCODE")]
+    assert float(people[0]["refresh_hz"]) >= 20 and people[0]["pointer"] == "mouse"
     rows = list(csv.DictReader(open(exported["rounds"])))
     assert [int(r["round"]) for r in rows] == [r["round"] for _, r in played] == list(range(1, 8))
     assert [int(r["outcome"]) for r in rows] == [int(r["goal"]) for _, r in played]
@@ -94,7 +127,10 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
     for r, (_, result) in zip(rows, played):  # a hit puck has a strike; an unhit one none
         assert (r["strike_speed"] != "") == result["hit"]
     assert all(len(store.Store(study).trajectory("P01", int(r["round"]))) > 10 for r in rows)
+    assert all(float(r["fps"]) > 0 for r in rows)  # the page's frame rate, stored per round
     answers = list(csv.DictReader(open(exported["answers"])))
     assert len(answers) == 1 and answers[0]["tlx_effort"] == "70" and answers[0]["sus_1"] == "3"
-    assert list(answers[0]) == list(questionnaires.COLUMNS)
+    assert answers[0]["tlx_frustration"] == "25" and answers[0]["open_improve"] == "more rounds"
+    assert answers[0]["mdmt_meticulous"] == "does_not_fit"
+    assert list(answers[0]) == list(questionnaires.EXPORT_COLUMNS)
     assert set(rows[0]) >= set(data.ROUND_COLUMNS)

@@ -113,6 +113,35 @@ def wait_phase(page, phase: str, timeout: float = 30.0) -> dict:
     return wait(page, lambda s: s["status"]["phase"] == phase, timeout)
 
 
+DEMOGRAPHICS = {"gender": "prefer not to say", "handedness": "right", "hand_used": "left",
+                "air_hockey_experience": "never"}
+
+
+def enter(page, age: int = 30, demographics=None, timeout: float = 30.0) -> dict:
+    """Take the participant's page from consent to the first round: consent, demographics
+    (``DEMOGRAPHICS``), the instructions' comprehension check answered right, the device
+    check. Returns the page's state at the first lesson."""
+    from mjxcoach.teach.coach import entry  # noqa: PLC0415
+
+    wait_phase(page, "consent", timeout)
+    page.check("#agree")
+    page.click("#consent")
+    wait_phase(page, "demographics", timeout)
+    page.fill("input[name=age]", str(age))
+    for key, value in (demographics or DEMOGRAPHICS).items():
+        page.check(f"input[name={key}][value='{value}']")
+    page.click("#demographics button[type=submit]")
+    wait_phase(page, "instructions", timeout)
+    for key, _, choices, right in entry.COMPREHENSION:
+        page.check(f"input[name={key}][value='{choices[right]}']")
+    page.click("#start")
+    wait_phase(page, "device", timeout)
+    page.mouse.move(300, 300)
+    page.mouse.move(310, 320)
+    page.click("#check")
+    return wait_phase(page, "lesson", timeout)
+
+
 def play_round(page, timeout: float = 15.0):
     """Click Serve and play the round with the scripted pointer. Returns (puck positions seen,
     the page's ``result`` message)."""

@@ -70,7 +70,7 @@ function connect() {
       result = msg; stats.results.push(msg);
       message.textContent = msg.goal ? "Goal!" : (msg.hit ? "Hit, but no goal" : "Missed");
     } else if (msg.type === "error") {
-      stats.errors.push(msg.message); message.textContent = msg.message;
+      stats.errors.push(msg.message); message.textContent = msg.message; note(msg.message);
     }
   };
   ws.onclose = (ev) => {
@@ -81,61 +81,205 @@ function connect() {
 }
 
 // --- panels -----------------------------------------------------------------------------------
-const TLX = [["tlx_mental", "Mental demand: how mentally demanding was the task?"],
-  ["tlx_physical", "Physical demand: how physically demanding was the task?"],
-  ["tlx_temporal", "Temporal demand: how hurried or rushed was the pace of the task?"],
-  ["tlx_performance", "Performance: how successful were you in accomplishing what you were asked to do? (0 perfect, 100 failure)"],
-  ["tlx_effort", "Effort: how hard did you have to work to accomplish your level of performance?"],
-  ["tlx_frustration", "Frustration: how insecure, discouraged, irritated, stressed and annoyed were you?"]];
-const SUS = ["I think that I would like to use this system frequently.",
-  "I found the system unnecessarily complex.", "I thought the system was easy to use.",
-  "I think that I would need the support of a technical person to be able to use this system.",
-  "I found the various functions in this system were well integrated.",
-  "I thought there was too much inconsistency in this system.",
-  "I would imagine that most people would learn to use this system very quickly.",
-  "I found the system very cumbersome to use.", "I felt very confident using the system.",
-  "I needed to learn a lot of things before I could get going with this system."];
-const MDMT = [["mdmt_capable", "capable"], ["mdmt_skilled", "skilled"],
-  ["mdmt_competent", "competent"], ["mdmt_meticulous", "meticulous"]];
+// Every form's wording comes from the server (status messages), so the page, the checks and
+// the export name each question the same way.
+const esc = (t) => String(t).replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
+let lastPointerType = null;
+window.addEventListener("pointermove", (e) => { lastPointerType = e.pointerType || lastPointerType; }, true);
+window.addEventListener("pointerdown", (e) => { lastPointerType = e.pointerType || lastPointerType; }, true);
 
-function scaleItem(name, lo, hi) {
-  let html = `<div class="scale">`;
-  for (let v = lo; v <= hi; v++) html += `<label><input type="radio" name="${name}" value="${v}">${v}</label>`;
-  return html + "</div>";
+function note(text) { const el = document.getElementById("note"); if (el) el.textContent = text; }
+
+function radios(name, choices) {
+  return `<div class="scale">${choices.map((c) => `<label><input type="radio" name="${esc(name)}" value="${esc(c)}">${esc(c)}</label>`).join("")}</div>`;
 }
 
-function questionnaire() {
-  let html = "<h2>Questionnaires</h2><form id='answers'><fieldset><legend>NASA Task Load Index (0 = very low, 100 = very high)</legend>";
-  for (const [name, text] of TLX)
-    html += `<div class="item"><label for="${name}">${text}</label><input type="range" id="${name}" name="${name}" min="0" max="100" step="5" value="50"></div>`;
-  html += "</fieldset><fieldset><legend>System Usability Scale (1 = strongly disagree, 5 = strongly agree)</legend>";
-  SUS.forEach((text, i) => { html += `<div class="item">${i + 1}. ${text}${scaleItem(`sus_${i + 1}`, 1, 5)}</div>`; });
-  html += "</fieldset><fieldset><legend>How well does each word describe the robot coach? (0 = not at all, 7 = very)</legend>";
-  for (const [name, word] of MDMT) html += `<div class="item">${word}${scaleItem(name, 0, 7)}</div>`;
-  html += "</fieldset><button type='submit'>Submit</button><p id='missing'></p></form>";
-  panel.innerHTML = html;
+function consentPanel(s) {
+  panel.innerHTML = `<h2>Consent</h2>${s.consent.map((p, i) => (i === 0 ? `<p><b>${esc(p)}</b></p>` : `<p>${esc(p)}</p>`)).join("")}
+    <label><input type="checkbox" id="agree"> I have read the above and agree to take part.</label>
+    <button id="consent">Continue</button><p id="note" class="note"></p>`;
+  document.getElementById("consent").onclick = () => {
+    if (!document.getElementById("agree").checked) { note("To take part, tick the box to agree."); return; }
+    send({ type: "consent", agree: true });
+  };
+}
+
+function demographicsPanel(s) {
+  let html = "<h2>About you</h2><form id='demographics'>";
+  for (const q of s.demographics) {
+    html += `<div class="item"><div>${esc(q.text)}</div>`;
+    html += q.kind === "number"
+      ? `<input type="number" name="${esc(q.key)}" min="${q.lo}" max="${q.hi}" step="1">`
+      : radios(q.key, q.choices);
+    html += "</div>";
+  }
+  panel.innerHTML = html + "<button type='submit'>Continue</button><p id='note' class='note'></p></form>";
+  document.getElementById("demographics").addEventListener("submit", (e) => {
+    e.preventDefault();
+    const form = new FormData(e.target), answers = {}, missing = [];
+    for (const q of s.demographics) {
+      const v = form.get(q.key);
+      if (v === null || v === "") { missing.push(q.text); continue; }
+      answers[q.key] = q.kind === "number" ? Number(v) : v;
+    }
+    if (missing.length) { note(`Please answer: ${missing.join(" / ")}`); return; }
+    send({ type: "demographics", answers });
+  });
+}
+
+function instructionsPanel(s) {
+  let html = document.getElementById("instructions").innerHTML;
+  if (s.comprehension.length) {
+    html += "<form id='comprehension'><h3>Before you start</h3>";
+    for (const q of s.comprehension) html += `<div class="item"><div>${esc(q.text)}</div>${radios(q.key, q.choices)}</div>`;
+    html += "</form>";
+  }
+  panel.innerHTML = html + "<button id='start'>Start</button><p id='note' class='note'></p>";
+  document.getElementById("start").onclick = () => {
+    const msg = { type: "start" };
+    if (s.comprehension.length) {
+      const form = new FormData(document.getElementById("comprehension")), answers = {};
+      const missing = s.comprehension.filter((q) => !form.has(q.key));
+      if (missing.length) { note(`Please answer: ${missing.map((q) => q.text).join(" / ")}`); return; }
+      for (const q of s.comprehension) answers[q.key] = form.get(q.key);
+      msg.comprehension = answers;
+    }
+    send(msg);
+  };
+}
+
+function measureRefresh(ms) {  // frames per second the display shows (median frame interval)
+  return new Promise((resolve) => {
+    const times = [];
+    const tick = (t) => {
+      times.push(t);
+      if (t - times[0] < ms) { requestAnimationFrame(tick); return; }
+      const gaps = times.slice(1).map((v, i) => v - times[i]).sort((a, b) => a - b);
+      resolve(gaps.length ? 1000 / gaps[Math.floor(gaps.length / 2)] : 0);
+    };
+    requestAnimationFrame(tick);
+  });
+}
+
+function pointerType() {
+  if (lastPointerType) return lastPointerType;
+  if (matchMedia("(pointer: fine)").matches) return "mouse";
+  if (matchMedia("(pointer: coarse)").matches) return "touch";
+  return "unknown";
+}
+
+function devicePanel(s) {
+  panel.innerHTML = `<h2>Checking your device</h2><p>The study measures how smoothly your screen
+    shows the game and which pointer you use. Move your ${esc(s.device.pointer_types.join(" or "))} over this box,
+    then press Check.</p><button id="check">Check</button><p id="note" class="note"></p>`;
+  document.getElementById("check").onclick = async () => {
+    if (s.fullscreen && document.documentElement.requestFullscreen && !document.fullscreenElement) {
+      try { await document.documentElement.requestFullscreen(); } catch (err) { /* declined: recorded below */ }
+    }
+    note("measuring…");
+    const hz = await measureRefresh(1000);
+    send({ type: "device", refresh_hz: Math.round(hz * 10) / 10, pointer: pointerType(),
+           screen_width: window.innerWidth, screen_height: window.innerHeight,
+           fullscreen: !!document.fullscreenElement });
+  };
+}
+
+function tlxItem(q) {
+  return `<div class="item"><label for="${esc(q.key)}">${esc(q.text)}</label>
+    <div class="tlx"><span>${esc(q.anchors[0])}</span><input type="range" class="unset" id="${esc(q.key)}" name="${esc(q.key)}" min="${q.lo}" max="${q.hi}" step="${q.step}" value="${(q.lo + q.hi) / 2}"><span>${esc(q.anchors[1])}</span>
+    <output id="${esc(q.key)}_value">not answered</output></div></div>`;
+}
+
+function likertItem(q) {
+  let html = `<div class="item">${esc(q.text)}<div class="scale">`;
+  for (let v = q.lo; v <= q.hi; v++) html += `<label><input type="radio" name="${esc(q.key)}" value="${v}">${v}</label>`;
+  if (q.does_not_fit) html += `<label><input type="radio" name="${esc(q.key)}" value="does_not_fit">does not fit</label>`;
+  return html + "</div></div>";
+}
+
+function questionnaire(s) {
+  let html = "<h2>Questionnaires</h2><form id='answers'>";
+  for (const section of s.questionnaire) {
+    html += `<fieldset><legend>${esc(section.title)}</legend>`;
+    for (const q of section.items) {
+      if (q.kind === "tlx") html += tlxItem(q);
+      else if (q.kind === "likert") html += likertItem(q);
+      else html += `<div class="item"><label for="${esc(q.key)}">${esc(q.text)}</label><textarea id="${esc(q.key)}" name="${esc(q.key)}" maxlength="${q.max_chars}" rows="3"></textarea></div>`;
+    }
+    html += "</fieldset>";
+  }
+  panel.innerHTML = html + "<button type='submit'>Submit</button><p id='missing' class='note'></p></form>";
+  const items = s.questionnaire.flatMap((section) => section.items);
+  for (const q of items.filter((i) => i.kind === "tlx")) {
+    const input = document.getElementById(q.key);
+    input.addEventListener("input", () => {  // answered once moved; the value is shown
+      input.classList.remove("unset"); input.dataset.answered = "1";
+      document.getElementById(`${q.key}_value`).textContent = input.value;
+    });
+  }
   document.getElementById("answers").addEventListener("submit", (e) => {
     e.preventDefault();
-    const form = new FormData(e.target), answers = {};
-    const names = [...TLX.map((t) => t[0]), ...SUS.map((_, i) => `sus_${i + 1}`), ...MDMT.map((m) => m[0])];
-    const missing = names.filter((n) => !form.has(n));
-    if (missing.length) { document.getElementById("missing").textContent = `Please answer: ${missing.join(", ")}`; return; }
-    for (const n of names) answers[n] = Number(form.get(n));
+    const form = new FormData(e.target), answers = {}, missing = [];
+    for (const q of items) {
+      if (q.kind === "tlx") {
+        const input = document.getElementById(q.key);
+        answers[q.key] = input.dataset.answered ? Number(input.value) : null;
+      } else if (q.kind === "likert") {
+        const v = form.get(q.key);
+        answers[q.key] = v === null ? null : (v === "does_not_fit" ? v : Number(v));
+      } else answers[q.key] = form.get(q.key) || "";
+      if (answers[q.key] === null) missing.push(q.name);
+    }
+    if (missing.length) { document.getElementById("missing").textContent = `Please answer: ${missing.join("; ")}`; return; }
     send({ type: "answers", answers });
   });
 }
+
+function donePanel(s) {
+  const c = s.completion || {};
+  panel.innerHTML = `<h2>Thank you!</h2><p>The session is over.</p>` +
+    (c.code ? `<p>Your completion code: <b id="completion-code">${esc(c.code)}</b></p>` : "") +
+    (c.url ? `<p><a id="completion-link" href="${esc(c.url)}">Return to the study's site</a> (you are taken there in a few seconds).</p>` : "");
+  if (c.url) setTimeout(() => { location.href = c.url; }, 5000);
+  if (document.fullscreenElement && document.exitFullscreen) document.exitFullscreen().catch(() => {});
+}
+
+// what the page measured in the round in flight, sent to be stored with the round
+let roundAt = null;
+function roundStats() {
+  if (!roundAt || !status || status.phase !== "playing") return;
+  const seconds = (performance.now() - roundAt.t) / 1000;
+  const lat = stats.latencies.slice(Math.min(roundAt.latencies, stats.latencies.length)).sort((a, b) => a - b);
+  if (seconds < 0.2 || stats.draws === roundAt.draws) return;
+  send({ type: "stats", round: status.lesson.round, fps: Math.round(10 * (stats.draws - roundAt.draws) / seconds) / 10,
+         latency_ms: lat.length ? Math.round(10 * lat[Math.floor(lat.length / 2)]) / 10 : 0 });
+}
+setInterval(roundStats, 250);
+
+// focus and fullscreen losses, stored with the round they happen in
+const focusEvent = (event) => send({ type: "focus", event });
+window.addEventListener("blur", () => focusEvent("blur"));
+window.addEventListener("focus", () => focusEvent("focus"));
+document.addEventListener("visibilitychange", () => focusEvent(document.hidden ? "hidden" : "visible"));
+document.addEventListener("fullscreenchange", () => focusEvent(document.fullscreenElement ? "fullscreen_enter" : "fullscreen_exit"));
 
 let shownPhase = null;
 function show() {
   const s = status;
   progress.textContent = `${s.participant} · round ${Math.min(s.played + 1, s.num_rounds)} of ${s.num_rounds}` + (s.stage ? ` · ${s.stage}` : "");
   const key = s.phase + (s.lesson ? s.lesson.round : "");
+  if (s.phase === "playing" && shownPhase !== key) roundAt = { t: performance.now(), draws: stats.draws, latencies: stats.latencies.length };
   if (key === shownPhase && s.phase !== "rest") return;
   shownPhase = key;
   panel.hidden = false; panel.className = "panel";
-  if (s.phase === "instructions") {
-    panel.innerHTML = document.getElementById("instructions").innerHTML;
-    document.getElementById("start").onclick = () => send({ type: "start" });
+  if (s.phase === "consent") {
+    consentPanel(s);
+  } else if (s.phase === "demographics") {
+    demographicsPanel(s);
+  } else if (s.phase === "instructions") {
+    instructionsPanel(s);
+  } else if (s.phase === "device") {
+    devicePanel(s);
   } else if (s.phase === "rest") {
     let left = s.rest_s;
     panel.innerHTML = `<h2>Rest</h2><p>The next round starts in <b id="left">${Math.ceil(left)}</b> s.</p>`;
@@ -149,13 +293,18 @@ function show() {
     frame = null;  // the puck waits at the serve spot
     panel.className = "panel small";
     panel.innerHTML = `<p>Round ${l.round} (${l.stage})${l.instruction ? ": the coach shows how to hit this serve" : ""}.</p><button id="ready">Serve</button>`;
-    document.getElementById("ready").onclick = () => { result = null; message.textContent = ""; send({ type: "ready", round: l.round }); };
+    document.getElementById("ready").onclick = () => {
+      result = null; message.textContent = "";
+      if (s.fullscreen && document.documentElement.requestFullscreen && !document.fullscreenElement)
+        document.documentElement.requestFullscreen().catch(() => {});
+      send({ type: "ready", round: l.round });
+    };
   } else if (s.phase === "playing") {
     panel.hidden = true;
   } else if (s.phase === "questionnaire") {
-    questionnaire();
+    questionnaire(s);
   } else if (s.phase === "done") {
-    panel.innerHTML = "<h2>Thank you!</h2><p>The session is over.</p>";
+    donePanel(s);
   } else if (s.phase === "paused") {
     panel.innerHTML = "<h2>Paused</h2><p>The experimenter has paused the session.</p>";
   } else if (s.phase === "aborted") {
@@ -224,7 +373,7 @@ function draw(now) {
   disk(rx, ry, table.mallet_radius, "#6c7480");
   const puck = frame ? frame.puck : [table.serve_x, 0];
   const hand = frame ? frame.hand : [table.hand_x, 0];
-  disk(puck[0], puck[1], table.puck_radius, "#d62020");
+  disk(puck[0], puck[1], table.puck_radius, "#16181c");  // black: apart from the red arrow
   disk(hand[0], hand[1], table.mallet_radius, "#2a66d9");
   stats.draws += 1; stats.drawTimes.push(now);
   if (stats.drawTimes.length > 600) stats.drawTimes.shift();
