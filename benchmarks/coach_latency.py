@@ -5,7 +5,9 @@ Latency: from a pointer event to the first drawn frame whose physics applied it 
 command waits for the next control period, the server steps C MuJoCo, the frame comes back over
 the websocket and is drawn at the next animation frame). Competitor in the same run: the same
 page's own cursor latency (the event to the next drawn frame, what a mallet drawn at the pointer
-would get). Usage::
+would get). The frame rate and latency of each round are read back from what the study stored
+(the page reports them with the round; the export's ``rounds.csv`` columns ``fps`` and
+``latency_ms``): the row's ``per_round`` and its frame-rate figures are those. Usage::
 
     python benchmarks/coach_latency.py --rounds 6 --out coach.json [--screenshots DIR]
 """
@@ -13,6 +15,7 @@ would get). Usage::
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import pathlib
 import sys
@@ -26,7 +29,8 @@ from suite import write_rows  # noqa: E402  (beside this script)
 from mjxcoach.teach.coach import driver  # noqa: E402
 
 SETTINGS = ["teach.coach.rest_between_stages_s=0.0", "teach.coach.rest_in_training_s=0.0",
-            "teach.coach.serve_delay_s=0.5", "sim.serve.vy=(-0.01,0.01)"]
+            "teach.coach.serve_delay_s=0.5", "sim.serve.vy=(-0.01,0.01)",
+            "teach.coach.min_refresh_hz=0.0"]  # the benchmark measures the rate, never gates
 
 
 def main(argv=None):
@@ -49,29 +53,36 @@ def main(argv=None):
             p = server.api("/api/participants", {"participant": "B1", "group": "play_to_coach"})
             page = browser.new_page(viewport={"width": 900, "height": 1000})
             page.goto(server.url(p["link"]))
-            driver.wait_phase(page, "instructions")
+            shot = None
             if args.screenshots:
                 out = pathlib.Path(args.screenshots)
                 out.mkdir(parents=True, exist_ok=True)
-                page.screenshot(path=str(out / "coach_instructions.png"))
-            page.click("#start")
-            fps, results = [], []
+
+                def shot(page):
+                    page.screenshot(path=str(out / "coach_instructions.png"))
+            driver.enter(page, at_instructions=shot)
+            results = []
             for k in range(rounds):
                 s = driver.wait_phase(page, "lesson")
                 if args.screenshots and s["status"]["lesson"]["instruction"] and k < 3:
                     page.wait_for_timeout(300)
                     page.screenshot(path=str(pathlib.Path(args.screenshots)
                                              / "coach_instruction.png"))
-                page.evaluate("coachStats.drawTimes = []")
                 _, result = driver.play_round(page)
                 results.append(result)
-                times = np.asarray(page.evaluate("coachStats.drawTimes"))
-                if len(times) > 10:
-                    fps.append(1000.0 * (len(times) - 1) / (times[-1] - times[0]))
             stats = page.evaluate("coachStats")
+            exported = server.api("/api/export", {})
+            stored = list(csv.DictReader(open(exported["rounds"])))
         finally:
             browser.close()
             server.kill()
+    per_round = [{"round": int(r["round"]), "fps": float(r["fps"]) if r["fps"] else None,
+                  "latency_ms": float(r["latency_ms"]) if r["latency_ms"] else None}
+                 for r in stored]
+    fps = [r["fps"] for r in per_round if r["fps"] is not None]
+    if len(fps) < len(per_round):
+        raise RuntimeError(f"{len(per_round) - len(fps)} of {len(per_round)} rounds were "
+                           "stored without the page's frame rate")
     lat = np.asarray(stats["latencies"])
     cur = np.asarray(stats["cursorLatencies"])
     row = {"rounds": rounds, "hits": sum(r["hit"] for r in results),
@@ -82,7 +93,8 @@ def main(argv=None):
            "latency_ms_p95": round(float(np.percentile(lat, 95)), 1),
            "latency_samples": len(lat),
            "cursor_ms_p50": round(float(np.percentile(cur, 50)), 1),
-           "cursor_ms_p95": round(float(np.percentile(cur, 95)), 1)}
+           "cursor_ms_p95": round(float(np.percentile(cur, 95)), 1),
+           "per_round": per_round}
     print(json.dumps(row, indent=2))
     if args.out:
         write_rows(args.out, {"rows": [row]})

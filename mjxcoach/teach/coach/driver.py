@@ -117,10 +117,12 @@ DEMOGRAPHICS = {"gender": "prefer not to say", "handedness": "right", "hand_used
                 "air_hockey_experience": "never"}
 
 
-def enter(page, age: int = 30, demographics=None, timeout: float = 30.0) -> dict:
+def enter(page, age: int = 30, demographics=None, timeout: float = 30.0,
+          at_instructions=None) -> dict:
     """Take the participant's page from consent to the first round: consent, demographics
     (``DEMOGRAPHICS``), the instructions' comprehension check answered right, the device
-    check. Returns the page's state at the first lesson."""
+    check. ``at_instructions(page)`` is called when the instructions show (a screenshot).
+    Returns the page's state at the first lesson."""
     from mjxcoach.teach.coach import entry  # noqa: PLC0415
 
     wait_phase(page, "consent", timeout)
@@ -132,6 +134,8 @@ def enter(page, age: int = 30, demographics=None, timeout: float = 30.0) -> dict
         page.check(f"input[name={key}][value='{value}']")
     page.click("#demographics button[type=submit]")
     wait_phase(page, "instructions", timeout)
+    if at_instructions is not None:
+        at_instructions(page)
     for key, _, choices, right in entry.COMPREHENSION:
         page.check(f"input[name={key}][value='{choices[right]}']")
     page.click("#start")

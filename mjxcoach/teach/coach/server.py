@@ -379,8 +379,9 @@ class Coach:
             lesson = p.session.lesson() if p.task is not None else None
             if lesson is None or msg.get("round") != lesson.round:
                 return  # a round that ended: its figures are committed already
-            p.page = {"fps": round(_number(msg, "fps", 0, 1000), 2),
-                      "latency_ms": round(_number(msg, "latency_ms", 0, 600_000), 2)}
+            p.page = {"fps": round(_number(msg, "fps", 0, 1000), 2)}
+            if msg.get("latency_ms") is not None:  # none: the pointer did not move
+                p.page["latency_ms"] = round(_number(msg, "latency_ms", 0, 600_000), 2)
             return
         if kind == "focus":
             event = msg.get("event")

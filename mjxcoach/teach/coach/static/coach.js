@@ -252,7 +252,7 @@ function roundStats() {
   const lat = stats.latencies.slice(Math.min(roundAt.latencies, stats.latencies.length)).sort((a, b) => a - b);
   if (seconds < 0.2 || stats.draws === roundAt.draws) return;
   send({ type: "stats", round: status.lesson.round, fps: Math.round(10 * (stats.draws - roundAt.draws) / seconds) / 10,
-         latency_ms: lat.length ? Math.round(10 * lat[Math.floor(lat.length / 2)]) / 10 : 0 });
+         latency_ms: lat.length ? Math.round(10 * lat[Math.floor(lat.length / 2)]) / 10 : null });
 }
 setInterval(roundStats, 250);
 
