@@ -48,7 +48,7 @@ LONGEST_FIRST = ("shipped_experts", "test_sim_env.py", "test_imitation_eval.py",
                  "test_sharding.py", "test_readme_api.py", "test_rl_ppo.py",
                  "notebook 01_sim.ipynb", "test_coach_browser.py", "test_skills_vqvae.py",
                  "test_rl_expert.py", "notebook 04_teaching_study.ipynb",
-                 "test_imitation_models.py")
+                 "test_imitation_models.py", "test_coach_server.py")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -76,6 +76,13 @@ def test_a_replayed_session_continues_as_the_original(setup):
         session_lib.Session(teaching, plan, GROUPS[-1], seed=7).replay(tampered)
 
 
+def _rows(path) -> list[dict]:
+    import csv
+
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def _commit_session(store, teaching, plan, name, group, seed, rng, stop_after=None):
     """Play a session with random outcomes into ``store``; returns the committed samples by
     round (each round's trajectory: two samples, the second with its round number in it)."""
@@ -109,7 +116,6 @@ def test_export_with_an_aborted_participant_is_analysed_without_them(setup, tmp_
     study's own loader, the trajectories with their documented columns, the database copy
     on its own), and `train.py study --data` analyses the eight, naming the ninth in one
     line."""
-    import csv
     import sqlite3
 
     from mjxcoach.cli import main
@@ -132,7 +138,7 @@ def test_export_with_an_aborted_participant_is_analysed_without_them(setup, tmp_
     files = store_lib.export(store, tmp_path / "export", plan.num_rounds)
     played = sum(len(v) for v in committed.values())
 
-    rows = list(csv.DictReader(open(files.rounds)))
+    rows = list(_rows(files.rounds))
     assert list(rows[0]) == list(store_lib.EXPORT_ROUND_COLUMNS) and len(rows) == played
     assert {r["status"] for r in rows if r["participant"] == "Q09"} == {"aborted"}
     assert {r["status"] for r in rows if r["participant"] != "Q09"} == {"complete"}
@@ -142,7 +148,7 @@ def test_export_with_an_aborted_participant_is_analysed_without_them(setup, tmp_
         n = int(r["round"])
         assert (float(r["fps"]), float(r["latency_ms"]), int(r["focus_lost"])) == (
             60 - n, 20 + n, n % 2)
-    traj = list(csv.DictReader(open(files.trajectories)))
+    traj = list(_rows(files.trajectories))
     assert tuple(traj[0]) == store_lib.TRAJECTORY_COLUMNS == (
         "participant", "round", "t", "puck_x", "puck_y", "mallet_x", "mallet_y")
     back = {}
@@ -150,7 +156,7 @@ def test_export_with_an_aborted_participant_is_analysed_without_them(setup, tmp_
         back.setdefault(r["participant"], {}).setdefault(int(r["round"]), []).append(
             [float(r[c]) for c in store_lib.TRAJECTORY_COLUMNS[2:]])
     assert back == committed
-    people = {r["participant"]: r for r in csv.DictReader(open(files.participants))}
+    people = {r["participant"]: r for r in _rows(files.participants)}
     assert people["Q09"]["status"] == "aborted" and people["Q09"]["complete"] == "0"
     assert people["Q09"]["rounds_played"] == "5" and people["P03"]["complete"] == "1"
     assert people["P03"]["completion_code"] == "CODE1"
@@ -169,7 +175,7 @@ def test_export_with_an_aborted_participant_is_analysed_without_them(setup, tmp_
                  "--run-dir", str(run)]) == 0
     lines = [r.getMessage() for r in caplog.records if "left out" in r.getMessage()]
     assert len(lines) == 1 and "'Q09'" in lines[0] and "aborted" in lines[0], lines
-    analysed = list(csv.DictReader(open(run / "participants.csv")))
+    analysed = list(_rows(run / "participants.csv"))
     assert sorted(r["participant"] for r in analysed) == sorted(committed.keys() - {"Q09"})
     assert "Q09: aborted; no evaluation rounds" in (run / "report.md").read_text()
     with pytest.raises(data.DataError, match="'Q09' has no evaluation"):
@@ -314,6 +320,9 @@ def test_token_and_a_rest_survive_a_restart(setup, tmp_path):
     assert p.session.rest_before() == config.teach.coach.rest_between_stages_s
     left = p.rest_remaining()
     ends = p.rest_until
+    saved = first.store.meta("config")  # a study made before a key was added continues
+    del saved["teach"]["coach"]["completion_url"]
+    first.store.set_meta("config", saved)
     first.store.close()
     again = server.Coach(config, library, tmp_path, "synthetic", None)
     assert again.token is None and again.authorised("secret-1")
@@ -361,3 +370,34 @@ def test_questionnaire_answers_as_published():
         server.check_answers({**good, "open_not_used": "hm"}, "random")  # not asked of random
     assert server.check_answers({**good, "mdmt_capable": "does_not_fit"}, group)[
         "mdmt_capable"] == "does_not_fit"
+
+
+def test_join_takes_the_id_from_the_url_and_resumes_a_returning_participant(setup, tmp_path):
+    from starlette.testclient import TestClient
+
+    from mjxcoach.config import get_config
+    from mjxcoach.teach.coach import server
+
+    _, library, _ = setup
+    closed = server.Coach(get_config("quick", ["teach.coach.rounds=(1,3,6,3)"]), library,
+                          tmp_path / "closed", "synthetic", "tok")
+    with TestClient(server.make_app(closed)) as c:
+        assert c.get("/join", params={"PROLIFIC_PID": "abc"}).status_code == 404
+        long_id = c.post("/api/participants", json={"participant": "x" * 5000},
+                         headers={"Authorization": "Bearer tok"}).json()["error"]
+        assert "5002 characters" in long_id and len(long_id) < 200  # echoed input cut short
+    config = get_config("quick", ["teach.coach.rounds=(1,3,6,3)",
+                                  "teach.coach.open_enrolment=true"])
+    coach = server.Coach(config, library, tmp_path / "open", "synthetic", "tok")
+    with TestClient(server.make_app(coach)) as c:
+        r = c.get("/join", params={"PROLIFIC_PID": "5f0c0ffee", "STUDY_ID": "s1"},
+                  follow_redirects=False)
+        assert r.status_code == 303 and r.headers["location"].startswith("/p/")
+        again = c.get("/join", params={"participant_id": "x", "PROLIFIC_PID": "5f0c0ffee"},
+                      follow_redirects=False)  # the first parameter listed wins; same person
+        assert again.headers["location"] == r.headers["location"]
+        assert [(p.id, p.info["external_id"]) for p in coach.participants.values()] == [
+            ("5f0c0ffee", "5f0c0ffee")]
+        assert c.get("/join").status_code == 400 and "PROLIFIC_PID" in c.get("/join").text
+        bad = c.get("/join", params={"PROLIFIC_PID": "a b" * 3000})
+        assert bad.status_code == 400 and "characters" in bad.text and len(bad.text) < 300

@@ -111,6 +111,10 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
         desk.click("#export")
         desk.wait_for_selector("#note:has-text('rounds.csv')")
         exported = server.api("/api/export", {})
+        # an experimenter page whose token the server no longer takes says so in words
+        desk.route("**/api/participants", lambda route: route.continue_(
+            headers={**route.request.headers, "authorization": "Bearer stale"}))
+        desk.wait_for_selector("#note:has-text('no longer accepted')")
     finally:
         server.kill()
     people = list(csv.DictReader(open(exported["participants"])))

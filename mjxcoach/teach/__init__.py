@@ -15,7 +15,7 @@ _NAMES = {
     # a study: simulate it, or analyse real rounds
     "make_study": "study", "Protocol": "study", "protocol_from_config": "study",
     "outcomes": "study", "logs_to_frame": "data", "participant_table": "study",
-    "learning_curves": "study", "load_rounds": "data",
+    "learning_curves": "study", "load_rounds": "data", "load_study_rounds": "data",
     "simulate_replications": "stage",
     # learner theories
     "Learner": "learners", "make_learner": "learners", "make_strategy_learner": "learners",

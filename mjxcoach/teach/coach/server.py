@@ -138,6 +138,14 @@ def check_answers(answers, group: str) -> dict:
         raise MessageError(str(e)) from None
 
 
+def _known(mine, saved):
+    """``mine`` without the keys ``saved`` lacks (config keys added since a study was
+    created, such as the entry steps': the study continues with their current values)."""
+    if isinstance(mine, dict) and isinstance(saved, dict):
+        return {k: _known(v, saved[k]) for k, v in mine.items() if k in saved}
+    return mine
+
+
 class Participant:
     """A participant's live state: the session, the phase, the connected page."""
 
@@ -242,7 +250,7 @@ class Coach:
                                             "s0": np.asarray(library.s0).tolist()})
         else:
             for key in ("teach", "sim"):
-                if saved.get(key) != mine.get(key):
+                if saved.get(key) != _known(mine.get(key), saved.get(key)):
                     raise store_lib.StoreError(
                         f"{self.store.path}: this study was started with another {key} "
                         "section; run with its own config (--config "
