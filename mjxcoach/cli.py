@@ -247,11 +247,13 @@ def _coach_parser() -> argparse.ArgumentParser:
             "teach, the participant plays with a mouse, pen or touch screen. Every round is "
             "committed to the study folder's database before the next serve; a restarted "
             "server resumes every participant."),
-        epilog=f"`{PROG} coach export --study-dir DIR` writes rounds.csv and answers.csv, which "
+        epilog=f"`{PROG} coach export --study-dir DIR` writes rounds.csv and answers.csv (with "
+               "participants.csv, trajectories.csv, events.csv and a copy of the database; "
+               "docs/coach.md lists every column), which "
                f"`{PROG} study --data DIR/export/rounds.csv --questionnaires "
                "DIR/export/answers.csv` analyses")
     p.add_argument("action", nargs="?", default="serve", choices=("serve", "export"),
-                   help="serve (default): run the server; export: write the study's CSVs")
+                   help="serve (default): run the server; export: write the study's files")
     p.add_argument("--preset", default=None, help="quick (a short pilot; the default) | paper "
                    "(the paper's 5, 30, 100, 50 rounds and rests)")
     p.add_argument("--config", default=None, metavar="FILE", help="a saved config.json")

@@ -401,3 +401,35 @@ def test_join_takes_the_id_from_the_url_and_resumes_a_returning_participant(setu
         assert c.get("/join").status_code == 400 and "PROLIFIC_PID" in c.get("/join").text
         bad = c.get("/join", params={"PROLIFIC_PID": "a b" * 3000})
         assert bad.status_code == 400 and "characters" in bad.text and len(bad.text) < 300
+
+
+def test_a_study_folder_of_the_first_schema_opens_with_its_rounds(tmp_path):
+    """A database made before the entry, page and event columns existed gains them, and its
+    rounds read and export as before (the new columns empty)."""
+    import sqlite3
+
+    old = sqlite3.connect(tmp_path / "study.sqlite")
+    old.executescript("""
+    CREATE TABLE participants (participant TEXT PRIMARY KEY, secret TEXT UNIQUE NOT NULL,
+      grp TEXT NOT NULL, seed INTEGER NOT NULL, status TEXT NOT NULL DEFAULT 'active',
+      answers TEXT, created REAL NOT NULL);
+    CREATE TABLE rounds (participant TEXT NOT NULL, grp TEXT NOT NULL, stage TEXT NOT NULL,
+      round INTEGER NOT NULL, serve_vx REAL NOT NULL, serve_vy REAL NOT NULL,
+      skill TEXT NOT NULL, instruction INTEGER NOT NULL, outcome INTEGER NOT NULL,
+      strike_angle REAL, strike_speed REAL, arm INTEGER NOT NULL, committed REAL NOT NULL,
+      PRIMARY KEY (participant, round));
+    INSERT INTO participants VALUES ('O1', 's', 'random', 1, 'active', NULL, 0.0);
+    INSERT INTO rounds VALUES ('O1', 'random', 'trial', 1, -0.6, 0.1, '', 0, 1, 0.2, 1.1, -1,
+      0.0);
+    """)
+    old.close()
+    store = store_lib.Store(tmp_path)
+    assert store.rounds(page=True) == [
+        {"participant": "O1", "group": "random", "stage": "trial", "round": 1,
+         "serve_vx": -0.6, "serve_vy": 0.1, "skill": "", "instruction": 0, "outcome": 1,
+         "strike_angle": 0.2, "strike_speed": 1.1, "arm": -1, "fps": None,
+         "latency_ms": None, "focus_lost": None}]
+    assert store.participants()[0]["rest_done_at"] == -1
+    rows = _rows(store_lib.export(store, tmp_path / "export").rounds)
+    assert rows[0]["fps"] == "" and rows[0]["status"] == "incomplete"
+    store.close()

@@ -35,7 +35,7 @@ If you have questions about the study, ask the experimenter before you continue.
 """
 
 CHOICES = {
-    "gender": ("female", "male", "non-binary", "self-described", "prefer not to say"),
+    "gender": ("female", "male", "non-binary", "another gender", "prefer not to say"),
     "handedness": ("left", "right", "ambidextrous"),
     "hand_used": ("left", "right"),
     "air_hockey_experience": ("never", "a few times", "many times"),

@@ -62,6 +62,7 @@ log = logging.getLogger(__name__)
 
 STATIC = pathlib.Path(__file__).with_name("static")
 PARTICIPANT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
+EXTERNAL_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}")  # a recruitment platform's ID, as recorded
 MAX_MESSAGE_CHARS = 65536  # a page's message, as text (the questionnaires' is the longest)
 MAX_DIGITS = 20  # digits of a number in a message
 FOCUS_EVENTS = ("blur", "focus", "hidden", "visible", "fullscreen_exit", "fullscreen_enter")
@@ -581,8 +582,8 @@ def make_app(coach: Coach):
             return
         for name in coach.config.teach.coach.participant_id_params:
             value = request.query_params.get(name)
-            if value:
-                p.info["external_id"] = value[:128]
+            if value and EXTERNAL_ID.fullmatch(value):  # (else not recorded: a typo'd link)
+                p.info["external_id"] = value
                 coach.store.set_participant(p.id, external_id=p.info["external_id"])
                 return
 

@@ -313,7 +313,8 @@ def participant_row(p: dict, played: int, num_rounds: int) -> list:
     values = {
         "participant": p["participant"], "external_id": p.get("external_id"),
         "group": p["group"], "status": status, "complete": int(status == "complete"),
-        "rounds_played": played, "num_rounds": num_rounds, "created_utc": _utc(p["created"]),
+        "rounds_played": played, "num_rounds": num_rounds or None,
+        "created_utc": _utc(p["created"]),
         "consent_utc": _utc(p.get("consent")), "age": demo.get("age"),
         "gender": demo.get("gender"), "handedness": hand, "hand_used": used,
         "non_dominant_hand": non_dominant,
