@@ -433,3 +433,22 @@ def test_a_study_folder_of_the_first_schema_opens_with_its_rounds(tmp_path):
     rows = _rows(store_lib.export(store, tmp_path / "export").rounds)
     assert rows[0]["fps"] == "" and rows[0]["status"] == "incomplete"
     store.close()
+
+
+@pytest.mark.parametrize("setting, words", [
+    ("teach.coach.consent_file='../consent.md'", "teach.coach.consent_file='../consent.md' is "
+                                                 "invalid: must be a file name in the study"),
+    ("teach.coach.min_refresh_hz=-5.0", "teach.coach.min_refresh_hz=-5.0 is invalid: must be a "
+                                        "number of frames per second in [0, 500]"),
+    ("teach.coach.pointer_types=('mouse','laser')", "teach.coach.pointer_types=('mouse', "
+                                                    "'laser') is invalid: must be a non-empty"),
+    ("teach.coach.completion_url='javascript:alert(1)'", "teach.coach.completion_url="),
+    ("teach.coach.completion_code='a b'", "must be '' (a random code per participant) or 1-64"),
+    ("teach.coach.participant_id_params=('PID&x',)", "must be URL parameter names"),
+])
+def test_entry_settings_are_checked_naming_the_key(setting, words):
+    from mjxcoach.config import ConfigError, get_config
+
+    with pytest.raises(ConfigError) as e:
+        get_config("quick", [setting])
+    assert words in str(e.value) and "\n" not in str(e.value)

@@ -107,7 +107,9 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
         desk = browser.new_page()
         desk.goto(server.url(f"/experimenter?token={TOKEN}"))
         desk.wait_for_selector("#people tr:has-text('P01'):has-text('7 / 7')")
-        assert "done" in desk.inner_text("#people") and "partition" in desk.inner_text("#people")
+        people_text = desk.inner_text("#people")
+        assert "done" in people_text and "partition" in people_text
+        assert "complete (5f0c0ffee)" in people_text
         desk.click("#export")
         desk.wait_for_selector("#note:has-text('rounds.csv')")
         exported = server.api("/api/export", {})

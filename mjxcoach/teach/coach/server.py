@@ -233,7 +233,8 @@ class Participant:
                 "stage": s.stage, "round": s.index + 1 if not s.finished else None,
                 "played": s.played, "num_rounds": s.plan.num_rounds,
                 "success": rates, "link": f"/p/{self.secret}", "connected": self.socket
-                is not None}
+                is not None, "status": store_lib.EXPORT_STATUS.get(self.status, self.status),
+                "external_id": self.info.get("external_id")}
 
 
 class Coach:
