@@ -132,7 +132,8 @@ def test_export_with_an_aborted_participant_is_analysed_without_them(setup, tmp_
         store.set_answers(name, questionnaires.check_answers(answers, group), "CODE1")
     committed["Q09"] = _commit_session(store, teaching, plan, "Q09", "random", 99, rng,
                                        stop_after=5)  # 1 practice, 3 trial, 1 training
-    store.set_status("Q09", "aborted")
+    store.set_participant("Q09", answers=questionnaires.check_answers(ANSWERS, "random"))
+    store.set_status("Q09", "aborted")  # answered (at the end, say), then taken out
     with pytest.raises(store_lib.StoreError, match="already exists"):
         store.add_participant("P00", "random", 1)
     files = store_lib.export(store, tmp_path / "export", plan.num_rounds)
@@ -166,8 +167,8 @@ def test_export_with_an_aborted_participant_is_analysed_without_them(setup, tmp_
     with pytest.raises(data.DataError, match="'Q09' has no evaluation rounds"):
         data.load_rounds(files.rounds)  # the strict loader keeps everyone
     loaded = questionnaires.load(files.answers)
-    assert len(loaded) == 8 and np.isnan(loaded["mdmt_meticulous"][0])
-    assert questionnaires.score(loaded)["mdmt_capability"].tolist() == [5.0] * 8
+    assert len(loaded) == 9 and np.isnan(loaded["mdmt_meticulous"][0])
+    assert questionnaires.score(loaded)["mdmt_capability"].tolist() == [5.0] * 9
 
     caplog.set_level("WARNING")
     run = tmp_path / "run"
@@ -178,6 +179,8 @@ def test_export_with_an_aborted_participant_is_analysed_without_them(setup, tmp_
     analysed = list(_rows(run / "participants.csv"))
     assert sorted(r["participant"] for r in analysed) == sorted(committed.keys() - {"Q09"})
     assert "Q09: aborted; no evaluation rounds" in (run / "report.md").read_text()
+    answered = _rows(run / "questionnaires.csv")  # Q09's answers left out with Q09
+    assert sorted(r["participant"] for r in answered) == sorted(committed.keys() - {"Q09"})
     with pytest.raises(data.DataError, match="'Q09' has no evaluation"):
         data.load_study_rounds(files.rounds, keep_incomplete=True)
 
@@ -337,7 +340,7 @@ def test_token_and_a_rest_survive_a_restart(setup, tmp_path):
     third.store.close()
 
 
-def test_questionnaire_answers_as_published():
+def test_questionnaire_answers_as_published(tmp_path):
     """TLX: a multiple of 5, unanswered until moved (null); Likert: whole numbers; MDMT's
     "does not fit"; open answers optional text; unknown fields refused by name; messages name
     items by their wording."""
@@ -370,6 +373,20 @@ def test_questionnaire_answers_as_published():
         server.check_answers({**good, "open_not_used": "hm"}, "random")  # not asked of random
     assert server.check_answers({**good, "mdmt_capable": "does_not_fit"}, group)[
         "mdmt_capable"] == "does_not_fit"
+    # the CSV loader: whole numbers for Likert items; a group left without an MDMT score fails
+    header = ",".join(questionnaires.COLUMNS)
+    rows = [f"p{i},{g}," + ",".join(["50"] * 6 + ["3"] * 10 + ["4"] * 4)
+            for i, g in enumerate(GROUPS * 2)]
+    path = tmp_path / "answers.csv"
+    path.write_text("\n".join([header, *rows]) + "\n")
+    assert len(questionnaires.load(path)) == 8
+    path.write_text("\n".join([header, rows[0].replace(",3,", ",2.5,", 1), *rows[1:]]) + "\n")
+    with pytest.raises(data.DataError, match="line 2, column 'sus_1': 2.5 is not a whole"):
+        questionnaires.load(path)
+    none_fit = rows[0].rsplit(",", 4)[0] + ",does_not_fit" * 4
+    path.write_text("\n".join([header, none_fit, *rows[1:]]) + "\n")
+    with pytest.raises(data.DataError, match="the MDMT score.*random has 1"):
+        questionnaires.load(path)
 
 
 def test_join_takes_the_id_from_the_url_and_resumes_a_returning_participant(setup, tmp_path):

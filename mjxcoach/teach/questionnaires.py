@@ -290,6 +290,10 @@ def load(path: os.PathLike) -> pd.DataFrame:
         raise DataError(f"{path}: no data rows")
     out = pd.concat(parts, ignore_index=True)
     require_groups(path, dict(zip(out["participant"], out["group"])))
+    rated = np.isfinite(out[list(MDMT_CAPABILITY)].to_numpy(float)).any(1)
+    if not rated.all():  # those with every MDMT item 'does not fit' have no MDMT score
+        require_groups(f"{path} (the MDMT score, of those who rated an item)",
+                       dict(zip(out["participant"][rated], out["group"][rated])))
     return out
 
 

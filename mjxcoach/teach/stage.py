@@ -238,7 +238,16 @@ def _read_rounds(options, scores):
         log.warning("--data %s: left out participant %r (%s)", path, participant, why)
     if scores is not None:
         gone = scores["participant"].isin(left_out)
-        scores = scores[~gone].reset_index(drop=True)
+        if gone.any():
+            scores = scores[~gone].reset_index(drop=True)
+            for measure in questionnaires.SCORES:  # enough answers left in every group
+                kept = scores[np.isfinite(scores[measure].to_numpy(float))]
+                try:
+                    rounds_data.require_groups(
+                        f"--questionnaires {options.questionnaires} ({measure}, without the "
+                        "participants left out)", dict(zip(kept["participant"], kept["group"])))
+                except rounds_data.DataError as e:
+                    raise ConfigError(str(e)) from None
         check_same_participants(frame, scores, path, options.questionnaires)
     return frame, left_out, scores
 
