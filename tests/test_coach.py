@@ -355,9 +355,11 @@ def test_questionnaire_answers_as_published(tmp_path):
     assert server.check_answers(good, group)["open_not_used"] == ""
     cases = [({"tlx_mental": None}, "Mental demand is not answered"),
              ({"tlx_mental": None, "tlx_effort": None, "sus_1": None, "mdmt_capable": None},
-              "Mental demand; Effort; usability statement 1 and 1 more are not answered"),
+              "Mental demand; Effort; usability statement 1 ('I think that I would like to use "
+              "this system frequently.') and 1 more are not answered"),
              ({"tlx_mental": 52}, "Mental demand: the answer must be a multiple of 5"),
-             ({"sus_3": 2.5}, "usability statement 3: the answer must be a whole number"),
+             ({"sus_3": 2.5}, "usability statement 3 ('I thought the system was easy to "
+                              "use.'): the answer must be a whole number"),
              ({"mdmt_skilled": 3.7}, "'skilled': the answer must be a whole number from 0 to 7 "
                                      "or 'does not fit'"),
              ({"exp_focused": 6}, "'The training focused on the shots I needed"),

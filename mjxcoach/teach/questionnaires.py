@@ -110,7 +110,7 @@ def _items() -> dict:
         items[key] = {"section": "tlx", "name": name, "text": f"{name}: {question}",
                       "kind": "tlx", "lo": 0, "hi": 100, "step": TLX_STEP, "anchors": anchors}
     for i, text in enumerate(_SUS_TEXT):
-        items[SUS[i]] = {"section": "sus", "name": f"usability statement {i + 1}",
+        items[SUS[i]] = {"section": "sus", "name": f"usability statement {i + 1} ('{text}')",
                          "text": text, "kind": "likert", "lo": 1, "hi": 5,
                          "anchors": ("strongly disagree", "strongly agree")}
     for key in MDMT_CAPABILITY:
