@@ -66,6 +66,8 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
         resumed = driver.wait(page, lambda s: s["status"]["phase"] == "lesson"
                               and s["status"]["played"] == 3, timeout=60)["status"]["lesson"]
         assert resumed == lesson
+        page.evaluate("window.dispatchEvent(new Event('blur'))")  # the window lost focus
+        page.evaluate("window.dispatchEvent(new Event('focus'))")
         played += [driver.play_round(page) for _ in range(4)]
         # the served puck moves toward the participant; hits register; a goal counts
         first, serve_x = played[0][0], driver.state(page)["table"]["serve_x"]
@@ -134,6 +136,9 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
         assert (r["strike_speed"] != "") == result["hit"]
     assert all(len(store.Store(study).trajectory("P01", int(r["round"]))) > 10 for r in rows)
     assert all(float(r["fps"]) > 0 for r in rows)  # the page's frame rate, stored per round
+    assert int(rows[3]["focus_lost"]) >= 1  # the blur before round 4, stored with it
+    events = list(csv.DictReader(open(exported["events"])))
+    assert ("P01", "4", "blur") in [(e["participant"], e["round"], e["event"]) for e in events]
     answers = list(csv.DictReader(open(exported["answers"])))
     assert len(answers) == 1 and answers[0]["tlx_effort"] == "70" and answers[0]["sus_1"] == "3"
     assert answers[0]["tlx_frustration"] == "25" and answers[0]["open_improve"] == "more rounds"
