@@ -72,6 +72,8 @@ class StageOptions:
     questionnaires: str | None = None
     devices: int | None = None
     fit: bool = False  # study: fit the learner theories (teach.pilot) / run their recovery
+    # study --data: keep aborted and incomplete participants (they are left out otherwise)
+    keep_incomplete: bool = False
     # stage name -> run directory of an earlier stage of this run (for `all`)
     inputs: dict = dataclasses.field(default_factory=dict)
 
@@ -89,6 +91,10 @@ def check_options(stage: str, options: StageOptions) -> None:
         raise InputError(f"--fit (fit the learner theories to a pilot) is read only by the "
                          f"study stage, not by {stage}: run `python train.py study --fit "
                          "--data FILE`")
+    if options.keep_incomplete and (stage != "study" or options.data is None):
+        raise InputError("--keep-incomplete (keep aborted and incomplete participants of real "
+                         "data) is read only by the study stage with --data: run `python "
+                         "train.py study --data FILE --keep-incomplete`")
     if options.from_checkpoint and stage not in (*FROM_CHECKPOINT, "all"):
         raise InputError(f"--from-checkpoint (start from the shipped mjxcoach/checkpoints/) is "
                          f"read only by the {' and '.join(FROM_CHECKPOINT)} stages (and all), "

@@ -39,11 +39,14 @@ def free_port() -> int:
 class Server:
     """``train.py coach`` in a subprocess on 127.0.0.1:``port``."""
 
-    def __init__(self, study_dir, port: int, token: str, settings=(), timeout: float = 120.0):
+    def __init__(self, study_dir, port: int, token: str, settings=(), timeout: float = 120.0,
+                 pass_token: bool = True):
+        """``pass_token``: give the server ``token`` with ``--token`` (else it uses the
+        study's; ``token`` is still what :meth:`api` sends)."""
         self.port, self.token = port, token
         argv = [sys.executable, "-c", "import sys; from mjxcoach.cli import main; "
                 "sys.exit(main(sys.argv[1:]))", "coach", "--study-dir", str(study_dir),
-                "--token", token, "--port", str(port)]
+                "--port", str(port), *(("--token", token) if pass_token else ())]
         for s in settings:
             argv += ["--set", s]
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
@@ -80,12 +83,15 @@ class Server:
     def url(self, link: str) -> str:
         return f"http://127.0.0.1:{self.port}{link}"
 
-    def kill(self, sig=None) -> None:
-        if sig is None:
-            self.proc.kill()
-        else:
-            self.proc.send_signal(sig)
-        self.proc.wait()
+    def kill(self, sig=None) -> str:
+        """Stop the server (SIGKILL, or ``sig``); returns what it printed."""
+        if self.proc.poll() is None:
+            if sig is None:
+                self.proc.kill()
+            else:
+                self.proc.send_signal(sig)
+        out, _ = self.proc.communicate(timeout=60)
+        return out or ""
 
 
 def state(page) -> dict:
@@ -105,6 +111,39 @@ def wait(page, predicate, timeout: float = 30.0) -> dict:
 
 def wait_phase(page, phase: str, timeout: float = 30.0) -> dict:
     return wait(page, lambda s: s["status"]["phase"] == phase, timeout)
+
+
+DEMOGRAPHICS = {"gender": "prefer not to say", "handedness": "right", "hand_used": "left",
+                "air_hockey_experience": "never"}
+
+
+def enter(page, age: int = 30, demographics=None, timeout: float = 30.0,
+          at_instructions=None) -> dict:
+    """Take the participant's page from consent to the first round: consent, demographics
+    (``DEMOGRAPHICS``), the instructions' comprehension check answered right, the device
+    check. ``at_instructions(page)`` is called when the instructions show (a screenshot).
+    Returns the page's state at the first lesson."""
+    from mjxcoach.teach.coach import entry  # noqa: PLC0415
+
+    wait_phase(page, "consent", timeout)
+    page.check("#agree")
+    page.click("#consent")
+    wait_phase(page, "demographics", timeout)
+    page.fill("input[name=age]", str(age))
+    for key, value in (demographics or DEMOGRAPHICS).items():
+        page.check(f"input[name={key}][value='{value}']")
+    page.click("#demographics button[type=submit]")
+    wait_phase(page, "instructions", timeout)
+    if at_instructions is not None:
+        at_instructions(page)
+    for key, _, choices, right in entry.COMPREHENSION:
+        page.check(f"input[name={key}][value='{choices[right]}']")
+    page.click("#start")
+    wait_phase(page, "device", timeout)
+    page.mouse.move(300, 300)
+    page.mouse.move(310, 320)
+    page.click("#check")
+    return wait_phase(page, "lesson", timeout)
 
 
 def play_round(page, timeout: float = 15.0):
