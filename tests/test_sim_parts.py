@@ -159,6 +159,10 @@ def test_render_writes_picture_and_gif(config, tmp_path):
     ("sim.expert.init_qpos=(3.5, 0.0, 0.0)", "sim.expert.init_qpos"),
     ("sim.expert.link_lengths=(0.4, 0.0, 0.3)", "sim.expert.link_lengths"),
     ("sim.physics.max_time_s=0.0", "sim.physics.max_time_s"),
+    ("sim.hand.max_x=0.8", "sim.hand.max_x"),
+    ("sim.coach.mallet_y=0.35", "sim.coach.mallet_y"),
+    ("sim.coach.mallet_from_coach_end=0.4", "sim.coach.mallet_from_coach_end"),  # over the goal
+    ("sim.coach.mallet_from_coach_end=0.65", "sim.coach.mallet_from_coach_end"),  # at the serve
 ])
 def test_sim_specific_bad_values_name_the_field(override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.") + ".*(must|both)"):
@@ -171,11 +175,17 @@ def test_tracking_latency_must_fit_a_control_period():
 
 
 def test_ahc_table_and_mid_table_goal_build(config):
-    for over in (["sim.table=ahc", "sim.hand.enabled=true"], ["sim.goal=mid_table"]):
+    for over in (["sim.table=ahc", "sim.hand.enabled=true"], ["sim.goal=mid_table"],
+                 ["sim.goal=coach_end"]):
         c = get_config("quick", over).sim
         m = mujoco.MjModel.from_xml_string(build_mjcf(c))
         rim = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "rim_coach")
         assert m.geom_pos[rim][0] == pytest.approx(c.table.length / 2)
+        # the coach's mallet: behind a mid-table goal, beside one at the end wall
+        x, y = m.geom_pos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, mjcf.COACH_MALLET)][:2]
+        (gx, gy), (sx, sy) = c.goal.center, c.goal.size
+        r = c.table.mallet_radius
+        assert x - r >= gx + sx / 2 or abs(y - gy) >= sy / 2 + r, over
     k, b = mjcf.contact_solref(0.8, 0.014)
     assert k < 0 and b < 0
 
@@ -258,7 +268,8 @@ def _farthest_past_a_rim(c, speed, angles, seconds=0.25):
 def test_the_rim_holds_the_fastest_accepted_puck_from_every_angle(over):
     from mjxcoach.sim import config as sim_config
 
-    c = get_config("quick", [*over, "sim.expert.enabled=false"]).sim
+    # the coach's mallet off: every throw meets its rim (the mallet would stop some first)
+    c = get_config("quick", [*over, "sim.expert.enabled=false", "sim.coach.enabled=false"]).sim
     limit = sim_config.rim_speed_limit(c)
     # at the bound, from 4 rims x 30 angles (corners included), the centre stays on the table
     assert _farthest_past_a_rim(c, limit, np.linspace(3, 90, 30)) < 0
@@ -296,3 +307,22 @@ def test_a_puck_faster_than_the_rim_holds_is_refused(over, field):
     assert serve < strike <= sim_config.rim_speed_limit(c)
     v = sim_config.mallet_speed_limit(c)
     assert strike == pytest.approx(v + c.table.mallet_restitution * (v + serve))
+
+
+def test_a_struck_puck_off_the_coach_mallet_cannot_score(config):
+    """sim.rules: a struck puck that touches the coach's mallet can no longer score (a rebound
+    off the robot is not a repel); an unstruck one is not marked; without the touch the same
+    puck in the goal scores."""
+    from mjxcoach.sim import rules
+
+    g = rules.geometry(config)
+    (cx, cy), (gx, gy) = g.coach_xy, g.goal_center
+    on_mallet = np.array([cx - g.touch_dist, cy, 1.0, 0.0])
+    in_goal = np.array([gx, gy, -1.0, 0.0])
+    fresh = rules.fresh_books(np)
+    struck = fresh._replace(n_touches=np.int32(1))
+    assert not rules.substep(fresh, on_mallet, None, g, np).coach_mallet
+    after = rules.substep(struck, on_mallet, None, g, np)
+    assert after.coach_mallet and not after.end_wall
+    assert not rules.substep(after, in_goal, None, g, np).goal
+    assert rules.substep(struck, in_goal, None, g, np).goal

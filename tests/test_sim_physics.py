@@ -25,12 +25,14 @@ def _qadr(m, name):
     return m.jnt_qposadr[j], m.jnt_dofadr[j]
 
 
-@pytest.mark.parametrize("expert, hand, nu, npair", [(True, True, 5, 6), (True, False, 3, 5),
-                                                      (False, True, 2, 5), (False, False, 0, 4)])
-def test_players_switch_off(expert, hand, nu, npair):
-    _, m = _model(f"sim.expert.enabled={expert}", f"sim.hand.enabled={hand}")
+@pytest.mark.parametrize("expert, hand, coach, nu, npair", [
+    (True, True, True, 5, 7), (True, False, True, 3, 6), (False, True, False, 2, 5),
+    (False, False, False, 0, 4)])
+def test_players_switch_off(expert, hand, coach, nu, npair):
+    _, m = _model(f"sim.expert.enabled={expert}", f"sim.hand.enabled={hand}",
+                  f"sim.coach.enabled={coach}")
     assert (m.nu, m.npair) == (nu, npair)
-    assert m.nq == 3 + 3 * expert + 2 * hand
+    assert m.nq == 3 + 3 * expert + 2 * hand  # the coach's mallet is fixed: no joints
     # explicit pairs only: no geom takes part in broad-phase collisions
     assert not m.geom_contype.any() and not m.geom_conaffinity.any()
 
@@ -159,13 +161,64 @@ def test_arm_mallet_follows_arm_kinematics_and_tracks_velocity_commands():
     np.testing.assert_allclose(d.qvel[va:va + 3], cmd, rtol=0.05)
 
 
-def test_hand_stays_on_the_table():
+# MuJoCo's joint limits are soft: a mallet driven into one at full speed sinks in by at most
+# about v * tau / e (critically damped, tau = 2 dt): 4.4 mm at 3 m/s, 4.7 mm with Euler's
+# steps. Then it rests within 0.1 mm of the limit.
+LIMIT_SINK = 0.006  # m
+
+
+@pytest.mark.parametrize("direction", [(1.0, 0.0), (1.0, 0.5), (1.0, -1.0)])
+def test_hand_stays_on_the_table_and_in_its_half(direction):
+    """Driven toward the coach at full speed, the hand mallet stops at the centre line
+    (``hand.max_x``), on the table, and stays there; every physics step is checked."""
     config, m = _model("sim.expert.enabled=false", "sim.hand.enabled=true")
     hq, _ = _qadr(m, "hand_x")
     d = mujoco.MjData(m)
-    d.ctrl[:] = [config.hand.max_speed, config.hand.max_speed]
-    for _ in range(1000):
+    d.qpos[0] = 0.5  # the puck out of the way
+    d.qpos[hq] = -config.table.length / 2 + config.hand.init_x_from_learner_end
+    d.ctrl[:] = config.hand.max_speed * np.asarray(direction) / np.linalg.norm(direction)
+    xy = []
+    for _ in range(1000):  # 2 s
         mujoco.mj_step(m, d)
-    half = np.array([config.table.length, config.table.width]) / 2 - config.table.mallet_radius
-    assert (d.qpos[hq:hq + 2] <= half + 0.005).all()
-    assert (d.qpos[hq:hq + 2] > half - 0.02).all()  # it got there
+        xy.append(d.qpos[hq:hq + 2].copy())
+    xy = np.array(xy)
+    top = np.array([config.hand.max_x, config.table.width / 2 - config.table.mallet_radius])
+    assert config.hand.max_x == 0.0  # the default: the centre line
+    assert xy[:, 0].max() <= top[0] + LIMIT_SINK, xy[:, 0].max()
+    assert np.abs(xy[:, 1]).max() <= top[1] + LIMIT_SINK
+    assert abs(xy[-1, 0] - top[0]) < 1e-3  # it got there and rests at the line
+
+
+def test_puck_bounces_off_the_coach_mallet():
+    """The coach's mallet is fixed: a puck sent at it bounces back, the impulse along the line of
+    centres (frictionless disks), head-on straight back at the mallet restitution times its
+    speed (within 0.05, as for the hand's mallet)."""
+    from mjxcoach.sim import mjcf
+
+    config, m = _model("sim.expert.enabled=false", "sim.table.air_damping=0.0")
+    cx, cy = mjcf.coach_mallet_xy(config)
+    assert cx - config.table.mallet_radius > 0.5  # behind the goal (x up to 0.5)
+    touch = config.table.puck_radius + config.table.mallet_radius
+    for offset, speed in [(0.0, 0.6), (0.0, 2.0), (0.03, 1.0), (-0.05, 1.5)]:
+        d = mujoco.MjData(m)
+        d.qpos[:2] = [0.2, cy + offset]
+        d.qvel[:2] = [speed, 0.0]
+        normals = []
+        for _ in range(1500):
+            mujoco.mj_step(m, d)
+            if d.ncon:  # the only contact on this path
+                normals.append(d.qpos[:2] - [cx, cy])
+            elif normals:
+                break
+        assert normals and d.ncon == 0
+        # a soft impact lasts a few steps and the line of centres turns meanwhile: its mean
+        n = np.mean(np.array(normals) / touch, axis=0)
+        n /= np.linalg.norm(n)
+        assert n[0] < 0 and np.sign(n[1]) == np.sign(offset)  # the near side of the mallet
+        v0, v1 = np.array([speed, 0.0]), d.qvel[:2].copy()
+        assert v1 @ n > 0 and np.linalg.norm(v1) < speed, (offset, v1)  # it bounced back
+        impulse = v1 - v0  # along n, up to the mean's error on a glancing, turning impact
+        assert abs(impulse @ np.array([-n[1], n[0]])) < 0.05 * np.linalg.norm(impulse)
+        if offset == 0.0:  # head-on: straight back at e times the speed
+            assert abs(v1[1]) < 1e-6 * speed
+            assert abs(-v1[0] / speed - config.table.mallet_restitution) < 0.05, v1

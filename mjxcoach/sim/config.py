@@ -4,6 +4,11 @@ Coordinates: origin at the table centre, x along the length toward the **coach**
 end, y across. The learner (expert arm or simulated hand) defends the ``-x`` end; the coach
 serves from ``serve.x`` toward ``-x``; the goal region is a rectangle the learner must repel
 the puck into.
+
+The table is the real one's: the hand mallet (a person) keeps to the learner's half
+(``hand.max_x``, the centre line), and the coach's mallet (``coach``) stands on the table where
+the robot waits after its serve, a body the puck bounces off, clear of the goal, of the serve
+spot and of the served puck's line (the validation says which field breaks which).
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import importlib.util
 import ml_collections
 
 from mjxcoach.config import require, require_positive, require_range
-from mjxcoach.sim.mjcf import peak_overlap_per_speed
+from mjxcoach.sim.mjcf import coach_mallet_xy, peak_overlap_per_speed
 
 # The Air Hockey Challenge (AHC) planar robot, at the AHC table scale (1.948 m long).
 AHC_TABLE_LENGTH = 1.948
@@ -83,6 +88,18 @@ def default_config() -> ml_collections.ConfigDict:
     c.hand.init_x_from_learner_end = 0.15  # m
     c.hand.velocity_gain = 50.0  # actuator gain tracking the hand's velocity commands
     c.hand.mass = 0.5  # kg: mallet + the part of the arm behind it
+    # m, table frame: the farthest toward the coach the hand mallet's centre goes (its joint
+    # range). 0.0 is the centre line: a person at their end of the table keeps to their half.
+    c.hand.max_x = 0.0
+
+    # The coach's (robot's) mallet, where the robot waits after its serve: a static body the
+    # puck bounces off (restitution table.mallet_restitution), at the coach's end, behind the
+    # serve spot and clear of the goal and of the straight line from it to the coach end wall
+    # (the robot's arm). A struck puck that touches it can no longer score (sim.rules).
+    c.coach = ml_collections.ConfigDict()
+    c.coach.enabled = True  # the coach's mallet on the table
+    c.coach.mallet_from_coach_end = 0.1  # m: its centre's distance from the coach end wall
+    c.coach.mallet_y = 0.0  # m: its centre's y (0: on the table's long axis)
 
     # Physics and episode.
     c.physics = ml_collections.ConfigDict()
@@ -145,15 +162,17 @@ NAMED = {
     "table": {
         # each table with its mid-table goal (the default geometry)
         "paper": {"table.length": 1.6, "table.width": 0.72, "goal.center": (0.4, 0.0),
-                  "goal.size": (0.2, 0.3), **_scaled_arm(1.6)},
+                  "goal.size": (0.2, 0.3), "coach.mallet_y": 0.0, **_scaled_arm(1.6)},
         # the AHC arm's mallet reaches 4.6 m/s, a strike up to 8.4 m/s: a 10 ms impact (not
         # 14 ms) keeps such a puck on the table (rim_speed_limit)
         "ahc": {"table.length": 1.948, "table.width": 1.038, "goal.center": (0.487, 0.0),
-                "goal.size": (0.2, 0.3), "physics.contact_time_s": 0.01, **_scaled_arm(1.948)},
+                "goal.size": (0.2, 0.3), "coach.mallet_y": 0.0, "physics.contact_time_s": 0.01,
+                **_scaled_arm(1.948)},
     },
-    "goal": {  # on the paper's table
-        "mid_table": {"goal.center": (0.4, 0.0), "goal.size": (0.2, 0.3)},
-        "coach_end": {"goal.center": (0.75, 0.0), "goal.size": (0.1, 0.25)},
+    "goal": {  # on the paper's table; the coach's mallet beside a goal at its end wall
+        "mid_table": {"goal.center": (0.4, 0.0), "goal.size": (0.2, 0.3), "coach.mallet_y": 0.0},
+        "coach_end": {"goal.center": (0.75, 0.0), "goal.size": (0.1, 0.25),
+                      "coach.mallet_y": 0.25},
     },
 }
 
@@ -221,6 +240,49 @@ def _require_rim_holds(c: ml_collections.ConfigDict) -> None:
             f"up to {strike:.3g} m/s and it would leave the table: {hold}")
 
 
+def _require_coach_mallet_clear(c: ml_collections.ConfigDict) -> None:
+    """The coach's mallet on the table, behind the serve spot, clear of the goal (with the arm
+    from it to the end wall) and out of the learner's players' reach."""
+    t, half_w = c.table, c.table.width / 2
+    r_m, touch = t.mallet_radius, t.mallet_radius + t.puck_radius
+    d, my = c.coach.mallet_from_coach_end, c.coach.mallet_y
+    mx, _ = coach_mallet_xy(c)
+    field = "sim.coach.mallet_from_coach_end"
+    require(r_m <= d <= t.length - r_m, field, d,
+            f"must be in [{r_m:g}, {t.length - r_m:g}] (the mallet on the table)")
+    require(abs(my) <= half_w - r_m, "sim.coach.mallet_y", my,
+            f"must be in [{-(half_w - r_m):g}, {half_w - r_m:g}] (the mallet on the table)")
+    serve_d = c.serve.distance_from_coach_end
+    require(d < serve_d - touch, field, d,
+            f"must be < {serve_d - touch:g}: the mallet stands behind the serve spot "
+            f"(sim.serve.distance_from_coach_end={serve_d:g}), clear of the puck there and of "
+            "the served puck's line, by the puck and mallet radii")
+    (gx, gy), (sx, sy) = c.goal.center, c.goal.size
+    beside = abs(my - gy) >= sy / 2 + r_m  # the mallet's band to the end wall misses the goal
+    behind = mx - r_m >= gx + sx / 2
+    require(beside or behind, field if abs(my - gy) < sy / 2 else "sim.coach.mallet_y",
+            d if abs(my - gy) < sy / 2 else my,
+            f"puts the coach's mallet at ({mx:g}, {my:g}): it and the robot's arm (from it to "
+            f"the coach end wall) must stay clear of the goal (x {gx - sx / 2:g}..{gx + sx / 2:g}"
+            f", y {gy - sy / 2:g}..{gy + sy / 2:g}): behind it (sim.coach.mallet_from_coach_end"
+            f" <= {c.table.length / 2 - gx - sx / 2 - r_m:g}) or beside it "
+            f"(|sim.coach.mallet_y - {gy:g}| >= {sy / 2 + r_m:g})")
+    # nothing of the learner's side collides with it: they must not meet
+    if c.hand.enabled:
+        require(c.hand.max_x + 2 * r_m <= mx, "sim.hand.max_x", c.hand.max_x,
+                f"must be <= {mx - 2 * r_m:g}: the hand mallet must not reach the coach's "
+                f"mallet at x = {mx:g}")
+    if c.expert.enabled:
+        reach = c.expert.base_x + sum(c.expert.link_lengths) + r_m
+        require(reach + r_m <= mx, field, d,
+                f"puts the coach's mallet within reach of the expert's arm (its mallet reaches "
+                f"x = {reach:g})")
+    if c.serve.spawn == "opposite_half":
+        require(max(c.serve.spawn_x) < mx - touch, "sim.serve.spawn_x", tuple(c.serve.spawn_x),
+                f"must stay below {mx - touch:g}: a spawned puck must not overlap the coach's "
+                f"mallet at x = {mx:g}")
+
+
 def validate(c: ml_collections.ConfigDict) -> None:
     p = "sim"
     require_positive(
@@ -280,10 +342,17 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require(len(c.expert.init_qpos) == 3
             and all(lo <= q <= hi for q, (lo, hi) in zip(c.expert.init_qpos, limits)),
             "sim.expert.init_qpos", c.expert.init_qpos, f"must lie within joint_limits {limits}")
+    r_m = c.table.mallet_radius
+    require(-half_l + r_m < c.hand.max_x <= half_l - r_m, "sim.hand.max_x", c.hand.max_x,
+            f"must be in ({-half_l + r_m:g}, {half_l - r_m:g}] (the mallet on the table; "
+            "0.0 is the centre line)")
     hand_x = -half_l + c.hand.init_x_from_learner_end
-    require(-half_l + c.table.mallet_radius <= hand_x <= half_l - c.table.mallet_radius,
-            "sim.hand.init_x_from_learner_end", c.hand.init_x_from_learner_end,
-            f"must be in [{c.table.mallet_radius}, {c.table.length - c.table.mallet_radius}]")
+    require(-half_l + r_m <= hand_x <= c.hand.max_x, "sim.hand.init_x_from_learner_end",
+            c.hand.init_x_from_learner_end,
+            f"must be in [{r_m}, {c.hand.max_x + half_l:g}] (the hand's range, up to "
+            f"sim.hand.max_x={c.hand.max_x:g})")
+    if c.coach.enabled:
+        _require_coach_mallet_clear(c)
     if c.tracking.enabled:
         require_positive(c, p, "tracking.rate_hz")
         require_range(c, p, "tracking.noise_std", 0.0, None)

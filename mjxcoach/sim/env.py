@@ -389,6 +389,7 @@ class AirHockeyEnv(Env):
             "goal": jnp.zeros((), bool),
             "bank": jnp.zeros((), jnp.int32),
             "end_wall": jnp.zeros((), bool),
+            "coach_mallet": jnp.zeros((), bool),
             "aim": jnp.asarray(aim_index(self.config.reward.aim), jnp.int32),
             "time": data.time,
             "serve": puck,
@@ -460,9 +461,9 @@ class AirHockeyEnv(Env):
 
         books0 = rules.Books(info["touching"], info["n_touches"], info["hitting_state"],
                              info["hitting_state_set"], info["goal"], info["bank"],
-                             info["end_wall"])
+                             info["end_wall"], info["coach_mallet"])
         (data, books), pucks = lax.scan(substep, (data, books0), None, length=self.n_substeps)
-        touching, n_touches, hs, hs_set, goal, bank, end_wall = books
+        touching, n_touches, hs, hs_set, goal, bank, end_wall, coach_mallet = books
 
         puck = self.puck_state(data)
         hit = n_touches > 0
@@ -486,7 +487,7 @@ class AirHockeyEnv(Env):
         rng = info["rng"]
         new_info = dict(info, hit=hit, n_touches=n_touches, touching=touching,
                         hitting_state=hs, hitting_state_set=hs_set, goal=goal, bank=bank,
-                        end_wall=end_wall, time=data.time,
+                        end_wall=end_wall, coach_mallet=coach_mallet, time=data.time,
                         stall_time=stall_time, approach_dist=dist)
         if track:
             rng, key = jax.random.split(rng)

@@ -6,8 +6,10 @@ the same rules (``mjxcoach.sim.rules``, in NumPy): a round is reset with a serve
 steps. Its commands are the env's: the arm's joint velocities and the hand mallet's velocity, in
 ``[-1, 1]`` of their limits (``hand.max_speed``: the speed is capped as in the env).
 :meth:`LiveRound.toward` is the command that moves the hand mallet to a pointer's position
-within one control period, speed-limited. A round played here with the env's actions has the
-env's outcome (``tests/test_sim_env.py``).
+(held to the hand's range: its half of the table, up to ``hand.max_x``) within one control
+period, speed-limited. :meth:`LiveRound.coach_mallet` is where the coach's mallet stands (the
+MJCF's, for a page to draw). A round played here with the env's actions has the env's outcome
+(``tests/test_sim_env.py``).
 
 It also records the puck and the learner's mallets at ``tracking.rate_hz`` (the paper's 240 Hz
 camera): a sample at the first physics step at or after each tracker tick.
@@ -50,6 +52,10 @@ class LiveRound:
                                                  "arm_mallet")
         if self.hand_enabled:
             self._hand_q, self._hand_v = adr(mjcf.HAND_JOINTS)
+            ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, n)
+                   for n in mjcf.HAND_JOINTS]
+            self._hand_range = self.model.jnt_range[ids].copy()  # (2, 2): x and y (lo, hi)
+        self._coach = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, mjcf.COACH_MALLET)
         self.reset(np.array([-min(sim.serve.speed_x), 0.0]))
 
     # --- state --------------------------------------------------------------------------------
@@ -69,6 +75,10 @@ class LiveRound:
         if self.hand_enabled:
             out.append(self.data.qpos[self._hand_q])
         return np.stack(out) if out else np.zeros((0, 2))
+
+    def coach_mallet(self) -> np.ndarray | None:
+        """Centre (x, y) of the coach's mallet, or None where the table has none."""
+        return None if self._coach < 0 else self.data.geom_xpos[self._coach, :2].copy()
 
     @property
     def time(self) -> float:
@@ -116,9 +126,13 @@ class LiveRound:
 
     def toward(self, target_xy) -> np.ndarray:
         """The env action that moves the hand mallet to ``target_xy`` within one control period
-        (its speed capped at ``hand.max_speed``); the arm, if on, holds still."""
+        (its speed capped at ``hand.max_speed``); the arm, if on, holds still. A target beyond
+        the hand's range (past the centre line, off the table) is taken at the range's edge:
+        the mallet stops there as a person's would, rather than pressing into the limit."""
         top = self.config.hand.max_speed
-        v = (np.asarray(target_xy, float) - self.data.qpos[self._hand_q]) / self.control_dt
+        target = np.clip(np.asarray(target_xy, float), self._hand_range[:, 0],
+                         self._hand_range[:, 1])
+        v = (target - self.data.qpos[self._hand_q]) / self.control_dt
         v = v * min(1.0, top / (float(np.linalg.norm(v)) + 1e-9))
         return np.concatenate([np.zeros(3 * self.expert_enabled), v / top])
 

@@ -15,7 +15,10 @@ Everything lives in the plane z = 0:
   link 3 that collides with the puck only. Links never collide.
 * hand: a free planar mallet (slide x, slide y) with velocity actuators limited to
   ``hand.max_speed``. Its rims are the joint ranges (the mallet centre stays a radius away from
-  every rim: the same disk-rim contact, one limit row instead of a contact pair).
+  every rim: the same disk-rim contact, one limit row instead of a contact pair), and so is the
+  centre line: ``hand_x`` ends at ``hand.max_x`` (a person keeps to their half).
+* coach: the robot's mallet where it waits after its serve (``coach``, :func:`coach_mallet_xy`),
+  a sphere of the mallet radius fixed in the world that collides with the puck only.
 
 Contacts are explicit ``<pair>``s only (all geoms ``contype=conaffinity=0``). Impacts are
 spring-dampers in the direct ``solref="-k -b"`` form: contact duration ``physics.contact_time_s``
@@ -33,6 +36,7 @@ PUCK_JOINTS = ("puck_x", "puck_y", "puck_yaw")
 ARM_JOINTS = ("arm_q1", "arm_q2", "arm_q3")
 HAND_JOINTS = ("hand_x", "hand_y")
 RIMS = ("rim_learner", "rim_coach", "rim_left", "rim_right")
+COACH_MALLET = "coach_mallet"  # the geom of the coach's mallet
 # solimp with dmin = dmax: a constant impedance, so the contact is the spring-damper it says.
 _IMPEDANCE = 0.99
 _SOLIMP = f"{_IMPEDANCE} {_IMPEDANCE} 0.001 0.5 2"
@@ -82,6 +86,11 @@ def peak_overlap_per_speed(restitution: float, contact_time_s: float, dt: float,
         x = np.where(v > 0, x + dt * v, x)
         peak = np.maximum(peak, x)
     return float(peak.max())
+
+
+def coach_mallet_xy(sim) -> tuple[float, float]:
+    """Centre (x, y) of the coach's mallet on the table of the sim section ``sim``."""
+    return (sim.table.length / 2 - sim.coach.mallet_from_coach_end, float(sim.coach.mallet_y))
 
 
 def _f(x: float) -> str:
@@ -159,7 +168,7 @@ def build_mjcf(sim) -> str:
         world += [
             '    <body name="hand">',
             f'      <joint name="hand_x" type="slide" axis="1 0 0" '
-            f'range="{_f(-half_l + r_m)} {_f(half_l - r_m)}" {stiff}/>',
+            f'range="{_f(-half_l + r_m)} {_f(h.max_x)}" {stiff}/>',
             f'      <joint name="hand_y" type="slide" axis="0 1 0" '
             f'range="{_f(-half_w + r_m)} {_f(half_w - r_m)}" {stiff}/>',
             f'      <geom name="hand" type="sphere" size="{_f(r_m)}" mass="{_f(h.mass)}" '
@@ -171,6 +180,12 @@ def build_mjcf(sim) -> str:
             actuators.append(f'    <velocity name="{name}" joint="{name}" '
                              f'kv="{_f(h.velocity_gain)}" '
                              f'ctrlrange="{_f(-h.max_speed)} {_f(h.max_speed)}"/>')
+
+    if sim.coach.enabled:  # after the learner's pairs: their contacts keep their indices
+        cx, cy = coach_mallet_xy(sim)
+        world.append(f'    <geom name="{COACH_MALLET}" type="sphere" pos="{_f(cx)} {_f(cy)} 0" '
+                     f'size="{_f(r_m)}" rgba="0.42 0.45 0.5 1"/>')
+        pairs.append(pair(COACH_MALLET, t.mallet_restitution))
 
     actuator_block = ["  <actuator>", *actuators, "  </actuator>"] if actuators else []
     return "\n".join([

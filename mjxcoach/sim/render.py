@@ -1,8 +1,8 @@
 """Top-down pictures of the table (matplotlib, on the caller's backend) and rollout GIFs (PIL).
 
-``render_state`` draws the table, rims, goal rectangle, puck, mallets and arm links;
-``render_rollout_gif`` animates stacked states from a scan over env steps; ``draw_arrow`` is the
-serve / hitting-state arrow of the paper's Fig. 2 (blue serve, red hitting state).
+``render_state`` draws the table, rims, goal rectangle, puck, mallets (the coach's too) and arm
+links; ``render_rollout_gif`` animates stacked states from a scan over env steps; ``draw_arrow``
+is the serve / hitting-state arrow of the paper's Fig. 2 (blue serve, red hitting state).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pathlib
 
 import numpy as np
 
-from mjxcoach.sim import arm
+from mjxcoach.sim import arm, mjcf
 
 _TABLE = "#dfe9f3"
 _RIM = "#34495e"
@@ -59,6 +59,9 @@ def render_state(sim, puck_xy, arm_q=None, hand_xy=None, ax=None):
         _, ax = plt.subplots(figsize=(6.4, 3.2))
     draw_table(ax, sim)
     t = sim.table
+    if sim.coach.enabled:
+        ax.add_patch(patches.Circle(mjcf.coach_mallet_xy(sim), t.mallet_radius, fc="#6c7480",
+                                    ec="k", zorder=3))
     if arm_q is not None:
         joints = np.asarray(arm.joint_positions(np.asarray(arm_q, np.float32),
                                                 sim.expert.link_lengths, sim.expert.base_x))
