@@ -151,6 +151,77 @@ def test_second_touch_ends_the_round(sim):
     assert rec["done"][0] and rec["n_touches"][0] == 2 and not rec["goal"][0]
 
 
+def test_hand_keeps_to_its_half_in_mjx(sim):
+    """Driven toward the coach at full speed (off the served puck's line), the hand mallet stops
+    at the centre line, ``hand.max_x``: never past it by more than the soft limit's sink (the
+    C MuJoCo test, tests/test_sim_physics.py, checks every physics step), and rests there."""
+    env, _, step = sim
+    c = env.config
+    state = _reset(sim, [])
+    ay = np.linspace(0.5, 1.0, B) * np.where(np.arange(B) % 2, 1.0, -1.0)
+    hand = np.stack([np.ones(B), ay], -1) / np.hypot(1.0, ay)[:, None]
+    xs = []
+    for _ in range(40):  # 0.8 s: at 3 m/s the hand needs 0.3 s to reach the line
+        state = step(state, _action(env) + jnp.asarray(
+            np.pad(hand, ((0, 0), (3, 0))), jnp.float32))
+        xs.append(np.asarray(jax.vmap(env.hand_state)(state.pipeline_state))[:, 0])
+    xs = np.array(xs)
+    assert c.hand.max_x == 0.0
+    assert xs.max() <= c.hand.max_x + 0.006, xs.max()  # tests/test_sim_physics.LIMIT_SINK
+    np.testing.assert_allclose(xs[-1], c.hand.max_x, atol=1e-3)
+    assert not np.asarray(state.info["hit"]).any()  # the puck went by untouched
+
+
+def test_puck_bounces_off_the_coach_mallet_in_mjx_as_in_c_mujoco(sim):
+    """A puck sent at the coach's mallet bounces back in MJX, on C MuJoCo's path within 1 mm
+    (the same MJCF), head-on at the mallet restitution times its speed."""
+    from mjxcoach.sim import mjcf
+
+    env, _, step = sim
+    c = env.config
+    cx, cy = mjcf.coach_mallet_xy(c)
+    state = _reset(sim, [])
+    offsets = np.array([0.0, 0.0, 0.03, -0.03, 0.05, -0.05, 0.065, -0.065])
+    speeds = np.array([0.8, 1.6, 1.0, 1.2, 1.4, 0.9, 1.1, 1.5])
+    data = state.pipeline_state
+    qpos = np.asarray(data.qpos).copy()
+    qvel = np.asarray(data.qvel).copy()
+    qpos[:, :2] = np.stack([np.full(B, 0.2), cy + offsets], -1)
+    qvel[:, :2] = np.stack([speeds, np.zeros(B)], -1)
+    state = state.replace(pipeline_state=data.replace(qpos=jnp.asarray(qpos),
+                                                      qvel=jnp.asarray(qvel)))
+    m, ds = env.mj_model, [mujoco.MjData(env.mj_model) for _ in range(B)]
+    for i, d in enumerate(ds):
+        d.qpos[:], d.qvel[:] = qpos[i], qvel[i]
+    mjx_traj, mj_traj = [], []
+    for _ in range(40):  # 0.8 s: every puck reaches the mallet (0.42 m away) and comes back
+        state = step(state, _zeros(env))
+        mjx_traj.append(np.asarray(jax.vmap(env.puck_state)(state.pipeline_state)))
+        for d in ds:
+            for _ in range(env.n_substeps):
+                mujoco.mj_step(m, d)
+        mj_traj.append(np.array([np.r_[d.qpos[:2], d.qvel[:2]] for d in ds]))
+    mjx_traj, mj_traj = np.array(mjx_traj), np.array(mj_traj)
+    np.testing.assert_allclose(mjx_traj[..., :2], mj_traj[..., :2], atol=1e-3)
+    np.testing.assert_allclose(mjx_traj[..., 2:], mj_traj[..., 2:], atol=1e-2)
+    touch = c.table.puck_radius + c.table.mallet_radius
+    gap = np.linalg.norm(mjx_traj[..., :2] - [cx, cy], axis=-1) - touch  # (steps, B)
+    assert gap.min() > -0.01, gap.min()  # no puck went through it (a soft impact sinks mm)
+    # each puck just after the impact: the first step past its closest approach clear of it
+    closest = gap.argmin(0)
+    out = np.array([k + np.argmax(gap[k:, i] > 0.005) for i, k in enumerate(closest)])
+    after = mjx_traj[out, np.arange(B)]
+    assert (gap[out, np.arange(B)] > 0.005).all() and (out < 39).all()
+    away = (after[:, :2] - [cx, cy]) / (gap[out, np.arange(B)] + touch)[:, None]
+    assert ((after[:, 2:] * away).sum(-1) > 0).all(), after  # moving off the mallet
+    assert (np.linalg.norm(after[:, 2:], axis=-1) < speeds).all()  # slower than it came
+    t = (out[:2] + 1) * c.physics.control_dt
+    e = -after[:2, 2] / speeds[:2] * np.exp(c.table.air_damping * t)  # undo the air cushion
+    np.testing.assert_allclose(e, c.table.mallet_restitution, atol=0.05)  # head-on: back
+    np.testing.assert_allclose(after[:2, 3], 0.0, atol=1e-4)
+    assert np.all(np.sign(after[2:, 3]) == np.sign(offsets[2:]))  # deflected to its own side
+
+
 @pytest.fixture(scope="session")
 def hand_policy(sim):
     from mjxcoach.sim import scripted
@@ -186,7 +257,8 @@ def test_warp_implementation_steps_the_table_as_jax_does(sim, hand_policy):
     config = get_config("quick", ["sim.hand.enabled=true", "sim.physics.impl=warp",
                                   f"sim.physics.warp_worlds={B}"]).sim
     warp = AirHockeyEnv(config)
-    assert (warp.naconmax, warp.njmax) == (warp.mj_model.npair * B, 6 + 5)  # 6 pairs, 5 limits
+    # 7 pairs (4 rims, the arm's, hand's and coach's mallets), 5 limits
+    assert (warp.naconmax, warp.njmax) == (warp.mj_model.npair * B, 7 + 5)
     sv = np.array(serves.serve_grid(4, 2, env.config))
     sv[0] = [-0.6, 0.35]  # meets the +y rim at step 49, then the hand hits it at step 57
     keys = jax.random.split(jax.random.PRNGKey(0), B)
