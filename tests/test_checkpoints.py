@@ -61,6 +61,38 @@ def test_every_shipped_skill_executed_by_the_studys_learner_scores():
     assert bool(outcome.all()), np.flatnonzero(~np.asarray(outcome))
 
 
+@pytest.mark.skipif(not SKILLS.exists(), reason="no shipped skill library yet")
+def test_every_shipped_skill_scores_in_c_mujoco_with_and_without_the_coachs_mallet():
+    """C MuJoCo (mjxcoach.sim.live, the browser coach's rounds): each shipped skill, struck from
+    the learner's contact point, scores on the table with the coach's mallet, on the same path
+    as without it (the mallet stands behind the goal: no scoring path reaches it)."""
+    from mjxcoach.sim import analytic
+    from mjxcoach.sim.live import LiveRound
+    from mjxcoach.skills import library
+    from mjxcoach.teach.mjx_rounds import learner_sim_config
+
+    lib = library.load_json(SKILLS)
+    config = config_lib.from_json((SKILLS.parent / "config.json").read_text())
+    executed = np.asarray(library.learner_hitting_states(analytic.table_spec(config.sim), lib))
+    rounds = {}
+    for coach in (True, False):
+        sim = learner_sim_config(config.sim)
+        with sim.unlocked():
+            sim.coach.enabled = coach
+        live, rounds[coach] = LiveRound(sim), []
+        for s_h in executed:
+            live.reset_with_puck(s_h)
+            # the puck leaves the learner's mallet: struck once, no longer touching
+            live.books = live.books._replace(n_touches=np.int32(1))
+            path = [live.puck()]
+            while not live.step(np.zeros(2)):  # the hand mallet stays at its end
+                path.append(live.puck())
+            rounds[coach].append((live.goal, int(live.books.n_touches), np.array(path)))
+    for (goal, touches, path), (goal0, touches0, path0) in zip(rounds[True], rounds[False]):
+        assert goal and goal0 and touches == touches0 == 1
+        np.testing.assert_array_equal(path, path0)
+
+
 def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path, capsys):
     from mjxcoach.pipeline import StageOptions
     from mjxcoach.rl.stage import use_shipped
