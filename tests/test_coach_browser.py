@@ -1,11 +1,14 @@
 """The browser coach in a real headless Chromium (Debian's package), driven by Playwright
 against `train.py coach` on 127.0.0.1: synthetic pointer moves strike the served puck, the
 server is killed with SIGKILL mid-study and restarted, the participant resumes, and the export
-holds what the page saw (one test: one server start and one page less)."""
+holds what the page saw (one test: one server start and one page less); and the table's physics
+as the page shows it (the mallet stops at the centre line, the robot is drawn where the
+simulation has it)."""
 
 import csv
 import signal
 
+import numpy as np
 import pytest
 
 from mjxcoach.teach.coach import driver
@@ -98,3 +101,53 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
     assert len(answers) == 1 and answers[0]["tlx_effort"] == "70" and answers[0]["sus_1"] == "3"
     assert list(answers[0]) == list(questionnaires.COLUMNS)
     assert set(rows[0]) >= set(data.ROUND_COLUMNS)
+
+
+def test_the_mallet_stops_at_the_centre_line_and_the_robot_is_drawn_where_the_sim_has_it(
+        browser, tmp_path):
+    """The pointer held deep in the robot's half leaves the participant's mallet at the centre
+    line (the positions the server's frames report); the page draws the robot's mallet where
+    the simulation has it, it and its arm clear of the goal box."""
+    from mjxcoach.config import get_config
+    from mjxcoach.sim import mjcf
+
+    sim = get_config("quick", SETTINGS).sim
+    server = driver.Server(tmp_path / "study", driver.free_port(), TOKEN, SETTINGS)
+    try:
+        p = server.api("/api/participants", {"participant": "P02", "group": "random"})
+        page = _open(browser, server, p["link"])
+        driver.wait_phase(page, "instructions")
+        page.click("#start")
+        table = driver.wait_phase(page, "lesson")["table"]
+        page.click("#ready")
+        driver.wait_phase(page, "playing")
+        target = (0.45, 0.25)  # the robot's half, off the served puck's line
+        frames, drawn = [], []
+        while page.evaluate("coachStats.results.length") == 0:
+            dx = 0.05 * (len(frames) % 3)  # keep the pointer moving in that half
+            page.mouse.move(*page.evaluate(f"coachToScreen({target[0] + dx}, {target[1]})"))
+            s = page.evaluate("({frame: coachState().frame, robot: coachStats.robot})")
+            if s["frame"] is not None:
+                frames.append(s["frame"])
+                drawn.append(s["robot"])
+        errors = page.evaluate("coachStats.errors")
+    finally:
+        server.kill()
+    assert errors == [], errors
+    hand = np.array([f["hand"] for f in frames])
+    assert len(hand) > 20 and hand[:, 0].max() <= sim.hand.max_x + 0.006, hand[:, 0].max()
+    assert abs(hand[-1, 0] - sim.hand.max_x) < 0.005 and abs(hand[-1, 1] - target[1]) < 0.005
+    assert not any(f["hit"] for f in frames)  # the puck went by: nothing reached past the line
+    # the robot's mallet: the sim's place for it, in every frame and where the page drew it
+    coach = np.array(mjcf.coach_mallet_xy(sim))  # frames round to 10 um
+    seen = np.array([table["coach_mallet"]] + [f["coach"] for f in frames]
+                    + [d["mallet"] for d in drawn if d])
+    assert len(seen) > len(frames) and np.abs(seen - coach).max() < 1e-5, seen
+    (gx, gy), (sx, sy) = sim.goal.center, sim.goal.size
+    r = sim.table.mallet_radius
+    # the arm runs straight from the mallet to past the far end: the band it sweeps is behind
+    # the goal box or beside it
+    for d in filter(None, drawn):
+        (ax, ay), (mx, my) = d["arm"]
+        assert ay == my and ax > sim.table.length / 2 and mx == d["mallet"][0]
+        assert mx - r >= gx + sx / 2 or abs(my - gy) >= sy / 2 + r

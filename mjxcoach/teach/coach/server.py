@@ -1,9 +1,11 @@
 """The browser coach's web server (Starlette on uvicorn): Play-to-Coach with real people.
 
 * ``/p/{secret}``: the participant's page. It draws the table to scale and the pointer moves the
-  participant's mallet (the MJCF's hand mallet); the physics is the project's MJCF in C MuJoCo
-  (``mjxcoach.sim.live``), stepped here at the sim's dt in real time, one control period per
-  pointer command; the page receives ``frames_per_control_step`` frames per control period.
+  participant's mallet (the MJCF's hand mallet, which stops at the centre line: ``sim.hand.max_x``);
+  the physics is the project's MJCF in C MuJoCo (``mjxcoach.sim.live``), stepped here at the
+  sim's dt in real time, one control period per pointer command; the page receives
+  ``frames_per_control_step`` frames per control period. The robot's mallet is drawn where the
+  simulation has it (``sim.coach``: a body the puck bounces off, clear of the goal).
 * ``/experimenter?token=...``: each participant's stage, round and success rates, live; add a
   participant (group balanced at random, or set), pause, resume, skip a rest, abort, export.
   The token is printed when the server starts; participant links are unguessable.
@@ -15,7 +17,9 @@ page's clock, echoed in frames for the latency figure), ``answers`` (the questio
 Anything else, a malformed field, a stale ``seq`` or a ``ready`` for another round gets an
 ``error`` message and changes nothing. To the page: ``status`` (the phase: ``instructions``,
 ``rest``, ``lesson``, ``playing``, ``questionnaire``, ``done``, ``paused``, ``aborted``),
-``frame`` (puck, mallets, time) and ``result`` (the round's outcome).
+``frame`` (puck, the participant's mallet ``hand``, the robot's mallet ``coach`` (null where the
+table has none), time) and ``result`` (the round's outcome). ``status`` carries the ``table``
+(its geometry, the robot's mallet's place ``coach_mallet`` and the hand's reach ``hand_max_x``).
 
 Each round is committed to the study database (``mjxcoach.teach.coach.store``) before the next
 serve; on a restart the sessions are rebuilt from it (``Session.replay``) and a participant's
@@ -36,6 +40,7 @@ import time
 
 import numpy as np
 
+from mjxcoach.sim import mjcf
 from mjxcoach.sim.live import LiveRound
 from mjxcoach.teach import questionnaires
 from mjxcoach.teach.coach import store as store_lib
@@ -207,6 +212,8 @@ class Coach:
                 "goal_center": list(c.goal.center), "goal_size": list(c.goal.size),
                 "serve_x": c.table.length / 2 - c.serve.distance_from_coach_end,
                 "hand_x": -c.table.length / 2 + c.hand.init_x_from_learner_end,
+                "hand_max_x": c.hand.max_x,
+                "coach_mallet": list(mjcf.coach_mallet_xy(c)) if c.coach.enabled else None,
                 "max_speed": c.hand.max_speed,
                 "serve_delay_s": self.config.teach.coach.serve_delay_s}
 
@@ -322,10 +329,12 @@ class Coach:
         await self.send(p, result)
 
     def frame(self, live: LiveRound, p: Participant, echo=None) -> dict:
-        puck, hand = live.puck(), live.hand()
+        puck, hand, coach = live.puck(), live.hand(), live.coach_mallet()
         return {"type": "frame", "t": round(live.time, 4),
                 "puck": [round(float(v), 5) for v in puck[:2]],
-                "hand": [round(float(v), 5) for v in hand[:2]], "echo": echo,
+                "hand": [round(float(v), 5) for v in hand[:2]],
+                "coach": None if coach is None else [round(float(v), 5) for v in coach],
+                "echo": echo,
                 "hit": live.hit, "goal": live.goal}
 
 

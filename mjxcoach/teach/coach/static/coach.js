@@ -11,13 +11,13 @@ const progress = document.getElementById("progress");
 const message = document.getElementById("message");
 
 let ws = null, table = null, status = null, frame = null, seq = 0, result = null;
-let serveAt = null;  // performance.now() when the robot strikes
-let playingAt = 0;  // ... when the round began (the serve delay)
 let scale = 1, cx = 0, cy = 0;
 // what a test or a benchmark reads: frames drawn, their times, pointer-to-screen latencies
 // (cursorLatencies: pointer event to the next drawn frame, what a locally drawn cursor gets)
+// robot: where the robot's mallet and arm were last drawn (table metres)
 const stats = window.coachStats = { draws: 0, drawTimes: [], latencies: [], lastEcho: null,
-                                    cursorLatencies: [], frames: 0, results: [], errors: [] };
+                                    cursorLatencies: [], frames: 0, results: [], errors: [],
+                                    robot: null };
 let pointerAt = null;
 window.coachState = () => ({ status, frame, table, result });
 
@@ -60,10 +60,9 @@ function connect() {
     const msg = JSON.parse(ev.data);
     if (msg.type === "frame") {
       frame = msg; stats.frames += 1;
-      if (msg.t > 0 && serveAt === null) serveAt = performance.now();
     } else if (msg.type === "status") {
       if (msg.phase === "playing" && (!status || status.phase !== "playing")) {
-        playingAt = performance.now(); serveAt = null; frame = null;
+        frame = null;
       }
       status = msg; table = msg.table; layout(); show();
     } else if (msg.type === "result") {
@@ -179,16 +178,10 @@ function arrow(x, y, vx, vy, color, k = 0.25) {
   ctx.fill();
 }
 
-function robotMallet(now) {
-  // the robot's mallet: it closes on the puck during the serve delay, strikes, then backs off
-  const l = status && status.lesson, r = table.puck_radius + table.mallet_radius, back = 0.12;
-  if (!(l && status.phase === "playing")) return [table.serve_x + r + back, 0];
-  const speed = Math.hypot(l.serve[0], l.serve[1]) || 1;
-  const ux = l.serve[0] / speed, uy = l.serve[1] / speed;
-  const d = serveAt === null
-    ? back * Math.max(0, 1 - (now - playingAt) / (1000 * table.serve_delay_s))
-    : Math.min(back, (now - serveAt) / 1000 * 0.4);
-  return [table.serve_x - ux * (r + d), -uy * (r + d)];
+function robotMallet() {
+  // the robot's mallet where the simulation has it (the latest frame, else the table's place
+  // for it); null where the table has none
+  return frame && frame.coach ? frame.coach : table.coach_mallet;
 }
 
 function draw(now) {
@@ -214,14 +207,21 @@ function draw(now) {
     }
     arrow(s[0], s[1], s[2], s[3], "#d12f2f", 0.15);
   }
-  // the robot: its base beyond the far end, an arm to its mallet
-  const [rx, ry] = robotMallet(now), bx = L / 2 + 0.18;
-  ctx.strokeStyle = "#555c66"; ctx.lineWidth = 10; ctx.lineCap = "round";
-  ctx.beginPath(); ctx.moveTo(sx(bx, 0), sy(bx, 0));
-  ctx.lineTo(sx((bx + rx) / 2 + 0.1, ry / 2), sy((bx + rx) / 2 + 0.1, ry / 2));
-  ctx.lineTo(sx(rx, ry), sy(rx, ry)); ctx.stroke();
-  disk(bx, 0, 0.05, "#333a44");
-  disk(rx, ry, table.mallet_radius, "#6c7480");
+  // the robot: its base beyond the far end, its arm straight along the table to its mallet
+  // (the sim keeps both clear of the goal: sim.coach)
+  const robot = robotMallet(), bx = L / 2 + 0.18;
+  if (robot) {
+    const [rx, ry] = robot;
+    ctx.strokeStyle = "#555c66"; ctx.lineWidth = 10; ctx.lineCap = "round";
+    ctx.beginPath(); ctx.moveTo(sx(bx, ry), sy(bx, ry)); ctx.lineTo(sx(rx, ry), sy(rx, ry));
+    ctx.stroke();
+    disk(bx, ry, 0.05, "#333a44");
+    disk(rx, ry, table.mallet_radius, "#6c7480");
+    stats.robot = { mallet: [rx, ry], arm: [[bx, ry], [rx, ry]] };
+  } else {
+    disk(bx, 0, 0.05, "#333a44");
+    stats.robot = { mallet: null, arm: [] };
+  }
   const puck = frame ? frame.puck : [table.serve_x, 0];
   const hand = frame ? frame.hand : [table.hand_x, 0];
   disk(puck[0], puck[1], table.puck_radius, "#d62020");
