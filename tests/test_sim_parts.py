@@ -326,3 +326,34 @@ def test_a_struck_puck_off_the_coach_mallet_cannot_score(config):
     assert after.coach_mallet and not after.end_wall
     assert not rules.substep(after, in_goal, None, g, np).goal
     assert rules.substep(struck, in_goal, None, g, np).goal
+
+
+def test_the_coach_mallet_blocks_a_bank_into_a_goal_beside_it_in_c_mujoco_and_analytically():
+    """With the goal at the coach end wall the coach's mallet stands beside it (sim.goal=
+    coach_end): a bank off the +y rim that would come down past the mallet into the goal meets
+    it and does not score, in C MuJoCo (mjxcoach.sim.live) and in the analytic round model; a
+    steeper bank clear of it scores with the mallet or without."""
+    import math
+
+    from mjxcoach.sim import analytic
+    from mjxcoach.sim.live import LiveRound
+    from mjxcoach.teach.mjx_rounds import learner_sim_config
+
+    start = np.array([-0.55, 0.0])  # on the learner's hitting line
+    angles = {22.6: False, 22.8: False, 23.0: False, 24.0: True}  # degrees: scores with it?
+    for coach in (True, False):
+        c = learner_sim_config(get_config(
+            "quick", ["sim.goal=coach_end", f"sim.coach.enabled={str(coach).lower()}"]).sim)
+        live, spec = LiveRound(c), analytic.table_spec(c)
+        for angle, with_mallet in angles.items():
+            v = 1.5 * np.array([math.cos(math.radians(angle)), math.sin(math.radians(angle))])
+            live.reset_with_puck(np.r_[start, v])
+            live.books = live.books._replace(n_touches=np.int32(1))  # just struck
+            while not live.step(np.zeros(2)):
+                pass
+            path = analytic.trace(spec, jnp.asarray(start), jnp.asarray(v))
+            expected = with_mallet or not coach
+            assert live.goal == expected and bool(live.books.coach_mallet) == (not expected), (
+                coach, angle)
+            assert bool(jnp.isfinite(path.entry_sigma)) == expected, (coach, angle)
+            assert int(path.family) == (1 if expected else -1)  # off the +y rim

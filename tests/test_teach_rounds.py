@@ -17,14 +17,16 @@ def spec():
     return analytic.table_spec(get_config("quick").sim)
 
 
-def _step_puck(spec, p, v, dt, steps, end_wall=False, touched=None):
+def _step_puck(spec, p, v, dt, steps, end_wall=False, touched=None, met=None):
     """Brute force: tiny steps with exact damping per step, reflections with restitution
     off the side rims (and the coach-end wall with ``end_wall``; ``touched`` (steps + 1, ...)
-    then records whether it has been touched)."""
+    then records whether it has been touched; ``met`` (steps + 1, ...) whether the puck centre
+    has come within ``spec.coach_reach`` of the coach's mallet, which it then passes through)."""
     p, v = p.copy(), v.copy()
     track = np.empty((steps + 1,) + p.shape)
     track[0] = p
     wall = np.zeros(p.shape[:-1], bool)
+    mallet = np.zeros(p.shape[:-1], bool)
     decay = np.exp(-spec.damping * dt)
     for i in range(steps):
         p = p + v * (1 - decay) / spec.damping
@@ -43,6 +45,9 @@ def _step_puck(spec, p, v, dt, steps, end_wall=False, touched=None):
         track[i + 1] = p
         if touched is not None:
             touched[i + 1] = wall
+        if met is not None:
+            mallet |= np.linalg.norm(p - spec.coach_xy, axis=-1) <= spec.coach_reach
+            met[i + 1] = mallet
     return track
 
 
@@ -93,14 +98,15 @@ def test_outcome_agrees_with_brute_force_rounds(goal):
     dt = 2e-3
     t_left = spec.time_limit - np.asarray(hits.time)
     steps = int(np.ceil(t_left.max() / dt))
-    touched = np.zeros((steps + 1, n), bool)
+    touched, met = np.zeros((steps + 1, n), bool), np.zeros((steps + 1, n), bool)
     track = _step_puck(spec, np.asarray(hits.position, np.float64), strike, dt, steps, True,
-                       touched)
+                       touched, met)
     x, y = track[..., 0], track[..., 1]
     flush = spec.goal_hi[0] >= spec.end_x
     in_goal = ((x >= spec.goal_lo[0]) & (x <= spec.goal_hi[0]) & (y >= spec.goal_lo[1])
-               & (y <= spec.goal_hi[1]) & (flush | ~touched)
+               & (y <= spec.goal_hi[1]) & (flush | ~touched) & ~met
                & (np.arange(steps + 1)[:, None] * dt <= t_left[None]))
+    assert spec.coach_reach > 0 and met.any()  # the coach's mallet is on these paths
     brute = in_goal.any(0)
     assert 0.1 < brute.mean() < 0.9  # a mix of successes and failures
     assert (ours == brute).mean() >= 0.98

@@ -14,9 +14,11 @@ between impacts: a flight is a few exact event steps (``max_bounces`` reflection
 time stepping. The puck centre is confined to ``|y| <= width/2 - puck_radius``; of the end
 walls only the coach end's matters: the struck puck reflects off it, and a goal that reaches it
 (flush) can still be entered on the way back, while one clear of it cannot (as ``AirHockeyEnv``
-counts goals). :func:`trace` follows the struck puck event by event and intersects each straight
-piece with the goal rectangle; it also gives the path's family (direct, or banked off a side
-rim first) and its bounce points (the skill library's ``path``).
+counts goals); a struck puck that meets the coach's mallet (``sim.coach``) before the goal does
+not score (``mjxcoach.sim.rules``; its rebound is not followed). :func:`trace` follows the
+struck puck event by event and intersects each straight piece with the goal rectangle; it also
+gives the path's family (direct, or banked off a side rim first) and its bounce points (the
+skill library's ``path``).
 
 **Physics model**: the learner's hand mallet in ``mjxcoach.sim.AirHockeyEnv`` strikes the puck
 (``mjxcoach.teach.mjx_rounds``); the analytic model is checked against it for agreement on the
@@ -31,7 +33,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjxcoach.sim import scripted
+from mjxcoach.sim import mjcf, scripted
 from mjxcoach.sim.config import FAMILIES  # noqa: F401  (re-exported: the family names)
 
 
@@ -48,6 +50,8 @@ class TableSpec(NamedTuple):
     hit_x: float  # the learner's hitting line
     time_limit: float  # s, from the serve
     max_bounces: int = 4  # static
+    coach_xy: tuple = (0.0, 0.0)  # centre of the coach's mallet
+    coach_reach: float = 0.0  # puck + mallet radius: the puck centre's closest approach (0: none)
 
 
 class Hit(NamedTuple):
@@ -72,6 +76,8 @@ def table_spec(sim_config, max_bounces: int = 4) -> TableSpec:
         hit_x=scripted.default_striker(sim_config).hit_x,  # where the MJX striker hits too
         time_limit=sim_config.physics.max_time_s,
         max_bounces=max_bounces,
+        coach_xy=mjcf.coach_mallet_xy(sim_config),
+        coach_reach=(t.puck_radius + t.mallet_radius) if sim_config.coach.enabled else 0.0,
     )
 
 
@@ -163,7 +169,9 @@ def trace(spec: TableSpec, position, velocity) -> Path:
     Between events the puck moves straight in damped time; a side rim flips and scales ``vy``
     by the restitution, the coach end wall ``vx``. Each straight piece is intersected with the
     goal rectangle (slab test); the first intersection is the entry. A goal that does not reach
-    the end wall counts only before the puck has touched that wall (as ``AirHockeyEnv``).
+    the end wall counts only before the puck has touched that wall (as ``AirHockeyEnv``), and
+    none counts once the puck has met the coach's mallet (the piece's first damped time within
+    ``coach_reach`` of its centre); events are recorded up to that meeting.
     """
     position = jnp.asarray(position, jnp.float32)
     velocity = jnp.asarray(velocity, jnp.float32)
@@ -173,7 +181,7 @@ def trace(spec: TableSpec, position, velocity) -> Path:
     inf = jnp.asarray(jnp.inf, jnp.float32)
 
     def event(i, carry):
-        p, v, elapsed, wall_touched, entry_sigma, entry, events, sides = carry
+        p, v, elapsed, wall_touched, blocked, entry_sigma, entry, events, sides = carry
         safe_vy = jnp.where(v[1] == 0, 1.0, v[1])
         to_rim = jnp.where(v[1] == 0, inf, (jnp.where(v[1] > 0, spec.wall_y, -spec.wall_y)
                                              - p[1]) / safe_vy)
@@ -183,11 +191,22 @@ def trace(spec: TableSpec, position, velocity) -> Path:
         ex, lx = _slab(p[0], v[0], spec.goal_lo[0], x_hi_goal)
         ey, ly = _slab(p[1], v[1], spec.goal_lo[1], spec.goal_hi[1])
         enter = jnp.maximum(jnp.maximum(ex, ey), 0.0)
-        hits_goal = (enter <= jnp.minimum(jnp.minimum(lx, ly), step)) & (flush | ~wall_touched)
+        # the coach's mallet: |p + v s - c| <= reach for s in [s1, s2] (a quadratic in s);
+        # the piece meets it when that interval reaches into [0, step]
+        d = p - jnp.asarray(spec.coach_xy, jnp.float32)
+        vv, b = v @ v, d @ v
+        disc = b * b - vv * (d @ d - spec.coach_reach**2)
+        root = jnp.sqrt(jnp.maximum(disc, 0.0))
+        safe_vv = jnp.where(vv > 0, vv, 1.0)
+        s1, s2 = (-b - root) / safe_vv, (-b + root) / safe_vv
+        meets = (spec.coach_reach > 0) & (vv > 0) & (disc >= 0) & (s2 >= 0) & (s1 <= step)
+        s_meet = jnp.where(meets, jnp.maximum(s1, 0.0), inf)
+        hits_goal = ((enter <= jnp.minimum(jnp.minimum(lx, ly), step)) & (flush | ~wall_touched)
+                     & ~blocked & (enter <= s_meet))
         first = hits_goal & ~jnp.isfinite(entry_sigma)
         entry_sigma = jnp.where(first, elapsed + enter, entry_sigma)
         entry = jnp.where(first, p + v * enter, entry)
-        before = ~jnp.isfinite(entry_sigma) & jnp.isfinite(step)
+        before = ~jnp.isfinite(entry_sigma) & jnp.isfinite(step) & ~blocked & ~meets
         q = p + v * jnp.where(jnp.isfinite(step), step, 0.0)
         rim = to_rim <= to_end
         side = jnp.where(rim, jnp.where(v[1] > 0, 1, -1), 2).astype(jnp.int32)
@@ -195,13 +214,14 @@ def trace(spec: TableSpec, position, velocity) -> Path:
         sides = sides.at[i].set(jnp.where(before, side, 0))
         v = jnp.where(rim, v * jnp.array([1.0, -spec.restitution]),
                       v * jnp.array([-spec.restitution, 1.0]))
-        return (q, v, elapsed + step, wall_touched | (~rim & jnp.isfinite(step)), entry_sigma,
-                entry, events, sides)
+        return (q, v, elapsed + step, wall_touched | (~rim & jnp.isfinite(step)),
+                blocked | meets, entry_sigma, entry, events, sides)
 
-    init = (position, velocity, jnp.zeros((), jnp.float32), jnp.zeros((), bool), inf,
+    no = jnp.zeros((), bool)
+    init = (position, velocity, jnp.zeros((), jnp.float32), no, no, inf,
             jnp.full(2, jnp.nan, jnp.float32), jnp.full((n, 2), jnp.nan, jnp.float32),
             jnp.zeros(n, jnp.int32))
-    _, _, _, _, entry_sigma, entry, events, sides = jax.lax.fori_loop(0, n, event, init)
+    _, _, _, _, _, entry_sigma, entry, events, sides = jax.lax.fori_loop(0, n, event, init)
     first_rim = jnp.argmax((sides == 1) | (sides == -1))
     rim_side = jnp.where(jnp.any((sides == 1) | (sides == -1)), sides[first_rim], 0)
     family = jnp.where(jnp.isfinite(entry_sigma), family_of_side(rim_side), -1).astype(jnp.int32)
