@@ -41,7 +41,12 @@ SKILLS_DIR = "skills"
 # the files of a shipped skill library: name in skills/ -> path inside a run directory
 LIBRARY_FILES = {"skills.json": "skills.json", "regions.json": "regions.json",
                  "skills_sheet.png": "figures/skills_sheet.png"}
-# fields of the sim config an artifact must have been made with to be used in this run's env
+# fields of the sim config an artifact must have been made with to be used in this run's env.
+# Not the coach's mallet (sim.coach) nor the hand's reach (sim.hand.max_x), which the shipped
+# artifacts predate: in their default places neither changes what an expert or a skill does
+# (the mallet stands behind the mid-table goal, off every path that scores; strikes are made on
+# the learner's hitting line; tests/test_checkpoints.py plays the shipped skills with and
+# without the mallet). A mallet moved beside the goal can block banks: make a run's own.
 MUST_MATCH = ("table.length", "table.width", "goal.center", "goal.size",
               "serve.distance_from_coach_end", "expert.link_lengths", "expert.base_x",
               "physics.control_dt")

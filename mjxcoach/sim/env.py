@@ -43,7 +43,9 @@ Warp data is merged with :func:`where_tree` (``mjx.Data.where``) and indexed wit
 
 A goal that does not touch the coach end wall counts only on the puck's way in: once the struck
 puck has touched that wall it can no longer score (a rebound into a mid-table goal is not a
-repel into it).
+repel into it); nor once it has touched the coach's mallet (``sim.coach``, a fixed body at the
+coach's end; ``info["coach_mallet"]``). The hand mallet keeps to the learner's half
+(``sim.hand.max_x``, the centre line, its joint range).
 """
 
 from __future__ import annotations
