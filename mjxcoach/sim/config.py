@@ -97,8 +97,10 @@ def default_config() -> ml_collections.ConfigDict:
     # serve spot and clear of the goal and of the straight line from it to the coach end wall
     # (the robot's arm). A struck puck that touches it can no longer score (sim.rules).
     c.coach = ml_collections.ConfigDict()
-    c.coach.enabled = True  # the coach's mallet on the table
-    c.coach.mallet_from_coach_end = 0.1  # m: its centre's distance from the coach end wall
+    c.coach.enabled = True  # the robot's mallet on the table, a fixed body the puck bounces off
+    # m: its centre's distance from the coach end wall (the paper gives none: a mallet's width
+    # off the wall, behind the serve spot and the mid-table goal)
+    c.coach.mallet_from_coach_end = 0.1
     c.coach.mallet_y = 0.0  # m: its centre's y (0: on the table's long axis)
 
     # Physics and episode.
