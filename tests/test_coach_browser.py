@@ -106,13 +106,15 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
 def test_the_mallet_stops_at_the_centre_line_and_the_robot_is_drawn_where_the_sim_has_it(
         browser, tmp_path):
     """The pointer held deep in the robot's half leaves the participant's mallet at the centre
-    line (the positions the server's frames report); the page draws the robot's mallet where
-    the simulation has it, it and its arm clear of the goal box."""
+    line (the server's 240 Hz record of the round and the frames the page got); the page draws
+    the robot's mallet where the simulation has it, it and its arm clear of the goal box."""
     from mjxcoach.config import get_config
     from mjxcoach.sim import mjcf
+    from mjxcoach.teach.coach import store
 
     sim = get_config("quick", SETTINGS).sim
-    server = driver.Server(tmp_path / "study", driver.free_port(), TOKEN, SETTINGS)
+    study = tmp_path / "study"
+    server = driver.Server(study, driver.free_port(), TOKEN, SETTINGS)
     try:
         p = server.api("/api/participants", {"participant": "P02", "group": "random"})
         page = _open(browser, server, p["link"])
@@ -134,9 +136,15 @@ def test_the_mallet_stops_at_the_centre_line_and_the_robot_is_drawn_where_the_si
     finally:
         server.kill()
     assert errors == [], errors
-    hand = np.array([f["hand"] for f in frames])
-    assert len(hand) > 20 and hand[:, 0].max() <= sim.hand.max_x + 0.006, hand[:, 0].max()
-    assert abs(hand[-1, 0] - sim.hand.max_x) < 0.005 and abs(hand[-1, 1] - target[1]) < 0.005
+    # the round as the server recorded it: (t, puck x, y, hand x, y) at 240 Hz
+    record = np.array(store.Store(study).trajectory("P02", 1))
+    t, hand = record[:, 0], record[:, 3:]
+    assert t[-1] > 1.0  # the served puck went by the mallet to the participant's end
+    assert hand[:, 0].max() <= sim.hand.max_x + 0.006, hand[:, 0].max()
+    late = t > t[-1] - 0.5  # at 3 m/s the mallet reaches the line in a quarter of a second
+    np.testing.assert_allclose(hand[late], np.tile([sim.hand.max_x, target[1]],
+                                                   (late.sum(), 1)), atol=0.005)
+    assert frames and max(f["hand"][0] for f in frames) <= sim.hand.max_x + 0.006
     assert not any(f["hit"] for f in frames)  # the puck went by: nothing reached past the line
     # the robot's mallet: the sim's place for it, in every frame and where the page drew it
     coach = np.array(mjcf.coach_mallet_xy(sim))  # frames round to 10 um
