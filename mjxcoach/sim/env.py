@@ -43,7 +43,9 @@ Warp data is merged with :func:`where_tree` (``mjx.Data.where``) and indexed wit
 
 A goal that does not touch the coach end wall counts only on the puck's way in: once the struck
 puck has touched that wall it can no longer score (a rebound into a mid-table goal is not a
-repel into it).
+repel into it); nor once it has touched the coach's mallet (``sim.coach``, a fixed body at the
+coach's end; ``info["coach_mallet"]``). The hand mallet keeps to the learner's half
+(``sim.hand.max_x``, the centre line, its joint range).
 """
 
 from __future__ import annotations
@@ -389,6 +391,7 @@ class AirHockeyEnv(Env):
             "goal": jnp.zeros((), bool),
             "bank": jnp.zeros((), jnp.int32),
             "end_wall": jnp.zeros((), bool),
+            "coach_mallet": jnp.zeros((), bool),
             "aim": jnp.asarray(aim_index(self.config.reward.aim), jnp.int32),
             "time": data.time,
             "serve": puck,
@@ -460,9 +463,9 @@ class AirHockeyEnv(Env):
 
         books0 = rules.Books(info["touching"], info["n_touches"], info["hitting_state"],
                              info["hitting_state_set"], info["goal"], info["bank"],
-                             info["end_wall"])
+                             info["end_wall"], info["coach_mallet"])
         (data, books), pucks = lax.scan(substep, (data, books0), None, length=self.n_substeps)
-        touching, n_touches, hs, hs_set, goal, bank, end_wall = books
+        touching, n_touches, hs, hs_set, goal, bank, end_wall, coach_mallet = books
 
         puck = self.puck_state(data)
         hit = n_touches > 0
@@ -486,7 +489,7 @@ class AirHockeyEnv(Env):
         rng = info["rng"]
         new_info = dict(info, hit=hit, n_touches=n_touches, touching=touching,
                         hitting_state=hs, hitting_state_set=hs_set, goal=goal, bank=bank,
-                        end_wall=end_wall, time=data.time,
+                        end_wall=end_wall, coach_mallet=coach_mallet, time=data.time,
                         stall_time=stall_time, approach_dist=dist)
         if track:
             rng, key = jax.random.split(rng)
