@@ -42,6 +42,9 @@ def main():
     import pandas as pd
     pd.concat([t[0] for t in tables]).to_csv(out / "recovery.csv", index=False)
     pd.concat([t[1] for t in tables]).to_csv(out / "model_recovery.csv", index=False)
+    (out / "figures").mkdir(exist_ok=True)
+    fit.recovery_figure(pd.concat([t[0] for t in tables]), pd.concat([t[1] for t in tables]),
+                        out / "figures" / "recovery.png")
     (out / "recovery.json").write_text(json.dumps({
         "library": where, "device": str(jax.devices()[0]), "seconds": timing,
         "settings": fit.settings_from_config(config.teach.fit)._asdict(),

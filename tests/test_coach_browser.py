@@ -164,9 +164,7 @@ def test_the_mallet_stops_at_the_centre_line_and_the_robot_is_drawn_where_the_si
     try:
         p = server.api("/api/participants", {"participant": "P02", "group": "random"})
         page = _open(browser, server, p["link"])
-        driver.wait_phase(page, "instructions")
-        page.click("#start")
-        table = driver.wait_phase(page, "lesson")["table"]
+        table = driver.enter(page)["table"]  # consent -> ... -> device check -> first lesson
         page.click("#ready")
         driver.wait_phase(page, "playing")
         target = (0.45, 0.25)  # the robot's half, off the served puck's line

@@ -67,11 +67,18 @@ def test_sensitivity_says_which_conclusions_hold():
                        np.concatenate([helps.mastered, hurts.mastered]), 0.05)
     table = power.sensitivity(both, n=7).set_index(["conclusion", "learner"])
     decomposition, bandit, _, mastered = power.CONCLUSIONS.values()
-    assert table.loc[(decomposition, "helps"), "verdict"] == "holds"
-    assert table.loc[(decomposition, "hurts"), "verdict"] == "contradicted"
-    assert table.loc[(mastered, "helps"), "verdict"] == "holds"
+    # the verdict in words, by its power: the share of studies of 7 per group it counts
+    for (conclusion, learner), row in table.iterrows():
+        share = f"{row['reproduced']:.0%} of studies"
+        assert row["verdict"].endswith(share), (row["verdict"], share)
+    assert table.loc[(decomposition, "helps"), "verdict"].startswith("same sign; significant in")
+    assert table.loc[(decomposition, "hurts"), "verdict"].startswith("opposite sign;")
+    assert table.loc[(decomposition, "hurts"), "reproduced"] == 0  # never the paper's sign
+    assert table.loc[(mastered, "helps"), "verdict"].startswith("same sign;")
     assert table.loc[(mastered, "hurts"), "direction"] == "hurts"
-    assert table.loc[(bandit, "helps"), "verdict"] == "holds"  # no bandit effect: p >= alpha
+    # no bandit effect: p >= alpha in about 95 % of studies
+    assert table.loc[(bandit, "helps"), "verdict"].startswith("not significant in")
+    assert table.loc[(bandit, "helps"), "reproduced"] > 0.9
     lo, hi = table.loc[(decomposition, "helps"), ["difference_lo", "difference_hi"]]
     assert lo < 0.6 < hi
 

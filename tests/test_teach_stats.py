@@ -115,8 +115,10 @@ def test_factor_levels_use_the_full_models_error_as_the_paper_reports():
 @pytest.mark.parametrize("sizes", [(7, 7, 7, 7), (5, 8, 6, 9)])
 def test_anova_signs_its_effects(sizes):
     """anova.csv's difference: yes-cells minus no-cells (unweighted cell means), the
-    interaction the decomposition effect with the bandit minus without; d over the residual sd
-    of statsmodels' full model. An effect that hurts is negative."""
+    interaction half the decomposition effect with the bandit minus without (its diagonals'
+    contrast, on the main effects' scale); d over the residual sd of statsmodels' full model,
+    so that |d| = 2 sqrt(F / N) for every effect of a balanced study. An effect that hurts is
+    negative."""
     y, groups, d, b = _data(list(sizes), effect=-0.9)
     frame = pd.DataFrame({"y": y, "d": d, "b": b})
     fit = ols("y ~ C(d) * C(b)", frame).fit()
@@ -124,10 +126,13 @@ def test_anova_signs_its_effects(sizes):
     ours = stats.anova_2x2(y, groups).set_index("effect")
     expected = {"decomposition": (cell[1, 0] + cell[1, 1] - cell[0, 0] - cell[0, 1]) / 2,
                 "bandit": (cell[0, 1] + cell[1, 1] - cell[0, 0] - cell[1, 0]) / 2,
-                "decomposition:bandit": (cell[1, 1] - cell[0, 1]) - (cell[1, 0] - cell[0, 0])}
+                "decomposition:bandit": ((cell[1, 1] - cell[0, 1]) - (cell[1, 0] - cell[0, 0])) / 2}
     for effect, diff in expected.items():
         assert ours.loc[effect, "difference"] == pytest.approx(diff)
         assert ours.loc[effect, "cohens_d"] == pytest.approx(diff / np.sqrt(fit.mse_resid))
+        if len(set(sizes)) == 1:
+            assert abs(ours.loc[effect, "cohens_d"]) == pytest.approx(
+                2 * np.sqrt(ours.loc[effect, "F"] / len(y)))
     assert ours.loc["decomposition", "difference"] < 0  # the data's effect hurts
 
 
@@ -194,11 +199,11 @@ def _drop(group, keep=0):
 
 # line numbers count the header as line 1 (as mjxcoach.imitation.data does): rows[0] = line 2
 @pytest.mark.parametrize("edit, needle", [
-    (lambda rows: rows[1].update(sus_3=6), "line 3, column 'sus_3': 6 is out of range"),
+    (lambda rows: rows[1].update(sus_3=6), "line 3, column 'sus_3': '6' is out of range"),
     (lambda rows: rows[0].update(tlx_mental=""), "line 2, column 'tlx_mental': missing"),
     (lambda rows: rows[1].update(group="control"), "line 3, column 'group': 'control'"),
     (lambda rows: rows[0].update(mdmt_skilled="lots"), "line 2, column 'mdmt_skilled'"),
-    (lambda rows: rows[0].update(tlx_effort="nan"), "line 2, column 'tlx_effort': nan is out"),
+    (lambda rows: rows[0].update(tlx_effort="nan"), "line 2, column 'tlx_effort': 'nan' is out"),
     (lambda rows: [r.pop("sus_10") for r in rows], "missing column(s) sus_10"),
     (lambda rows: rows[5].update(participant="p2"),
      "line 7, column 'participant': 'p2' is listed twice (lines 3 and 7)"),
@@ -219,7 +224,7 @@ def test_questionnaire_line_numbers_count_blank_lines(tmp_path):
     path = _answers(tmp_path, lambda rows: rows[3].update(sus_4=0))  # line 5 of the file
     lines = path.read_text().splitlines(keepends=True)
     path.write_text("".join(lines[:3] + ["\n"] + lines[3:]))  # now line 6
-    with pytest.raises(DataError, match="line 6, column 'sus_4': 0 is out of range"):
+    with pytest.raises(DataError, match="line 6, column 'sus_4': '0' is out of range"):
         q.load(path)
 
 

@@ -58,6 +58,10 @@ from mjxcoach.teach import learners as learners_lib
 from mjxcoach.teach import study as study_lib
 from mjxcoach.teach.config import GROUPS, STAGES, THEORIES
 
+# fields that only act through a shown instruction: recovered over the participants of the
+# instructing groups (random_skill, play_to_coach), since the others never see one
+INSTRUCTION_FIELDS = ("trust", "trust_gain", "trust_loss", "imitation", "copying",
+                      "reading_noise")
 LAPSE = 1e-3  # outcome lapse of the particle filter: P(observed outcome | a strike that disagrees)
 IDENTIFIABLE = 0.8  # recovery r at or above which a parameter counts as identifiable
 
@@ -358,7 +362,8 @@ def _theory_population(config, theory):
 def parameter_recovery(config, library, key, per_group: int, strikes: bool = True,
                        settings: FitSettings = DEFAULT_SETTINGS, theories=tuple(THEORIES)):
     """Rows (theory, parameter, identifiable, r, n, data) of true-vs-fitted correlations, and
-    the fits ({theory: (true z, Fit)})."""
+    the fits ({theory: (true z, Fit)}). A field of :data:`INSTRUCTION_FIELDS` is scored over
+    the participants who were shown an instruction (``n`` says how many)."""
     rows, fits = [], {}
     for i, theory in enumerate(theories):
         k_sim, k_fit = jax.random.split(jax.random.fold_in(key, i))
@@ -369,10 +374,12 @@ def parameter_recovery(config, library, key, per_group: int, strikes: bool = Tru
         fit = fit_participants(learner, population, rounds, k_fit, round_model(config), settings)
         true_z = learners_lib.z_from_params(population, params)
         fits[theory] = (true_z, fit)
+        instructed = np.asarray(logs.instruction).any(1)
         for j, name in enumerate(type(population.median)._fields):
             if float(getattr(population.spread, name)) == 0:
                 continue
-            a, b = np.asarray(true_z[:, j]), np.asarray(fit.z[:, j])
+            who = instructed if name in INSTRUCTION_FIELDS else np.ones_like(instructed)
+            a, b = np.asarray(true_z[who, j]), np.asarray(fit.z[who, j])
             r = float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else math.nan
             rows.append({"theory": theory, "parameter": name,
                          "identifiable": bool(r >= IDENTIFIABLE), "r": round(r, 4),
@@ -431,3 +438,43 @@ def recovery_tables(config, library, key, strikes_options=(True, False), per_gro
         recov.append(rows)
         models.append(model_recovery(config, library, k, per_group, strikes, settings))
     return pd.concat(recov, ignore_index=True), pd.concat(models, ignore_index=True)
+
+
+def recovery_figure(recovery: pd.DataFrame, model_recovery: pd.DataFrame, path):
+    """Left: recovery r per parameter, theory and data kind, with the identifiability line;
+    right: the model-recovery confusion matrices (share of simulated participants of each true
+    theory for whom each theory predicts the held-out rounds best)."""
+    from mjxcoach.io.figures import plt, save_figure  # noqa: PLC0415
+
+    kinds = list(dict.fromkeys(recovery["data"]))
+    theories = list(dict.fromkeys(recovery["theory"]))
+    fig, axes = plt.subplots(1, len(theories) + len(kinds),
+                             figsize=(5 * len(theories) + 2.6 * len(kinds), 4.2),
+                             gridspec_kw={"width_ratios": [3] * len(theories) + [1] * len(kinds)})
+    for ax, theory in zip(axes, theories):
+        part = recovery[recovery["theory"] == theory]
+        names = list(dict.fromkeys(part["parameter"]))
+        x = np.arange(len(names))
+        for j, kind in enumerate(kinds):
+            r = part[part["data"] == kind].set_index("parameter").reindex(names)["r"]
+            ax.bar(x + (j - (len(kinds) - 1) / 2) * 0.4, r.to_numpy(float), 0.4, label=kind)
+        ax.axhline(IDENTIFIABLE, color="k", lw=0.8, ls="--")
+        ax.set_xticks(x, names, rotation=70, fontsize=7)
+        ax.set_ylim(-0.3, 1)
+        ax.set_title(f"{theory}: true vs fitted r")
+        ax.legend(fontsize=7)
+    for ax, kind in zip(axes[len(theories):], kinds):
+        part = model_recovery[model_recovery["data"] == kind]
+        ts = list(dict.fromkeys(part["true_theory"]))
+        m = np.array([[float(part[(part["true_theory"] == a) & (part["chosen_theory"] == b)]
+                             ["share"].sum()) for b in ts] for a in ts])
+        ax.imshow(m, vmin=0, vmax=1, cmap="Blues")
+        for (i, j), v in np.ndenumerate(m):
+            ax.text(j, i, f"{v:.0%}", ha="center", va="center",
+                    color="w" if v > 0.6 else "k")
+        ax.set_xticks(range(len(ts)), ts, fontsize=7)
+        ax.set_yticks(range(len(ts)), ts, fontsize=7)
+        ax.set_xlabel("chosen")
+        ax.set_ylabel("true")
+        ax.set_title(f"model recovery, {kind}", fontsize=9)
+    return save_figure(fig, path)

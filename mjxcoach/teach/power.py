@@ -275,9 +275,11 @@ def sensitivity(sweep: Sweep, n: int = compare.PAPER_N) -> pd.DataFrame:
     its 95 % interval over the replications ("helps" / "hurts" where the interval excludes 0,
     else "unresolved"); ``reproduced`` = how often one study of ``n`` per group gives the
     paper's result (significant with its sign, or not significant), with its Wilson interval;
-    ``verdict``: "holds" when the expected direction is the paper's (for an effect it found) or
-    a study usually does not find it (for one it did not), "contradicted" when the direction is
-    the opposite, else "not shown".
+    ``verdict`` in words, by its power: for an effect the paper found, whether the expected
+    direction is the paper's ("same sign", "opposite sign", "no resolved sign") and how often
+    one study finds it significant with the paper's sign ("same sign; significant in 11 % of
+    studies"); for one it did not find, how often one study agrees ("not significant in 94 %
+    of studies").
     """
     replications = sweep.improvement.shape[2]
     rows = []
@@ -299,11 +301,11 @@ def sensitivity(sweep: Sweep, n: int = compare.PAPER_N) -> pd.DataFrame:
                 r_lo, r_hi = wilson(k, replications)
                 if found:
                     expected = "helps" if sign > 0 else "hurts"
-                    verdict = ("holds" if direction == expected else "contradicted"
-                               if direction not in ("unresolved", expected) else "not shown")
+                    signed = ("same sign" if direction == expected else "no resolved sign"
+                              if direction == "unresolved" else "opposite sign")
+                    verdict = f"{signed}; significant in {k / replications:.0%} of studies"
                 else:
-                    verdict = "holds" if r_lo > 0.5 else "contradicted" if r_hi < 0.5 \
-                        else "not shown"
+                    verdict = f"not significant in {k / replications:.0%} of studies"
                 rows.append({"conclusion": CONCLUSIONS[measure], "learner": name,
                              "zpdes": label, "difference": mean, "difference_lo": lo,
                              "difference_hi": hi, "direction": direction,

@@ -57,11 +57,40 @@ def study_lines(source: str, summary, anova, tukey, table_one, figures: dict,
     return lines
 
 
+def difficulty_lines(hard: dict, teach) -> list[str]:
+    """How hard the task is and whether the study sits at its ceiling (``difficulty.json``)."""
+    from mjxcoach.teach import difficulty  # noqa: PLC0415
+
+    frozen = ", ".join(f"{t} {v:.0%}" for t, v in hard["no_learning"].items())
+    groups = hard["ceiling"]["groups"]
+    mastery = "; ".join(f"{g} {r['mastered']:.1f} of {r['arms']}" for g, r in groups.items()
+                        if r["arms"])
+    lines = ["", "Task difficulty ([difficulty.json](difficulty.json); analytic round model): a "
+             f"random strike (angle uniform within "
+             f"+-{np.degrees(difficulty.RANDOM_SPREAD):.0f} deg of +x, speed "
+             f"{difficulty.RANDOM_SPEED[0]}-{difficulty.RANDOM_SPEED[1]} m/s) scores on "
+             f"{hard['random_strike']:.0%} of random serves; the default learners with their "
+             f"learning switched off score {frozen} of their rounds. Skills mastered in the "
+             f"study written (mean per participant): {mastery}."]
+    if hard["ceiling"]["saturated"]:
+        lines += ["", "**Mastery saturates** in " + ", ".join(hard["ceiling"]["saturated"])
+                  + f" (>= {difficulty.SATURATED:.0%} of the arms): Table I then counts the "
+                  "skills there are, not what was learnt."]
+    for g in hard["ceiling"]["ended_early"]:
+        r = groups[g]
+        lines += ["", f"**Algorithm 1 ended training early** in {g}: "
+                  f"{r['training_played']:.0f} of its {r['training_rounds']} training rounds "
+                  "played on average (every skill excluded), so the bandit factor is "
+                  "confounded with fewer training rounds."]
+    return lines
+
+
 def simulated_lines(sim, teach, figures: dict, root) -> list[str]:
     """What a simulated study adds (``sim``: the stage's ``Simulated`` tables): expected values,
     paper vs simulated, power per learner theory, participants for 80 % power, sensitivity."""
     replications, n = teach.power.replications, teach.protocol.participants_per_group
-    lines = ["", f"Expected values over all {replications} simulated studies "
+    lines = difficulty_lines(sim.difficulty, teach)
+    lines += ["", f"Expected values over all {replications} simulated studies "
              f"({sim.per_group} per group; [expected.csv](expected.csv)):", "",
              markdown_table(sim.expected)]
     lines += ["", f"Paper vs simulated: the paper's findings as predictions the simulation "
@@ -137,7 +166,8 @@ def fit_lines(recovery: pd.DataFrame, model_recovery: pd.DataFrame, pilot, power
               "highest held-out log-likelihood per simulated participant):", ""]
     right = model_recovery[model_recovery["true_theory"] == model_recovery["chosen_theory"]]
     lines += [markdown_table(right[["true_theory", "data", "share", "n"]]
-                             .rename(columns={"share": "chosen correctly"}))]
+                             .rename(columns={"share": "chosen correctly"})), "",
+              "![recovery](figures/recovery.png)"]
     if pilot is None:
         return lines
     comparison = pilot.comparison

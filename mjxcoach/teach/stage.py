@@ -33,7 +33,17 @@ from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import plt, save_figure
 from mjxcoach.sim import analytic
 from mjxcoach.skills import library as library_lib
-from mjxcoach.teach import compare, fit, pilot, power, questionnaires, report, stats, study
+from mjxcoach.teach import (
+    compare,
+    difficulty,
+    fit,
+    pilot,
+    power,
+    questionnaires,
+    report,
+    stats,
+    study,
+)
 from mjxcoach.teach import data as rounds_data
 from mjxcoach.teach.config import GROUPS
 
@@ -79,8 +89,9 @@ def first_per_group(logs, per_group_max: int, n: int, replication: int = 0):
     keep = np.concatenate([g * per_group_max + np.arange(n) for g in range(len(GROUPS))])
     one = jax.tree.map(lambda x: np.asarray(x)[replication], logs)
     participant_fields = ("group", "serve", "arm", "skill", "instruction", "outcome", "strike",
-                          "played", "mastered")
-    return one._replace(**{f: getattr(one, f)[keep] for f in participant_fields})
+                          "played", "mastered", "missed")
+    return one._replace(**{f: getattr(one, f)[keep] for f in participant_fields
+                           if getattr(one, f) is not None})
 
 
 def _figures(run, table, frame, curves_by_group, power_table):
@@ -149,6 +160,7 @@ class Simulated(NamedTuple):
     sensitivity: pd.DataFrame  # sensitivity.csv
     expected: pd.DataFrame  # expected.csv: per-group means and sds
     versus: pd.DataFrame  # paper_vs_simulated.csv
+    difficulty: dict  # difficulty.json: random-strike and no-learning success, the ceiling
 
 
 def run(config, run, options) -> str:
@@ -172,6 +184,7 @@ def run(config, run, options) -> str:
         _write_tables(run, rounds=frame, power=sim.power, power_n80=sim.sizes,
                       sensitivity=sim.sensitivity, expected=sim.expected,
                       paper_vs_simulated=sim.versus)
+        run.write_json("difficulty.json", sim.difficulty)
     table = study.participant_table(frame)
     summary = stats.group_summary(table["improvement"], table["group"])
     for column in ("trial_rate", "evaluation_rate", "mastered"):
@@ -227,7 +240,7 @@ def _fit(config, run, options, frame, library) -> list[str]:
             message = str(e) if str(path) in str(e) else f"--data {path}: {e}"
             raise ConfigError(message) from None
         for line in pilot_result.warnings:
-            print(f"[study] warning: {line}")
+            log.warning("--data %s: %s", path, line)
         kinds = (pilot_result.data == "strikes",)
         run.write_json("fitted.json", pilot.fitted_json(pilot_result))
         predictive_table = pilot.predictive(config, library, pilot_result, rounds, key)
@@ -235,9 +248,10 @@ def _fit(config, run, options, frame, library) -> list[str]:
         power_table, _ = pilot.power_with_fits(config, library, pilot_result, options.devices)
         _write_tables(run, model_comparison=pilot_result.comparison,
                       predictive=predictive_table, power=power_table)
-    print("[study] recovery: simulate the protocol from known parameters, fit, compare")
+    log.info("recovery: simulate the protocol from known parameters, fit, compare")
     recovery, model_recovery = fit.recovery_tables(config, library, key, kinds)
     _write_tables(run, recovery=recovery, model_recovery=model_recovery)
+    fit.recovery_figure(recovery, model_recovery, run.figures / "recovery.png")
     return report.fit_lines(recovery, model_recovery, pilot_result, power_table, config.teach)
 
 
@@ -308,4 +322,11 @@ def _simulate(config, library, devices):
         "mastered_mean": mastered_all.mean((0, 2)),
         "mastered_sd": mastered_all.std((0, 2), ddof=1)})
     versus = compare.paper_vs_simulated(per_group_values, mastered_all, n, teach.power.alpha)
-    return frame, curves, Simulated(n_max, power_table, sizes, sensitivity, expected, versus)
+    key = jax.random.PRNGKey(config.seed + 5)
+    hard = {"random_strike": difficulty.random_strike_success(config, key),
+            "no_learning": {t: difficulty.no_learning_success(config, library, t, key)
+                            for t in difficulty.NO_LEARNING},
+            "ceiling": difficulty.ceiling(one, teach.protocol.training, library.num_skills,
+                                          int(config.sim.serve.num_bins))}
+    return frame, curves, Simulated(n_max, power_table, sizes, sensitivity, expected, versus,
+                                    hard)

@@ -9,10 +9,12 @@ play_to_coach) x factor ``bandit`` (ZPDES: partition, play_to_coach), one value 
   eta^2 = SS_effect / SS_total, with the signed effect and its Cohen's d (``anova.csv``:
   ``effect, F, df1, df2, p, eta2, difference, cohens_d``): ``difference`` is the mean of the
   factor's "yes" cells minus the mean of its "no" cells (unweighted cell means; for the
-  interaction, the decomposition effect with the bandit minus without it), ``cohens_d`` the
-  difference over the full model's residual sd. Every group must be present and N > 4 (else
-  the design is rank-deficient or has no error df: a ValueError); the loaders of real data ask
-  for ``MIN_PER_GROUP`` per group.
+  interaction, the same contrast of its two diagonals, (random + play_to_coach) - (partition +
+  random_skill), halved: half the decomposition effect with the bandit minus without it), so
+  every effect's ``cohens_d``, the difference over the full model's residual sd, is on one
+  scale, |d| = 2 sqrt(F / N) in a balanced study (as ``teach.calibration`` computes it).
+  Every group must be present and N > 4 (else the design is rank-deficient or has no error
+  df: a ValueError); the loaders of real data ask for ``MIN_PER_GROUP`` per group.
 * :func:`anova_2x2_batch` - the same (signed effects too) for a batch of balanced studies at
   once (power analysis, ``mjxcoach.teach.compare``): arrays ``(R, 4, n)``, vectorised.
 * :func:`tukey_hsd` - Tukey-Kramer HSD between the 4 groups, plus the two factor-level
@@ -101,7 +103,7 @@ def anova_2x2(values, groups) -> pd.DataFrame:
     cell = np.array([y[(2 * a + b) == i].mean() for i in range(4)])  # GROUPS order
     difference = {"decomposition": (cell[2] + cell[3] - cell[0] - cell[1]) / 2,
                   "bandit": (cell[1] + cell[3] - cell[0] - cell[2]) / 2,
-                  "decomposition:bandit": (cell[3] - cell[1]) - (cell[2] - cell[0])}
+                  "decomposition:bandit": (cell[0] + cell[3] - cell[1] - cell[2]) / 2}
     undefined = bool(_no_variance(mse, y))
     rows = []
     for effect in EFFECTS:
@@ -138,7 +140,7 @@ def anova_2x2_batch(values) -> dict[str, np.ndarray]:
     c = cell
     difference = np.stack([(c[..., 2] + c[..., 3] - c[..., 0] - c[..., 1]) / 2,
                            (c[..., 1] + c[..., 3] - c[..., 0] - c[..., 2]) / 2,
-                           (c[..., 3] - c[..., 1]) - (c[..., 2] - c[..., 0])], -1)
+                           (c[..., 0] + c[..., 3] - c[..., 1] - c[..., 2]) / 2], -1)
     with np.errstate(divide="ignore", invalid="ignore"):
         mse = ss_e / df2
         undefined = _no_variance(mse, y.reshape(y.shape[:-2] + (-1,)))[..., None]
