@@ -158,3 +158,64 @@ def test_rounds_csv_gives_the_likelihood_of_the_simulated_logs(setup, tmp_path):
     np.testing.assert_allclose(np.asarray(ll(learner, params, from_csv)).sum(1),
                                np.asarray(ll(learner, params, from_logs)).sum(1), rtol=1e-4)
     assert np.asarray(from_csv.missed).sum() == np.asarray(logs.missed).sum()
+
+
+FIT_SETTINGS = [f"{k}={v}" for k, v in {**TINY, "teach.fit.steps": 8, "teach.fit.restarts": 1,
+                                          "teach.fit.particles": 8, "teach.fit.directions": 2,
+                                          "teach.fit.recovery_per_group": 2,
+                                          "teach.power.replications": 4,
+                                          "teach.power.per_group": (2, 3)}.items()]
+
+
+@pytest.mark.slow
+def test_study_fit_turns_a_pilot_into_fits_checks_and_power(tmp_path, capsys):
+    """`train.py study --data rounds.csv --fit` on a rounds.csv written outside the study
+    stage: every output, fitted populations that are valid `teach.learner` sections, and a
+    pilot naming a skill the library lacks is a one-line error with exit 2."""
+    import json
+
+    from mjxcoach import artifacts, cli
+
+    config = get_config("quick", TINY)
+    library, _ = artifacts.find_library(config)
+    logs = jax.jit(study.make_study(config, library))(jax.random.PRNGKey(9))
+    frame = data.logs_to_frame(logs)
+    pilot = tmp_path / "rounds.csv"
+    frame.to_csv(pilot, index=False)
+    args = ["study", "--data", str(pilot), "--fit"] + [a for s in FIT_SETTINGS
+                                                         for a in ("--set", s)]
+    assert cli.main([*args, "--run-dir", str(tmp_path / "run")]) in (0, None)
+    run = tmp_path / "run"
+    for name in ("fitted.json", "model_comparison.csv", "predictive.csv", "power.csv",
+                 "recovery.csv", "model_recovery.csv", "figures/predictive.png",
+                 "figures/recovery.png"):
+        assert (run / name).exists(), name
+    fitted = json.loads((run / "fitted.json").read_text())
+    assert set(fitted["theories"]) == {"strategy", "motor"} and fitted["data"] == "strikes"
+    overrides = [f"teach.learner.{t}.{k}={tuple(v)}" for t, f in fitted["theories"].items()
+                 for k, v in f["population"].items()]
+    get_config("quick", overrides)  # the fitted populations are valid config sections
+    for t, f in fitted["theories"].items():
+        assert len(f["participants"]) == frame["participant"].nunique()
+    comparison = pd_read(run / "model_comparison.csv")
+    assert (comparison["held_out_rounds"] > 0).all()
+    assert fitted["chosen_theory"] == comparison.loc[comparison["held_out_log_lik"].idxmax(),
+                                                     "theory"]
+    assert "Preregistration text" in (run / "report.md").read_text()
+    # a skill the library does not have: one line, exit 2
+    bad = frame.copy()
+    row = bad.index[(bad["instruction"] == 1)][0]
+    bad.loc[row, "skill"] = "skill99"
+    bad.to_csv(tmp_path / "bad.csv", index=False)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        cli.main(["study", "--data", str(tmp_path / "bad.csv"), "--fit", "--run-dir",
+                  str(tmp_path / "bad"), *args[4:]])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and "skill99" in err[0], err
+
+
+def pd_read(path):
+    import pandas as pd
+
+    return pd.read_csv(path)
