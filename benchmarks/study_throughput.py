@@ -404,16 +404,22 @@ def main(argv=None):
         best = math.inf
         for _ in range(max(1, min(args.repeats, 2))):
             t0 = time.perf_counter()
-            parts = [jax.device_get(compiled(keys[i:i + chunk])[0])
+            parts = [jax.device_get(compiled(keys[i:i + chunk])[:2])
                      for i in range(0, args.power - chunk + 1, chunk)]
             best = min(best, time.perf_counter() - t0)
         done = chunk * len(parts)
-        improvement = np.concatenate(parts, 2)
+        improvement, mastered = (np.concatenate([p[j] for p in parts], 2) for j in (0, 1))
+        n = protocol.participants_per_group
+        table = power.power_table(power.Sweep(tuple(names), ("config",), improvement, mastered,
+                                              float(c.teach.power.alpha)), (n,))
         record(model="power", replications=done, learners=list(names), chunk=chunk,
                compile_s=compile_s, seconds=best,
                participant_rounds_per_s=done * len(names) * rounds_per_study / best,
                success_rate=float("nan"),
-               mean_improvement={n: float(improvement[i].mean()) for i, n in enumerate(names)})
+               mean_improvement={n: float(improvement[i].mean()) for i, n in enumerate(names)},
+               # the power it computes: P(p < alpha) per learner and test, n per group
+               power={name: {r.measure: float(r.power) for r in table.itertuples()
+                             if r.learner == name} for name in names}, per_group=n)
 
     ref = NumpyStudy(config, library, seed=0)
     t0 = time.perf_counter()

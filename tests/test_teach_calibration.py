@@ -109,6 +109,6 @@ def test_population_fitted_to_the_paper_is_a_named_alternative():
     config = get_config("quick", ["teach.learner.strategy=fitted_to_paper"])
     default = get_config("quick")
     fitted, base = config.teach.learner.strategy, default.teach.learner.strategy
-    assert fitted.learning_rate == (0.3, 0.5) and fitted.generalisation == (0.18, 0.3)
+    assert fitted.learning_rate == (0.35, 0.5) and fitted.generalisation == (0.14, 0.3)
     changed = [k for k in base if fitted[k] != base[k]]
     assert sorted(changed) == ["generalisation", "learning_rate"]

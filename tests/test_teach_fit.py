@@ -162,7 +162,7 @@ def test_rounds_csv_gives_the_likelihood_of_the_simulated_logs(setup, tmp_path):
 
 FIT_SETTINGS = [f"{k}={v}" for k, v in {**TINY, "teach.fit.steps": 8, "teach.fit.restarts": 1,
                                           "teach.fit.particles": 8, "teach.fit.directions": 2,
-                                          "teach.fit.recovery_per_group": 2,
+                                          "teach.fit.recovery_per_group": 0,
                                           "teach.power.replications": 4,
                                           "teach.power.per_group": (2, 3)}.items()]
 
@@ -187,15 +187,14 @@ def test_study_fit_turns_a_pilot_into_fits_checks_and_power(tmp_path, capsys):
     assert cli.main([*args, "--run-dir", str(tmp_path / "run")]) in (0, None)
     run = tmp_path / "run"
     for name in ("fitted.json", "model_comparison.csv", "predictive.csv", "power.csv",
-                 "recovery.csv", "model_recovery.csv", "figures/predictive.png",
-                 "figures/recovery.png"):
+                 "figures/predictive.png"):  # recovery: test_recovery_of_a_small_cohort
         assert (run / name).exists(), name
     fitted = json.loads((run / "fitted.json").read_text())
     assert set(fitted["theories"]) == {"strategy", "motor"} and fitted["data"] == "strikes"
     overrides = [f"teach.learner.{t}.{k}={tuple(v)}" for t, f in fitted["theories"].items()
                  for k, v in f["population"].items()]
     get_config("quick", overrides)  # the fitted populations are valid config sections
-    for t, f in fitted["theories"].items():
+    for f in fitted["theories"].values():
         assert len(f["participants"]) == frame["participant"].nunique()
     comparison = pd_read(run / "model_comparison.csv")
     assert (comparison["held_out_rounds"] > 0).all()
@@ -219,3 +218,39 @@ def pd_read(path):
     import pandas as pd
 
     return pd.read_csv(path)
+
+
+def test_the_learners_doc_is_what_its_generator_writes():
+    """docs/learners.md's tables are generated from the committed recovery and sensitivity
+    rows (scripts/learners_doc.py), with a source for every field of both theories."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "scripts" / "learners_doc.py"
+    spec = importlib.util.spec_from_file_location("learners_doc", path)
+    doc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(doc)
+    assert doc.render(doc.DOC.read_text()) == doc.DOC.read_text()
+
+
+@pytest.mark.slow
+def test_recovery_of_a_small_cohort_with_strikes(setup, tmp_path):
+    """Simulate 20 participants per theory (a short protocol), fit with strikes: the strike
+    speed's parameters, observed in every round, are recovered (r >= 0.8), and the held-out
+    log-likelihood picks the true theory for most participants of each."""
+    config, library = setup
+    settings = fit.FitSettings(steps=40, restarts=1)
+    rows, _ = fit.parameter_recovery(config, library, jax.random.PRNGKey(0), 5, True, settings)
+    r = rows.set_index(["theory", "parameter"])["r"]
+    for theory, name in (("strategy", "preferred_speed"), ("strategy", "speed_noise"),
+                         ("motor", "preferred_speed")):
+        assert r[(theory, name)] >= 0.8, (theory, name, r[(theory, name)])
+    models = fit.model_recovery(config, library, jax.random.PRNGKey(1), 5, True, settings)
+    right = models[models["true_theory"] == models["chosen_theory"]]
+    assert (right["share"] >= 0.7).all(), right
+    # the report section and figure `study --fit` writes from these tables
+    from mjxcoach.teach import report
+
+    text = "\n".join(report.fit_lines(rows, models, None, None, config.teach))
+    assert "strategy, strikes: identifiable" in text and "preferred_speed (r = " in text
+    assert fit.recovery_figure(rows, models, tmp_path / "recovery.png").exists()

@@ -68,7 +68,7 @@ def test_sensitivity_says_which_conclusions_hold():
     table = power.sensitivity(both, n=7).set_index(["conclusion", "learner"])
     decomposition, bandit, _, mastered = power.CONCLUSIONS.values()
     # the verdict in words, by its power: the share of studies of 7 per group it counts
-    for (conclusion, learner), row in table.iterrows():
+    for _, row in table.iterrows():
         share = f"{row['reproduced']:.0%} of studies"
         assert row["verdict"].endswith(share), (row["verdict"], share)
     assert table.loc[(decomposition, "helps"), "verdict"].startswith("same sign; significant in")

@@ -176,7 +176,8 @@ def default_config() -> ml_collections.ConfigDict:
     c.fit.particles = 64  # particle-filter states per participant (outcome-only rounds)
     c.fit.directions = 8  # evolution-strategies antithetic pairs per step (outcome-only fits)
     c.fit.sigma = 0.3  # evolution-strategies perturbation, in z units
-    c.fit.recovery_per_group = 50  # simulated participants per group in the recovery (x 4)
+    # simulated participants per group in the protocol's recovery (x 4 groups); 0 skips it
+    c.fit.recovery_per_group = 50
 
     c.power = ml_collections.ConfigDict()
     c.power.replications = 50  # whole studies simulated for the power table
@@ -206,8 +207,8 @@ VARIABLE_LENGTH = ("power.per_group", "power.learners", "power.zpdes",
 
 NAMED = {
     "learner.strategy": {
-        "fitted_to_paper": {"learner.strategy.learning_rate": (0.3, 0.5),
-                            "learner.strategy.generalisation": (0.18, 0.3)},
+        "fitted_to_paper": {"learner.strategy.learning_rate": (0.35, 0.5),
+                            "learner.strategy.generalisation": (0.14, 0.3)},
     },
 }
 
@@ -263,10 +264,14 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require(isinstance(c.coach.frames_per_control_step, int)
             and c.coach.frames_per_control_step >= 1, "teach.coach.frames_per_control_step",
             c.coach.frames_per_control_step, "must be an integer >= 1")
-    for name in ("steps", "restarts", "particles", "directions", "recovery_per_group"):
+    for name in ("steps", "restarts", "particles", "directions"):
         value = c.fit[name]
         require(isinstance(value, int) and value >= 1, f"teach.fit.{name}", value,
                 "must be an integer >= 1")
+    require(isinstance(c.fit.recovery_per_group, int) and c.fit.recovery_per_group in (0,)
+            or isinstance(c.fit.recovery_per_group, int) and c.fit.recovery_per_group >= 2,
+            "teach.fit.recovery_per_group", c.fit.recovery_per_group,
+            "must be 0 (no recovery) or an integer >= 2 (the 2x2 needs 2 per group)")
     require(isinstance(c.fit.held_out_every, int) and c.fit.held_out_every >= 0,
             "teach.fit.held_out_every", c.fit.held_out_every,
             "must be an integer >= 0 (0: no held-out rounds)")

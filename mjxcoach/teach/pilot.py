@@ -32,7 +32,7 @@ from mjxcoach.teach import fit, learners, power, study
 from mjxcoach.teach.config import STAGES
 
 CURVE_WINDOW = 10  # rounds of the centred moving mean of every learning curve, observed or not
-MIN_PARTICIPANTS = 4  # below this a fitted population's spread is meaningless: warned
+MIN_PARTICIPANTS = 12  # fewer: each fitted population's spread rests on too few estimates
 PREDICTIVE_REPLICATIONS = 50  # simulated pilots per theory for the predictive check
 
 

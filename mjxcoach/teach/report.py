@@ -155,6 +155,10 @@ def fit_lines(recovery: pd.DataFrame, model_recovery: pd.DataFrame, pilot, power
     from mjxcoach.teach.fit import IDENTIFIABLE  # noqa: PLC0415
 
     lines = ["", "## Learner models fitted to data", ""]
+    if recovery is None:
+        lines += ["Parameter and model recovery: skipped (`teach.fit.recovery_per_group=0`); "
+                  "without it nothing says which fitted parameters the data identify."]
+        return lines + _pilot_lines(pilot, power_table, teach, None)
     n = int(recovery["n"].max()) if len(recovery) else 0
     lines += [f"Parameter recovery ([recovery.csv](recovery.csv)): {n} simulated participants "
               "per theory on this protocol, each fitted by MAP (`teach.fit`); a parameter is "
@@ -168,8 +172,14 @@ def fit_lines(recovery: pd.DataFrame, model_recovery: pd.DataFrame, pilot, power
     lines += [markdown_table(right[["true_theory", "data", "share", "n"]]
                              .rename(columns={"share": "chosen correctly"})), "",
               "![recovery](figures/recovery.png)"]
+    return lines + _pilot_lines(pilot, power_table, teach, recovery)
+
+
+def _pilot_lines(pilot, power_table, teach, recovery) -> list[str]:
+    """The pilot's part of :func:`fit_lines` (none without a pilot)."""
     if pilot is None:
-        return lines
+        return []
+    lines = []
     comparison = pilot.comparison
     best = comparison.loc[comparison["held_out_log_lik"].idxmax()]
     others = comparison[comparison["theory"] != pilot.chosen]
@@ -181,6 +191,8 @@ def fit_lines(recovery: pd.DataFrame, model_recovery: pd.DataFrame, pilot, power
               "[predictive.csv](predictive.csv).", "",
               "![predictive check](figures/predictive.png)", ""]
     per_group = tuple(teach.power.per_group)
+    identified = (_identified(recovery, pilot.chosen, pilot.data) if recovery is not None
+                  else "not checked (no recovery run)")
     p = power_table[(power_table["measure"] == "decomposition")
                     & (power_table["learner"] == pilot.chosen)]
     powers = "; ".join(f"{int(r.per_group)} per group: {r.power:.0%} [{r.power_lo:.0%}, "
@@ -194,7 +206,7 @@ def fit_lines(recovery: pd.DataFrame, model_recovery: pd.DataFrame, pilot, power
         f"held-out rounds best (summed log-likelihood {best['held_out_log_lik']:.1f}, "
         f"{gap:.1f} above the next; best for {int(best['best_for_participants'])} of "
         f"{len(pilot.ids)} participants). On this protocol its identifiable parameters are "
-        f"{_identified(recovery, pilot.chosen, pilot.data)}. Simulating the four-group study "
+        f"{identified}. Simulating the four-group study "
         f"({teach.power.replications} replications, alpha = {teach.power.alpha}) from its "
         f"fitted population, the skill-decomposition effect on the improvement has power "
         f"{powers} (group sizes {per_group}; [power.csv](power.csv)). This is evidence for "

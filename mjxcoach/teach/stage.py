@@ -248,10 +248,12 @@ def _fit(config, run, options, frame, library) -> list[str]:
         power_table, _ = pilot.power_with_fits(config, library, pilot_result, options.devices)
         _write_tables(run, model_comparison=pilot_result.comparison,
                       predictive=predictive_table, power=power_table)
-    log.info("recovery: simulate the protocol from known parameters, fit, compare")
-    recovery, model_recovery = fit.recovery_tables(config, library, key, kinds)
-    _write_tables(run, recovery=recovery, model_recovery=model_recovery)
-    fit.recovery_figure(recovery, model_recovery, run.figures / "recovery.png")
+    recovery = model_recovery = None
+    if config.teach.fit.recovery_per_group > 0:
+        log.info("recovery: simulate the protocol from known parameters, fit, compare")
+        recovery, model_recovery = fit.recovery_tables(config, library, key, kinds)
+        _write_tables(run, recovery=recovery, model_recovery=model_recovery)
+        fit.recovery_figure(recovery, model_recovery, run.figures / "recovery.png")
     return report.fit_lines(recovery, model_recovery, pilot_result, power_table, config.teach)
 
 
