@@ -119,6 +119,16 @@ def reading_misses(spec: analytic.TableSpec, library: SkillLibrary) -> dict:
             "copied": [int(k) for k in missed_when_read(spec, library, 1.0)]}
 
 
+def skill_records(library: SkillLibrary) -> list[dict]:
+    """The library as :func:`load_json` reads it (``s0``, ``s_h``, ``support``,
+    ``expert_success``, ``family``; no ``path``, which needs the table)."""
+    return [{"s0": [float(v) for v in np.asarray(library.s0[k])],
+             "s_h": [float(v) for v in np.asarray(library.s_h[k])],
+             "support": int(library.support[k]),
+             "expert_success": float(library.expert_success[k]),
+             "family": FAMILIES[int(library.family[k])]} for k in range(library.num_skills)]
+
+
 def save_json(library: SkillLibrary, path: os.PathLike, spec: analytic.TableSpec
               ) -> pathlib.Path:
     """Write ``skills.json``; ``spec`` (the table the library was found on) gives the paths."""

@@ -12,7 +12,9 @@
    group sizes; per-stage success and the learning curve, observed against simulated with
    95 % intervals over the replications (``predictive.csv``, ``figures/predictive.png``).
 4. Power: the power sweep of ``teach.power`` (group sizes x theories) with the fitted
-   populations in place of the config's priors (``power.csv``).
+   populations in place of the config's priors (``power.csv``), on the config's protocol
+   (the study being designed); the recovery and the predictive check simulate the pilot's own
+   protocol (:func:`pilot_protocol`).
 
 The recovery of the same protocol (``recovery.csv``, ``model_recovery.csv``) says which of the
 fitted parameters the pilot's data can identify at all (``fit.recovery_tables``).
@@ -113,6 +115,18 @@ def fitted_config(config, pilot: Pilot):
     return c
 
 
+def pilot_protocol(config, frame: pd.DataFrame):
+    """A copy of ``config`` whose ``teach.protocol`` has the pilot's rounds per stage (the
+    median over its participants): the protocol its recovery and predictive checks simulate
+    (a coach pilot may be shorter than the study it sizes)."""
+    c = config.copy_and_resolve_references()
+    counts = frame.groupby(["participant", "stage"]).size().unstack(fill_value=0)
+    for stage in STAGES:
+        n = int(round(float(counts[stage].median()))) if stage in counts else 0
+        set_value(c, f"teach.protocol.{stage}", n)
+    return c
+
+
 def observed_summary(frame: pd.DataFrame):
     """(per-stage success (4,), learning curve (T,)) of the pilot: mean over participants."""
     stage = frame.groupby("stage")["outcome"].mean()
@@ -135,7 +149,7 @@ def predictive(config, library, pilot: Pilot, frame: pd.DataFrame, key,
     population (mean and 95 % interval)."""
     counts = frame.groupby("participant")["group"].first().value_counts()
     per_group = max(int(counts.max()), 1)
-    c = fitted_config(config, pilot)
+    c = fitted_config(pilot_protocol(config, frame), pilot)
     protocol = study.protocol_from_config(c.teach, per_group)
     obs_stage, obs_curve = observed_summary(frame)
     obs_curve = _smooth(obs_curve[None])[0]

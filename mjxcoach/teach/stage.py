@@ -226,8 +226,16 @@ def _fit(config, run, options, frame, library) -> list[str]:
     """--fit: the protocol's recovery; with --data, the theories fitted to the pilot, their
     held-out comparison, predictive checks and the power of a study with the fitted
     populations (``teach.pilot``)."""
-    if library is None:
-        library, _ = artifacts.find_library(config, options.inputs.get("skills"))
+    where = None
+    if options.data and (pathlib.Path(options.data).parent / "skills.json").exists():
+        # the library the pilot was taught with (the coach's export writes it beside rounds.csv)
+        path = pathlib.Path(options.data).parent / "skills.json"
+        try:
+            library, where = library_lib.load_json(path), f"`{path}` (beside --data)"
+        except library_lib.LibraryError as e:
+            raise ConfigError(str(e)) from None
+    elif library is None:
+        library, where = artifacts.find_library(config, options.inputs.get("skills"))
     key = jax.random.PRNGKey(config.seed + 11)
     pilot_result = predictive_table = power_table = None
     kinds = (True, False)
@@ -251,10 +259,14 @@ def _fit(config, run, options, frame, library) -> list[str]:
     recovery = model_recovery = None
     if config.teach.fit.recovery_per_group > 0:
         log.info("recovery: simulate the protocol from known parameters, fit, compare")
-        recovery, model_recovery = fit.recovery_tables(config, library, key, kinds)
+        protocol = config if frame is None else pilot.pilot_protocol(config, frame)
+        recovery, model_recovery = fit.recovery_tables(protocol, library, key, kinds)
         _write_tables(run, recovery=recovery, model_recovery=model_recovery)
         fit.recovery_figure(recovery, model_recovery, run.figures / "recovery.png")
-    return report.fit_lines(recovery, model_recovery, pilot_result, power_table, config.teach)
+    lines = report.fit_lines(recovery, model_recovery, pilot_result, power_table, config.teach)
+    if where is not None:
+        lines.insert(3, f"Skill library of the instructions: {where}.\n")
+    return lines
 
 
 def _write_tables(run, **tables: pd.DataFrame) -> None:

@@ -57,6 +57,7 @@ import numpy as np
 
 from mjxcoach.sim import mjcf
 from mjxcoach.sim.live import LiveRound
+from mjxcoach.skills import library as library_lib
 from mjxcoach.teach import questionnaires
 from mjxcoach.teach.coach import entry
 from mjxcoach.teach.coach import store as store_lib
@@ -255,7 +256,8 @@ class Coach:
         if saved is None:
             self.store.set_meta("config", mine)
             self.store.set_meta("library", {"source": library_source,
-                                            "s0": np.asarray(library.s0).tolist()})
+                                            "s0": np.asarray(library.s0).tolist(),
+                                            "skills": library_lib.skill_records(library)})
         else:
             for key in ("teach", "sim"):
                 if saved.get(key) != _known(mine.get(key), saved.get(key)):

@@ -118,6 +118,7 @@ class Exported(NamedTuple):
     trajectories: pathlib.Path
     events: pathlib.Path
     database: pathlib.Path
+    library: pathlib.Path | None = None  # skills.json: the library the study taught
 
 
 def token_digest(token: str) -> str:
@@ -331,9 +332,11 @@ def participant_row(p: dict, played: int, num_rounds: int) -> list:
 def export(store: Store, out, num_rounds: int | None = None) -> Exported:
     """Every file of the study under ``out`` (``docs/coach.md`` documents their columns):
     ``rounds.csv`` (every committed round), ``answers.csv`` (every participant who answered),
-    ``participants.csv``, ``trajectories.csv``, ``events.csv`` and ``study.sqlite``, a
-    consistent copy of the database. ``num_rounds``: the protocol's length (default: the
-    study's saved config)."""
+    ``participants.csv``, ``trajectories.csv``, ``events.csv``, ``study.sqlite``, a
+    consistent copy of the database, and ``skills.json``, the skill library the study taught
+    (which ``train.py study --data rounds.csv --fit`` reads beside the rounds; studies
+    created before the library was kept whole have none). ``num_rounds``: the protocol's
+    length (default: the study's saved config)."""
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = Exported(*(out / name for name in (
@@ -377,4 +380,8 @@ def export(store: Store, out, num_rounds: int | None = None) -> Exported:
         for participant, round_, t, event, detail in store.events():
             w.writerow([participant, round_, _utc(t), event, detail])
     store.backup(paths.database)
+    skills = (store.meta("library") or {}).get("skills")
+    if skills:
+        (out / "skills.json").write_text(json.dumps(skills, indent=1) + "\n")
+        paths = paths._replace(library=out / "skills.json")
     return paths
