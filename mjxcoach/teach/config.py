@@ -268,8 +268,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
         value = c.fit[name]
         require(isinstance(value, int) and value >= 1, f"teach.fit.{name}", value,
                 "must be an integer >= 1")
-    require(isinstance(c.fit.recovery_per_group, int) and c.fit.recovery_per_group in (0,)
-            or isinstance(c.fit.recovery_per_group, int) and c.fit.recovery_per_group >= 2,
+    require(isinstance(c.fit.recovery_per_group, int)
+            and (c.fit.recovery_per_group == 0 or c.fit.recovery_per_group >= 2),
             "teach.fit.recovery_per_group", c.fit.recovery_per_group,
             "must be 0 (no recovery) or an integer >= 2 (the 2x2 needs 2 per group)")
     require(isinstance(c.fit.held_out_every, int) and c.fit.held_out_every >= 0,
