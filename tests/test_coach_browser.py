@@ -4,7 +4,8 @@ device check, then synthetic pointer moves strike the served puck, the server is
 SIGKILL mid-study and restarted, the participant resumes, the questionnaires refuse an
 untouched TLX slider, the completion code is shown, and the export holds what the page saw
 (one test: one server start and one page less); and the table's physics as the page shows
-it (the mallet stops at the centre line, the robot is drawn where the simulation has it)."""
+it (the mallet stops at the centre line, the robot is drawn where the simulation has it, a
+puck sent at the robot's mallet bounces off it)."""
 
 import csv
 import json
@@ -149,18 +150,28 @@ def test_a_protocol_played_in_chromium_survives_a_killed_server_and_exports_as_p
     assert set(rows[0]) >= set(data.ROUND_COLUMNS)
 
 
+# serves straight down the table's long axis, and the goal off that axis (beside the robot's
+# mallet), so a puck returned straight up the table reaches the robot's mallet face on
+# without crossing the goal first
+ON_AXIS = ["sim.serve.vy=(0.0,0.0)", "sim.goal.center=(0.4,-0.2)", "sim.goal.size=(0.2,0.2)"]
+
+
 def test_the_mallet_stops_at_the_centre_line_and_the_robot_is_drawn_where_the_sim_has_it(
         browser, tmp_path):
-    """The pointer held deep in the robot's half leaves the participant's mallet at the centre
-    line (the server's 240 Hz record of the round and the frames the page got); the page draws
-    the robot's mallet where the simulation has it, it and its arm clear of the goal box."""
+    """Round 1: the pointer held deep in the robot's half leaves the participant's mallet at the
+    centre line (the server's 240 Hz record of the round and the frames the page got); the page
+    draws the robot's mallet where the simulation has it, it and its arm clear of the goal box.
+    Round 2: the mallet held still on the serve's line returns the puck straight up the table
+    at the robot's mallet, and the puck bounces off it (it turns back where it touches the
+    robot's mallet, short of the end wall)."""
     from mjxcoach.config import get_config
     from mjxcoach.sim import mjcf
     from mjxcoach.teach.coach import store
 
-    sim = get_config("quick", SETTINGS).sim
+    settings = SETTINGS + ON_AXIS
+    sim = get_config("quick", settings).sim
     study = tmp_path / "study"
-    server = driver.Server(study, driver.free_port(), TOKEN, SETTINGS)
+    server = driver.Server(study, driver.free_port(), TOKEN, settings)
     try:
         p = server.api("/api/participants", {"participant": "P02", "group": "random"})
         page = _open(browser, server, p["link"])
@@ -176,6 +187,14 @@ def test_the_mallet_stops_at_the_centre_line_and_the_robot_is_drawn_where_the_si
             if s["frame"] is not None:
                 frames.append(s["frame"])
                 drawn.append(s["robot"])
+        # round 2: the mallet held still on the serve's line, so the puck meets it face on and
+        # goes back up the table on the line it came along
+        driver.wait_phase(page, "lesson")
+        page.click("#ready")
+        hold = page.evaluate("coachToScreen(-0.45, 0.0)")
+        while page.evaluate("coachStats.results.length") == 1:
+            page.mouse.move(*hold)
+        returned = page.evaluate("coachStats.results")[-1]
         errors = page.evaluate("coachStats.errors")
     finally:
         server.kill()
@@ -203,3 +222,14 @@ def test_the_mallet_stops_at_the_centre_line_and_the_robot_is_drawn_where_the_si
         (ax, ay), (mx, my) = d["arm"]
         assert ay == my and ax > sim.table.length / 2 and mx == d["mallet"][0]
         assert mx - r >= gx + sx / 2 or abs(my - gy) >= sy / 2 + r
+    # round 2: hit once, no goal; the puck came up the table's axis to the robot's mallet and
+    # turned back where the two touch (centres r_puck + r_mallet apart), short of the end wall
+    assert returned["round"] == 2 and returned["hit"] and not returned["goal"], returned
+    record = np.array(store.Store(study).trajectory("P02", 2))
+    puck = record[:, 1:3]
+    far = int(np.argmax(puck[:, 0]))
+    assert abs(puck[far, 1] - coach[1]) < 0.01, puck[far]  # it met the mallet face on
+    gap = np.hypot(*(puck[far] - coach)) - r - sim.table.puck_radius  # 0: touching
+    assert -0.006 < gap < 0.006, (puck[far], gap)
+    assert puck[far, 0] < sim.table.length / 2 - sim.table.puck_radius - 0.1  # not the end wall
+    assert far < len(puck) - 24 and puck[-1, 0] < puck[far, 0] - 0.1  # and came back
