@@ -212,6 +212,20 @@ def expert_line(rows, cls):
                 met=ok and r["population_train_wall_s"] <= 300)
 
 
+def pipeline_line(rows, cls):
+    r = rows[-1]
+    stages = ", ".join(f"{k} {v:.0f}" for k, v in r["stages_s"].items())
+    held = " / ".join(pct(h["success_rate"]) for h in r["held_out"].values())
+    worst = max(h["max_violation"] for h in r["held_out"].values())
+    skills = ", ".join(f"{n} {f}" for f, n in r["skills_per_family"].items())
+    quality = (f"held-out success {' / '.join(r['held_out'])}: {held}, max violation "
+               f"{worst:.3g}; library: {skills}; {r['study_replications']:,} study replications")
+    if cls == "cpu":
+        return Line(quality, met=r["quality_met"])
+    return Line(f"`{r['impl']}`: **{r['wall_s']:.0f} s** ({stages}; population training "
+                f"{r['population_train_wall_s']:.0f}); " + quality, met=r["met"])
+
+
 def _method(rows, name, **match):
     found = _pick(rows, method=name, **match)
     return found[0] if found else None
@@ -329,6 +343,9 @@ _SIM_LIMITS = ("Warp: its constraint solver's kernels (line search, JᵀDJ, Chol
                "65,536 envs: XLA's slice and transpose fusions around the batched Cholesky, "
                "whose time per world grows with the batch while cuBLAS's stays flat")
 
+_PIPELINE_TARGET = ("≤ 300 s on one GPU, with each shot family ≥ 95 % of ≥ 1,000 held-out serves "
+                    "and no violation above tolerance, every family in the library")
+
 SUITE: tuple[Benchmark, ...] = (
     Benchmark(
         "sim_throughput", "simulator: physics steps/s", "benchmarks/sim_throughput.py",
@@ -373,6 +390,15 @@ SUITE: tuple[Benchmark, ...] = (
         "benchmarks/train_expert.py", {"gpu": ("--preset", "paper")}, {"gpu": 580},
         "each shot family ≥ 95 % of 1,000 held-out serves into the goal, no violation above "
         "tolerance, the population ≤ 5 min", expert_line),
+    Benchmark(
+        "pipeline_paper", "pipeline: `train.py all --preset paper`, fresh process, empty "
+        "compilation cache", "benchmarks/pipeline_paper.py", {"gpu": ("--impls", "jax")},
+        {"gpu": 590}, _PIPELINE_TARGET, pipeline_line),
+    Benchmark(
+        "pipeline_paper_warp", "pipeline: `train.py all --preset paper` on MuJoCo Warp "
+        "(sim.physics.impl=warp), fresh process, empty compilation cache",
+        "benchmarks/pipeline_paper.py", {"gpu": ("--impls", "warp")}, {"gpu": 590},
+        _PIPELINE_TARGET, pipeline_line),
     Benchmark(
         "ppo_share", "expert: the PPO loop against the raw ATACOM env, paper sizes, 8 updates",
         "benchmarks/expert_vs_brax.py",

@@ -1,0 +1,104 @@
+"""The whole pipeline as a user runs it: ``train.py all --preset paper`` in a fresh process with an
+empty compilation cache (every stage compiles what it runs), timed from the command line to the
+combined report, then the run's own records read back as one row per implementation.
+
+The row: the command's wall time, each stage's seconds (the run's top-level ``metrics.jsonl``,
+compile included), the population's training seconds (``experts/population.json``) and the
+quality figures of that same run: each shot family's held-out success and largest violation
+(``expert/eval_details.json``), the library's skills per family (``skills/skills.json``) and the
+study's replications (``teach.power.replications`` of the run's config). ``met`` is the time
+target with every quality bar held. There is no competitor in the process: the two physics
+implementations (``--impls jax,warp``) run one after the other, each in its own fresh process,
+so their rows sit side by side.
+
+    python benchmarks/pipeline_paper.py --impls jax,warp --out pipeline.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import pathlib
+import subprocess
+import sys
+import tempfile
+import time
+
+from suite import TOLERANCE, write_rows  # beside this script
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TARGET_S = 300.0  # the whole pipeline on one GPU
+MIN_SUCCESS = 0.95  # each family's held-out success
+MIN_SERVES = 1000  # held-out serves per family
+FAMILIES = ("direct", "bank_left", "bank_right")  # skills.library.FAMILIES
+
+
+def _jsonl(path: pathlib.Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
+    """One row from a finished ``train.py all`` run directory."""
+    stages = {r["stage"]: r["elapsed_s"] for r in _jsonl(run_dir / "metrics.jsonl")
+              if r.get("status") == "done"}
+    population = json.loads((run_dir / "expert" / "experts" / "population.json").read_text())
+    details = json.loads((run_dir / "expert" / "eval_details.json").read_text())
+    held_out = {family: {k: d[k] for k in ("success_rate", "max_violation", "n_serves")}
+                for family, d in details.items()}
+    skills = json.loads((run_dir / "skills" / "skills.json").read_text())
+    skills = skills["skills"] if isinstance(skills, dict) else skills
+    per_family = collections.Counter(s["family"] for s in skills)
+    config = json.loads((run_dir / "config.json").read_text())
+    replications = config["teach"]["power"]["replications"]
+    quality = (all(h["success_rate"] >= MIN_SUCCESS and h["max_violation"] <= TOLERANCE
+                   and h["n_serves"] >= MIN_SERVES for h in held_out.values())
+               and all(per_family.get(f, 0) >= 1 for f in FAMILIES))
+    return {"wall_s": round(wall_s, 1), "stages_s": stages,
+            "population_train_wall_s": population["training"]["wall_s"],
+            "members": population["training"]["members"], "held_out": held_out,
+            "skills_per_family": dict(per_family), "study_replications": replications,
+            "quality_met": quality, "met": quality and wall_s <= TARGET_S}
+
+
+def run_one(impl: str, preset: str, overrides: list[str], keep: str | None) -> dict:
+    """``train.py all`` in a fresh process on physics implementation ``impl``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = pathlib.Path(keep) / impl if keep else pathlib.Path(tmp) / "run"
+        cache = pathlib.Path(tmp) / "compile-cache"  # empty: every stage compiles
+        command = [sys.executable, str(ROOT / "train.py"), "all", "--preset", preset,
+                   "--run-dir", str(run_dir), "--set", "rl.shipped=never",
+                   "--set", f"sim.physics.impl={impl}",
+                   "--set", f"io.compilation_cache_dir={cache}"]
+        for o in overrides:
+            command += ["--set", o]
+        t0 = time.perf_counter()
+        subprocess.run(command, check=True, cwd=ROOT)
+        row = summarise(run_dir, time.perf_counter() - t0)
+    return {"impl": impl, "preset": preset, "overrides": overrides, **row}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="paper")
+    ap.add_argument("--impls", default="jax", help="comma-separated: jax, warp")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--keep", default=None, help="keep each run in KEEP/<impl>")
+    ap.add_argument("--out", default=None, help="write the rows as JSON to this file")
+    args = ap.parse_args(argv)
+    rows = []
+    for impl in args.impls.split(","):
+        rows.append(run_one(impl, args.preset, args.overrides, args.keep))
+        r = rows[-1]
+        print(f"{impl}: {r['wall_s']:.0f} s (" + ", ".join(
+            f"{k} {v:.0f}" for k, v in r["stages_s"].items()) + "); held-out "
+            + ", ".join(f"{f} {h['success_rate']:.1%}" for f, h in r["held_out"].items())
+            + f"; skills {r['skills_per_family']}; quality "
+            + ("met" if r["quality_met"] else "MISSED"))
+        if args.out:  # each finished row survives a later implementation's failure
+            write_rows(args.out, {"rows": rows})
+    return rows
+
+
+if __name__ == "__main__":
+    main()
