@@ -61,8 +61,20 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
             "quality_met": quality, "met": quality and wall_s <= TARGET_S}
 
 
-def run_one(impl: str, preset: str, overrides: list[str], keep: str | None) -> dict:
-    """``train.py all`` in a fresh process on physics implementation ``impl``."""
+def _stages_done(run_dir: pathlib.Path) -> dict:
+    path = run_dir / "metrics.jsonl"
+    try:
+        rows = _jsonl(path) if path.exists() else []
+    except json.JSONDecodeError:  # a line being written
+        return {}
+    return {r["stage"]: r["elapsed_s"] for r in rows if r.get("status") == "done"}
+
+
+def run_one(impl: str, preset: str, overrides: list[str], keep: str | None,
+            progress=lambda row: None) -> dict:
+    """``train.py all`` in a fresh process on physics implementation ``impl``. While it runs,
+    ``progress(row)`` gets a row with ``finished: False`` and the stages done so far each time
+    one more ends (what a run stopped at its limit leaves behind)."""
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = pathlib.Path(keep) / impl if keep else pathlib.Path(tmp) / "run"
         cache = pathlib.Path(tmp) / "compile-cache"  # empty: every stage compiles
@@ -72,10 +84,20 @@ def run_one(impl: str, preset: str, overrides: list[str], keep: str | None) -> d
                    "--set", f"io.compilation_cache_dir={cache}"]
         for o in overrides:
             command += ["--set", o]
+        head = {"impl": impl, "preset": preset, "overrides": overrides}
         t0 = time.perf_counter()
-        subprocess.run(command, check=True, cwd=ROOT)
+        child, seen = subprocess.Popen(command, cwd=ROOT), {}
+        while child.poll() is None:
+            time.sleep(2.0)
+            done = _stages_done(run_dir)
+            if len(done) > len(seen):
+                seen = done
+                progress({**head, "finished": False, "stages_s": done,
+                          "wall_s": round(time.perf_counter() - t0, 1)})
+        if child.returncode:
+            raise subprocess.CalledProcessError(child.returncode, command)
         row = summarise(run_dir, time.perf_counter() - t0)
-    return {"impl": impl, "preset": preset, "overrides": overrides, **row}
+    return {**head, "finished": True, **row}
 
 
 def main(argv=None):
@@ -87,16 +109,20 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="write the rows as JSON to this file")
     args = ap.parse_args(argv)
     rows = []
+
+    def keep_rows(partial=None):  # each finished row survives a later failure or the limit
+        if args.out:
+            write_rows(args.out, {"rows": rows + ([partial] if partial else [])})
+
     for impl in args.impls.split(","):
-        rows.append(run_one(impl, args.preset, args.overrides, args.keep))
+        rows.append(run_one(impl, args.preset, args.overrides, args.keep, keep_rows))
+        keep_rows()
         r = rows[-1]
         print(f"{impl}: {r['wall_s']:.0f} s (" + ", ".join(
             f"{k} {v:.0f}" for k, v in r["stages_s"].items()) + "); held-out "
             + ", ".join(f"{f} {h['success_rate']:.1%}" for f, h in r["held_out"].items())
             + f"; skills {r['skills_per_family']}; quality "
             + ("met" if r["quality_met"] else "MISSED"))
-        if args.out:  # each finished row survives a later implementation's failure
-            write_rows(args.out, {"rows": rows})
     return rows
 
 

@@ -215,6 +215,9 @@ def expert_line(rows, cls):
 def pipeline_line(rows, cls):
     r = rows[-1]
     stages = ", ".join(f"{k} {v:.0f}" for k, v in r["stages_s"].items())
+    if not r["finished"]:  # stopped at its limit: the stages that ended before it
+        return Line(f"`{r['impl']}`: did not finish (stages done: {stages or 'none'})",
+                    met=False)
     held = " / ".join(pct(h["success_rate"]) for h in r["held_out"].values())
     worst = max(h["max_violation"] for h in r["held_out"].values())
     skills = ", ".join(f"{n} {f}" for f, n in r["skills_per_family"].items())
