@@ -396,11 +396,11 @@ SUITE: tuple[Benchmark, ...] = (
     Benchmark(
         "pipeline_paper", "pipeline: `train.py all --preset paper`, fresh process, empty "
         "compilation cache", "benchmarks/pipeline_paper.py", {"gpu": ("--impls", "jax")},
-        {"gpu": 590}, _PIPELINE_TARGET, pipeline_line),
+        {"gpu": 560}, _PIPELINE_TARGET, pipeline_line),
     Benchmark(
         "pipeline_paper_warp", "pipeline: `train.py all --preset paper` on MuJoCo Warp "
         "(sim.physics.impl=warp), fresh process, empty compilation cache",
-        "benchmarks/pipeline_paper.py", {"gpu": ("--impls", "warp")}, {"gpu": 590},
+        "benchmarks/pipeline_paper.py", {"gpu": ("--impls", "warp")}, {"gpu": 560},
         _PIPELINE_TARGET, pipeline_line),
     Benchmark(
         "ppo_share", "expert: the PPO loop against the raw ATACOM env, paper sizes, 8 updates",
