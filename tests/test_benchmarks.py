@@ -228,3 +228,46 @@ def test_report_check_fails_on_a_hand_edited_file(tmp_path, monkeypatch):
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__]))
+
+
+def _pipeline_run(tmp_path, success, families):
+    """The files of a finished ``train.py all`` run that ``pipeline_paper`` reads."""
+    (tmp_path / "expert" / "experts").mkdir(parents=True)
+    (tmp_path / "skills").mkdir()
+    lines = [{"stage": s, "status": "done", "elapsed_s": 10.0 * (i + 1)}
+             for i, s in enumerate(("sim", "expert", "skills", "study", "imitation"))]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    (tmp_path / "expert" / "experts" / "population.json").write_text(json.dumps(
+        {"experts": [], "training": {"wall_s": 12.0, "members": 3}}))
+    (tmp_path / "expert" / "eval_details.json").write_text(json.dumps(
+        {f: {"success_rate": s, "max_violation": 0.0, "n_serves": 1000}
+         for f, s in success.items()}))
+    (tmp_path / "skills" / "skills.json").write_text(json.dumps([{"family": f}
+                                                                 for f in families]))
+    (tmp_path / "config.json").write_text(json.dumps({"teach": {"power": {"replications": 7}}}))
+    return tmp_path
+
+
+@pytest.mark.parametrize("success,families,quality", [
+    ({"direct": 0.96, "bank_left": 0.95, "bank_right": 1.0}, ("direct", "bank_left",
+                                                               "bank_right"), True),
+    ({"direct": 0.96, "bank_left": 0.949, "bank_right": 1.0}, ("direct", "bank_left",
+                                                                "bank_right"), False),
+    ({"direct": 0.96, "bank_left": 0.95, "bank_right": 1.0}, ("direct", "bank_left"), False)])
+def test_pipeline_row_holds_the_quality_bars(tmp_path, success, families, quality):
+    """A pipeline row is met only with every family >= 95 % held out and every family in the
+    library, and in time; the stages' seconds are the run's own; an unfinished row says so."""
+    pipeline = _module("pipeline_paper", "pipeline_paper")
+    row = pipeline.summarise(_pipeline_run(tmp_path, success, families), 299.0)
+    assert row["stages_s"] == {"sim": 10.0, "expert": 20.0, "skills": 30.0, "study": 40.0,
+                               "imitation": 50.0}
+    assert row["quality_met"] is quality and row["met"] is quality
+    assert row["study_replications"] == 7 and row["population_train_wall_s"] == 12.0
+    slow = pipeline.summarise(tmp_path, 301.0)
+    assert slow["met"] is False and slow["quality_met"] is quality
+    line = suite.pipeline_line([dict(row, impl="jax", finished=True)], "gpu")
+    assert line.met is quality and "**299 s**" in line.ours
+    assert suite.pipeline_line([dict(row, impl="jax", finished=True)], "cpu").met is quality
+    stopped = suite.pipeline_line([{"impl": "jax", "finished": False, "stages_s": {"sim": 3}}],
+                                  "gpu")
+    assert stopped.met is False and "did not finish" in stopped.ours and "sim 3" in stopped.ours
