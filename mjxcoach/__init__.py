@@ -4,16 +4,28 @@ Subpackages, in data-flow order: :mod:`mjxcoach.sim` (the MJX table and its brax
 :mod:`mjxcoach.rl` (ATACOM + PPO experts), :mod:`mjxcoach.skills` (VQ-VAE skill discovery),
 :mod:`mjxcoach.teach` (ZPDES, learners, studies, statistics), and beside them
 :mod:`mjxcoach.imitation` (RUBI apprenticeship learning); :mod:`mjxcoach.io` (run directories,
-checkpoints, shipped artifacts). Each exports its public functions by name
-(``from mjxcoach.teach import make_study``), imported on first use.
+checkpoints, figures) and :mod:`mjxcoach.artifacts` (the shipped expert population and skill
+library, and where a stage finds them). Each subpackage exports its public functions by name
+(``from mjxcoach.teach import make_study``), imported on first use; its ``__init__.pyi`` lists
+the same names for editors and type checkers. ``import mjxcoach`` imports none of them (nor
+JAX): ``mjxcoach.teach`` is imported when first used.
 """
 
 import importlib
 
 __version__ = "0.1.0"
+# the subpackages and modules of the public API, each imported on first attribute access
+__all__ = ["__version__", "artifacts", "config", "imitation", "io", "rl", "sharding", "sim",
+           "skills", "teach"]
 
 
-def lazy_exports(package: str, names: dict[str, str]):
+def __getattr__(name: str):
+    if name in __all__:
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def lazy_exports(package: str, names: dict[str, str]) -> tuple:
     """``(__getattr__, __dir__)`` for a package that exports ``names`` and imports each module
     on first use (PEP 562), so that importing a package's config stays cheap. ``names`` maps an
     exported name to its module relative to ``package`` (``"study"``), or to ``"module:attr"``

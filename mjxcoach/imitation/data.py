@@ -30,6 +30,7 @@ import math
 import os
 import pathlib
 import warnings
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -239,7 +240,8 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
     return sessions, info
 
 
-def write_sessions(path: os.PathLike, sessions: Sessions, child_ids=None) -> pathlib.Path:
+def write_sessions(path: os.PathLike, sessions: Sessions,
+                   child_ids: Sequence[str] | None = None) -> pathlib.Path:
     """Write sessions in the coded-sessions CSV schema (only the robot's name is a robot channel:
     a robot action other than repeat, as a deployed learned policy may take, is not coded)."""
     import pandas as pd

@@ -41,6 +41,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 
 from mjxcoach.imitation import features as features_lib
@@ -230,8 +231,9 @@ class IndirectSpec(NamedTuple):
                    ind.reward, ind.pairing)
 
 
-def fit_indirect(key, obs, action, teacher_action, mask, weight, plan: planning.Planning,
-                 spec: IndirectSpec):
+def fit_indirect(key: jax.Array, obs: jax.Array, action: jax.Array, teacher_action: jax.Array,
+                 mask: jax.Array, weight: jax.Array, plan: planning.Planning,
+                 spec: IndirectSpec) -> tuple[iohmm.HMMParams, jax.Array, jax.Array]:
     """The indirect approach on weighted sessions: EM for the action-conditioned HMM, Viterbi
     paths, the reward of eq. 2, the MDP of the learned transitions (each action's rows shrunk
     toward the no-action rows, acting charged its cost), policy iteration.
@@ -287,7 +289,8 @@ def table1_jax(probs, action, mask, sigma: float):
                       for a in range(NUM_ACTIONS)])
 
 
-def table1_correlations(probs, sessions: Sessions, sigma: float, target: str = "teacher"):
+def table1_correlations(probs: jax.Array | np.ndarray, sessions: Sessions, sigma: float,
+                        target: str = "teacher") -> np.ndarray:
     """Table I column as numpy: [N, T, 5] probabilities -> [5], against ``target``."""
     action = jnp.asarray(target_action(sessions, target))
     return np.asarray(table1_jax(jnp.asarray(probs, jnp.float32), action,
@@ -519,7 +522,8 @@ def acting_share(belief: np.ndarray, policy) -> float:
     return float(np.sum(np.asarray(belief) * (np.asarray(policy) != NONE)))
 
 
-def evaluate(imitation, sessions: Sessions, key) -> Evaluation:
+def evaluate(imitation: ml_collections.ConfigDict, sessions: Sessions,
+             key: jax.Array) -> Evaluation:
     """Everything of section VI for one cohort. ``imitation`` is the imitation section."""
     d, ind, ev = imitation.direct, imitation.indirect, imitation.evaluate
     S = int(d.num_scales)

@@ -22,11 +22,16 @@ block of 16.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mjxcoach.imitation.data import ACTIONS, NUM_ACTIONS, OBSERVATIONS
+
+if TYPE_CHECKING:  # for annotations only
+    from mjxcoach.imitation.data import Sessions
 
 CHANNEL_NAMES = OBSERVATIONS + tuple(f"action_{a}" for a in ACTIONS[:4])
 # the paper's words (Table II)
@@ -73,7 +78,8 @@ def history_features(x, num_scales: int = 16, kernel: str = "box"):
     return f.reshape(T, C * num_scales)
 
 
-def session_features(sessions, num_scales: int = 16, kernel: str = "box"):
+def session_features(sessions: Sessions, num_scales: int = 16,
+                     kernel: str = "box") -> jax.Array:
     """Sessions -> [N, T, 128] features (padding seconds are zero-weighted downstream)."""
     x = channels(sessions.observations, sessions.action)
     return jax.vmap(lambda s: history_features(s, num_scales, kernel))(x)

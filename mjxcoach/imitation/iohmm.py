@@ -154,7 +154,8 @@ def posteriors(params: HMMParams, observations, action, mask, kind: str = "berno
     return _over_sessions(hmm_smoother, params, observations, action, mask, kind)
 
 
-def viterbi_paths(params: HMMParams, observations, action, mask, kind: str = "bernoulli"):
+def viterbi_paths(params: HMMParams, observations: jax.Array, action: jax.Array,
+                  mask: jax.Array, kind: str = "bernoulli") -> jax.Array:
     """Most likely hidden-state path of each session: observations [N, T, C], action [N, T],
     mask [N, T] -> paths [N, T] int (padding seconds repeat the last state)."""
     return _over_sessions(hmm_viterbi, params, observations, action, mask, kind)
@@ -225,7 +226,8 @@ def random_params(key, num_states: int, num_actions: int, num_channels: int,
     return HMMParams(init, trans, emission)
 
 
-def fit_em(key, observations, action, mask, weight, num_states: int, num_actions: int,
+def fit_em(key: jax.Array, observations: jax.Array, action: jax.Array, mask: jax.Array,
+           weight: jax.Array, num_states: int, num_actions: int,
            num_iters: int, num_restarts: int, kind: str = "bernoulli",
            init: HMMParams | None = None):
     """EM from ``num_restarts`` random starts (vmapped), ``num_iters`` steps each; returns

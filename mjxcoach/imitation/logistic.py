@@ -34,7 +34,7 @@ def logits(params: LogisticParams, x):
     return x @ params.weights + params.bias
 
 
-def predict_proba(params: LogisticParams, x):
+def predict_proba(params: LogisticParams, x: jax.Array) -> jax.Array:
     """[..., D] -> [..., K] action probabilities."""
     return jax.nn.softmax(logits(params, x), -1)
 
@@ -50,7 +50,9 @@ def objective(params: LogisticParams, x, y, sample_weight, ridge):
     return (jnp.sum(sample_weight * ce) + 0.5 * ridge * jnp.sum(params.weights**2)) / total
 
 
-def fit(x, y, sample_weight, ridge, num_classes: int, max_iter: int = 300, tol: float = 1e-5):
+def fit(x: jax.Array, y: jax.Array, sample_weight: jax.Array, ridge: float | jax.Array,
+        num_classes: int, max_iter: int = 300,
+        tol: float = 1e-5) -> tuple[LogisticParams, FitInfo]:
     """L-BFGS (optax, zoom line search) from zero to ``|grad| < tol`` or ``max_iter``.
 
     x [N, D] float, y [N] int in 0..K-1, sample_weight [N], ridge scalar -> (params, FitInfo).

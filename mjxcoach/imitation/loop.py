@@ -22,6 +22,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 from jax.scipy.special import logsumexp
 
@@ -128,7 +129,9 @@ def iteration_metrics(sessions: Sessions, desired, window: int) -> dict:
     )
 
 
-def close_the_loop(imitation, key, model: str, baseline=None, progress=None) -> list[dict]:
+def close_the_loop(imitation: ml_collections.ConfigDict, key: jax.Array, model: str,
+                   baseline: tuple[Sessions, triad.Truth] | None = None,
+                   progress: bool | None = None) -> list[dict]:
     """Run ``loop.iterations`` record-retrain-redeploy rounds for ``model`` (direct|indirect).
     ``baseline``: the iteration-0 (Sessions, Truth) recorded with the fixed-frequency robot
     (simulated if None). Returns one metrics dict per iteration, the baseline first."""

@@ -22,6 +22,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 
 from mjxcoach.imitation.data import ASK, FEEDBACK, HINT, NONE, NUM_ACTIONS, REPEAT, Sessions
 
@@ -232,7 +233,8 @@ def make_simulate(imitation, robot: Robot, num_children: int | None = None):
     return simulate
 
 
-def simulate_cohort(imitation, key, num_children: int | None = None):
+def simulate_cohort(imitation: ml_collections.ConfigDict, key: jax.Array,
+                    num_children: int | None = None) -> tuple[Sessions, Truth]:
     """The default cohort: the fixed-frequency robot, the configured teacher -> (Sessions, Truth)
     as numpy arrays."""
     import numpy as np

@@ -7,11 +7,15 @@ from __future__ import annotations
 
 import os
 import pathlib
+from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
 
+if TYPE_CHECKING:  # for annotations only
+    from matplotlib.figure import Figure
 
-def save_figure(fig, path: os.PathLike, dpi: int = 120) -> pathlib.Path:
+
+def save_figure(fig: Figure, path: os.PathLike, dpi: int = 120) -> pathlib.Path:
     """Save a matplotlib figure to ``path`` (folders made), close it, return the path."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -65,7 +65,7 @@ class RunDir:
         return out
 
 
-def json_text(data: Any, **kwargs) -> str:
+def json_text(data: Any, **kwargs: Any) -> str:
     """``json.dumps`` of :func:`json_safe` ``(data)``: strict JSON (arrays as lists, NaN and
     infinities as null) that any reader accepts."""
     return json.dumps(json_safe(data), allow_nan=False, **kwargs)

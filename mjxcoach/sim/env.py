@@ -51,9 +51,12 @@ coach's end; ``info["coach_mallet"]``). The hand mallet keeps to the learner's h
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import mujoco
 import numpy as np
 from brax.envs.base import Env, State
@@ -85,7 +88,8 @@ def with_aim(state: State, aim) -> State:
 family_of_bank = analytic.family_of_side  # info["bank"] -> index in FAMILIES
 
 
-def scan_until(body, carry, length: int, stop, outputs: bool = True):
+def scan_until(body: Callable[[Any], tuple[Any, Any]], carry: Any, length: int,
+               stop: Callable[[Any], jax.Array], outputs: bool = True) -> tuple[Any, Any]:
     """``lax.scan(body, carry, None, length)`` that stops once ``stop(carry)`` holds: a
     ``lax.while_loop`` over at most ``length`` steps, whose per-step outputs go in buffers of
     ``length`` rows (zeros for the steps not run). Returns (carry, stacked outputs), as the
@@ -242,7 +246,7 @@ def _plain_array(x) -> bool:
         jnp.issubdtype(dtype, jnp.number) or dtype == jnp.bool_)
 
 
-def in_goal(xy: jax.Array, sim) -> jax.Array:
+def in_goal(xy: jax.Array, sim: ml_collections.ConfigDict) -> jax.Array:
     """Whether the puck centre ``xy`` (..., 2) lies in the goal rectangle."""
     return rules.in_goal(xy, sim.goal.center, sim.goal.size, jnp)
 
@@ -264,7 +268,7 @@ class AirHockeyEnv(Env):
     """brax ``Env`` of the MJX air-hockey table; ``sim`` is the sim section (kept as
     ``self.config``)."""
 
-    def __init__(self, sim):
+    def __init__(self, sim: ml_collections.ConfigDict):
         sim_config.validate(sim)
         self.config = sim
         self.xml = mjcf.build_mjcf(sim)

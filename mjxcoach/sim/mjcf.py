@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 
+import ml_collections
 import numpy as np
 
 PUCK_JOINTS = ("puck_x", "puck_y", "puck_yaw")
@@ -97,7 +98,7 @@ def _f(x: float) -> str:
     return f"{float(x):.6g}"
 
 
-def build_mjcf(sim) -> str:
+def build_mjcf(sim: ml_collections.ConfigDict) -> str:
     """MJCF text for the sim section ``sim`` (``get_config().sim``)."""
     t, ph = sim.table, sim.physics
     half_l, half_w = t.length / 2, t.width / 2

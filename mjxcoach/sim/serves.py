@@ -12,6 +12,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 
 
 def serve_start_x(sim) -> float:
@@ -47,7 +48,7 @@ def hitting_zone_x(sim) -> float:
     return -sim.table.length / 4
 
 
-def sample_serves(rng: jax.Array, n: int, sim) -> jax.Array:
+def sample_serves(rng: jax.Array, n: int, sim: ml_collections.ConfigDict) -> jax.Array:
     """``n`` serves (n, 2) from the serve distribution: (-uniform(speed_x), uniform(vy))."""
     k_speed, k_vy = jax.random.split(rng)
     lo, hi = sim.serve.speed_x

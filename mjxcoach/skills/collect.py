@@ -12,14 +12,21 @@ every episode of the batch is done (``sim.env.scan_until``).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
+from brax.envs.base import Env
 
 from mjxcoach.sim import serves as serves_lib
 from mjxcoach.sim.env import aim_index, family_of_bank, scan_until, where_tree, with_aim
+
+if TYPE_CHECKING:  # for annotations only
+    from mjxcoach.rl.networks import ActorCritic
+    from mjxcoach.rl.population import Member
 
 
 class Repels(NamedTuple):
@@ -35,7 +42,8 @@ class Repels(NamedTuple):
     expert: jax.Array  # (N,) int32 which expert of the population played it (-1: scripted)
 
 
-def make_collect(env, policy, n_steps: int | None = None):
+def make_collect(env: Env, policy: Callable[..., jax.Array],
+                 n_steps: int | None = None) -> Callable[..., Repels]:
     """``collect(serves (N, 2), key, aux=None, aims=None) -> Repels``, jitted and vmapped over
     serves (and over ``aux``'s and ``aims``' leading axes; ``aims`` sets each episode's
     ``info["aim"]``, ``mjxcoach.sim.env.with_aim``)."""
@@ -79,7 +87,8 @@ def population_policy(network, experts):
     return policy
 
 
-def collect_population(env, network, members, serves, key):
+def collect_population(env: Env, network: ActorCritic, members: Sequence[Member],
+                       serves: jax.Array, key: jax.Array) -> Repels:
     """Every serve played by every member (``rl.population.Member``s, each under its own aim)
     in one batched call -> Repels of ``len(members) * len(serves)`` episodes, member-major."""
     from mjxcoach.rl import population
@@ -120,7 +129,7 @@ def random_aims(key, n: int, speed=(1.0, 1.6)) -> ScriptedAim:
                        jax.random.uniform(k_speed, (n,), minval=speed[0], maxval=speed[1]))
 
 
-def make_serves(config, key) -> jax.Array:
+def make_serves(config: ml_collections.ConfigDict, key: jax.Array) -> jax.Array:
     """The serves to roll out: random from the serve distribution, or a grid (``collect.grid``)."""
     n = int(config.skills.collect.n_serves)
     if config.skills.collect.grid:

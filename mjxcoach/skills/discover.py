@@ -23,11 +23,18 @@ expert of the population pooled:
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
+import ml_collections
 import numpy as np
 
 from mjxcoach.config import InputError
 from mjxcoach.skills import vqvae
 from mjxcoach.skills.library import FAMILIES, SkillLibrary, path_families
+
+if TYPE_CHECKING:  # for annotations only
+    from mjxcoach.sim.analytic import TableSpec
+    from mjxcoach.skills.collect import Repels
 
 STATE_DIM = 4  # (x, y, vx, vy)
 _SERVE_VEL = slice(2, 4)  # s0's (vx, vy): the serve varies only in velocity
@@ -133,7 +140,8 @@ def expert_success_near(skill_serves, all_serves, all_success, k: int = 16) -> n
     return np.asarray(out)
 
 
-def build_library(skills, model, params, normalizer, repels, spec,
+def build_library(skills: ml_collections.ConfigDict, model: vqvae.VQVAE, params: Any,
+                  normalizer: vqvae.Normalizer, repels: Repels, spec: TableSpec,
                   member_families: tuple = ()) -> SkillLibrary:
     """The library from all rolled-out episodes ``repels`` (``skills.collect.Repels``: s0, s_h,
     success, family, expert). ``skills`` is the ``skills`` section, ``spec`` the table's

@@ -35,6 +35,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 
 from mjxcoach.config import InputError
@@ -194,7 +195,7 @@ def load_json(path: os.PathLike) -> SkillLibrary:
                         jnp.asarray(family, jnp.int32))
 
 
-def synthetic_library(sim, n: int = 15, key: jax.Array | None = None,
+def synthetic_library(sim: ml_collections.ConfigDict, n: int = 15, key: jax.Array | None = None,
                       bank_fraction: float = 0.4, num_checks: int = 64) -> SkillLibrary:
     """A plausible library from the analytic round model, until the VQ-VAE exists.
 

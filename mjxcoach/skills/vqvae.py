@@ -19,13 +19,17 @@ encoder outputs of the current batch).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 import optax
+
+if TYPE_CHECKING:  # for annotations only
+    from mjxcoach.io.rundir import RunDir
 
 _EPS = 1e-8
 
@@ -231,7 +235,9 @@ def decode_codes(model: VQVAE, params) -> jax.Array:
     return model.apply(params, _codebook(params), method=VQVAE.decode)
 
 
-def fit(vqvae, data, key, run=None, resume: bool = False, progress: bool = True):
+def fit(vqvae: ml_collections.ConfigDict, data: np.ndarray | jax.Array, key: jax.Array,
+        run: RunDir | None = None, resume: bool = False,
+        progress: bool = True) -> tuple[VQVAE, Any, Normalizer, list[dict]]:
     """Train on raw (N, 8) (s0, s_h) data. Returns (model, params, normalizer, history).
 
     With ``run`` (a RunDir) each chunk appends metrics to metrics.jsonl and saves an orbax

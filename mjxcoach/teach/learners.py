@@ -95,14 +95,18 @@ the model (``mjxcoach.teach.compare``).
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 
 from mjxcoach.sim import analytic
 from mjxcoach.teach.config import MOTOR_FIELDS, STRATEGY_FIELDS, THEORIES
+
+if TYPE_CHECKING:  # for annotations only
+    from mjxcoach.teach import curricula
 
 
 class StrategyParams(NamedTuple):
@@ -405,7 +409,8 @@ def _reference_speed(serves) -> float:
     return float(np.mean(np.hypot(vx, vy)))
 
 
-def make_learner(config, total_rounds: int, model: str | None = None) -> Learner:
+def make_learner(config: ml_collections.ConfigDict, total_rounds: int,
+                 model: str | None = None) -> Learner:
     """The learner theory ``model`` (default ``teach.learner.model``) of ``config`` (the whole
     config: table and serves from ``sim``, the population from ``teach.learner.<model>``)."""
     from mjxcoach.teach import curricula  # noqa: PLC0415 - curricula imports this module
@@ -422,8 +427,9 @@ def make_learner(config, total_rounds: int, model: str | None = None) -> Learner
     return make_motor_learner(spec, serves, total_rounds, section)
 
 
-def make_strategy_learner(spec: analytic.TableSpec, serves, kernel_grid: int = 5,
-                          total_rounds: int = 185, population=None) -> Learner:
+def make_strategy_learner(spec: analytic.TableSpec, serves: curricula.ServeRange,
+                          kernel_grid: int = 5, total_rounds: int = 185,
+                          population: ml_collections.ConfigDict | None = None) -> Learner:
     """The strategy learner (module docstring) on table ``spec`` and serve range ``serves``
     (static sizes); ``sample`` draws from ``population`` (a ``teach.learner.strategy``
     section; default the default config's)."""
@@ -561,8 +567,9 @@ INITIAL_VALUE = (0.5, 0.2, 0.2)  # success the novice expects of direct / bank s
 CHOICE_TEMPERATURE = 0.1  # softmax temperature over the values when playing its own way
 
 
-def make_motor_learner(spec: analytic.TableSpec, serves, total_rounds: int = 185,
-                       population=None) -> Learner:
+def make_motor_learner(spec: analytic.TableSpec, serves: curricula.ServeRange,
+                       total_rounds: int = 185,
+                       population: ml_collections.ConfigDict | None = None) -> Learner:
     """The motor learner (module docstring) on table ``spec`` and serve range ``serves``;
     ``sample`` draws from ``population`` (a ``teach.learner.motor`` section; default the
     default config's). ``total_rounds`` is unused (no fatigue), kept for one signature."""

@@ -26,10 +26,12 @@ counts differ at all, so its power need not grow with the group size.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 import pandas as pd
 from scipy import stats as sps
@@ -40,6 +42,9 @@ from mjxcoach.io.figures import plt, save_figure
 from mjxcoach.teach import compare, learners, stats, study
 from mjxcoach.teach import zpdes as zpdes_lib
 from mjxcoach.teach.config import GROUPS
+
+if TYPE_CHECKING:  # for annotations only
+    from mjxcoach.skills.library import SkillLibrary
 
 MEASURES = (*stats.EFFECTS, "mastered")  # the three ANOVA effects and Table I's t test
 
@@ -121,8 +126,10 @@ def make_sweep(config, library, per_group_max: int, round_fn=None):
     return jax.jit(sweep), names, tuple(labels)
 
 
-def run_sweep(config, library, replications: int | None = None,
-              per_group_max: int | None = None, round_fn=None, chunk: int | None = None,
+def run_sweep(config: ml_collections.ConfigDict, library: SkillLibrary,
+              replications: int | None = None,
+              per_group_max: int | None = None, round_fn: study.RoundFn | None = None,
+              chunk: int | None = None,
               progress: bool = True, devices: int | None = None) -> Sweep:
     """:class:`Sweep` over ``replications`` (default ``teach.power.replications``) studies of
     ``per_group_max`` per group (default the largest of ``teach.power.per_group`` and the
@@ -164,7 +171,7 @@ def _paper_sign(measure: str) -> int:
     return compare.PAPER_ANOVA[measure][3]
 
 
-def power_table(sweep: Sweep, per_group=None) -> pd.DataFrame:
+def power_table(sweep: Sweep, per_group: Sequence[int] | None = None) -> pd.DataFrame:
     """Rows ``learner, zpdes, measure, per_group, power, power_lo, power_hi, power_paper_sign,
     mean_difference, replications``: ``power`` = P(p < alpha) with its Wilson 95 % interval,
     ``power_paper_sign`` = P(p < alpha and the paper's sign) where the paper reports a sign."""
@@ -211,7 +218,7 @@ def noncentral_power(measure: str, n, difference: float, variance: float,
     return sps.ncf.sf(sps.f.isf(alpha, 1, df2), 1, df2, lam)
 
 
-def n_for_power(sweep: Sweep, target: float = 0.8, per_group=None,
+def n_for_power(sweep: Sweep, target: float = 0.8, per_group: Sequence[int] | None = None,
                 max_n: int = 1000) -> pd.DataFrame:
     """Rows ``learner, zpdes, measure, n_simulated, n_noncentral, difference, sd``: the group
     size for ``target`` power read off the simulated sizes ``per_group`` (default every size

@@ -24,6 +24,7 @@ import pathlib
 from typing import NamedTuple
 
 import jax
+import ml_collections
 import numpy as np
 import pandas as pd
 
@@ -61,9 +62,11 @@ def round_function(config):
     return None
 
 
-def simulate_replications(config, library, per_group: int, replications: int,
-                          round_fn=None, chunk: int | None = None, progress: bool = True,
-                          devices: int | None = None):
+def simulate_replications(config: ml_collections.ConfigDict, library: library_lib.SkillLibrary,
+                          per_group: int, replications: int,
+                          round_fn: study.RoundFn | None = None, chunk: int | None = None,
+                          progress: bool = True,
+                          devices: int | None = None) -> study.StudyLogs:
     """StudyLogs with a leading (replications,) axis, simulated in compiled chunks.
 
     ``chunk``: replications per compiled call (default ``teach.power.chunk``; 0 = all in one

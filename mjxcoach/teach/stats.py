@@ -46,6 +46,7 @@ import warnings
 
 import numpy as np
 import pandas as pd
+from numpy.typing import ArrayLike
 from scipy import stats
 
 from mjxcoach.teach.config import GROUPS
@@ -79,7 +80,7 @@ def _rss(y, *columns):
     return float(r @ r), x.shape[1]
 
 
-def anova_2x2(values, groups) -> pd.DataFrame:
+def anova_2x2(values: ArrayLike, groups: ArrayLike) -> pd.DataFrame:
     """Type II 2x2 ANOVA of ``values`` (N,) by ``groups`` (N,) names/indices: anova.csv rows."""
     y = np.asarray(values, np.float64)
     a, b = factors(groups)
@@ -203,7 +204,8 @@ def full_model_error(values, groups) -> tuple[float, int]:
     return float(sse / df), int(df)
 
 
-def tukey_hsd(values, groups, alpha: float = 0.05, error: str = "full") -> pd.DataFrame:
+def tukey_hsd(values: ArrayLike, groups: ArrayLike, alpha: float = 0.05,
+              error: str = "full") -> pd.DataFrame:
     """Tukey HSD between the groups, then decomposition and bandit (yes vs no): tukey.csv.
 
     ``error="full"`` (default): every comparison with the full 2x2 model's error term and
@@ -292,7 +294,8 @@ def power(values, per_group=None, alpha: float = 0.05) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def group_summary(values, groups, name: str = "improvement") -> pd.DataFrame:
+def group_summary(values: ArrayLike, groups: ArrayLike,
+                  name: str = "improvement") -> pd.DataFrame:
     """Mean, sd, sem, n per group (Fig. 6's bars and error bars): ``values`` (n,) and their
     ``groups`` (n,) -> one row per group."""
     names = np.array([g if isinstance(g, str) else GROUPS[int(g)] for g in groups])

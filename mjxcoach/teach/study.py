@@ -26,10 +26,12 @@ Round logs are written and read as ``rounds.csv`` by :mod:`mjxcoach.teach.data`.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 import pandas as pd
 
@@ -39,7 +41,14 @@ from mjxcoach.teach import curricula, learners
 from mjxcoach.teach import zpdes as zpdes_lib
 from mjxcoach.teach.config import GROUPS, STAGES
 
+if TYPE_CHECKING:  # for annotations only
+    from mjxcoach.skills.library import SkillLibrary
+
 MASTERY_STREAK = 3  # Table I: three consecutive successes when trained with that skill
+
+
+# ``round_fn(serve (2,), strike_velocity (2,)) -> outcome``: the round model a study plays
+RoundFn = Callable[[jax.Array, jax.Array], Any]
 
 
 class Protocol(NamedTuple):
@@ -92,7 +101,8 @@ class StudyOutcomes(NamedTuple):
     trained_arms: jax.Array  # (..., P) number of distinct arms trained
 
 
-def protocol_from_config(teach_config, participants_per_group: int | None = None) -> Protocol:
+def protocol_from_config(teach_config: ml_collections.ConfigDict,
+                         participants_per_group: int | None = None) -> Protocol:
     """The ``teach.protocol`` rounds per phase, with ``participants_per_group`` (default the
     config's) novices in each of the four groups."""
     p = teach_config.protocol
@@ -150,9 +160,11 @@ def speculative_scan(propose, commit, play, carry, xs, lookahead: int = 1):
     return carry, jax.tree.map(lambda *v: jnp.concatenate(v), *parts)
 
 
-def make_study(config, library, protocol: Protocol | None = None, round_fn=None, *,
+def make_study(config: ml_collections.ConfigDict, library: SkillLibrary,
+               protocol: Protocol | None = None, round_fn: RoundFn | None = None, *,
                max_zone_size: int | None = None, max_window: int | None = None,
-               max_tau: int | None = None, learner: learners.Learner | None = None):
+               max_tau: int | None = None,
+               learner: learners.Learner | None = None) -> Callable[..., StudyLogs]:
     """``simulate(key, zpdes=None, learner_population=None) -> StudyLogs`` for the config
     ``config`` and skill ``library``.
 
