@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
-from linkcheck import broken_links
+from linkcheck import broken_links, images_in_tables
 
 from mjxcoach import artifacts, pipeline, sharding
 from mjxcoach.config import ConfigError, get_config
@@ -478,6 +478,7 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
                  "figures/learning_curves.png", "figures/skill_selection.png"):
         assert (run.path / name).exists(), name
     assert broken_links(section, run.path) == []
+    assert images_in_tables(section) == []  # every figure a figure, not a table row
     # power and sensitivity for both learner theories, the study's own first
     power_rows = pd.read_csv(run.path / "power.csv")
     assert power_rows["learner"].unique().tolist() == ["strategy", "motor"]

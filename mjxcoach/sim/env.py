@@ -14,8 +14,7 @@ Observation, in this order: puck ``(x, y, vx, vy)`` (through the tracking model 
 ``tracking.enabled``), arm ``q`` (3), ``qd`` (3), its mallet centre ``(x, y)`` (forward
 kinematics) and the puck relative to that mallet ``(dx, dy)`` if the expert is on, hand
 ``(x, y, vx, vy)`` if the hand is on. The mallet terms are functions of ``q`` and the puck; with
-them the policy need not learn the kinematics to find the puck (same PPO budget on CPU: 76 %
-held-out success with them, 40 % without).
+them the policy need not learn the kinematics to find the puck.
 
 Episode bookkeeping lives in ``State.info`` and restarts whenever the physics time is 0, so brax's
 ``AutoResetWrapper`` (which swaps in the first pipeline state) also restarts it.

@@ -197,7 +197,8 @@ def load_json(path: os.PathLike) -> SkillLibrary:
 
 def synthetic_library(sim: ml_collections.ConfigDict, n: int = 15, key: jax.Array | None = None,
                       bank_fraction: float = 0.4, num_checks: int = 64) -> SkillLibrary:
-    """A plausible library from the analytic round model, until the VQ-VAE exists.
+    """A plausible library from the analytic round model, for tests and examples that need one
+    without experts (a discovered library comes from :func:`mjxcoach.skills.build_library`).
 
     Serves spread over the serve range (a jittered grid); each hitting state is where that serve
     reaches the learner's hitting line, with a strike aimed at the goal centre either directly or

@@ -110,7 +110,7 @@ def simulated_lines(sim, teach, figures: dict, root) -> list[str]:
               f"simulated studies with p < {teach.power.alpha}, Wilson 95 % interval; "
               "`mastered` is Table I's t test; every ZPDES setting in "
               "[power.csv](power.csv)):", "",
-              markdown_table(wide[list(power.MEASURES)].reset_index()),
+              markdown_table(wide[list(power.MEASURES)].reset_index()), "",
               f"![power]({figures['power'].relative_to(root)})", "",
               "Participants per group for 80 % power: read off the simulated sizes "
               "(`n_simulated`, NaN where none reaches it) and from the noncentral F / t "
