@@ -1,7 +1,9 @@
-"""Write the generated tables of ``docs/learners.md`` (between its ``<!-- tables -->`` marks)
-from the committed ``benchmarks/results/learners_paper/`` rows: per learner field its default,
-its source, the study's decomposition effect with the median moved down and up
-(``sensitivity.csv``) and its recovery r from strikes and from outcomes (``recovery.csv``).
+"""Write the generated parts of ``docs/learners.md`` from the committed
+``benchmarks/results/learners_paper/`` rows: between its ``<!-- recovery -->`` marks what the
+recovery found (``model_recovery.csv``: how often the held-out likelihood picks the true theory;
+``recovery.csv``: which fields are identifiable), and between its ``<!-- tables -->`` marks per
+learner field its default, its source, the study's decomposition effect with the median moved
+down and up (``sensitivity.csv``) and its recovery r from strikes and from outcomes.
 
     python scripts/learners_doc.py            # rewrite the tables
     python scripts/learners_doc.py --check    # exit 1 if the doc is not what this writes
@@ -10,6 +12,7 @@ its source, the study's decomposition effect with the median moved down and up
 import argparse
 import pathlib
 import sys
+import textwrap
 
 import pandas as pd
 
@@ -19,6 +22,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "learners.md"
 ROWS = ROOT / "benchmarks" / "results" / "learners_paper"
 MARKS = ("<!-- tables -->", "<!-- /tables -->")
+RECOVERY_MARKS = ("<!-- recovery -->", "<!-- /recovery -->")
 NEWELL = "Newell & Rosenbloom 1981: power-law exponents of practice 0.2-0.6"
 # where each default comes from: a published figure, or "assumed" (its sensitivity row says
 # how much the study's answer depends on it)
@@ -79,10 +83,51 @@ def tables() -> str:
     return "\n".join(out) + "\n"
 
 
+def recovery() -> str:
+    """The two paragraphs of what the recovery found, with strikes and from outcomes alone."""
+    models = pd.read_csv(ROWS / "model_recovery.csv")
+    rec = pd.read_csv(ROWS / "recovery.csv")
+    names = lambda rows: ", ".join(f"`{p}`" for p in rows["parameter"])  # noqa: E731
+
+    def picks(data):
+        right = models[(models.data == data) & (models.true_theory == models.chosen_theory)]
+        return " and ".join(f"{row.share:.0%} of {row.true_theory}" for row in right.itertuples()
+                            ).replace("%", " %") + " participants"
+
+    strikes, outcomes = rec[rec.data == "strikes"], rec[rec.data == "outcomes"]
+    yes = "; ".join(f"{t} {names(strikes[(strikes.theory == t) & strikes.identifiable])}"
+                    for t in THEORIES)
+    no = "; ".join(f"{t} {names(strikes[(strikes.theory == t) & ~strikes.identifiable])}"
+                   for t in THEORIES)
+    found = outcomes[outcomes.identifiable]
+    best = "; ".join(
+        f"{t} `{row.parameter}` {row.r:.2f}" for t in THEORIES
+        for row in [outcomes[outcomes.theory == t].sort_values("r").iloc[-1]])
+    outcome_fields = (f"identifiable: {names(found)}" if len(found) else
+                      "no parameter of either theory reaches r = 0.8")
+    paragraphs = [
+        "**With strikes recorded** (as the browser coach records them), the held-out "
+        f"log-likelihood picks the true theory for {picks('strikes')} "
+        "([model_recovery.csv](../benchmarks/results/learners_paper/model_recovery.csv)). "
+        f"Identifiable (r >= 0.8, bold in the tables below): {yes}. Not identified by one "
+        f"person's rounds of the protocol: {no}; their fits stay near the prior, and a pilot "
+        "says nothing about them.",
+        f"**With outcomes alone** (successes and failures), {outcome_fields} (the best: "
+        f"{best}), and the held-out log-likelihood picks the true theory for only "
+        f"{picks('outcomes')}. The protocol's outcomes cannot tell the theories apart person "
+        "by person: a pilot for fitting learner models must record strikes."]
+    return "".join(textwrap.fill(p, 96, initial_indent="* ", subsequent_indent="  ",
+                                 break_on_hyphens=False) + "\n" for p in paragraphs)
+
+
+def _between(text: str, marks: tuple[str, str], body: str) -> str:
+    head, rest = text.split(marks[0], 1)
+    _, tail = rest.split(marks[1], 1)
+    return head + marks[0] + "\n" + body + marks[1] + tail
+
+
 def render(text: str) -> str:
-    head, rest = text.split(MARKS[0], 1)
-    _, tail = rest.split(MARKS[1], 1)
-    return head + MARKS[0] + "\n" + tables() + MARKS[1] + tail
+    return _between(_between(text, RECOVERY_MARKS, recovery()), MARKS, tables())
 
 
 def main():
