@@ -36,11 +36,15 @@ def test_the_readme_is_a_front_page_whose_links_and_figures_resolve():
     """The README stays a front page (at most 200 lines) that links every docs page and every
     notebook with its executed page and Colab badge; no link of the README or a docs page is
     broken, and no figure is drawn as a table row (an image on the line under a table)."""
+    import importlib.util
     import sys
 
     sys.path.insert(0, str(ROOT / "tests"))
     from linkcheck import broken_links, images_in_tables
 
+    spec = importlib.util.spec_from_file_location("nb_script", ROOT / "scripts" / "notebooks.py")
+    notebooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(notebooks)  # the badges are made from pyproject's Repository
     readme = (ROOT / "README.md").read_text()
     assert len(readme.splitlines()) <= 200
     for page in sorted((ROOT / "docs").glob("*.md")):
@@ -48,7 +52,7 @@ def test_the_readme_is_a_front_page_whose_links_and_figures_resolve():
     for notebook in sorted((ROOT / "notebooks").glob("*.ipynb")):
         assert f"(notebooks/{notebook.name})" in readme, notebook.name
         assert f"(docs/notebooks/{notebook.stem}.md)" in readme, notebook.name
-        assert f"/blob/main/notebooks/{notebook.name})" in readme, notebook.name
+        assert notebooks.badge(notebooks.repo_url(), notebook.name) in readme, notebook.name
     for page in DOCS:
         text = page.read_text()
         assert broken_links(text, page.parent) == [], page
