@@ -3,11 +3,12 @@
 Every notebook starts with the same install cell and carries an "Open in Colab" badge, both made
 from one constant: the repository's address, ``Repository`` in ``pyproject.toml``'s
 ``[project.urls]``. The install cell uses the clone the notebook sits in, else an installed
-mjxcoach, else clones ``REPO_URL`` and installs it (Colab). ``sync`` writes the cell and the badge
-into every notebook (run it after changing the address); ``render`` executes notebooks at their
-full sizes in a fresh kernel outside the clone and writes each as a markdown page with its
-figures (``docs/notebooks/NAME.md`` and ``docs/notebooks/NAME/``), which the repository's page
-shows where the notebooks themselves keep no outputs::
+mjxcoach, else clones ``REPO_URL`` and installs it (Colab). ``sync`` writes the cell and the
+badge into every notebook and the badges into the README (run it after changing the address);
+``render`` executes notebooks at their full sizes in a fresh kernel outside the clone and writes
+each as a markdown page with its figures (``docs/notebooks/NAME.md`` and
+``docs/notebooks/NAME/``), which the repository's page shows where the notebooks themselves keep
+no outputs::
 
     python scripts/notebooks.py sync
     python scripts/notebooks.py render [01_sim ...]
@@ -90,11 +91,20 @@ def synced(nb, name: str, url: str):
 
 
 def sync(check: bool = False) -> list[str]:
-    """Write the install cell and badge into every notebook; with ``check``, write nothing and
-    return the names of the notebooks that differ."""
+    """Write the install cell and badge into every notebook, and the badges into the README's
+    list of notebooks; with ``check``, write nothing. Returns the names of the files that
+    differed."""
     import nbformat
 
     url, stale = repo_url(), []
+    readme = ROOT / "README.md"
+    text = readme.read_text()
+    new = re.sub(r"\[!\[Open in Colab\]\([^)]*\)\]\([^)]*/notebooks/([\w.-]+\.ipynb)\)",
+                 lambda m: badge(url, m.group(1)), text)
+    if new != text:
+        stale.append(readme.name)
+        if not check:
+            readme.write_text(new)
     for path in sorted(NOTEBOOKS.glob("*.ipynb")):
         text = path.read_text()
         nb = synced(nbformat.reads(text, as_version=4), path.name, url)
