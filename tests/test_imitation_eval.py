@@ -73,16 +73,35 @@ def test_direct_model_recovers_the_teacher(staged):
     # well as knowing her rules predicts them
     for a in (fb, data.HINT):
         assert direct[a] > 0.3 and direct[a] > 0.8 * oracle[a]
-    # over all five actions, more than half of it (her own repeats follow the robot's by one
-    # second, which a model fitted to the merged repeats blurs with the robot's own clock)
+    # over all five actions, more than half of it
     assert direct.mean() > 0.5 * np.nanmean(oracle)
-    # the merged "repeat" is mostly the robot's clock, which the history features predict: it
-    # scores higher than her own repeats, which the clock does not time
-    assert t1.direct_merged["repeat"] > direct[rep] + 0.1
+    # fitted to her own actions, her repeats (the name again right after it was said) are
+    # learned too
+    assert direct[rep] > 0.8 * oracle[rep], (direct, oracle)
     # an action the indirect policy never takes has no correlation (NaN), as the average skips
     assert direct.mean() > np.nanmean(indirect) + 0.1
     assert t1.indirect["average"] == pytest.approx(np.nanmean(indirect), abs=1e-6)
     assert t1.direct["average"] == pytest.approx(direct.mean(), abs=1e-6)
+
+
+def test_direct_model_is_fitted_to_the_target_it_is_scored_on(staged):
+    """With an unpenalised intercept, the deployable model's mean P(action) over the seconds it
+    was fitted on equals that action's rate in its training labels (the intercept's gradient is
+    zero at the optimum): the teacher's own rates (the default target), not the merged ones,
+    whose repeats add the robot's clock."""
+    from mjxcoach.imitation import logistic
+    from mjxcoach.io.checkpoints import load_pytree
+
+    run, _, _ = staged
+    s = data.load_sessions(run.path.parent / "coded.csv")[0]
+    model = logistic.LogisticParams(**load_pytree(run.path / "models" / "direct"))
+    feats = features.session_features(data.Sessions(*map(jnp.asarray, s)), 16, "box")
+    mask = np.asarray(s.mask)
+    mean_p = np.asarray(logistic.predict_proba(model, feats))[mask].mean(0)
+    own = np.bincount(np.asarray(s.teacher_action)[mask], minlength=5) / mask.sum()
+    merged = np.bincount(np.asarray(s.action)[mask], minlength=5) / mask.sum()
+    np.testing.assert_allclose(mean_p, own, atol=2e-3)
+    assert merged[data.REPEAT] > own[data.REPEAT] + 0.05  # the two labels differ here
 
 
 def test_indirect_policy_acts_about_as_often_as_the_teacher(staged):

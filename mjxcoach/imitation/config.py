@@ -81,8 +81,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.indirect.action_cost = 0.05
 
     c.evaluate = ml_collections.ConfigDict()
-    # Table I's target: teacher (her own actions, the paper's "actual actions of the teacher")
-    # or merged (teacher or robot, the 5 actions the models are fitted to)
+    # the label the direct model is fitted to and Table I / II, Fig. 5 and the rhythm score:
+    # teacher (her own actions, the paper's "actual actions of the teacher") or merged (teacher
+    # or robot: the robot's reminder counts as a repeat)
     c.evaluate.target = "teacher"
     c.evaluate.smooth_width_s = 2.0  # Table I's "Gaussian kernel of width 2 seconds" (s)
     # what that width is: sigma (the kernel's standard deviation) or fwhm (its full width at

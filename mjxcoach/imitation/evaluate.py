@@ -1,11 +1,16 @@
 """Evaluation of the paper's section VI: Table I, Table II, Fig. 5 and the rhythm of teaching.
 
-**The target** (``evaluate.target``). The models predict the triad's five actions, teacher or
-robot merged (section V: "five possible actions that can be performed by either the teacher or
-RUBI"); the paper scores them against "a smoothed version of the actual actions of the teacher"
-(section VI-A). ``teacher`` (default) is that: the teacher's own actions, without the robot's
-reminders. ``merged`` scores against the merged action the models were fitted to, whose "repeat"
-is mostly the robot's own 10 s clock. Table I and Table II report both, the target first.
+**The target** (``evaluate.target``): one label for training and scoring. The paper scores its
+models against "a smoothed version of the actual actions of the teacher" (section VI-A);
+``teacher`` (default) is that: the teacher's own actions, without the robot's reminders, and the
+direct model is fitted to the same labels. ``merged`` is the triad's merged action, teacher or
+robot (section V: "five possible actions that can be performed by either the teacher or RUBI"),
+whose "repeat" is mostly the robot's own 10 s clock: the direct model is then fitted to and scored
+against that. The features see the merged action channels either way (the history of what was
+done, by whom ever). Table I and Table II also score against the other target (``*_other``), with
+the models as fitted; Fig. 5 and the rhythm follow the target. The indirect model's HMM moves on
+the merged action (the robot's actions move the triad too) and its reward reads the teacher's own
+(eq. 2's Omega), whatever the target.
 
 * Table I: leave-one-child-out (LOCO). Each child's probabilities come from the model fitted on the
   other children; per action, the Pearson correlation, pooled over every real second of every
@@ -84,7 +89,8 @@ def config_sigma(ev) -> float:
 
 
 def target_action(sessions: Sessions, target: str = "teacher"):
-    """The [N, T] action series Table I scores against (:data:`TARGETS`)."""
+    """The [N, T] action series the direct model is fitted to and Table I scores against
+    (:data:`TARGETS`)."""
     if target not in TARGETS:
         raise ValueError(f"target {target!r}: must be one of {', '.join(TARGETS)}")
     return sessions.teacher_action if target == "teacher" else sessions.action
@@ -532,7 +538,8 @@ def evaluate(imitation, sessions: Sessions, key) -> Evaluation:
     ridges = tuple(sorted(set(float(r) for r in d.ridges) | {float(d.ridge)}))
 
     direct_all, direct_full, _ = _direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)(
-        feats, s.action, s.mask, s.child, jnp.asarray(ridges, jnp.float32))
+        feats, jnp.asarray(target_action(s, target)), s.mask, s.child,
+        jnp.asarray(ridges, jnp.float32))
     direct_all = np.asarray(direct_all)
     i_ridge = ridges.index(float(d.ridge))
     direct = direct_all[i_ridge]

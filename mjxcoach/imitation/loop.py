@@ -10,7 +10,9 @@ the one the teacher wanted, and the rhythm similarity (cosine of the action/no-a
 spectra, 2-minute windows) between the robot's own actions and the teacher's wanted actions.
 
 Deployed policies: the direct robot keeps the last 16 s of the 8 channels and *samples* its action
-from the logistic model's probabilities (the argmax would nearly always be "no action"); the
+from the logistic model's probabilities (the argmax would nearly always be "no action"), fitted to
+the labels of ``evaluate.target`` (default the teacher's own actions: the robot does what she
+did); the
 indirect robot filters the HMM state online and plays the policy-iteration action of a state
 drawn from its belief.
 """
@@ -160,7 +162,8 @@ def close_the_loop(imitation, key, model: str, baseline=None, progress=None) -> 
             feats = features_lib.session_features(Sessions(*map(jnp.asarray, full)), S,
                                                   d.kernel)
             params = _fit_direct_fn(int(d.max_iter), float(d.tol))(
-                feats, jnp.asarray(full.action), jnp.asarray(weight, jnp.float32),
+                feats, jnp.asarray(evaluate_lib.target_action(full, imitation.evaluate.target)),
+                jnp.asarray(weight, jnp.float32),
                 jnp.float32(d.ridge))
         else:
             params = _fit_indirect_fn(evaluate_lib.IndirectSpec.from_config(ind))(

@@ -21,8 +21,8 @@ from mjxcoach.imitation import features as features_lib
 # what each Table I target is, as the report names it
 TARGETS = {"teacher": "the teacher's own actions (the paper's target: \"the actual actions of "
                       "the teacher\")",
-           "merged": "the triad's merged action (teacher or robot, the 5 actions the models "
-                     "are fitted to; the robot's reminder counts as a repeat)"}
+           "merged": "the triad's merged action (teacher or robot; the robot's reminder "
+                     "counts as a repeat)"}
 LOOP_COLUMNS = ["model", "iteration", "intervention_rate", "robot_action_rate",
                 "robot_matches_wanted", "rhythm_cosine", "rhythm_cosine_demeaned"]
 
@@ -104,7 +104,8 @@ def table1_lines(t1: pd.DataFrame, c, target: str, sigma: float, truth: bool) ->
         _md_table(table1_markdown(t1, target, other)), "",
         (f"Target: {TARGETS[target]}, smoothed by a Gaussian of sigma {sigma:.2f} s "
          f"(`imitation.evaluate.smooth_width` = {c.evaluate.smooth_width}, width "
-         f"{c.evaluate.smooth_width_s} s); the `({other})` columns score the same "
+         f"{c.evaluate.smooth_width_s} s); the direct model is fitted to the same labels "
+         f"(`imitation.evaluate.target` = {target}). The `({other})` columns score the same "
          f"probabilities against {TARGETS[other]} (`imitation.evaluate.target`). n/a: the model "
          "never varies its prediction, or the action is never coded (the average skips these). "
          f"Direct model ridge {c.direct.ridge} (sum of cross-entropy + ridge/2 |W|^2), "

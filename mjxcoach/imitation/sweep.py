@@ -67,7 +67,7 @@ def make_cohort_eval(imitation):
         s, truth = simulate(k_sim, period)
         feats = features_lib.session_features(s, S, d.kernel)
         target = evaluate_lib.target_action(s, ev.target)
-        p_dir, _, _ = direct(feats, s.action, s.mask, s.child, ridge)
+        p_dir, _, _ = direct(feats, target, s.mask, s.child, ridge)
         k_ind, _ = jax.random.split(k_eval)  # as evaluate.evaluate splits its key
         p_ind, _, _, _ = indirect(k_ind, s.observations, s.action, s.teacher_action, s.mask,
                                   s.child, plan)
