@@ -43,8 +43,9 @@ def test_stage_writes_the_public_files(staged):
     run, section, _ = staged
     t1 = pd.read_csv(run.path / "table1.csv")
     t2 = pd.read_csv(run.path / "table2.csv")
-    assert list(t1.columns) == ["action", "direct", "indirect", "direct_merged",
-                                "indirect_merged", "paper_direct", "paper_indirect"]
+    assert list(t1.columns) == ["action", "direct", "indirect", "plain_mdp", "direct_merged",
+                                "indirect_merged", "plain_mdp_merged", "paper_direct",
+                                "paper_indirect"]
     assert list(t1.action) == [*data.ACTIONS, "average"]
     assert t1.paper_direct.iloc[-1] == 0.2912  # the paper's Table I, side by side
     assert list(t2.columns) == ["action", "first", "second", "first_merged", "second_merged",
@@ -104,13 +105,42 @@ def test_direct_model_is_fitted_to_the_target_it_is_scored_on(staged):
     assert merged[data.REPEAT] > own[data.REPEAT] + 0.05  # the two labels differ here
 
 
-def test_indirect_policy_acts_about_as_often_as_the_teacher(staged):
+def test_indirect_report_states_the_acting_rate_and_degenerate_policies(staged):
+    """The deployable policy's acting share is a measured result, not a tuned one: the report
+    states it beside the teacher's rate and the plain MDP's, says when it lies outside 0.5-2x,
+    and names degenerate policies; the fold table is the CSV."""
+    from mjxcoach.imitation import planning_cv
+
     run, section, _ = staged
     diag = json.loads((run.path / "indirect.json").read_text())
     ratio = diag["acting_share"] / diag["demonstrations_rate"]
-    assert 0.5 <= ratio <= 2.0, diag
-    assert "none" in [data.ACTIONS[a] for a in diag["policy"]]
     assert "The indirect model (deployable" in section
+    assert f"a ratio of {ratio:.2f}" in section
+    assert ("(outside 0.5-2x)" in section) == (not 0.5 <= ratio <= 2.0)
+    assert diag["verdict"] == planning_cv.policy_verdict(diag["policy"])
+    assert f"{diag['plain_acting_share']:.1%}" in section and diag["plain_verdict"] in section
+    folds = pd.read_csv(run.path / "indirect_folds.csv")
+    assert list(folds.child) == list(range(8))
+    degenerate = int(folds.verdict.str.startswith("degenerate").sum())
+    assert f"{degenerate} fold policies are degenerate" in section
+    cv = pd.read_csv(run.path / "indirect_cv.csv")
+    assert cv.plain_mdp.sum() == 1 and len(cv) == 4 * 4 * 2 + 1
+    chosen = diag["setting"]
+    # the deployable setting is the LOCO score's best (the first of the ties)
+    best = cv[~cv.plain_mdp].loco_loglik.max()
+    first = cv[~cv.plain_mdp & (cv.loco_loglik >= best - planning_cv.TIE)].iloc[0]
+    assert (first.transition_prior, first.action_cost, first.gamma) == (
+        chosen["transition_prior"], chosen["action_cost"], chosen["gamma"])
+
+
+def test_policy_verdicts_by_hand():
+    from mjxcoach.imitation import planning_cv
+
+    N, F = data.NONE, data.FEEDBACK
+    assert planning_cv.policy_verdict([N, N, N]) == "degenerate: never acts"
+    assert planning_cv.policy_verdict([F, data.HINT, F]) == "degenerate: acts in every state"
+    assert planning_cv.policy_verdict([N, F, N]) == "degenerate: acts in one state only"
+    assert planning_cv.policy_verdict([F, N, F, N]) == "acts in 2 of 4 states"
 
 
 def test_table2_selects_the_contingencies(staged):
@@ -235,3 +265,40 @@ def test_constant_series_have_no_correlation_and_no_rhythm():
     assert out["table1_direct"]["average_mean"] == pytest.approx(0.25)
     assert out["table2_first_mode"][3] == -1 and out["table2_first_mode_share"][3] == 0.0
     assert out["table2_first_mode"][0] == 1 and out["table2_first_mode_share"][0] == 1.0
+
+
+def test_timing_profile_and_skill_by_hand():
+    """Onsets are the seconds a channel comes on; the profile at lag l is the mean of the series
+    l seconds after them; a model with the demonstrations' own profile has skill 1, the coin
+    flip's flat profile 0, and one that acts at the wrong lag less than 0."""
+    T = 12
+    obs = np.zeros((1, T, 4), np.float32)
+    obs[0, [2, 3, 7], 0] = 1  # child right at 2-3 (one onset, at 2) and at 7
+    mask = np.ones((1, T), bool)
+    onsets = evaluate.event_onsets(obs, mask)
+    assert list(np.flatnonzero(onsets[0, :, 0])) == [2, 7]
+    acts = np.zeros((1, T))
+    acts[0, [4, 9]] = 1  # she acts 2 s after each onset
+    prof, counts = evaluate.lag_profile(acts, onsets, mask, max_lag=3)
+    np.testing.assert_allclose(prof[0], [0.0, 1.0, 0.0])
+    assert list(counts[0]) == [2, 2, 2] and np.isnan(prof[1]).all()  # channel 1 never on
+    rate = acts.mean()
+    assert evaluate.timing_skill(prof, prof, counts, rate) == pytest.approx(1.0)
+    assert evaluate.timing_skill(np.full_like(prof, rate), prof, counts, rate) == pytest.approx(0)
+    late = np.roll(prof, 1, axis=1)
+    assert evaluate.timing_skill(late, prof, counts, rate) < 0
+
+
+def test_rhythm_verdict_follows_its_numbers(staged):
+    run, section, _ = staged
+    rhythm = json.loads((run.path / "rhythm.json").read_text())
+    skill = rhythm["timing"]["skill"]
+    assert skill["coin_flip"] == pytest.approx(0.0)
+    for name, v in rhythm["verdict"].items():
+        assert v["timing"] == (skill[name] > 0)
+        assert v["spectrum_demeaned"] == (rhythm[f"{name}_demeaned"]
+                                          > rhythm["coin_flip_demeaned"])
+        assert v["spectrum"] == (rhythm[name] > rhythm["coin_flip"])
+    assert "On the timing after the child's events:" in section
+    # the direct model, fitted to her own actions, acts at her moments after the child's events
+    assert rhythm["verdict"]["direct"]["timing"], skill

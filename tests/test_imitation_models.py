@@ -274,3 +274,67 @@ def test_policy_iteration_is_optimal_by_enumeration(seed):
     np.testing.assert_allclose(np.asarray(vi_v), best, atol=1e-3)
     np.testing.assert_allclose(
         np.asarray(planning.policy_evaluation(P, R, vi_policy, gamma)), best, atol=1e-4)
+
+
+def test_soft_policy_likelihood_by_hand():
+    """planning_cv.soft_loglik against a loop over seconds: P(a) = (1 - eps) sum_s b(s)
+    [pi(s) = a] + eps q(a), q the weighted teacher frequencies (add-one), eps the grid's best on
+    the weighted sessions; eps = 1 is the marginal, so no policy scores below it in training."""
+    from mjxcoach.imitation import planning_cv
+
+    rng = np.random.default_rng(0)
+    N, T, K, A = 3, 7, 3, 5
+    beliefs = rng.dirichlet(np.ones(K), (N, T)).astype(np.float32)
+    policies = np.array([[4, 3, 4], [0, 1, 2], [4, 4, 4]], np.int32)
+    teacher = rng.integers(0, A, (N, T)).astype(np.int32)
+    mask = np.ones((N, T), bool)
+    mask[2, 5:] = False
+    weight = np.array([1.0, 1.0, 0.0], np.float32)
+    ll, eps, marg = planning_cv.soft_loglik(jnp.asarray(beliefs), jnp.asarray(policies),
+                                            jnp.asarray(teacher), jnp.asarray(mask),
+                                            jnp.asarray(weight))
+    counts = np.bincount(teacher[:2][mask[:2]], minlength=A)
+    q = (counts + 1) / (counts.sum() + A)
+    for g, pol in enumerate(policies):
+        def per_session(e, pol=pol):
+            return np.array([sum(np.log((1 - e) * sum(beliefs[n, t, s] for s in range(K)
+                                                       if pol[s] == teacher[n, t])
+                                        + e * q[teacher[n, t]])
+                                 for t in range(T) if mask[n, t]) for n in range(N)])
+        train = [per_session(e)[:2].sum() for e in planning_cv.EPSILONS]
+        best = planning_cv.EPSILONS[int(np.argmax(train))]
+        assert float(eps[g]) == pytest.approx(best)
+        np.testing.assert_allclose(np.asarray(ll[g]), per_session(best), rtol=1e-5)
+        assert max(train) >= per_session(1.0)[:2].sum() - 1e-9
+    np.testing.assert_allclose(np.asarray(marg), [sum(np.log(q[teacher[n, t]]) for t in range(T)
+                                                       if mask[n, t]) for n in range(N)],
+                               rtol=1e-5)
+
+
+@pytest.mark.slow  # two nested cross-validations (one compile)
+def test_nested_cv_never_sees_the_held_out_child():
+    """Child 0's held-out policy, setting and probabilities come from fits and choices that
+    weight it zero: changing its teacher actions changes none of them, while the deployable
+    choice's scores (which do score child 0) move."""
+    from mjxcoach.config import get_config
+    from mjxcoach.imitation import evaluate, planning_cv, triad
+
+    c = get_config("quick", {
+        "imitation.cohort.num_children": 3, "imitation.cohort.session_seconds": (60, 60),
+        "imitation.evaluate.rhythm_window_s": 60, "imitation.indirect.num_states": 2,
+        "imitation.indirect.em_iters": 3, "imitation.indirect.restarts": 2,
+        "imitation.indirect.cv_priors": (0.0, 10.0), "imitation.indirect.cv_costs": (0.0, 0.05),
+        "imitation.indirect.cv_gammas": (0.9,)}).imitation
+    sessions, _ = triad.simulate_cohort(c, jax.random.key(2))
+    spec = evaluate.IndirectSpec.from_config(c.indirect)
+    a = planning_cv.nested_cv(jax.random.key(0), sessions, spec, c.indirect, 0)
+    teacher = np.asarray(sessions.teacher_action).copy()
+    teacher[0] = np.where(teacher[0] == 4, 3, 4)  # child 0 (session 0): every second flipped
+    b = planning_cv.nested_cv(jax.random.key(0), sessions._replace(teacher_action=teacher), spec,
+                              c.indirect, 0)
+    assert len(a.settings) == 2 * 2 + 1 and a.settings[-1] == (0.0, 0.0, 0.9)
+    assert a.settings[0] == (10.0, 0.05, 0.9)  # the most cautious first
+    assert a.fold_chosen[0] == b.fold_chosen[0]
+    np.testing.assert_array_equal(a.fold_policies[0], b.fold_policies[0])
+    np.testing.assert_allclose(a.probs[0], b.probs[0], atol=1e-6)
+    assert not np.allclose(a.loco_score, b.loco_score)

@@ -31,7 +31,9 @@ TINY = {"imitation.cohort.num_children": 3, "imitation.cohort.session_seconds": 
         "imitation.direct.max_iter": 20, "imitation.indirect.num_states": 2,
         "imitation.indirect.em_iters": 3, "imitation.indirect.restarts": 2,
         "imitation.evaluate.selection_newton_iters": 3, "imitation.evaluate.batch_size": 0,
-        "imitation.sweep.num_cohorts": 8, "imitation.sweep.cohort_batch": 2}
+        "imitation.sweep.num_cohorts": 8, "imitation.sweep.cohort_batch": 2,
+        # the sweep plans with the configured settings; so does the evaluation when fixed
+        "imitation.indirect.planning": "fixed"}
 NUM = 8  # cohorts: 2 per device
 FIELDS = ("table1_direct", "table1_indirect", "table1_truth", "table2_first", "table2_second")
 

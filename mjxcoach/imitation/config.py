@@ -79,6 +79,14 @@ def default_config() -> ml_collections.ConfigDict:
     # reward units charged for every second of acting: the robot acts where that buys more
     # teacher-idle time than the estimates' noise (0 = the paper's MDP, no cost)
     c.indirect.action_cost = 0.05
+    # the deployable policy's planning settings: cv (transition prior x action cost x discount
+    # from the cv_* grids, chosen by nested leave-one-child-out on the likelihood of the
+    # teacher's held-out actions: mjxcoach.imitation.planning_cv) or fixed (transition_prior,
+    # action_cost, gamma as set); the paper's plain MDP (prior 0, cost 0) is reported beside it
+    c.indirect.planning = "cv"
+    c.indirect.cv_priors = (0.0, 1.0, 10.0, 100.0)  # transition priors the cross-validation tries
+    c.indirect.cv_costs = (0.0, 0.02, 0.05, 0.1)  # action costs it tries
+    c.indirect.cv_gammas = (0.5, 0.9)  # discounts it tries
 
     c.evaluate = ml_collections.ConfigDict()
     # the label the direct model is fitted to and Table I / II, Fig. 5 and the rhythm score:
@@ -97,6 +105,9 @@ def default_config() -> ml_collections.ConfigDict:
     # fits run lax.map over folds/ridges/groups in vmapped batches of this size; 0 = one vmap
     # over everything (the GPU choice)
     c.evaluate.batch_size = 4
+    # fresh simulated cohorts (the seed's own stream) on which the direct LOCO and the indirect
+    # nested cross-validation run again, for their spread (simulated data only; 0 = none)
+    c.evaluate.fresh_cohorts = 5
 
     c.loop = ml_collections.ConfigDict()
     c.loop.iterations = 3  # record -> retrain -> redeploy cycles
@@ -115,7 +126,8 @@ def default_config() -> ml_collections.ConfigDict:
 
 
 # tuple fields of any length (every other tuple keeps its default length: mjxcoach.config)
-VARIABLE_LENGTH = ("direct.ridges", "loop.models")
+VARIABLE_LENGTH = ("direct.ridges", "loop.models", "indirect.cv_priors", "indirect.cv_costs",
+                   "indirect.cv_gammas")
 
 PRESETS: dict[str, dict] = {
     "quick": {},
@@ -174,6 +186,13 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_choice(c, p, "indirect.pairing", ("same_second", "before"))
     require_range(c, p, "indirect.transition_prior", 0.0, None)
     require_range(c, p, "indirect.action_cost", 0.0, None)
+    require_choice(c, p, "indirect.planning", ("cv", "fixed"))
+    for name, hi in (("cv_priors", None), ("cv_costs", None), ("cv_gammas", 0.999)):
+        v = c.indirect[name]
+        require(_numbers(v) and len(v) > 0 and all(x >= 0 and (hi is None or x <= hi) for x in v),
+                f"{p}.indirect.{name}", v, "must be a non-empty tuple of numbers >= 0"
+                + ("" if hi is None else f" and <= {hi}"))
+    require_range(c, p, "evaluate.fresh_cohorts", 0, None)
     require_choice(c, p, "direct.kernel", ("box", "any"))
     require_choice(c, p, "evaluate.target", ("teacher", "merged"))
     require_choice(c, p, "evaluate.smooth_width", ("sigma", "fwhm"))

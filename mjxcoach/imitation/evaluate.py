@@ -33,7 +33,12 @@ the merged action (the robot's actions move the triad too) and its reward reads 
   closed form). The lead measure drops each window's mean first (``*_demeaned``): the paper's
   spectra keep the 0-frequency term, which alone makes any two sparse series similar (a coin
   flip scores above the paper's baseline on it), so that measure is reported second, beside the
-  paper's three numbers.
+  paper's three numbers. A spectrum averaged over windows has no phase: it cannot tell whether
+  an action comes at the right moment. **Timing** (:func:`timing`) can: for each child channel,
+  the target's action rate 1..10 s after the channel comes on (a lag profile) against each
+  model's held-out P(action) there, scored as ``1 - SSE(model) / SSE(coin flip)`` (the coin
+  flip's profile is flat at her rate). The verdict (:func:`rhythm_verdict`) says, per model and
+  measure, whether it beats the coin flip.
 
 The model fits are jitted once per shape and run over folds, ridges and candidate groups with
 ``lax.map`` in batches of ``batch_size`` (vmapped inside a batch; 0 = all at once, the GPU choice).
@@ -49,8 +54,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from mjxcoach.imitation import features as features_lib
-from mjxcoach.imitation import iohmm, logistic, planning
-from mjxcoach.imitation.data import ACTIONS, FEEDBACK, HINT, NONE, NUM_ACTIONS, REPEAT, Sessions
+from mjxcoach.imitation import iohmm, logistic, planning, planning_cv
+from mjxcoach.imitation.data import (
+    ACTIONS,
+    FEEDBACK,
+    HINT,
+    NONE,
+    NUM_ACTIONS,
+    OBSERVATIONS,
+    REPEAT,
+    Sessions,
+)
 
 TARGETS = ("teacher", "merged")
 SMOOTH_WIDTHS = ("sigma", "fwhm")
@@ -58,9 +72,10 @@ SMOOTH_WIDTHS = ("sigma", "fwhm")
 
 class Evaluation(NamedTuple):
     direct_probs: np.ndarray  # [N, T, 5] LOCO
-    indirect_probs: np.ndarray  # [N, T, 5] LOCO
+    indirect_probs: np.ndarray  # [N, T, 5] held out: the deployable procedure (nested CV)
+    plain_probs: np.ndarray  # [N, T, 5] LOCO: the paper's plain MDP on the same HMMs
     target: str  # what Table I / II score against (TARGETS); the other is in *_other
-    table1: dict  # action -> {"direct": r, "indirect": r}; plus "Average"
+    table1: dict  # action -> {"direct": r, "indirect": r, "plain_mdp": r}; plus "Average"
     table1_other: dict  # the same against the other target
     ridge_sweep: dict  # ridge -> [5] direct correlations
     table2: dict  # action -> (first group, second group) indices into features.GROUP_LABELS
@@ -68,11 +83,12 @@ class Evaluation(NamedTuple):
     selection_scores: np.ndarray  # [5, 2, 8] LOCO correlation of each candidate group per round
     rhythm: dict
     relationships: dict  # Fig. 5 curves
-    indirect_policies: np.ndarray  # [C, K] the policy fitted for each fold
+    indirect_policies: np.ndarray  # [C, K] the procedure's policy for each fold
     indirect_rewards: np.ndarray  # [C, K]
     direct_model: logistic.LogisticParams  # fitted on every session (the deployable model)
     indirect_model: tuple  # (HMMParams, policy [K]) fitted on every session
     indirect_diagnostics: dict  # what the deployable indirect model is (indirect_diagnostics)
+    indirect_cv: planning_cv.IndirectCV  # the nested cross-validation of its planning
 
 
 def smoothing_sigma(width: float, kind: str = "sigma") -> float:
@@ -366,7 +382,84 @@ def rhythm(sessions: Sessions, model_probs: dict, window: int, samples: int, see
     out["window_s"] = window
     out["action_rate"] = rate
     out["num_windows"] = int(sum(int(m.sum()) // window for m in mask))
+    out["timing"] = timing(sessions, model_probs, target)
+    out["verdict"] = rhythm_verdict(out, tuple(model_probs))
     return out, spectra
+
+
+TIMING_LAGS = 10  # seconds after each child event the timing profile looks at
+
+
+def event_onsets(observations, mask):
+    """[N, T, 4] child channels -> [N, T, 4] bool: the second a channel comes on (it was off,
+    or the session starts, the second before)."""
+    on = (np.asarray(observations) > 0) & np.asarray(mask)[..., None]
+    before = np.concatenate([np.zeros_like(on[:, :1]), on[:, :-1]], 1)
+    return on & ~before
+
+
+def lag_profile(series, onsets, mask, max_lag: int = TIMING_LAGS):
+    """Mean of ``series`` [N, T] (0/1 actions or P(action)) ``lag`` seconds after each onset
+    of each child channel (``onsets`` [N, T, E]), lag 1..max_lag, over the real seconds ->
+    (profile [E, L], counts [E, L]); NaN where no onset is followed by a real second."""
+    series, mask = np.asarray(series, np.float64), np.asarray(mask)
+    E = onsets.shape[-1]
+    prof, counts = np.full((E, max_lag), np.nan), np.zeros((E, max_lag), np.int64)
+    for e in range(E):
+        for lag in range(1, max_lag + 1):
+            src = onsets[:, :-lag, e] & mask[:, lag:]
+            counts[e, lag - 1] = src.sum()
+            if counts[e, lag - 1]:
+                prof[e, lag - 1] = series[:, lag:][src].mean()
+    return prof, counts
+
+
+def timing_skill(profile, demo, counts, rate: float) -> float:
+    """1 - SSE(profile) / SSE(coin flip): the count-weighted squared error of a lag profile
+    against the demonstrations', relative to a coin flip's (the flat profile at ``rate``). > 0:
+    closer to her timing after the child's events than acting at her rate with no timing."""
+    ok = np.isfinite(profile) & np.isfinite(demo) & (counts > 0)
+    if not ok.any():
+        return float("nan")
+    w = counts[ok]
+    sse = np.sum(w * (profile[ok] - demo[ok]) ** 2)
+    coin = np.sum(w * (rate - demo[ok]) ** 2)
+    return float(1.0 - sse / coin) if coin > 0 else float("nan")
+
+
+def timing(sessions: Sessions, model_probs: dict, target: str = "teacher",
+           max_lag: int = TIMING_LAGS) -> dict:
+    """The timing-aware comparison: per child channel, the rate at which the target acts 1..max_lag
+    s after the channel comes on, against each model's P(action) there (its held-out
+    probabilities), the fixed-frequency robot's actions and a coin flip at the target's rate,
+    each scored by :func:`timing_skill`."""
+    mask = np.asarray(sessions.mask)
+    demo = (np.asarray(target_action(sessions, target)) != NONE) & mask
+    rate = float(demo[mask].mean()) if mask.any() else float("nan")
+    onsets = event_onsets(sessions.observations, mask)
+    d, counts = lag_profile(demo, onsets, mask, max_lag)
+    series = {"baseline": (np.asarray(sessions.robot_action) != NONE) & mask,
+              **{name: 1.0 - np.asarray(p)[..., NONE] for name, p in model_probs.items()}}
+    profiles = {name: lag_profile(x, onsets, mask, max_lag)[0] for name, x in series.items()}
+    profiles["coin_flip"] = np.full_like(d, rate)
+    return dict(lags=list(range(1, max_lag + 1)), events=list(OBSERVATIONS), rate=rate,
+                demonstrations=d.tolist(), counts=counts.tolist(),
+                profiles={k: v.tolist() for k, v in profiles.items()},
+                skill={k: timing_skill(v, d, counts, rate) for k, v in profiles.items()})
+
+
+def rhythm_verdict(rh: dict, names) -> dict:
+    """Per model (``names``, plus the fixed-frequency baseline): does it beat the coin flip on
+    the demeaned spectrum, on the paper's spectrum (higher cosine), on the timing after child
+    events (skill > 0)? None where a measure is undefined."""
+    def beats(a, b):
+        return None if a is None or b is None or not (np.isfinite(a) and np.isfinite(b)) \
+            else bool(a > b)
+
+    return {n: {"spectrum_demeaned": beats(rh.get(f"{n}_demeaned"), rh.get("coin_flip_demeaned")),
+                "spectrum": beats(rh.get(n), rh.get("coin_flip")),
+                "timing": beats(rh["timing"]["skill"].get(n), 0.0)}
+            for n in (*names, "baseline")}
 
 
 def seconds_since(x, mask, cap: int = 30):
@@ -432,13 +525,16 @@ def relationships(probs, sessions: Sessions, channels: dict | None = None, cap: 
     return out
 
 
-def indirect_diagnostics(imitation, sessions: Sessions, hmm: iohmm.HMMParams, policy) -> dict:
+def indirect_diagnostics(imitation, sessions: Sessions, hmm: iohmm.HMMParams, policy,
+                         chosen=None, plain_policy=None) -> dict:
     """What the deployable indirect model (fitted on every session) is made of, and how its
     policy moves with the planning choices: per hidden state its share of the Viterbi seconds,
     emission, reward, policy action and the seconds of each action seen in it; the share of
     seconds it acts in (belief-weighted, as deployed) beside the demonstrations' action rate; and
     policy + acting share re-planned on the same HMM for each transition prior, discount, reward
-    reading and pairing (:func:`sensitivity_grid`)."""
+    reading and pairing (:func:`sensitivity_grid`). ``chosen``: the (transition prior, action
+    cost, discount) the policy was planned with (default the configured ones), the grid's extra
+    point; ``plain_policy``: the paper's plain MDP on the same HMM, reported beside it."""
     ind = imitation.indirect
     kind, K = ind.emission, int(ind.num_states)
     s = Sessions(*map(jnp.asarray, sessions))
@@ -451,14 +547,22 @@ def indirect_diagnostics(imitation, sessions: Sessions, hmm: iohmm.HMMParams, po
     demo = float((np.asarray(target_action(sessions, imitation.evaluate.target)) != NONE)[mask]
                  .mean())
     belief = belief_share(hmm, s, kind)  # the policy does not move the belief: once
+    if chosen is None:
+        chosen = (float(ind.transition_prior), float(ind.action_cost), float(ind.gamma))
+    plain = {} if plain_policy is None else dict(
+        plain_policy=np.asarray(plain_policy).tolist(),
+        plain_acting_share=acting_share(belief, plain_policy),
+        plain_verdict=planning_cv.policy_verdict(plain_policy))
     return dict(
+        setting=dict(zip(("transition_prior", "action_cost", "gamma"), map(float, chosen))),
+        verdict=planning_cv.policy_verdict(policy), **plain,
         occupancy=occupancy.tolist(), emission=np.asarray(hmm.emission).tolist(),
         reward=np.asarray(reward).tolist(), policy=np.asarray(policy).tolist(),
         action_seconds=np.asarray(counts.sum(-1)).T.tolist(),  # [K, A]
         acting_share=acting_share(belief, policy),
         demonstrations_rate=demo,
         merged_rate=float((np.asarray(sessions.action) != NONE)[mask].mean()),
-        grid=sensitivity_grid(imitation, s, hmm, path, counts, belief))
+        grid=sensitivity_grid(imitation, s, hmm, path, counts, belief, chosen))
 
 
 # the planning choices the sensitivity grid re-plans with (the HMM stays as fitted)
@@ -467,14 +571,17 @@ GRID_GAMMAS = (0.0, 0.5, 0.9)
 GRID_COSTS = (0.0, 0.05)
 
 
-def sensitivity_grid(imitation, s: Sessions, hmm, path, counts, belief) -> list[dict]:
+def sensitivity_grid(imitation, s: Sessions, hmm, path, counts, belief,
+                     chosen=None) -> list[dict]:
     """Policy and acting share of the deployable HMM re-planned under every transition prior of
     :data:`GRID_PRIORS`, discount of :data:`GRID_GAMMAS` and action cost of :data:`GRID_COSTS`
-    (each plus the configured one), reward reading and pairing; ``belief``: its
-    :func:`belief_share` on ``s``."""
+    (each plus the one planned with, ``chosen`` = (prior, cost, discount), default the
+    configured ones), reward reading and pairing; ``belief``: its :func:`belief_share` on
+    ``s``."""
     ind = imitation.indirect
     K = int(ind.num_states)
-    grid = lambda values, key: sorted(set(values) | {float(getattr(ind, key))})
+    chosen = dict(zip(("transition_prior", "action_cost", "gamma"), chosen)) if chosen else {}
+    grid = lambda values, key: sorted(set(values) | {float(chosen.get(key, getattr(ind, key)))})
     rows = []
     for reward in planning.REWARDS:
         for pairing in planning.PAIRINGS:
@@ -545,17 +652,15 @@ def evaluate(imitation, sessions: Sessions, key) -> Evaluation:
     direct = direct_all[i_ridge]
     direct_model = jax.tree.map(lambda a: np.asarray(a[i_ridge]), direct_full)
     k_ind, _ = jax.random.split(key)
-    indirect, policies, rewards, (hmm_full, policy_full) = _indirect_loco_fn(
-        C, IndirectSpec.from_config(ind), bs)(
-        k_ind, s.observations, s.action, s.teacher_action, s.mask, s.child,
-        planning.Planning.from_config(ind))
-    indirect = np.asarray(indirect)
+    cv = planning_cv.nested_cv(k_ind, s, IndirectSpec.from_config(ind), ind, bs)
+    indirect, plain = cv.probs, cv.plain_probs
+    hmm_full, policy_full = cv.hmm, cv.policy
     select = _selection_fn(C, S, int(ev.selection_newton_iters), bs, sigma)
     selections = {t: select(feats, jnp.asarray(target_action(s, t)), s.mask, s.child,
                             jnp.float32(ev.selection_ridge)) for t in (target, other)}
     first, _, scores = selections[target]
 
-    models = {"direct": direct, "indirect": indirect}
+    models = {"direct": direct, "indirect": indirect, "plain_mdp": plain}
     sweep = {r: table1_correlations(direct_all[i], sessions, sigma, target).tolist()
              for i, r in enumerate(ridges)}
     table2 = {t: {a: (int(f[i]), int(sc[i])) for i, a in enumerate(ACTIONS)}
@@ -564,10 +669,11 @@ def evaluate(imitation, sessions: Sessions, key) -> Evaluation:
                          target=target)
     rh["spectra"] = {k: v.tolist() for k, v in spectra.items()}
     hmm_full = jax.tree.map(np.asarray, hmm_full)
-    return Evaluation(direct, indirect, target, table1(models, sessions, sigma, target),
+    return Evaluation(direct, indirect, plain, target, table1(models, sessions, sigma, target),
                       table1(models, sessions, sigma, other), sweep, table2[target],
                       table2[other], np.asarray(scores), rh,
                       relationships(direct, sessions, salient_channels(first), target=target),
-                      np.asarray(policies), np.asarray(rewards),
+                      cv.fold_policies, cv.fold_rewards,
                       direct_model, (hmm_full, np.asarray(policy_full)),
-                      indirect_diagnostics(imitation, sessions, hmm_full, np.asarray(policy_full)))
+                      indirect_diagnostics(imitation, sessions, hmm_full, np.asarray(policy_full),
+                                           cv.settings[cv.chosen], cv.plain_policy), cv)

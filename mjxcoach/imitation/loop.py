@@ -130,10 +130,14 @@ def iteration_metrics(sessions: Sessions, desired, window: int) -> dict:
     )
 
 
-def close_the_loop(imitation, key, model: str, baseline=None, progress=None) -> list[dict]:
+def close_the_loop(imitation, key, model: str, baseline=None, progress=None,
+                   plan: planning.Planning | None = None) -> list[dict]:
     """Run ``loop.iterations`` record-retrain-redeploy rounds for ``model`` (direct|indirect).
     ``baseline``: the iteration-0 (Sessions, Truth) recorded with the fixed-frequency robot
-    (simulated if None). Returns one metrics dict per iteration, the baseline first."""
+    (simulated if None). ``plan``: the indirect model's planning settings (default the
+    configured ``transition_prior``, ``action_cost``, ``gamma``; the stage passes the ones its
+    cross-validation chose on the baseline). Returns one metrics dict per iteration, the
+    baseline first."""
     d, ind, lp = imitation.direct, imitation.indirect, imitation.loop
     S = int(d.num_scales)
     iters = int(lp.iterations)
@@ -169,7 +173,8 @@ def close_the_loop(imitation, key, model: str, baseline=None, progress=None) -> 
             params = _fit_indirect_fn(evaluate_lib.IndirectSpec.from_config(ind))(
                 k_fit, jnp.asarray(full.observations), jnp.asarray(full.action),
                 jnp.asarray(full.teacher_action), jnp.asarray(full.mask),
-                jnp.asarray(filled, jnp.float32), planning.Planning.from_config(ind))
+                jnp.asarray(filled, jnp.float32),
+                planning.Planning.from_config(ind) if plan is None else plan)
         new, new_truth = sim(k_sim, params)
         new = Sessions(*map(np.asarray, new))
         store.append(new)

@@ -9,14 +9,13 @@ them with newlines) or, for a table, a frame. Nothing here computes a result or 
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pandas as pd
 
 from mjxcoach.imitation import data as data_lib
 from mjxcoach.imitation import evaluate as evaluate_lib
 from mjxcoach.imitation import features as features_lib
+from mjxcoach.imitation import planning_cv
 
 # what each Table I target is, as the report names it
 TARGETS = {"teacher": "the teacher's own actions (the paper's target: \"the actual actions of "
@@ -86,8 +85,10 @@ def teacher_lines(c) -> list[str]:
 
 def table1_markdown(t1: pd.DataFrame, target: str, other: str) -> pd.DataFrame:
     """table1.csv's frame with the report's column names and action labels."""
-    names = {"direct": "direct", "indirect": "indirect", "truth": "ground-truth policy",
+    names = {"direct": "direct", "indirect": "indirect (deployable)",
+             "plain_mdp": "indirect (paper's plain MDP)", "truth": "ground-truth policy",
              f"direct_{other}": f"direct ({other})", f"indirect_{other}": f"indirect ({other})",
+             f"plain_mdp_{other}": f"plain MDP ({other})",
              f"truth_{other}": f"ground truth ({other})", "paper_direct": "paper direct",
              "paper_indirect": "paper indirect"}
     md = t1.rename(columns=names)
@@ -115,7 +116,10 @@ def table1_lines(t1: pd.DataFrame, c, target: str, sigma: float, truth: bool) ->
             "same smoothed actions: what knowing the teacher's rules scores (not a bound: the "
             "smoothing can favour a blurrier prediction than the rules' second-exact one). "
             if truth else "")
-         + "The paper's columns are its Table I (8 children, one teacher)."),
+         + "Indirect (deployable): each child's probabilities come from the policy whose "
+         "planning settings were chosen without that child (nested cross-validation, below); "
+         "the plain MDP is the paper's (no transition prior, no action cost) on the same HMMs. "
+         "The paper's columns are its Table I (8 children, one teacher)."),
         ""]
 
 
@@ -137,32 +141,78 @@ def table2_lines(t2: pd.DataFrame, target: str, selection_scores) -> list[str]:
         ""]
 
 
+RHYTHM_NAMES = {"direct": "direct", "indirect": "indirect (deployable)",
+                "plain_mdp": "plain MDP", "baseline": "fixed-frequency robot"}
+RHYTHM_MEASURES = {"spectrum_demeaned": "the spectrum without each window's mean",
+                   "spectrum": "the paper's spectrum (0-frequency term kept)",
+                   "timing": "the timing after the child's events"}
+
+
+def rhythm_verdict_lines(verdict: dict) -> list[str]:
+    """In words, which models beat the coin flip on which rhythm measure (``verdict``: the
+    rhythm's ``verdict`` dict)."""
+    out = []
+    for key, measure in RHYTHM_MEASURES.items():
+        won = [RHYTHM_NAMES.get(n, n) for n, v in verdict.items() if v[key]]
+        out.append(f"On {measure}: " + (", ".join(won) if won else "no model")
+                   + (" beat" if len(won) > 1 else " beats") + " the coin flip.")
+    timing_only = [RHYTHM_NAMES.get(n, n) for n, v in verdict.items() if v["timing"]]
+    out.append("A rhythm claim (the learned policy acts with the teacher's rhythm) holds on a "
+               "measure only for a model that beats the coin flip on it: the coin flip has her "
+               "action rate and no rhythm at all. "
+               + ("Where the coin flip scores at or above a model on a spectrum, that spectrum "
+                  "cannot support the claim for it. " if any(
+                      not v["spectrum"] for v in verdict.values()) else "")
+               + (f"Timing after the child's events: {', '.join(timing_only)} "
+                  + ("act" if len(timing_only) > 1 else "acts")
+                  + " at her moments better than chance." if timing_only else
+                  "No model acts at her moments after the child's events better than chance."))
+    return out
+
+
 def rhythm_lines(rhythm: dict, c) -> list[str]:
-    """The rhythm table (``rhythm``: rhythm.json's dict) and how to read it."""
+    """The rhythm table (``rhythm``: rhythm.json's dict), the timing comparison and the
+    verdict."""
     cell = lambda k: _fmt(rhythm.get(k), 4)
+    skill = rhythm["timing"]["skill"]
+    tcell = lambda k: _fmt(skill.get(k), 4)
     table = pd.DataFrame([
-        {"measure": "without each window's mean", "direct": cell("direct_demeaned"),
-         "indirect": cell("indirect_demeaned"), "fixed-frequency baseline":
+        {"measure": "spectrum without each window's mean", "direct": cell("direct_demeaned"),
+         "indirect (deployable)": cell("indirect_demeaned"),
+         "plain MDP": cell("plain_mdp_demeaned"), "fixed-frequency baseline":
              cell("baseline_demeaned"), "coin flip": cell("coin_flip_demeaned"),
          "paper (direct / indirect / baseline)": "not reported"},
-        {"measure": "as in the paper (0-frequency term kept)", "direct": cell("direct"),
-         "indirect": cell("indirect"), "fixed-frequency baseline": cell("baseline"),
-         "coin flip": cell("coin_flip"), "paper (direct / indirect / baseline)": " / ".join(
-             f"{v:.4f}" for v in evaluate_lib.PAPER_RHYTHM.values())}])
+        {"measure": "spectrum as in the paper (0-frequency term kept)", "direct": cell("direct"),
+         "indirect (deployable)": cell("indirect"), "plain MDP": cell("plain_mdp"),
+         "fixed-frequency baseline": cell("baseline"), "coin flip": cell("coin_flip"),
+         "paper (direct / indirect / baseline)": " / ".join(
+             f"{v:.4f}" for v in evaluate_lib.PAPER_RHYTHM.values())},
+        {"measure": "timing after child events (skill vs coin flip)", "direct": tcell("direct"),
+         "indirect (deployable)": tcell("indirect"), "plain MDP": tcell("plain_mdp"),
+         "fixed-frequency baseline": tcell("baseline"), "coin flip": tcell("coin_flip"),
+         "paper (direct / indirect / baseline)": "not reported"}])
+    lags = rhythm["timing"]["lags"]
     return [
-        "## Rhythm (cosine of action/no-action power spectra, 2-minute windows)", "",
+        "## Rhythm (cosine of action/no-action power spectra, 2-minute windows; timing)", "",
         _md_table(table), "",
         "Demonstrations: the target's action / no-action series (action rate "
         f"{_fmt(rhythm.get('action_rate'), 3)}). The coin flip acts in each second "
         "independently at that rate (its expected spectrum, in closed form): a model with no "
-        "rhythm. The first row leads: with the 0-frequency term kept, a spectrum is mostly its "
-        "mean, so any two sparse series look alike (the coin flip's score there). "
+        "rhythm. The first row leads the spectra: with the 0-frequency term kept, a spectrum is "
+        "mostly its mean, so any two sparse series look alike (the coin flip's score there). "
         f"{rhythm['num_windows']} windows. "
         + ("" if rhythm["num_windows"] else
            f"No session lasts `imitation.evaluate.rhythm_window_s` = "
-           f"{c.evaluate.rhythm_window_s} s, so the rhythm is not computed (n/a). ")
-        + "[rhythm.json](rhythm.json)", "",
-        "![spectra](figures/spectra.png)", ""]
+           f"{c.evaluate.rhythm_window_s} s, so the spectra are not computed (n/a). ")
+        + "A spectrum has no phase: it cannot tell an action at the right moment from one at "
+        "a random moment with the same spacing. The timing row can: per child channel, the "
+        f"target's action rate {lags[0]}-{lags[-1]} s after the channel comes on, against each "
+        "model's held-out P(action) there; skill = 1 - (squared error of the model's profile) / "
+        "(that of the coin flip's flat profile), weighted by the number of events; > 0 beats "
+        "the coin flip (0 by definition). [rhythm.json](rhythm.json)", "",
+        *rhythm_verdict_lines(rhythm["verdict"]), "",
+        "![spectra](figures/spectra.png)", "",
+        "![timing](figures/timing.png)", ""]
 
 
 def relationship_lines(relationships: dict) -> list[str]:
@@ -176,9 +226,20 @@ def relationship_lines(relationships: dict) -> list[str]:
         "![fig4](figures/fig4_kernels.png)", ""]
 
 
+def _setting(prior, cost, gamma) -> str:
+    return f"prior {prior:g}, cost {cost:g}, discount {gamma:g}"
+
+
+def _ratio(share: float, rate: float) -> str:
+    return f"{share / rate:.2f}" if rate else "n/a"
+
+
 def indirect_lines(diag: dict, c, ev) -> list[str]:
-    """The deployable indirect model per hidden state, its acting share and its sensitivity."""
+    """The deployable indirect model per hidden state, how its planning settings were chosen
+    (nested cross-validation), the paper's plain MDP beside it, the spread over the held-out
+    folds and the policy's sensitivity to the planning choices."""
     ind = c.indirect
+    cv = ev.indirect_cv
     names = data_lib.OBSERVATIONS
     em = np.asarray(diag["emission"])
     states = pd.DataFrame([{
@@ -186,45 +247,122 @@ def indirect_lines(diag: dict, c, ev) -> list[str]:
         "emits": (", ".join(f"{names[j]} {em[k, j]:.2f}" for j in np.argsort(-em[k])[:2])
                   if em.ndim == 2 and em.shape[1] == len(names) else "categorical"),
         "reward R(s)": diag["reward"][k], "policy": data_lib.ACTIONS[diag["policy"][k]],
+        "plain MDP": data_lib.ACTIONS[diag["plain_policy"][k]],
         "seconds of each action (repeat/ask/hint/feedback/none)": " / ".join(
             f"{x:.0f}" for x in diag["action_seconds"][k])} for k in range(len(diag["policy"]))])
+    st = diag["setting"]
+    prior, cost, gamma = st["transition_prior"], st["action_cost"], st["gamma"]
     grid = pd.DataFrame(diag["grid"])
     mine = grid[(grid.reward == ind.reward) & (grid.pairing == ind.pairing)
-                & (grid.action_cost == float(ind.action_cost))]
+                & (grid.action_cost == cost)]
     cells = mine.assign(cell=[f"{a:.2f} ({''.join(x[0] for x in p)})"
                               for a, p in zip(mine.acting_share, mine.policy)])
     pivot = cells.pivot(index="prior", columns="gamma", values="cell").reset_index()
     pivot["prior"] = [f"{x:g}" for x in pivot.prior]
     pivot.columns = ["transition prior"] + [f"gamma {g:g}" for g in pivot.columns[1:]]
-    at = grid[(grid.prior == float(ind.transition_prior)) & (grid.gamma == float(ind.gamma))]
+    at = grid[(grid.prior == prior) & (grid.gamma == gamma)]
     readings = ", ".join(f"{r.reward}/{r.pairing}/cost {r.action_cost:g}: {r.acting_share:.2f} "
                          f"({''.join(x[0] for x in r.policy)})" for r in at.itertuples())
-    share, demo = diag["acting_share"], diag["demonstrations_rate"]
+    share, demo, plain = diag["acting_share"], diag["demonstrations_rate"], \
+        diag["plain_acting_share"]
+    folds = pd.DataFrame(cv.folds)
+    rates = folds.teacher_rate.to_numpy()
+    ratios = folds.acting_share.to_numpy() / np.where(rates > 0, rates, np.nan)
+    plain_ratios = folds.plain_acting_share.to_numpy() / np.where(rates > 0, rates, np.nan)
+    verdicts = [planning_cv.policy_verdict(p) for p in ev.indirect_policies]
+    plain_verdicts = [planning_cv.policy_verdict(p) for p in cv.fold_plain_policies]
+    fold_table = pd.DataFrame([{
+        "child": f["child"], "setting chosen without it": _setting(*f["setting"]),
+        "eps": f["eps"], "log-lik/s": f["loglik"], "plain MDP": f["plain_loglik"],
+        "marginal": f["marginal_loglik"], "acts": f["acting_share"],
+        "plain acts": f["plain_acting_share"], "teacher": f["teacher_rate"],
+        "policy": verdicts[i]} for i, f in enumerate(cv.folds)])
+    n_settings = len(cv.settings) - 1
+    how = (f"chosen by nested leave-one-child-out cross-validation among {n_settings} settings "
+           f"(`imitation.indirect.cv_priors` x `cv_costs` x `cv_gammas`)"
+           if ind.planning == "cv" else "as configured (`imitation.indirect.planning` = fixed)")
+    beats = cv.loco_score[cv.chosen] > cv.loco_marginal + planning_cv.TIE
+    within = lambda r: (np.asarray(r) >= 0.5) & (np.asarray(r) <= 2.0)
     return [
         "## The indirect model (deployable: fitted on every session)", "",
         _md_table(states, ".3f"), "",
         f"Reward `{ind.reward}` (`imitation.indirect.reward`: `no_intervention` is eq. 2 as "
         "the paper's text reads it three times, \"low rewards to states in which the teacher "
         "was likely to act\"; `as_printed` is the printed formula's sign, which rewards making "
-        f"her step in), pairing `{ind.pairing}`, discount {ind.gamma}, transition prior "
-        f"{ind.transition_prior} pseudo-seconds toward the no-action rows, action cost "
-        f"{ind.action_cost} (`mjxcoach.imitation.planning`). Played on its filtered belief, "
-        "as deployed, the "
-        f"policy acts in **{share:.1%}** of the seconds; the demonstrations' action rate is "
-        f"{demo:.1%} ({ev.target} actions; merged {diag['merged_rate']:.1%}), a ratio of "
-        f"{share / demo if demo else float('nan'):.2f}. Per fold (action per state): "
-        f"{json.dumps([[data_lib.ACTIONS[a] for a in p] for p in ev.indirect_policies[:3]])} "
-        "...", "",
+        f"her step in), pairing `{ind.pairing}`. Planning settings: {_setting(prior, cost, gamma)}"
+        f", {how}, on the log-likelihood of the teacher's own held-out actions under the soft "
+        "policy (1 - eps) x (the policy's action under the robot's belief) + eps x (her "
+        "training action frequencies), eps fitted on the training children "
+        "(`mjxcoach.imitation.planning_cv`). Its LOCO score: "
+        f"{cv.loco_score[cv.chosen]:.4f} nats per second against {cv.loco_marginal:.4f} for "
+        f"her action frequencies alone and {cv.loco_score[-1]:.4f} for the plain MDP"
+        + (" (no setting predicts her actions better than her frequencies: the choice rests "
+           "on the tie rule, the most cautious setting)" if not beats else "") + ".", "",
+        f"Played on its filtered belief, as deployed, the policy acts in **{share:.1%}** of the "
+        f"seconds; the demonstrations' action rate is {demo:.1%} ({ev.target} actions; merged "
+        f"{diag['merged_rate']:.1%}), a ratio of {_ratio(share, demo)}"
+        + ("" if demo and within(share / demo) else " (outside 0.5-2x)")
+        + f"; {diag['verdict']}. The paper's plain MDP (prior 0, cost 0, discount {ind.gamma}) "
+        f"on the same HMM acts in **{plain:.1%}** (ratio {_ratio(plain, demo)}); "
+        f"{diag['plain_verdict']}.", "",
+        "Held-out folds (each child's policy planned with the setting chosen without it, "
+        "scored on it; [indirect_folds.csv](indirect_folds.csv), every setting's LOCO score in "
+        "[indirect_cv.csv](indirect_cv.csv)):", "",
+        _md_table(fold_table, ".3f"), "",
+        f"Over the {len(folds)} folds the procedure's policy acts in "
+        f"{folds.acting_share.min():.1%} to {folds.acting_share.max():.1%} of the held-out "
+        f"child's seconds (ratio to the teacher's rate {np.nanmin(ratios):.2f} to "
+        f"{np.nanmax(ratios):.2f}; within 0.5-2x in {int(np.sum(within(ratios)))} folds); "
+        f"{sum(v.startswith('degenerate') for v in verdicts)} fold policies are degenerate. "
+        f"The plain MDP: {folds.plain_acting_share.min():.1%} to "
+        f"{folds.plain_acting_share.max():.1%} (ratio {np.nanmin(plain_ratios):.2f} to "
+        f"{np.nanmax(plain_ratios):.2f}), {sum(v.startswith('degenerate') for v in plain_verdicts)}"
+        " degenerate. Degenerate: the policy never acts, acts in every state, or acts in one "
+        "state only.", "",
         "Why the policy acts as it does: the same HMM re-planned under each transition prior "
-        f"and discount at action cost {ind.action_cost} (share of seconds acting, and the "
+        f"and discount at action cost {cost:g} (share of seconds acting, and the "
         "policy's action per state by initial: r(epeat) a(sk) h(int) f(eedback) n(one)); the "
         "whole grid, both readings, pairings and costs, is "
         "[indirect_grid.csv](indirect_grid.csv):", "",
         _md_table(pivot), "",
-        f"At prior {ind.transition_prior} and discount {ind.gamma}, by reading/pairing/cost: "
+        f"At prior {prior:g} and discount {gamma:g}, by reading/pairing/cost: "
         f"{readings}. With prior 0 the planner trusts transition rows the data barely (or "
         "never) shows; with cost 0 it acts wherever an action's row looks better by any "
         "amount. [indirect.json](indirect.json)", ""]
+
+
+def fresh_lines(fresh: pd.DataFrame, c) -> list[str]:
+    """The fresh simulated cohorts (``fresh``: fresh_cohorts.csv's frame): per cohort the
+    acting shares and Table I averages, and in words how often the policies act at the
+    teacher's rate or are degenerate."""
+    rate = fresh.target_rate.to_numpy()
+    table = pd.DataFrame([{
+        "cohort": int(r.cohort), "teacher": r.target_rate, "deployable acts": r.indirect_acting,
+        "plain MDP acts": r.plain_acting, "setting": _setting(r.transition_prior, r.action_cost,
+                                                               r.gamma),
+        "deployable": r.indirect_verdict, "plain MDP": r.plain_verdict,
+        "folds act": f"{r.fold_acting_min:.2f}-{r.fold_acting_max:.2f}",
+        "Table I direct": r.table1_direct_average, "indirect": r.table1_indirect_average,
+        "plain MDP ": r.table1_plain_mdp_average, "ground truth": r.table1_truth_average}
+        for r in fresh.itertuples()])
+    ms = lambda x: f"{np.nanmean(x):.3f} ± {np.nanstd(x):.3f}"
+    within = lambda col: int(np.sum((fresh[col] >= 0.5 * rate) & (fresh[col] <= 2 * rate)))
+    degenerate = lambda col: int(fresh[col].str.startswith("degenerate").sum())
+    n = len(fresh)
+    return [
+        f"## {n} fresh simulated cohorts (`imitation.evaluate.fresh_cohorts`)", "",
+        _md_table(table, ".3f"), "",
+        f"Each a new cohort of the same simulator ({c.cohort.num_children} children), evaluated "
+        "as above (direct LOCO, the indirect nested cross-validation). Mean ± std over "
+        f"cohorts: Table I average direct {ms(fresh.table1_direct_average)}, indirect "
+        f"(deployable) {ms(fresh.table1_indirect_average)}, plain MDP "
+        f"{ms(fresh.table1_plain_mdp_average)}, ground truth {ms(fresh.table1_truth_average)}; "
+        f"acting share deployable {ms(fresh.indirect_acting)}, plain MDP "
+        f"{ms(fresh.plain_acting)}, teacher {ms(rate)}. The deployable policy acts within "
+        f"0.5-2x of the teacher's rate in {within('indirect_acting')} of {n} cohorts and is "
+        f"degenerate in {degenerate('indirect_verdict')}; the plain MDP: "
+        f"{within('plain_acting')} and {degenerate('plain_verdict')}. "
+        "[fresh_cohorts.csv](fresh_cohorts.csv)", ""]
 
 
 def sweep_lines(c, num_cohorts: int, summary: dict) -> list[str]:
@@ -246,9 +384,12 @@ def sweep_lines(c, num_cohorts: int, summary: dict) -> list[str]:
             "",
             _md_table(table), "",
             f"Each cohort: a fresh simulated cohort ({c.cohort.num_children} children, the "
-            f"fixed-frequency robot, the teacher `imitation.teacher`), direct and indirect LOCO "
-            f"as above. Table II, the most frequent first group per action (share of cohorts): "
-            f"{modes}. Per cohort: [sweep.csv](sweep.csv); summary: [sweep.json](sweep.json).",
+            f"fixed-frequency robot, the teacher `imitation.teacher`), direct LOCO as above, "
+            f"indirect LOCO planned with the configured settings (`imitation.indirect."
+            f"transition_prior`, `action_cost`, `gamma`; not the cross-validated choice, which "
+            f"the fresh cohorts above repeat). Table II, the most frequent first group per "
+            f"action (share of cohorts): {modes}. Per cohort: [sweep.csv](sweep.csv); "
+            "summary: [sweep.json](sweep.json).",
             ""]
 
 

@@ -14,7 +14,11 @@ on every session), figures
 (``fig4_kernels.png``, ``fig5_relationships.png``, ``spectra.png``, ``loop.png``) and returns the
 report section. With ``imitation.sweep.num_cohorts > 0`` it also sweeps that many simulated
 cohorts (cohort axis sharded over ``--devices``): ``sweep.csv`` (one row per cohort) and
-``sweep.json`` (mean and std across cohorts). The section's text is
+``sweep.json`` (mean and std across cohorts). The indirect policy's planning settings come from
+a nested cross-validation (``indirect_cv.csv``: every setting's LOCO score and its policy on the
+HMM fitted on every child; ``indirect_folds.csv``: the held-out folds); on a simulated cohort
+``evaluate.fresh_cohorts`` more cohorts repeat the direct and indirect evaluation
+(``fresh_cohorts.csv``). The section's text is
 :mod:`~mjxcoach.imitation.report`'s.
 """
 
@@ -31,7 +35,7 @@ from mjxcoach.imitation import data as data_lib
 from mjxcoach.imitation import evaluate as evaluate_lib
 from mjxcoach.imitation import features as features_lib
 from mjxcoach.imitation import loop as loop_lib
-from mjxcoach.imitation import report, triad
+from mjxcoach.imitation import planning, planning_cv, report, triad
 from mjxcoach.imitation import sweep as sweep_lib
 from mjxcoach.io.checkpoints import save_pytree
 from mjxcoach.io.figures import save_figure
@@ -78,11 +82,33 @@ def fig_spectra(spectra: dict, window: int, path):
     freq = np.fft.rfftfreq(window, d=1.0)
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.2))
     for ax, sfx in zip(axes, ("", "_demeaned")):
-        for name in ("demonstrations", "direct", "indirect", "baseline", "coin_flip"):
-            ax.semilogy(freq[1:], np.maximum(spectra[name + sfx][1:], 1e-6), label=name)
+        for name in ("demonstrations", "direct", "indirect", "plain_mdp", "baseline",
+                     "coin_flip"):
+            if name + sfx in spectra:
+                ax.semilogy(freq[1:], np.maximum(spectra[name + sfx][1:], 1e-6), label=name)
         ax.set_xlabel("frequency (1/s)")
         ax.set_title("power spectrum" + (" (window mean removed)" if sfx else ""))
     axes[0].legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def fig_timing(timing: dict, path):
+    """The lag profiles of the rhythm's timing comparison, one panel per child channel."""
+    import matplotlib.pyplot as plt
+
+    events = timing["events"]
+    fig, axes = plt.subplots(1, len(events), figsize=(3.2 * len(events), 3), sharey=True)
+    for e, ax in enumerate(np.atleast_1d(axes)):
+        ax.plot(timing["lags"], np.asarray(timing["demonstrations"], float)[e], "ko-",
+                label="demonstrations")
+        for name in ("direct", "indirect", "plain_mdp", "baseline", "coin_flip"):
+            if name in timing["profiles"]:
+                ax.plot(timing["lags"], np.asarray(timing["profiles"][name], float)[e],
+                        "--" if name == "coin_flip" else "-", label=name)
+        ax.set_title(f"after {events[e]}", fontsize=9)
+        ax.set_xlabel("s after the channel comes on")
+    np.atleast_1d(axes)[0].set_ylabel("P(action)")
+    np.atleast_1d(axes)[0].legend(fontsize=7)
     return save_figure(fig, path)
 
 
@@ -123,6 +149,49 @@ def sweep_cohorts(c, key, run, devices: int | None = None) -> list[str]:
     return report.sweep_lines(c, n, summary)
 
 
+def fresh_cohort_rows(c, key, num: int, progress=None) -> list[dict]:
+    """``num`` fresh simulated cohorts (``c``: the imitation section; cohort i from
+    ``fold_in(key, i)``), each evaluated as the stage's own: the direct LOCO at ``direct.ridge``,
+    the indirect nested cross-validation (:mod:`~mjxcoach.imitation.planning_cv`), the
+    ground-truth policy. Per cohort: the target's action rate, the acting share and verdict of the
+    deployable policy and of the plain MDP (fitted on every child), the setting chosen, the range
+    of the held-out folds' acting shares, and Table I (per action and average) of each model."""
+    d, ev = c.direct, c.evaluate
+    C, S, bs = int(c.cohort.num_children), int(d.num_scales), int(ev.batch_size)
+    sigma = evaluate_lib.config_sigma(ev)
+    spec = evaluate_lib.IndirectSpec.from_config(c.indirect)
+    direct = evaluate_lib._direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)
+    rows = []
+    for i in range(int(num)):
+        k_sim, k_eval = jax.random.split(jax.random.fold_in(key, i))
+        sessions, truth = triad.simulate_cohort(c, k_sim)
+        s = data_lib.Sessions(*map(jnp.asarray, sessions))
+        feats = features_lib.session_features(s, S, d.kernel)
+        target = jnp.asarray(evaluate_lib.target_action(s, ev.target))
+        p_dir = np.asarray(direct(feats, target, s.mask, s.child,
+                                  jnp.asarray([d.ridge], jnp.float32))[0][0])
+        cv = planning_cv.nested_cv(jax.random.split(k_eval)[0], s, spec, c.indirect, bs)
+        t1 = evaluate_lib.table1(
+            {"direct": p_dir, "indirect": cv.probs, "plain_mdp": cv.plain_probs,
+             "truth": evaluate_lib.truth_probs(truth, ev.target)}, sessions, sigma, ev.target)
+        mask = np.asarray(sessions.mask)
+        rate = float((np.asarray(target) != data_lib.NONE)[mask].mean())
+        folds = np.array([f["acting_share"] for f in cv.folds])
+        prior, cost, gamma = cv.settings[cv.chosen]
+        rows.append(dict(
+            cohort=i, target_rate=rate, indirect_acting=float(cv.full_acting[cv.chosen]),
+            plain_acting=float(cv.full_acting[-1]),
+            indirect_verdict=planning_cv.policy_verdict(cv.policy),
+            plain_verdict=planning_cv.policy_verdict(cv.plain_policy),
+            transition_prior=prior, action_cost=cost, gamma=gamma,
+            fold_acting_min=float(folds.min()), fold_acting_max=float(folds.max()),
+            **{f"table1_{m}_{a.lower()}": t1[a][m]
+               for a in (*data_lib.ACTIONS, "Average") for m in t1["Average"]}))
+        if progress is not None:
+            progress.update(1)
+    return rows
+
+
 def table1_frame(ev, oracle=None, oracle_other=None) -> pd.DataFrame:
     """table1.csv: per action (and ``average``) the direct and indirect LOCO correlations against
     the target, the ground truth's (simulated cohorts), the same against the other target
@@ -131,12 +200,13 @@ def table1_frame(ev, oracle=None, oracle_other=None) -> pd.DataFrame:
     rows = []
     for i, a in enumerate((*data_lib.ACTIONS, "Average")):
         row = dict(action=a.lower(), direct=ev.table1[a]["direct"],
-                   indirect=ev.table1[a]["indirect"])
+                   indirect=ev.table1[a]["indirect"], plain_mdp=ev.table1[a]["plain_mdp"])
         if oracle is not None:
             row["truth"] = (evaluate_lib.mean_of_defined(oracle) if a == "Average"
                             else float(oracle[i]))
         row[f"direct_{other}"] = ev.table1_other[a]["direct"]
         row[f"indirect_{other}"] = ev.table1_other[a]["indirect"]
+        row[f"plain_mdp_{other}"] = ev.table1_other[a]["plain_mdp"]
         if oracle_other is not None:
             row[f"truth_{other}"] = (evaluate_lib.mean_of_defined(oracle_other) if a == "Average"
                                      else float(oracle_other[i]))
@@ -178,7 +248,8 @@ def run(config, run, options) -> str:
         sessions, truth = triad.simulate_cohort(c, k_data)
         data_lib.write_sessions(run.path / "sessions.csv", sessions)
         num_seconds = int(np.asarray(sessions.mask).sum())
-    steps = 4 + len(c.loop.models) * int(c.loop.iterations) + (num_cohorts > 0)
+    num_fresh = 0 if options.data else int(c.evaluate.fresh_cohorts)
+    steps = 4 + len(c.loop.models) * int(c.loop.iterations) + (num_cohorts > 0) + num_fresh
     bar = tqdm(total=steps, desc="imitation", unit="step")
     bar.set_postfix_str("evaluation (LOCO, selection)")
     bar.update(1)
@@ -207,13 +278,31 @@ def run(config, run, options) -> str:
     grid = pd.DataFrame(diag["grid"])
     grid["policy"] = [" ".join(p) for p in grid.policy]
     grid.to_csv(run.path / "indirect_grid.csv", index=False)
+    cv = ev.indirect_cv
+    folds = pd.DataFrame(cv.folds)
+    folds["verdict"] = [planning_cv.policy_verdict(p) for p in ev.indirect_policies]
+    folds["plain_verdict"] = [planning_cv.policy_verdict(p) for p in cv.fold_plain_policies]
+    for col in ("policy", "plain_policy"):
+        folds[col] = [" ".join(p) for p in folds[col]]
+    for i, name in enumerate(("transition_prior", "action_cost", "gamma")):
+        folds.insert(1 + i, name, [st[i] for st in folds.setting])
+    folds = folds.drop(columns="setting")
+    folds.to_csv(run.path / "indirect_folds.csv", index=False)
+    pd.DataFrame([dict(transition_prior=p_, action_cost=c_, gamma=g_, loco_loglik=float(sc),
+                       full_acting=float(a_), full_policy=" ".join(
+                           data_lib.ACTIONS[x] for x in pol), plain_mdp=i == len(cv.settings) - 1)
+                  for i, ((p_, c_, g_), sc, a_, pol) in enumerate(zip(
+                      cv.settings, cv.loco_score, cv.full_acting,
+                      cv.full_policies))]).to_csv(run.path / "indirect_cv.csv", index=False)
     run.log(stage="imitation", target=ev.target,
             **{f"table1_{r.action}_{m}": float(getattr(r, m))
                for r in t1.itertuples() for m in ("direct", "indirect")},
             rhythm_direct=rhythm["direct_demeaned"], rhythm_indirect=rhythm["indirect_demeaned"],
             rhythm_baseline=rhythm["baseline_demeaned"],
             rhythm_coin_flip=rhythm["coin_flip_demeaned"],
+            **{f"timing_skill_{k}": v for k, v in rhythm["timing"]["skill"].items()},
             indirect_acting_share=diag["acting_share"],
+            plain_mdp_acting_share=diag["plain_acting_share"],
             demonstrations_action_rate=diag["demonstrations_rate"])
 
     fig4_kernels(sessions, run.figures / "fig4_kernels.png", num_scales=int(c.direct.num_scales),
@@ -221,6 +310,15 @@ def run(config, run, options) -> str:
     fig5_relationships(ev.relationships, run.figures / "fig5_relationships.png")
     fig_spectra({k: np.asarray(v, float) for k, v in rhythm["spectra"].items()},
                 int(c.evaluate.rhythm_window_s), run.figures / "spectra.png")
+    fig_timing(rhythm["timing"], run.figures / "timing.png")
+
+    fresh_lines = []
+    if num_fresh:
+        bar.set_postfix_str(f"{num_fresh} fresh cohorts")
+        # their own key stream, so the results above stay as without them
+        fresh = pd.DataFrame(fresh_cohort_rows(c, jax.random.fold_in(key, 4), num_fresh, bar))
+        fresh.to_csv(run.path / "fresh_cohorts.csv", index=False)
+        fresh_lines = report.fresh_lines(fresh, c)
 
     sweep_lines = []
     if num_cohorts:
@@ -239,7 +337,10 @@ def run(config, run, options) -> str:
     baseline = (sessions, truth) if truth is not None else None
     rows = []
     for model in c.loop.models:
-        rows += loop_lib.close_the_loop(c, k_loop, model, baseline=baseline, progress=bar)
+        rows += loop_lib.close_the_loop(c, k_loop, model, baseline=baseline, progress=bar,
+                                        plan=planning.Planning(*map(jnp.float32, (
+                                            cv.settings[cv.chosen][2], cv.settings[cv.chosen][0],
+                                            cv.settings[cv.chosen][1]))))
     loop_df = pd.DataFrame(rows)
     loop_df.to_csv(run.path / "loop.csv", index=False)
     for r in rows:
@@ -256,6 +357,7 @@ def run(config, run, options) -> str:
         *report.rhythm_lines(rhythm, c),
         *report.relationship_lines(ev.relationships),
         *report.indirect_lines(diag, c, ev),
+        *fresh_lines,
         *sweep_lines,
         *report.loop_lines(loop_df, options.data),
     ])
