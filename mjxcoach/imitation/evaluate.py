@@ -19,6 +19,10 @@ the merged action (the robot's actions move the triad too) and its reward reads 
   kernel of width 2 seconds": ``evaluate.smooth_width`` reads that width as the kernel's
   standard deviation (``sigma``, default: the bandwidth of a Gaussian smoothing kernel, as kernel
   smoothing names it) or as its full width at half maximum (``fwhm``: sigma = 2 s / 2.355).
+* Table I's indirect columns: ``indirect``, each child's probabilities from the policy planned
+  with the settings chosen without that child (:mod:`~mjxcoach.imitation.planning_cv`, nested
+  cross-validation), and ``plain_mdp``, the paper's MDP (no transition prior, no action cost) on
+  the same HMMs.
 * Table II: for each action versus the rest, a binary logistic model on one feature group (one
   channel over its 16 scales); the group with the best LOCO correlation is the first, then the
   second group that does best together with the first.
@@ -661,6 +665,13 @@ def evaluate(imitation, sessions: Sessions, key) -> Evaluation:
     first, _, scores = selections[target]
 
     models = {"direct": direct, "indirect": indirect, "plain_mdp": plain}
+    child = np.asarray(sessions.child)
+    for f in cv.folds:  # each fold's Table I average on its own held-out child
+        sel = child == f["child"]
+        one = Sessions(*(np.asarray(x)[sel] for x in sessions))
+        f["table1_average"], f["plain_table1_average"] = (
+            mean_of_defined(table1_correlations(p[sel], one, sigma, target))
+            for p in (indirect, plain))
     sweep = {r: table1_correlations(direct_all[i], sessions, sigma, target).tolist()
              for i, r in enumerate(ridges)}
     table2 = {t: {a: (int(f[i]), int(sc[i])) for i, a in enumerate(ACTIONS)}

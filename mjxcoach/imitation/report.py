@@ -230,6 +230,13 @@ def _setting(prior, cost, gamma) -> str:
     return f"prior {prior:g}, cost {cost:g}, discount {gamma:g}"
 
 
+def _spread(x) -> str:
+    """min to max of the defined values of a column (n/a if none)."""
+    x = np.asarray([] if x is None else x, np.float64)
+    x = x[np.isfinite(x)]
+    return f"{x.min():.3f} to {x.max():.3f}" if x.size else "n/a"
+
+
 def _ratio(share: float, rate: float) -> str:
     return f"{share / rate:.2f}" if rate else "n/a"
 
@@ -276,6 +283,8 @@ def indirect_lines(diag: dict, c, ev) -> list[str]:
         "eps": f["eps"], "log-lik/s": f["loglik"], "plain MDP": f["plain_loglik"],
         "marginal": f["marginal_loglik"], "acts": f["acting_share"],
         "plain acts": f["plain_acting_share"], "teacher": f["teacher_rate"],
+        "Table I avg": f.get("table1_average", float("nan")),
+        "plain Table I avg": f.get("plain_table1_average", float("nan")),
         "policy": verdicts[i]} for i, f in enumerate(cv.folds)])
     n_settings = len(cv.settings) - 1
     how = (f"chosen by nested leave-one-child-out cross-validation among {n_settings} settings "
@@ -317,8 +326,10 @@ def indirect_lines(diag: dict, c, ev) -> list[str]:
         f"The plain MDP: {folds.plain_acting_share.min():.1%} to "
         f"{folds.plain_acting_share.max():.1%} (ratio {np.nanmin(plain_ratios):.2f} to "
         f"{np.nanmax(plain_ratios):.2f}), {sum(v.startswith('degenerate') for v in plain_verdicts)}"
-        " degenerate. Degenerate: the policy never acts, acts in every state, or acts in one "
-        "state only.", "",
+        " degenerate. Table I average on the held-out child: "
+        f"{_spread(folds.get('table1_average'))} (plain MDP "
+        f"{_spread(folds.get('plain_table1_average'))}). Degenerate: the policy never acts, "
+        "acts in every state, or acts in one state only.", "",
         "Why the policy acts as it does: the same HMM re-planned under each transition prior "
         f"and discount at action cost {cost:g} (share of seconds acting, and the "
         "policy's action per state by initial: r(epeat) a(sk) h(int) f(eedback) n(one)); the "

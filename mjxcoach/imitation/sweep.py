@@ -6,7 +6,9 @@ Per cohort (one key): simulate a cohort with the fixed-frequency robot and the c
 jittable core: direct LOCO (ridge ``direct.ridge``), indirect LOCO, Table II's sequential group
 selection, and Table I for both models and for the simulator's ground-truth policy (the ceiling),
 all against the target ``evaluate.target``.
-The key splits exactly as ``evaluate`` splits it, so one cohort of the sweep equals
+The indirect LOCO plans with the configured settings (``indirect.transition_prior``,
+``action_cost``, ``gamma``), not a cross-validated choice. The key splits exactly as ``evaluate``
+splits it, so with ``indirect.planning = fixed`` one cohort of the sweep equals
 ``evaluate(imitation, simulate_cohort(imitation, k_sim), k_eval)``.
 
 The cohort axis runs ``lax.map`` in vmapped batches of ``cohort_batch`` on each device, and is
