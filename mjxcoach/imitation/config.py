@@ -65,7 +65,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.indirect.emission = "bernoulli"  # bernoulli: independent per child channel; categorical: 2^4
     c.indirect.em_iters = 60  # EM iterations per restart
     c.indirect.restarts = 4  # EM restarts from random parameters (best likelihood kept)
-    c.indirect.gamma = 0.9  # discount of the policy iteration
+    c.indirect.gamma = 0.9  # discount of the plain MDP and of planning = fixed (cv: cv_gammas)
     # eq. 2's reading: no_intervention (the text's: high reward where the teacher did nothing)
     # or as_printed (1 - that: high reward where she acted)
     c.indirect.reward = "no_intervention"
@@ -74,10 +74,12 @@ def default_config() -> ml_collections.ConfigDict:
     c.indirect.pairing = "same_second"
     # pseudo-seconds pulling each action's transition rows toward the no-action rows before
     # planning (an action does what doing nothing does until the data shows otherwise); 0 = the
-    # EM estimates as they are (a state-action never seen keeps its random start)
+    # EM estimates as they are (a state-action never seen keeps its random start); with
+    # planning = fixed and in the sweep (planning = cv picks it from cv_priors)
     c.indirect.transition_prior = 10.0
     # reward units charged for every second of acting: the robot acts where that buys more
-    # teacher-idle time than the estimates' noise (0 = the paper's MDP, no cost)
+    # teacher-idle time than the estimates' noise (0 = the paper's MDP, no cost); with
+    # planning = fixed and in the sweep (planning = cv picks it from cv_costs)
     c.indirect.action_cost = 0.05
     # the deployable policy's planning settings: cv (transition prior x action cost x discount
     # from the cv_* grids, chosen by nested leave-one-child-out on the likelihood of the

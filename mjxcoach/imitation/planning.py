@@ -50,7 +50,9 @@ small, beats doing nothing, and the policy acts in states where the data shows n
 differences between the actions' rows there are of the size of the noise of the estimates. The
 default, 0.05 (five teacher-idle seconds in a hundred), is about two binomial standard errors of
 a state's reward measured over 200 seconds (``sqrt(0.85 * 0.15 / 200) = 0.025``), so the robot
-acts where acting is worth more than the data can blur. c = 0 is the paper's MDP. Policy iteration
+acts where acting is worth more than the data can blur (used as set with ``indirect.planning =
+fixed``; by default :mod:`~mjxcoach.imitation.planning_cv` chooses alpha, c and the discount by
+cross-validation). c = 0 is the paper's MDP. Policy iteration
 starts from the all-"no action" policy and keeps its action on ties, so a state where acting
 changes nothing stays idle.
 """
