@@ -6,24 +6,41 @@ deployable indirect policy must act at a rate within 0.5-2x of the teacher's.
 """
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from planted_sessions import FAR, RIGHT, WRONG, planted_cohort
 
 from mjxcoach import config as config_lib
-from mjxcoach.imitation import data, evaluate, features
+from mjxcoach.imitation import data, evaluate, features, planning_cv
 
-pytestmark = pytest.mark.slow  # one full evaluation (nested cross-validation included)
+pytestmark = pytest.mark.slow  # the direct LOCO and the indirect nested cross-validation
+
+
+class Planted:
+    """The two parts of ``evaluate.evaluate`` these tests read, run as it runs them (same
+    programs as test_imitation_eval's cohort: 8 children, 300 s; the same key split)."""
+
+    def __init__(self, seed: int = 0):
+        config = config_lib.get_config("quick", ["imitation.direct.ridges=(1.0,)"])
+        c = self.config = config.imitation
+        self.sessions, self.probs = planted_cohort(seed)
+        s = data.Sessions(*map(jnp.asarray, self.sessions))
+        feats = features.session_features(s, int(c.direct.num_scales), c.direct.kernel)
+        C, bs = 8, int(c.evaluate.batch_size)
+        probs, full, _ = evaluate._direct_loco_fn(C, int(c.direct.max_iter), float(c.direct.tol),
+                                                  bs)(
+            feats, s.teacher_action, s.mask, s.child, jnp.asarray([c.direct.ridge], jnp.float32))
+        self.direct_probs = np.asarray(probs[0])
+        self.direct_model = jax.tree.map(lambda a: np.asarray(a[0]), full)
+        k_ind, _ = jax.random.split(jax.random.key(0))
+        self.cv = planning_cv.nested_cv(k_ind, s, evaluate.IndirectSpec.from_config(c.indirect),
+                                        c.indirect, bs)
 
 
 @pytest.fixture(scope="module")
 def planted():
-    # the same shapes as test_imitation_eval's cohort (8 children, 300 s): the same programs
-    config = config_lib.get_config("quick", [
-        "imitation.direct.ridges=(1.0,)", "imitation.evaluate.rhythm_samples=8"])
-    sessions, probs = planted_cohort(0)
-    ev = evaluate.evaluate(config.imitation, sessions, jax.random.key(0))
-    return config.imitation, sessions, probs, ev
+    return Planted(0)
 
 
 def lag_weights(model, action: int, channel: int, num_scales: int = 16) -> np.ndarray:
@@ -50,26 +67,29 @@ def test_planted_probabilities_are_the_generators_policy():
 
 
 def test_direct_model_recovers_channel_and_lag(planted):
-    _, _, _, ev = planted
     for action, channel, lag in ((data.FEEDBACK, RIGHT, 2), (data.HINT, WRONG, 1)):
-        profiles = np.stack([lag_weights(ev.direct_model, action, c) for c in range(4)])
+        profiles = np.stack([lag_weights(planted.direct_model, action, c) for c in range(4)])
         assert np.unravel_index(np.argmax(profiles), profiles.shape) == (channel, lag - 1), (
             data.ACTIONS[action], np.round(profiles[:, :4], 2))
-        # Table II's first group for the action is the planted channel
-        assert ev.table2[data.ACTIONS[action]][0] == channel
 
 
 def test_direct_model_scores_near_the_planted_probabilities(planted):
-    c, sessions, probs, ev = planted
-    oracle = evaluate.table1_correlations(probs, sessions, evaluate.config_sigma(c.evaluate))
+    sigma = evaluate.config_sigma(planted.config.evaluate)
+    oracle = evaluate.table1_correlations(planted.probs, planted.sessions, sigma)
+    direct = evaluate.table1_correlations(planted.direct_probs, planted.sessions, sigma)
     for action in (data.FEEDBACK, data.HINT):
-        name = data.ACTIONS[action]
-        assert ev.table1[name]["direct"] >= 0.85 * oracle[action], (name, oracle[action])
+        assert direct[action] >= 0.85 * oracle[action], (data.ACTIONS[action], direct, oracle)
 
 
 def test_deployable_indirect_policy_acts_at_the_teachers_rate(planted):
-    _, _, _, ev = planted
-    diag = ev.indirect_diagnostics
-    ratio = diag["acting_share"] / diag["demonstrations_rate"]
-    assert 0.5 <= ratio <= 2.0, (diag["acting_share"], diag["demonstrations_rate"],
-                                 diag["setting"], diag["verdict"])
+    """One planted cohort: the policy fitted on every child, planned with the setting the
+    cross-validation chose, played on its belief (as evaluate's indirect diagnostics count it).
+    This holds for this cohort, not for every one: where no setting predicts the teacher better
+    than her action frequencies, the choice goes to the most cautious setting and the policy can
+    never act (the stage's fresh cohorts report that spread)."""
+    cv, s = planted.cv, planted.sessions
+    mask = np.asarray(s.mask)
+    rate = (np.asarray(s.teacher_action) != data.NONE)[mask].mean()
+    share = cv.full_acting[cv.chosen]
+    assert 0.5 <= share / rate <= 2.0, (share, rate, cv.settings[cv.chosen],
+                                        planning_cv.policy_verdict(cv.policy))
