@@ -65,7 +65,7 @@ def default_config() -> ml_collections.ConfigDict:
     c.indirect.emission = "bernoulli"  # bernoulli: independent per child channel; categorical: 2^4
     c.indirect.em_iters = 60  # EM iterations per restart
     c.indirect.restarts = 4  # EM restarts from random parameters (best likelihood kept)
-    c.indirect.gamma = 0.9  # discount of the policy iteration
+    c.indirect.gamma = 0.9  # discount of the plain MDP and of planning = fixed (cv: cv_gammas)
     # eq. 2's reading: no_intervention (the text's: high reward where the teacher did nothing)
     # or as_printed (1 - that: high reward where she acted)
     c.indirect.reward = "no_intervention"
@@ -74,15 +74,26 @@ def default_config() -> ml_collections.ConfigDict:
     c.indirect.pairing = "same_second"
     # pseudo-seconds pulling each action's transition rows toward the no-action rows before
     # planning (an action does what doing nothing does until the data shows otherwise); 0 = the
-    # EM estimates as they are (a state-action never seen keeps its random start)
+    # EM estimates as they are (a state-action never seen keeps its random start); with
+    # planning = fixed and in the sweep (planning = cv picks it from cv_priors)
     c.indirect.transition_prior = 10.0
     # reward units charged for every second of acting: the robot acts where that buys more
-    # teacher-idle time than the estimates' noise (0 = the paper's MDP, no cost)
+    # teacher-idle time than the estimates' noise (0 = the paper's MDP, no cost); with
+    # planning = fixed and in the sweep (planning = cv picks it from cv_costs)
     c.indirect.action_cost = 0.05
+    # the deployable policy's planning settings: cv (transition prior x action cost x discount
+    # from the cv_* grids, chosen by nested leave-one-child-out on the likelihood of the
+    # teacher's held-out actions: mjxcoach.imitation.planning_cv) or fixed (transition_prior,
+    # action_cost, gamma as set); the paper's plain MDP (prior 0, cost 0) is reported beside it
+    c.indirect.planning = "cv"
+    c.indirect.cv_priors = (0.0, 1.0, 10.0, 100.0)  # transition priors the cross-validation tries
+    c.indirect.cv_costs = (0.0, 0.02, 0.05, 0.1)  # action costs it tries
+    c.indirect.cv_gammas = (0.5, 0.9)  # discounts it tries
 
     c.evaluate = ml_collections.ConfigDict()
-    # Table I's target: teacher (her own actions, the paper's "actual actions of the teacher")
-    # or merged (teacher or robot, the 5 actions the models are fitted to)
+    # the label the direct model is fitted to and Table I / II, Fig. 5 and the rhythm score:
+    # teacher (her own actions, the paper's "actual actions of the teacher") or merged (teacher
+    # or robot: the robot's reminder counts as a repeat)
     c.evaluate.target = "teacher"
     c.evaluate.smooth_width_s = 2.0  # Table I's "Gaussian kernel of width 2 seconds" (s)
     # what that width is: sigma (the kernel's standard deviation) or fwhm (its full width at
@@ -96,6 +107,9 @@ def default_config() -> ml_collections.ConfigDict:
     # fits run lax.map over folds/ridges/groups in vmapped batches of this size; 0 = one vmap
     # over everything (the GPU choice)
     c.evaluate.batch_size = 4
+    # fresh simulated cohorts (the seed's own stream) on which the direct LOCO and the indirect
+    # nested cross-validation run again, for their spread (simulated data only; 0 = none)
+    c.evaluate.fresh_cohorts = 5
 
     c.loop = ml_collections.ConfigDict()
     c.loop.iterations = 3  # record -> retrain -> redeploy cycles
@@ -114,7 +128,8 @@ def default_config() -> ml_collections.ConfigDict:
 
 
 # tuple fields of any length (every other tuple keeps its default length: mjxcoach.config)
-VARIABLE_LENGTH = ("direct.ridges", "loop.models")
+VARIABLE_LENGTH = ("direct.ridges", "loop.models", "indirect.cv_priors", "indirect.cv_costs",
+                   "indirect.cv_gammas")
 
 PRESETS: dict[str, dict] = {
     "quick": {},
@@ -173,6 +188,13 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_choice(c, p, "indirect.pairing", ("same_second", "before"))
     require_range(c, p, "indirect.transition_prior", 0.0, None)
     require_range(c, p, "indirect.action_cost", 0.0, None)
+    require_choice(c, p, "indirect.planning", ("cv", "fixed"))
+    for name, hi in (("cv_priors", None), ("cv_costs", None), ("cv_gammas", 0.999)):
+        v = c.indirect[name]
+        require(_numbers(v) and len(v) > 0 and all(x >= 0 and (hi is None or x <= hi) for x in v),
+                f"{p}.indirect.{name}", v, "must be a non-empty tuple of numbers >= 0"
+                + ("" if hi is None else f" and <= {hi}"))
+    require_range(c, p, "evaluate.fresh_cohorts", 0, None)
     require_choice(c, p, "direct.kernel", ("box", "any"))
     require_choice(c, p, "evaluate.target", ("teacher", "merged"))
     require_choice(c, p, "evaluate.smooth_width", ("sigma", "fwhm"))

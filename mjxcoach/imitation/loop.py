@@ -10,7 +10,9 @@ the one the teacher wanted, and the rhythm similarity (cosine of the action/no-a
 spectra, 2-minute windows) between the robot's own actions and the teacher's wanted actions.
 
 Deployed policies: the direct robot keeps the last 16 s of the 8 channels and *samples* its action
-from the logistic model's probabilities (the argmax would nearly always be "no action"); the
+from the logistic model's probabilities (the argmax would nearly always be "no action"), fitted to
+the labels of ``evaluate.target`` (default the teacher's own actions: the robot does what she
+did); the
 indirect robot filters the HMM state online and plays the policy-iteration action of a state
 drawn from its belief.
 """
@@ -131,10 +133,14 @@ def iteration_metrics(sessions: Sessions, desired, window: int) -> dict:
 
 def close_the_loop(imitation: ml_collections.ConfigDict, key: jax.Array, model: str,
                    baseline: tuple[Sessions, triad.Truth] | None = None,
-                   progress: bool | None = None) -> list[dict]:
+                   progress: bool | None = None,
+                   plan: planning.Planning | None = None) -> list[dict]:
     """Run ``loop.iterations`` record-retrain-redeploy rounds for ``model`` (direct|indirect).
     ``baseline``: the iteration-0 (Sessions, Truth) recorded with the fixed-frequency robot
-    (simulated if None). Returns one metrics dict per iteration, the baseline first."""
+    (simulated if None). ``plan``: the indirect model's planning settings (default the
+    configured ``transition_prior``, ``action_cost``, ``gamma``; the stage passes the ones its
+    cross-validation chose on the baseline). Returns one metrics dict per iteration, the
+    baseline first."""
     d, ind, lp = imitation.direct, imitation.indirect, imitation.loop
     S = int(d.num_scales)
     iters = int(lp.iterations)
@@ -163,13 +169,15 @@ def close_the_loop(imitation: ml_collections.ConfigDict, key: jax.Array, model: 
             feats = features_lib.session_features(Sessions(*map(jnp.asarray, full)), S,
                                                   d.kernel)
             params = _fit_direct_fn(int(d.max_iter), float(d.tol))(
-                feats, jnp.asarray(full.action), jnp.asarray(weight, jnp.float32),
+                feats, jnp.asarray(evaluate_lib.target_action(full, imitation.evaluate.target)),
+                jnp.asarray(weight, jnp.float32),
                 jnp.float32(d.ridge))
         else:
             params = _fit_indirect_fn(evaluate_lib.IndirectSpec.from_config(ind))(
                 k_fit, jnp.asarray(full.observations), jnp.asarray(full.action),
                 jnp.asarray(full.teacher_action), jnp.asarray(full.mask),
-                jnp.asarray(filled, jnp.float32), planning.Planning.from_config(ind))
+                jnp.asarray(filled, jnp.float32),
+                planning.Planning.from_config(ind) if plan is None else plan)
         new, new_truth = sim(k_sim, params)
         new = Sessions(*map(np.asarray, new))
         store.append(new)

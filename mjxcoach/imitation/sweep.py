@@ -6,7 +6,9 @@ Per cohort (one key): simulate a cohort with the fixed-frequency robot and the c
 jittable core: direct LOCO (ridge ``direct.ridge``), indirect LOCO, Table II's sequential group
 selection, and Table I for both models and for the simulator's ground-truth policy (the ceiling),
 all against the target ``evaluate.target``.
-The key splits exactly as ``evaluate`` splits it, so one cohort of the sweep equals
+The indirect LOCO plans with the configured settings (``indirect.transition_prior``,
+``action_cost``, ``gamma``), not a cross-validated choice. The key splits exactly as ``evaluate``
+splits it, so with ``indirect.planning = fixed`` one cohort of the sweep equals
 ``evaluate(imitation, simulate_cohort(imitation, k_sim), k_eval)``.
 
 The cohort axis runs ``lax.map`` in vmapped batches of ``cohort_batch`` on each device, and is
@@ -67,7 +69,7 @@ def make_cohort_eval(imitation):
         s, truth = simulate(k_sim, period)
         feats = features_lib.session_features(s, S, d.kernel)
         target = evaluate_lib.target_action(s, ev.target)
-        p_dir, _, _ = direct(feats, s.action, s.mask, s.child, ridge)
+        p_dir, _, _ = direct(feats, target, s.mask, s.child, ridge)
         k_ind, _ = jax.random.split(k_eval)  # as evaluate.evaluate splits its key
         p_ind, _, _, _ = indirect(k_ind, s.observations, s.action, s.teacher_action, s.mask,
                                   s.child, plan)
