@@ -139,6 +139,12 @@ def _resume_command(argv: list[str], path) -> str:
     return shlex.join([*_command().split(), *kept, "--resume", "--run-dir", str(path)])
 
 
+def _preset(args) -> str:
+    """The preset asked for, quick when none is (an empty ``--preset ""`` is refused by the
+    config, naming the presets, never taken for the default)."""
+    return "quick" if args.preset is None else args.preset
+
+
 def _fail(message: str) -> None:
     print(f"{PROG}: error: {message}", file=sys.stderr)
     raise SystemExit(2)
@@ -192,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.print_help()
             return 0
         try:
-            print(_stage_help(args.stage, args.preset or "quick"))
+            print(_stage_help(args.stage, _preset(args)))
         except config_lib.InputError as e:
             _fail(str(e))
         return 0
@@ -209,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.config is not None:
             config = config_lib.load_config(args.config, args.overrides)
         else:
-            config = config_lib.get_config(args.preset or "quick", args.overrides)
+            config = config_lib.get_config(_preset(args), args.overrides)
     except config_lib.InputError as e:
         _fail(str(e))
     _compilation_cache(config.io)
@@ -230,8 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     except (RunDirError, config_lib.InputError, FileNotFoundError) as e:
         _fail(str(e))
     except NonFiniteError as e:  # a diverged training: what was measured is kept
-        print(f"{PROG}: error: {e}; finished work is kept in {path}", file=sys.stderr)
-        return 1
+        _fail(f"{e}; finished work is kept in {path}")
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished work is kept in {path}. "
               f"Continue with: {_resume_command(argv, path)}", file=sys.stderr)
@@ -298,7 +303,7 @@ def coach(argv: list[str]) -> int:
         if args.config is not None:
             config = config_lib.load_config(args.config, args.overrides)
         else:
-            config = config_lib.get_config(args.preset or "quick", args.overrides)
+            config = config_lib.get_config(_preset(args), args.overrides)
     except (config_lib.InputError, FileNotFoundError) as e:
         _fail(str(e))
     study_dir = pathlib.Path(args.study_dir or f"runs/coach-{config.preset}")

@@ -52,6 +52,8 @@ def cli_main(capsys):
     [
         (["bogus"], "sim, expert, skills, study, imitation, all"),
         (["sim", "--preset", "fast"], "quick, paper, full"),
+        (["sim", "--preset", ""], "preset='' is invalid: must be one of quick, paper, full"),
+        (["coach", "--preset", ""], "preset='' is invalid: must be one of quick, paper, full"),
         (["sim", "--set", "sim.nope=1"], "unknown config key 'sim.nope'"),
         (["sim", "--set", "sim.table.length=-2"], "sim.table.length"),
         (["sim", "--config", "c.json", "--preset", "paper"], "--config c.json carries its own "

@@ -278,3 +278,27 @@ def test_a_diverged_chunk_names_its_first_bad_update():
         ppo.check_finite_chunk(bad, params, chunk=2, updates_per_chunk=4)
     with pytest.raises(NonFiniteError, match="the parameters stopped being finite"):
         ppo.check_finite_chunk(good, {"w": jnp.array([1.0, jnp.inf])}, 0, 4)
+
+
+def test_a_diverged_training_exits_2_with_its_error_last(tmp_path, capsys, monkeypatch):
+    """``train.py expert`` whose training diverges (a learning rate of 1e6): exit 2, the
+    progress bar closed before the one-line error, which comes last."""
+    from mjxcoach import cli, pipeline
+
+    def diverging_stage(stage, config, path, options):
+        config = _config(**{"rl.ppo.learning_rate": 1e6, "rl.ppo.num_envs": 4,
+                            "rl.ppo.rollout_length": 10, "rl.ppo.num_minibatches": 1,
+                            "rl.ppo.total_env_steps": 4 * 10 * 3, "rl.ppo.updates_per_chunk": 1})
+        ppo.fit(ppo.make_trainer(config.rl, PointMass()), jax.random.PRNGKey(0),
+                open_run_dir(path, config), progress=True)
+
+    monkeypatch.setattr(pipeline, "run_stage", diverging_stage)
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["expert", "--run-dir", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2
+    lines = err.rstrip("\n").splitlines()
+    assert "expert:" in err and "expert:" not in lines[-1]  # the bar, closed before the error
+    assert lines[-1].startswith("train.py: error: expert training diverged at update "), err
+    assert lines[-1].endswith(f"finished work is kept in {tmp_path / 'run'}"), err
+    assert (tmp_path / "run" / "metrics.jsonl").read_text()  # what was measured is kept

@@ -257,9 +257,37 @@ def test_a_first_row_longer_than_the_header_is_named(tmp_path, load, columns):
     # pandas would read its extra fields as an index and shift every column
     path = tmp_path / "data.csv"
     path.write_text(",".join(columns) + "\n" + ",".join(["1"] * (len(columns) + 2)) + "\n")
-    with pytest.raises(rounds_data.DataError, match=f"line 2 has more fields than the "
-                                                    f"header's {len(columns)}$"):
+    with pytest.raises(rounds_data.DataError, match=f"line 2 has {len(columns) + 2} fields, more "
+                                                    f"than the header's {len(columns)}$"):
         load(path)
+
+
+def _answers_lines():
+    """A valid questionnaires CSV, as lines: two participants per group."""
+    return [",".join(questionnaires.COLUMNS)] + [
+        f"p{i},{g}," + ",".join(["50"] * 6 + ["3"] * 10 + ["4"] * 4)
+        for i, g in enumerate(GROUPS * 2)]
+
+
+@pytest.mark.parametrize("load, lines", [
+    (rounds_data.load_rounds, lambda: _rounds().to_csv(index=False).splitlines()),
+    (questionnaires.load, _answers_lines),
+])
+@pytest.mark.parametrize("line", [2, 3, 5])
+def test_a_row_longer_than_the_header_is_an_error_naming_its_line(tmp_path, load, lines, line):
+    """A valid file loads; the same file with one field added to one row (the first one too:
+    pandas would take one extra field as an index) is an error naming that line."""
+    path = tmp_path / "data.csv"
+    rows = lines()
+    path.write_text("\n".join(rows) + "\n")
+    assert len(load(path)) == len(rows) - 1
+    fields = rows[0].count(",") + 1
+    rows[line - 1] += ",extra"
+    path.write_text("\n".join(rows) + "\n")
+    with pytest.raises(rounds_data.DataError) as err:
+        load(path)
+    assert str(err.value) == (f"{path}: line {line} has {fields + 1} fields, more than the "
+                              f"header's {fields}")
 
 
 def test_bad_questionnaires_fail_before_the_study_is_simulated(tmp_path, monkeypatch):

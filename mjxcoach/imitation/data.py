@@ -35,7 +35,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from mjxcoach.io.tables import READ_ERRORS, DataError, csv_error, strip_text
+from mjxcoach.io.tables import DataError, read_csv, strip_text
 
 TEACHER_CHANNELS = ("teacher_repeat", "teacher_ask", "teacher_hint", "teacher_feedback")
 OBSERVATIONS = ("child_right", "child_wrong", "child_after_right", "child_far")
@@ -137,12 +137,8 @@ def load_sessions(path: os.PathLike, strict: bool = False, pad_to: int | None = 
     import pandas as pd
 
     path = pathlib.Path(path)
-    try:
-        # numbers parse in C; a column with anything else stays text and is checked as text
-        df = pd.read_csv(path, keep_default_na=False,
-                         dtype={"child_id": str, "session_id": str})
-    except READ_ERRORS as e:
-        raise csv_error(path, e, COLUMNS) from None
+    # numbers parse in C; a column with anything else stays text and is checked as text
+    df = read_csv(path, COLUMNS, keep_default_na=False, dtype={"child_id": str, "session_id": str})
     df.columns = [c.strip() for c in df.columns]
     missing = [c for c in COLUMNS if c not in df.columns]
     if missing:

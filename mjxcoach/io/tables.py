@@ -3,7 +3,11 @@ columns of coded sessions): in chunks, as strings, with line numbers, one-line e
 
 from __future__ import annotations
 
+import contextlib
+import csv
 import os
+import re
+import warnings
 
 import numpy as np
 import pandas as pd
@@ -41,6 +45,11 @@ def csv_error(path, error: Exception, columns) -> DataError:
     if isinstance(error, UnicodeDecodeError):
         return DataError(f"{path}: not a UTF-8 text file ({error.reason} at byte {error.start})")
     if isinstance(error, pd.errors.ParserError):
+        long = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", str(error))
+        if long:
+            expected, line, saw = long.groups()
+            return DataError(f"{path}: line {line} has {saw} fields, more than the header's "
+                             f"{expected}")
         why = " ".join(str(error).split())  # pandas' message may span lines; ours is one line
         return DataError(f"{path}: not a readable CSV ({why})")
     return DataError(f"{path}: cannot be read ({getattr(error, 'strerror', None) or error})")
@@ -60,19 +69,17 @@ def iter_csv_columns(path: os.PathLike, columns, numeric=(), chunk_rows=None):
         raise csv_error(path, e, columns) from None
     missing = [c for c in columns if c not in {str(h).strip() for h in header.columns}]
     text = {h: str for h in header.columns if str(h).strip() not in set(numeric)}
+    # every column is read (pandas' usecols would drop a long row's extra fields silently), so a
+    # row longer than the header is an error naming its line; only ``columns`` are kept
     options = dict(keep_default_na=False, skipinitialspace=True, skip_blank_lines=False,
-                   usecols=lambda name: str(name).strip() in wanted, dtype=text)
+                   dtype=text, index_col=False)
     try:
         with pd.read_csv(path, chunksize=chunk_rows or CHUNK_ROWS, **options) as reader:
-            for frame in reader:
+            for frame in _chunks(reader, path, len(header.columns)):
                 if missing:  # after the first chunk: an unreadable one says so first
                     break
-                if not isinstance(frame.index, pd.RangeIndex):
-                    # pandas reads a first row longer than the header as index + columns (a
-                    # later long row is its ParserError)
-                    raise DataError(f"{path}: line 2 has more fields than the header's "
-                                    f"{len(header.columns)}")
                 frame.columns = [str(c).strip() for c in frame.columns]
+                frame = frame.loc[:, [c in wanted for c in frame.columns]]
                 frame.index = frame.index + 2
                 blank = np.ones(len(frame), bool)
                 for name in frame.columns:
@@ -87,3 +94,48 @@ def iter_csv_columns(path: os.PathLike, columns, numeric=(), chunk_rows=None):
     if missing:
         raise DataError(f"{path}: missing column(s) {', '.join(missing)}; expected "
                         f"{', '.join(columns)}")
+
+
+
+@contextlib.contextmanager
+def _long_first_row(path, fields: int):
+    """pandas' parsing with ``index_col=False``: a first row longer than the header is its
+    ParserWarning (it would drop the extra fields), here an error naming line 2 (a later long
+    row is its ParserError, :func:`csv_error`'s). Scoped to the parsing, not the caller's code."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", pd.errors.ParserWarning)
+        try:
+            yield
+        except pd.errors.ParserWarning:
+            raise DataError(f"{path}: line 2 has {_fields_of_line_2(path)} fields, more than "
+                            f"the header's {fields}") from None
+
+
+def _fields_of_line_2(path) -> int:
+    """How many fields the first row after the header has (CSV quoting as pandas reads it)."""
+    with open(path, newline="", encoding="utf-8") as f:
+        reader = csv.reader(f, skipinitialspace=True)
+        next(reader)
+        return len(next(reader))
+
+
+def _chunks(reader, path, fields: int):
+    """The reader's frames, each parsed under :func:`_long_first_row`."""
+    while True:
+        with _long_first_row(path, fields):
+            frame = next(reader, None)
+        if frame is None:
+            return
+        yield frame
+
+
+def read_csv(path, columns, **options) -> pd.DataFrame:
+    """A whole CSV as ``pd.read_csv(path, **options)`` reads it, a row longer than the header
+    and any unreadable file a one-line :class:`DataError` naming its line (``columns``: the
+    header an empty file should have had)."""
+    try:
+        fields = len(pd.read_csv(path, nrows=0).columns)
+        with _long_first_row(path, fields):
+            return pd.read_csv(path, index_col=False, **options)
+    except READ_ERRORS as e:
+        raise csv_error(path, e, columns) from None

@@ -439,38 +439,41 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
     bar = tqdm(total=trainer.num_updates * trainer.steps_per_update * num_seeds,
                initial=start * trainer.updates_per_chunk * trainer.steps_per_update * num_seeds,
                unit="step", unit_scale=True, disable=not progress, desc="expert")
-    done = 0
-    for c in range(start, trainer.num_chunks):
-        if stop_after_chunks is not None and done >= stop_after_chunks:
-            break
-        t0 = time.perf_counter()
-        state, metrics = chunk(state)
-        metrics = jax.tree.map(np.asarray, jax.device_get(metrics))
-        wall = time.perf_counter() - t0
-        sps = trainer.updates_per_chunk * trainer.steps_per_update * num_seeds / wall
-        for s in range(num_seeds):
-            m = select(metrics, s) if batched else metrics
-            for i in range(trainer.updates_per_chunk):
-                rec = {k: float(v[i]) for k, v in m.items()}
-                rec.update(chunk=c, steps_per_s=sps, wall_s=wall / trainer.updates_per_chunk)
-                if batched:
-                    rec["seed"] = s
-                if aims is not None:
-                    rec["aim"] = int(aims[s])
-                records.append(rec)
-                if run is not None:
-                    run.log(**rec)
-        # a diverged chunk is logged (its lines show where) but never checkpointed: the last
-        # good checkpoint stays the one a resume starts from
-        check_finite_chunk(metrics, state.params, c, trainer.updates_per_chunk)
+    try:  # the bar is closed before an error (a diverged chunk) reaches the caller
+        done = 0
+        for c in range(start, trainer.num_chunks):
+            if stop_after_chunks is not None and done >= stop_after_chunks:
+                break
+            t0 = time.perf_counter()
+            state, metrics = chunk(state)
+            metrics = jax.tree.map(np.asarray, jax.device_get(metrics))
+            wall = time.perf_counter() - t0
+            sps = trainer.updates_per_chunk * trainer.steps_per_update * num_seeds / wall
+            for s in range(num_seeds):
+                m = select(metrics, s) if batched else metrics
+                for i in range(trainer.updates_per_chunk):
+                    rec = {k: float(v[i]) for k, v in m.items()}
+                    rec.update(chunk=c, steps_per_s=sps, wall_s=wall / trainer.updates_per_chunk)
+                    if batched:
+                        rec["seed"] = s
+                    if aims is not None:
+                        rec["aim"] = int(aims[s])
+                    records.append(rec)
+                    if run is not None:
+                        run.log(**rec)
+            # a diverged chunk is logged (its lines show where) but never checkpointed: the last
+            # good checkpoint stays the one a resume starts from
+            check_finite_chunk(metrics, state.params, c, trainer.updates_per_chunk)
+            if ckpt is not None:
+                ckpt.save(c + 1, _pack(state))
+            last = records[-1]
+            bar.update(trainer.updates_per_chunk * trainer.steps_per_update * num_seeds)
+            bar.set_postfix(ret=f"{last['episode_return']:.2f}",
+                            succ=f"{last['success_rate']:.2f}",
+                            viol=f"{last['max_violation']:.3g}", sps=f"{sps:.0f}")
+            done += 1
+    finally:  # and the checkpoints written so far are complete on disk
+        bar.close()
         if ckpt is not None:
-            ckpt.save(c + 1, _pack(state))
-        last = records[-1]
-        bar.update(trainer.updates_per_chunk * trainer.steps_per_update * num_seeds)
-        bar.set_postfix(ret=f"{last['episode_return']:.2f}", succ=f"{last['success_rate']:.2f}",
-                        viol=f"{last['max_violation']:.3g}", sps=f"{sps:.0f}")
-        done += 1
-    bar.close()
-    if ckpt is not None:
-        ckpt.close()
+            ckpt.close()
     return state, records

@@ -257,16 +257,19 @@ def fit(vqvae, data, key, run=None, resume: bool = False, progress: bool = True)
     chunk = jax.jit(train_chunk)
     history = []
     bar = tqdm(total=n_chunks, initial=done, desc="vq-vae", disable=not progress)
-    for _ in range(done, n_chunks):
-        state, metrics = chunk(state, x)
-        metrics = {k: float(v) for k, v in metrics.items()}
-        metrics["step"] = int(state.step)
-        history.append(metrics)
-        if run is not None:
-            run.log(stage="vqvae", **metrics)
-            ckpt.save(int(state.step), list(state))
-        bar.set_postfix(rec=f"{metrics['reconstruction']:.3f}",
-                        ppl=f"{metrics['perplexity']:.1f}", codes=int(metrics["codes_in_use"]))
-        bar.update(1)
-    bar.close()
+    try:
+        for _ in range(done, n_chunks):
+            state, metrics = chunk(state, x)
+            metrics = {k: float(v) for k, v in metrics.items()}
+            metrics["step"] = int(state.step)
+            history.append(metrics)
+            if run is not None:
+                run.log(stage="vqvae", **metrics)
+                ckpt.save(int(state.step), list(state))
+            bar.set_postfix(rec=f"{metrics['reconstruction']:.3f}",
+                            ppl=f"{metrics['perplexity']:.1f}",
+                            codes=int(metrics["codes_in_use"]))
+            bar.update(1)
+    finally:
+        bar.close()
     return model, state.params, normalizer, history
