@@ -173,9 +173,8 @@ def _compilation_cache(io_config) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")  # a run draws into files; no display needed
+    # the arguments are parsed, and --help answered, before JAX, MJX, brax or matplotlib is
+    # imported: the modules read here (mjxcoach.pipeline, mjxcoach.config) import none of them
     parser = _parser()
     parser.error = _fail  # one-line errors, exit code 2
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -188,7 +187,6 @@ def main(argv: list[str] | None = None) -> int:
     from mjxcoach import config as config_lib
     from mjxcoach import pipeline
     from mjxcoach.io.rundir import RunDirError, fresh_run_path
-    from mjxcoach.rl.evaluate import NonFiniteError
 
     if args.config is not None and args.preset is not None:
         _fail(f"--config {args.config} carries its own preset; drop --preset {args.preset} "
@@ -218,6 +216,11 @@ def main(argv: list[str] | None = None) -> int:
             config = config_lib.get_config(_preset(args), args.overrides)
     except config_lib.InputError as e:
         _fail(str(e))
+    import matplotlib
+
+    matplotlib.use("Agg")  # a run draws into files; no display needed
+    from mjxcoach.rl.evaluate import NonFiniteError  # imports JAX
+
     _compilation_cache(config.io)
 
     if args.run_dir is None:

@@ -172,6 +172,21 @@ def test_help_lists_every_stage():
         assert f"  {stage} " in out.stdout
 
 
+@pytest.mark.parametrize("args", [["--help"], ["study", "--help"], ["coach", "--help"]])
+def test_help_imports_no_jax_and_warns_nothing(args):
+    """--help is answered before JAX, MJX, brax or matplotlib is imported (their import takes
+    seconds and MJX's prints warnings): a new interpreter's modules after ``cli.main``."""
+    heavy = ("jax", "jaxlib", "brax", "mujoco", "matplotlib", "flax", "optax", "orbax")
+    code = ("import sys\nfrom mjxcoach import cli\ntry:\n    cli.main(sys.argv[1:])\n"
+            "except SystemExit as e:\n    assert not e.code, e.code\n"
+            f"print(sorted({{m.split('.')[0] for m in sys.modules}} & {set(heavy)!r}))")
+    out = subprocess.run([sys.executable, "-c", code, *args], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, env={**os.environ, "PYTHONWARNINGS": "default"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-300:]
+    assert "usage:" in out.stdout and out.stderr == "", out.stderr
+
+
 def test_stage_help_lists_its_options_and_config_keys(cli_main):
     out = cli_main("study", "--preset", "paper", "--help")
     assert out.returncode == 0, out.stderr
