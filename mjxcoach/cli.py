@@ -54,6 +54,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="study and imitation only: real data, a study rounds CSV or an "
                    "imitation coded-sessions CSV")
     p.add_argument("--questionnaires", default=None, help="study only: questionnaires CSV")
+    p.add_argument("--library", default=None, metavar="PATH",
+                   help="study only: the skill library to teach, a skills.json or the folder "
+                   "holding it (default: the skills stage of the run, else the shipped library, "
+                   "else the synthetic one)")
     p.add_argument("--fit", action="store_true",
                    help="study only: fit the learner theories to --data (a pilot) and size a "
                    "study with the fitted populations; without --data, the parameter and "
@@ -75,8 +79,8 @@ def _stage_help(stage: str, preset: str) -> str:
              "--devices N"]
     if stage in pipeline.FROM_CHECKPOINT:
         flags.insert(4, "--from-checkpoint")
-    flags += [f"--{name} FILE" for name, (stages, _) in pipeline.DATA_OPTIONS.items()
-              if stage in stages]
+    flags += [f"--{name} {'PATH' if name == 'library' else 'FILE'}"
+              for name, (stages, _) in pipeline.DATA_OPTIONS.items() if stage in stages]
     lines = [f"usage: {PROG} {stage} " + " ".join(f"[{f}]" for f in flags), "",
              f"{stage}: {pipeline.STAGES[stage][1]}", ""]
     config = config_lib.get_config(preset)
@@ -204,7 +208,8 @@ def main(argv: list[str] | None = None) -> int:
 
     options = pipeline.StageOptions(
         resume=args.resume, from_checkpoint=args.from_checkpoint, data=args.data,
-        questionnaires=args.questionnaires, devices=args.devices, fit=args.fit,
+        questionnaires=args.questionnaires, library=args.library, devices=args.devices,
+        fit=args.fit,
         keep_incomplete=args.keep_incomplete,
     )
     try:

@@ -59,6 +59,8 @@ SECTIONS_READ = {"sim": ("sim", "io"), "expert": ("rl", "sim", "io"),
 DATA_OPTIONS = {
     "data": (("study", "imitation"), "a study rounds CSV or imitation coded-sessions CSV"),
     "questionnaires": (("study",), "a study questionnaires CSV"),
+    "library": (("study",), "the skill library to teach: a skills.json or the folder holding "
+                "it"),
 }
 # stages that read --from-checkpoint (`all` passes it to them)
 FROM_CHECKPOINT = ("expert", "skills")
@@ -70,6 +72,9 @@ class StageOptions:
     from_checkpoint: bool = False
     data: str | None = None
     questionnaires: str | None = None
+    # study: the skill library to teach (a skills.json or its folder) instead of the one
+    # mjxcoach.artifacts.find_library finds
+    library: str | None = None
     devices: int | None = None
     fit: bool = False  # study: fit the learner theories (teach.pilot) / run their recovery
     # study --data: keep aborted and incomplete participants (they are left out otherwise)
@@ -91,6 +96,10 @@ def check_options(stage: str, options: StageOptions) -> None:
         raise InputError(f"--fit (fit the learner theories to a pilot) is read only by the "
                          f"study stage, not by {stage}: run `python train.py study --fit "
                          "--data FILE`")
+    if options.library is not None and options.data is not None and not options.fit:
+        raise InputError("--library (the skill library to teach) is read by a simulated study "
+                         "or by --fit, not by the analysis of --data alone: drop --library, or "
+                         "add --fit")
     if options.keep_incomplete and (stage != "study" or options.data is None):
         raise InputError("--keep-incomplete (keep aborted and incomplete participants of real "
                          "data) is read only by the study stage with --data: run `python "

@@ -12,6 +12,7 @@ from mjxcoach.config import ConfigError, get_config
 from mjxcoach.io import tables
 from mjxcoach.io.rundir import open_run_dir
 from mjxcoach.sim import analytic
+from mjxcoach.skills import library as library_lib
 from mjxcoach.skills.library import learner_hitting_states, synthetic_library
 from mjxcoach.teach import curricula, learners, power, questionnaires, stage, study, zpdes
 from mjxcoach.teach import data as rounds_data
@@ -306,6 +307,48 @@ def test_bad_questionnaires_fail_before_the_study_is_simulated(tmp_path, monkeyp
         stage.run(config, run, pipeline.StageOptions(data=str(tmp_path / "rounds.csv"),
                                                      questionnaires=str(path)))
     assert not (run.path / "rounds.csv").exists()
+
+
+def test_study_library_teaches_the_named_library(tmp_path, monkeypatch, capsys):
+    """``train.py study --library PATH`` simulates with that skills.json (not the one
+    find_library would give); a missing one, another stage and --data alone are one-line
+    exit-2 errors."""
+    from mjxcoach import cli
+
+    config = get_config("quick", TINY)
+    mine = synthetic_library(config.sim, 3, jax.random.PRNGKey(7), 0.5)
+    found, _ = artifacts.find_library(config)
+    assert found.num_skills != 3
+    path = tmp_path / "lib" / "skills.json"
+    library_lib.save_json(mine, path, analytic.table_spec(config.sim))
+    taught = []
+
+    class Stop(Exception):
+        pass
+
+    def simulate(config, library, devices):  # the library the study would simulate with
+        taught.append(library)
+        raise Stop
+
+    monkeypatch.setattr(stage, "_simulate", simulate)
+    for i, given in enumerate((path, path.parent)):
+        with pytest.raises(Stop):
+            cli.main(["study", "--library", str(given), "--run-dir", str(tmp_path / f"r{i}")])
+        np.testing.assert_allclose(np.asarray(taught[-1].s_h), np.asarray(mine.s_h), atol=1e-6)
+        assert taught[-1].num_skills == 3
+    for args, needle in [
+            (["study", "--library", str(tmp_path / "none")], f"--library {tmp_path / 'none'}: "
+             "no skills.json there"),
+            (["skills", "--library", str(path)], "--library (the skill library to "
+             "teach: a skills.json or the folder holding it) is read only by the study stage"),
+            (["study", "--library", str(path), "--data", str(path)],
+             "--library (the skill library to teach) is read by a simulated study or by --fit")]:
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as exit_:
+            cli.main([*args, "--run-dir", str(tmp_path / "bad")])
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert exit_.value.code == 2 and len(lines) == 1 and needle in lines[0], lines
+    assert len(taught) == 2
 
 
 def test_chunk_changes_the_calls_not_the_replications(monkeypatch):

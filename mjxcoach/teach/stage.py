@@ -1,8 +1,8 @@
 """`python train.py study`: simulate (or, with --data, analyse) a teaching study.
 
-Simulated: the skill library comes from ``mjxcoach.artifacts.find_library`` (the skills stage
-of this run, else the shipped library where it fits this run's table, else the synthetic
-library; the report says which).
+Simulated: the skill library is ``--library`` (``options.library``) where given, else
+``mjxcoach.artifacts.find_library``'s (the skills stage of this run, else the shipped library
+where it fits this run's table, else the synthetic library); the report says which.
 Batched, compiled calls of ``teach.power.chunk`` replications each (0: one call for all) simulate
 ``teach.power.replications`` whole studies with ``max(teach.power.per_group,
 participants_per_group)`` participants per group (participants are independent given their group);
@@ -175,7 +175,7 @@ def run(config, run, options) -> str:
         curves = {g: frame[frame["group"] == g].groupby("round")["outcome"].mean().to_numpy()
                   for g in GROUPS if (frame["group"] == g).any()}
     else:
-        library, where = artifacts.find_library(config, options.inputs.get("skills"))
+        library, where = _library(config, options)
         frame, curves, sim = _simulate(config, library, options.devices)
         source = report.simulated_source(where, library.num_skills, teach)
         # what the simulation made is kept before any analysis runs
@@ -222,12 +222,25 @@ def run(config, run, options) -> str:
     return "\n".join(lines)
 
 
+def _library(config, options):
+    """(library, where it came from): ``--library`` where given (checked against this run's
+    table), else :func:`mjxcoach.artifacts.find_library`'s."""
+    if options.library is not None:
+        try:
+            return artifacts.coach_library(config, options.library)
+        except library_lib.LibraryError as e:
+            raise ConfigError(f"--library {options.library}: {e}") from None
+    return artifacts.find_library(config, options.inputs.get("skills"))
+
+
 def _fit(config, run, options, frame, library) -> list[str]:
     """--fit: the protocol's recovery; with --data, the theories fitted to the pilot, their
     held-out comparison, predictive checks and the power of a study with the fitted
     populations (``teach.pilot``)."""
     where = None
-    if options.data and (pathlib.Path(options.data).parent / "skills.json").exists():
+    if options.library is not None:
+        library, where = _library(config, options)
+    elif options.data and (pathlib.Path(options.data).parent / "skills.json").exists():
         # the library the pilot was taught with (the coach's export writes it beside rounds.csv)
         path = pathlib.Path(options.data).parent / "skills.json"
         try:
@@ -235,7 +248,7 @@ def _fit(config, run, options, frame, library) -> list[str]:
         except library_lib.LibraryError as e:
             raise ConfigError(str(e)) from None
     elif library is None:
-        library, where = artifacts.find_library(config, options.inputs.get("skills"))
+        library, where = _library(config, options)
     key = jax.random.PRNGKey(config.seed + 11)
     pilot_result = predictive_table = power_table = None
     kinds = (True, False)
