@@ -175,6 +175,119 @@ def test_a_damaged_checkpoint_is_named_and_the_one_before_resumes(tmp_path):
         load_pytree(tmp_path / "one", like)
 
 
+def _states():
+    """Two training-state layouts with the same leaves in another field order: restored by
+    position, one would load into the other with its fields swapped."""
+    from typing import NamedTuple
+
+    from flax import struct
+
+    class Adam(NamedTuple):
+        mu: np.ndarray
+        nu: np.ndarray
+
+    @struct.dataclass
+    class Before:
+        params: dict
+        opt_state: tuple
+        key: np.ndarray
+        empty: np.ndarray  # zero-size: never saved (orbax cannot), kept from the state
+
+    @struct.dataclass
+    class After:  # fields and optimizer moments reordered, a dict key added
+        key: np.ndarray
+        opt_state: tuple
+        params: dict
+        empty: np.ndarray
+
+    class Moments(NamedTuple):
+        nu: np.ndarray
+        mu: np.ndarray
+
+    return Adam, Before, After, Moments
+
+
+def test_a_checkpoint_restores_by_field_name_and_refuses_another_layout_naming_it(tmp_path):
+    from mjxcoach.io.checkpoints import CheckpointLayoutError, Checkpoints
+
+    Adam, Before, After, Moments = _states()
+    w, b = np.arange(6, dtype=np.float32).reshape(2, 3), np.float32([7, 8, 9])
+    saved = Before(params={"dense": {"w": w, "b": b}}, opt_state=(Adam(w + 1, w + 2),),
+                   key=np.uint32([1, 2]), empty=np.zeros((0, 3), np.float32))
+    ckpt = Checkpoints(tmp_path / "ckpt")
+    ckpt.save(1, saved)
+    zeros = jax.tree.map(np.zeros_like, saved)
+    like = After(key=zeros.key, opt_state=(Moments(zeros.opt_state[0].nu,
+                                                   zeros.opt_state[0].mu),),
+                 params=zeros.params, empty=zeros.empty)
+    step, back = ckpt.restore_latest(like)
+    assert step == 1 and isinstance(back, After)
+    np.testing.assert_array_equal(back.params["dense"]["w"], w)
+    np.testing.assert_array_equal(back.opt_state[0].mu, w + 1)  # by name, not by position
+    np.testing.assert_array_equal(back.opt_state[0].nu, w + 2)
+    np.testing.assert_array_equal(back.key, [1, 2])
+    assert back.empty.shape == (0, 3)
+    cases = [
+        (like.replace(params={"dense": {"w": w, "b": b, "scale": b}}),
+         r"has no field params\.dense\.scale \(this state's float32\[3\]\)"),
+        (like.replace(params={"dense": {"w": w.T, "b": b}}),
+         r"field params\.dense\.w is float32\[2, 3\] there but float32\[3, 2\] in this state"),
+        (like.replace(params={"dense": {"w": w}}),
+         r"has field params\.dense\.b \(float32\[3\]\), which this state has not"),
+        (like.replace(key=np.zeros(2, np.int32)), r"field key is uint32\[2\] there but int32"),
+    ]
+    for other, message in cases:
+        with pytest.raises(CheckpointLayoutError, match=message):
+            ckpt.restore_latest(other)
+    ckpt.close()
+    assert (tmp_path / "ckpt" / "1").is_dir()  # another layout is not damage: nothing moved
+    assert not (tmp_path / "ckpt-damaged").exists()
+
+
+@pytest.mark.parametrize("layout", ["indices", "list"])
+def test_a_checkpoint_saved_by_position_still_restores_where_every_leaf_fits(tmp_path, layout):
+    """The older layouts: PPO's leaves under 5-digit indices, the VQ-VAE's top-level fields
+    as a list."""
+    import orbax.checkpoint as ocp
+
+    from mjxcoach.io.checkpoints import CheckpointLayoutError, Checkpoints
+
+    Adam, Before, _, _ = _states()
+    w = np.arange(6, dtype=np.float32).reshape(2, 3)
+    state = Before(params={"dense": {"w": w, "b": w[0]}}, opt_state=(Adam(w + 1, w + 2),),
+                   key=np.uint32([1, 2]), empty=np.zeros((0, 3), np.float32))
+    if layout == "indices":
+        old = {f"{i:05d}": x for i, x in enumerate(jax.tree.leaves(state)) if np.size(x)}
+    else:
+        old = [state.params, state.opt_state, state.key]
+    with ocp.CheckpointManager(tmp_path / "ckpt") as manager:
+        manager.save(3, args=ocp.args.StandardSave(old))
+    ckpt = Checkpoints(tmp_path / "ckpt")
+    zeros = jax.tree.map(np.zeros_like, state)
+    step, back = ckpt.restore_latest(zeros)
+    assert step == 3
+    jax.tree.map(np.testing.assert_array_equal, back, state)
+    with pytest.raises(CheckpointLayoutError, match=r"\(saved by position\): leaf 1 is "
+                       r"float32\[2, 3\] there but this state's leaf 1, field params\.dense\.w, "
+                       r"is float32\[3, 2\]"):
+        ckpt.restore_latest(zeros.replace(params={"dense": {"w": w.T, "b": w[0]}}))
+    with pytest.raises(CheckpointLayoutError, match="holds 5 arrays, this state 6"):
+        ckpt.restore_latest(zeros.replace(empty=np.zeros(3, np.float32)))  # one more, last
+    ckpt.close()
+
+
+def test_a_saved_pytree_of_another_layout_is_refused_by_field(tmp_path):
+    from mjxcoach.io.checkpoints import CheckpointLayoutError, load_pytree, save_pytree
+
+    tree = {"params": {"w": np.ones((4, 8), np.float32)}, "obs_stats": {"n": np.float32(1)}}
+    save_pytree(tmp_path / "p", tree)
+    assert load_pytree(tmp_path / "p", tree)["params"]["w"].shape == (4, 8)
+    wider = {"params": {"w": np.ones((4, 16), np.float32)}, "obs_stats": tree["obs_stats"]}
+    with pytest.raises(CheckpointLayoutError, match=r"field params\.w is float32\[4, 8\] there "
+                       r"but float32\[4, 16\]"):
+        load_pytree(tmp_path / "p", wider)
+
+
 @pytest.mark.skipif(not SKILLS.exists(), reason="no shipped skill library yet")
 def test_a_library_of_another_table_is_refused_or_passed_over_by_field(tmp_path):
     import shutil

@@ -102,3 +102,21 @@ def test_dead_codes_restart_only_when_enabled(clustered):
 def test_fit_rejects_empty_data():
     with pytest.raises(ValueError, match="non-empty"):
         vqvae.fit(_vq_config(), np.zeros((0, 8)), jax.random.PRNGKey(0), progress=False)
+
+
+def test_resume_after_one_chunk_equals_uninterrupted(clustered, tmp_path):
+    """A VQ-VAE fit stopped after its first chunk and resumed from that checkpoint (restored by
+    field name) ends with the uninterrupted fit's parameters."""
+    from mjxcoach.io.rundir import open_run_dir
+
+    _, data = clustered
+    config = config_lib.get_config("quick")
+    key = jax.random.PRNGKey(0)
+    _, full, _, _ = vqvae.fit(_vq_config(), data, key, progress=False)
+    run = open_run_dir(tmp_path / "run", config)
+    vqvae.fit(_vq_config(num_steps=300), data, key, run=run, progress=False)  # chunk 1 of 2
+    assert sorted(p.name for p in (run.path / "vqvae_checkpoints").iterdir()) == ["300"]
+    _, resumed, _, hist = vqvae.fit(_vq_config(), data, key, run=run, resume=True,
+                                    progress=False)
+    assert [h["step"] for h in hist] == [600]  # only the second chunk ran
+    jax.tree.map(np.testing.assert_array_equal, resumed, full)

@@ -367,17 +367,6 @@ def select(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
 
-def _pack(state) -> dict:
-    """Leaves by position minus zero-size ones (orbax cannot save those, e.g. mjx.Data.act)."""
-    return {f"{i:05d}": x for i, x in enumerate(jax.tree.leaves(state)) if np.size(x)}
-
-
-def _unpack(like, packed: dict):
-    leaves, treedef = jax.tree.flatten(like)
-    out = [jnp.asarray(packed[f"{i:05d}"]) if np.size(x) else x for i, x in enumerate(leaves)]
-    return jax.tree.unflatten(treedef, out)
-
-
 def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: bool = False,
         stop_after_chunks: int | None = None, progress: bool = True,
         devices: int | None = None, aims=None):
@@ -420,8 +409,10 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
     ckpt = Checkpoints(run.sub("checkpoints")) if run is not None else None
     start = 0
     if resume and ckpt is not None and ckpt.latest_step() is not None:
-        step, packed = ckpt.restore_latest(like=_pack(state))  # a damaged one: the one before
-        start, state = int(step), _unpack(state, packed)
+        # by field name (another layout is refused, naming the field); a damaged one: the one
+        # before
+        step, state = ckpt.restore_latest(like=state)
+        start = int(step)
     mesh = sharding_lib.make_mesh(devices)
     if mesh.devices.size > 1:
         env_axis = 1 if batched else 0
@@ -465,7 +456,7 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
             # good checkpoint stays the one a resume starts from
             check_finite_chunk(metrics, state.params, c, trainer.updates_per_chunk)
             if ckpt is not None:
-                ckpt.save(c + 1, _pack(state))
+                ckpt.save(c + 1, state)
             last = records[-1]
             bar.update(trainer.updates_per_chunk * trainer.steps_per_update * num_seeds)
             bar.set_postfix(ret=f"{last['episode_return']:.2f}",

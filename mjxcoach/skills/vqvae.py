@@ -251,7 +251,7 @@ def fit(vqvae, data, key, run=None, resume: bool = False, progress: bool = True)
     state = init(key)
     ckpt = Checkpoints(run.sub("vqvae_checkpoints")) if run is not None else None
     if ckpt is not None and resume and ckpt.latest_step() is not None:
-        state = TrainState(*ckpt.restore_latest(like=list(state))[1])
+        state = ckpt.restore_latest(like=state)[1]
     n_chunks = -(-vqvae.num_steps // vqvae.steps_per_chunk)
     done = int(state.step) // vqvae.steps_per_chunk
     chunk = jax.jit(train_chunk)
@@ -265,7 +265,7 @@ def fit(vqvae, data, key, run=None, resume: bool = False, progress: bool = True)
             history.append(metrics)
             if run is not None:
                 run.log(stage="vqvae", **metrics)
-                ckpt.save(int(state.step), list(state))
+                ckpt.save(int(state.step), state)
             bar.set_postfix(rec=f"{metrics['reconstruction']:.3f}",
                             ppl=f"{metrics['perplexity']:.1f}",
                             codes=int(metrics["codes_in_use"]))
