@@ -29,12 +29,16 @@ Each refusal names the field, both values and what to run instead.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import json
+import logging
 import os
 import pathlib
 
 from mjxcoach import config as config_lib
+
+log = logging.getLogger(__name__)
 
 EXPERTS_DIR = "experts"
 SKILLS_DIR = "skills"
@@ -50,6 +54,29 @@ LIBRARY_FILES = {"skills.json": "skills.json", "regions.json": "regions.json",
 MUST_MATCH = ("table.length", "table.width", "goal.center", "goal.size",
               "serve.distance_from_coach_end", "expert.link_lengths", "expert.base_x",
               "physics.control_dt")
+
+
+@dataclasses.dataclass(frozen=True)
+class Origin:
+    """Where :func:`find_experts`, :func:`find_library` or :func:`coach_library` found what it
+    returns (values: each stage's report puts them in words).
+
+    ``kind``: ``"named"`` (``skills.expert_checkpoint`` or ``--library``), ``"run"`` (a stage
+    of the same run), ``"shipped"``, ``"synthetic"`` (a library made for this run) or
+    ``"none"`` (no expert: the caller's scripted striker stands in). ``path``: the folder or
+    file (None for synthetic and none), ``shown``: that path as a report shows it
+    (:func:`shown`). ``families``: the experts' shot families. ``passed_over``: why a candidate
+    before it was not used, ``(the candidate as shown, field, this run's value, the
+    candidate's)``: the shipped library's table (``"sim.table.length"``, ...), or
+    ``"skills.min_expert_success"`` with the run's weakest expert's success as the candidate's
+    value; None where none was passed over (a synthetic library then means that no skills.json
+    was found)."""
+
+    kind: str
+    path: pathlib.Path | None = None
+    shown: str | None = None
+    families: tuple[str, ...] = ()
+    passed_over: tuple | None = None
 
 
 class ArtifactError(config_lib.InputError):
@@ -181,12 +208,14 @@ def _weakest_success(run_dir: pathlib.Path) -> float | None:
 
 
 def find_experts(config, run_expert: os.PathLike | None = None):
-    """(description, members) of the experts to roll out, in the module's order, or
-    (the reason, None) where there is none.
+    """``(origin, members)`` of the experts to roll out, in the module's order: an
+    :class:`Origin` and the members (``rl.population.Member``), or ``(Origin("none", ...),
+    None)`` where there is none.
 
     ``run_expert``: the expert stage's directory of the same run, if any.
     """
     candidates = []
+    passed_over = None
     named = config.skills.expert_checkpoint
     if named:
         if expert_folder(named) is None:
@@ -194,24 +223,26 @@ def find_experts(config, run_expert: os.PathLike | None = None):
                 f"skills.expert_checkpoint={named!r}: no expert there (expected an experts/ "
                 "folder with population.json, or one expert's folder with sizes.json, "
                 "config.json and params/, as `train.py expert` writes)")
-        candidates.append(pathlib.Path(named))
+        candidates.append(("named", pathlib.Path(named)))
     if run_expert is not None:
         score = _weakest_success(pathlib.Path(run_expert))
         least = config.skills.min_expert_success
         if score is not None and score < least:
-            print(f"[skills] this run's experts repel {score:.0%} of held-out serves (the "
-                  f"weakest; < skills.min_expert_success={least:.0%}): using the shipped "
-                  "population, or the scripted striker where none ships, instead")
+            passed_over = (shown(run_expert), "skills.min_expert_success", least, score)
+            log.warning("[skills] this run's experts repel %.0f%% of held-out serves (the "
+                        "weakest; < skills.min_expert_success=%.0f%%): using the shipped "
+                        "population, or the scripted striker where none ships, instead",
+                        100 * score, 100 * least)
         else:
-            candidates.append(pathlib.Path(run_expert))
-    candidates.append(shipped(EXPERTS_DIR))
-    for path in candidates:
+            candidates.append(("run", pathlib.Path(run_expert)))
+    candidates.append(("shipped", shipped(EXPERTS_DIR)))
+    for kind, path in candidates:
         folder = expert_folder(path)
         if folder is not None:
             members = load_experts(folder, config)
-            names = ", ".join(m.family for m in members)
-            return f"the expert population at `{shown(folder)}` ({names})", members
-    return "no trained expert checkpoint yet", None
+            families = tuple(m.family for m in members)
+            return Origin(kind, folder, shown(folder), families, passed_over), members
+    return Origin("none", passed_over=passed_over), None
 
 
 # ---------------------------------------------------------------------------- skill library
@@ -242,36 +273,35 @@ def check_library_folder(config, folder: os.PathLike | None = None):
 
 
 def find_library(config, run_skills: os.PathLike | None = None):
-    """(library, where it came from) in the module's order; ``run_skills``: the skills
-    stage's directory of the same run, if any."""
+    """``(library, origin)`` in the module's order (``origin``: an :class:`Origin`);
+    ``run_skills``: the skills stage's directory of the same run, if any."""
     import jax  # noqa: PLC0415
 
     from mjxcoach.skills import library  # noqa: PLC0415
 
-    candidates = ([pathlib.Path(run_skills) / "skills.json"] if run_skills else []) + [
-        shipped(f"{SKILLS_DIR}/skills.json")]
-    why = "no skills.json found"
-    for path in candidates:
+    candidates = ([("run", pathlib.Path(run_skills) / "skills.json")] if run_skills else []) + [
+        ("shipped", shipped(f"{SKILLS_DIR}/skills.json"))]
+    passed_over = None
+    for kind, path in candidates:
         if not path.exists():
             continue
-        if path == shipped(f"{SKILLS_DIR}/skills.json"):
+        if kind == "shipped":
             # the shipped library holds serves and hitting states of its own table
             field, ours, theirs = library_table_mismatch(config.sim, path.parent)
             if field is not None:
-                why = (f"the shipped `{shown(path)}` was discovered with sim.{field}="
-                       f"{theirs!r}, this run has sim.{field}={ours!r}")
+                passed_over = (shown(path), f"sim.{field}", ours, theirs)
                 continue
-        return library.load_json(path), f"`{shown(path)}`"
+        return library.load_json(path), Origin(kind, path, shown(path))
     key = jax.random.PRNGKey(config.seed + 1)
     lib = library.synthetic_library(config.sim, config.teach.library.num_synthetic, key,
                                     config.teach.library.bank_fraction)
-    return lib, f"the synthetic library ({why}; `mjxcoach.skills.library`)"
+    return lib, Origin("synthetic", passed_over=passed_over)
 
 
 def coach_library(config, path: os.PathLike | None = None):
-    """(library, where it came from) for the browser coach: the skills.json at ``path`` (the
-    file, or the folder holding it; checked against this run's table when its folder holds the
-    config it was discovered with), else :func:`find_library`'s."""
+    """``(library, origin)`` for the browser coach and ``study --library``: the skills.json at
+    ``path`` (the file, or the folder holding it; checked against this run's table when its
+    folder holds the config it was discovered with), else :func:`find_library`'s."""
     from mjxcoach.skills import library  # noqa: PLC0415
 
     if path is None:
@@ -285,4 +315,4 @@ def coach_library(config, path: os.PathLike | None = None):
         raise ArtifactError(
             f"--library {path}: discovered with sim.{key}={theirs!r} but this study has "
             f"sim.{key}={ours!r}: run with --set sim.{key}={theirs!r}")
-    return library.load_json(file), f"`{shown(file)}`"
+    return library.load_json(file), Origin("named", file, shown(file))

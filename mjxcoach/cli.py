@@ -8,6 +8,7 @@ call :mod:`mjxcoach.pipeline`.
 from __future__ import annotations
 
 import argparse
+import logging
 import pathlib
 import secrets
 import sys
@@ -149,6 +150,27 @@ def _preset(args) -> str:
     return "quick" if args.preset is None else args.preset
 
 
+class _Console(logging.Handler):
+    """The library's log lines as the command line shows them: the message alone, INFO on
+    stdout, WARNING and above on stderr (the streams of the moment, as a test captures them)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            stream = sys.stderr if record.levelno >= logging.WARNING else sys.stdout
+            print(self.format(record), file=stream, flush=True)
+        except Exception:  # logging's contract: emit never raises
+            self.handleError(record)
+
+
+def _console_logging() -> None:
+    """Show the ``mjxcoach`` loggers' INFO lines and above (once per process)."""
+    logger = logging.getLogger("mjxcoach")
+    if not any(isinstance(h, _Console) for h in logger.handlers):
+        logger.addHandler(_Console())
+    if logger.level == logging.NOTSET:
+        logger.setLevel(logging.INFO)
+
+
 def _fail(message: str) -> None:
     print(f"{PROG}: error: {message}", file=sys.stderr)
     raise SystemExit(2)
@@ -182,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     parser.error = _fail  # one-line errors, exit code 2
     argv = sys.argv[1:] if argv is None else list(argv)
+    _console_logging()
     if argv[:1] == ["coach"]:
         return coach(argv[1:])
     args = parser.parse_args(argv)
@@ -338,10 +361,12 @@ def coach(argv: list[str]) -> int:
         import websockets  # noqa: F401, PLC0415
     except ImportError:
         _fail(COACH_EXTRA)
+    from mjxcoach.teach import report  # noqa: PLC0415
     from mjxcoach.teach.coach import server  # noqa: PLC0415
 
     try:
-        library, where = artifacts.coach_library(config, args.library)
+        library, origin = artifacts.coach_library(config, args.library)
+        where = report.library_origin(origin)
         if args.new_token and args.token:
             _fail("--new-token makes a random token; drop --token (or --new-token)")
         token = secrets.token_urlsafe(18) if args.new_token else args.token

@@ -14,6 +14,7 @@ import datetime
 import hashlib
 import importlib
 import json
+import logging
 import pathlib
 import posixpath
 import re
@@ -31,6 +32,8 @@ from mjxcoach.io.rundir import (
     open_run_dir,
     read_jsonl,
 )
+
+log = logging.getLogger(__name__)
 
 # stage -> (module, one sentence for --help: what it does and what it writes)
 STAGES = {
@@ -128,7 +131,7 @@ def _open(path, config, options: StageOptions, what: str) -> tuple[RunDir, bool]
     run = open_run_dir(path, config, resume=options.resume)
     fresh = not run.resumed
     if options.resume and fresh:
-        print(f"[{what}] --resume: nothing to resume in {run.path}; starting a fresh run")
+        log.info("[%s] --resume: nothing to resume in %s; starting a fresh run", what, run.path)
     inputs, recorded = data_inputs(options), run.path / "inputs.json"
     if not fresh:
         before = json.loads(recorded.read_text()) if recorded.exists() else {}
@@ -199,7 +202,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
         sub = top.path / stage
         if stage in finished:  # --resume: a stage that finished keeps its results
             section = (sub / SECTION_FILE).read_text()
-            print(f"[{stage}] finished earlier: kept {sub}")
+            log.info("[%s] finished earlier: kept %s", stage, sub)
             top.log(stage=stage, status="kept", elapsed_s=0.0, run_dir=str(sub))
             sections.append(f"## {stage} ([folder]({stage}/))\n\n"
                             f"{rebase_links(_demote(section), stage)}")
@@ -207,7 +210,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
             continue
         stage_run = open_run_dir(sub, config, resume=options.resume)
         stage_options = dataclasses.replace(options, inputs=dict(inputs))
-        print(f"[{stage}] {STAGES[stage][1]} -> {sub}")
+        log.info("[%s] %s -> %s", stage, STAGES[stage][1], sub)
         t0 = time.time()
         try:
             section = module.run(config, stage_run, stage_options)

@@ -16,6 +16,7 @@ import jax
 from mjxcoach import artifacts
 from mjxcoach import config as config_lib
 from mjxcoach.teach import fit
+from mjxcoach.teach import report as teach_report
 
 
 def main():
@@ -27,7 +28,8 @@ def main():
     ap.add_argument("--set", action="append", default=[])
     args = ap.parse_args()
     config = config_lib.get_config(args.preset, args.set)
-    library, where = artifacts.find_library(config)
+    library, origin = artifacts.find_library(config)
+    where = teach_report.library_origin(origin)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     key = jax.random.PRNGKey(config.seed)

@@ -102,7 +102,7 @@ def test_every_shipped_skill_scores_in_c_mujoco_with_and_without_the_coachs_mall
         np.testing.assert_array_equal(path, path0)
 
 
-def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path, capsys):
+def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path, caplog):
     from mjxcoach.pipeline import StageOptions
     from mjxcoach.rl.stage import use_shipped
 
@@ -114,13 +114,15 @@ def test_quick_on_cpu_starts_from_a_shipped_expert_only_when_one_ships(tmp_path,
     missing = tmp_path / "none"
     assert not use_shipped(quick, plain, missing)  # nothing ships: train
     (tmp_path / "population.json").write_text("{}")
+    caplog.set_level("INFO", logger="mjxcoach")
     assert use_shipped(quick, plain, tmp_path)
-    out = capsys.readouterr().out
-    assert "using the shipped" in out and "do not apply" not in out  # says so in one line
+    (line,) = [r.getMessage() for r in caplog.records]
+    assert "using the shipped" in line and "do not apply" not in line  # says so in one line
+    caplog.clear()
     # training values set for a run that then loads the shipped population: said, by name
     tuned = config_lib.get_config("quick", ["rl.ppo.learning_rate=0.1", "rl.eval.num_serves=8"])
     assert use_shipped(tuned, plain, tmp_path)
-    line = capsys.readouterr().out.strip()
+    (line,) = [r.getMessage() for r in caplog.records]
     assert line.endswith("rl.ppo.learning_rate (set here) do not apply to it") and "\n" not in line
     assert not use_shipped(never, plain, tmp_path)
     assert not use_shipped(paper, plain, tmp_path)  # larger presets train
@@ -300,6 +302,7 @@ def test_a_library_of_another_table_is_refused_or_passed_over_by_field(tmp_path)
     with pytest.raises(artifacts.ArtifactError, match=r"--library .* discovered with "
                        r"sim.table.width=0.72 but this study has sim.table.width=1.2"):
         artifacts.coach_library(config, folder)
-    lib, source = artifacts.find_library(config)  # the shipped one does not fit: synthetic
-    assert "synthetic" in source and "sim.table.width=0.72" in source
+    lib, origin = artifacts.find_library(config)  # the shipped one does not fit: synthetic
+    assert origin == artifacts.Origin("synthetic", passed_over=(
+        "mjxcoach/checkpoints/skills/skills.json", "sim.table.width", 1.2, 0.72))
     assert lib.num_skills == config.teach.library.num_synthetic

@@ -96,6 +96,24 @@ def test_bad_paths_are_one_line_exit_2_and_leave_no_folder(tmp_path, capsys):
     assert not (tmp_path / "r0").exists()
 
 
+def test_the_library_log_lines_show_on_the_command_line(tmp_path, cli_main, monkeypatch):
+    """What a stage logs (INFO and up, through ``logging``) shows as the command line's lines:
+    information on stdout, warnings on stderr, the message alone."""
+    import logging
+
+    def stage(name, config, path, options):
+        logging.getLogger("mjxcoach.pipeline").info("[%s] a line of the stage", name)
+        logging.getLogger("mjxcoach.teach.stage").warning("--data x: a warning")
+        logging.getLogger("mjxcoach.rl").debug("not shown")
+
+    monkeypatch.setattr(pipeline, "run_stage", stage)
+    out = cli_main("sim", "--run-dir", str(tmp_path / "run"))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0] == "[sim] a line of the stage"
+    assert out.stderr.splitlines() == ["--data x: a warning"]
+    assert "not shown" not in out.stdout + out.stderr
+
+
 def test_the_interrupt_message_resumes_the_run_as_it_ran():
     from mjxcoach import cli
 

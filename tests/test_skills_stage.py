@@ -69,12 +69,27 @@ def test_run_that_loaded_the_shipped_expert_falls_through_to_it(tmp_path):
     (run / "config.json").write_text("{}")
     (run / "eval.json").write_text(json.dumps({"success_rate": 1.0}))
     config = config_lib.get_config("quick")
-    source, members = artifacts.find_experts(config, run)
+    origin, members = artifacts.find_experts(config, run)
     shipped = artifacts.shipped(artifacts.EXPERTS_DIR)
     if (shipped / "population.json").exists():
-        assert artifacts.shown(shipped) in source and members
+        assert origin.kind == "shipped" and origin.path == shipped and members
+        assert origin.families == tuple(m.family for m in members)
     else:
-        assert members is None
+        assert members is None and origin.kind == "none"
+
+
+def test_weak_run_experts_are_passed_over_and_said(tmp_path, caplog):
+    run = tmp_path / "expert"
+    run.mkdir()
+    (run / "eval.json").write_text(json.dumps({"success_rate": 0.25}))
+    config = config_lib.get_config("quick")
+    caplog.set_level("WARNING", logger="mjxcoach")
+    origin, _ = artifacts.find_experts(config, run)
+    least = config.skills.min_expert_success
+    assert origin.passed_over == (str(run), "skills.min_expert_success", least, 0.25)
+    assert origin.kind in ("shipped", "none") and origin.path != run
+    (message,) = [r.getMessage() for r in caplog.records]
+    assert message.startswith("[skills] this run's experts repel 25% of held-out serves")
 
 
 @pytest.mark.skipif(not (skills_stage.SHIPPED / "skills.json").exists(),
@@ -98,8 +113,8 @@ def test_from_checkpoint_copies_the_shipped_library_and_trains_nothing(tmp_path)
     assert [r.get("source") for r in records] == ["shipped"], records
     assert "mjxcoach/checkpoints/skills/" in (run / "report.md").read_text()
     # the study stage of an `all` run reads this run's copy, not the shipped file directly
-    lib, where = artifacts.find_library(config, run)
-    assert str(run / "skills.json") in where and lib.num_skills == 15
+    lib, origin = artifacts.find_library(config, run)
+    assert origin.kind == "run" and origin.path == run / "skills.json" and lib.num_skills == 15
 
 
 def test_from_checkpoint_without_a_matching_shipped_library_is_refused_by_name(tmp_path):

@@ -603,9 +603,17 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
 def test_shipped_library_only_for_its_own_table():
     """The shipped skills hold serves and hitting states of the paper's table: a study on the
     Air Hockey Challenge table falls back to the synthetic library and says why."""
-    lib, source = artifacts.find_library(get_config("quick"))
-    assert source == "`mjxcoach/checkpoints/skills/skills.json`"
+    from mjxcoach.teach import report
+
+    lib, origin = artifacts.find_library(get_config("quick"))
+    assert origin.kind == "shipped" and origin.path == artifacts.shipped("skills/skills.json")
+    assert report.library_origin(origin) == "`mjxcoach/checkpoints/skills/skills.json`"
     ahc = get_config("quick", ["sim.table=ahc"])
-    lib, source = artifacts.find_library(ahc)
-    assert source.startswith("the synthetic library") and "sim.table.length=1.6" in source
+    lib, origin = artifacts.find_library(ahc)
+    assert origin.kind == "synthetic" and origin.passed_over[1:] == ("sim.table.length", 1.948,
+                                                                       1.6)
+    assert report.library_origin(origin) == (
+        "the synthetic library (the shipped `mjxcoach/checkpoints/skills/skills.json` was "
+        "discovered with sim.table.length=1.6, this run has sim.table.length=1.948; "
+        "`mjxcoach.skills.library`)")
     assert lib.num_skills == ahc.teach.library.num_synthetic

@@ -18,6 +18,7 @@ PPO budget gives no usable expert on a CPU.
 
 from __future__ import annotations
 
+import logging
 import pathlib
 import time
 
@@ -32,6 +33,8 @@ from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import population as population_lib
 from mjxcoach.sim import env as env_lib
 from mjxcoach.sim.env import FAMILIES, aim_index
+
+log = logging.getLogger(__name__)
 
 SHIPPED = artifacts.shipped(artifacts.EXPERTS_DIR)
 
@@ -57,10 +60,11 @@ def train_population(config, run, options):
     # on Warp the members step one after another: a call steps one member's envs
     env_lib.check_batch(one, int(config.rl.ppo.num_envs) * len(aims), "rl.ppo.num_envs",
                         train_config.sim, devices, -(-int(config.rl.ppo.num_envs) // devices))
-    print(f"[expert] {len(aims)} experts ({', '.join(families)} x {config.rl.ppo.num_seeds} "
-          f"seed(s)), {trainer.num_updates} PPO updates x {trainer.steps_per_update} env steps "
-          f"each ({trainer.num_chunks} chunks), rounds spawned "
-          f"'{config.rl.population.spawn}', ATACOM {'on' if config.rl.atacom.enabled else 'off'}")
+    log.info("[expert] %d experts (%s x %d seed(s)), %d PPO updates x %d env steps each (%d "
+             "chunks), rounds spawned '%s', ATACOM %s", len(aims), ", ".join(families),
+             config.rl.ppo.num_seeds, trainer.num_updates, trainer.steps_per_update,
+             trainer.num_chunks, config.rl.population.spawn,
+             "on" if config.rl.atacom.enabled else "off")
     t0 = time.perf_counter()
     state, _ = ppo.fit(trainer, jax.random.PRNGKey(config.seed), run, aims=aims,
                        resume=options.resume, devices=options.devices)
@@ -87,9 +91,9 @@ def use_shipped(config, options, shipped: pathlib.Path = SHIPPED) -> bool:
     if not population_lib.is_population(shipped):
         return False
     ignored = ignored_training_overrides(config)
-    print(f"[expert] quick preset on a CPU: using the shipped {shipped.name}/ population instead "
-          "of training (train here with --set rl.shipped=never)"
-          + (f"; {', '.join(ignored)} (set here) do not apply to it" if ignored else ""))
+    log.info("[expert] quick preset on a CPU: using the shipped %s/ population instead of "
+             "training (train here with --set rl.shipped=never)%s", shipped.name,
+             f"; {', '.join(ignored)} (set here) do not apply to it" if ignored else "")
     return True
 
 

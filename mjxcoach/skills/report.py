@@ -8,6 +8,12 @@ import numpy as np
 from mjxcoach.skills.library import FAMILIES, SkillLibrary
 
 
+def experts_origin(origin) -> str:
+    """The experts a skills stage rolled out, in words (``origin``: an
+    :class:`mjxcoach.artifacts.Origin` of a population found)."""
+    return f"the expert population at `{origin.shown}` ({', '.join(origin.families)})"
+
+
 def trained(source: str, success, vqvae_config, history: list[dict], codes,
             library: SkillLibrary, figures, misses=None) -> str:
     """The section of a run that rolled out ``source`` (``success``: per serve) and fit the

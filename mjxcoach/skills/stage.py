@@ -15,6 +15,7 @@ then reads that ``skills.json``.
 
 from __future__ import annotations
 
+import logging
 import pathlib
 import shutil
 
@@ -29,6 +30,8 @@ from mjxcoach.sim import AirHockeyEnv, analytic
 from mjxcoach.sim import env as env_lib
 from mjxcoach.skills import collect, discover, report, vqvae
 from mjxcoach.skills.library import FAMILIES, SkillLibrary, reading_misses, save_json, skill_paths
+
+log = logging.getLogger(__name__)
 
 SHIPPED = artifacts.shipped(artifacts.SKILLS_DIR)
 
@@ -80,11 +83,13 @@ def run(config, run, options) -> str:
 def _collect(config, options, k_serve, k_aim, k_roll):
     """Roll the experts (``artifacts.find_experts``; else the scripted arm striker) out over the
     serves -> (what was rolled out, in words; the repels on the host; the members' families)."""
-    source, members = artifacts.find_experts(config, options.inputs.get("expert"))
+    origin, members = artifacts.find_experts(config, options.inputs.get("expert"))
     if members is None:
         source = ("the scripted arm striker (no trained expert checkpoint yet), with a random "
                   "aim per serve: direct or banked off either side rim, 1.0-1.6 m/s")
-    print(f"[skills] rolling out {source}")
+    else:
+        source = report.experts_origin(origin)
+    log.info("[skills] rolling out %s", source)
     serves = collect.make_serves(config, k_serve)
     trained = config if members is None else population_lib.trained_config(members, config)
     env = AirHockeyEnv(trained.sim) if members is None else atacom.build_env(trained)
@@ -104,8 +109,8 @@ def _run_shipped(config, run) -> str:
     """--from-checkpoint: the shipped library instead of rollouts and VQ-VAE training."""
     library = load_shipped(config, run)
     where = f"{artifacts.shown(SHIPPED)}/"
-    print(f"[skills] --from-checkpoint: using the shipped skill library {where} (no rollouts, "
-          "no VQ-VAE training)")
+    log.info("[skills] --from-checkpoint: using the shipped skill library %s (no rollouts, "
+             "no VQ-VAE training)", where)
     run.log(stage="skills", source="shipped", checkpoint=str(SHIPPED),
             num_skills=library.num_skills)
     spec = analytic.table_spec(config.sim)

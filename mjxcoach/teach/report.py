@@ -28,6 +28,20 @@ def data_source(path, participants: int) -> str:
     return f"real study data `{path}` ({participants} participants)"
 
 
+def library_origin(origin) -> str:
+    """Where a study's skill library came from, in words (``origin``: an
+    :class:`mjxcoach.artifacts.Origin`)."""
+    if origin.kind != "synthetic":
+        return f"`{origin.shown}`"
+    if origin.passed_over is None:
+        why = "no skills.json found"
+    else:
+        candidate, field, ours, theirs = origin.passed_over
+        why = f"the shipped `{candidate}` was discovered with {field}={theirs!r}, this run has " \
+              f"{field}={ours!r}"
+    return f"the synthetic library ({why}; `mjxcoach.skills.library`)"
+
+
 def simulated_source(where: str, num_skills: int, teach) -> str:
     """How a simulated study was simulated (``where``: the skill library's origin)."""
     return (f"simulated with {where}, {num_skills} skills, the "

@@ -223,14 +223,16 @@ def run(config, run, options) -> str:
 
 
 def _library(config, options):
-    """(library, where it came from): ``--library`` where given (checked against this run's
-    table), else :func:`mjxcoach.artifacts.find_library`'s."""
+    """(library, where it came from in words): ``--library`` where given (checked against this
+    run's table), else :func:`mjxcoach.artifacts.find_library`'s."""
     if options.library is not None:
         try:
-            return artifacts.coach_library(config, options.library)
+            library, origin = artifacts.coach_library(config, options.library)
         except library_lib.LibraryError as e:
             raise ConfigError(f"--library {options.library}: {e}") from None
-    return artifacts.find_library(config, options.inputs.get("skills"))
+    else:
+        library, origin = artifacts.find_library(config, options.inputs.get("skills"))
+    return library, report.library_origin(origin)
 
 
 def _fit(config, run, options, frame, library) -> list[str]:

@@ -755,19 +755,19 @@ def _stop(signum, frame):
 
 def serve(coach: Coach, host: str = "127.0.0.1", port: int = 8765) -> str | None:
     """Run the server until SIGINT or SIGTERM, then close the study database (its ``-wal``
-    file is folded into ``study.sqlite``). Prints the experimenter's address with its token.
-    Returns the signal's name that stopped it (None: uvicorn stopped by itself)."""
+    file is folded into ``study.sqlite``). Logs the experimenter's address with its token
+    (the command line shows it). Returns the signal's name that stopped it (None: uvicorn
+    stopped by itself)."""
     import uvicorn  # noqa: PLC0415
 
     app = make_app(coach)
-    print(f"study folder: {coach.store.folder} ({len(coach.participants)} participants)")
+    log.info("study folder: %s (%d participants)", coach.store.folder, len(coach.participants))
     if coach.token is not None:
-        print(f"experimenter page: http://{host}:{port}/experimenter?token={coach.token}",
-              flush=True)
+        log.info("experimenter page: http://%s:%s/experimenter?token=%s", host, port, coach.token)
     else:
-        print(f"experimenter page: http://{host}:{port}/experimenter?token=TOKEN with the "
-              "token printed when this study was created (kept in the study folder as a "
-              "hash; --new-token makes a new one)", flush=True)
+        log.info("experimenter page: http://%s:%s/experimenter?token=TOKEN with the token "
+                 "printed when this study was created (kept in the study folder as a hash; "
+                 "--new-token makes a new one)", host, port)
     # uvicorn shuts down gracefully on SIGINT and SIGTERM, then raises the signal again with
     # the handlers it found: these, so the database is closed, not left to the default action
     previous = {sig: signal.signal(sig, _stop) for sig in (signal.SIGTERM, signal.SIGINT)}
