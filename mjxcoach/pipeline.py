@@ -167,9 +167,12 @@ def run_stage(stage: str, config: ml_collections.ConfigDict, path, options: Stag
     try:
         section = module.run(config, run, options)
     except InputError:
+        run.close()
         if fresh:
             _discard_if_empty(run)
         raise
+    finally:
+        run.close()  # its TensorBoard writer
     elapsed = time.time() - start
     _write_report(run, [f"# {stage}", section], config, elapsed)
     return section
@@ -218,7 +221,10 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
             status = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
             top.log(stage=stage, status=status, elapsed_s=round(time.time() - t0, 3),
                     run_dir=str(sub), error=f"{type(e).__name__}: {e}")
+            top.close()
             raise
+        finally:
+            stage_run.close()  # its TensorBoard writer
         elapsed = time.time() - t0
         _write_report(stage_run, [f"# {stage}", section], config, elapsed)
         atomic_write_text(sub / SECTION_FILE, section)  # what a resumed `all` reuses
@@ -226,6 +232,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
         sections.append(f"## {stage} ([folder]({stage}/))\n\n"
                         f"{rebase_links(_demote(section), stage)}")
         inputs[stage] = sub
+    top.close()
     _write_report(top, ["# mjxcoach run", *sections], config, time.time() - start)
     return "\n\n".join(sections)
 

@@ -266,6 +266,13 @@ def test_tensorboard_scalars_beside_the_metrics(tmp_path):
     run.log(env_steps=100, loss=0.5, ok=True, name="x", seed=2)
     run.log(env_steps=200, loss=float("nan"), episode_return=1.25)
     (events,) = (run.path / "tensorboard").glob("events.out.tfevents.*")
+
+    def open_files():
+        return {os.path.realpath(f"/proc/self/fd/{fd}") for fd in os.listdir("/proc/self/fd")}
+
+    assert str(events.resolve()) in open_files()
+    run.close()  # closed at the end of the run: every event on disk, the file closed
+    assert str(events.resolve()) not in open_files()
     data, scalars = events.read_bytes(), []
     while data:  # TFRecord: length (8 bytes), its crc (4), the event, its crc (4)
         (n,) = struct.unpack("<Q", data[:8])
@@ -275,6 +282,25 @@ def test_tensorboard_scalars_beside_the_metrics(tmp_path):
     # numeric fields only (not booleans, strings, the step or the member), NaN left out
     assert scalars == [("loss/member_2", 100, 0.5), ("episode_return", 200, 1.25)]
     assert len(read_jsonl(run.metrics_path)) == 2
+    # the pipeline closes each stage's writer when the stage ends
+    stage_run = []
+
+    def stage(config_, run_, options):
+        run_.log(step=1, loss=0.25)
+        stage_run.append(run_)
+        return "section"
+
+    class Stage:
+        run = staticmethod(stage)
+
+    old_module = pipeline._module
+    pipeline._module = lambda name: Stage
+    try:
+        pipeline.run_stage("sim", config, tmp_path / "s", pipeline.StageOptions())
+    finally:
+        pipeline._module = old_module
+    (events,) = (tmp_path / "s" / "tensorboard").glob("events.out.tfevents.*")
+    assert events.stat().st_size > 0 and str(events.resolve()) not in open_files()
     # off by default, and it never stops a run from resuming
     assert not open_run_dir(tmp_path / "q", config_lib.get_config("quick")).tensorboard
     open_run_dir(tmp_path / "r", config_lib.get_config("quick"), resume=True)

@@ -14,7 +14,8 @@ from mjxcoach.config import require
 def default_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     # TensorBoard scalars (tensorboardX event files under the run's tensorboard/ folder) next to
-    # every numeric field of metrics.jsonl
+    # every numeric field of metrics.jsonl; needs the tensorboard extra
+    # (pip install 'mjxcoach[tensorboard]')
     c.tensorboard = False
     # the command line turns on JAX's persistent compilation cache, so that a second run of the
     # same programs skips XLA compiling; False leaves JAX's own setting

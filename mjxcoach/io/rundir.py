@@ -1,4 +1,6 @@
-"""Run directories: ``runs/<name>/`` with config.json, metrics.jsonl, figures/, report.md.
+"""Run directories: ``runs/<name>/`` with config.json, metrics.jsonl, figures/, report.md
+(and, with ``io.tensorboard``, TensorBoard scalars under ``tensorboard/``: the
+``tensorboard`` extra's tensorboardX).
 
 A run directory is never silently overwritten: opening an existing, non-empty one needs
 ``resume=True`` (and then its stored config must match), otherwise :class:`RunDirError`.
@@ -7,6 +9,7 @@ A run directory is never silently overwritten: opening an existing, non-empty on
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
 import math
 import os
@@ -58,6 +61,19 @@ class RunDir:
         if self.tensorboard:
             _tensorboard_scalars(self.path / "tensorboard", metrics)
 
+    def close(self) -> None:
+        """Close this run's TensorBoard writer, if one is open (the pipeline does at the end of
+        each stage; a later :meth:`log` opens a new events file)."""
+        writer = _WRITERS.pop(str(self.path / "tensorboard"), None)
+        if writer is not None:
+            writer[0].close()
+
+    def __enter__(self) -> RunDir:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def write_json(self, name: str, data: Any) -> pathlib.Path:
         """``data`` as strict JSON (NaN and infinities written as null) to ``name``."""
         out = self.path / name
@@ -77,19 +93,16 @@ _WRITERS: dict = {}
 
 
 def _tensorboard_scalars(folder: pathlib.Path, metrics: dict) -> None:
-    """Each finite numeric field of ``metrics`` as a scalar, written through before returning
-    (a killed run keeps every line logged); a population member's line (with a ``seed`` field)
-    goes under ``<field>/member_<seed>``."""
-    import time
-
-    from tensorboardX.event_file_writer import EventsWriter  # tensorboardX comes with brax
-    from tensorboardX.proto import event_pb2
-    from tensorboardX.summary import scalar
-
+    """Each finite numeric field of ``metrics`` as a scalar (tensorboardX's ``SummaryWriter``,
+    which writes from a thread of its own: on disk within a second, and all of it when the run
+    is closed; ``metrics.jsonl`` is written through); a population member's line (with a
+    ``seed`` field) goes under ``<field>/member_<seed>``."""
     key = str(folder)
     if key not in _WRITERS:
+        from tensorboardX import SummaryWriter  # noqa: PLC0415 (the tensorboard extra)
+
         folder.mkdir(parents=True, exist_ok=True)
-        _WRITERS[key] = [EventsWriter(str(folder / "events")), 0]
+        _WRITERS[key] = [SummaryWriter(logdir=key, flush_secs=1), 0]
     writer, count = _WRITERS[key]
     field = next((f for f in STEP_FIELDS if isinstance(metrics.get(f), int | float)
                   and not isinstance(metrics.get(f), bool)), None)
@@ -98,10 +111,11 @@ def _tensorboard_scalars(folder: pathlib.Path, metrics: dict) -> None:
     for name, value in json_safe(metrics).items():
         if (isinstance(value, int | float) and not isinstance(value, bool)
                 and name not in ("seed", field)):
-            writer.write_event(event_pb2.Event(wall_time=time.time(), step=step,
-                                               summary=scalar(name + suffix, value)))
-    writer.flush()
+            writer.add_scalar(name + suffix, value, global_step=step)
     _WRITERS[key][1] = count + 1
+
+
+TENSORBOARD_EXTRA = "io.tensorboard=true needs tensorboardX: pip install 'mjxcoach[tensorboard]'"
 
 
 def json_safe(v: Any) -> Any:
@@ -207,6 +221,8 @@ def open_run_dir(
     path = pathlib.Path(path)
     exists = path.exists() and any(path.iterdir())
     tensorboard = bool(config is not None and "io" in config and config.io.tensorboard)
+    if tensorboard and importlib.util.find_spec("tensorboardX") is None:
+        raise config_lib.InputError(TENSORBOARD_EXTRA)
     run = RunDir(path, resumed=exists, tensorboard=tensorboard)
     if exists and not resume:
         raise RunDirError(
