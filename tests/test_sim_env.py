@@ -318,18 +318,48 @@ def test_long_random_rollout_has_no_nans(sim):
     assert not (np.asarray(state.info["goal"]) & ~np.asarray(state.info["hit"])).any()
 
 
+def test_brax_compat_shims_only_brax_ppo_and_only_inside():
+    """brax_compat gives brax's PPO module, not jax, a device_put_replicated equal to the
+    stacked copies on the devices; on leaving (an exception too) that module's jax is jax."""
+    from brax.training.agents.ppo import train as brax_module
+
+    from mjxcoach.rl import brax_compat
+
+    had = hasattr(jax, "device_put_replicated")
+    tree = {"w": jnp.arange(6.0).reshape(2, 3), "n": jnp.int32(4)}
+    devices = jax.local_devices()
+    with brax_compat():
+        out = brax_module.jax.device_put_replicated(tree, devices)
+        with brax_compat():  # nested: the outer one restores
+            assert brax_module.jax.numpy is jnp and brax_module.jax.jit is jax.jit
+        assert hasattr(brax_module.jax, "device_put_replicated")
+        assert hasattr(jax, "device_put_replicated") == had  # jax itself untouched
+    assert brax_module.jax is jax and hasattr(jax, "device_put_replicated") == had
+    for name, leaf in tree.items():
+        np.testing.assert_array_equal(out[name], np.stack([leaf] * len(devices)))
+        assert out[name].sharding.device_set == set(devices)
+    with pytest.raises(KeyError), brax_compat():
+        raise KeyError("inside")
+    assert brax_module.jax is jax
+
+
 @pytest.mark.slow
 def test_brax_ppo_trains_the_env(sim):
     """brax's own PPO (brax.training.agents.ppo.train, through its episode, vmap and auto-reset
-    wrappers) trains AirHockeyEnv on the pinned versions: a tiny budget on the CPU."""
-    from mjxcoach.rl import brax_ppo
+    wrappers) trains AirHockeyEnv on the pinned versions through the exported path
+    (mjxcoach.rl.brax_train: brax_compat around the one call), jax unpatched afterwards: a tiny
+    budget on the CPU."""
+    from brax.training.agents.ppo import train as brax_module
 
+    from mjxcoach.rl import brax_train
+
+    had = hasattr(jax, "device_put_replicated")
     env = sim[0]
     config = get_config("quick", ["rl.ppo.num_envs=4", "rl.ppo.rollout_length=4",
                                   "rl.ppo.num_minibatches=2", "rl.ppo.num_epochs=1",
                                   "rl.ppo.total_env_steps=64"])
     seen = []  # brax's progress calls, with its training metrics (its evaluation left out)
-    make_policy, params, _ = brax_ppo.train(
+    make_policy, params, _ = brax_train(
         env, config, episode_length=20, num_evals=1, run_evals=False, log_training_metrics=True,
         training_metrics_steps=16, progress_fn=lambda step, m: seen.append((int(step), dict(m))))
     assert [step for step, _ in seen][:4] == [16, 32, 48, 64] and seen[-1][0] == 64
@@ -339,6 +369,8 @@ def test_brax_ppo_trains_the_env(sim):
     obs = jnp.zeros((1, env.observation_size))
     action, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(1))
     assert action.shape == (1, env.action_size) and bool(jnp.all(jnp.abs(action) <= 1.0))
+    # jax as it was: the shim lived in brax's PPO module for the call only
+    assert hasattr(jax, "device_put_replicated") == had and brax_module.jax is jax
 
 
 def test_goal_family_and_the_aim_gate_the_goal_term(sim):

@@ -13,6 +13,7 @@ _NAMES = {
     "save_expert": "networks",
     "make_train": "ppo", "make_trainer": "ppo", "ppo_loss": "ppo", "fit": "ppo",
     "make_evaluate": "evaluate", "make_rollout": "evaluate", "held_out_serves": "evaluate",
+    "brax_compat": "brax_ppo", "brax_train": "brax_ppo:train",
 }
 __all__ = sorted(_NAMES)
 __getattr__, __dir__ = lazy_exports("mjxcoach.rl", _NAMES)

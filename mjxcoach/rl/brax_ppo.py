@@ -1,9 +1,16 @@
 """brax's own PPO (``brax.training.agents.ppo.train.train``) on mjxcoach's envs.
 
 :class:`~mjxcoach.sim.AirHockeyEnv` is a ``brax.envs.base.Env``, so brax's trainer runs on it
-as on brax's own envs. On the pinned versions it needs one shim: brax 0.14 calls
-``jax.device_put_replicated``, which jax removed in 0.10; :func:`ensure_compat` puts back an
-equivalent (a leading device axis, sharded over the devices) when it is missing.
+as on brax's own envs. On the pinned versions it needs one shim: brax 0.14's PPO calls
+``jax.device_put_replicated``, which jax removed in 0.10. :func:`brax_compat` gives brax's PPO
+module (and only it, only inside the ``with``) a view of ``jax`` that has an equivalent (a
+leading device axis, sharded over the devices); ``jax`` itself is never patched:
+
+>>> with brax_compat():
+...     make_policy, params, metrics = brax.training.agents.ppo.train.train(
+...         environment=AirHockeyEnv(config.sim), num_timesteps=..., ...)
+
+:func:`train` is that call with the PPO sizes and coefficients of ``config.rl``:
 
 >>> make_policy, params, metrics = train(AirHockeyEnv(config.sim), config)
 
@@ -13,7 +20,9 @@ in ``rl.atacom.ConstraintMonitor`` to count violations, as the expert-vs-brax be
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import types
 
 import jax
 import jax.numpy as jnp
@@ -27,10 +36,35 @@ def _device_put_replicated(x, devices):
     return jax.tree.map(lambda a: jax.device_put(jnp.stack([a] * len(devices)), sharding), x)
 
 
-def ensure_compat() -> None:
-    """Give jax back ``device_put_replicated`` if it lacks it (what brax 0.14 calls)."""
-    if not hasattr(jax, "device_put_replicated"):
-        jax.device_put_replicated = _device_put_replicated
+class _JaxView(types.ModuleType):
+    """``jax`` as brax's PPO module sees it inside :func:`brax_compat`: every name is jax's,
+    plus ``device_put_replicated``."""
+
+    def __init__(self):
+        super().__init__("jax")
+        self.device_put_replicated = _device_put_replicated
+
+    def __getattr__(self, name):
+        return getattr(jax, name)
+
+
+@contextlib.contextmanager
+def brax_compat():
+    """Inside the ``with``, brax's PPO (``brax.training.agents.ppo.train``) runs on this jax:
+    where jax lacks ``device_put_replicated`` (removed in jax 0.10; brax 0.14 calls it once),
+    that module's ``jax`` is a view with an equivalent, and is jax again on leaving, exception
+    or not. ``jax`` itself is never changed, so nothing else in the process sees the shim.
+    Nests; a jax that still has the function is left to brax as it is."""
+    from brax.training.agents.ppo import train as brax_train  # noqa: PLC0415
+
+    if hasattr(jax, "device_put_replicated") or brax_train.jax is not jax:
+        yield  # nothing to shim, or an outer brax_compat already did
+        return
+    brax_train.jax = _JaxView()
+    try:
+        yield
+    finally:
+        brax_train.jax = jax
 
 
 def train(env, config, episode_length: int | None = None, **kwargs):
@@ -43,7 +77,6 @@ def train(env, config, episode_length: int | None = None, **kwargs):
 
     from mjxcoach.rl import evaluate
 
-    ensure_compat()
     p, n = config.rl.ppo, config.rl.network
     factory = functools.partial(ppo_networks.make_ppo_networks,
                                 policy_hidden_layer_sizes=tuple(n.policy_hidden),
@@ -60,4 +93,5 @@ def train(env, config, episode_length: int | None = None, **kwargs):
         reward_scaling=float(p.reward_scale), normalize_observations=True,
         network_factory=factory, seed=int(config.seed))
     args.update(kwargs)
-    return brax_train.train(**args)
+    with brax_compat():
+        return brax_train.train(**args)
