@@ -323,7 +323,6 @@ def coach(argv: list[str]) -> int:
     parser = _coach_parser()
     parser.error = _fail
     args = parser.parse_args(argv)
-    from mjxcoach import artifacts  # noqa: PLC0415
     from mjxcoach import config as config_lib  # noqa: PLC0415
 
     if args.config is not None and args.preset is not None:
@@ -361,11 +360,12 @@ def coach(argv: list[str]) -> int:
         import websockets  # noqa: F401, PLC0415
     except ImportError:
         _fail(COACH_EXTRA)
+    from mjxcoach.skills import library as library_lib  # noqa: PLC0415
     from mjxcoach.teach import report  # noqa: PLC0415
     from mjxcoach.teach.coach import server  # noqa: PLC0415
 
     try:
-        library, origin = artifacts.coach_library(config, args.library)
+        library, origin = library_lib.coach_library(config, args.library)
         where = report.library_origin(origin)
         if args.new_token and args.token:
             _fail("--new-token makes a random token; drop --token (or --new-token)")

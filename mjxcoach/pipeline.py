@@ -76,7 +76,7 @@ class StageOptions:
     data: str | None = None
     questionnaires: str | None = None
     # study: the skill library to teach (a skills.json or its folder) instead of the one
-    # mjxcoach.artifacts.find_library finds
+    # mjxcoach.skills.library.find_library finds
     library: str | None = None
     devices: int | None = None
     fit: bool = False  # study: fit the learner theories (teach.pilot) / run their recovery

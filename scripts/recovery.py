@@ -13,8 +13,8 @@ import time
 
 import jax
 
-from mjxcoach import artifacts
 from mjxcoach import config as config_lib
+from mjxcoach.skills.library import find_library
 from mjxcoach.teach import fit
 from mjxcoach.teach import report as teach_report
 
@@ -28,7 +28,7 @@ def main():
     ap.add_argument("--set", action="append", default=[])
     args = ap.parse_args()
     config = config_lib.get_config(args.preset, args.set)
-    library, origin = artifacts.find_library(config)
+    library, origin = find_library(config)
     where = teach_report.library_origin(origin)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

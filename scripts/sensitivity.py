@@ -10,8 +10,8 @@ import argparse
 import jax
 import pandas as pd
 
-from mjxcoach import artifacts
 from mjxcoach import config as config_lib
+from mjxcoach.skills.library import find_library
 from mjxcoach.teach import difficulty
 
 
@@ -23,7 +23,7 @@ def main():
     ap.add_argument("--set", action="append", default=[])
     args = ap.parse_args()
     config = config_lib.get_config(args.preset, args.set)
-    library, _ = artifacts.find_library(config)
+    library, _ = find_library(config)
     key = jax.random.PRNGKey(config.seed)
     tables = [difficulty.parameter_sensitivity(config, library, t, key, args.replications)
               for t in difficulty.NO_LEARNING]

@@ -10,6 +10,7 @@ import pytest
 
 from mjxcoach import artifacts
 from mjxcoach import config as config_lib
+from mjxcoach.skills import library as skills_library
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 EXPERTS = artifacts.shipped("experts")
@@ -24,7 +25,7 @@ def test_shipped_population_loads_as_indexed():
     from mjxcoach.rl import population
 
     index = json.loads((EXPERTS / "population.json").read_text())
-    members, trained = artifacts.load_shipped_population(config_lib.get_config("quick"))
+    members, trained = population.load_shipped_population(config_lib.get_config("quick"))
     assert [m.family for m in members] == [r["family"] for r in index["experts"]]
     assert isinstance(population.trained_config(members).sim.reward.aim, str)
 
@@ -145,9 +146,9 @@ def test_expert_for_another_observation_layout_is_refused_by_name(tmp_path):
     population.save(tmp_path, [member], [({}, {})], [0], {})
     with pytest.raises(networks.ExpertError, match=f"observes {old_size} values.*observes "
                        f"{env.observation_size}"):
-        artifacts.load_shipped_population(config, tmp_path)
+        population.load_shipped_population(config, tmp_path)
     with pytest.raises(artifacts.ArtifactError, match="no shipped expert population"):
-        artifacts.load_shipped_population(config, tmp_path / "none")
+        population.load_shipped_population(config, tmp_path / "none")
 
 
 def test_a_damaged_checkpoint_is_named_and_the_one_before_resumes(tmp_path):
@@ -301,8 +302,8 @@ def test_a_library_of_another_table_is_refused_or_passed_over_by_field(tmp_path)
     shutil.copytree(SKILLS.parent, folder)
     with pytest.raises(artifacts.ArtifactError, match=r"--library .* discovered with "
                        r"sim.table.width=0.72 but this study has sim.table.width=1.2"):
-        artifacts.coach_library(config, folder)
-    lib, origin = artifacts.find_library(config)  # the shipped one does not fit: synthetic
+        skills_library.coach_library(config, folder)
+    lib, origin = skills_library.find_library(config)  # the shipped one does not fit: synthetic
     assert origin == artifacts.Origin("synthetic", passed_over=(
         "mjxcoach/checkpoints/skills/skills.json", "sim.table.width", 1.2, 0.72))
     assert lib.num_skills == config.teach.library.num_synthetic

@@ -10,9 +10,9 @@ from linkcheck import broken_report_links
 
 from mjxcoach import artifacts, pipeline
 from mjxcoach import config as config_lib
-from mjxcoach.rl import networks
+from mjxcoach.rl import networks, population
 from mjxcoach.sim import analytic
-from mjxcoach.skills import library
+from mjxcoach.skills import collect, library
 from mjxcoach.skills import stage as skills_stage
 
 TINY = ["skills.collect.n_serves=12", "skills.vqvae.num_codes=16", "skills.vqvae.num_steps=200",
@@ -54,10 +54,10 @@ def test_mismatched_expert_checkpoint_says_what_to_change(tmp_path):
     networks.save_expert(tmp_path / "expert", expert, trained)
     ours = config_lib.get_config("quick")
     with pytest.raises(artifacts.ArtifactError, match=r"sim\.table\.length=1\.948.*1\.6"):
-        artifacts.load_experts(tmp_path / "expert", ours)
+        population.load_experts(tmp_path / "expert", ours)
     missing = config_lib.get_config("quick", [f"skills.expert_checkpoint={tmp_path / 'none'}"])
     with pytest.raises(artifacts.ArtifactError, match="skills.expert_checkpoint"):
-        artifacts.find_experts(missing)
+        collect.find_experts(missing)
 
 
 def test_run_that_loaded_the_shipped_expert_falls_through_to_it(tmp_path):
@@ -69,7 +69,7 @@ def test_run_that_loaded_the_shipped_expert_falls_through_to_it(tmp_path):
     (run / "config.json").write_text("{}")
     (run / "eval.json").write_text(json.dumps({"success_rate": 1.0}))
     config = config_lib.get_config("quick")
-    origin, members = artifacts.find_experts(config, run)
+    origin, members = collect.find_experts(config, run)
     shipped = artifacts.shipped(artifacts.EXPERTS_DIR)
     if (shipped / "population.json").exists():
         assert origin.kind == "shipped" and origin.path == shipped and members
@@ -84,7 +84,7 @@ def test_weak_run_experts_are_passed_over_and_said(tmp_path, caplog):
     (run / "eval.json").write_text(json.dumps({"success_rate": 0.25}))
     config = config_lib.get_config("quick")
     caplog.set_level("WARNING", logger="mjxcoach")
-    origin, _ = artifacts.find_experts(config, run)
+    origin, _ = collect.find_experts(config, run)
     least = config.skills.min_expert_success
     assert origin.passed_over == (str(run), "skills.min_expert_success", least, 0.25)
     assert origin.kind in ("shipped", "none") and origin.path != run
@@ -113,7 +113,7 @@ def test_from_checkpoint_copies_the_shipped_library_and_trains_nothing(tmp_path)
     assert [r.get("source") for r in records] == ["shipped"], records
     assert "mjxcoach/checkpoints/skills/" in (run / "report.md").read_text()
     # the study stage of an `all` run reads this run's copy, not the shipped file directly
-    lib, origin = artifacts.find_library(config, run)
+    lib, origin = library.find_library(config, run)
     assert origin.kind == "run" and origin.path == run / "skills.json" and lib.num_skills == 15
 
 

@@ -10,7 +10,7 @@ import pytest
 from scipy import stats as sps
 
 from mjxcoach.config import get_config
-from mjxcoach.skills.library import synthetic_library
+from mjxcoach.skills.library import find_library, synthetic_library
 from mjxcoach.teach import data, fit, learners, study
 
 TINY = {"teach.protocol.practice": 2, "teach.protocol.trial": 10,
@@ -174,10 +174,10 @@ def test_study_fit_turns_a_pilot_into_fits_checks_and_power(tmp_path, capsys):
     pilot naming a skill the library lacks is a one-line error with exit 2."""
     import json
 
-    from mjxcoach import artifacts, cli
+    from mjxcoach import cli
 
     config = get_config("quick", TINY)
-    library, _ = artifacts.find_library(config)
+    library, _ = find_library(config)
     logs = jax.jit(study.make_study(config, library))(jax.random.PRNGKey(9))
     frame = data.logs_to_frame(logs)
     pilot = tmp_path / "rounds.csv"

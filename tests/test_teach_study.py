@@ -317,7 +317,7 @@ def test_study_library_teaches_the_named_library(tmp_path, monkeypatch, capsys):
 
     config = get_config("quick", TINY)
     mine = synthetic_library(config.sim, 3, jax.random.PRNGKey(7), 0.5)
-    found, _ = artifacts.find_library(config)
+    found, _ = library_lib.find_library(config)
     assert found.num_skills != 3
     path = tmp_path / "lib" / "skills.json"
     library_lib.save_json(mine, path, analytic.table_spec(config.sim))
@@ -605,11 +605,11 @@ def test_shipped_library_only_for_its_own_table():
     Air Hockey Challenge table falls back to the synthetic library and says why."""
     from mjxcoach.teach import report
 
-    lib, origin = artifacts.find_library(get_config("quick"))
+    lib, origin = library_lib.find_library(get_config("quick"))
     assert origin.kind == "shipped" and origin.path == artifacts.shipped("skills/skills.json")
     assert report.library_origin(origin) == "`mjxcoach/checkpoints/skills/skills.json`"
     ahc = get_config("quick", ["sim.table=ahc"])
-    lib, origin = artifacts.find_library(ahc)
+    lib, origin = library_lib.find_library(ahc)
     assert origin.kind == "synthetic" and origin.passed_over[1:] == ("sim.table.length", 1.948,
                                                                        1.6)
     assert report.library_origin(origin) == (

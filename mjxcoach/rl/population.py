@@ -29,9 +29,10 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from mjxcoach import artifacts
 from mjxcoach import config as config_lib
 from mjxcoach.io.rundir import atomic_write_text, json_text
-from mjxcoach.rl import evaluate, networks, ppo
+from mjxcoach.rl import atacom, evaluate, networks, ppo
 from mjxcoach.sim.env import aim_index
 
 INDEX = "population.json"
@@ -155,3 +156,66 @@ def trained_config(members: list[Member], run_config=None):
             c.sim.physics.impl = run_config.sim.physics.impl
             c.sim.physics.warp_worlds = run_config.sim.physics.warp_worlds
     return c
+
+
+# ------------------------------------------------- saved populations (mjxcoach.artifacts)
+
+
+def expert_folder(path: os.PathLike) -> pathlib.Path | None:
+    """The population (or single expert) folder at ``path``: itself, or the ``experts/`` of a
+    run directory; None where there is none (a run that loaded the shipped population)."""
+    path = pathlib.Path(path)
+    for folder in (path / artifacts.EXPERTS_DIR, path):
+        if is_population(folder) or (folder / "sizes.json").exists():
+            return folder
+    return None
+
+
+def load_members(folder: pathlib.Path):
+    """(members, the config they were trained with, its env) of the population, or the one
+    expert, saved in ``folder`` (one config and env for all members)."""
+    if is_population(folder):
+        members, _ = load(folder)
+    else:
+        expert, trained, network = networks.load_expert(folder)
+        members = [Member(trained.sim.reward.aim, expert, trained, network)]
+    trained = trained_config(members)
+    return members, trained, atacom.build_env(trained)
+
+
+def load_experts(folder: os.PathLike, config) -> list:
+    """The members (``rl.population.Member``) of a saved population, or of one saved expert
+    (its family: the ``sim.reward.aim`` it was trained with), checked to fit ``config``'s
+    table (``artifacts.MUST_MATCH``) and their own env's observation and action sizes."""
+    folder = pathlib.Path(folder)
+    members, _, env = load_members(folder)
+    for m in members:
+        key, ours, theirs = artifacts.table_mismatch(config.sim, m.config.sim)
+        if key is not None:
+            raise artifacts.ArtifactError(
+                f"the expert at {folder} ({m.family}) was trained with sim.{key}={theirs!r} but "
+                f"this run has sim.{key}={ours!r}: train experts for this table (python "
+                f"train.py expert --set sim.{key}=...) or run with --set sim.{key}={theirs!r}")
+        networks.check_fits(m.expert, env, folder)
+    return members
+
+
+def load_shipped_population(config, folder: os.PathLike | None = None):
+    """-> (members, config to evaluate in): the shipped population (or the one in ``folder``),
+    each expert checked against the env it was trained in.
+
+    The config is the one the population was trained with (its env), with this run's
+    ``rl.eval``.
+    """
+    shipped = artifacts.shipped(artifacts.EXPERTS_DIR)
+    folder = pathlib.Path(folder if folder is not None else shipped)
+    if not is_population(folder):
+        raise artifacts.ArtifactError(
+            f"no shipped expert population at {folder}; train one with `python train.py "
+            "expert --preset paper` and copy its run's experts/ folder there")
+    members, trained, env = load_members(folder)
+    for m in members:
+        networks.check_fits(m.expert, env, folder / m.family)
+    with trained.unlocked():
+        trained.rl.eval = config.rl.eval
+    return members, trained

@@ -125,7 +125,7 @@ def evaluate_members(config, members):
 def run(config, run, options) -> str:
     shipped = use_shipped(config, options)
     if shipped:
-        members, config = artifacts.load_shipped_population(config)  # in its own env
+        members, config = population_lib.load_shipped_population(config)  # in its own env
         records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
         chosen = [row["member"] for row in population_lib.read_index(SHIPPED)["experts"]]
         training = updates = None

@@ -12,14 +12,22 @@ every episode of the batch is done (``sim.env.scan_until``).
 
 from __future__ import annotations
 
+import json
+import logging
+import os
+import pathlib
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxcoach import artifacts
+from mjxcoach.rl import population as population_lib
 from mjxcoach.sim import serves as serves_lib
 from mjxcoach.sim.env import aim_index, family_of_bank, scan_until, where_tree, with_aim
+
+log = logging.getLogger(__name__)
 
 
 class Repels(NamedTuple):
@@ -142,3 +150,51 @@ def success_by_region(repels: Repels, sim_config) -> list[dict]:
                          n=int(mask.sum()),
                          success_rate=float(success[mask].mean()) if mask.any() else None))
     return rows
+
+
+# ---------------------------------------------- the experts to roll out (mjxcoach.artifacts)
+
+
+def _weakest_success(run_dir: pathlib.Path) -> float | None:
+    path = run_dir / "eval.json"
+    return json.loads(path.read_text())["success_rate"] if path.exists() else None
+
+
+def find_experts(config, run_expert: os.PathLike | None = None):
+    """``(origin, members)`` of the experts to roll out, in ``mjxcoach.artifacts``' order: an
+    ``artifacts.Origin`` and the members (``rl.population.Member``), or ``(Origin("none",
+    ...), None)`` where there is none.
+
+    ``run_expert``: the expert stage's directory of the same run, if any.
+    """
+    candidates = []
+    passed_over = None
+    named = config.skills.expert_checkpoint
+    if named:
+        if population_lib.expert_folder(named) is None:
+            raise artifacts.ArtifactError(
+                f"skills.expert_checkpoint={named!r}: no expert there (expected an experts/ "
+                "folder with population.json, or one expert's folder with sizes.json, "
+                "config.json and params/, as `train.py expert` writes)")
+        candidates.append(("named", pathlib.Path(named)))
+    if run_expert is not None:
+        score = _weakest_success(pathlib.Path(run_expert))
+        least = config.skills.min_expert_success
+        if score is not None and score < least:
+            passed_over = (artifacts.shown(run_expert), "skills.min_expert_success", least, score)
+            log.warning("[skills] this run's experts repel %.0f%% of held-out serves (the "
+                        "weakest; < skills.min_expert_success=%.0f%%): using the shipped "
+                        "population, or the scripted striker where none ships, instead",
+                        100 * score, 100 * least)
+        else:
+            candidates.append(("run", pathlib.Path(run_expert)))
+    candidates.append(("shipped", artifacts.shipped(artifacts.EXPERTS_DIR)))
+    for kind, path in candidates:
+        folder = population_lib.expert_folder(path)
+        if folder is not None:
+            members = population_lib.load_experts(folder, config)
+            families = tuple(m.family for m in members)
+            origin = artifacts.Origin(kind, folder, artifacts.shown(folder), families,
+                                      passed_over)
+            return origin, members
+    return artifacts.Origin("none", passed_over=passed_over), None

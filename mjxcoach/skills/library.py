@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjxcoach import artifacts
 from mjxcoach.config import InputError
 from mjxcoach.io.rundir import atomic_write_text, json_text
 from mjxcoach.sim import analytic
@@ -243,3 +244,72 @@ def _synthetic(spec, serve, key, n, num_bank, num_checks):
     side = jnp.where(hit.position[:, 1] >= 0, 1, -1)  # bank_angle's default rim
     family = analytic.family_of_side(jnp.where(banked, side, 0))
     return s0, s_h, success, family
+
+
+# ---------------------------------------- finding a library (mjxcoach.artifacts' order)
+
+
+def check_library_folder(config, folder: os.PathLike | None = None):
+    """The skill library in ``folder`` (default: the shipped one), with every
+    ``artifacts.LIBRARY_FILES`` present and discovered on this run's table; else an
+    ``artifacts.ArtifactError``."""
+    shipped = artifacts.shipped(artifacts.SKILLS_DIR)
+    folder = pathlib.Path(folder if folder is not None else shipped)
+    missing = [name for name in artifacts.LIBRARY_FILES if not (folder / name).exists()]
+    if missing:
+        raise artifacts.ArtifactError(
+            f"--from-checkpoint: no shipped skill library at {folder} (missing "
+            f"{', '.join(missing)}); discover one with `python train.py skills --preset paper` "
+            "and copy its run's skills.json, regions.json, config.json and "
+            "figures/skills_sheet.png there, or run without --from-checkpoint")
+    lib = load_json(folder / "skills.json")  # validated before anything is used
+    key, ours, theirs = artifacts.library_table_mismatch(config.sim, folder)
+    if key is not None:
+        raise artifacts.ArtifactError(
+            f"--from-checkpoint: the shipped skill library at {folder} was discovered with "
+            f"sim.{key}={theirs!r} but this run has sim.{key}={ours!r}: run with "
+            f"--set sim.{key}={theirs!r}, or without --from-checkpoint to discover skills "
+            "for this table")
+    return lib
+
+
+def find_library(config, run_skills: os.PathLike | None = None):
+    """``(library, origin)`` in ``mjxcoach.artifacts``' order (``origin``: an
+    ``artifacts.Origin``): the skills stage of the same run (``run_skills``: its directory, if
+    any), else the shipped library where it was discovered on this run's table, else the
+    synthetic library."""
+    candidates = ([("run", pathlib.Path(run_skills) / "skills.json")] if run_skills else []) + [
+        ("shipped", artifacts.shipped(f"{artifacts.SKILLS_DIR}/skills.json"))]
+    passed_over = None
+    for kind, path in candidates:
+        if not path.exists():
+            continue
+        if kind == "shipped":
+            # the shipped library holds serves and hitting states of its own table
+            field, ours, theirs = artifacts.library_table_mismatch(config.sim, path.parent)
+            if field is not None:
+                passed_over = (artifacts.shown(path), f"sim.{field}", ours, theirs)
+                continue
+        return load_json(path), artifacts.Origin(kind, path, artifacts.shown(path))
+    key = jax.random.PRNGKey(config.seed + 1)
+    lib = synthetic_library(config.sim, config.teach.library.num_synthetic, key,
+                                    config.teach.library.bank_fraction)
+    return lib, artifacts.Origin("synthetic", passed_over=passed_over)
+
+
+def coach_library(config, path: os.PathLike | None = None):
+    """``(library, origin)`` for the browser coach and ``study --library``: the skills.json at
+    ``path`` (the file, or the folder holding it; checked against this run's table when its
+    folder holds the config it was discovered with), else :func:`find_library`'s."""
+    if path is None:
+        return find_library(config)
+    path = pathlib.Path(path)
+    file = path / "skills.json" if path.is_dir() else path
+    if not file.exists():
+        raise artifacts.ArtifactError(f"--library {path}: no skills.json there")
+    key, ours, theirs = artifacts.library_table_mismatch(config.sim, file.parent)
+    if key is not None:
+        raise artifacts.ArtifactError(
+            f"--library {path}: discovered with sim.{key}={theirs!r} but this study has "
+            f"sim.{key}={ours!r}: run with --set sim.{key}={theirs!r}")
+    return load_json(file), artifacts.Origin("named", file, artifacts.shown(file))

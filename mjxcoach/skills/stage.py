@@ -4,7 +4,7 @@ Writes ``repels.npz`` (every rolled-out serve: s0, s_h, success, family, expert)
 ``regions.json`` (expert success per serve region), ``skills.json`` (the fields of
 ``mjxcoach.skills.library``), VQ-VAE checkpoints, figures (the dataset, codebook usage, one
 instruction picture per skill as in the paper's Fig. 2 and a sheet with all of them) and a
-report section. The experts rolled out are found by ``mjxcoach.artifacts.find_experts`` (its
+report section. The experts rolled out are found by ``mjxcoach.skills.collect.find_experts`` (its
 order is documented there); where none exists, the scripted arm striker stands in.
 With ``--from-checkpoint`` it trains nothing: it copies the shipped
 ``mjxcoach/checkpoints/skills/`` (``skills.json``, ``regions.json``,
@@ -29,7 +29,14 @@ from mjxcoach.rl import population as population_lib
 from mjxcoach.sim import AirHockeyEnv, analytic
 from mjxcoach.sim import env as env_lib
 from mjxcoach.skills import collect, discover, report, vqvae
-from mjxcoach.skills.library import FAMILIES, SkillLibrary, reading_misses, save_json, skill_paths
+from mjxcoach.skills.library import (
+    FAMILIES,
+    SkillLibrary,
+    check_library_folder,
+    reading_misses,
+    save_json,
+    skill_paths,
+)
 
 log = logging.getLogger(__name__)
 
@@ -40,9 +47,9 @@ def load_shipped(config, run, shipped: pathlib.Path = SHIPPED) -> SkillLibrary:
     """Copy the shipped skill library (``artifacts.LIBRARY_FILES``) into ``run``; -> the library.
 
     Refused, naming the folder or field, when a file is missing or the library was discovered
-    on another table than this run's (``artifacts.check_library_folder``).
+    on another table than this run's (``skills.library.check_library_folder``).
     """
-    library = artifacts.check_library_folder(config, shipped)
+    library = check_library_folder(config, shipped)
     for name, target in artifacts.LIBRARY_FILES.items():
         (run.path / target).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(shipped / name, run.path / target)
@@ -81,9 +88,9 @@ def run(config, run, options) -> str:
 
 
 def _collect(config, options, k_serve, k_aim, k_roll):
-    """Roll the experts (``artifacts.find_experts``; else the scripted arm striker) out over the
+    """Roll the experts (``collect.find_experts``; else the scripted arm striker) out over the
     serves -> (what was rolled out, in words; the repels on the host; the members' families)."""
-    origin, members = artifacts.find_experts(config, options.inputs.get("expert"))
+    origin, members = collect.find_experts(config, options.inputs.get("expert"))
     if members is None:
         source = ("the scripted arm striker (no trained expert checkpoint yet), with a random "
                   "aim per serve: direct or banked off either side rim, 1.0-1.6 m/s")

@@ -35,10 +35,11 @@ weighted :func:`distance` from a reference population to break ties. The ``fitte
 strategy population of ``teach.config.NAMED`` is ``search`` over
 ``grid(base, learning_rate=(0.2, 0.25, ..., 0.55), generalisation=(0.12, 0.14, 0.16, 0.18,
 0.2, 0.22, 0.25, 0.28))`` with ``PRNGKey(3)``, 150 replications, ``reference=base``,
-``prior_weight=1e-3``, on the quick config's synthetic library (``artifacts.find_library`` without
-a skills.json). ``python scripts/fit_to_paper.py --out FILE`` reruns that search and the check
-on fresh replications (default population vs the best, synthetic and shipped library) and
-writes them as JSON (the last run: ``scripts/fit_to_paper.json``).
+``prior_weight=1e-3``, on the quick config's synthetic library
+(``skills.library.find_library`` without a skills.json). ``python scripts/fit_to_paper.py --out
+FILE`` reruns that search and the check on fresh replications (default population vs the best,
+synthetic and shipped library) and writes them as JSON (the last run:
+``scripts/fit_to_paper.json``).
 """
 
 from __future__ import annotations

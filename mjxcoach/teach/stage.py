@@ -1,7 +1,7 @@
 """`python train.py study`: simulate (or, with --data, analyse) a teaching study.
 
 Simulated: the skill library is ``--library`` (``options.library``) where given, else
-``mjxcoach.artifacts.find_library``'s (the skills stage of this run, else the shipped library
+``mjxcoach.skills.library.find_library``'s (the skills stage of this run, else the shipped library
 where it fits this run's table, else the synthetic library); the report says which.
 Batched, compiled calls of ``teach.power.chunk`` replications each (0: one call for all) simulate
 ``teach.power.replications`` whole studies with ``max(teach.power.per_group,
@@ -27,7 +27,6 @@ import jax
 import numpy as np
 import pandas as pd
 
-from mjxcoach import artifacts
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.config import ConfigError
 from mjxcoach.io.figures import plt, save_figure
@@ -224,14 +223,14 @@ def run(config, run, options) -> str:
 
 def _library(config, options):
     """(library, where it came from in words): ``--library`` where given (checked against this
-    run's table), else :func:`mjxcoach.artifacts.find_library`'s."""
+    run's table), else :func:`mjxcoach.skills.library.find_library`'s."""
     if options.library is not None:
         try:
-            library, origin = artifacts.coach_library(config, options.library)
+            library, origin = library_lib.coach_library(config, options.library)
         except library_lib.LibraryError as e:
             raise ConfigError(f"--library {options.library}: {e}") from None
     else:
-        library, origin = artifacts.find_library(config, options.inputs.get("skills"))
+        library, origin = library_lib.find_library(config, options.inputs.get("skills"))
     return library, report.library_origin(origin)
 
 
