@@ -8,6 +8,7 @@ call :mod:`mjxcoach.pipeline`.
 from __future__ import annotations
 
 import argparse
+import logging
 import pathlib
 import secrets
 import sys
@@ -54,6 +55,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="study and imitation only: real data, a study rounds CSV or an "
                    "imitation coded-sessions CSV")
     p.add_argument("--questionnaires", default=None, help="study only: questionnaires CSV")
+    p.add_argument("--library", default=None, metavar="PATH",
+                   help="study only: the skill library to teach, a skills.json or the folder "
+                   "holding it (default: the skills stage of the run, else the shipped library, "
+                   "else the synthetic one)")
     p.add_argument("--fit", action="store_true",
                    help="study only: fit the learner theories to --data (a pilot) and size a "
                    "study with the fitted populations; without --data, the parameter and "
@@ -75,8 +80,8 @@ def _stage_help(stage: str, preset: str) -> str:
              "--devices N"]
     if stage in pipeline.FROM_CHECKPOINT:
         flags.insert(4, "--from-checkpoint")
-    flags += [f"--{name} FILE" for name, (stages, _) in pipeline.DATA_OPTIONS.items()
-              if stage in stages]
+    flags += [f"--{name} {'PATH' if name == 'library' else 'FILE'}"
+              for name, (stages, _) in pipeline.DATA_OPTIONS.items() if stage in stages]
     lines = [f"usage: {PROG} {stage} " + " ".join(f"[{f}]" for f in flags), "",
              f"{stage}: {pipeline.STAGES[stage][1]}", ""]
     config = config_lib.get_config(preset)
@@ -139,6 +144,33 @@ def _resume_command(argv: list[str], path) -> str:
     return shlex.join([*_command().split(), *kept, "--resume", "--run-dir", str(path)])
 
 
+def _preset(args) -> str:
+    """The preset asked for, quick when none is (an empty ``--preset ""`` is refused by the
+    config, naming the presets, never taken for the default)."""
+    return "quick" if args.preset is None else args.preset
+
+
+class _Console(logging.Handler):
+    """The library's log lines as the command line shows them: the message alone, INFO on
+    stdout, WARNING and above on stderr (the streams of the moment, as a test captures them)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            stream = sys.stderr if record.levelno >= logging.WARNING else sys.stdout
+            print(self.format(record), file=stream, flush=True)
+        except Exception:  # logging's contract: emit never raises
+            self.handleError(record)
+
+
+def _console_logging() -> None:
+    """Show the ``mjxcoach`` loggers' INFO lines and above (once per process)."""
+    logger = logging.getLogger("mjxcoach")
+    if not any(isinstance(h, _Console) for h in logger.handlers):
+        logger.addHandler(_Console())
+    if logger.level == logging.NOTSET:
+        logger.setLevel(logging.INFO)
+
+
 def _fail(message: str) -> None:
     print(f"{PROG}: error: {message}", file=sys.stderr)
     raise SystemExit(2)
@@ -167,12 +199,12 @@ def _compilation_cache(io_config) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")  # a run draws into files; no display needed
+    # the arguments are parsed, and --help answered, before JAX, MJX, brax or matplotlib is
+    # imported: the modules read here (mjxcoach.pipeline, mjxcoach.config) import none of them
     parser = _parser()
     parser.error = _fail  # one-line errors, exit code 2
     argv = sys.argv[1:] if argv is None else list(argv)
+    _console_logging()
     if argv[:1] == ["coach"]:
         return coach(argv[1:])
     args = parser.parse_args(argv)
@@ -182,7 +214,6 @@ def main(argv: list[str] | None = None) -> int:
     from mjxcoach import config as config_lib
     from mjxcoach import pipeline
     from mjxcoach.io.rundir import RunDirError, fresh_run_path
-    from mjxcoach.rl.evaluate import NonFiniteError
 
     if args.config is not None and args.preset is not None:
         _fail(f"--config {args.config} carries its own preset; drop --preset {args.preset} "
@@ -192,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.print_help()
             return 0
         try:
-            print(_stage_help(args.stage, args.preset or "quick"))
+            print(_stage_help(args.stage, _preset(args)))
         except config_lib.InputError as e:
             _fail(str(e))
         return 0
@@ -200,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
 
     options = pipeline.StageOptions(
         resume=args.resume, from_checkpoint=args.from_checkpoint, data=args.data,
-        questionnaires=args.questionnaires, devices=args.devices, fit=args.fit,
+        questionnaires=args.questionnaires, library=args.library, devices=args.devices,
+        fit=args.fit,
         keep_incomplete=args.keep_incomplete,
     )
     try:
@@ -209,9 +241,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.config is not None:
             config = config_lib.load_config(args.config, args.overrides)
         else:
-            config = config_lib.get_config(args.preset or "quick", args.overrides)
+            config = config_lib.get_config(_preset(args), args.overrides)
     except config_lib.InputError as e:
         _fail(str(e))
+    import matplotlib
+
+    matplotlib.use("Agg")  # a run draws into files; no display needed
+    from mjxcoach.rl.evaluate import NonFiniteError  # imports JAX
+
     _compilation_cache(config.io)
 
     if args.run_dir is None:
@@ -230,8 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     except (RunDirError, config_lib.InputError, FileNotFoundError) as e:
         _fail(str(e))
     except NonFiniteError as e:  # a diverged training: what was measured is kept
-        print(f"{PROG}: error: {e}; finished work is kept in {path}", file=sys.stderr)
-        return 1
+        _fail(f"{e}; finished work is kept in {path}")
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished work is kept in {path}. "
               f"Continue with: {_resume_command(argv, path)}", file=sys.stderr)
@@ -287,7 +323,6 @@ def coach(argv: list[str]) -> int:
     parser = _coach_parser()
     parser.error = _fail
     args = parser.parse_args(argv)
-    from mjxcoach import artifacts  # noqa: PLC0415
     from mjxcoach import config as config_lib  # noqa: PLC0415
 
     if args.config is not None and args.preset is not None:
@@ -298,7 +333,7 @@ def coach(argv: list[str]) -> int:
         if args.config is not None:
             config = config_lib.load_config(args.config, args.overrides)
         else:
-            config = config_lib.get_config(args.preset or "quick", args.overrides)
+            config = config_lib.get_config(_preset(args), args.overrides)
     except (config_lib.InputError, FileNotFoundError) as e:
         _fail(str(e))
     study_dir = pathlib.Path(args.study_dir or f"runs/coach-{config.preset}")
@@ -325,10 +360,13 @@ def coach(argv: list[str]) -> int:
         import websockets  # noqa: F401, PLC0415
     except ImportError:
         _fail(COACH_EXTRA)
+    from mjxcoach.skills import library as library_lib  # noqa: PLC0415
+    from mjxcoach.teach import report  # noqa: PLC0415
     from mjxcoach.teach.coach import server  # noqa: PLC0415
 
     try:
-        library, where = artifacts.coach_library(config, args.library)
+        library, origin = library_lib.coach_library(config, args.library)
+        where = report.library_origin(origin)
         if args.new_token and args.token:
             _fail("--new-token makes a random token; drop --token (or --new-token)")
         token = secrets.token_urlsafe(18) if args.new_token else args.token

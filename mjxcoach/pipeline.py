@@ -14,6 +14,7 @@ import datetime
 import hashlib
 import importlib
 import json
+import logging
 import pathlib
 import posixpath
 import re
@@ -31,6 +32,8 @@ from mjxcoach.io.rundir import (
     open_run_dir,
     read_jsonl,
 )
+
+log = logging.getLogger(__name__)
 
 # stage -> (module, one sentence for --help: what it does and what it writes)
 STAGES = {
@@ -59,6 +62,8 @@ SECTIONS_READ = {"sim": ("sim", "io"), "expert": ("rl", "sim", "io"),
 DATA_OPTIONS = {
     "data": (("study", "imitation"), "a study rounds CSV or imitation coded-sessions CSV"),
     "questionnaires": (("study",), "a study questionnaires CSV"),
+    "library": (("study",), "the skill library to teach: a skills.json or the folder holding "
+                "it"),
 }
 # stages that read --from-checkpoint (`all` passes it to them)
 FROM_CHECKPOINT = ("expert", "skills")
@@ -70,6 +75,9 @@ class StageOptions:
     from_checkpoint: bool = False
     data: str | None = None
     questionnaires: str | None = None
+    # study: the skill library to teach (a skills.json or its folder) instead of the one
+    # mjxcoach.skills.library.find_library finds
+    library: str | None = None
     devices: int | None = None
     fit: bool = False  # study: fit the learner theories (teach.pilot) / run their recovery
     # study --data: keep aborted and incomplete participants (they are left out otherwise)
@@ -91,6 +99,10 @@ def check_options(stage: str, options: StageOptions) -> None:
         raise InputError(f"--fit (fit the learner theories to a pilot) is read only by the "
                          f"study stage, not by {stage}: run `python train.py study --fit "
                          "--data FILE`")
+    if options.library is not None and options.data is not None and not options.fit:
+        raise InputError("--library (the skill library to teach) is read by a simulated study "
+                         "or by --fit, not by the analysis of --data alone: drop --library, or "
+                         "add --fit")
     if options.keep_incomplete and (stage != "study" or options.data is None):
         raise InputError("--keep-incomplete (keep aborted and incomplete participants of real "
                          "data) is read only by the study stage with --data: run `python "
@@ -119,7 +131,7 @@ def _open(path, config, options: StageOptions, what: str) -> tuple[RunDir, bool]
     run = open_run_dir(path, config, resume=options.resume)
     fresh = not run.resumed
     if options.resume and fresh:
-        print(f"[{what}] --resume: nothing to resume in {run.path}; starting a fresh run")
+        log.info("[%s] --resume: nothing to resume in %s; starting a fresh run", what, run.path)
     inputs, recorded = data_inputs(options), run.path / "inputs.json"
     if not fresh:
         before = json.loads(recorded.read_text()) if recorded.exists() else {}
@@ -155,9 +167,12 @@ def run_stage(stage: str, config: ml_collections.ConfigDict, path, options: Stag
     try:
         section = module.run(config, run, options)
     except InputError:
+        run.close()
         if fresh:
             _discard_if_empty(run)
         raise
+    finally:
+        run.close()  # its TensorBoard writer
     elapsed = time.time() - start
     _write_report(run, [f"# {stage}", section], config, elapsed)
     return section
@@ -190,7 +205,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
         sub = top.path / stage
         if stage in finished:  # --resume: a stage that finished keeps its results
             section = (sub / SECTION_FILE).read_text()
-            print(f"[{stage}] finished earlier: kept {sub}")
+            log.info("[%s] finished earlier: kept %s", stage, sub)
             top.log(stage=stage, status="kept", elapsed_s=0.0, run_dir=str(sub))
             sections.append(f"## {stage} ([folder]({stage}/))\n\n"
                             f"{rebase_links(_demote(section), stage)}")
@@ -198,7 +213,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
             continue
         stage_run = open_run_dir(sub, config, resume=options.resume)
         stage_options = dataclasses.replace(options, inputs=dict(inputs))
-        print(f"[{stage}] {STAGES[stage][1]} -> {sub}")
+        log.info("[%s] %s -> %s", stage, STAGES[stage][1], sub)
         t0 = time.time()
         try:
             section = module.run(config, stage_run, stage_options)
@@ -206,7 +221,10 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
             status = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
             top.log(stage=stage, status=status, elapsed_s=round(time.time() - t0, 3),
                     run_dir=str(sub), error=f"{type(e).__name__}: {e}")
+            top.close()
             raise
+        finally:
+            stage_run.close()  # its TensorBoard writer
         elapsed = time.time() - t0
         _write_report(stage_run, [f"# {stage}", section], config, elapsed)
         atomic_write_text(sub / SECTION_FILE, section)  # what a resumed `all` reuses
@@ -214,6 +232,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
         sections.append(f"## {stage} ([folder]({stage}/))\n\n"
                         f"{rebase_links(_demote(section), stage)}")
         inputs[stage] = sub
+    top.close()
     _write_report(top, ["# mjxcoach run", *sections], config, time.time() - start)
     return "\n\n".join(sections)
 

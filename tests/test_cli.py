@@ -52,6 +52,8 @@ def cli_main(capsys):
     [
         (["bogus"], "sim, expert, skills, study, imitation, all"),
         (["sim", "--preset", "fast"], "quick, paper, full"),
+        (["sim", "--preset", ""], "preset='' is invalid: must be one of quick, paper, full"),
+        (["coach", "--preset", ""], "preset='' is invalid: must be one of quick, paper, full"),
         (["sim", "--set", "sim.nope=1"], "unknown config key 'sim.nope'"),
         (["sim", "--set", "sim.table.length=-2"], "sim.table.length"),
         (["sim", "--config", "c.json", "--preset", "paper"], "--config c.json carries its own "
@@ -92,6 +94,24 @@ def test_bad_paths_are_one_line_exit_2_and_leave_no_folder(tmp_path, capsys):
         lines = capsys.readouterr().err.strip().splitlines()
         assert exit_.value.code == 2 and len(lines) == 1 and needle in lines[0], (args, lines)
     assert not (tmp_path / "r0").exists()
+
+
+def test_the_library_log_lines_show_on_the_command_line(tmp_path, cli_main, monkeypatch):
+    """What a stage logs (INFO and up, through ``logging``) shows as the command line's lines:
+    information on stdout, warnings on stderr, the message alone."""
+    import logging
+
+    def stage(name, config, path, options):
+        logging.getLogger("mjxcoach.pipeline").info("[%s] a line of the stage", name)
+        logging.getLogger("mjxcoach.teach.stage").warning("--data x: a warning")
+        logging.getLogger("mjxcoach.rl").debug("not shown")
+
+    monkeypatch.setattr(pipeline, "run_stage", stage)
+    out = cli_main("sim", "--run-dir", str(tmp_path / "run"))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0] == "[sim] a line of the stage"
+    assert out.stderr.splitlines() == ["--data x: a warning"]
+    assert "not shown" not in out.stdout + out.stderr
 
 
 def test_the_interrupt_message_resumes_the_run_as_it_ran():
@@ -170,6 +190,21 @@ def test_help_lists_every_stage():
         assert f"  {stage} " in out.stdout
 
 
+@pytest.mark.parametrize("args", [["--help"], ["study", "--help"], ["coach", "--help"]])
+def test_help_imports_no_jax_and_warns_nothing(args):
+    """--help is answered before JAX, MJX, brax or matplotlib is imported (their import takes
+    seconds and MJX's prints warnings): a new interpreter's modules after ``cli.main``."""
+    heavy = ("jax", "jaxlib", "brax", "mujoco", "matplotlib", "flax", "optax", "orbax")
+    code = ("import sys\nfrom mjxcoach import cli\ntry:\n    cli.main(sys.argv[1:])\n"
+            "except SystemExit as e:\n    assert not e.code, e.code\n"
+            f"print(sorted({{m.split('.')[0] for m in sys.modules}} & {set(heavy)!r}))")
+    out = subprocess.run([sys.executable, "-c", code, *args], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, env={**os.environ, "PYTHONWARNINGS": "default"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-300:]
+    assert "usage:" in out.stdout and out.stderr == "", out.stderr
+
+
 def test_stage_help_lists_its_options_and_config_keys(cli_main):
     out = cli_main("study", "--preset", "paper", "--help")
     assert out.returncode == 0, out.stderr
@@ -231,6 +266,13 @@ def test_tensorboard_scalars_beside_the_metrics(tmp_path):
     run.log(env_steps=100, loss=0.5, ok=True, name="x", seed=2)
     run.log(env_steps=200, loss=float("nan"), episode_return=1.25)
     (events,) = (run.path / "tensorboard").glob("events.out.tfevents.*")
+
+    def open_files():
+        return {os.path.realpath(f"/proc/self/fd/{fd}") for fd in os.listdir("/proc/self/fd")}
+
+    assert str(events.resolve()) in open_files()
+    run.close()  # closed at the end of the run: every event on disk, the file closed
+    assert str(events.resolve()) not in open_files()
     data, scalars = events.read_bytes(), []
     while data:  # TFRecord: length (8 bytes), its crc (4), the event, its crc (4)
         (n,) = struct.unpack("<Q", data[:8])
@@ -240,6 +282,25 @@ def test_tensorboard_scalars_beside_the_metrics(tmp_path):
     # numeric fields only (not booleans, strings, the step or the member), NaN left out
     assert scalars == [("loss/member_2", 100, 0.5), ("episode_return", 200, 1.25)]
     assert len(read_jsonl(run.metrics_path)) == 2
+    # the pipeline closes each stage's writer when the stage ends
+    stage_run = []
+
+    def stage(config_, run_, options):
+        run_.log(step=1, loss=0.25)
+        stage_run.append(run_)
+        return "section"
+
+    class Stage:
+        run = staticmethod(stage)
+
+    old_module = pipeline._module
+    pipeline._module = lambda name: Stage
+    try:
+        pipeline.run_stage("sim", config, tmp_path / "s", pipeline.StageOptions())
+    finally:
+        pipeline._module = old_module
+    (events,) = (tmp_path / "s" / "tensorboard").glob("events.out.tfevents.*")
+    assert events.stat().st_size > 0 and str(events.resolve()) not in open_files()
     # off by default, and it never stops a run from resuming
     assert not open_run_dir(tmp_path / "q", config_lib.get_config("quick")).tensorboard
     open_run_dir(tmp_path / "r", config_lib.get_config("quick"), resume=True)

@@ -12,6 +12,7 @@ from mjxcoach.config import ConfigError, get_config
 from mjxcoach.io import tables
 from mjxcoach.io.rundir import open_run_dir
 from mjxcoach.sim import analytic
+from mjxcoach.skills import library as library_lib
 from mjxcoach.skills.library import learner_hitting_states, synthetic_library
 from mjxcoach.teach import curricula, learners, power, questionnaires, stage, study, zpdes
 from mjxcoach.teach import data as rounds_data
@@ -257,9 +258,37 @@ def test_a_first_row_longer_than_the_header_is_named(tmp_path, load, columns):
     # pandas would read its extra fields as an index and shift every column
     path = tmp_path / "data.csv"
     path.write_text(",".join(columns) + "\n" + ",".join(["1"] * (len(columns) + 2)) + "\n")
-    with pytest.raises(rounds_data.DataError, match=f"line 2 has more fields than the "
-                                                    f"header's {len(columns)}$"):
+    with pytest.raises(rounds_data.DataError, match=f"line 2 has {len(columns) + 2} fields, more "
+                                                    f"than the header's {len(columns)}$"):
         load(path)
+
+
+def _answers_lines():
+    """A valid questionnaires CSV, as lines: two participants per group."""
+    return [",".join(questionnaires.COLUMNS)] + [
+        f"p{i},{g}," + ",".join(["50"] * 6 + ["3"] * 10 + ["4"] * 4)
+        for i, g in enumerate(GROUPS * 2)]
+
+
+@pytest.mark.parametrize("load, lines", [
+    (rounds_data.load_rounds, lambda: _rounds().to_csv(index=False).splitlines()),
+    (questionnaires.load, _answers_lines),
+])
+@pytest.mark.parametrize("line", [2, 3, 5])
+def test_a_row_longer_than_the_header_is_an_error_naming_its_line(tmp_path, load, lines, line):
+    """A valid file loads; the same file with one field added to one row (the first one too:
+    pandas would take one extra field as an index) is an error naming that line."""
+    path = tmp_path / "data.csv"
+    rows = lines()
+    path.write_text("\n".join(rows) + "\n")
+    assert len(load(path)) == len(rows) - 1
+    fields = rows[0].count(",") + 1
+    rows[line - 1] += ",extra"
+    path.write_text("\n".join(rows) + "\n")
+    with pytest.raises(rounds_data.DataError) as err:
+        load(path)
+    assert str(err.value) == (f"{path}: line {line} has {fields + 1} fields, more than the "
+                              f"header's {fields}")
 
 
 def test_bad_questionnaires_fail_before_the_study_is_simulated(tmp_path, monkeypatch):
@@ -278,6 +307,48 @@ def test_bad_questionnaires_fail_before_the_study_is_simulated(tmp_path, monkeyp
         stage.run(config, run, pipeline.StageOptions(data=str(tmp_path / "rounds.csv"),
                                                      questionnaires=str(path)))
     assert not (run.path / "rounds.csv").exists()
+
+
+def test_study_library_teaches_the_named_library(tmp_path, monkeypatch, capsys):
+    """``train.py study --library PATH`` simulates with that skills.json (not the one
+    find_library would give); a missing one, another stage and --data alone are one-line
+    exit-2 errors."""
+    from mjxcoach import cli
+
+    config = get_config("quick", TINY)
+    mine = synthetic_library(config.sim, 3, jax.random.PRNGKey(7), 0.5)
+    found, _ = library_lib.find_library(config)
+    assert found.num_skills != 3
+    path = tmp_path / "lib" / "skills.json"
+    library_lib.save_json(mine, path, analytic.table_spec(config.sim))
+    taught = []
+
+    class Stop(Exception):
+        pass
+
+    def simulate(config, library, devices):  # the library the study would simulate with
+        taught.append(library)
+        raise Stop
+
+    monkeypatch.setattr(stage, "_simulate", simulate)
+    for i, given in enumerate((path, path.parent)):
+        with pytest.raises(Stop):
+            cli.main(["study", "--library", str(given), "--run-dir", str(tmp_path / f"r{i}")])
+        np.testing.assert_allclose(np.asarray(taught[-1].s_h), np.asarray(mine.s_h), atol=1e-6)
+        assert taught[-1].num_skills == 3
+    for args, needle in [
+            (["study", "--library", str(tmp_path / "none")], f"--library {tmp_path / 'none'}: "
+             "no skills.json there"),
+            (["skills", "--library", str(path)], "--library (the skill library to "
+             "teach: a skills.json or the folder holding it) is read only by the study stage"),
+            (["study", "--library", str(path), "--data", str(path)],
+             "--library (the skill library to teach) is read by a simulated study or by --fit")]:
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as exit_:
+            cli.main([*args, "--run-dir", str(tmp_path / "bad")])
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert exit_.value.code == 2 and len(lines) == 1 and needle in lines[0], lines
+    assert len(taught) == 2
 
 
 def test_chunk_changes_the_calls_not_the_replications(monkeypatch):
@@ -533,9 +604,17 @@ def test_study_stage_writes_files_and_reanalyses_its_own_csv(tiny, tmp_path):
 def test_shipped_library_only_for_its_own_table():
     """The shipped skills hold serves and hitting states of the paper's table: a study on the
     Air Hockey Challenge table falls back to the synthetic library and says why."""
-    lib, source = artifacts.find_library(get_config("quick"))
-    assert source == "`mjxcoach/checkpoints/skills/skills.json`"
+    from mjxcoach.teach import report
+
+    lib, origin = library_lib.find_library(get_config("quick"))
+    assert origin.kind == "shipped" and origin.path == artifacts.shipped("skills/skills.json")
+    assert report.library_origin(origin) == "`mjxcoach/checkpoints/skills/skills.json`"
     ahc = get_config("quick", ["sim.table=ahc"])
-    lib, source = artifacts.find_library(ahc)
-    assert source.startswith("the synthetic library") and "sim.table.length=1.6" in source
+    lib, origin = library_lib.find_library(ahc)
+    assert origin.kind == "synthetic" and origin.passed_over[1:] == ("sim.table.length", 1.948,
+                                                                       1.6)
+    assert report.library_origin(origin) == (
+        "the synthetic library (the shipped `mjxcoach/checkpoints/skills/skills.json` was "
+        "discovered with sim.table.length=1.6, this run has sim.table.length=1.948; "
+        "`mjxcoach.skills.library`)")
     assert lib.num_skills == ahc.teach.library.num_synthetic

@@ -3,6 +3,8 @@
 from .atacom import AtacomEnv as AtacomEnv
 from .atacom import ConstraintMonitor as ConstraintMonitor
 from .atacom import build_env as build_env
+from .brax_ppo import brax_compat as brax_compat
+from .brax_ppo import train as brax_train
 from .evaluate import held_out_serves as held_out_serves
 from .evaluate import make_evaluate as make_evaluate
 from .evaluate import make_rollout as make_rollout
@@ -19,6 +21,8 @@ __all__ = [
     "AtacomEnv",
     "ConstraintMonitor",
     "Expert",
+    "brax_compat",
+    "brax_train",
     "build_env",
     "expert_policy",
     "fit",

@@ -367,17 +367,6 @@ def select(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
 
-def _pack(state) -> dict:
-    """Leaves by position minus zero-size ones (orbax cannot save those, e.g. mjx.Data.act)."""
-    return {f"{i:05d}": x for i, x in enumerate(jax.tree.leaves(state)) if np.size(x)}
-
-
-def _unpack(like, packed: dict):
-    leaves, treedef = jax.tree.flatten(like)
-    out = [jnp.asarray(packed[f"{i:05d}"]) if np.size(x) else x for i, x in enumerate(leaves)]
-    return jax.tree.unflatten(treedef, out)
-
-
 def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: bool = False,
         stop_after_chunks: int | None = None, progress: bool = True,
         devices: int | None = None, aims=None):
@@ -420,8 +409,10 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
     ckpt = Checkpoints(run.sub("checkpoints")) if run is not None else None
     start = 0
     if resume and ckpt is not None and ckpt.latest_step() is not None:
-        step, packed = ckpt.restore_latest(like=_pack(state))  # a damaged one: the one before
-        start, state = int(step), _unpack(state, packed)
+        # by field name (another layout is refused, naming the field); a damaged one: the one
+        # before
+        step, state = ckpt.restore_latest(like=state)
+        start = int(step)
     mesh = sharding_lib.make_mesh(devices)
     if mesh.devices.size > 1:
         env_axis = 1 if batched else 0
@@ -439,38 +430,41 @@ def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: 
     bar = tqdm(total=trainer.num_updates * trainer.steps_per_update * num_seeds,
                initial=start * trainer.updates_per_chunk * trainer.steps_per_update * num_seeds,
                unit="step", unit_scale=True, disable=not progress, desc="expert")
-    done = 0
-    for c in range(start, trainer.num_chunks):
-        if stop_after_chunks is not None and done >= stop_after_chunks:
-            break
-        t0 = time.perf_counter()
-        state, metrics = chunk(state)
-        metrics = jax.tree.map(np.asarray, jax.device_get(metrics))
-        wall = time.perf_counter() - t0
-        sps = trainer.updates_per_chunk * trainer.steps_per_update * num_seeds / wall
-        for s in range(num_seeds):
-            m = select(metrics, s) if batched else metrics
-            for i in range(trainer.updates_per_chunk):
-                rec = {k: float(v[i]) for k, v in m.items()}
-                rec.update(chunk=c, steps_per_s=sps, wall_s=wall / trainer.updates_per_chunk)
-                if batched:
-                    rec["seed"] = s
-                if aims is not None:
-                    rec["aim"] = int(aims[s])
-                records.append(rec)
-                if run is not None:
-                    run.log(**rec)
-        # a diverged chunk is logged (its lines show where) but never checkpointed: the last
-        # good checkpoint stays the one a resume starts from
-        check_finite_chunk(metrics, state.params, c, trainer.updates_per_chunk)
+    try:  # the bar is closed before an error (a diverged chunk) reaches the caller
+        done = 0
+        for c in range(start, trainer.num_chunks):
+            if stop_after_chunks is not None and done >= stop_after_chunks:
+                break
+            t0 = time.perf_counter()
+            state, metrics = chunk(state)
+            metrics = jax.tree.map(np.asarray, jax.device_get(metrics))
+            wall = time.perf_counter() - t0
+            sps = trainer.updates_per_chunk * trainer.steps_per_update * num_seeds / wall
+            for s in range(num_seeds):
+                m = select(metrics, s) if batched else metrics
+                for i in range(trainer.updates_per_chunk):
+                    rec = {k: float(v[i]) for k, v in m.items()}
+                    rec.update(chunk=c, steps_per_s=sps, wall_s=wall / trainer.updates_per_chunk)
+                    if batched:
+                        rec["seed"] = s
+                    if aims is not None:
+                        rec["aim"] = int(aims[s])
+                    records.append(rec)
+                    if run is not None:
+                        run.log(**rec)
+            # a diverged chunk is logged (its lines show where) but never checkpointed: the last
+            # good checkpoint stays the one a resume starts from
+            check_finite_chunk(metrics, state.params, c, trainer.updates_per_chunk)
+            if ckpt is not None:
+                ckpt.save(c + 1, state)
+            last = records[-1]
+            bar.update(trainer.updates_per_chunk * trainer.steps_per_update * num_seeds)
+            bar.set_postfix(ret=f"{last['episode_return']:.2f}",
+                            succ=f"{last['success_rate']:.2f}",
+                            viol=f"{last['max_violation']:.3g}", sps=f"{sps:.0f}")
+            done += 1
+    finally:  # and the checkpoints written so far are complete on disk
+        bar.close()
         if ckpt is not None:
-            ckpt.save(c + 1, _pack(state))
-        last = records[-1]
-        bar.update(trainer.updates_per_chunk * trainer.steps_per_update * num_seeds)
-        bar.set_postfix(ret=f"{last['episode_return']:.2f}", succ=f"{last['success_rate']:.2f}",
-                        viol=f"{last['max_violation']:.3g}", sps=f"{sps:.0f}")
-        done += 1
-    bar.close()
-    if ckpt is not None:
-        ckpt.close()
+            ckpt.close()
     return state, records

@@ -257,22 +257,25 @@ def fit(vqvae: ml_collections.ConfigDict, data: np.ndarray | jax.Array, key: jax
     state = init(key)
     ckpt = Checkpoints(run.sub("vqvae_checkpoints")) if run is not None else None
     if ckpt is not None and resume and ckpt.latest_step() is not None:
-        state = TrainState(*ckpt.restore_latest(like=list(state))[1])
+        state = ckpt.restore_latest(like=state)[1]
     n_chunks = -(-vqvae.num_steps // vqvae.steps_per_chunk)
     done = int(state.step) // vqvae.steps_per_chunk
     chunk = jax.jit(train_chunk)
     history = []
     bar = tqdm(total=n_chunks, initial=done, desc="vq-vae", disable=not progress)
-    for _ in range(done, n_chunks):
-        state, metrics = chunk(state, x)
-        metrics = {k: float(v) for k, v in metrics.items()}
-        metrics["step"] = int(state.step)
-        history.append(metrics)
-        if run is not None:
-            run.log(stage="vqvae", **metrics)
-            ckpt.save(int(state.step), list(state))
-        bar.set_postfix(rec=f"{metrics['reconstruction']:.3f}",
-                        ppl=f"{metrics['perplexity']:.1f}", codes=int(metrics["codes_in_use"]))
-        bar.update(1)
-    bar.close()
+    try:
+        for _ in range(done, n_chunks):
+            state, metrics = chunk(state, x)
+            metrics = {k: float(v) for k, v in metrics.items()}
+            metrics["step"] = int(state.step)
+            history.append(metrics)
+            if run is not None:
+                run.log(stage="vqvae", **metrics)
+                ckpt.save(int(state.step), state)
+            bar.set_postfix(rec=f"{metrics['reconstruction']:.3f}",
+                            ppl=f"{metrics['perplexity']:.1f}",
+                            codes=int(metrics["codes_in_use"]))
+            bar.update(1)
+    finally:
+        bar.close()
     return model, state.params, normalizer, history
