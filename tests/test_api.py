@@ -101,8 +101,6 @@ def _unannotated(package: str) -> list[str]:
     return out
 
 
-@pytest.mark.parametrize("package", [
-    pytest.param(p, marks=pytest.mark.xfail(strict=True, reason="rl's are not annotated yet"))
-    if p == "rl" else p for p in PACKAGES])
+@pytest.mark.parametrize("package", PACKAGES)
 def test_exported_functions_annotate_their_arguments(package):
     assert _unannotated(package) == []

@@ -32,6 +32,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 from brax.envs.base import Env, State, Wrapper
 
 from mjxcoach.rl import constraints as cons
@@ -169,7 +170,7 @@ class AtacomEnv(Wrapper):
     ``config`` is the whole config (sections ``sim`` and ``rl``).
     """
 
-    def __init__(self, env: Env, config):
+    def __init__(self, env: Env, config: ml_collections.ConfigDict):
         super().__init__(env)
         self.limits = cons.from_config(config.sim, config.rl)
         self.params = params_from_config(config.rl)
@@ -215,7 +216,7 @@ class AtacomEnv(Wrapper):
 class ConstraintMonitor(Wrapper):
     """Adds ``metrics["violation"]`` to a base env without changing its actions (no ATACOM)."""
 
-    def __init__(self, env: Env, config):
+    def __init__(self, env: Env, config: ml_collections.ConfigDict):
         super().__init__(env)
         self.limits = cons.from_config(config.sim, config.rl)
 
@@ -238,7 +239,7 @@ class ConstraintMonitor(Wrapper):
         return nstate.replace(metrics=metrics)
 
 
-def build_env(config):
+def build_env(config: ml_collections.ConfigDict) -> Env:
     """The expert's env (no auto-reset): ``AirHockeyEnv`` under ATACOM
     (``rl.atacom.enabled``), or only monitored (:class:`ConstraintMonitor`)."""
     from mjxcoach.sim import AirHockeyEnv  # noqa: PLC0415

@@ -23,10 +23,13 @@ from __future__ import annotations
 import contextlib
 import functools
 import types
+from typing import Any
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
+from brax.envs.base import Env
 
 
 def _device_put_replicated(x, devices):
@@ -67,7 +70,8 @@ def brax_compat():
         brax_train.jax = jax
 
 
-def train(env, config, episode_length: int | None = None, **kwargs):
+def train(env: Env, config: ml_collections.ConfigDict, episode_length: int | None = None,
+          **kwargs: Any):
     """``brax.training.agents.ppo.train.train`` on ``env`` with the PPO sizes and coefficients
     of ``config.rl`` (``rl.ppo``, ``rl.network``); ``kwargs`` override or add brax's own
     arguments (``num_evals``, ``progress_fn``, ...). -> ``(make_policy, params, metrics)`` as

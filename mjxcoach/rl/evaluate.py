@@ -21,7 +21,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
+from brax.envs.base import Env
 
 from mjxcoach.rl import constraints as cons
 from mjxcoach.sim import serves as serves_lib
@@ -60,7 +62,7 @@ class Trajectory(NamedTuple):
     alive: jax.Array  # (T,) before or at the done step
 
 
-def held_out_serves(config, n: int | None = None) -> jax.Array:
+def held_out_serves(config: ml_collections.ConfigDict, n: int | None = None) -> jax.Array:
     """Serves from the paper's distribution drawn with ``rl.eval.seed`` (never used to train)."""
     n = int(config.rl.eval.num_serves) if n is None else n
     return serves_lib.sample_serves(jax.random.PRNGKey(config.rl.eval.seed), n, config.sim)
@@ -141,8 +143,8 @@ def _episode(env, policy, limits, serve, key, num_steps, aim=None) -> Trajectory
     return Trajectory(puck, q, qd, c, alive)
 
 
-def make_evaluate(config, env, policy: Callable, num_steps: int | None = None,
-                  batch_size: int = 256):
+def make_evaluate(config: ml_collections.ConfigDict, env: Env, policy: Callable,
+                  num_steps: int | None = None, batch_size: int = 256):
     """``evaluate(serves (n, 2), key) -> EvalResult`` for a deterministic ``policy(obs) -> u``.
 
     ``env`` is the expert's env (ATACOM-wrapped :class:`AirHockeyEnv`, no auto-reset) with
@@ -177,7 +179,8 @@ def make_evaluate(config, env, policy: Callable, num_steps: int | None = None,
     return evaluate
 
 
-def make_rollout(config, env, policy: Callable, num_steps: int | None = None):
+def make_rollout(config: ml_collections.ConfigDict, env: Env, policy: Callable,
+                 num_steps: int | None = None):
     """``rollout(serve (2,), key, aim=None) -> Trajectory`` of one episode (for figures and the
     GIF)."""
     num_steps = num_eval_steps(config.sim) if num_steps is None else num_steps

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import ml_collections
 
 from mjxcoach import config as config_lib
 from mjxcoach.io.checkpoints import load_pytree, save_pytree
@@ -122,7 +123,8 @@ def expert_policy(network: ActorCritic, expert: Expert):
     return act
 
 
-def save_expert(directory: os.PathLike, expert: Expert, config) -> pathlib.Path:
+def save_expert(directory: os.PathLike, expert: Expert,
+                config: ml_collections.ConfigDict) -> pathlib.Path:
     """``directory/``: ``params/`` (orbax: params + normaliser), ``config.json``, ``sizes.json``."""
     directory = pathlib.Path(directory)
     directory.mkdir(parents=True, exist_ok=True)

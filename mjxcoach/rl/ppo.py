@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import flax.struct
 import jax
 import jax.numpy as jnp
+import ml_collections
 import numpy as np
 import optax
 from brax.envs.base import Env, State, Wrapper
@@ -26,6 +27,9 @@ from mjxcoach import sharding as sharding_lib
 from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import networks
 from mjxcoach.sim.env import PERSISTENT_INFO, holds_warp_data, where_tree, with_aim
+
+if TYPE_CHECKING:  # for annotations only
+    from mjxcoach.io.rundir import RunDir
 
 
 class Hyper(NamedTuple):
@@ -133,8 +137,9 @@ def gae(rewards, values, dones, last_value, gamma, gae_lambda):
     return adv, adv + values
 
 
-def ppo_loss(log_prob, old_log_prob, advantages, value, old_value, returns, entropy,
-             clip_eps, vf_coef, ent_coef):
+def ppo_loss(log_prob: jax.Array, old_log_prob: jax.Array, advantages: jax.Array,
+             value: jax.Array, old_value: jax.Array, returns: jax.Array, entropy: jax.Array,
+             clip_eps: float, vf_coef: float, ent_coef: float):
     """Clipped surrogate + clipped value loss - entropy bonus; all arrays of shape (B,).
 
     loss = -mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A))
@@ -170,7 +175,7 @@ class Trainer(NamedTuple):
     steps_per_update: int
 
 
-def make_trainer(rl, env: Env) -> Trainer:
+def make_trainer(rl: ml_collections.ConfigDict, env: Env) -> Trainer:
     """PPO for ``env`` (a single brax env whose actions live in [-1, 1]^action_size); ``rl`` is
     the rl section (``get_config().rl``)."""
     p = rl.ppo
@@ -343,7 +348,7 @@ def check_finite_chunk(metrics: dict, params, chunk: int, updates_per_chunk: int
         "initial log-std) and start a new run")
 
 
-def make_train(rl, env: Env) -> Callable:
+def make_train(rl: ml_collections.ConfigDict, env: Env) -> Callable:
     """``train(key) -> (TrainState, metrics)``, pure; ``jax.vmap(train)(keys)`` for seeds."""
     return make_trainer(rl, env).train
 
@@ -367,9 +372,10 @@ def select(tree, i):
     return jax.tree.map(lambda x: x[i], tree)
 
 
-def fit(trainer: Trainer, key: jax.Array, run=None, num_seeds: int = 1, resume: bool = False,
+def fit(trainer: Trainer, key: jax.Array, run: RunDir | None = None, num_seeds: int = 1,
+        resume: bool = False,
         stop_after_chunks: int | None = None, progress: bool = True,
-        devices: int | None = None, aims=None):
+        devices: int | None = None, aims: jax.Array | None = None):
     """Run the compiled chunks: progress bar, ``run.log`` per update, a checkpoint per chunk.
 
     ``num_seeds > 1`` trains seeds side by side (vmap); metrics are logged for each seed with a
