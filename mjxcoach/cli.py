@@ -165,6 +165,14 @@ class _Console(logging.Handler):
 def _console_logging() -> None:
     """Show the ``mjxcoach`` loggers' INFO lines and above (once per process)."""
     logger = logging.getLogger("mjxcoach")
+    root = logging.getLogger()
+    if not root.handlers:
+        # other libraries' warnings as before (logging's last resort: the message on stderr);
+        # and a root with a handler is never given logging's default one by a library's first
+        # logging.info(), which would print every mjxcoach line a second time
+        others = _Console(logging.WARNING)
+        others.addFilter(lambda record: not record.name.startswith("mjxcoach"))
+        root.addHandler(others)
     if not any(isinstance(h, _Console) for h in logger.handlers):
         logger.addHandler(_Console())
     if logger.level == logging.NOTSET:

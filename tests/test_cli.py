@@ -205,6 +205,23 @@ def test_help_imports_no_jax_and_warns_nothing(args):
     assert "usage:" in out.stdout and out.stderr == "", out.stderr
 
 
+def test_a_library_line_shows_once_and_other_warnings_still_show():
+    """The command line's console logging in a new interpreter: a library's own logging.info()
+    on the root logger (which, with no root handler, installs logging's default one) leaves
+    each mjxcoach line printed once, as the message alone; another library's warning still
+    reaches stderr, and its info lines stay quiet, as without the console."""
+    code = ("import logging\nfrom mjxcoach import cli\ncli._console_logging()\n"
+            "logging.info('a library at the root')\n"
+            "logging.getLogger('mjxcoach.stage').info('[stage] once')\n"
+            "logging.getLogger('jax').info('jax info')\n"
+            "logging.getLogger('jax').warning('jax warning')\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == "[stage] once\n" and out.stderr == "jax warning\n", (out.stdout,
+                                                                              out.stderr)
+
+
 def test_stage_help_lists_its_options_and_config_keys(cli_main):
     out = cli_main("study", "--preset", "paper", "--help")
     assert out.returncode == 0, out.stderr
