@@ -43,12 +43,14 @@ NOTEBOOK_GROUPS = {"02_expert.ipynb": "shipped_experts", "03_skills.ipynb": "shi
 # suite does not end with one worker running a long group alone. xdist's own order (the most
 # tests first) sent the notebooks, one test each, last. A group not listed goes after these,
 # in collection order; the order only shapes the schedule, never what runs.
-LONGEST_FIRST = ("shipped_experts", "test_sim_env.py", "test_imitation_eval.py",
-                 "test_teach_study.py", "test_teach_mjx_rounds.py", "test_imitation_sweep.py",
-                 "test_sharding.py", "test_readme_api.py", "test_rl_ppo.py",
-                 "notebook 01_sim.ipynb", "test_coach_browser.py", "test_skills_vqvae.py",
-                 "test_rl_expert.py", "notebook 04_teaching_study.ipynb",
-                 "test_imitation_models.py", "test_coach_server.py")
+LONGEST_FIRST = ("shipped_experts", "test_imitation_eval.py", "test_teach_fit.py",
+                 "test_teach_mjx_rounds.py", "test_sim_env.py", "test_teach_study.py",
+                 "test_coach_browser.py", "test_rl_ppo.py", "test_sharding.py",
+                 "test_imitation_sweep.py", "test_imitation_planted.py",
+                 "notebook 01_sim.ipynb", "test_readme_api.py", "test_rl_expert.py",
+                 "notebook 04_teaching_study.ipynb", "test_coach_server.py",
+                 "test_skills_vqvae.py", "test_imitation_models.py", "test_teach_calibration.py",
+                 "test_teach_power.py", "test_api.py")
 
 
 def pytest_collection_modifyitems(config, items):

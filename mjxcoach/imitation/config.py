@@ -132,7 +132,8 @@ VARIABLE_LENGTH = ("direct.ridges", "loop.models", "indirect.cv_priors", "indire
                    "indirect.cv_gammas")
 
 PRESETS: dict[str, dict] = {
-    "quick": {},
+    # two fresh cohorts on a CPU (each repeats the whole evaluation); five from the paper preset
+    "quick": {"evaluate.fresh_cohorts": 2},
     "paper": {"loop.iterations": 5},
     "full": {"loop.iterations": 8, "indirect.restarts": 16, "indirect.em_iters": 200},
 }
