@@ -112,10 +112,6 @@ def _profile(r: dict) -> list[str]:
     return bench.profile(r["rows"], r["suite"]) if bench.profile else []
 
 
-# benchmarks whose scripts leave a readable row behind when stopped at their limit
-PARTIAL = ("pipeline_paper", "pipeline_paper_warp")
-
-
 def render(records: list[dict]) -> str:
     done, unfinished = latest(records)
     keys = _ordered(done)
@@ -164,8 +160,9 @@ def render(records: list[dict]) -> str:
         for key in sorted(unfinished, key=lambda k: (ORDER.get(k[0], 99), k[1])):
             r = unfinished[key]
             kept = ""  # what its script wrote before it stopped, where its line reads it
-            if r.get("rows") and key[0] in PARTIAL:
-                kept = ": " + suite_lib.BY_NAME[key[0]].line(r["rows"], r["suite"]).ours
+            bench = suite_lib.BY_NAME[key[0]]
+            if r.get("rows") and bench.partial:
+                kept = ": " + bench.line(r["rows"], r["suite"]).ours
             out.append(f"* {key[0]} on {r['device']}: {r['status']} ({_run_words(r)}){kept}")
     return "\n".join(out) + "\n"
 

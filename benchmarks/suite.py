@@ -55,6 +55,9 @@ class Benchmark:
     limits: str = ""  # what bounds the figure where the target is missed
     # (rows, device class) -> the report's profile table of a run, [] where its rows hold none
     profile: Callable[[list[dict], str], list[str]] | None = None
+    # its script writes a row the line reads before it ends (what a run stopped at its limit
+    # leaves behind), so the report shows it beside the stopped run
+    partial: bool = False
 
     def command(self, cls: str) -> list[str]:
         return ["python", self.script, *self.args[cls]]
@@ -396,12 +399,12 @@ SUITE: tuple[Benchmark, ...] = (
     Benchmark(
         "pipeline_paper", "pipeline: `train.py all --preset paper`, fresh process, empty "
         "compilation cache", "benchmarks/pipeline_paper.py", {"gpu": ("--impls", "jax")},
-        {"gpu": 560}, _PIPELINE_TARGET, pipeline_line),
+        {"gpu": 560}, _PIPELINE_TARGET, pipeline_line, partial=True),
     Benchmark(
         "pipeline_paper_warp", "pipeline: `train.py all --preset paper` on MuJoCo Warp "
         "(sim.physics.impl=warp), fresh process, empty compilation cache",
         "benchmarks/pipeline_paper.py", {"gpu": ("--impls", "warp")}, {"gpu": 560},
-        _PIPELINE_TARGET, pipeline_line),
+        _PIPELINE_TARGET, pipeline_line, partial=True),
     Benchmark(
         "ppo_share", "expert: the PPO loop against the raw ATACOM env, paper sizes, 8 updates",
         "benchmarks/expert_vs_brax.py",

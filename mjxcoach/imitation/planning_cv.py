@@ -153,6 +153,12 @@ class IndirectCV(NamedTuple):
     full_policies: np.ndarray  # [G + 1, K] every setting planned on the HMM fitted on every child
     full_acting: np.ndarray  # [G + 1] their acting shares (belief-weighted, every session)
 
+    def chosen_planning(self) -> planning.Planning:
+        """The deployable policy's setting as the planner takes it."""
+        prior, cost, gamma = self.settings[self.chosen]
+        return planning.Planning(gamma=jnp.float32(gamma), transition_prior=jnp.float32(prior),
+                                 action_cost=jnp.float32(cost))
+
 
 def _first_best(score, num_seconds) -> int:
     """The first setting whose score is the best within ``TIE`` nats per second: the most

@@ -35,7 +35,7 @@ from mjxcoach.imitation import data as data_lib
 from mjxcoach.imitation import evaluate as evaluate_lib
 from mjxcoach.imitation import features as features_lib
 from mjxcoach.imitation import loop as loop_lib
-from mjxcoach.imitation import planning, planning_cv, report, triad
+from mjxcoach.imitation import planning_cv, report, triad
 from mjxcoach.imitation import sweep as sweep_lib
 from mjxcoach.io.checkpoints import save_pytree
 from mjxcoach.io.figures import save_figure
@@ -338,9 +338,7 @@ def run(config, run, options) -> str:
     rows = []
     for model in c.loop.models:
         rows += loop_lib.close_the_loop(c, k_loop, model, baseline=baseline, progress=bar,
-                                        plan=planning.Planning(*map(jnp.float32, (
-                                            cv.settings[cv.chosen][2], cv.settings[cv.chosen][0],
-                                            cv.settings[cv.chosen][1]))))
+                                        plan=cv.chosen_planning())
     loop_df = pd.DataFrame(rows)
     loop_df.to_csv(run.path / "loop.csv", index=False)
     for r in rows:

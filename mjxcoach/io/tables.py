@@ -96,7 +96,6 @@ def iter_csv_columns(path: os.PathLike, columns, numeric=(), chunk_rows=None):
                         f"{', '.join(columns)}")
 
 
-
 @contextlib.contextmanager
 def _long_first_row(path, fields: int):
     """pandas' parsing with ``index_col=False``: a first row longer than the header is its

@@ -136,16 +136,8 @@ def save_json(library: SkillLibrary, path: os.PathLike, spec: analytic.TableSpec
     """Write ``skills.json``; ``spec`` (the table the library was found on) gives the paths."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    paths = skill_paths(spec, library)
-    skills = [
-        {"s0": [float(v) for v in np.asarray(library.s0[k])],
-         "s_h": [float(v) for v in np.asarray(library.s_h[k])],
-         "support": int(np.asarray(library.support[k])),
-         "expert_success": float(np.asarray(library.expert_success[k])),
-         "family": FAMILIES[int(library.family[k])],
-         "path": paths[k]}
-        for k in range(library.num_skills)
-    ]
+    skills = [{**record, "path": path}
+              for record, path in zip(skill_records(library), skill_paths(spec, library))]
     atomic_write_text(path, json_text(skills, indent=2))
     return path
 
@@ -295,7 +287,7 @@ def find_library(config, run_skills: os.PathLike | None = None):
         return load_json(path), artifacts.Origin(kind, path, artifacts.shown(path))
     key = jax.random.PRNGKey(config.seed + 1)
     lib = synthetic_library(config.sim, config.teach.library.num_synthetic, key,
-                                    config.teach.library.bank_fraction)
+                            config.teach.library.bank_fraction)
     return lib, artifacts.Origin("synthetic", passed_over=passed_over)
 
 
