@@ -21,11 +21,13 @@ from mjxcoach.teach import learners, mjx_rounds
 SKILLS = artifacts.shipped("skills")
 
 
-@pytest.mark.slow
-def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx():
+@pytest.fixture(scope="module")
+def rounds():
+    """(config, serve, strike, n, shipped, analytic outcomes, MJX outcomes): random learner-like
+    rounds and novices' strikes of both learner theories (a shown instruction half the time), 24
+    each, then the shipped skills executed without noise from the learner's contact point,
+    played in one call of each round model."""
     config = get_config("quick")
-    # random learner-like rounds, and novices' strikes of both learner theories (a shown
-    # instruction half the time), 24 each
     rounds = [mjx_rounds.sample_rounds(jax.random.PRNGKey(3), config.sim, 24)]
     synthetic = library_lib.synthetic_library(config.sim, 6, jax.random.PRNGKey(1))
     for model in learners.THEORIES:
@@ -33,7 +35,6 @@ def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx():
                                                 24, from_study=False))
     serve, strike = (jnp.concatenate(x) for x in zip(*rounds))
     n = serve.shape[0]
-    # the shipped skills, executed without noise from the learner's contact point (one call)
     shipped = ((SKILLS / "skills.json").exists()
                and artifacts.library_table_mismatch(config.sim)[0] is None)
     if shipped:
@@ -43,7 +44,12 @@ def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx():
         serve = jnp.concatenate([serve, library.s0[:, 2:]])
         strike = jnp.concatenate([strike, executed[:, 2:]])
     _, analytic, physics = mjx_rounds.agreement(config, serve, strike)
-    analytic, physics = np.asarray(analytic), np.asarray(physics)
+    return config, serve, strike, n, shipped, np.asarray(analytic), np.asarray(physics)
+
+
+@pytest.mark.slow
+def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx(rounds):
+    _, _, _, n, shipped, analytic, physics = rounds
     if shipped:
         assert physics[n:].all() and analytic[n:].all(), np.flatnonzero(~physics[n:])
     analytic, physics = analytic[:n], physics[:n]
@@ -53,15 +59,14 @@ def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx():
 
 
 @pytest.mark.slow
-def test_mjx_rounds_on_warp_end_as_on_jax():
+def test_mjx_rounds_on_warp_end_as_on_jax(rounds):
     """The MJX round model under sim.physics.impl="warp" (MuJoCo Warp, here its CPU build): the
-    same rounds end the same as under "jax", the striker's correction rollout included."""
+    same rounds end the same as under "jax", the striker's correction rollout included (the
+    first 8 random rounds, whose "jax" outcomes the shared fixture played in its batch)."""
     pytest.importorskip("warp")
     n = 8
-    serve, strike = mjx_rounds.sample_rounds(jax.random.PRNGKey(3), get_config("quick").sim, n)
-    outcomes = {}
-    for impl in ("jax", "warp"):
-        config = get_config("quick", [f"sim.physics.impl={impl}", f"sim.physics.warp_worlds={n}"])
-        outcomes[impl] = np.asarray(mjx_rounds.agreement(config, serve, strike)[2])
-    assert 0 < outcomes["jax"].sum() < n  # goals and misses both
-    np.testing.assert_array_equal(outcomes["warp"], outcomes["jax"])
+    _, serve, strike, _, _, _, physics = rounds
+    config = get_config("quick", ["sim.physics.impl=warp", f"sim.physics.warp_worlds={n}"])
+    warp = np.asarray(mjx_rounds.agreement(config, serve[:n], strike[:n])[2])
+    assert 0 < physics[:n].sum() < n  # goals and misses both
+    np.testing.assert_array_equal(warp, physics[:n])
