@@ -5,11 +5,13 @@ combined report, then the run's own records read back as one row per implementat
 The row: the command's wall time, each stage's seconds (the run's top-level ``metrics.jsonl``,
 compile included), the population's training seconds (``experts/population.json``) and the
 quality figures of that same run: each shot family's held-out success and largest violation
-(``expert/eval_details.json``), the library's skills per family (``skills/skills.json``) and the
-study's replications (``teach.power.replications`` of the run's config). ``met`` is the time
-target with every quality bar held. There is no competitor in the process: the two physics
-implementations (``--impls jax,warp``) run one after the other, each in its own fresh process,
-so their rows sit side by side.
+(``expert/eval_details.json``), the held-out curve during training (``expert/heldout.jsonl``: per
+evaluated step count, each family's best member; ``sufficient_env_steps``, the fewest env steps per
+member from which every family holds the bar), the library's skills per family
+(``skills/skills.json``) and the study's replications (``teach.power.replications`` of the run's
+config). ``met`` is the time target with every quality bar held. There is no competitor in the
+process: the two physics implementations (``--impls jax,warp``) run one after the other, each in
+its own fresh process, so their rows sit side by side.
 
     python benchmarks/pipeline_paper.py --impls jax,warp --out pipeline.json
 """
@@ -51,6 +53,18 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
     per_family = collections.Counter(s["family"] for s in skills)
     config = json.loads((run_dir / "config.json").read_text())
     replications = config["teach"]["power"]["replications"]
+    curve_path = run_dir / "expert" / "heldout.jsonl"  # rl.eval.every_chunks
+    curve = _jsonl(curve_path) if curve_path.exists() else []
+    best = collections.defaultdict(dict)  # env steps -> family -> its best member's success
+    for r in curve:
+        best[r["env_steps"]][r["family"]] = max(best[r["env_steps"]].get(r["family"], 0.0),
+                                                r["success_rate"])
+    if curve:
+        from mjxcoach.rl.population import sufficient_budget
+
+        sufficient = sufficient_budget(curve, TOLERANCE)
+    else:
+        sufficient = None
     quality = (all(h["success_rate"] >= MIN_SUCCESS and h["max_violation"] <= TOLERANCE
                    and h["n_serves"] >= MIN_SERVES for h in held_out.values())
                and all(per_family.get(f, 0) >= 1 for f in FAMILIES))
@@ -58,6 +72,8 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
             "population_train_wall_s": population["training"]["wall_s"],
             "members": population["training"]["members"], "held_out": held_out,
             "skills_per_family": dict(per_family), "study_replications": replications,
+            "heldout_curve": {str(k): v for k, v in sorted(best.items())},
+            "sufficient_env_steps": sufficient,
             "quality_met": quality, "met": quality and wall_s <= TARGET_S}
 
 
@@ -121,6 +137,7 @@ def main(argv=None):
         print(f"{impl}: {r['wall_s']:.0f} s (" + ", ".join(
             f"{k} {v:.0f}" for k, v in r["stages_s"].items()) + "); held-out "
             + ", ".join(f"{f} {h['success_rate']:.1%}" for f, h in r["held_out"].items())
+            + f"; held-out bar from {r.get('sufficient_env_steps')} env steps"
             + f"; skills {r['skills_per_family']}; quality "
             + ("met" if r["quality_met"] else "MISSED"))
     return rows

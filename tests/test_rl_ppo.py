@@ -229,13 +229,22 @@ def test_resume_after_one_chunk_equals_uninterrupted(tmp_path):
                         "rl.ppo.reset_every": 10})
     trainer = ppo.make_trainer(config.rl, PointMass())
     key = jax.random.PRNGKey(3)
-    full, rec_full = ppo.fit(trainer, key, open_run_dir(tmp_path / "a", config), progress=False)
+    seen = []  # on_chunk's calls: (chunks done, the state after them), full run then resumed
+    full, rec_full = ppo.fit(trainer, key, open_run_dir(tmp_path / "a", config), progress=False,
+                             on_chunk=lambda done, state: seen.append((done, state)))
     run = open_run_dir(tmp_path / "b", config)
-    _, rec_1 = ppo.fit(trainer, key, run, stop_after_chunks=1, progress=False)
+    _, rec_1 = ppo.fit(trainer, key, run, stop_after_chunks=1, progress=False,
+                       on_chunk=lambda done, state: seen.append((done, state)))
     assert len(rec_1) == 2 and trainer.num_chunks == 2
-    resumed, rec_2 = ppo.fit(trainer, key, run, resume=True, progress=False)
+    resumed, rec_2 = ppo.fit(trainer, key, run, resume=True, progress=False,
+                             on_chunk=lambda done, state: seen.append((done, state)))
     assert len(rec_2) == 2
     chex.assert_trees_all_equal(full, resumed)  # same structure, every leaf bit-equal
+    # after each chunk, the state that chunk ended with, in the run and in its resumed halves
+    assert [done for done, _ in seen] == [1, 2, 1, 2]
+    chex.assert_trees_all_equal(seen[1][1], full)
+    chex.assert_trees_all_equal(seen[2][1].params, seen[0][1].params)
+    chex.assert_trees_all_equal(seen[3][1], full)
     assert [r["episode_return"] for r in rec_full] == [
         r["episode_return"] for r in rec_1 + rec_2]
     # the last checkpoint cut to nothing (a killed write): the resume names it, starts from the

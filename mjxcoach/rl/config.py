@@ -83,6 +83,11 @@ def default_config() -> ml_collections.ConfigDict:
     c.eval.num_serves = 64  # held-out serves of the final evaluation
     c.eval.seed = 12345  # held-out: never used for training serves
     c.eval.gif_frames = 60  # frames of the evaluation rollout GIF
+    # During training, every member on the same held-out serves after every this many chunks
+    # (and after the last): the held-out success curve (heldout.jsonl,
+    # figures/heldout_curve.png), the evidence for the PPO budget; 0: the final evaluation only.
+    # It runs the final evaluation's compiled program (one call per seed), so it adds no compile.
+    c.eval.every_chunks = 0
 
     # "auto": the quick preset on a machine without a GPU starts from the shipped
     # mjxcoach/checkpoints/experts/ when it exists; "never": always train; "always":
@@ -105,7 +110,7 @@ PRESETS: dict[str, dict] = {
               "ppo.total_env_steps": 4096 * 32 * 450, "ppo.updates_per_chunk": 25,
               "ppo.num_minibatches": 16, "ppo.num_epochs": 4, "ppo.learning_rate": 3e-4,
               "network.policy_hidden": (128, 128), "network.value_hidden": (256, 256),
-              "eval.num_serves": 1000},
+              "eval.num_serves": 1000, "eval.every_chunks": 3},
     # GPU scale.
     "full": {"population.aims": ("direct", "bank_left", "bank_right"),
              "population.spawn": "opposite_half", "ppo.num_seeds": 2,
@@ -144,6 +149,9 @@ def validate(c: ml_collections.ConfigDict) -> None:
             and len(set(aims)) == len(aims), "rl.population.aims", aims,
             f"must be a non-empty tuple of distinct values from {', '.join(AIMS)}")
     require_choice(c, p, "population.spawn", SPAWNS)
+    require(isinstance(c.eval.every_chunks, int) and c.eval.every_chunks >= 0,
+            "rl.eval.every_chunks", c.eval.every_chunks,
+            "must be an integer >= 0 (0: no held-out evaluation during training)")
     require_range(c, p, "constraints.joint_margin", 0.0, None)
     require_range(c, p, "constraints.table_margin", 0.0, None)
     require_range(c, p, "constraints.tolerance", 0.0, None)

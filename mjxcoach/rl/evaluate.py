@@ -267,6 +267,28 @@ def plot_learning_curve(records: list[dict], names: dict | None = None):
     return fig
 
 
+def plot_heldout_curve(rows: list[dict], bar: float = 0.95):
+    """Held-out success against env steps per member (``rl.population.read_curve``'s lines),
+    one colour per family, one line style per seed, the quality bar dashed."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.4))
+    families = list(dict.fromkeys(r["family"] for r in rows))
+    for member in sorted({r["member"] for r in rows}):
+        rs = [r for r in rows if r["member"] == member]
+        ax.plot([r["env_steps"] for r in rs], [r["success_rate"] for r in rs], marker="o",
+                ms=3, color=f"C{families.index(rs[0]['family'])}",
+                ls=("-", "--", ":", "-.")[rs[0]["seed"] % 4],
+                label=f"{rs[0]['family']}, seed {rs[0]['seed']}")
+    ax.axhline(bar, color="k", lw=0.8, ls=":", label=f"{bar:.0%}")
+    ax.set(xlabel="env steps per member", ylabel="held-out success", ylim=(0, 1.02),
+           title=f"held-out success during training ({rows[0]['n_serves']} serves)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    return fig
+
+
 def plot_hitting_states(result: EvalResult, sim_config, title: str | None = None):
     import matplotlib.pyplot as plt
 

@@ -31,11 +31,13 @@ import numpy as np
 
 from mjxcoach import artifacts
 from mjxcoach import config as config_lib
-from mjxcoach.io.rundir import atomic_write_text, json_text
+from mjxcoach.io.rundir import append_jsonl, atomic_write_text, json_text, read_jsonl
 from mjxcoach.rl import atacom, evaluate, networks, ppo
 from mjxcoach.sim.env import aim_index
 
 INDEX = "population.json"
+CURVE = "heldout.jsonl"  # the held-out success curve during training (rl.eval.every_chunks)
+SUCCESS_BAR = 0.95  # the population's quality bar: every expert >= 95 % of the held-out serves
 
 
 class Member(NamedTuple):
@@ -101,6 +103,72 @@ def make_evaluate_population(config, env, network):
         return ppo.map_members(one, warp)(experts, aims)
 
     return jax.jit(evaluate_all)
+
+
+def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_steps_per_chunk: int,
+                       path: os.PathLike):
+    """``on_chunk(chunks_done, state)`` for :func:`mjxcoach.rl.ppo.fit`: after every
+    ``rl.eval.every_chunks`` chunks and after the last, every member of the training population
+    (``state`` stacked family-major, ``member_aims``) on the final evaluation's held-out serves
+    and key, one line per member appended to ``path`` (jsonl: chunk, env_steps per member,
+    member, family, seed, success_rate, max_violation, goal_rate, n_serves). ``evaluate_all``:
+    :func:`make_evaluate_population`'s function, called once per seed with one member per family
+    (the final evaluation's shapes, so its compiled program serves both)."""
+    every = int(config.rl.eval.every_chunks)
+    seeds = int(config.rl.ppo.num_seeds)
+    aims = jax.numpy.asarray([aim_index(f) for f in families], jax.numpy.int32)
+    serves = evaluate.held_out_serves(config)
+    key = jax.random.PRNGKey(config.rl.eval.seed + 1)
+    tolerance = float(config.rl.constraints.tolerance)
+
+    def on_chunk(done: int, state) -> None:
+        if every <= 0 or (done % every and done != num_chunks):
+            return
+        experts = ppo.expert_of(state)
+        lines = []
+        for s in range(seeds):
+            index = np.arange(len(families)) * seeds + s  # seed s of every family
+            group = jax.tree.map(lambda x, i=index: x[i], experts)
+            result = evaluate_all(group, aims, serves, key)
+            for j, family in enumerate(families):
+                main, details = evaluate.summary(ppo.select(result, j), tolerance)
+                lines.append({"chunk": done, "env_steps": done * env_steps_per_chunk,
+                              "member": int(index[j]), "family": family, "seed": s,
+                              "success_rate": main["success_rate"],
+                              "max_violation": main["max_violation"],
+                              "goal_rate": details["goal_rate"], "n_serves": main["n_serves"]})
+        for line in lines:
+            append_jsonl(path, line)
+
+    return on_chunk
+
+
+def read_curve(path: os.PathLike) -> list[dict]:
+    """The held-out curve's lines (:func:`make_heldout_curve`), the last per (chunk, member):
+    a chunk evaluated again after a resume counts once; [] without the file."""
+    path = pathlib.Path(path)
+    if not path.exists():
+        return []
+    rows = {(r["chunk"], r["member"]): r for r in read_jsonl(path)}
+    return [rows[k] for k in sorted(rows)]
+
+
+def sufficient_budget(rows: list[dict], tolerance: float) -> int | None:
+    """The fewest env steps per member from which on every evaluated point has, for every
+    family, a member at >= :data:`SUCCESS_BAR` held-out success with no violation (max
+    violation <= ``tolerance``); None if the last point does not."""
+    ok_at = {}
+    for r in rows:
+        good = (r["success_rate"] >= SUCCESS_BAR and r["max_violation"] is not None
+                and r["max_violation"] <= tolerance)
+        ok_at.setdefault(r["env_steps"], {}).setdefault(r["family"], False)
+        ok_at[r["env_steps"]][r["family"]] |= good
+    budget = None
+    for steps in sorted(ok_at, reverse=True):  # back from the end while every family holds
+        if not all(ok_at[steps].values()):
+            break
+        budget = steps
+    return budget
 
 
 def save(directory: os.PathLike, members: list[Member], evals: list[tuple[dict, dict]],

@@ -375,7 +375,8 @@ def select(tree, i):
 def fit(trainer: Trainer, key: jax.Array, run: RunDir | None = None, num_seeds: int = 1,
         resume: bool = False,
         stop_after_chunks: int | None = None, progress: bool = True,
-        devices: int | None = None, aims: jax.Array | None = None):
+        devices: int | None = None, aims: jax.Array | None = None,
+        on_chunk: Callable[[int, TrainState], None] | None = None):
     """Run the compiled chunks: progress bar, ``run.log`` per update, a checkpoint per chunk.
 
     ``num_seeds > 1`` trains seeds side by side (vmap); metrics are logged for each seed with a
@@ -390,6 +391,9 @@ def fit(trainer: Trainer, key: jax.Array, run: RunDir | None = None, num_seeds: 
     ``devices`` (default: all visible) shards the env axis of the rollout state over a 1-D mesh
     (``mjxcoach.sharding``); parameters stay replicated, so the batch-mean loss and its gradient
     are all-reduced by XLA: gradients averaged across devices, the same algorithm as on one.
+
+    ``on_chunk(chunks_done, state)`` is called after each chunk is checkpointed (e.g. a held-out
+    evaluation during training, ``rl.eval.every_chunks``); it reads ``state``, never changes it.
     """
     from tqdm.auto import tqdm
 
@@ -463,6 +467,8 @@ def fit(trainer: Trainer, key: jax.Array, run: RunDir | None = None, num_seeds: 
             check_finite_chunk(metrics, state.params, c, trainer.updates_per_chunk)
             if ckpt is not None:
                 ckpt.save(c + 1, state)
+            if on_chunk is not None:
+                on_chunk(c + 1, state)
             last = records[-1]
             bar.update(trainer.updates_per_chunk * trainer.steps_per_update * num_seeds)
             bar.set_postfix(ret=f"{last['episode_return']:.2f}",

@@ -9,13 +9,14 @@ from mjxcoach.sim.env import FAMILIES
 
 
 def section(members, evals, records: list[dict], names: dict, figures: dict, training,
-            updates: int | None, atacom: bool) -> str:
+            updates: int | None, atacom: bool, curve: str | None = None) -> str:
     """The markdown section.
 
     ``evals``: per member, ``evaluate.summary``'s (main, details); ``records``: the training
     metrics (deduplicated); ``names``: member index -> name; ``figures``: name -> path;
     ``training``: the population's training record, None for the shipped population (then
-    ``updates``, the PPO updates per expert, is None too).
+    ``updates``, the PPO updates per expert, is None too); ``curve``: the sentence on the
+    held-out curve during training, if there is one.
     """
     if training is None:
         source = "the shipped population `mjxcoach/checkpoints/experts/`"
@@ -32,6 +33,8 @@ def section(members, evals, records: list[dict], names: dict, figures: dict, tra
     ]
     if records:
         lines += [training_line(records, names), ""]
+    if curve:
+        lines += [curve, ""]
     lines += [f"![{k}](figures/{pathlib.Path(p).name})" for k, p in figures.items()]
     if training is not None:
         lines += ["", "The population is in [experts/](experts/) (copy it to "

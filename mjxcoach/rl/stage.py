@@ -48,14 +48,16 @@ def _dedupe(records: list[dict]) -> list[dict]:
     return sorted(out.values(), key=lambda r: (r.get("seed", 0), r["env_steps"]))
 
 
-def train_population(config, run, options):
-    """Train every member in one program (chunks, resume); -> (members, records, chosen)."""
+def train_population(config, run, options, trainer=None, evaluate_all=None):
+    """Train every member in one program (chunks, resume); -> (members, records, chosen,
+    training). ``evaluate_all`` (:func:`make_evaluator`'s, with ``trainer``): the held-out
+    curve during training (``rl.eval.every_chunks``) runs it."""
     train_config = population_lib.training_config(config)
-    env = atacom.build_env(train_config)
-    trainer = ppo.make_trainer(train_config.rl, env)
+    if trainer is None:
+        trainer = make_trainer(config)
     aims = population_lib.member_aims(config.rl)
     families = tuple(config.rl.population.aims)
-    one = jax.eval_shape(env.reset, jax.random.PRNGKey(0))  # traced, not allocated
+    one = jax.eval_shape(trainer.env.reset, jax.random.PRNGKey(0))  # traced, not allocated
     devices = options.devices or jax.device_count()
     # on Warp the members step one after another: a call steps one member's envs
     env_lib.check_batch(one, int(config.rl.ppo.num_envs) * len(aims), "rl.ppo.num_envs",
@@ -65,9 +67,17 @@ def train_population(config, run, options):
              config.rl.ppo.num_seeds, trainer.num_updates, trainer.steps_per_update,
              trainer.num_chunks, config.rl.population.spawn,
              "on" if config.rl.atacom.enabled else "off")
+    on_chunk = None
+    if int(config.rl.eval.every_chunks) > 0:
+        if evaluate_all is None:
+            evaluate_all = make_evaluator(config, trainer.network)
+        on_chunk = population_lib.make_heldout_curve(
+            config, evaluate_all, families, trainer.num_chunks,
+            trainer.updates_per_chunk * trainer.steps_per_update,
+            run.path / population_lib.CURVE)
     t0 = time.perf_counter()
     state, _ = ppo.fit(trainer, jax.random.PRNGKey(config.seed), run, aims=aims,
-                       resume=options.resume, devices=options.devices)
+                       resume=options.resume, devices=options.devices, on_chunk=on_chunk)
     wall = time.perf_counter() - t0
     records = _dedupe(read_jsonl(run.metrics_path))
     chosen = population_lib.best_members(records, config.rl)
@@ -108,11 +118,25 @@ def ignored_training_overrides(config) -> list[str]:
             if not key.startswith(("rl.eval.", "rl.shipped")) and base.get(key) != value]
 
 
-def evaluate_members(config, members):
-    """Held-out evaluation of every member in one vmapped call -> (EvalResult (M, n), evals)."""
-    env = atacom.build_env(config)
+def make_trainer(config) -> ppo.Trainer:
+    """The population's PPO trainer, in its training config (``population.training_config``)."""
+    train_config = population_lib.training_config(config)
+    return ppo.make_trainer(train_config.rl, atacom.build_env(train_config))
+
+
+def make_evaluator(config, network):
+    """The held-out evaluation of a population's members in one jitted, vmapped call
+    (``population.make_evaluate_population`` in ``config``'s expert env): one compiled program
+    for the curve during training and the final evaluation."""
+    return population_lib.make_evaluate_population(config, atacom.build_env(config), network)
+
+
+def evaluate_members(config, members, evaluate_all=None):
+    """Held-out evaluation of every member in one vmapped call -> (EvalResult (M, n), evals);
+    ``evaluate_all``: :func:`make_evaluator`'s function (default: made here)."""
     serves = evaluate.held_out_serves(config)
-    evaluate_all = population_lib.make_evaluate_population(config, env, members[0].network)
+    if evaluate_all is None:
+        evaluate_all = make_evaluator(config, members[0].network)
     experts = population_lib.stack_experts([m.expert for m in members])
     aims = jax.numpy.asarray([aim_index(m.family) for m in members], jax.numpy.int32)
     result = evaluate_all(experts, aims, serves, jax.random.PRNGKey(config.rl.eval.seed + 1))
@@ -129,11 +153,15 @@ def run(config, run, options) -> str:
         records = _dedupe(read_jsonl(SHIPPED / "metrics.jsonl"))
         chosen = [row["member"] for row in population_lib.read_index(SHIPPED)["experts"]]
         training = updates = None
+        evaluate_all = None
     else:
-        members, records, chosen, training = train_population(config, run, options)
+        trainer = make_trainer(config)
+        evaluate_all = make_evaluator(config, trainer.network)
+        members, records, chosen, training = train_population(config, run, options, trainer,
+                                                              evaluate_all)
         updates = rl_config_lib.schedule(config.rl)[0]
 
-    result, evals = evaluate_members(config, members)
+    result, evals = evaluate_members(config, members, evaluate_all)
     violations = [e[0]["max_violation"] for e in evals]
     main = {"success_rate": min(e[0]["success_rate"] for e in evals),
             # null where any member's rollouts are not finite (evaluate.summary)
@@ -151,11 +179,34 @@ def run(config, run, options) -> str:
     for i, m in enumerate(members):  # a diverged member stops the stage, its numbers written
         evaluate.check_finite(ppo.select(result, i), f"expert {m.family}")
     figs = _figures(config, run, members, result, records, names)
+    curve = [] if shipped else population_lib.read_curve(run.path / population_lib.CURVE)
+    if curve:
+        figs["heldout_curve"] = save_figure(evaluate.plot_heldout_curve(curve),
+                                            run.figures / "heldout_curve.png")
     if not shipped:
         _save_population(config, run, members, evals, chosen, training, records)
 
     return report.section(members, evals, records, names, figs, training, updates,
-                          config.rl.atacom.enabled)
+                          config.rl.atacom.enabled,
+                          curve_line(curve, float(config.rl.constraints.tolerance)))
+
+
+def curve_line(curve: list[dict], tolerance: float) -> str | None:
+    """The report's sentence on the held-out curve during training (None without one)."""
+    if not curve:
+        return None
+    last = max(r["env_steps"] for r in curve)
+    points = len({r["env_steps"] for r in curve})
+    budget = population_lib.sufficient_budget(curve, tolerance)
+    bar = f"{population_lib.SUCCESS_BAR:.0%}"
+    if budget is None:
+        held = (f"at the last point ({last} env steps per member) some family has no member at "
+                f">= {bar} held-out success with no violation")
+    else:
+        held = (f"every family has a member at >= {bar} held-out success with no violation "
+                f"from {budget} env steps per member on ({budget / last:.0%} of the budget)")
+    return (f"Held-out success during training ({points} points, [heldout.jsonl]"
+            f"(heldout.jsonl), figure `heldout_curve`): {held}.")
 
 
 def _figures(config, run, members, result, records, names) -> dict:
