@@ -22,8 +22,15 @@ skill library's ``path``).
 
 **Physics model**: the learner's hand mallet in ``mjxcoach.sim.AirHockeyEnv`` strikes the puck
 (``mjxcoach.teach.mjx_rounds``); the analytic model is checked against it for agreement on the
-outcome. It lives in ``sim`` (not ``teach``) because it is puck physics that both the skill
-library (``skills.library.synthetic_library``) and the teaching study use.
+outcome. It lives in ``sim``, the layer below both of its users: the skill library
+(``skills.library``: a skill's path, the synthetic library, how a learner reads a skill's
+picture) and the teaching study.
+
+**One table, read once** (:class:`RoundModel`): a study and its learners ask the same table
+about every round (where a serve meets the hitting line, the families' and a picture's strike
+angles from a contact point, whether a strike scores). ``RoundModel.from_config`` reads the
+table from the ``sim`` section once, as :class:`~mjxcoach.sim.AirHockeyEnv` does; its methods
+take a round's data only, so the caller never hands the table back.
 """
 
 from __future__ import annotations
@@ -310,3 +317,37 @@ def picture_angle(spec: TableSpec, position, arrow_velocity, family, copying=0.0
     v = jnp.asarray(arrow_velocity)
     arrow = jnp.arctan2(v[..., 1], v[..., 0])
     return inferred + jnp.asarray(copying) * (arrow - inferred)
+
+
+class RoundModel:
+    """The analytic round model of one table, asked with a round's data only (module
+    docstring). ``spec`` is the table, for the functions that take one."""
+
+    def __init__(self, spec: TableSpec):
+        self.spec = spec
+
+    @classmethod
+    def from_config(cls, sim_config, max_bounces: int = 4) -> RoundModel:
+        """The round model of the ``sim`` section's table (:func:`table_spec`)."""
+        return cls(table_spec(sim_config, max_bounces))
+
+    def __repr__(self) -> str:
+        return f"RoundModel({self.spec!r})"
+
+    def hit(self, serve_velocity) -> Hit:
+        """Where and when the served puck crosses the hitting line (:func:`serve_to_hit`)."""
+        return serve_to_hit(self.spec, serve_velocity)
+
+    def outcome(self, serve_velocity, strike_velocity):
+        """Whether the round scores (:func:`round_outcome`); a ``study.RoundFn``."""
+        return round_outcome(self.spec, serve_velocity, strike_velocity)
+
+    def family_angles(self, position, target=None, *, elastic: bool = False) -> jax.Array:
+        """(..., 3) strike angles of the families from ``position`` (:func:`family_angles`);
+        ``elastic``: as a player aims who takes the rims for elastic (restitution 1)."""
+        spec = self.spec._replace(restitution=1.0) if elastic else self.spec
+        return family_angles(spec, position, target)
+
+    def picture_angle(self, position, arrow_velocity, family, copying=0.0):
+        """The strike angle read off an instruction picture (:func:`picture_angle`)."""
+        return picture_angle(self.spec, position, arrow_velocity, family, copying)

@@ -38,14 +38,14 @@ NO_LEARNING = {"strategy": ("learning_rate", "imitation", "trust_gain", "trust_l
 
 def random_strike_success(config, key, n: int = 8192) -> float:
     """Share of ``n`` random strikes on random serves that score (analytic round model)."""
-    spec = analytic.table_spec(config.sim, config.teach.rounds.max_bounces)
+    table = analytic.RoundModel.from_config(config.sim, config.teach.rounds.max_bounces)
     serves = curricula.serve_range(config.sim)
     k_serve, k_angle, k_speed = jax.random.split(key, 3)
     serve = jax.vmap(lambda k: curricula.random_serve(k, serves))(jax.random.split(k_serve, n))
     angle = jax.random.uniform(k_angle, (n,), minval=-RANDOM_SPREAD, maxval=RANDOM_SPREAD)
     speed = jax.random.uniform(k_speed, (n,), minval=RANDOM_SPEED[0], maxval=RANDOM_SPEED[1])
     velocity = speed[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
-    scored = jax.vmap(analytic.round_outcome, (None, 0, 0))(spec, serve, velocity)
+    scored = jax.vmap(table.outcome)(serve, velocity)
     return float(jnp.mean(scored))
 
 

@@ -339,8 +339,7 @@ def fitted_population(population: learners_lib.Population, z) -> learners_lib.Po
 
 def round_model(config):
     """The analytic round model of ``config`` as ``round_fn(serve, strike_velocity)``."""
-    spec = analytic.table_spec(config.sim, config.teach.rounds.max_bounces)
-    return lambda serve, velocity: analytic.round_outcome(spec, serve, velocity)
+    return analytic.RoundModel.from_config(config.sim, config.teach.rounds.max_bounces).outcome
 
 
 def simulate_participants(config, library, theory: str, per_group: int, key):

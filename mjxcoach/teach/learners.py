@@ -318,7 +318,8 @@ strategy_angles = analytic.family_angles
 ANGLE_CLIP = 1.45  # rad: strikes are clipped to +-ANGLE_CLIP from +x (toward the goal end)
 
 
-def _instructed(spec, instruction: Instruction, position, copying, angles):
+def _instructed(table: analytic.RoundModel, instruction: Instruction, position, copying,
+                angles):
     """(angle, log speed, family) of the instruction as read off the picture from the
     learner's own contact point ``position``: the drawn family played from there, or the
     arrow's direction copied, mixed by ``copying`` (``sim.analytic.picture_angle``), at the
@@ -328,7 +329,7 @@ def _instructed(spec, instruction: Instruction, position, copying, angles):
     arrow = jnp.arctan2(v[1], v[0])
     family = jnp.asarray(instruction.family, jnp.int32)
     family = jnp.where(family >= 0, family, jnp.argmin(jnp.abs(angles - arrow)))
-    angle = analytic.picture_angle(spec, position, v, family, copying)
+    angle = table.picture_angle(position, v, family, copying)
     return angle, jnp.log(jnp.maximum(jnp.linalg.norm(v), 1e-3)), family
 
 
@@ -410,40 +411,50 @@ def _reference_speed(serves) -> float:
 
 
 def make_learner(config: ml_collections.ConfigDict, total_rounds: int,
-                 model: str | None = None) -> Learner:
+                 model: str | None = None, *,
+                 table: analytic.RoundModel | None = None) -> Learner:
     """The learner theory ``model`` (default ``teach.learner.model``) of ``config`` (the whole
-    config: table and serves from ``sim``, the population from ``teach.learner.<model>``)."""
+    config: table and serves from ``sim``, the population from ``teach.learner.<model>``).
+    ``table``: the round model the learner plays on, where the caller has read it from the
+    config already (``make_study`` does); default read here."""
     from mjxcoach.teach import curricula  # noqa: PLC0415 - curricula imports this module
 
     model = config.teach.learner.model if model is None else model
     if model not in THEORIES:
         raise ValueError(f"teach.learner.model={model!r} is not one of {', '.join(THEORIES)}")
-    spec = analytic.table_spec(config.sim, config.teach.rounds.max_bounces)
+    if table is None:
+        table = analytic.RoundModel.from_config(config.sim, config.teach.rounds.max_bounces)
     serves = curricula.serve_range(config.sim)
     section = config.teach.learner[model]
     if model == "strategy":
-        return make_strategy_learner(spec, serves, config.teach.learner.kernel_grid,
+        return make_strategy_learner(table, serves, config.teach.learner.kernel_grid,
                                      total_rounds, section)
-    return make_motor_learner(spec, serves, total_rounds, section)
+    return make_motor_learner(table, serves, total_rounds, section)
 
 
-def make_strategy_learner(spec: analytic.TableSpec, serves: curricula.ServeRange,
-                          kernel_grid: int = 5, total_rounds: int = 185,
+def _round_model(table) -> analytic.RoundModel:
+    """``table`` as a round model (a ``TableSpec`` is wrapped)."""
+    return table if isinstance(table, analytic.RoundModel) else analytic.RoundModel(table)
+
+
+def make_strategy_learner(table: analytic.RoundModel | analytic.TableSpec,
+                          serves: curricula.ServeRange, kernel_grid: int = 5,
+                          total_rounds: int = 185,
                           population: ml_collections.ConfigDict | None = None) -> Learner:
-    """The strategy learner (module docstring) on table ``spec`` and serve range ``serves``
-    (static sizes); ``sample`` draws from ``population`` (a ``teach.learner.strategy``
-    section; default the default config's)."""
+    """The strategy learner (module docstring) on the round model ``table`` (or its
+    ``TableSpec``) and serve range ``serves`` (static sizes); ``sample`` draws from
+    ``population`` (a ``teach.learner.strategy`` section; default the default config's)."""
+    table = _round_model(table)
     g = (np.arange(kernel_grid) + 0.5) / kernel_grid
     centres = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2).astype(np.float32)
     (lo, hi), (ylo, yhi) = serves.speed_x, serves.vy
     centre_serves = np.stack([-(lo + (hi - lo) * centres[:, 0]),
                               ylo + (yhi - ylo) * centres[:, 1]], -1)
-    hits = jax.vmap(analytic.serve_to_hit, (None, 0))(spec, jnp.asarray(centre_serves))
-    ideal = strategy_angles(spec, hits.position)  # (G, S)
+    hits = jax.vmap(table.hit)(jnp.asarray(centre_serves))
+    ideal = table.family_angles(hits.position)  # (G, S)
     aim_back = jnp.arctan2(-hits.velocity[:, 1], -hits.velocity[:, 0])  # back along its path
-    elastic = spec._replace(restitution=1.0)  # novices bank as if the rim were elastic
-    naive_bank = jnp.stack([analytic.bank_angle(elastic, hits.position, 1.0),
-                            analytic.bank_angle(elastic, hits.position, -1.0)], -1)
+    # novices bank as if the rim were elastic
+    naive_bank = table.family_angles(hits.position, elastic=True)[:, 1:]
     ref_speed = float(np.mean(np.linalg.norm(centre_serves, axis=-1)))
     centres = jnp.asarray(centres)
     num_strategies = len(STRATEGIES)
@@ -466,9 +477,9 @@ def make_strategy_learner(spec: analytic.TableSpec, serves: curricula.ServeRange
     def plan(state: StrategyState, serve, instruction: Instruction) -> Plan:
         p = state.params
         _, w = kernel(state, serve)
-        position = analytic.serve_to_hit(spec, serve).position
-        angles = strategy_angles(spec, position)
-        i_angle, i_log_speed, i_strategy = _instructed(spec, instruction, position, p.copying,
+        position = table.hit(serve).position
+        angles = table.family_angles(position)
+        i_angle, i_log_speed, i_strategy = _instructed(table, instruction, position, p.copying,
                                                        angles)
         # components: 0 follows the instruction (pulled toward it by trust), 1 + s plays s
         strategy = jnp.concatenate([i_strategy[None], jnp.arange(num_strategies)])
@@ -495,11 +506,11 @@ def make_strategy_learner(spec: analytic.TableSpec, serves: curricula.ServeRange
                instruction: Instruction) -> StrategyState:
         p = state.params
         phi, w = kernel(state, serve)
-        position = analytic.serve_to_hit(spec, serve).position
-        angles = strategy_angles(spec, position)
+        position = table.hit(serve).position
+        angles = table.family_angles(position)
         success = jnp.asarray(outcome, jnp.float32)
         shown = jnp.asarray(instruction.shown, jnp.float32)
-        i_angle, i_log_speed, i_strategy = _instructed(spec, instruction, position, p.copying,
+        i_angle, i_log_speed, i_strategy = _instructed(table, instruction, position, p.copying,
                                                        angles)
         used = strike_family(angles, strike.angle)  # the strategy the strike was
         one_hot = jax.nn.one_hot(used, num_strategies)
@@ -567,13 +578,15 @@ INITIAL_VALUE = (0.5, 0.2, 0.2)  # success the novice expects of direct / bank s
 CHOICE_TEMPERATURE = 0.1  # softmax temperature over the values when playing its own way
 
 
-def make_motor_learner(spec: analytic.TableSpec, serves: curricula.ServeRange,
-                       total_rounds: int = 185,
+def make_motor_learner(table: analytic.RoundModel | analytic.TableSpec,
+                       serves: curricula.ServeRange, total_rounds: int = 185,
                        population: ml_collections.ConfigDict | None = None) -> Learner:
-    """The motor learner (module docstring) on table ``spec`` and serve range ``serves``;
-    ``sample`` draws from ``population`` (a ``teach.learner.motor`` section; default the
-    default config's). ``total_rounds`` is unused (no fatigue), kept for one signature."""
+    """The motor learner (module docstring) on the round model ``table`` (or its
+    ``TableSpec``) and serve range ``serves``; ``sample`` draws from ``population`` (a
+    ``teach.learner.motor`` section; default the default config's). ``total_rounds`` is unused
+    (no fatigue), kept for one signature."""
     del total_rounds
+    table = _round_model(table)
     ref_speed = _reference_speed(serves)
     num_strategies = len(STRATEGIES)
     initial_value = jnp.asarray(INITIAL_VALUE, jnp.float32)
@@ -585,9 +598,9 @@ def make_motor_learner(spec: analytic.TableSpec, serves: curricula.ServeRange,
 
     def plan(state: MotorState, serve, instruction: Instruction) -> Plan:
         p = state.params
-        position = analytic.serve_to_hit(spec, serve).position
-        angles = strategy_angles(spec, position)
-        i_angle, i_log_speed, i_strategy = _instructed(spec, instruction, position, p.copying,
+        position = table.hit(serve).position
+        angles = table.family_angles(position)
+        i_angle, i_log_speed, i_strategy = _instructed(table, instruction, position, p.copying,
                                                        angles)
         # components: 0 follows the instruction (its family, aimed as read), 1 + s plays s
         strategy = jnp.concatenate([i_strategy[None], jnp.arange(num_strategies)])
@@ -614,9 +627,9 @@ def make_motor_learner(spec: analytic.TableSpec, serves: curricula.ServeRange,
     def update(state: MotorState, serve, strike: Strike, outcome,
                instruction: Instruction) -> MotorState:
         p = state.params
-        position = analytic.serve_to_hit(spec, serve).position
-        angles = strategy_angles(spec, position)
-        _, _, i_strategy = _instructed(spec, instruction, position, p.copying, angles)
+        position = table.hit(serve).position
+        angles = table.family_angles(position)
+        _, _, i_strategy = _instructed(table, instruction, position, p.copying, angles)
         used = strike_family(angles, strike.angle)  # the family the strike played
         one_hot = jax.nn.one_hot(used, num_strategies)
         success = jnp.asarray(outcome, jnp.float32)

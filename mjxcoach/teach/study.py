@@ -14,7 +14,9 @@ for one study: a ``lax.scan`` over the rounds inside a ``vmap`` over participant
 temperature in one compiled call (within the maxima given to :func:`make_study`; default the
 config values); ``learner_population`` (a ``learners.Population``, default ``teach.learner``)
 may be traced too (``teach.calibration``). A round's outcome comes from
-``round_fn(serve, strike_velocity)``: the analytic model by default, or the MJX one.
+``round_fn(serve, strike_velocity)``: the analytic model by default, or the MJX one. The table
+is read from the config once, into the analytic round model (``sim.analytic.RoundModel``) that
+the default round model and the learner both play on.
 
 Outcomes: improvement = evaluation success rate - trial success rate; skills mastered = arms
 (skills, or Partition bins) with 3 consecutive successes among the training rounds that taught
@@ -180,7 +182,7 @@ def make_study(config: ml_collections.ConfigDict, library: SkillLibrary,
     """
     teach = config.teach
     protocol = protocol_from_config(teach) if protocol is None else protocol
-    spec = analytic.table_spec(config.sim, teach.rounds.max_bounces)
+    table = analytic.RoundModel.from_config(config.sim, teach.rounds.max_bounces)
     serves = curricula.serve_range(config.sim)
     num_bins = int(config.sim.serve.num_bins)
     z = teach.zpdes
@@ -193,14 +195,14 @@ def make_study(config: ml_collections.ConfigDict, library: SkillLibrary,
                                                maxima["window"], maxima["tau"])
     default_zpdes = zpdes_lib.zpdes_params(z.zone_size, z.window, z.tau, z.temperature)
     if learner is None:
-        learner = learners.make_learner(config, protocol.num_rounds)
+        learner = learners.make_learner(config, protocol.num_rounds, table=table)
     missing = [f for f in ("init", "act", "update", "sample") if getattr(learner, f, None) is None]
     require(not missing, "learner", type(learner).__name__,
             f"must be a learners.Learner with init, act, update and sample; "
             f"{', '.join(missing)} missing")
     num_arms = max(library.num_skills, num_bins)
     if round_fn is None:
-        round_fn = lambda serve, velocity: analytic.round_outcome(spec, serve, velocity)
+        round_fn = table.outcome
     play = jax.vmap(lambda query: round_fn(*query))
     lookahead = int(teach.rounds.lookahead)
     stages = jnp.asarray(protocol.stages())
