@@ -134,6 +134,29 @@ def test_direct_and_bank_shots_score(spec):
             assert not bool(analytic.strike_outcome(spec, hit, -v))  # backwards never scores
 
 
+def test_round_model_reads_the_table_once_and_aims_at_the_mirrored_goal():
+    """``RoundModel.from_config`` is the ``sim`` section's table; its elastic bank angles aim
+    at the goal centre's mirror image in the rim line (closed form), its true ones score off
+    the rim of restitution e < 1 (the brute-force puck), and its outcome is the round's."""
+    sim = get_config("quick").sim
+    table = analytic.RoundModel.from_config(sim, 3)
+    spec = table.spec
+    assert spec == analytic.table_spec(sim, 3) and spec.restitution < 1
+    hit = table.hit(jnp.array([-0.7, 0.1]))
+    (x, y), (gx, gy), w = np.asarray(hit.position), analytic.goal_centre(spec), spec.wall_y
+    elastic = np.asarray(table.family_angles(hit.position, elastic=True))
+    np.testing.assert_allclose(elastic, [np.arctan2(gy - y, gx - x),
+                                         np.arctan2(2 * w - gy - y, gx - x),
+                                         np.arctan2(-2 * w - gy - y, gx - x)], atol=1e-6)
+    for angle in np.asarray(table.family_angles(hit.position))[1:]:
+        v = 1.5 * np.array([np.cos(angle), np.sin(angle)])
+        track = _step_puck(spec, np.asarray(hit.position, np.float64), v, 1e-3, 1500)
+        lo, hi = np.asarray(spec.goal_lo), np.asarray(spec.goal_hi)
+        assert ((track >= lo) & (track <= hi)).all(-1).any()  # the brute-force puck scores
+    serve, strike = jnp.array([-0.7, 0.1]), jnp.array([1.5, 0.2])
+    assert bool(table.outcome(serve, strike)) == bool(analytic.round_outcome(spec, serve, strike))
+
+
 def test_library_json_round_trip_and_errors(tmp_path):
     config = get_config("quick")
     library = lib.synthetic_library(config.sim, 6, jax.random.PRNGKey(0))  # as test_teach_zpdes
