@@ -146,3 +146,122 @@ def test_the_checker_sees_imports_inside_functions_and_names_them(tmp_path, monk
 ])
 def test_layer_names(module, expected):
     assert layer(module) == expected
+
+
+# ------------------------------------------------ the config's hand-offs from teach to below
+
+LAYER_OF_FILE = {str(path): layer(module) for module, path in MODULES.items()}
+BELOW_TEACH = MAY_IMPORT["teach"] - {"config"}  # the packages teach hands work down to
+FILES_BELOW_TEACH = {f for f, layer_ in LAYER_OF_FILE.items() if layer_ in BELOW_TEACH}
+
+
+def _config_forms():
+    """The types the config travels in: the config tree and its sections, and the table the
+    simulator reads from its ``sim`` section (``sim.analytic.TableSpec``)."""
+    import ml_collections
+
+    from mjxcoach.sim import analytic
+    return (ml_collections.ConfigDict, analytic.TableSpec)
+
+
+def _carries(value, forms, depth=2) -> bool:
+    if isinstance(value, forms):
+        return True
+    if depth and isinstance(value, (tuple, list)):
+        return any(_carries(v, forms, depth - 1) for v in value)
+    if depth and isinstance(value, dict):
+        return any(_carries(v, forms, depth - 1) for v in value.values())
+    return False
+
+
+def handoffs(fn) -> list[str]:
+    """Run ``fn()`` and list each time the config passes from teach to a layer below and back:
+    a call from a frame of the teach layer into a frame of a layer below it (``sim``,
+    ``skills``, ``io``, ``sharding``, ``artifacts``) whose arguments carry the config, that is
+    the config tree or one of its sections, or the ``TableSpec`` the simulator makes of the
+    ``sim`` section (the config's table in the simulator's form), also inside a tuple, list or
+    dict argument. The config tree's own modules, which define and check it, are where it
+    comes from, not a layer it is handed down to. A call made through JAX (``vmap``, ``jit``,
+    ``lax.scan`` bodies) counts as made by the package's frame that handed the function to
+    JAX. A lower layer's object built once from the config (the ``AirHockeyEnv``, the
+    ``RoundModel``) and then asked with a round's data is not the config: building it is the
+    pass. Each entry reads ``caller -> callee (argument)``."""
+    import sys
+
+    forms = _config_forms()
+    found = []
+
+    def ours(frame):  # the nearest frame of the package's files, and its layer
+        while frame is not None and frame.f_code.co_filename not in LAYER_OF_FILE:
+            frame = frame.f_back
+        return frame, LAYER_OF_FILE.get(frame.f_code.co_filename) if frame else None
+
+    def trace(frame, event, _):  # called at each Python call; None: no line events
+        if frame.f_code.co_filename not in FILES_BELOW_TEACH:
+            return
+        caller, caller_layer = ours(frame.f_back)
+        if caller_layer != "teach":
+            return
+        code = frame.f_code
+        count = (code.co_argcount + code.co_kwonlyargcount + bool(code.co_flags & 4)
+                 + bool(code.co_flags & 8))
+        for name in code.co_varnames[:count]:
+            if _carries(frame.f_locals.get(name), forms):
+                found.append(f"{pathlib.Path(caller.f_code.co_filename).name}:"
+                             f"{caller.f_code.co_name} -> "
+                             f"{pathlib.Path(code.co_filename).name}:{code.co_name} ({name})")
+                break
+
+    previous = sys.gettrace()
+    sys.settrace(trace)
+    try:
+        fn()
+    finally:
+        sys.settrace(previous)
+    return found
+
+
+@pytest.mark.slow  # tracing every Python call of a study's trace (about 10 s)
+def test_make_study_hands_the_config_below_teach_at_most_twice():
+    """Building the default config's study with ``make_study`` and tracing it once
+    (``jax.eval_shape``), the config goes from teach to a layer below and back at most twice:
+    teach reads the table once into the round model (``sim.analytic.RoundModel``) that the
+    study and its learner ask about serves and strikes, instead of handing the table to the
+    simulator for every question."""
+    import jax
+
+    from mjxcoach.config import get_config
+    from mjxcoach.skills.library import synthetic_library
+    from mjxcoach.teach import study
+
+    config = get_config()
+    library = synthetic_library(config.sim, 4)
+    found = handoffs(lambda: jax.eval_shape(study.make_study(config, library),
+                                            jax.random.key(0)))
+    assert len(found) <= 2, found
+
+
+def test_the_handoff_count_sees_calls_through_jax():
+    """The oracle's own check: a function compiled as if it were in ``teach/study.py`` that
+    reads the table from the config once, then hands the table to the simulator directly and
+    through ``jax.vmap``, is found three times, naming each callee and argument; the same
+    calls from a test's frame are not teach's."""
+    import jax
+    import jax.numpy as jnp
+
+    from mjxcoach.config import get_config
+    from mjxcoach.sim import analytic
+
+    source = ("def planted(analytic, jax, jnp, config):\n"
+              "    spec = analytic.table_spec(config.sim)\n"
+              "    analytic.serve_to_hit(spec, jnp.array([-1.0, 0.2]))\n"
+              "    jax.vmap(analytic.serve_to_hit, (None, 0))(spec, jnp.array([[-1.0, 0.2]]))\n")
+    space = {}
+    exec(compile(source, str(PACKAGE / "teach" / "study.py"), "exec"), space)
+    config = get_config()
+    found = handoffs(lambda: space["planted"](analytic, jax, jnp, config))
+    assert found == ["study.py:planted -> analytic.py:table_spec (sim_config)",
+                     "study.py:planted -> analytic.py:serve_to_hit (spec)",
+                     "study.py:planted -> analytic.py:serve_to_hit (spec)"], found
+    assert handoffs(lambda: analytic.serve_to_hit(analytic.table_spec(config.sim),
+                                                  jnp.array([-1.0, 0.2]))) == []
