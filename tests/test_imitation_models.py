@@ -186,10 +186,11 @@ def test_em_step_equals_hmmlearn_and_never_decreases():
     assert np.all(np.diff(trace) >= -1e-4 * np.abs(trace[1:])), trace
     assert trace[-1] > trace[0] + 1.0
 
-    # fit_em from given starting parameters is em_step iterated from them (one start, or two)
+    # fit_em from given starting parameters is em_step iterated from them (one start, or two;
+    # tol = 0: never stopped early)
     start = iohmm.random_params(jax.random.key(1), K, 3, 4, "bernoulli")
     fit = functools.partial(iohmm.fit_em, None, bits, act3, mask, jnp.ones(N), K, 3, 12, 0,
-                            "bernoulli")
+                            "bernoulli", tol=0.0)
     best, traces, index = fit(init=start)
     chex.assert_trees_all_close(best, p, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(np.asarray(traces[0, :12]), trace, rtol=1e-5)
@@ -200,6 +201,97 @@ def test_em_step_equals_hmmlearn_and_never_decreases():
     with pytest.raises(ValueError, match=r"init\.transitions has shape \(2, 2, 2\): must be "
                        r"\(3, 2, 2\)"):
         fit(init=start._replace(transitions=start.transitions[:2]))
+
+
+@functools.cache
+def _fit_em_jit():
+    return jax.jit(iohmm.fit_em, static_argnames=("num_states", "num_actions", "num_iters",
+                                                  "num_restarts", "kind"))
+
+
+def _stop_step(trace, threshold):
+    """Brute force on an unstopped trace L(p_0), L(p_1), ...: the EM steps a restart stopped at
+    ``threshold`` takes (it stops after the first step i >= 1 with L(p_i) - L(p_{i-1}) below it,
+    having computed p_{i+1})."""
+    for i in range(1, len(trace) - 1):
+        if trace[i] - trace[i - 1] < threshold:
+            return i + 1
+    return len(trace) - 1
+
+
+def test_stopped_em_is_the_unstopped_one_cut_short_within_its_bound():
+    """8 restarts, 3 actions, Bernoulli emissions, at most 60 steps: each restart of the stopped
+    EM (tol = EM_TOL, 1e-5 per fitted second) is the unstopped one cut at the first step whose
+    gain is below the tolerance (brute force on the unstopped trace), and the
+    best restart's log-likelihood stays within EM_TOL_BOUND (1e-3) per fitted second of the
+    unstopped EM's. Each final log-likelihood being the unstopped trace's at the restart's own
+    stop shows that no lane moved after it stopped. Bad tolerances are refused."""
+    rng = np.random.default_rng(16)
+    N, T, K, A, R, cap = 4, 50, 3, 3, 8, 60
+    bits = (rng.random((N, T, 4)) < [0.4, 0.15, 0.25, 0.1]).astype(np.float32)
+    act = rng.integers(0, A, (N, T)).astype(np.int32)
+    mask = np.ones((N, T), bool)
+    mask[3, 35:] = False
+    weight = jnp.asarray([1.0, 1.0, 0.0, 1.0])  # session 2 held out
+    seconds = float(np.sum(np.asarray(weight)[:, None] * mask))
+    fit = _fit_em_jit()
+    args = (jax.random.key(4), bits, act, mask, weight)
+    kw = dict(num_states=K, num_actions=A, num_iters=cap, num_restarts=R, kind="bernoulli")
+    _, full, _ = fit(*args, **kw, tol=0.0)
+    best, traces, index = fit(*args, **kw, tol=iohmm.EM_TOL)
+    full, traces = np.asarray(full, np.float64), np.asarray(traces, np.float64)
+    assert np.all(np.asarray(iohmm.em_iterations(full)) == cap)
+    steps = np.asarray(iohmm.em_iterations(traces))
+    # L(p_0 .. p_cap) of each unstopped restart: its trace's steps, then its final value
+    for r in range(R):
+        want = _stop_step(full[r], iohmm.EM_TOL * seconds)
+        assert steps[r] == want, (r, steps[r], want)
+        np.testing.assert_allclose(traces[r, :want], full[r, :want], rtol=1e-6)
+        assert np.all(np.isnan(traces[r, want:cap]))
+        # the stopped restart's parameters are p_want: their log-likelihood is the trace's
+        np.testing.assert_allclose(traces[r, -1], full[r, want], rtol=1e-6)
+    assert int(index) == int(np.argmax(traces[:, -1]))
+    # here the best stopped restart stopped early, and is not the unstopped EM's best (the
+    # stop changes which of two close optima wins): the bound is on the likelihood, not on
+    # the parameters
+    assert steps[int(index)] < cap and int(index) != int(np.argmax(full[:, -1]))
+    gap = (full[:, -1].max() - traces[:, -1].max()) / seconds
+    assert 0 < gap < iohmm.EM_TOL_BOUND, gap
+    for bad in (-1e-3, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match=r"fit_em tol=.*must be a finite number >= 0"):
+            iohmm.fit_em(*args, **kw, tol=bad)
+
+
+def test_stopped_em_equals_hmmlearn_at_the_same_tolerance():
+    """One action, categorical emissions: hmmlearn stops after the step whose gain in total
+    log-likelihood is below its ``tol``; with tol = EM_TOL x the fitted seconds both take the
+    same steps and end at the same parameters."""
+    from hmmlearn.hmm import CategoricalHMM
+
+    rng = np.random.default_rng(8)
+    N, T, K, cap = 3, 40, 2, 60
+    bits = (rng.random((N, T, 4)) < [0.3, 0.1, 0.2, 0.05]).astype(np.float32)
+    act = np.zeros((N, T), np.int32)
+    mask = np.ones((N, T), bool)
+    p0 = iohmm.random_params(jax.random.key(4), K, 1, 4, "categorical")
+    best, traces, _ = _fit_em_jit()(None, bits, act, mask, jnp.ones(N), num_states=K,
+                                     num_actions=1, num_iters=cap, num_restarts=0,
+                                     kind="categorical", tol=iohmm.EM_TOL, init=p0)
+    ref = CategoricalHMM(n_components=K, n_features=16, n_iter=cap, init_params="",
+                         params="ste", tol=iohmm.EM_TOL * N * T)
+    ref.startprob_ = np.asarray(p0.initial, np.float64) / float(p0.initial.sum())
+    tm = np.asarray(p0.transitions[0], np.float64)
+    ref.transmat_ = tm / tm.sum(1, keepdims=True)
+    em = np.asarray(p0.emission, np.float64)
+    ref.emissionprob_ = em / em.sum(1, keepdims=True)
+    pat = np.asarray(iohmm.pattern_index(jnp.asarray(bits.reshape(-1, 4))))
+    ref.fit(pat[:, None], lengths=[T] * N)
+    steps = int(iohmm.em_iterations(traces)[0])
+    assert steps == len(ref.monitor_.history) < cap
+    np.testing.assert_allclose(np.asarray(traces[0, :steps]), ref.monitor_.history, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(best.transitions[0]), ref.transmat_, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(best.emission), ref.emissionprob_, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(best.initial), ref.startprob_, atol=1e-4)
 
 
 # ---------------------------------------------------------------- planning

@@ -13,7 +13,8 @@ Inference functions are dynamax-style free functions over log-likelihoods, scans
 :func:`hmm_filter`, :func:`hmm_smoother`, :func:`hmm_viterbi`. They take per-step log transition
 matrices ``[T, K, K]`` (row ``t`` moves ``z_{t-1}`` to ``z_t``; row 0 unused) and a mask: masked
 (padding) seconds get an identity transition and zero log-likelihood, so they change nothing.
-EM (Baum-Welch) runs in log space; restarts are vmapped.
+EM (Baum-Welch) runs in log space; restarts are vmapped, each stopped on convergence
+(:data:`EM_TOL`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.special import logsumexp
 
 _NEG = -1e30  # log(0) that keeps arithmetic finite
@@ -226,37 +228,79 @@ def random_params(key, num_states: int, num_actions: int, num_channels: int,
     return HMMParams(init, trans, emission)
 
 
+EM_TOL = 1e-5
+"""Default stopping tolerance of :func:`fit_em`: a restart stops once one EM step gains less than
+this much log-likelihood per fitted second (coded second of a session with weight 1).
+``tests/test_imitation_models.py`` shows on a small case that the best restart's log-likelihood
+then stays within :data:`EM_TOL_BOUND` per fitted second of the unstopped EM's."""
+
+EM_TOL_BOUND = 1e-3
+"""The bound, per fitted second, that :data:`EM_TOL` keeps the best restart's log-likelihood
+within of the unstopped EM's (same starts, same iteration cap)."""
+
+
 def fit_em(key: jax.Array, observations: jax.Array, action: jax.Array, mask: jax.Array,
            weight: jax.Array, num_states: int, num_actions: int,
            num_iters: int, num_restarts: int, kind: str = "bernoulli",
-           init: HMMParams | None = None):
-    """EM from ``num_restarts`` random starts (vmapped), ``num_iters`` steps each; returns
-    (best params, log-likelihood traces [restarts, iters + 1] (the start's first),
-    index of the best restart).
+           init: HMMParams | None = None, tol: float = EM_TOL):
+    """EM from ``num_restarts`` random starts (vmapped), at most ``num_iters`` steps each;
+    returns (best params, log-likelihood traces [restarts, iters + 1], index of the best
+    restart).
 
     observations [N, T, C] 0/1, action [N, T] int, mask [N, T] bool, weight [N] (0/1: the
     sessions fitted). ``init``: start from these parameters instead of random ones: one start
     (leaves shaped as :class:`HMMParams`), or several (a leading start axis on every leaf);
-    ``key`` and ``num_restarts`` are then unused."""
+    ``key`` and ``num_restarts`` are then unused.
+
+    Each restart stops after the first step whose log-likelihood gain (over the step before)
+    is below ``tol`` per fitted second (``tol = 0``: every restart runs all ``num_iters``
+    steps; default :data:`EM_TOL`; an array may be traced). ``traces[r, i]`` is the
+    log-likelihood before step ``i`` (NaN for steps restart ``r`` did not take:
+    :func:`em_iterations` counts them) and ``traces[r, -1]`` that of its final parameters,
+    which pick the best restart. The loop is a ``lax.while_loop``: vmapped (over restarts, and
+    over whatever its caller vmaps), it runs until the last lane stops, the stopped lanes kept
+    as they are (JAX's batching of a while loop selects the old carry where a lane's condition
+    is false), so every restart's result is the one it would have alone, and the time is that
+    of the slowest lane."""
+    if not isinstance(tol, jax.core.Tracer) and not (np.all(np.isfinite(tol))
+                                                     and np.all(np.asarray(tol) >= 0)):
+        raise ValueError(f"fit_em tol={tol!r}: must be a finite number >= 0 (log-likelihood "
+                         "gain per fitted second; 0 = never stop early)")
     C = observations.shape[-1]
     if init is None:
         starts = jax.vmap(lambda k: random_params(k, num_states, num_actions, C, kind))(
             jax.random.split(key, num_restarts))
     else:
         starts = _check_init(init, num_states, num_actions, C, kind)
+    # a gain below this stops the restart; tol = 0: none does
+    threshold = jnp.where(tol > 0, tol * jnp.sum(weight[:, None] * mask), -jnp.inf)
 
     def run(p0):
-        def body(p, _):
-            p, ll = em_step(p, observations, action, mask, weight, kind)
-            return p, ll
+        def cond(carry):
+            i, _, _, stop = carry
+            return (i < num_iters) & ~stop
 
-        p, trace = jax.lax.scan(body, p0, None, length=num_iters)
+        def body(carry):
+            i, p, trace, _ = carry
+            p, ll = em_step(p, observations, action, mask, weight, kind)
+            gain = ll - trace[jnp.maximum(i - 1, 0)]
+            stop = (i > 0) & (gain < threshold)
+            return i + 1, p, trace.at[i].set(ll), stop
+
+        trace0 = jnp.full(num_iters + 1, jnp.nan, jnp.float32)
+        _, p, trace, _ = jax.lax.while_loop(cond, body, (jnp.int32(0), p0, trace0,
+                                                         jnp.bool_(False)))
         post = posteriors(p, observations, action, mask, kind)
-        return p, jnp.concatenate([trace, jnp.sum(weight * post.log_marginal)[None]])
+        return p, trace.at[num_iters].set(jnp.sum(weight * post.log_marginal))
 
     params, traces = jax.vmap(run)(starts)
     best = jnp.argmax(traces[:, -1])
     return jax.tree.map(lambda x: x[best], params), traces, best
+
+
+def em_iterations(traces: jax.Array) -> jax.Array:
+    """EM steps each restart took, from :func:`fit_em`'s traces [..., iters + 1] -> [...] int."""
+    return jnp.sum(~jnp.isnan(traces[..., :-1]), -1)
 
 
 def _check_init(init: HMMParams, K: int, A: int, C: int, kind: str) -> HMMParams:
