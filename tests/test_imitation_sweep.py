@@ -15,12 +15,13 @@ import sys
 import textwrap
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
 
 from mjxcoach.config import ConfigError, get_config
-from mjxcoach.imitation import evaluate, triad
+from mjxcoach.imitation import evaluate, sweep, triad
 from mjxcoach.imitation.data import ACTIONS
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -146,3 +147,45 @@ def test_sweep_config_values_are_checked():
         get_config("quick", {"imitation.sweep.num_cohorts": -1})
     with pytest.raises(ConfigError, match=r"imitation\.sweep\.cohort_batch"):
         get_config("quick", {"imitation.sweep.cohort_batch": -2})
+
+
+def test_padded_map_traces_once_and_drops_the_padding():
+    """7 rows in batches of 3: lax.map traces the body twice (the 1-row remainder is a second
+    program to compile); padded to 9 it is traced once, and the 7 results are f's own."""
+    traced = []
+
+    def f(x):
+        traced.append(x.shape)
+        return x * 2.0, x.sum()
+
+    xs = jnp.arange(14.0).reshape(7, 2)
+    jax.lax.map(f, xs, batch_size=3)
+    assert len(traced) == 2
+    traced.clear()
+    doubled, sums = jax.jit(lambda xs: sweep.padded_map(f, xs, 3))(xs)
+    assert len(traced) == 1
+    np.testing.assert_array_equal(doubled, 2.0 * np.asarray(xs))
+    np.testing.assert_array_equal(sums, np.asarray(xs).sum(1))
+
+
+def test_the_sweep_traces_its_cohort_program_once(monkeypatch):
+    """3 cohorts in batches of 2 on one device: the cohort program is traced once (tracing
+    only, no compile), where lax.map alone would trace the remainder batch again."""
+    traced = []
+    make = sweep.make_cohort_eval
+
+    def counted(imitation):
+        one = make(imitation)
+
+        def wrapped(key):
+            traced.append(key.shape)
+            return one(key)
+
+        return wrapped
+
+    monkeypatch.setattr(sweep, "make_cohort_eval", counted)
+    c = get_config("quick", TINY).imitation
+    out = jax.eval_shape(sweep.make_sweep(c, 3, cohort_batch=2, devices=1),
+                         jax.random.split(jax.random.key(0), 3))
+    assert len(traced) == 1
+    assert out.table1_direct.shape == (3, len(ACTIONS))

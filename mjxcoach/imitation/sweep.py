@@ -11,7 +11,8 @@ The indirect LOCO plans with the configured settings (``indirect.transition_prio
 splits it, so with ``indirect.planning = fixed`` one cohort of the sweep equals
 ``evaluate(imitation, simulate_cohort(imitation, k_sim), k_eval)``.
 
-The cohort axis runs ``lax.map`` in vmapped batches of ``cohort_batch`` on each device, and is
+The cohort axis runs ``lax.map`` in vmapped batches of ``cohort_batch`` on each device (padded to a
+whole number of batches, so the cohort program is traced and compiled once), and is
 split over a 1-D mesh of ``devices`` devices with ``jax.shard_map``: each device runs the same
 per-device program on its slice of the keys (no communication), so one device is the same code.
 (GSPMD, i.e. ``jit`` with a sharded cohort axis, would have to partition the ``lax.map`` scan
@@ -89,12 +90,25 @@ def check_num_cohorts(num_cohorts: int, devices: int | None = None, field: str =
     return mesh
 
 
+def padded_map(f, xs, batch: int):
+    """``lax.map(f, xs, batch_size=batch)`` with ``xs`` (one leading axis) padded to a multiple
+    of ``batch`` by repeating its first row, the padding's results dropped: ``f`` is traced once
+    (``lax.map`` traces and compiles a second program for a remainder batch)."""
+    n = jax.tree.leaves(xs)[0].shape[0]
+    pad = -n % batch
+    if pad:
+        xs = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, 0)]), xs)
+    out = jax.lax.map(f, xs, batch_size=batch)
+    return jax.tree.map(lambda y: y[:n], out) if pad else out
+
+
 def make_sweep(imitation, num_cohorts: int, cohort_batch: int = 10, devices: int | None = None,
                field: str = FIELD):
     """``sweep(keys [num_cohorts]) -> SweepMetrics [num_cohorts, 5]``, the cohort axis split
     over ``devices`` devices (default all visible; ``num_cohorts`` must be a multiple of them,
     the error names ``field``). On each device ``lax.map`` runs its cohorts in vmapped batches
-    of ``cohort_batch`` (0 = all at once; capped at the cohorts per device).
+    of ``cohort_batch`` (0 = all at once; capped at the cohorts per device; a last partial batch
+    is padded with repeats of the first cohort, whose results are dropped).
     ``sweep.compile(keys)`` compiles without running and returns the compiled sweep."""
     mesh = check_num_cohorts(num_cohorts, devices, field)
     local = int(num_cohorts) // mesh.devices.size
@@ -102,7 +116,7 @@ def make_sweep(imitation, num_cohorts: int, cohort_batch: int = 10, devices: int
     one = make_cohort_eval(imitation)
 
     def per_device(keys):
-        return evaluate_lib._batched_map(one, keys, batch)
+        return padded_map(one, keys, batch)
 
     spec = PartitionSpec(sharding_lib.AXIS)
     split = sharding_lib.batch_sharding(mesh)
