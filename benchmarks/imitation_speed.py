@@ -17,7 +17,10 @@ the benchmark prints their largest difference (a correctness check).
 ``--cohorts K`` also runs K simulated cohorts (simulation + direct LOCO + indirect LOCO + selection
 + Table I) as one jitted call: ``mjxcoach.imitation.sweep``, the cohort axis split over
 ``--devices`` devices (default all; K must be a multiple), vmapped on each in batches of
-``--cohort-batch`` (the GPU sweep).
+``--cohort-batch`` (the GPU sweep). Its row keeps the seconds of that call, the compile time apart,
+and the EM steps of the indirect fits (each restart stops on convergence,
+``iohmm.EM_TOL``): counted after the timed call on the first ``--em-sample`` cohorts, per restart
+and per vmapped while loop (which runs until its slowest lane stops).
 
     python benchmarks/imitation_speed.py                      # CPU, side by side
     python benchmarks/imitation_speed.py --cohorts 1000 --json    # GPU machine
@@ -66,6 +69,46 @@ def _jax_fns(c, C):
         return p_dir[0], p_ind, first, second
 
     return run
+
+
+def em_iterations(c, keys, cohort_batch: int):
+    """The EM steps of the sweep's indirect fits on the cohorts of ``keys`` (keys split as
+    ``sweep.make_cohort_eval`` and the indirect LOCO split them, so these are the sweep's own
+    fits) -> [cohorts, folds, restarts] int."""
+    ind = c.indirect
+    C = int(c.cohort.num_children)
+    simulate = triad.make_simulate(c, triad.fixed_frequency_robot())
+    period = jnp.float32(c.robot.reminder_period_s)
+
+    def one(key):
+        k_sim, k_eval = jax.random.split(key)
+        s, _ = simulate(k_sim, period)
+        k_ind, _ = jax.random.split(k_eval)
+
+        def fold(args):
+            child, k = args
+            weight = (s.child != child).astype(jnp.float32)
+            _, traces, _ = iohmm.fit_em(k, s.observations, s.action, s.mask, weight,
+                                        int(ind.num_states), NUM_ACTIONS, int(ind.em_iters),
+                                        int(ind.restarts), ind.emission)
+            return iohmm.em_iterations(traces)
+
+        return jax.vmap(fold)((jnp.arange(C + 1), jax.random.split(k_ind, C + 1)))
+
+    batch = cohort_batch if cohort_batch > 0 else len(keys)
+    return np.asarray(jax.jit(lambda k: sweep_lib.padded_map(one, k, batch))(keys))
+
+
+def loop_steps(steps, cohort_batch: int, fold_batch: int):
+    """Steps the sweep's EM while loops run: a vmapped loop runs until its slowest lane stops;
+    its lanes are a batch of cohorts x a batch of folds (``evaluate.batch_size``, 0 = all) x
+    the restarts. ``steps`` [cohorts, folds, restarts] -> the mean over loops of their slowest
+    lane (over the cohorts given, the last batches as they come)."""
+    n, folds, _ = steps.shape
+    cb = cohort_batch if cohort_batch > 0 else n
+    fb = fold_batch if fold_batch > 0 else folds
+    return float(np.mean([steps[i:i + cb, j:j + fb].max() for i in range(0, n, cb)
+                          for j in range(0, folds, fb)]))
 
 
 # ---------------------------------------------------------------- reference (Python loop)
@@ -260,6 +303,8 @@ def main(argv=None):
     p.add_argument("--cohorts", type=int, default=0, help="also sweep this many cohorts")
     p.add_argument("--cohort-batch", type=int, default=50,
                    help="cohorts vmapped at once per device (0 = all)")
+    p.add_argument("--em-sample", type=int, default=100,
+                   help="cohorts of the sweep whose EM steps are counted afterwards (0 = none)")
     p.add_argument("--devices", type=int, default=None,
                    help="devices the cohort sweep is split over (default all)")
     p.add_argument("--json", action="store_true")
@@ -323,10 +368,20 @@ def main(argv=None):
         sweep_s = time.perf_counter() - t0
         res = sweep_lib.SweepMetrics(*(np.asarray(x) for x in jax.device_get(res)))
         summary = sweep_lib.summarize(res)  # over the cohorts that coded each action
+        em = {}
+        if args.em_sample > 0:  # after the timed call: counted on the sweep's first cohorts
+            sample = min(args.em_sample, args.cohorts)
+            steps = em_iterations(c, keys[:sample], args.cohort_batch)
+            em = dict(em_sample=sample, em_iters_mean=float(steps.mean()),
+                      em_iters_max=int(steps.max()),
+                      em_loop_steps_mean=loop_steps(steps, min(args.cohort_batch, sample),
+                                                    int(c.evaluate.batch_size)))
         rows.append(dict(benchmark="imitation_speed", side=f"jax sweep x{args.cohorts}",
                          seconds=sweep_s, compile_s=compile_s,
                          cohorts_per_s=args.cohorts / sweep_s, devices=n_devices,
                          cohort_batch=args.cohort_batch,
+                         fold_batch=int(c.evaluate.batch_size),
+                         em_cap=int(c.indirect.em_iters), em_tol=iohmm.EM_TOL, **em,
                          table1_direct_mean=summary["table1_direct"]["mean"],
                          table1_direct_sd=summary["table1_direct"]["std"],
                          table1_indirect_mean=summary["table1_indirect"]["mean"],
@@ -353,6 +408,11 @@ def main(argv=None):
                         f"{r['same_selection']}")
             elif "cohorts_per_s" in r:
                 note = f"{r['cohorts_per_s']:.1f} cohorts/s after a {r['compile_s']:.1f} s compile"
+                if "em_iters_mean" in r:
+                    note += (f"; EM steps per restart (tol {r['em_tol']:g}/s, cap "
+                             f"{r['em_cap']}) mean {r['em_iters_mean']:.1f}, max "
+                             f"{r['em_iters_max']}, {r['em_loop_steps_mean']:.1f} per vmapped "
+                             f"loop (first {r['em_sample']} cohorts)")
             elif "compile_and_first_s" in r:
                 note = f"first call (compile) {r['compile_and_first_s']:.1f} s"
             print(f"{r['side']:<36} {r['seconds']:>9.2f}  {note}")

@@ -286,9 +286,14 @@ def imitation_sweep_line(rows, cls):
     n = int(sweep["side"].rsplit("x", 1)[1])
     if cls == "cpu":
         return Line(f"{n:,} cohorts in one batched call")
+    em = ""
+    if "em_iters_mean" in sweep:
+        em = (f"; EM steps per restart mean {sweep['em_iters_mean']:.1f}, max "
+              f"{sweep['em_iters_max']} of {sweep['em_cap']}, "
+              f"{sweep['em_loop_steps_mean']:.1f} per vmapped loop")
     return Line(f"{n:,} cohorts in one batched call: **{sweep['seconds']:.1f} s** "
                 f"({sweep['cohorts_per_s']:.1f} cohorts/s) after a {sweep['compile_s']:.1f} s "
-                f"compile", met=n >= 1000)
+                f"compile{em}", met=n >= 1000 and sweep["seconds"] <= 30)
 
 
 def loaders_line(rows, cls):
@@ -435,10 +440,11 @@ SUITE: tuple[Benchmark, ...] = (
     Benchmark(
         "imitation_sweep", "imitation: simulated cohorts in one batched call",
         "benchmarks/imitation_speed.py",
-        {"gpu": ("--no-reference", "--cohorts", "1000", "--cohort-batch", "50", "--repeats",
-                 "1")},
+        {"gpu": ("--no-reference", "--cohorts", "1000", "--cohort-batch", "100", "--set",
+                 "imitation.evaluate.batch_size=0", "--repeats", "1")},
         {"gpu": 300},
-        "the 1,000-cohort sweep in one batched call", imitation_sweep_line),
+        "the 1,000-cohort sweep in one batched call in ≤ 30 s (its compile apart)",
+        imitation_sweep_line),
     Benchmark(
         "loaders", "data: the three CSV loaders on large valid files",
         "benchmarks/loader_scaling.py",
