@@ -66,6 +66,27 @@ def test_a_line_judges_its_target_from_the_rows():
     assert "jax 51 M/s, 10% of its roofline; warp 60 M/s, 25% of its roofline" in line.ours
 
 
+def test_the_sweep_line_judges_30_s_and_counts_em_steps_per_vmapped_loop():
+    import numpy as np
+
+    row = {"side": "jax sweep x1000", "seconds": 31.0, "compile_s": 20.0, "cohorts_per_s": 32.3,
+           "em_iters_mean": 41.5, "em_iters_max": 60, "em_cap": 60, "em_loop_steps_mean": 58.0}
+    assert suite.imitation_sweep_line([row], "gpu").met is False  # 31 s > 30 s
+    line = suite.imitation_sweep_line([dict(row, seconds=29.0)], "gpu")
+    assert line.met is True and "max 60 of 60, 58.0 per vmapped loop" in line.ours
+    assert suite.imitation_sweep_line([row], "cpu").met is None
+    old = {k: v for k, v in row.items() if not k.startswith("em_")}  # a row from before
+    assert "EM" not in suite.imitation_sweep_line([old], "gpu").ours
+    speed = _module("imitation_speed", "benchmarks_imitation_speed")
+    # 3 cohorts x 3 folds x 2 restarts; cohort batches of 2, fold batches of 2: loops over
+    # cohorts {0, 1} x folds {0, 1}, {0, 1} x {2}, {2} x {0, 1}, {2} x {2}, each its slowest
+    steps = np.array([[[5, 9], [3, 3], [7, 1]],
+                      [[2, 2], [4, 8], [6, 6]],
+                      [[1, 1], [1, 2], [10, 3]]])
+    assert speed.loop_steps(steps, 2, 2) == (9 + 7 + 2 + 10) / 4
+    assert speed.loop_steps(steps, 0, 0) == 10
+
+
 def test_kernel_summary_is_what_the_device_streams_ran(tmp_path):
     from jax.profiler import ProfileData
 
