@@ -117,20 +117,25 @@ def test_indirect_report_states_the_acting_rate_and_degenerate_policies(staged):
     assert "The indirect model (deployable" in section
     assert f"a ratio of {ratio:.2f}" in section
     assert ("(outside 0.5-2x)" in section) == (not 0.5 <= ratio <= 2.0)
-    assert diag["verdict"] == planning_cv.policy_verdict(diag["policy"])
+    assert diag["verdict"] == planning_cv.policy_verdict(np.asarray(diag["policy_probs"]))
+    # the acting share is the deployed (Boltzmann) policy's expected one: its per-state acting
+    # probability, 1 - P(none | s), under the mean belief
+    assert diag["state_acting"] == pytest.approx(
+        [1.0 - p[data.NONE] for p in diag["policy_probs"]])
     assert f"{diag['plain_acting_share']:.1%}" in section and diag["plain_verdict"] in section
     folds = pd.read_csv(run.path / "indirect_folds.csv")
     assert list(folds.child) == list(range(8))
     degenerate = int(folds.verdict.str.startswith("degenerate").sum())
     assert f"{degenerate} fold policies are degenerate" in section
     cv = pd.read_csv(run.path / "indirect_cv.csv")
-    assert cv.plain_mdp.sum() == 1 and len(cv) == 4 * 4 * 2 + 1
+    assert cv.plain_mdp.sum() == 1 and len(cv) == 4 * 4 * 2 * 5 + 1
+    assert cv[cv.plain_mdp].temperature.item() == 0.0  # the paper's MDP stays deterministic
     chosen = diag["setting"]
     # the deployable setting is the LOCO score's best (the first of the ties)
     best = cv[~cv.plain_mdp].loco_loglik.max()
     first = cv[~cv.plain_mdp & (cv.loco_loglik >= best - planning_cv.TIE)].iloc[0]
-    assert (first.transition_prior, first.action_cost, first.gamma) == (
-        chosen["transition_prior"], chosen["action_cost"], chosen["gamma"])
+    assert tuple(first[list(planning_cv.SETTING)]) == tuple(chosen[f]
+                                                            for f in planning_cv.SETTING)
 
 
 def test_policy_verdicts_by_hand():
@@ -141,6 +146,17 @@ def test_policy_verdicts_by_hand():
     assert planning_cv.policy_verdict([F, data.HINT, F]) == "degenerate: acts in every state"
     assert planning_cv.policy_verdict([N, F, N]) == "degenerate: acts in one state only"
     assert planning_cv.policy_verdict([F, N, F, N]) == "acts in 2 of 4 states"
+    # a Boltzmann policy [K, A]: a state acts if P(action) >= ACTS; its one-hot reads as above
+    eye = np.eye(5)
+    assert planning_cv.policy_verdict(eye[[N, F, N]]) == "degenerate: acts in one state only"
+    soft = lambda *acting: np.stack([(1 - p) * eye[N] + p * eye[F] for p in acting])
+    assert planning_cv.policy_verdict(soft(0.0, 1e-4, 0.0)) == "degenerate: never acts"
+    assert planning_cv.policy_verdict(soft(1.0, 0.9999, 1.0)) == "degenerate: acts in every state"
+    assert planning_cv.policy_verdict(soft(0.0, 0.3, 1e-4)) == "degenerate: acts in one state only"
+    assert planning_cv.policy_verdict(soft(0.2, 0.2004, 0.2)) == (
+        "degenerate: acts at one rate in every state (0.20, a coin flip)")
+    assert planning_cv.policy_verdict(soft(0.05, 0.4, 0.0)) == (
+        "acts in 2 of 3 states, with probability 0.00 to 0.40")
 
 
 def test_table2_selects_the_contingencies(staged):
@@ -302,3 +318,29 @@ def test_rhythm_verdict_follows_its_numbers(staged):
     assert "On the timing after the child's events:" in section
     # the direct model, fitted to her own actions, acts at her moments after the child's events
     assert rhythm["verdict"]["direct"]["timing"], skill
+
+
+def test_fresh_cohort_lines_count_and_explain_the_off_rate_cohorts():
+    """report.fresh_lines on two hand-made fresh_cohorts.csv rows: one deployable policy at
+    1.5x the teacher's rate, one at 0.1x; the count of cohorts within 0.5-2x is 1, and only the
+    second gets the reason, with its nearest-rate setting's score and the difference."""
+    from mjxcoach.imitation import planning_cv, report
+
+    c = config_lib.get_config("quick").imitation
+    row = lambda i, acting, near_acting, near_ll: dict(
+        cohort=i, target_rate=0.2, indirect_acting=acting, plain_acting=1.0,
+        indirect_verdict="acts in 2 of 4 states", plain_verdict="degenerate: acts in every state",
+        **dict(zip(planning_cv.SETTING, (10.0, 0.05, 0.9, 0.01))), loco_loglik=-0.70,
+        marginal_loglik=-0.75,
+        **{f"nearest_{f}": v for f, v in zip(planning_cv.SETTING, (0.0, 0.0, 0.5, 0.03))},
+        nearest_acting=near_acting, nearest_loglik=near_ll, fold_acting_min=0.0,
+        fold_acting_max=0.5, **{f"table1_{m}_{a.lower()}": 0.1 for a in (*data.ACTIONS, "Average")
+                                 for m in ("direct", "indirect", "plain_mdp", "truth")})
+    fresh = pd.DataFrame([row(0, 0.3, 0.3, -0.70), row(1, 0.02, 0.19, -0.725)])
+    text = "\n".join(report.fresh_lines(fresh, c))
+    assert "acts within 0.5-2x of the teacher's rate in 1 of 2 cohorts" in text
+    assert "Cohort 0 (" not in text
+    assert "Cohort 1 (deployable policy at 0.10x the teacher's rate)" in text
+    assert ("(prior 0, cost 0, discount 0.5, temperature 0.03, acting in 19.0% of the seconds) "
+            "scores -0.7250 nats per second in the leave-one-child-out, 0.0250 below") in text
+    assert "acting as often as she does" in text

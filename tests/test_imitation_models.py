@@ -259,6 +259,50 @@ def test_action_cost_keeps_the_robot_idle_where_acting_buys_little():
                                [0.45, 0.4, 0.4, 0.4, 0.5])
 
 
+def test_boltzmann_policy_by_hand():
+    """The deployed policy: softmax(Q / T) per state, computed here from its definition; the
+    one-hot of the deterministic policy at T = 0, which keeps policy iteration's tie on "no
+    action" where a softmax (or its T -> 0 limit) splits it."""
+    q = jnp.array([[1.0, 0.9, 0.9, 0.9, 1.0],   # acting ties with doing nothing
+                   [0.2, 0.5, 0.1, 0.3, 0.4]])
+    policy = jnp.array([4, 1])
+    T = 0.1
+    e = np.exp(np.asarray(q) / T)
+    np.testing.assert_allclose(np.asarray(planning.boltzmann(q, policy, T)),
+                               e / e.sum(-1, keepdims=True), rtol=1e-5)
+    # row 1: exp(0) / (exp(0) + exp(-0.1/T) * 3 + exp(-0.4/T))... the best action's share
+    assert float(planning.boltzmann(q, policy, T)[1, 1]) == pytest.approx(
+        1 / (1 + np.exp(-1) + np.exp(-2) + np.exp(-3) + np.exp(-4)), rel=1e-5)
+    np.testing.assert_array_equal(np.asarray(planning.boltzmann(q, policy, 0.0)),
+                                  np.eye(5)[[4, 1]])
+    cold = np.asarray(planning.boltzmann(q, policy, 1e-4))
+    np.testing.assert_allclose(cold[0], [0.5, 0, 0, 0, 0.5], atol=1e-6)  # the tie split
+
+
+_plan_values, _plan_soft = jax.jit(planning.plan_values), jax.jit(planning.plan_soft)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_plan_values_satisfy_bellman_optimality(seed):
+    """plan_values' Q is the fixed point Q = R + gamma P max_a Q of the planned (shrunk, costed)
+    MDP, its policy the greedy one; plan_soft at T = 0 deploys that policy."""
+    rng = np.random.default_rng(seed)
+    K, A, gamma = 3, 5, 0.8
+    P = jnp.asarray(rng.dirichlet(np.ones(K), size=(A, K)), jnp.float32)
+    counts = jnp.asarray(rng.random((A, K, K)) * 3, jnp.float32)
+    r = jnp.asarray(rng.random(K), jnp.float32)
+    plan = planning.Planning(*map(jnp.float32, (gamma, 2.0, 0.05, 0.0)))
+    policy, q = _plan_values(P, counts, r, plan)
+    Ps = planning.shrink_transitions(P, counts, 2.0)
+    rsa = planning.state_action_reward(Ps, r, 0.05)
+    bellman = rsa + gamma * jnp.einsum("ask,k->sa", Ps, q.max(-1))
+    np.testing.assert_allclose(np.asarray(q), np.asarray(bellman), atol=1e-4)
+    np.testing.assert_array_equal(np.asarray(q)[np.arange(K), np.asarray(policy)],
+                                  np.asarray(q).max(-1))
+    _, probs = _plan_soft(P, counts, r, plan)
+    np.testing.assert_array_equal(np.asarray(probs), np.eye(A)[np.asarray(policy)])
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_policy_iteration_is_optimal_by_enumeration(seed):
     rng = np.random.default_rng(seed)
@@ -286,6 +330,7 @@ def test_soft_policy_likelihood_by_hand():
     N, T, K, A = 3, 7, 3, 5
     beliefs = rng.dirichlet(np.ones(K), (N, T)).astype(np.float32)
     policies = np.array([[4, 3, 4], [0, 1, 2], [4, 4, 4]], np.int32)
+    soft = rng.dirichlet(np.ones(A), (K,)).astype(np.float32)  # a Boltzmann-like policy
     teacher = rng.integers(0, A, (N, T)).astype(np.int32)
     mask = np.ones((N, T), bool)
     mask[2, 5:] = False
@@ -295,10 +340,17 @@ def test_soft_policy_likelihood_by_hand():
                                             jnp.asarray(weight))
     counts = np.bincount(teacher[:2][mask[:2]], minlength=A)
     q = (counts + 1) / (counts.sum() + A)
-    for g, pol in enumerate(policies):
+    probs = np.concatenate([np.eye(A, dtype=np.float32)[policies], soft[None]])
+    soft_ll, soft_eps, _ = planning_cv.soft_loglik(
+        jnp.asarray(beliefs), jnp.asarray(probs), jnp.asarray(teacher), jnp.asarray(mask),
+        jnp.asarray(weight))
+    # a deterministic policy [K] and its one-hot [K, A] are the same policy
+    np.testing.assert_allclose(np.asarray(soft_ll)[:3], np.asarray(ll), rtol=1e-6)
+    ll, eps = soft_ll, soft_eps
+    for g, pol in enumerate(probs):
         def per_session(e, pol=pol):
-            return np.array([sum(np.log((1 - e) * sum(beliefs[n, t, s] for s in range(K)
-                                                       if pol[s] == teacher[n, t])
+            return np.array([sum(np.log((1 - e) * sum(beliefs[n, t, s] * pol[s, teacher[n, t]]
+                                                       for s in range(K))
                                         + e * q[teacher[n, t]])
                                  for t in range(T) if mask[n, t]) for n in range(N)])
         train = [per_session(e)[:2].sum() for e in planning_cv.EPSILONS]
@@ -324,7 +376,8 @@ def test_nested_cv_never_sees_the_held_out_child():
         "imitation.evaluate.rhythm_window_s": 60, "imitation.indirect.num_states": 2,
         "imitation.indirect.em_iters": 3, "imitation.indirect.restarts": 2,
         "imitation.indirect.cv_priors": (0.0, 10.0), "imitation.indirect.cv_costs": (0.0, 0.05),
-        "imitation.indirect.cv_gammas": (0.9,)}).imitation
+        "imitation.indirect.cv_gammas": (0.9,),
+        "imitation.indirect.cv_temperatures": (0.0, 0.01)}).imitation
     sessions, _ = triad.simulate_cohort(c, jax.random.key(2))
     spec = evaluate.IndirectSpec.from_config(c.indirect)
     a = planning_cv.nested_cv(jax.random.key(0), sessions, spec, c.indirect, 0)
@@ -332,9 +385,51 @@ def test_nested_cv_never_sees_the_held_out_child():
     teacher[0] = np.where(teacher[0] == 4, 3, 4)  # child 0 (session 0): every second flipped
     b = planning_cv.nested_cv(jax.random.key(0), sessions._replace(teacher_action=teacher), spec,
                               c.indirect, 0)
-    assert len(a.settings) == 2 * 2 + 1 and a.settings[-1] == (0.0, 0.0, 0.9)
-    assert a.settings[0] == (10.0, 0.05, 0.9)  # the most cautious first
+    assert len(a.settings) == 2 * 2 * 2 + 1 and a.settings[-1] == (0.0, 0.0, 0.9, 0.0)
+    assert a.settings[0] == (10.0, 0.05, 0.9, 0.0)  # the most cautious first
+    assert a.settings[4] == (10.0, 0.05, 0.9, 0.01)  # then the same at the next temperature
     assert a.fold_chosen[0] == b.fold_chosen[0]
     np.testing.assert_array_equal(a.fold_policies[0], b.fold_policies[0])
+    np.testing.assert_array_equal(a.fold_policy_probs[0], b.fold_policy_probs[0])
+    # the acting shares are the deployed (Boltzmann) policies' expected ones
+    beliefs = np.asarray(iohmm.prior_beliefs(a.hmm, jnp.asarray(sessions.observations),
+                                             jnp.asarray(sessions.action),
+                                             jnp.asarray(sessions.mask)))
+    m = np.asarray(sessions.mask)
+    for g in (a.chosen, len(a.settings) - 1):
+        share = (beliefs[m] @ (1.0 - a.full_policy_probs[g][:, 4])).mean()
+        assert a.full_acting[g] == pytest.approx(share, abs=1e-5)
+    np.testing.assert_array_equal(a.policy_probs, a.full_policy_probs[a.chosen])
     np.testing.assert_allclose(a.probs[0], b.probs[0], atol=1e-6)
     assert not np.allclose(a.loco_score, b.loco_score)
+
+
+def test_planning_settings_and_their_config_errors():
+    """The candidates cv plans (temperature outermost, the deterministic ones first), fixed's
+    one setting with its temperature, the plain MDP last and deterministic; a bad temperature
+    is a one-line error naming the field and what is allowed."""
+    from mjxcoach.config import ConfigError, get_config
+    from mjxcoach.imitation import planning_cv
+
+    ind = get_config("quick", {"imitation.indirect.cv_priors": (1.0,),
+                               "imitation.indirect.cv_costs": (0.0, 0.1),
+                               "imitation.indirect.cv_gammas": (0.9,),
+                               "imitation.indirect.cv_temperatures": (0.05, 0.0)})
+    ind = ind.imitation.indirect
+    assert planning_cv.settings(ind) == [(1.0, 0.1, 0.9, 0.0), (1.0, 0.0, 0.9, 0.0),
+                                         (1.0, 0.1, 0.9, 0.05), (1.0, 0.0, 0.9, 0.05),
+                                         (0.0, 0.0, 0.9, 0.0)]
+    fixed = get_config("quick", {"imitation.indirect.planning": "fixed",
+                                 "imitation.indirect.temperature": 0.02}).imitation.indirect
+    assert planning_cv.settings(fixed) == [(10.0, 0.05, 0.9, 0.02), (0.0, 0.0, 0.9, 0.0)]
+    assert planning.Planning.from_config(fixed) == planning_cv.as_planning(
+        planning_cv.settings(fixed)[0])
+    for override, allowed in (({"imitation.indirect.temperature": -0.1}, r"must be in \[0\.0"),
+                              ({"imitation.indirect.cv_temperatures": (0.0, -1.0)},
+                               "must be a non-empty tuple of numbers >= 0"),
+                              ({"imitation.indirect.cv_temperatures": ()}, "non-empty"),
+                              ({"imitation.indirect.planning": "soft"},
+                               "must be one of cv, fixed")):
+        field = next(iter(override)).replace(".", r"\.")
+        with pytest.raises(ConfigError, match=field + ".*" + allowed):
+            get_config("quick", override)

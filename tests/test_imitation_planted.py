@@ -6,7 +6,6 @@ deployable indirect policy must act at a rate within 0.5-2x of the teacher's.
 """
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from planted_sessions import FAR, RIGHT, WRONG, planted_cohort
@@ -18,24 +17,16 @@ pytestmark = pytest.mark.slow  # the direct LOCO and the indirect nested cross-v
 
 
 class Planted:
-    """The two parts of ``evaluate.evaluate`` these tests read, run as it runs them (same
-    programs as test_imitation_eval's cohort: 8 children, 300 s; the same key split)."""
+    """The held-out fits of ``evaluate.evaluate`` these tests read (``evaluate.held_out_models``:
+    the same programs as test_imitation_eval's cohort, 8 children, 300 s)."""
 
     def __init__(self, seed: int = 0):
         config = config_lib.get_config("quick", ["imitation.direct.ridges=(1.0,)"])
         c = self.config = config.imitation
         self.sessions, self.probs = planted_cohort(seed)
-        s = data.Sessions(*map(jnp.asarray, self.sessions))
-        feats = features.session_features(s, int(c.direct.num_scales), c.direct.kernel)
-        C, bs = 8, int(c.evaluate.batch_size)
-        probs, full, _ = evaluate._direct_loco_fn(C, int(c.direct.max_iter), float(c.direct.tol),
-                                                  bs)(
-            feats, s.teacher_action, s.mask, s.child, jnp.asarray([c.direct.ridge], jnp.float32))
-        self.direct_probs = np.asarray(probs[0])
-        self.direct_model = jax.tree.map(lambda a: np.asarray(a[0]), full)
-        k_ind, _ = jax.random.split(jax.random.key(0))
-        self.cv = planning_cv.nested_cv(k_ind, s, evaluate.IndirectSpec.from_config(c.indirect),
-                                        c.indirect, bs)
+        _, probs, full, self.cv = evaluate.held_out_models(c, self.sessions, jax.random.key(0))
+        self.direct_probs = probs[0]
+        self.direct_model = jax.tree.map(lambda a: a[0], full)
 
 
 @pytest.fixture(scope="module")
@@ -83,13 +74,14 @@ def test_direct_model_scores_near_the_planted_probabilities(planted):
 
 def test_deployable_indirect_policy_acts_at_the_teachers_rate(planted):
     """One planted cohort: the policy fitted on every child, planned with the setting the
-    cross-validation chose, played on its belief (as evaluate's indirect diagnostics count it).
-    This holds for this cohort, not for every one: where no setting predicts the teacher better
-    than her action frequencies, the choice goes to the most cautious setting and the policy can
-    never act (the stage's fresh cohorts report that spread)."""
+    cross-validation chose (temperature included), its expected acting share as deployed (its
+    Boltzmann policy drawn under its belief, as evaluate's indirect diagnostics count it). This
+    holds for this cohort, not for every one: where the policy's actions fall in seconds where
+    the teacher takes another, the held-out likelihood prefers acting less often than she does
+    (the stage's report says so, and its fresh cohorts show that spread)."""
     cv, s = planted.cv, planted.sessions
     mask = np.asarray(s.mask)
     rate = (np.asarray(s.teacher_action) != data.NONE)[mask].mean()
     share = cv.full_acting[cv.chosen]
     assert 0.5 <= share / rate <= 2.0, (share, rate, cv.settings[cv.chosen],
-                                        planning_cv.policy_verdict(cv.policy))
+                                        planning_cv.policy_verdict(cv.policy_probs))

@@ -4,7 +4,8 @@
 * ``child`` / ``teacher`` / ``robot``: the triad simulator's child model, the ground-truth teacher
   policy (timing rules) and the robot's hand-made fixed-frequency reminder (the paper's baseline).
 * ``direct``: temporal-kernel features + multinomial ridge logistic regression.
-* ``indirect``: action-conditioned HMM (EM), eq. 2 reward, policy iteration.
+* ``indirect``: action-conditioned HMM (EM), eq. 2 reward, policy iteration, the deployed
+  Boltzmann policy (its planning settings by nested cross-validation).
 * ``evaluate``: Table I / II, Fig. 5, rhythm.
 * ``loop``: closing the loop (record, retrain, redeploy).
 * ``sweep``: optionally, Table I / II over many simulated cohorts (a distribution, not one draw),
@@ -81,6 +82,11 @@ def default_config() -> ml_collections.ConfigDict:
     # teacher-idle time than the estimates' noise (0 = the paper's MDP, no cost); with
     # planning = fixed and in the sweep (planning = cv picks it from cv_costs)
     c.indirect.action_cost = 0.05
+    # the deployed policy: softmax(Q(s, .) / temperature) in each hidden state (reward units, as
+    # action_cost), drawn under the robot's belief; 0 = the deterministic policy (policy
+    # iteration's); with planning = fixed and in the sweep (planning = cv picks it from
+    # cv_temperatures)
+    c.indirect.temperature = 0.0
     # the deployable policy's planning settings: cv (transition prior x action cost x discount
     # from the cv_* grids, chosen by nested leave-one-child-out on the likelihood of the
     # teacher's held-out actions: mjxcoach.imitation.planning_cv) or fixed (transition_prior,
@@ -89,6 +95,8 @@ def default_config() -> ml_collections.ConfigDict:
     c.indirect.cv_priors = (0.0, 1.0, 10.0, 100.0)  # transition priors the cross-validation tries
     c.indirect.cv_costs = (0.0, 0.02, 0.05, 0.1)  # action costs it tries
     c.indirect.cv_gammas = (0.5, 0.9)  # discounts it tries
+    # temperatures it tries (0 = deterministic, the policy without a temperature)
+    c.indirect.cv_temperatures = (0.0, 0.003, 0.01, 0.03, 0.1)
 
     c.evaluate = ml_collections.ConfigDict()
     # the label the direct model is fitted to and Table I / II, Fig. 5 and the rhythm score:
@@ -129,7 +137,7 @@ def default_config() -> ml_collections.ConfigDict:
 
 # tuple fields of any length (every other tuple keeps its default length: mjxcoach.config)
 VARIABLE_LENGTH = ("direct.ridges", "loop.models", "indirect.cv_priors", "indirect.cv_costs",
-                   "indirect.cv_gammas")
+                   "indirect.cv_gammas", "indirect.cv_temperatures")
 
 PRESETS: dict[str, dict] = {
     # two fresh cohorts on a CPU (each repeats the whole evaluation); five from the paper preset
@@ -189,8 +197,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_choice(c, p, "indirect.pairing", ("same_second", "before"))
     require_range(c, p, "indirect.transition_prior", 0.0, None)
     require_range(c, p, "indirect.action_cost", 0.0, None)
+    require_range(c, p, "indirect.temperature", 0.0, None)
     require_choice(c, p, "indirect.planning", ("cv", "fixed"))
-    for name, hi in (("cv_priors", None), ("cv_costs", None), ("cv_gammas", 0.999)):
+    for name, hi in (("cv_priors", None), ("cv_costs", None), ("cv_gammas", 0.999),
+                     ("cv_temperatures", None)):
         v = c.indirect[name]
         require(_numbers(v) and len(v) > 0 and all(x >= 0 and (hi is None or x <= hi) for x in v),
                 f"{p}.indirect.{name}", v, "must be a non-empty tuple of numbers >= 0"

@@ -91,7 +91,8 @@ class Evaluation(NamedTuple):
     indirect_policies: np.ndarray  # [C, K] the procedure's policy for each fold
     indirect_rewards: np.ndarray  # [C, K]
     direct_model: logistic.LogisticParams  # fitted on every session (the deployable model)
-    indirect_model: tuple  # (HMMParams, policy [K]) fitted on every session
+    indirect_model: tuple  # (HMMParams, policy [K], its action probabilities as deployed [K, A])
+    # fitted on every session
     indirect_diagnostics: dict  # what the deployable indirect model is (indirect_diagnostics)
     indirect_cv: planning_cv.IndirectCV  # the nested cross-validation of its planning
 
@@ -259,11 +260,13 @@ class IndirectSpec(NamedTuple):
 
 def fit_indirect(key: jax.Array, obs: jax.Array, action: jax.Array, teacher_action: jax.Array,
                  mask: jax.Array, weight: jax.Array, plan: planning.Planning,
-                 spec: IndirectSpec) -> tuple[iohmm.HMMParams, jax.Array, jax.Array]:
+                 spec: IndirectSpec) -> tuple[iohmm.HMMParams, jax.Array, jax.Array, jax.Array]:
     """The indirect approach on weighted sessions: EM for the action-conditioned HMM, Viterbi
     paths, the reward of eq. 2, the MDP of the learned transitions (each action's rows shrunk
-    toward the no-action rows, acting charged its cost), policy iteration.
-    Returns (HMM params, policy (K,), reward (K,))."""
+    toward the no-action rows, acting charged its cost), policy iteration, the Boltzmann policy
+    at ``plan.temperature``.
+    Returns (HMM params, deterministic policy (K,), reward (K,), the deployed policy's action
+    probabilities (K, A); at temperature 0 the policy's one-hot)."""
     K, kind = spec.num_states, spec.emission
     params, _, _ = iohmm.fit_em(key, obs, action, mask, weight, K, NUM_ACTIONS, spec.em_iters,
                                 spec.restarts, kind)
@@ -271,7 +274,8 @@ def fit_indirect(key: jax.Array, obs: jax.Array, action: jax.Array, teacher_acti
     r = planning.reward_eq2(path, teacher_action, mask * weight[:, None], K, spec.reward,
                             spec.pairing)
     counts = iohmm.expected_counts(params, obs, action, mask, weight, kind)
-    return params, planning.plan(params.transitions, counts, r, plan), r
+    policy, probs = planning.plan_soft(params.transitions, counts, r, plan)
+    return params, policy, r, probs
 
 
 @functools.cache
@@ -283,9 +287,9 @@ def _indirect_loco_fn(C: int, spec: IndirectSpec, batch_size: int):
         def fold(args):
             c, k = args
             weight = (child != c).astype(jnp.float32)
-            params, policy, r = fit_indirect(k, obs, action, teacher_action, mask, weight, plan,
-                                             spec)
-            probs = iohmm.action_probabilities(params, policy, obs, action, mask, spec.emission)
+            params, policy, r, soft = fit_indirect(k, obs, action, teacher_action, mask, weight,
+                                                   plan, spec)
+            probs = iohmm.prior_beliefs(params, obs, action, mask, spec.emission) @ soft
             return probs, params, policy, r
 
         keys = jax.random.split(key, C + 1)
@@ -533,15 +537,18 @@ def relationships(probs, sessions: Sessions, channels: dict | None = None, cap: 
 
 
 def indirect_diagnostics(imitation, sessions: Sessions, hmm: iohmm.HMMParams, policy,
-                         chosen=None, plain_policy=None) -> dict:
+                         chosen=None, plain_policy=None, policy_probs=None) -> dict:
     """What the deployable indirect model (fitted on every session) is made of, and how its
     policy moves with the planning choices: per hidden state its share of the Viterbi seconds,
-    emission, reward, policy action and the seconds of each action seen in it; the share of
-    seconds it acts in (belief-weighted, as deployed) beside the demonstrations' action rate; and
-    policy + acting share re-planned on the same HMM for each transition prior, discount, reward
-    reading and pairing (:func:`sensitivity_grid`). ``chosen``: the (transition prior, action
-    cost, discount) the policy was planned with (default the configured ones), the grid's extra
-    point; ``plain_policy``: the paper's plain MDP on the same HMM, reported beside it."""
+    emission, reward, policy action, probability of acting as deployed and the seconds of each
+    action seen in it; the expected share of seconds it acts in (on its belief, as deployed)
+    beside the demonstrations' action rate; and policy + acting share re-planned on the same
+    HMM for each transition prior, discount, reward reading and pairing
+    (:func:`sensitivity_grid`). ``policy``: the deterministic policy [K]; ``policy_probs``: the
+    deployed policy's action probabilities [K, A] (default the policy's one-hot); ``chosen``:
+    the (transition prior, action cost, discount, temperature) the policy was planned with
+    (default the configured ones), the grid's extra point; ``plain_policy``: the paper's plain
+    MDP on the same HMM, reported beside it."""
     ind = imitation.indirect
     kind, K = ind.emission, int(ind.num_states)
     s = Sessions(*map(jnp.asarray, sessions))
@@ -555,18 +562,22 @@ def indirect_diagnostics(imitation, sessions: Sessions, hmm: iohmm.HMMParams, po
                  .mean())
     belief = belief_share(hmm, s, kind)  # the policy does not move the belief: once
     if chosen is None:
-        chosen = (float(ind.transition_prior), float(ind.action_cost), float(ind.gamma))
+        chosen = tuple(float(ind[f]) for f in planning_cv.SETTING)
+    if policy_probs is None:
+        policy_probs = np.eye(NUM_ACTIONS)[np.asarray(policy)]
     plain = {} if plain_policy is None else dict(
         plain_policy=np.asarray(plain_policy).tolist(),
         plain_acting_share=acting_share(belief, plain_policy),
         plain_verdict=planning_cv.policy_verdict(plain_policy))
     return dict(
-        setting=dict(zip(("transition_prior", "action_cost", "gamma"), map(float, chosen))),
-        verdict=planning_cv.policy_verdict(policy), **plain,
+        setting=dict(zip(planning_cv.SETTING, map(float, chosen))),
+        verdict=planning_cv.policy_verdict(policy_probs), **plain,
         occupancy=occupancy.tolist(), emission=np.asarray(hmm.emission).tolist(),
         reward=np.asarray(reward).tolist(), policy=np.asarray(policy).tolist(),
+        policy_probs=np.asarray(policy_probs).tolist(),
+        state_acting=planning_cv.acting_probability(policy_probs).tolist(),
         action_seconds=np.asarray(counts.sum(-1)).T.tolist(),  # [K, A]
-        acting_share=acting_share(belief, policy),
+        acting_share=acting_share(belief, policy_probs),
         demonstrations_rate=demo,
         merged_rate=float((np.asarray(sessions.action) != NONE)[mask].mean()),
         grid=sensitivity_grid(imitation, s, hmm, path, counts, belief, chosen))
@@ -582,13 +593,15 @@ def sensitivity_grid(imitation, s: Sessions, hmm, path, counts, belief,
                      chosen=None) -> list[dict]:
     """Policy and acting share of the deployable HMM re-planned under every transition prior of
     :data:`GRID_PRIORS`, discount of :data:`GRID_GAMMAS` and action cost of :data:`GRID_COSTS`
-    (each plus the one planned with, ``chosen`` = (prior, cost, discount), default the
-    configured ones), reward reading and pairing; ``belief``: its :func:`belief_share` on
-    ``s``."""
+    (each plus the one planned with, ``chosen`` = (prior, cost, discount, temperature), default
+    the configured ones), reward reading and pairing, each played at the chosen temperature
+    (the deterministic policy's action per state, the expected acting share of the Boltzmann
+    one); ``belief``: its :func:`belief_share` on ``s``."""
     ind = imitation.indirect
     K = int(ind.num_states)
-    chosen = dict(zip(("transition_prior", "action_cost", "gamma"), chosen)) if chosen else {}
+    chosen = dict(zip(planning_cv.SETTING, chosen)) if chosen else {}
     grid = lambda values, key: sorted(set(values) | {float(chosen.get(key, getattr(ind, key)))})
+    temperature = float(chosen.get("temperature", ind.temperature))
     rows = []
     for reward in planning.REWARDS:
         for pairing in planning.PAIRINGS:
@@ -597,16 +610,17 @@ def sensitivity_grid(imitation, s: Sessions, hmm, path, counts, belief,
             for prior in grid(GRID_PRIORS, "transition_prior"):
                 for cost in grid(GRID_COSTS, "action_cost"):
                     for gamma in grid(GRID_GAMMAS, "gamma"):
-                        pol = _plan(hmm.transitions, counts, r, planning.Planning(
-                            *map(jnp.float32, (gamma, prior, cost))))
+                        pol, soft = _plan(hmm.transitions, counts, r, planning.Planning(
+                            *map(jnp.float32, (gamma, prior, cost, temperature))))
                         rows.append(dict(
                             reward=reward, pairing=pairing, prior=prior, action_cost=cost,
-                            gamma=gamma, policy=[ACTIONS[a] for a in np.asarray(pol)],
-                            acting_share=acting_share(belief, pol)))
+                            gamma=gamma, temperature=temperature,
+                            policy=[ACTIONS[a] for a in np.asarray(pol)],
+                            acting_share=acting_share(belief, soft)))
     return rows
 
 
-_plan = jax.jit(planning.plan)
+_plan = jax.jit(planning.plan_soft)
 
 
 @functools.cache
@@ -634,15 +648,36 @@ def belief_share(hmm, sessions: Sessions, kind: str = "bernoulli") -> np.ndarray
 
 
 def acting_share(belief: np.ndarray, policy) -> float:
-    """The share of seconds a robot playing ``policy`` takes an action, from its
-    :func:`belief_share`."""
-    return float(np.sum(np.asarray(belief) * (np.asarray(policy) != NONE)))
+    """The expected share of seconds a robot playing ``policy`` (deterministic [K] or action
+    probabilities [K, A]) takes an action, from its :func:`belief_share`."""
+    return float(np.sum(np.asarray(belief) * planning_cv.acting_probability(policy)))
+
+
+def held_out_models(imitation: ml_collections.ConfigDict, sessions: Sessions, key: jax.Array,
+                    ridges=None):
+    """The held-out fits every evaluation of a cohort rests on: the direct model's LOCO at each
+    ridge of ``ridges`` (default ``direct.ridges`` and ``direct.ridge``; sorted, once each)
+    and the indirect nested cross-validation (:func:`planning_cv.nested_cv`, on the first half
+    of ``split(key)``). -> (ridges, direct LOCO probabilities [R, N, T, 5], the direct models
+    fitted on every child (leaves [R, ...]), IndirectCV)."""
+    d, ind, ev = imitation.direct, imitation.indirect, imitation.evaluate
+    C, bs = _num_children(sessions), int(ev.batch_size)
+    s = Sessions(*map(jnp.asarray, sessions))
+    feats = features_lib.session_features(s, int(d.num_scales), d.kernel)
+    ridges = tuple(sorted({float(r) for r in ((*d.ridges, d.ridge) if ridges is None
+                                              else ridges)}))
+    probs, full, _ = _direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)(
+        feats, jnp.asarray(target_action(s, ev.target)), s.mask, s.child,
+        jnp.asarray(ridges, jnp.float32))
+    k_ind, _ = jax.random.split(key)
+    cv = planning_cv.nested_cv(k_ind, s, IndirectSpec.from_config(ind), ind, bs)
+    return ridges, np.asarray(probs), jax.tree.map(np.asarray, full), cv
 
 
 def evaluate(imitation: ml_collections.ConfigDict, sessions: Sessions,
              key: jax.Array) -> Evaluation:
     """Everything of section VI for one cohort. ``imitation`` is the imitation section."""
-    d, ind, ev = imitation.direct, imitation.indirect, imitation.evaluate
+    d, ev = imitation.direct, imitation.evaluate
     S = int(d.num_scales)
     C = _num_children(sessions)
     bs = int(ev.batch_size)
@@ -650,17 +685,10 @@ def evaluate(imitation: ml_collections.ConfigDict, sessions: Sessions,
     sigma = config_sigma(ev)
     s = Sessions(*map(jnp.asarray, sessions))
     feats = features_lib.session_features(s, S, d.kernel)
-    ridges = tuple(sorted(set(float(r) for r in d.ridges) | {float(d.ridge)}))
-
-    direct_all, direct_full, _ = _direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)(
-        feats, jnp.asarray(target_action(s, target)), s.mask, s.child,
-        jnp.asarray(ridges, jnp.float32))
-    direct_all = np.asarray(direct_all)
+    ridges, direct_all, direct_full, cv = held_out_models(imitation, sessions, key)
     i_ridge = ridges.index(float(d.ridge))
     direct = direct_all[i_ridge]
-    direct_model = jax.tree.map(lambda a: np.asarray(a[i_ridge]), direct_full)
-    k_ind, _ = jax.random.split(key)
-    cv = planning_cv.nested_cv(k_ind, s, IndirectSpec.from_config(ind), ind, bs)
+    direct_model = jax.tree.map(lambda a: a[i_ridge], direct_full)
     indirect, plain = cv.probs, cv.plain_probs
     hmm_full, policy_full = cv.hmm, cv.policy
     select = _selection_fn(C, S, int(ev.selection_newton_iters), bs, sigma)
@@ -689,6 +717,7 @@ def evaluate(imitation: ml_collections.ConfigDict, sessions: Sessions,
                       table2[other], np.asarray(scores), rh,
                       relationships(direct, sessions, salient_channels(first), target=target),
                       cv.fold_policies, cv.fold_rewards,
-                      direct_model, (hmm_full, np.asarray(policy_full)),
+                      direct_model, (hmm_full, np.asarray(policy_full), cv.policy_probs),
                       indirect_diagnostics(imitation, sessions, hmm_full, np.asarray(policy_full),
-                                           cv.settings[cv.chosen], cv.plain_policy), cv)
+                                           cv.settings[cv.chosen], cv.plain_policy,
+                                           cv.policy_probs), cv)

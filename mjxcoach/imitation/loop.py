@@ -12,9 +12,10 @@ spectra, 2-minute windows) between the robot's own actions and the teacher's wan
 Deployed policies: the direct robot keeps the last 16 s of the 8 channels and *samples* its action
 from the logistic model's probabilities (the argmax would nearly always be "no action"), fitted to
 the labels of ``evaluate.target`` (default the teacher's own actions: the robot does what she
-did); the
-indirect robot filters the HMM state online and plays the policy-iteration action of a state
-drawn from its belief.
+did); the indirect robot filters the HMM state online and draws its action from its Boltzmann
+policy under that belief, ``sum_s b(s) softmax(Q(s, .) / T)`` (at temperature 0 the
+policy-iteration action of a state drawn from its belief;
+:mod:`~mjxcoach.imitation.planning`).
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def direct_robot(num_scales: int = 16, kernel: str = "box") -> triad.Robot:
 
 class IndirectRobotParams(NamedTuple):
     hmm: iohmm.HMMParams
-    policy: jax.Array  # [K] action per hidden state
+    policy: jax.Array  # [K, A] action probabilities per hidden state (the deployed policy)
 
 
 def indirect_robot(kind: str = "bernoulli") -> triad.Robot:
@@ -66,8 +67,8 @@ def indirect_robot(kind: str = "bernoulli") -> triad.Robot:
         return (params.hmm.log_initial, jnp.bool_(False))
 
     def act(params, state, key):
-        s = jax.random.categorical(key, state[0])
-        return params.policy[s].astype(jnp.int32)
+        p = jnp.exp(state[0]) @ params.policy  # [A]: sum_s b(s) pi(a | s)
+        return jax.random.categorical(key, jnp.log(jnp.maximum(p, 1e-30))).astype(jnp.int32)
 
     def update(params, state, action, observation):
         belief, started = state
@@ -95,9 +96,9 @@ def _fit_direct_fn(max_iter: int, tol: float):
 def _fit_indirect_fn(spec: evaluate_lib.IndirectSpec):
     @jax.jit
     def fit(key, obs, action, teacher_action, mask, weight, plan):
-        params, policy, _ = evaluate_lib.fit_indirect(key, obs, action, teacher_action, mask,
-                                                      weight, plan, spec)
-        return IndirectRobotParams(params, policy)
+        params, _, _, probs = evaluate_lib.fit_indirect(key, obs, action, teacher_action, mask,
+                                                        weight, plan, spec)
+        return IndirectRobotParams(params, probs)
 
     return fit
 
@@ -138,9 +139,9 @@ def close_the_loop(imitation: ml_collections.ConfigDict, key: jax.Array, model: 
     """Run ``loop.iterations`` record-retrain-redeploy rounds for ``model`` (direct|indirect).
     ``baseline``: the iteration-0 (Sessions, Truth) recorded with the fixed-frequency robot
     (simulated if None). ``plan``: the indirect model's planning settings (default the
-    configured ``transition_prior``, ``action_cost``, ``gamma``; the stage passes the ones its
-    cross-validation chose on the baseline). Returns one metrics dict per iteration, the
-    baseline first."""
+    configured ``transition_prior``, ``action_cost``, ``gamma``, ``temperature``; the stage
+    passes the ones its cross-validation chose on the baseline). Returns one metrics dict per
+    iteration, the baseline first."""
     d, ind, lp = imitation.direct, imitation.indirect, imitation.loop
     S = int(d.num_scales)
     iters = int(lp.iterations)

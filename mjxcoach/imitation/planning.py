@@ -55,6 +55,16 @@ fixed``; by default :mod:`~mjxcoach.imitation.planning_cv` chooses alpha, c and 
 cross-validation). c = 0 is the paper's MDP. Policy iteration
 starts from the all-"no action" policy and keeps its action on ties, so a state where acting
 changes nothing stays idle.
+
+**The deployed policy is a Boltzmann policy** (``indirect.temperature``, T): in state ``s`` the
+robot takes ``a`` with probability ``softmax(Q(s, .) / T)[a]``, ``Q`` the optimal action values of
+the planned MDP; a robot that does not know the state draws its action from ``sum_s b_t(s)
+softmax(Q(s, .) / T)``, ``b_t`` its belief. T is in reward units, as the action cost: an action
+whose value is T below the best one is taken e^-1 times as often. T = 0 is the deterministic
+limit, the policy iteration's policy itself (its ties kept on "no action", where a softmax would
+split them). A deterministic policy acts in a state at the probability 0 or 1, so on an HMM whose
+acting states are rare or absent it acts in almost no second or almost every one; the Boltzmann
+policy acts in every state with a probability that falls with what acting costs there.
 """
 
 from __future__ import annotations
@@ -102,11 +112,13 @@ def shrink_transitions(transitions, counts, prior):
 
 class Planning(NamedTuple):
     """The traced planning settings (``imitation.indirect``): discount, transition prior
-    (pseudo-seconds), action cost (reward units per second of acting)."""
+    (pseudo-seconds), action cost (reward units per second of acting), temperature of the
+    deployed Boltzmann policy (reward units; 0 = deterministic)."""
 
     gamma: jax.Array
     transition_prior: jax.Array
     action_cost: jax.Array
+    temperature: jax.Array
 
     @classmethod
     def from_config(cls, ind) -> Planning:
@@ -120,12 +132,32 @@ def state_action_reward(transitions, state_reward, action_cost=0.0):
     return jnp.einsum("ask,k->sa", transitions, state_reward) - action_cost * acting
 
 
-def plan(transitions, counts, state_reward, planning: Planning):
-    """The deployable policy: shrink the transitions (:func:`shrink_transitions`), charge the
-    action cost, policy iteration -> policy [K]."""
+def plan_values(transitions, counts, state_reward, planning: Planning):
+    """Shrink the transitions (:func:`shrink_transitions`), charge the action cost, policy
+    iteration -> (policy [K], optimal action values Q [K, A])."""
     P = shrink_transitions(transitions, counts, planning.transition_prior)
     rsa = state_action_reward(P, state_reward, planning.action_cost)
-    return policy_iteration(P, rsa, planning.gamma)[0]
+    policy, v, _ = policy_iteration(P, rsa, planning.gamma)
+    return policy, q_values(P, rsa, v, planning.gamma)
+
+
+def plan(transitions, counts, state_reward, planning: Planning):
+    """The deterministic policy [K] of :func:`plan_values` (the temperature is not used)."""
+    return plan_values(transitions, counts, state_reward, planning)[0]
+
+
+def boltzmann(q, policy, temperature):
+    """The deployed policy's action probabilities [K, A]: ``softmax(q / temperature)`` per state
+    (q [K, A]); at temperature 0 the one-hot of ``policy`` [K] (the deterministic limit)."""
+    soft = jax.nn.softmax(q / jnp.where(temperature > 0, temperature, 1.0), axis=-1)
+    return jnp.where(temperature > 0, soft, jax.nn.one_hot(policy, q.shape[-1]))
+
+
+def plan_soft(transitions, counts, state_reward, planning: Planning):
+    """:func:`plan_values`, then the Boltzmann policy at ``planning.temperature`` ->
+    (deterministic policy [K], deployed action probabilities [K, A])."""
+    policy, q = plan_values(transitions, counts, state_reward, planning)
+    return policy, boltzmann(q, policy, planning.temperature)
 
 
 def policy_evaluation(transitions, reward_sa, policy, gamma):

@@ -226,8 +226,10 @@ def relationship_lines(relationships: dict) -> list[str]:
         "![fig4](figures/fig4_kernels.png)", ""]
 
 
-def _setting(prior, cost, gamma) -> str:
-    return f"prior {prior:g}, cost {cost:g}, discount {gamma:g}"
+def _setting(prior, cost, gamma, temperature=0.0) -> str:
+    """A planning setting (:data:`planning_cv.SETTING` order) in words."""
+    return (f"prior {prior:g}, cost {cost:g}, discount {gamma:g}, "
+            + (f"temperature {temperature:g}" if temperature > 0 else "deterministic"))
 
 
 def _spread(x) -> str:
@@ -239,6 +241,27 @@ def _spread(x) -> str:
 
 def _ratio(share: float, rate: float) -> str:
     return f"{share / rate:.2f}" if rate else "n/a"
+
+
+def off_rate_words(share: float, rate: float, score: float, near: tuple, near_share: float,
+                   near_score: float) -> str:
+    """Why the deployable policy acts outside 0.5-2x of the teacher's ``rate``, from the
+    cross-validation's numbers: its acting ``share`` and LOCO ``score`` against those of the
+    setting ``near`` that acts nearest her rate on the same HMM (``planning_cv.nearest_rate``)."""
+    less = share < rate
+    ratio = near_share / rate if rate else float("nan")
+    return (
+        f"Why not at her rate: the setting whose policy acts nearest it on this HMM "
+        f"({_setting(*near)}, acting in {near_share:.1%} of the seconds"
+        + ("" if 0.5 <= ratio <= 2.0 else "; no setting acts within 0.5-2x") + ") scores "
+        f"{near_score:.4f} nats per second in the leave-one-child-out, {score - near_score:.4f} "
+        "below the chosen one. The score counts which action the policy puts its probability on "
+        "in each second, not only how often it acts: "
+        + ("acting as often as she does, the policy's actions fall in seconds where she takes "
+           "another action or none, which costs more held-out likelihood than the seconds it "
+           "leaves to her frequencies." if less else
+           "acting less often, the policy gives up seconds in which its action is hers, which "
+           "costs more held-out likelihood than its actions in seconds she leaves idle."))
 
 
 def indirect_lines(diag: dict, c, ev) -> list[str]:
@@ -253,12 +276,13 @@ def indirect_lines(diag: dict, c, ev) -> list[str]:
         "state": k, "share of seconds": diag["occupancy"][k],
         "emits": (", ".join(f"{names[j]} {em[k, j]:.2f}" for j in np.argsort(-em[k])[:2])
                   if em.ndim == 2 and em.shape[1] == len(names) else "categorical"),
-        "reward R(s)": diag["reward"][k], "policy": data_lib.ACTIONS[diag["policy"][k]],
+        "reward R(s)": diag["reward"][k], "best action": data_lib.ACTIONS[diag["policy"][k]],
+        "P(act) as deployed": diag["state_acting"][k],
         "plain MDP": data_lib.ACTIONS[diag["plain_policy"][k]],
         "seconds of each action (repeat/ask/hint/feedback/none)": " / ".join(
             f"{x:.0f}" for x in diag["action_seconds"][k])} for k in range(len(diag["policy"]))])
     st = diag["setting"]
-    prior, cost, gamma = st["transition_prior"], st["action_cost"], st["gamma"]
+    prior, cost, gamma, temp = (st[f] for f in planning_cv.SETTING)
     grid = pd.DataFrame(diag["grid"])
     mine = grid[(grid.reward == ind.reward) & (grid.pairing == ind.pairing)
                 & (grid.action_cost == cost)]
@@ -276,7 +300,7 @@ def indirect_lines(diag: dict, c, ev) -> list[str]:
     rates = folds.teacher_rate.to_numpy()
     ratios = folds.acting_share.to_numpy() / np.where(rates > 0, rates, np.nan)
     plain_ratios = folds.plain_acting_share.to_numpy() / np.where(rates > 0, rates, np.nan)
-    verdicts = [planning_cv.policy_verdict(p) for p in ev.indirect_policies]
+    verdicts = [planning_cv.policy_verdict(p) for p in cv.fold_policy_probs]
     plain_verdicts = [planning_cv.policy_verdict(p) for p in cv.fold_plain_policies]
     fold_table = pd.DataFrame([{
         "child": f["child"], "setting chosen without it": _setting(*f["setting"]),
@@ -288,32 +312,40 @@ def indirect_lines(diag: dict, c, ev) -> list[str]:
         "policy": verdicts[i]} for i, f in enumerate(cv.folds)])
     n_settings = len(cv.settings) - 1
     how = (f"chosen by nested leave-one-child-out cross-validation among {n_settings} settings "
-           f"(`imitation.indirect.cv_priors` x `cv_costs` x `cv_gammas`)"
+           f"(`imitation.indirect.cv_priors` x `cv_costs` x `cv_gammas` x `cv_temperatures`)"
            if ind.planning == "cv" else "as configured (`imitation.indirect.planning` = fixed)")
     beats = cv.loco_score[cv.chosen] > cv.loco_marginal + planning_cv.TIE
     within = lambda r: (np.asarray(r) >= 0.5) & (np.asarray(r) <= 2.0)
+    near = planning_cv.nearest_rate(cv, demo)
+    off = "" if demo and within(share / demo) else " " + off_rate_words(
+        share, demo, float(cv.loco_score[cv.chosen]), cv.settings[near],
+        float(cv.full_acting[near]), float(cv.loco_score[near]))
     return [
         "## The indirect model (deployable: fitted on every session)", "",
         _md_table(states, ".3f"), "",
         f"Reward `{ind.reward}` (`imitation.indirect.reward`: `no_intervention` is eq. 2 as "
         "the paper's text reads it three times, \"low rewards to states in which the teacher "
         "was likely to act\"; `as_printed` is the printed formula's sign, which rewards making "
-        f"her step in), pairing `{ind.pairing}`. Planning settings: {_setting(prior, cost, gamma)}"
-        f", {how}, on the log-likelihood of the teacher's own held-out actions under the soft "
-        "policy (1 - eps) x (the policy's action under the robot's belief) + eps x (her "
-        "training action frequencies), eps fitted on the training children "
-        "(`mjxcoach.imitation.planning_cv`). Its LOCO score: "
+        f"her step in), pairing `{ind.pairing}`. Planning settings: "
+        f"{_setting(prior, cost, gamma, temp)}, {how}, on the log-likelihood of the teacher's "
+        "own held-out actions under (1 - eps) x (the deployed policy's action probabilities "
+        "under the robot's belief, sum_s b(s) softmax(Q(s, .) / temperature); at temperature 0 "
+        "the deterministic policy's action) + eps x (her training action frequencies), eps "
+        "fitted on the training children (`mjxcoach.imitation.planning_cv`). Its LOCO score: "
         f"{cv.loco_score[cv.chosen]:.4f} nats per second against {cv.loco_marginal:.4f} for "
         f"her action frequencies alone and {cv.loco_score[-1]:.4f} for the plain MDP"
         + (" (no setting predicts her actions better than her frequencies: the choice rests "
            "on the tie rule, the most cautious setting)" if not beats else "") + ".", "",
-        f"Played on its filtered belief, as deployed, the policy acts in **{share:.1%}** of the "
-        f"seconds; the demonstrations' action rate is {demo:.1%} ({ev.target} actions; merged "
+        "Played as deployed (its action drawn each second from the Boltzmann policy under its "
+        "filtered belief), the policy acts in an expected **"
+        f"{share:.1%}** of the seconds (the mean over real seconds of sum_s b(s) "
+        "(1 - P(none | s)); the eps mixing is the score's only); the demonstrations' action "
+        f"rate is {demo:.1%} ({ev.target} actions; merged "
         f"{diag['merged_rate']:.1%}), a ratio of {_ratio(share, demo)}"
         + ("" if demo and within(share / demo) else " (outside 0.5-2x)")
         + f"; {diag['verdict']}. The paper's plain MDP (prior 0, cost 0, discount {ind.gamma}) "
         f"on the same HMM acts in **{plain:.1%}** (ratio {_ratio(plain, demo)}); "
-        f"{diag['plain_verdict']}.", "",
+        f"{diag['plain_verdict']}.{off}", "",
         "Held-out folds (each child's policy planned with the setting chosen without it, "
         "scored on it; [indirect_folds.csv](indirect_folds.csv), every setting's LOCO score in "
         "[indirect_cv.csv](indirect_cv.csv)):", "",
@@ -329,10 +361,14 @@ def indirect_lines(diag: dict, c, ev) -> list[str]:
         " degenerate. Table I average on the held-out child: "
         f"{_spread(folds.get('table1_average'))} (plain MDP "
         f"{_spread(folds.get('plain_table1_average'))}). Degenerate: the policy never acts, "
-        "acts in every state, or acts in one state only.", "",
+        "acts in every state (every second), acts in one state only, or acts at one rate in "
+        "every state (a Boltzmann policy whose acting probability does not depend on the "
+        "state: a coin flip). The acting shares are expected shares under the deployed "
+        "policy.", "",
         "Why the policy acts as it does: the same HMM re-planned under each transition prior "
-        f"and discount at action cost {cost:g} (share of seconds acting, and the "
-        "policy's action per state by initial: r(epeat) a(sk) h(int) f(eedback) n(one)); the "
+        f"and discount at action cost {cost:g}, played at temperature {temp:g} (expected share "
+        "of seconds acting, and the best action per state by initial: r(epeat) a(sk) h(int) "
+        "f(eedback) n(one)); the "
         "whole grid, both readings, pairings and costs, is "
         "[indirect_grid.csv](indirect_grid.csv):", "",
         _md_table(pivot), "",
@@ -349,8 +385,8 @@ def fresh_lines(fresh: pd.DataFrame, c) -> list[str]:
     rate = fresh.target_rate.to_numpy()
     table = pd.DataFrame([{
         "cohort": int(r.cohort), "teacher": r.target_rate, "deployable acts": r.indirect_acting,
-        "plain MDP acts": r.plain_acting, "setting": _setting(r.transition_prior, r.action_cost,
-                                                               r.gamma),
+        "plain MDP acts": r.plain_acting,
+        "setting": _setting(r.transition_prior, r.action_cost, r.gamma, r.temperature),
         "deployable": r.indirect_verdict, "plain MDP": r.plain_verdict,
         "folds act": f"{r.fold_acting_min:.2f}-{r.fold_acting_max:.2f}",
         "Table I direct": r.table1_direct_average, "indirect": r.table1_indirect_average,
@@ -373,7 +409,14 @@ def fresh_lines(fresh: pd.DataFrame, c) -> list[str]:
         f"0.5-2x of the teacher's rate in {within('indirect_acting')} of {n} cohorts and is "
         f"degenerate in {degenerate('indirect_verdict')}; the plain MDP: "
         f"{within('plain_acting')} and {degenerate('plain_verdict')}. "
-        "[fresh_cohorts.csv](fresh_cohorts.csv)", ""]
+        "[fresh_cohorts.csv](fresh_cohorts.csv)", "",
+        *[f"Cohort {int(r.cohort)} (deployable policy at {r.indirect_acting / r.target_rate:.2f}x "
+          "the teacher's rate): " + off_rate_words(
+              r.indirect_acting, r.target_rate, r.loco_loglik,
+              tuple(getattr(r, f"nearest_{f}") for f in planning_cv.SETTING),
+              r.nearest_acting, r.nearest_loglik) + "\n"
+          for r in fresh.itertuples()
+          if not 0.5 * r.target_rate <= r.indirect_acting <= 2 * r.target_rate]]
 
 
 def sweep_lines(c, num_cohorts: int, summary: dict) -> list[str]:

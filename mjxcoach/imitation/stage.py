@@ -151,39 +151,39 @@ def sweep_cohorts(c, key, run, devices: int | None = None) -> list[str]:
 
 def fresh_cohort_rows(c, key, num: int, progress=None) -> list[dict]:
     """``num`` fresh simulated cohorts (``c``: the imitation section; cohort i from
-    ``fold_in(key, i)``), each evaluated as the stage's own: the direct LOCO at ``direct.ridge``,
-    the indirect nested cross-validation (:mod:`~mjxcoach.imitation.planning_cv`), the
-    ground-truth policy. Per cohort: the target's action rate, the acting share and verdict of the
-    deployable policy and of the plain MDP (fitted on every child), the setting chosen, the range
-    of the held-out folds' acting shares, and Table I (per action and average) of each model."""
-    d, ev = c.direct, c.evaluate
-    C, S, bs = int(c.cohort.num_children), int(d.num_scales), int(ev.batch_size)
-    sigma = evaluate_lib.config_sigma(ev)
-    spec = evaluate_lib.IndirectSpec.from_config(c.indirect)
-    direct = evaluate_lib._direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)
+    ``fold_in(key, i)``), each evaluated as the stage's own (``evaluate.held_out_models``: the
+    direct LOCO, here at ``direct.ridge`` only, and the indirect nested cross-validation), beside
+    the ground-truth policy. Per cohort: the target's action rate, the (expected) acting share
+    and verdict of the deployable policy as deployed and of the plain MDP (fitted on every
+    child), the setting chosen and its LOCO score (and the marginal's), the setting acting
+    nearest the target's rate with its acting share and score, the range of the held-out folds'
+    acting shares, and Table I (per action and average) of each model."""
+    sigma = evaluate_lib.config_sigma(c.evaluate)
+    target = c.evaluate.target
     rows = []
     for i in range(int(num)):
         k_sim, k_eval = jax.random.split(jax.random.fold_in(key, i))
         sessions, truth = triad.simulate_cohort(c, k_sim)
-        s = data_lib.Sessions(*map(jnp.asarray, sessions))
-        feats = features_lib.session_features(s, S, d.kernel)
-        target = jnp.asarray(evaluate_lib.target_action(s, ev.target))
-        p_dir = np.asarray(direct(feats, target, s.mask, s.child,
-                                  jnp.asarray([d.ridge], jnp.float32))[0][0])
-        cv = planning_cv.nested_cv(jax.random.split(k_eval)[0], s, spec, c.indirect, bs)
+        _, p_dir, _, cv = evaluate_lib.held_out_models(c, sessions, k_eval, (c.direct.ridge,))
         t1 = evaluate_lib.table1(
-            {"direct": p_dir, "indirect": cv.probs, "plain_mdp": cv.plain_probs,
-             "truth": evaluate_lib.truth_probs(truth, ev.target)}, sessions, sigma, ev.target)
+            {"direct": p_dir[0], "indirect": cv.probs, "plain_mdp": cv.plain_probs,
+             "truth": evaluate_lib.truth_probs(truth, target)}, sessions, sigma, target)
         mask = np.asarray(sessions.mask)
-        rate = float((np.asarray(target) != data_lib.NONE)[mask].mean())
+        rate = float((np.asarray(evaluate_lib.target_action(sessions, target))
+                      != data_lib.NONE)[mask].mean())
         folds = np.array([f["acting_share"] for f in cv.folds])
-        prior, cost, gamma = cv.settings[cv.chosen]
+        near = planning_cv.nearest_rate(cv, rate)
         rows.append(dict(
             cohort=i, target_rate=rate, indirect_acting=float(cv.full_acting[cv.chosen]),
             plain_acting=float(cv.full_acting[-1]),
-            indirect_verdict=planning_cv.policy_verdict(cv.policy),
+            indirect_verdict=planning_cv.policy_verdict(cv.policy_probs),
             plain_verdict=planning_cv.policy_verdict(cv.plain_policy),
-            transition_prior=prior, action_cost=cost, gamma=gamma,
+            **dict(zip(planning_cv.SETTING, cv.settings[cv.chosen])),
+            loco_loglik=float(cv.loco_score[cv.chosen]), marginal_loglik=cv.loco_marginal,
+            # the setting acting nearest the teacher's rate on the same HMM, and its score
+            **{f"nearest_{f}": v for f, v in zip(planning_cv.SETTING, cv.settings[near])},
+            nearest_acting=float(cv.full_acting[near]),
+            nearest_loglik=float(cv.loco_score[near]),
             fold_acting_min=float(folds.min()), fold_acting_max=float(folds.max()),
             **{f"table1_{m}_{a.lower()}": t1[a][m]
                for a in (*data_lib.ACTIONS, "Average") for m in t1["Average"]}))
@@ -280,18 +280,18 @@ def run(config, run, options) -> str:
     grid.to_csv(run.path / "indirect_grid.csv", index=False)
     cv = ev.indirect_cv
     folds = pd.DataFrame(cv.folds)
-    folds["verdict"] = [planning_cv.policy_verdict(p) for p in ev.indirect_policies]
+    folds["verdict"] = [planning_cv.policy_verdict(p) for p in cv.fold_policy_probs]
     folds["plain_verdict"] = [planning_cv.policy_verdict(p) for p in cv.fold_plain_policies]
     for col in ("policy", "plain_policy"):
         folds[col] = [" ".join(p) for p in folds[col]]
-    for i, name in enumerate(("transition_prior", "action_cost", "gamma")):
+    for i, name in enumerate(planning_cv.SETTING):
         folds.insert(1 + i, name, [st[i] for st in folds.setting])
     folds = folds.drop(columns="setting")
     folds.to_csv(run.path / "indirect_folds.csv", index=False)
-    pd.DataFrame([dict(transition_prior=p_, action_cost=c_, gamma=g_, loco_loglik=float(sc),
+    pd.DataFrame([dict(zip(planning_cv.SETTING, st), loco_loglik=float(sc),
                        full_acting=float(a_), full_policy=" ".join(
                            data_lib.ACTIONS[x] for x in pol), plain_mdp=i == len(cv.settings) - 1)
-                  for i, ((p_, c_, g_), sc, a_, pol) in enumerate(zip(
+                  for i, (st, sc, a_, pol) in enumerate(zip(
                       cv.settings, cv.loco_score, cv.full_acting,
                       cv.full_policies))]).to_csv(run.path / "indirect_cv.csv", index=False)
     run.log(stage="imitation", target=ev.target,
@@ -328,9 +328,10 @@ def run(config, run, options) -> str:
         bar.update(1)
 
     bar.set_postfix_str("deployable models")
-    hmm, policy = ev.indirect_model
+    hmm, policy, policy_probs = ev.indirect_model
     save_pytree(run.sub("models") / "direct", ev.direct_model._asdict())
-    save_pytree(run.sub("models") / "indirect", {"hmm": hmm._asdict(), "policy": policy})
+    save_pytree(run.sub("models") / "indirect", {"hmm": hmm._asdict(), "policy": policy,
+                                                 "policy_probs": policy_probs})
     bar.update(1)
 
     bar.set_postfix_str("closing the loop")
