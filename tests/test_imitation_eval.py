@@ -156,7 +156,7 @@ def test_policy_verdicts_by_hand():
     assert planning_cv.policy_verdict(soft(0.2, 0.2004, 0.2)) == (
         "degenerate: acts at one rate in every state (0.20, a coin flip)")
     assert planning_cv.policy_verdict(soft(0.05, 0.4, 0.0)) == (
-        "acts in 2 of 3 states, with probability 0.00 to 0.40")
+        "acts in 2 of 3 states, with probability 0.050 to 0.400")
 
 
 def test_table2_selects_the_contingencies(staged):
@@ -339,8 +339,8 @@ def test_fresh_cohort_lines_count_and_explain_the_off_rate_cohorts():
     fresh = pd.DataFrame([row(0, 0.3, 0.3, -0.70), row(1, 0.02, 0.19, -0.725)])
     text = "\n".join(report.fresh_lines(fresh, c))
     assert "acts within 0.5-2x of the teacher's rate in 1 of 2 cohorts" in text
-    assert "Cohort 0 (" not in text
-    assert "Cohort 1 (deployable policy at 0.10x the teacher's rate)" in text
+    assert "Cohort 0," not in text
+    assert "Cohort 1, its deployable policy at 0.10x the teacher's rate; why: the setting" in text
     assert ("(prior 0, cost 0, discount 0.5, temperature 0.03, acting in 19.0% of the seconds) "
             "scores -0.7250 nats per second in the leave-one-child-out, 0.0250 below") in text
     assert "acting as often as she does" in text

@@ -295,8 +295,8 @@ def policy_verdict(policy) -> str:
     everywhere), ``acts in one state only``, ``acts at one rate in every state`` (a Boltzmann
     policy whose acting probability is the same, within ACTS, in every state: a coin flip);
     all four degenerate: it acts never, always, with one state's timing or with none. Else
-    ``acts in n of K states``, with the range of the acting probability where it is not 0 or
-    1."""
+    ``acts in n of K states``, with the range of the acting states' probability where it is not
+    0 or 1."""
     p = acting_probability(policy)
     K, acting = len(p), p >= ACTS
     if not acting.any():
@@ -309,7 +309,7 @@ def policy_verdict(policy) -> str:
         return f"degenerate: acts at one rate in every state ({p.mean():.2f}, a coin flip)"
     hard = np.all((p < ACTS) | (p >= 1.0 - ACTS))
     return f"acts in {int(acting.sum())} of {K} states" + (
-        "" if hard else f", with probability {p.min():.2f} to {p.max():.2f}")
+        "" if hard else f", with probability {p[acting].min():.3f} to {p[acting].max():.3f}")
 
 
 def is_degenerate(policy) -> bool:

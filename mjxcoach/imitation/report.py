@@ -251,7 +251,7 @@ def off_rate_words(share: float, rate: float, score: float, near: tuple, near_sh
     less = share < rate
     ratio = near_share / rate if rate else float("nan")
     return (
-        f"Why not at her rate: the setting whose policy acts nearest it on this HMM "
+        "the setting whose policy acts nearest it on this HMM "
         f"({_setting(*near)}, acting in {near_share:.1%} of the seconds"
         + ("" if 0.5 <= ratio <= 2.0 else "; no setting acts within 0.5-2x") + ") scores "
         f"{near_score:.4f} nats per second in the leave-one-child-out, {score - near_score:.4f} "
@@ -317,7 +317,7 @@ def indirect_lines(diag: dict, c, ev) -> list[str]:
     beats = cv.loco_score[cv.chosen] > cv.loco_marginal + planning_cv.TIE
     within = lambda r: (np.asarray(r) >= 0.5) & (np.asarray(r) <= 2.0)
     near = planning_cv.nearest_rate(cv, demo)
-    off = "" if demo and within(share / demo) else " " + off_rate_words(
+    off = "" if demo and within(share / demo) else " Why not at her rate: " + off_rate_words(
         share, demo, float(cv.loco_score[cv.chosen]), cv.settings[near],
         float(cv.full_acting[near]), float(cv.loco_score[near]))
     return [
@@ -410,8 +410,8 @@ def fresh_lines(fresh: pd.DataFrame, c) -> list[str]:
         f"degenerate in {degenerate('indirect_verdict')}; the plain MDP: "
         f"{within('plain_acting')} and {degenerate('plain_verdict')}. "
         "[fresh_cohorts.csv](fresh_cohorts.csv)", "",
-        *[f"Cohort {int(r.cohort)} (deployable policy at {r.indirect_acting / r.target_rate:.2f}x "
-          "the teacher's rate): " + off_rate_words(
+        *[f"Cohort {int(r.cohort)}, its deployable policy at "
+          f"{r.indirect_acting / r.target_rate:.2f}x the teacher's rate; why: " + off_rate_words(
               r.indirect_acting, r.target_rate, r.loco_loglik,
               tuple(getattr(r, f"nearest_{f}") for f in planning_cv.SETTING),
               r.nearest_acting, r.nearest_loglik) + "\n"
