@@ -329,6 +329,7 @@ def test_fresh_cohort_lines_count_and_explain_the_off_rate_cohorts():
     c = config_lib.get_config("quick").imitation
     row = lambda i, acting, near_acting, near_ll: dict(
         cohort=i, target_rate=0.2, indirect_acting=acting, plain_acting=1.0,
+        indirect_acting_states=int(acting > 0.1),
         indirect_verdict="acts in 2 of 4 states", plain_verdict="degenerate: acts in every state",
         **dict(zip(planning_cv.SETTING, (10.0, 0.05, 0.9, 0.01))), loco_loglik=-0.70,
         marginal_loglik=-0.75,
@@ -344,3 +345,5 @@ def test_fresh_cohort_lines_count_and_explain_the_off_rate_cohorts():
     assert ("(prior 0, cost 0, discount 0.5, temperature 0.03, acting in 19.0% of the seconds) "
             "scores -0.7250 nats per second in the leave-one-child-out, 0.0250 below") in text
     assert "acting as often as she does" in text
+    # its deterministic policy acts in no state (the row says 0): only its temperature acts
+    assert text.count('Its best action is "none" in every hidden state') == 1

@@ -244,11 +244,17 @@ def _ratio(share: float, rate: float) -> str:
 
 
 def off_rate_words(share: float, rate: float, score: float, near: tuple, near_share: float,
-                   near_score: float) -> str:
+                   near_score: float, acting_states: int | None = None) -> str:
     """Why the deployable policy acts outside 0.5-2x of the teacher's ``rate``, from the
     cross-validation's numbers: its acting ``share`` and LOCO ``score`` against those of the
-    setting ``near`` that acts nearest her rate on the same HMM (``planning_cv.nearest_rate``)."""
+    setting ``near`` that acts nearest her rate on the same HMM (``planning_cv.nearest_rate``);
+    ``acting_states``: the states in which its deterministic policy acts (0: its best action is
+    "none" everywhere, said so)."""
     less = share < rate
+    idle = (" Its best action is \"none\" in every hidden state (no action's planned value beats "
+            "doing nothing there: eq. 2 rewards the states in which she is idle, not the actions "
+            "she takes), so it acts only by its temperature, which spreads its actions by their "
+            "planned values, not by what she does in each state." if acting_states == 0 else "")
     ratio = near_share / rate if rate else float("nan")
     return (
         "the setting whose policy acts nearest it on this HMM "
@@ -261,7 +267,7 @@ def off_rate_words(share: float, rate: float, score: float, near: tuple, near_sh
            "another action or none, which costs more held-out likelihood than the seconds it "
            "leaves to her frequencies." if less else
            "acting less often, the policy gives up seconds in which its action is hers, which "
-           "costs more held-out likelihood than its actions in seconds she leaves idle."))
+           "costs more held-out likelihood than its actions in seconds she leaves idle.") + idle)
 
 
 def indirect_lines(diag: dict, c, ev) -> list[str]:
@@ -319,7 +325,8 @@ def indirect_lines(diag: dict, c, ev) -> list[str]:
     near = planning_cv.nearest_rate(cv, demo)
     off = "" if demo and within(share / demo) else " Why not at her rate: " + off_rate_words(
         share, demo, float(cv.loco_score[cv.chosen]), cv.settings[near],
-        float(cv.full_acting[near]), float(cv.loco_score[near]))
+        float(cv.full_acting[near]), float(cv.loco_score[near]),
+        int(np.sum(np.asarray(cv.policy) != data_lib.NONE)))
     return [
         "## The indirect model (deployable: fitted on every session)", "",
         _md_table(states, ".3f"), "",
@@ -414,7 +421,7 @@ def fresh_lines(fresh: pd.DataFrame, c) -> list[str]:
           f"{r.indirect_acting / r.target_rate:.2f}x the teacher's rate; why: " + off_rate_words(
               r.indirect_acting, r.target_rate, r.loco_loglik,
               tuple(getattr(r, f"nearest_{f}") for f in planning_cv.SETTING),
-              r.nearest_acting, r.nearest_loglik) + "\n"
+              r.nearest_acting, r.nearest_loglik, r.indirect_acting_states) + "\n"
           for r in fresh.itertuples()
           if not 0.5 * r.target_rate <= r.indirect_acting <= 2 * r.target_rate]]
 

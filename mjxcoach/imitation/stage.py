@@ -155,7 +155,8 @@ def fresh_cohort_rows(c, key, num: int, progress=None) -> list[dict]:
     direct LOCO, here at ``direct.ridge`` only, and the indirect nested cross-validation), beside
     the ground-truth policy. Per cohort: the target's action rate, the (expected) acting share
     and verdict of the deployable policy as deployed and of the plain MDP (fitted on every
-    child), the setting chosen and its LOCO score (and the marginal's), the setting acting
+    child), the states its deterministic policy acts in, the setting chosen and its LOCO score
+    (and the marginal's), the setting acting
     nearest the target's rate with its acting share and score, the range of the held-out folds'
     acting shares, and Table I (per action and average) of each model."""
     sigma = evaluate_lib.config_sigma(c.evaluate)
@@ -177,6 +178,8 @@ def fresh_cohort_rows(c, key, num: int, progress=None) -> list[dict]:
             cohort=i, target_rate=rate, indirect_acting=float(cv.full_acting[cv.chosen]),
             plain_acting=float(cv.full_acting[-1]),
             indirect_verdict=planning_cv.policy_verdict(cv.policy_probs),
+            # the states its deterministic policy acts in (0: only its temperature acts)
+            indirect_acting_states=int(np.sum(np.asarray(cv.policy) != data_lib.NONE)),
             plain_verdict=planning_cv.policy_verdict(cv.plain_policy),
             **dict(zip(planning_cv.SETTING, cv.settings[cv.chosen])),
             loco_loglik=float(cv.loco_score[cv.chosen]), marginal_loglik=cv.loco_marginal,
