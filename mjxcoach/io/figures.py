@@ -5,8 +5,11 @@ The backend is the caller's: a notebook shows figures inline, and the command li
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pathlib
+import threading
+from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING
 
 import matplotlib.pyplot as plt
@@ -22,3 +25,27 @@ def save_figure(fig: Figure, path: os.PathLike, dpi: int = 120) -> pathlib.Path:
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+@contextlib.contextmanager
+def beside(write: Callable[[], object]) -> Iterator[None]:
+    """Run ``write()`` (figures that are report, not result: a GIF) in a thread while the
+    ``with`` body runs; on leaving, wait for it and raise what it raised. Its files are
+    written when the ``with`` block ends, also when the body fails. ``write`` must not use
+    pyplot's global state (make its own ``matplotlib.figure.Figure``)."""
+    failure: list[BaseException] = []
+
+    def target():
+        try:
+            write()
+        except BaseException as e:  # re-raised in the caller's thread
+            failure.append(e)
+
+    thread = threading.Thread(target=target, name="mjxcoach-figures", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        thread.join()
+    if failure:
+        raise failure[0]

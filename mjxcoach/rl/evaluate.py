@@ -94,8 +94,10 @@ def _start(env, serve, key, aim):
     return state if aim is None else with_aim(state, aim)
 
 
-def _episode_tally(env, policy, limits, serve, key, num_steps, aim=None) -> _Tally:
-    """The evaluation of one episode: a while loop that stops at its first done."""
+def _episode_tally(env, policy, limits, serve, key, num_steps, aim=None, record=False):
+    """The evaluation of one episode: a while loop that stops at its first done -> (_Tally,
+    its Trajectory where ``record``, else None). The trajectory is :func:`_episode`'s (the same
+    steps, rows after the first done zeros)."""
     state = _start(env, serve, key, aim)
     base = env.unwrapped
     c0 = cons.constraints(base.arm_q(state.pipeline_state), base.arm_qd(state.pipeline_state),
@@ -117,12 +119,16 @@ def _episode_tally(env, policy, limits, serve, key, num_steps, aim=None) -> _Tal
                    jnp.maximum(t.worst, c), nstate.info["goal"], nstate.info["bank"],
                    nstate.info["hit"], nstate.info["hitting_state"], t.episode_return
                    + nstate.reward, t.length + 1, finite)
+        out = (c, alive, base.puck_state(ps), base.arm_q(ps), base.arm_qd(ps)) if record else None
         # a non-finite state ends the episode (its done flag may be NaN, which is not done)
-        return (nstate, (nstate.done < 0.5) & finite, t), None
+        return (nstate, (nstate.done < 0.5) & finite, t), out
 
-    (_, _, tally), _ = scan_until(body, (state, jnp.ones((), bool), tally), num_steps,
-                                  lambda carry: ~carry[1], outputs=False)
-    return tally
+    (_, _, tally), out = scan_until(body, (state, jnp.ones((), bool), tally), num_steps,
+                                    lambda carry: ~carry[1], outputs=record)
+    if not record:
+        return tally, None
+    c, alive, puck, q, qd = out
+    return tally, Trajectory(puck, q, qd, c, alive)
 
 
 def _episode(env, policy, limits, serve, key, num_steps, aim=None) -> Trajectory:
@@ -144,20 +150,25 @@ def _episode(env, policy, limits, serve, key, num_steps, aim=None) -> Trajectory
 
 
 def make_evaluate(config: ml_collections.ConfigDict, env: Env, policy: Callable,
-                  num_steps: int | None = None, batch_size: int = 256):
+                  num_steps: int | None = None, batch_size: int = 256,
+                  first_trajectory: bool = False):
     """``evaluate(serves (n, 2), key) -> EvalResult`` for a deterministic ``policy(obs) -> u``.
 
     ``env`` is the expert's env (ATACOM-wrapped :class:`AirHockeyEnv`, no auto-reset) with
     ``reset_with_serve``; episodes run for at most ``num_steps`` and count until their first
     done. ``success`` counts goals of the aimed family (the reward's goal term), ``goal`` any
-    goal. Serves run in vmapped batches of ``batch_size`` (bounded memory for large
-    evaluations).
+    goal. Serves run in vmapped batches of at most ``batch_size`` (bounded memory for large
+    evaluations), all of one size (:func:`even_batches`): one compiled episode loop, where a
+    remainder batch would compile a second. ``first_trajectory``: ``evaluate`` returns
+    ``(EvalResult, Trajectory)``, the trajectory of the first serve's episode (the one
+    :func:`make_rollout` gives for its key), recorded by the same loop (for the figures).
     """
     num_steps = num_eval_steps(config.sim) if num_steps is None else num_steps
     limits = cons.from_config(config.sim, config.rl)
 
     def one(serve, key, aim):
-        t = _episode_tally(env, policy, limits, serve, key, num_steps, aim)
+        t, traj = _episode_tally(env, policy, limits, serve, key, num_steps, aim,
+                                 record=first_trajectory)
         ok = t.finite  # a non-finite episode is a miss and an infinite violation
         goal = (t.goal_steps > 0.5) & ok
         goal_any = t.goal_any & ok
@@ -168,15 +179,32 @@ def make_evaluate(config: ml_collections.ConfigDict, env: Env, policy: Callable,
             time_to_goal=jnp.where(goal, t.goal_time / jnp.maximum(t.goal_steps, 1), jnp.nan),
             max_violation=jnp.maximum(jnp.max(worst), 0.0), worst_constraint=worst,
             hitting_state=t.hitting_state, episode_return=t.episode_return,
-            episode_length=t.length, finite=ok)
+            episode_length=t.length, finite=ok), traj
 
-    def evaluate(serves: jax.Array, key: jax.Array, aim=None) -> EvalResult:
+    def evaluate(serves: jax.Array, key: jax.Array, aim=None):
         """``aim`` (int, may be traced): the env's ``info["aim"]`` (default: the config's)."""
-        keys = jax.random.split(key, serves.shape[0])
-        return jax.lax.map(lambda xs: one(*xs, aim), (serves, keys),
-                           batch_size=min(batch_size, serves.shape[0]))
+        n = serves.shape[0]
+        keys = jax.random.split(key, n)
+        size, padded = even_batches(n, batch_size)
+        # padding repeats the last serve; its rows are dropped (episodes are independent)
+        xs = (serves, keys) if padded == n else jax.tree.map(
+            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - n, 0)]), (serves, keys))
+        result, traj = jax.lax.map(lambda xs: one(*xs, aim), xs, batch_size=size)
+        result = jax.tree.map(lambda x: x[:n], result)
+        if not first_trajectory:
+            return result
+        return result, jax.tree.map(lambda x: x[0], traj)
 
     return evaluate
+
+
+def even_batches(n: int, batch_size: int) -> tuple[int, int]:
+    """(batch size, padded count) of ``n`` items in the fewest batches of at most
+    ``batch_size``, all of one size: 1000 in batches of 256 -> 4 batches of 250 (no padding),
+    1001 -> 4 of 251 (1004: 3 padded)."""
+    batches = -(-n // max(1, min(batch_size, n)))
+    size = -(-n // batches)
+    return size, size * batches
 
 
 def make_rollout(config: ml_collections.ConfigDict, env: Env, policy: Callable,

@@ -86,17 +86,19 @@ def stack_experts(experts: list[networks.Expert]) -> networks.Expert:
     return jax.tree.map(lambda *xs: jax.numpy.stack(xs), *experts)
 
 
-def make_evaluate_population(config, env, network):
+def make_evaluate_population(config, env, network, first_trajectory: bool = False):
     """``evaluate(experts (stacked), aims (M,), serves, key) -> EvalResult (M, n, ...)``: the
     held-out evaluation of every expert in one vmapped, jitted call (``env`` = the expert env
-    of ``rl.atacom.build_env``)."""
+    of ``rl.atacom.build_env``). ``first_trajectory``: ``(EvalResult, Trajectory (M, T,
+    ...))``, each member's episode of the first serve (``evaluate.make_evaluate``)."""
 
     warp = config.sim.physics.impl == "warp"  # members in sequence (ppo.map_members)
 
     def evaluate_all(experts, aims, serves, key):
         def one(expert, aim):
             policy = networks.expert_policy(network, expert)
-            return evaluate.make_evaluate(config, env, policy)(serves, key, aim)
+            return evaluate.make_evaluate(config, env, policy,
+                                          first_trajectory=first_trajectory)(serves, key, aim)
 
         return ppo.map_members(one, warp)(experts, aims)
 

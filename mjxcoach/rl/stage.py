@@ -26,9 +26,10 @@ import jax
 import numpy as np
 
 from mjxcoach import artifacts
+from mjxcoach.io import figures as figures_lib
 from mjxcoach.io.figures import save_figure
 from mjxcoach.io.rundir import atomic_write_text, json_text, read_jsonl
-from mjxcoach.rl import atacom, evaluate, networks, ppo, report
+from mjxcoach.rl import atacom, evaluate, ppo, report
 from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import population as population_lib
 from mjxcoach.sim import env as env_lib
@@ -109,17 +110,20 @@ def ignored_training_overrides(config) -> list[str]:
 
 
 def evaluate_members(config, members):
-    """Held-out evaluation of every member in one vmapped call -> (EvalResult (M, n), evals)."""
+    """Held-out evaluation of every member in one vmapped call -> (EvalResult (M, n), evals,
+    Trajectory (M, T): each member's episode of the first held-out serve, for the figures)."""
     env = atacom.build_env(config)
     serves = evaluate.held_out_serves(config)
-    evaluate_all = population_lib.make_evaluate_population(config, env, members[0].network)
+    evaluate_all = population_lib.make_evaluate_population(config, env, members[0].network,
+                                                           first_trajectory=True)
     experts = population_lib.stack_experts([m.expert for m in members])
     aims = jax.numpy.asarray([aim_index(m.family) for m in members], jax.numpy.int32)
-    result = evaluate_all(experts, aims, serves, jax.random.PRNGKey(config.rl.eval.seed + 1))
+    result, first = evaluate_all(experts, aims, serves,
+                                 jax.random.PRNGKey(config.rl.eval.seed + 1))
     tolerance = float(config.rl.constraints.tolerance)
     evals = [evaluate.summary(ppo.select(result, i), tolerance)
              for i in range(len(members))]
-    return result, evals
+    return result, evals, first
 
 
 def run(config, run, options) -> str:
@@ -133,7 +137,7 @@ def run(config, run, options) -> str:
         members, records, chosen, training = train_population(config, run, options)
         updates = rl_config_lib.schedule(config.rl)[0]
 
-    result, evals = evaluate_members(config, members)
+    result, evals, first = evaluate_members(config, members)
     violations = [e[0]["max_violation"] for e in evals]
     main = {"success_rate": min(e[0]["success_rate"] for e in evals),
             # null where any member's rollouts are not finite (evaluate.summary)
@@ -150,7 +154,7 @@ def run(config, run, options) -> str:
                 **{f"eval/{m.family}/goal_rate": d["goal_rate"]})
     for i, m in enumerate(members):  # a diverged member stops the stage, its numbers written
         evaluate.check_finite(ppo.select(result, i), f"expert {m.family}")
-    figs = _figures(config, run, members, result, records, names)
+    figs = _figures(config, run, members, result, first, records, names)
     if not shipped:
         _save_population(config, run, members, evals, chosen, training, records)
 
@@ -158,37 +162,35 @@ def run(config, run, options) -> str:
                           config.rl.atacom.enabled)
 
 
-def _figures(config, run, members, result, records, names) -> dict:
+def _figures(config, run, members, result, first, records, names) -> dict:
     """Learning curves, hitting states per expert, constraint margins and a rollout GIF per
-    expert (one rollout of the first held-out serve each) -> figure name -> path."""
-    figs = {}
-    if records:
-        figs["learning_curve"] = save_figure(
-            evaluate.plot_learning_curve(records, names),
-            run.figures / "learning_curve.png")
-    for i, m in enumerate(members):
-        one = ppo.select(result, i)
-        figs[f"hitting_states ({m.family})"] = save_figure(
-            evaluate.plot_hitting_states(one, config.sim, title=m.family),
-            run.figures / f"hitting_states_{m.family}.png")
-    env = atacom.build_env(config)
-    serves = evaluate.held_out_serves(config)
+    expert (``first``: its episode of the first held-out serve, recorded by the evaluation)
+    -> figure name -> path. The GIFs render in a thread beside the other figures (written
+    before this returns)."""
+    trajectories = [ppo.select(jax.device_get(first), i) for i in range(len(members))]
+    gifs = {}
 
-    @jax.jit
-    def rollout(expert, aim):  # one compilation for every member
-        policy = networks.expert_policy(members[0].network, expert)
-        return evaluate.make_rollout(config, env, policy)(serves[0], jax.random.PRNGKey(0), aim)
+    def write_gifs():
+        for m, traj in zip(members, trajectories):
+            gifs[f"rollout ({m.family})"] = evaluate.write_rollout_gif(
+                run.figures / f"rollout_{m.family}.gif", traj, config.sim,
+                frames=int(config.rl.eval.gif_frames))
 
-    for m in members:
-        traj = rollout(m.expert, aim_index(m.family))
-        if m is members[0]:
-            figs["margins"] = save_figure(
-                evaluate.plot_margins(traj, config.sim.physics.control_dt),
-                run.figures / "constraint_margins.png")
-        figs[f"rollout ({m.family})"] = evaluate.write_rollout_gif(
-            run.figures / f"rollout_{m.family}.gif", traj, config.sim,
-            frames=int(config.rl.eval.gif_frames))
-    return figs
+    with figures_lib.beside(write_gifs):
+        figs = {}
+        if records:
+            figs["learning_curve"] = save_figure(
+                evaluate.plot_learning_curve(records, names),
+                run.figures / "learning_curve.png")
+        for i, m in enumerate(members):
+            one = ppo.select(result, i)
+            figs[f"hitting_states ({m.family})"] = save_figure(
+                evaluate.plot_hitting_states(one, config.sim, title=m.family),
+                run.figures / f"hitting_states_{m.family}.png")
+        figs["margins"] = save_figure(
+            evaluate.plot_margins(trajectories[0], config.sim.physics.control_dt),
+            run.figures / "constraint_margins.png")
+    return {**figs, **gifs}
 
 
 def _save_population(config, run, members, evals, chosen, training, records) -> None:

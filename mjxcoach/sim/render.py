@@ -86,14 +86,16 @@ def render_rollout_gif(sim, frames, path: os.PathLike, every: int = 1):
     ``arm_q`` (T, 3) and ``hand`` (T, >=2), one per env step, e.g. collected by a ``lax.scan``;
     ``every`` keeps every n-th frame. Plays in real time.
     """
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
     from PIL import Image
 
     get = frames.get if isinstance(frames, dict) else lambda k: getattr(frames, k, None)
     puck = np.asarray(get("puck"))
     arm_q, hand = get("arm_q"), get("hand")
     images = []
-    fig, ax = plt.subplots(figsize=(5.2, 2.7), dpi=80)
+    # a Figure of its own, outside pyplot's global state: safe in a thread (figures.beside)
+    fig = Figure(figsize=(5.2, 2.7), dpi=80)
+    ax = fig.subplots()
     for i in range(0, len(puck), every):
         ax.clear()
         render_state(sim, puck[i], None if arm_q is None else np.asarray(arm_q)[i],
@@ -103,7 +105,6 @@ def render_rollout_gif(sim, frames, path: os.PathLike, every: int = 1):
         fig.savefig(buf, format="png")
         buf.seek(0)
         images.append(Image.open(buf).convert("P", palette=Image.ADAPTIVE))
-    plt.close(fig)
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     images[0].save(path, save_all=True, append_images=images[1:],
