@@ -64,6 +64,14 @@ def replicate(tree: Any, mesh: Mesh) -> Any:
     return jax.device_put(tree, replicated(mesh))
 
 
+def chunk_size(total: int, chunk: int, devices: int | None = None) -> int:
+    """Keys per call of :func:`map_chunks` for ``total`` keys: ``chunk`` (0 = all), at most
+    ``total``, rounded up to a multiple of the devices (``devices``: how many, default all)."""
+    n_devices = make_mesh(devices).devices.size
+    chunk = total if chunk == 0 else min(int(chunk), total)
+    return -(-max(chunk, 1) // n_devices) * n_devices
+
+
 def map_chunks(fn, keys, chunk: int, devices: int | None = None, progress: bool = True,
                desc: str = "chunks") -> list:
     """``[jax.device_get(fn(batch)) for batch in chunks of keys]``: ``chunk`` keys per call (0 =
@@ -73,8 +81,7 @@ def map_chunks(fn, keys, chunk: int, devices: int | None = None, progress: bool 
     mesh = make_mesh(devices)
     n_devices = mesh.devices.size
     total = len(keys)
-    chunk = total if chunk == 0 else min(int(chunk), total)
-    chunk = -(-max(chunk, 1) // n_devices) * n_devices
+    chunk = chunk_size(total, chunk, n_devices)
     pad = -(-total // chunk) * chunk - total
     if pad:
         keys = jax.numpy.concatenate([keys, jax.numpy.repeat(keys[-1:], pad, 0)])

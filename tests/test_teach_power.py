@@ -7,7 +7,7 @@ from statsmodels.stats.proportion import proportion_confint
 
 from mjxcoach.config import get_config
 from mjxcoach.skills.library import synthetic_library
-from mjxcoach.teach import learners, power, study
+from mjxcoach.teach import difficulty, learners, power, study
 from mjxcoach.teach import zpdes as zpdes_lib
 
 CELLS = {  # GROUPS order: random, partition, random_skill, play_to_coach
@@ -91,7 +91,8 @@ def test_one_sweep_equals_each_learner_and_setting_simulated_alone():
         "teach.power.zpdes": ((3, 2, 2, 0.5),), "teach.learner.model": "motor",
         "teach.power.learners": ("motor",)})  # several learners: tests/test_teach_study.py
     library = synthetic_library(config.sim, 3, jax.random.PRNGKey(1), 0.4)
-    sweep = power.run_sweep(config, library, progress=False)
+    sweep = power.run_sweep(config, library, progress=False,
+                            no_learning_key=jax.random.PRNGKey(5))
     assert sweep.learners == ("motor",) and len(sweep.zpdes) == 2
     assert sweep.improvement.shape == (1, 2, 3, 4, 2)
     # the swept ZPDES setting, replication keys as run_sweep makes them
@@ -106,3 +107,15 @@ def test_one_sweep_equals_each_learner_and_setting_simulated_alone():
     # the logs kept are replication 0 of the study's own learner at the config's setting
     first = np.asarray(study.outcomes(sweep.logs).improvement).reshape(4, 2)
     np.testing.assert_allclose(first, sweep.improvement[0, 0, 0], atol=1e-6)
+    # the no-learning success: one chunk (here all 3) of studies at the config's setting, the
+    # same people with the motor learner's learning fields switched off, every played round
+    frozen = study.make_study(config, library, protocol, max_zone_size=5, max_window=4,
+                              max_tau=3, learner=learners.make_learner(config, 17, "motor"),
+                              learning_fields=difficulty.NO_LEARNING["motor"])
+    config_setting = zpdes_lib.zpdes_params(*(config.teach.zpdes[k] for k in (
+        "zone_size", "window", "tau", "temperature")))
+    logs = jax.jit(jax.vmap(lambda k: frozen(k, config_setting, learning_off=True)))(
+        jax.random.split(jax.random.PRNGKey(5), 3))
+    played = np.asarray(logs.played, bool)
+    want = np.asarray(logs.outcome, float)[played].mean()
+    assert sweep.no_learning["motor"] == pytest.approx(want, abs=1e-6)

@@ -8,7 +8,10 @@ the learning. The study report therefore gives:
   ``RANDOM_SPREAD`` of +x, the direction from the learner's end toward the robot's; speed
   uniform in ``RANDOM_SPEED``) that score on random serves, in the analytic round model;
 * :func:`no_learning_success`: the success of the default learner population with every
-  learning rate switched off (what practice and teaching add is measured above this);
+  learning rate switched off (what practice and teaching add is measured above this). The
+  study stage takes it from the power sweep's own compiled program instead
+  (``power.run_sweep``'s ``no_learning_key``: one chunk of its studies, the same people with
+  their :data:`NO_LEARNING` fields set to ``study.LEARNING_OFF``), compiling nothing more;
 * :func:`ceiling`: from a simulated study's logs, skills mastered against the arms there are,
   and how many of its training rounds Play-to-Coach played before Algorithm 1 ran out of skills
   (rounds it did not play confound the bandit factor with less training).

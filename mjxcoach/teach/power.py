@@ -58,6 +58,9 @@ class Sweep(NamedTuple):
     mastered: np.ndarray  # (M, Z, R, 4, n_max)
     alpha: float
     logs: study.StudyLogs | None = None  # replication 0 of the first learner and setting
+    # learner variant -> mean success over every played round with its learning switched off
+    # (run_sweep's no_learning_key; the config's ZPDES setting), None without it
+    no_learning: dict[str, float] | None = None
 
 
 def learner_config(config, name: str):
@@ -90,9 +93,14 @@ def learner_names(teach) -> tuple[str, ...]:
 
 
 def make_sweep(config, library, per_group_max: int, round_fn=None):
-    """``(sweep, learner names, ZPDES labels)``: ``sweep(keys) -> (improvement, mastered)``
-    (M, Z, R, 4, n) ``, logs`` (the StudyLogs of ``keys[0]`` for the first learner and
-    setting), one jitted function for every learner variant and ZPDES setting of ``config``."""
+    """``(sweep, learner names, ZPDES labels)``: ``sweep(keys, learning_off) -> (improvement,
+    mastered)`` (M, Z, R, 4, n) ``, logs`` (the StudyLogs of ``keys[0]`` for the first learner
+    and setting) ``, (wins, played)`` (M, Z, R: successes and rounds played per study), one
+    jitted function for every learner variant and ZPDES setting of ``config``.
+    ``learning_off`` (a bool array): the learners' learning switched off
+    (``difficulty.NO_LEARNING``, ``study.make_study``), in the same compiled program."""
+    from mjxcoach.teach import difficulty  # noqa: PLC0415 - difficulty imports study
+
     names = learner_names(config.teach)
     settings, labels = zpdes_settings(config.teach)
     maxima = {k: max(s[i] for s in settings)
@@ -108,20 +116,26 @@ def make_sweep(config, library, per_group_max: int, round_fn=None):
     for name in names:
         c = learner_config(config, name)
         learner = learners.make_learner(c, protocol.num_rounds)
-        sims.append(study.make_study(c, library, protocol, round_fn, learner=learner, **maxima))
+        sims.append(study.make_study(
+            c, library, protocol, round_fn, learner=learner,
+            learning_fields=difficulty.NO_LEARNING[c.teach.learner.model], **maxima))
     n = per_group_max
 
-    def outcomes(simulate, key, setting):
-        logs = simulate(key, setting)
+    def outcomes(simulate, key, setting, learning_off):
+        logs = simulate(key, setting, learning_off=learning_off)
         out = study.outcomes(logs)
+        played = logs.played.astype(jnp.float32)
         return (out.improvement.reshape(len(GROUPS), n),
-                out.mastered.reshape(len(GROUPS), n).astype(jnp.float32), logs)
+                out.mastered.reshape(len(GROUPS), n).astype(jnp.float32), logs,
+                (jnp.sum(logs.outcome * played), jnp.sum(played)))
 
-    def sweep(keys):
-        per_learner = [jax.vmap(jax.vmap(lambda k, z, s=s: outcomes(s, k, z), (0, None)),
-                                (None, 0))(keys, params) for s in sims]
+    def sweep(keys, learning_off):
+        per_learner = [jax.vmap(jax.vmap(lambda k, z, s=s: outcomes(s, k, z, learning_off),
+                                         (0, None)), (None, 0))(keys, params) for s in sims]
         improvement, mastered = (jnp.stack([r[i] for r in per_learner]) for i in (0, 1))
-        return improvement, mastered, jax.tree.map(lambda x: x[0, 0], per_learner[0][2])
+        wins, played = (jnp.stack([r[3][i] for r in per_learner]) for i in (0, 1))
+        return (improvement, mastered, jax.tree.map(lambda x: x[0, 0], per_learner[0][2]),
+                (wins, played))
 
     return jax.jit(sweep), names, tuple(labels)
 
@@ -130,24 +144,40 @@ def run_sweep(config: ml_collections.ConfigDict, library: SkillLibrary,
               replications: int | None = None,
               per_group_max: int | None = None, round_fn: study.RoundFn | None = None,
               chunk: int | None = None,
-              progress: bool = True, devices: int | None = None) -> Sweep:
+              progress: bool = True, devices: int | None = None,
+              no_learning_key: jax.Array | None = None) -> Sweep:
     """:class:`Sweep` over ``replications`` (default ``teach.power.replications``) studies of
     ``per_group_max`` per group (default the largest of ``teach.power.per_group`` and the
     protocol's), ``chunk`` replications per call (default ``teach.power.chunk``; 0 = one
     call). Replication r has the key ``split(PRNGKey(seed), R)[r]`` whatever the chunk. With
     several devices each call's replications are sharded over a 1-D mesh (``devices``: how
-    many, default all; the chunk is rounded up to a multiple of them)."""
+    many, default all; the chunk is rounded up to a multiple of them).
+
+    ``no_learning_key``: one more call of the same compiled program, one chunk of studies
+    keyed ``split(no_learning_key, chunk)`` with every learner's learning switched off, gives
+    ``Sweep.no_learning`` (nothing compiled for it)."""
     p = config.teach.power
     replications = int(p.replications if replications is None else replications)
     n = per_group_max or max(config.teach.protocol.participants_per_group, *p.per_group)
     chunk = int(p.chunk if chunk is None else chunk)
     sweep, names, labels = make_sweep(config, library, n, round_fn)
     keys = jax.random.split(jax.random.PRNGKey(config.seed), replications)
-    parts = sharding_lib.map_chunks(sweep, keys, chunk, devices, progress, "power sweep")
+    learning = jnp.asarray(False)
+    parts = sharding_lib.map_chunks(lambda k: sweep(k, learning), keys, chunk, devices,
+                                    progress, "power sweep")
     improvement, mastered = (np.concatenate([part[i] for part in parts], 2)[:, :, :replications]
                              for i in (0, 1))
     first = parts[0][2]
-    return Sweep(names, labels, improvement, mastered, float(p.alpha), first)
+    no_learning = None
+    if no_learning_key is not None:
+        size = sharding_lib.chunk_size(replications, chunk, devices)  # the compiled shape
+        (part,) = sharding_lib.map_chunks(lambda k: sweep(k, ~learning),
+                                          jax.random.split(no_learning_key, size), size,
+                                          devices, False)
+        wins, played = part[3]
+        no_learning = {name: float(wins[m, 0].sum() / max(played[m, 0].sum(), 1.0))
+                       for m, name in enumerate(names)}
+    return Sweep(names, labels, improvement, mastered, float(p.alpha), first, no_learning)
 
 
 def wilson(successes, total) -> tuple[float, float]:

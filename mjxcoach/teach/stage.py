@@ -337,8 +337,10 @@ def _simulate(config, library, devices):
     teach = config.teach
     n = teach.protocol.participants_per_group
     n_max = max(n, *teach.power.per_group)
+    key = jax.random.PRNGKey(config.seed + 5)
     sweep = power.run_sweep(config, library, teach.power.replications, n_max,
-                            round_function(config), chunk=teach.power.chunk, devices=devices)
+                            round_function(config), chunk=teach.power.chunk, devices=devices,
+                            no_learning_key=key)
     one = first_per_group(jax.tree.map(lambda x: np.asarray(x)[None], sweep.logs), n_max, n)
     frame = rounds_data.logs_to_frame(one)
     curves = dict(zip(GROUPS, study.learning_curves(one)))
@@ -353,9 +355,10 @@ def _simulate(config, library, devices):
         "mastered_mean": mastered_all.mean((0, 2)),
         "mastered_sd": mastered_all.std((0, 2), ddof=1)})
     versus = compare.paper_vs_simulated(per_group_values, mastered_all, n, teach.power.alpha)
-    key = jax.random.PRNGKey(config.seed + 5)
+    # the sweep's own program gives the no-learning success of each theory it simulates
     hard = {"random_strike": difficulty.random_strike_success(config, key),
-            "no_learning": {t: difficulty.no_learning_success(config, library, t, key)
+            "no_learning": {t: sweep.no_learning[t] if t in sweep.no_learning else
+                            difficulty.no_learning_success(config, library, t, key)
                             for t in difficulty.NO_LEARNING},
             "ceiling": difficulty.ceiling(one, teach.protocol.training, library.num_skills,
                                           int(config.sim.serve.num_bins))}

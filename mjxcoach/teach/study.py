@@ -45,6 +45,9 @@ if TYPE_CHECKING:  # for annotations only
     from mjxcoach.skills.library import SkillLibrary
 
 MASTERY_STREAK = 3  # Table I: three consecutive successes when trained with that skill
+# a learning field switched off (make_study's learning_off): tiny rather than 0, as in
+# teach.difficulty
+LEARNING_OFF = 1e-6
 
 
 # ``round_fn(serve (2,), strike_velocity (2,)) -> outcome``: the round model a study plays
@@ -164,9 +167,10 @@ def make_study(config: ml_collections.ConfigDict, library: SkillLibrary,
                protocol: Protocol | None = None, round_fn: RoundFn | None = None, *,
                max_zone_size: int | None = None, max_window: int | None = None,
                max_tau: int | None = None,
-               learner: learners.Learner | None = None) -> Callable[..., StudyLogs]:
-    """``simulate(key, zpdes=None, learner_population=None) -> StudyLogs`` for the config
-    ``config`` and skill ``library``.
+               learner: learners.Learner | None = None,
+               learning_fields: tuple[str, ...] = ()) -> Callable[..., StudyLogs]:
+    """``simulate(key, zpdes=None, learner_population=None, learning_off=None) -> StudyLogs``
+    for the config ``config`` and skill ``library``.
 
     ``learner``: a :class:`~mjxcoach.teach.learners.Learner` (``init``, ``act``, ``update``,
     ``sample``; see that module), default the theory ``teach.learner.model`` names. A strike
@@ -177,6 +181,11 @@ def make_study(config: ml_collections.ConfigDict, library: SkillLibrary,
     ``max_tau`` (default the config's ``zone_size``, ``window`` and ``tau``). Traced values out
     of range are clipped (see :mod:`~mjxcoach.teach.zpdes`); check a concrete sweep first with
     ``zpdes.check_params``. Logs depend on ``max_zone_size`` (it shapes the random draws).
+
+    ``learning_off`` (a bool, may be traced): where true, every participant's
+    ``learning_fields`` (fields of the learner's parameters) are set to :data:`LEARNING_OFF`:
+    the same people, who no longer learn (:mod:`~mjxcoach.teach.difficulty`); where false,
+    the study simulated without it. One compiled program serves both.
     """
     teach = config.teach
     protocol = protocol_from_config(teach) if protocol is None else protocol
@@ -257,12 +266,16 @@ def make_study(config: ml_collections.ConfigDict, library: SkillLibrary,
         return logs, carry[3]
 
     def simulate(key, zpdes: zpdes_lib.ZPDESParams | None = None,
-                 learner_population: learners.Population | None = None) -> StudyLogs:
+                 learner_population: learners.Population | None = None,
+                 learning_off: jax.Array | None = None) -> StudyLogs:
         """One study; ``zpdes`` and ``learner_population`` (arrays, may be traced: vmapped
         sweeps) replace ``teach.zpdes`` and the learner's own population."""
         zpdes = default_zpdes if zpdes is None else zpdes
         k_params, k_people = jax.random.split(key)
         params = learner.sample(k_params, protocol.num_participants, learner_population)
+        if learning_off is not None and learning_fields:
+            params = params._replace(**{f: jnp.where(learning_off, LEARNING_OFF, getattr(
+                params, f)) for f in learning_fields})
         keys = jax.random.split(k_people, protocol.num_participants)
         logs, mastered = jax.vmap(participant, (0, 0, 0, None))(keys, groups, params, zpdes)
         serve, arm, skill, shown, outcome, strike, played, missed = logs
