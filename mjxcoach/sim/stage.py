@@ -16,6 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from mjxcoach.config import ConfigError
+from mjxcoach.io import figures
 from mjxcoach.io.figures import save_figure
 from mjxcoach.sim import env as env_lib
 from mjxcoach.sim import render, report, scripted, serves
@@ -98,8 +99,9 @@ def run(config, run, options) -> str:
     frames = {k: v[:end] for k, v in frames.items()}
 
     run.write_json("sim.json", result)
-    render.render_rollout_gif(c, frames, run.figures / "rollout.gif", every=2)
-    _table_figure(c, env, state0, serve_v, np.asarray(out.hitting_state), hit, run)
+    with figures.beside(lambda: render.render_rollout_gif(c, frames, run.figures / "rollout.gif",
+                                                          every=2)):
+        _table_figure(c, env, state0, serve_v, np.asarray(out.hitting_state), hit, run)
 
     return report.section(c, result)
 
@@ -137,7 +139,8 @@ def _table_figure(c, env, state, serve_v, hitting_states, hit, run):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 3.6))
-    data0 = jax.device_get(env_lib.world(state.pipeline_state, 0))
+    # one compiled slice of every leaf (indexed one by one, each leaf's shape compiles its own)
+    data0 = jax.device_get(jax.jit(env_lib.world, static_argnums=1)(state.pipeline_state, 0))
     start = np.array([serves.serve_start_x(c), 0.0])
     render.render_state(c, start, arm_q=env.arm_q(data0) if env.expert_enabled else None,
                         hand_xy=env.hand_state(data0)[:2] if env.hand_enabled else None, ax=ax)
