@@ -150,18 +150,21 @@ def _episode(env, policy, limits, serve, key, num_steps, aim=None) -> Trajectory
 
 
 def make_evaluate(config: ml_collections.ConfigDict, env: Env, policy: Callable,
-                  num_steps: int | None = None, batch_size: int = 256,
+                  num_steps: int | None = None, batch_size: int = 4096,
                   first_trajectory: bool = False):
     """``evaluate(serves (n, 2), key) -> EvalResult`` for a deterministic ``policy(obs) -> u``.
 
     ``env`` is the expert's env (ATACOM-wrapped :class:`AirHockeyEnv`, no auto-reset) with
     ``reset_with_serve``; episodes run for at most ``num_steps`` and count until their first
     done. ``success`` counts goals of the aimed family (the reward's goal term), ``goal`` any
-    goal. Serves run in vmapped batches of at most ``batch_size`` (bounded memory for large
-    evaluations), all of one size (:func:`even_batches`): one compiled episode loop, where a
-    remainder batch would compile a second. ``first_trajectory``: ``evaluate`` returns
-    ``(EvalResult, Trajectory)``, the trajectory of the first serve's episode (the one
-    :func:`make_rollout` gives for its key), recorded by the same loop (for the figures).
+    goal. Serves run in vmapped batches of at most ``batch_size``, all of one size
+    (:func:`even_batches`): one compiled episode loop, where a remainder batch would compile a
+    second. A batch's loop runs until its longest episode ends, one batch after another, so
+    fewer batches take fewer steps; an episode's state is a few kB, so the default bounds the
+    memory only of evaluations far larger than the presets'. ``first_trajectory``:
+    ``evaluate`` returns ``(EvalResult, Trajectory)``, the trajectory of the first serve's
+    episode (the one :func:`make_rollout` gives for its key), recorded by the same loop (for
+    the figures).
     """
     num_steps = num_eval_steps(config.sim) if num_steps is None else num_steps
     limits = cons.from_config(config.sim, config.rl)
@@ -200,8 +203,8 @@ def make_evaluate(config: ml_collections.ConfigDict, env: Env, policy: Callable,
 
 def even_batches(n: int, batch_size: int) -> tuple[int, int]:
     """(batch size, padded count) of ``n`` items in the fewest batches of at most
-    ``batch_size``, all of one size: 1000 in batches of 256 -> 4 batches of 250 (no padding),
-    1001 -> 4 of 251 (1004: 3 padded)."""
+    ``batch_size``, all of one size: 1000 in batches of at most 256 -> 4 batches of 250 (no
+    padding), 1001 -> 4 of 251 (1004: 3 padded)."""
     batches = -(-n // max(1, min(batch_size, n)))
     size = -(-n // batches)
     return size, size * batches
