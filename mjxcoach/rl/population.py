@@ -88,17 +88,19 @@ def stack_experts(experts: list[networks.Expert]) -> networks.Expert:
     return jax.tree.map(lambda *xs: jax.numpy.stack(xs), *experts)
 
 
-def make_evaluate_population(config, env, network):
+def make_evaluate_population(config, env, network, first_trajectory: bool = False):
     """``evaluate(experts (stacked), aims (M,), serves, key) -> EvalResult (M, n, ...)``: the
     held-out evaluation of every expert in one vmapped, jitted call (``env`` = the expert env
-    of ``rl.atacom.build_env``)."""
+    of ``rl.atacom.build_env``). ``first_trajectory``: ``(EvalResult, Trajectory (M, T,
+    ...))``, each member's episode of the first serve (``evaluate.make_evaluate``)."""
 
     warp = config.sim.physics.impl == "warp"  # members in sequence (ppo.map_members)
 
     def evaluate_all(experts, aims, serves, key):
         def one(expert, aim):
             policy = networks.expert_policy(network, expert)
-            return evaluate.make_evaluate(config, env, policy)(serves, key, aim)
+            return evaluate.make_evaluate(config, env, policy,
+                                          first_trajectory=first_trajectory)(serves, key, aim)
 
         return ppo.map_members(one, warp)(experts, aims)
 
@@ -113,7 +115,8 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
     and key, one line per member appended to ``path`` (jsonl: chunk, env_steps per member,
     member, family, seed, success_rate, max_violation, goal_rate, n_serves). ``evaluate_all``:
     :func:`make_evaluate_population`'s function, called once per seed with one member per family
-    (the final evaluation's shapes, so its compiled program serves both)."""
+    (the final evaluation's shapes, so its compiled program serves both; a trajectory it returns
+    beside the result is not used)."""
     every = int(config.rl.eval.every_chunks)
     seeds = int(config.rl.ppo.num_seeds)
     aims = jax.numpy.asarray([aim_index(f) for f in families], jax.numpy.int32)
@@ -130,6 +133,8 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
             index = np.arange(len(families)) * seeds + s  # seed s of every family
             group = jax.tree.map(lambda x, i=index: x[i], experts)
             result = evaluate_all(group, aims, serves, key)
+            if isinstance(result, tuple):  # (EvalResult, first serve's Trajectory)
+                result = result[0]
             for j, family in enumerate(families):
                 main, details = evaluate.summary(ppo.select(result, j), tolerance)
                 lines.append({"chunk": done, "env_steps": done * env_steps_per_chunk,
