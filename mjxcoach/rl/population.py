@@ -133,7 +133,7 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
             index = np.arange(len(families)) * seeds + s  # seed s of every family
             group = jax.tree.map(lambda x, i=index: x[i], experts)
             result = evaluate_all(group, aims, serves, key)
-            if isinstance(result, tuple):  # (EvalResult, first serve's Trajectory)
+            if not isinstance(result, evaluate.EvalResult):  # (it, first serve's Trajectory)
                 result = result[0]
             for j, family in enumerate(families):
                 main, details = evaluate.summary(ppo.select(result, j), tolerance)
