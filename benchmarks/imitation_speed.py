@@ -43,6 +43,7 @@ from scipy.special import logsumexp as np_logsumexp
 from suite import write_rows  # beside this script
 
 from mjxcoach import config as config_lib
+from mjxcoach import sharding as sharding_lib
 from mjxcoach.imitation import evaluate as E
 from mjxcoach.imitation import features as F
 from mjxcoach.imitation import iohmm, planning, triad
@@ -96,7 +97,7 @@ def em_iterations(c, keys, cohort_batch: int):
         return jax.vmap(fold)((jnp.arange(C + 1), jax.random.split(k_ind, C + 1)))
 
     batch = cohort_batch if cohort_batch > 0 else len(keys)
-    return np.asarray(jax.jit(lambda k: sweep_lib.padded_map(one, k, batch))(keys))
+    return np.asarray(jax.jit(lambda k: sharding_lib.padded_map(one, k, batch))(keys))
 
 
 def loop_steps(steps, cohort_batch: int, fold_batch: int):

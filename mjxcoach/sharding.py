@@ -72,6 +72,19 @@ def chunk_size(total: int, chunk: int, devices: int | None = None) -> int:
     return -(-max(chunk, 1) // n_devices) * n_devices
 
 
+def padded_map(f, xs, batch: int):
+    """``lax.map(f, xs, batch_size=batch)`` with ``xs`` (one leading axis) padded to a multiple
+    of ``batch`` by repeating its first row, the padding's results dropped: ``f`` is traced once
+    (``lax.map`` traces and compiles a second program for a remainder batch)."""
+    n = jax.tree.leaves(xs)[0].shape[0]
+    pad = -n % batch
+    if pad:
+        xs = jax.tree.map(lambda x: jax.numpy.concatenate([x, jax.numpy.repeat(x[:1], pad, 0)]),
+                          xs)
+    out = jax.lax.map(f, xs, batch_size=batch)
+    return jax.tree.map(lambda y: y[:n], out) if pad else out
+
+
 def map_chunks(fn, keys, chunk: int, devices: int | None = None, progress: bool = True,
                desc: str = "chunks") -> list:
     """``[jax.device_get(fn(batch)) for batch in chunks of keys]``: ``chunk`` keys per call (0 =

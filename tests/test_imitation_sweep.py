@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from mjxcoach import sharding
 from mjxcoach.config import ConfigError, get_config
 from mjxcoach.imitation import evaluate, sweep, triad
 from mjxcoach.imitation.data import ACTIONS
@@ -162,7 +163,7 @@ def test_padded_map_traces_once_and_drops_the_padding():
     jax.lax.map(f, xs, batch_size=3)
     assert len(traced) == 2
     traced.clear()
-    doubled, sums = jax.jit(lambda xs: sweep.padded_map(f, xs, 3))(xs)
+    doubled, sums = jax.jit(lambda xs: sharding.padded_map(f, xs, 3))(xs)
     assert len(traced) == 1
     np.testing.assert_array_equal(doubled, 2.0 * np.asarray(xs))
     np.testing.assert_array_equal(sums, np.asarray(xs).sum(1))

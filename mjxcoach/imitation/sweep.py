@@ -90,18 +90,6 @@ def check_num_cohorts(num_cohorts: int, devices: int | None = None, field: str =
     return mesh
 
 
-def padded_map(f, xs, batch: int):
-    """``lax.map(f, xs, batch_size=batch)`` with ``xs`` (one leading axis) padded to a multiple
-    of ``batch`` by repeating its first row, the padding's results dropped: ``f`` is traced once
-    (``lax.map`` traces and compiles a second program for a remainder batch)."""
-    n = jax.tree.leaves(xs)[0].shape[0]
-    pad = -n % batch
-    if pad:
-        xs = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], pad, 0)]), xs)
-    out = jax.lax.map(f, xs, batch_size=batch)
-    return jax.tree.map(lambda y: y[:n], out) if pad else out
-
-
 def make_sweep(imitation, num_cohorts: int, cohort_batch: int = 10, devices: int | None = None,
                field: str = FIELD):
     """``sweep(keys [num_cohorts]) -> SweepMetrics [num_cohorts, 5]``, the cohort axis split
@@ -116,7 +104,7 @@ def make_sweep(imitation, num_cohorts: int, cohort_batch: int = 10, devices: int
     one = make_cohort_eval(imitation)
 
     def per_device(keys):
-        return padded_map(one, keys, batch)
+        return sharding_lib.padded_map(one, keys, batch)
 
     spec = PartitionSpec(sharding_lib.AXIS)
     split = sharding_lib.batch_sharding(mesh)

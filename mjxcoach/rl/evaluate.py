@@ -26,6 +26,7 @@ import numpy as np
 from brax.envs.base import Env
 
 from mjxcoach.rl import constraints as cons
+from mjxcoach.sharding import padded_map
 from mjxcoach.sim import serves as serves_lib
 from mjxcoach.sim.env import FAMILIES, family_of_bank, scan_until, with_aim
 
@@ -188,12 +189,9 @@ def make_evaluate(config: ml_collections.ConfigDict, env: Env, policy: Callable,
         """``aim`` (int, may be traced): the env's ``info["aim"]`` (default: the config's)."""
         n = serves.shape[0]
         keys = jax.random.split(key, n)
-        size, padded = even_batches(n, batch_size)
-        # padding repeats the last serve; its rows are dropped (episodes are independent)
-        xs = (serves, keys) if padded == n else jax.tree.map(
-            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - n, 0)]), (serves, keys))
-        result, traj = jax.lax.map(lambda xs: one(*xs, aim), xs, batch_size=size)
-        result = jax.tree.map(lambda x: x[:n], result)
+        size, _ = even_batches(n, batch_size)
+        # padding repeats the first serve; its rows are dropped (episodes are independent)
+        result, traj = padded_map(lambda xs: one(*xs, aim), (serves, keys), size)
         if not first_trajectory:
             return result
         return result, jax.tree.map(lambda x: x[0], traj)
