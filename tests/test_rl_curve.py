@@ -15,7 +15,8 @@ FAMILIES = ("direct", "bank_left", "bank_right")
 
 
 def fake_evaluate(calls):
-    """An ``evaluate_all`` whose member j succeeds on a share of the serves read from its
+    """An ``evaluate_all`` (as ``rl.stage.make_evaluator``'s: the result and a first-serve
+    trajectory, here None) whose member j succeeds on a share of the serves read from its
     expert's marker (obs_stats = member index): the lines must name the member it was."""
 
     def evaluate_all(experts, aims, serves, key):
@@ -30,7 +31,7 @@ def fake_evaluate(calls):
             family=jnp.zeros((len(marker), n), jnp.int32), hit=success, time_to_goal=zeros,
             max_violation=zeros + 0.5 * marker[:, None], worst_constraint=jnp.zeros(
                 (len(marker), n, 14)), hitting_state=jnp.zeros((len(marker), n, 4)),
-            episode_return=zeros, episode_length=zeros, finite=jnp.ones_like(success))
+            episode_return=zeros, episode_length=zeros, finite=jnp.ones_like(success)), None
 
     return evaluate_all
 

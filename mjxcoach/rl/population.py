@@ -114,9 +114,10 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
     (``state`` stacked family-major, ``member_aims``) on the final evaluation's held-out serves
     and key, one line per member appended to ``path`` (jsonl: chunk, env_steps per member,
     member, family, seed, success_rate, max_violation, goal_rate, n_serves). ``evaluate_all``:
-    :func:`make_evaluate_population`'s function, called once per seed with one member per family
-    (the final evaluation's shapes, so its compiled program serves both; a trajectory it returns
-    beside the result is not used)."""
+    :func:`make_evaluate_population`'s function with ``first_trajectory`` (the final
+    evaluation's: ``(EvalResult, Trajectory)``, the trajectory not used here), called once per
+    seed with one member per family (the final evaluation's shapes, so its compiled program
+    serves both)."""
     every = int(config.rl.eval.every_chunks)
     seeds = int(config.rl.ppo.num_seeds)
     aims = jax.numpy.asarray([aim_index(f) for f in families], jax.numpy.int32)
@@ -132,9 +133,7 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
         for s in range(seeds):
             index = np.arange(len(families)) * seeds + s  # seed s of every family
             group = jax.tree.map(lambda x, i=index: x[i], experts)
-            result = evaluate_all(group, aims, serves, key)
-            if not isinstance(result, evaluate.EvalResult):  # (it, first serve's Trajectory)
-                result = result[0]
+            result, _ = evaluate_all(group, aims, serves, key)  # the trajectory unused
             for j, family in enumerate(families):
                 main, details = evaluate.summary(ppo.select(result, j), tolerance)
                 lines.append({"chunk": done, "env_steps": done * env_steps_per_chunk,
