@@ -58,7 +58,8 @@ def no_learning_success(config, library, theory: str, key, replications: int = 4
     protocol = study.protocol_from_config(config.teach)
     learner = learners.make_learner(config, protocol.num_rounds, theory)
     population = learners.population_from_config(config.teach.learner[theory])
-    frozen = population.median._replace(**{f: jnp.float32(1e-6) for f in NO_LEARNING[theory]})
+    frozen = population.median._replace(**{f: jnp.float32(study.LEARNING_OFF)
+                                              for f in NO_LEARNING[theory]})
     simulate = study.make_study(config, library, protocol, learner=learner)
     logs = jax.jit(jax.vmap(lambda k: simulate(k, learner_population=population._replace(
         median=frozen))))(jax.random.split(key, replications))
