@@ -14,14 +14,16 @@ from mjxcoach.rl import stage as rl_stage
 FAMILIES = ("direct", "bank_left", "bank_right")
 
 
-def fake_evaluate(calls):
+def fake_evaluate(calls, served=None):
     """An ``evaluate_all`` (as ``rl.stage.make_evaluator``'s: the result and a first-serve
     trajectory, here None) whose member j succeeds on a share of the serves read from its
     expert's marker (obs_stats = member index): the lines must name the member it was."""
+    served = [] if served is None else served
 
     def evaluate_all(experts, aims, serves, key):
         marker = np.asarray(experts.obs_stats)  # (F,) member indices
         calls.append((marker.tolist(), np.asarray(aims).tolist()))
+        served.append(np.asarray(serves))
         n = serves.shape[0]
         share = (marker[:, None] + 1) / 10.0
         success = jnp.asarray(np.arange(n)[None, :] < share * n)
@@ -40,10 +42,10 @@ def test_the_curve_evaluates_every_member_by_seed_group_at_its_chunks(tmp_path):
     seeds = 2
     config = get_config("quick", {"rl.population.aims": FAMILIES, "rl.ppo.num_seeds": seeds,
                                   "rl.eval.every_chunks": 2, "rl.eval.num_serves": 10})
-    calls = []
+    calls, served = [], []
     path = tmp_path / population.CURVE
-    on_chunk = population.make_heldout_curve(config, fake_evaluate(calls), FAMILIES, 5, 100,
-                                             path)
+    on_chunk = population.make_heldout_curve(config, fake_evaluate(calls, served), FAMILIES, 5,
+                                             100, path)
     members = len(FAMILIES) * seeds  # family-major: member = family * seeds + seed
     class State:  # what on_chunk reads through ppo.expert_of: params and obs_stats, stacked
         params, obs_stats = None, jnp.arange(members)
@@ -62,6 +64,11 @@ def test_the_curve_evaluates_every_member_by_seed_group_at_its_chunks(tmp_path):
         assert r["env_steps"] == 100 * r["chunk"] and r["n_serves"] == 10
     on_chunk(4, State)  # a chunk evaluated again (after a resume) counts once
     assert len(population.read_curve(path)) == len(rows)
+    # validation serves: drawn with rl.eval.curve_seed, none of them a final-evaluation serve
+    validation = evaluate.held_out_serves(config, seed=config.rl.eval.curve_seed)
+    final = np.asarray(evaluate.held_out_serves(config))
+    assert all(np.array_equal(s, validation) for s in served) and len(served) == 2 * 4
+    assert not (np.abs(validation[:, None, :] - final[None, :, :]).max(-1) < 1e-9).any()
 
 
 def brute_budget(rows, tolerance):
@@ -91,6 +98,12 @@ def test_sufficient_budget_is_the_brute_force_one():
         assert population.sufficient_budget(rows, 0.01) == brute_budget(rows, 0.01)
     line = rl_stage.curve_line([{**rows[0], "success_rate": 0.5}], 0.01)
     assert "some family has no member at >= 95%" in line
+
+
+def test_the_curve_seed_must_not_be_the_final_evaluations():
+    with pytest.raises(ConfigError, match=r"rl\.eval\.curve_seed=12345 is invalid: must be an "
+                                          r"integer other than rl\.eval\.seed = 12345"):
+        get_config("quick", {"rl.eval.curve_seed": 12345})
 
 
 def test_every_chunks_must_be_a_whole_number():

@@ -88,6 +88,10 @@ def default_config() -> ml_collections.ConfigDict:
     # figures/heldout_curve.png), the evidence for the PPO budget; 0: the final evaluation only.
     # It runs the final evaluation's compiled program (one call per seed), so it adds no compile.
     c.eval.every_chunks = 0
+    # The curve's serves: validation serves of the same distribution drawn with this seed, not
+    # the final evaluation's (rl.eval.seed), so a budget read off the curve is chosen on other
+    # serves than the ones that report the experts' success.
+    c.eval.curve_seed = 54321
 
     # "auto": the quick preset on a machine without a GPU starts from the shipped
     # mjxcoach/checkpoints/experts/ when it exists; "never": always train; "always":
@@ -152,6 +156,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require(isinstance(c.eval.every_chunks, int) and c.eval.every_chunks >= 0,
             "rl.eval.every_chunks", c.eval.every_chunks,
             "must be an integer >= 0 (0: no held-out evaluation during training)")
+    require(isinstance(c.eval.curve_seed, int) and c.eval.curve_seed != c.eval.seed,
+            "rl.eval.curve_seed", c.eval.curve_seed,
+            f"must be an integer other than rl.eval.seed = {c.eval.seed} (the curve's "
+            "validation serves are not the final evaluation's)")
     require_range(c, p, "constraints.joint_margin", 0.0, None)
     require_range(c, p, "constraints.table_margin", 0.0, None)
     require_range(c, p, "constraints.tolerance", 0.0, None)

@@ -63,10 +63,14 @@ class Trajectory(NamedTuple):
     alive: jax.Array  # (T,) before or at the done step
 
 
-def held_out_serves(config: ml_collections.ConfigDict, n: int | None = None) -> jax.Array:
-    """Serves from the paper's distribution drawn with ``rl.eval.seed`` (never used to train)."""
+def held_out_serves(config: ml_collections.ConfigDict, n: int | None = None,
+                    seed: int | None = None) -> jax.Array:
+    """Serves from the paper's distribution drawn with ``seed`` (default ``rl.eval.seed``, the
+    final evaluation's; ``rl.eval.curve_seed`` for the curve's validation serves), never used
+    to train."""
     n = int(config.rl.eval.num_serves) if n is None else n
-    return serves_lib.sample_serves(jax.random.PRNGKey(config.rl.eval.seed), n, config.sim)
+    seed = int(config.rl.eval.seed) if seed is None else int(seed)
+    return serves_lib.sample_serves(jax.random.PRNGKey(seed), n, config.sim)
 
 
 def num_eval_steps(sim) -> int:
@@ -310,8 +314,8 @@ def plot_heldout_curve(rows: list[dict], bar: float = 0.95):
                 ls=("-", "--", ":", "-.")[rs[0]["seed"] % 4],
                 label=f"{rs[0]['family']}, seed {rs[0]['seed']}")
     ax.axhline(bar, color="k", lw=0.8, ls=":", label=f"{bar:.0%}")
-    ax.set(xlabel="env steps per member", ylabel="held-out success", ylim=(0, 1.02),
-           title=f"held-out success during training ({rows[0]['n_serves']} serves)")
+    ax.set(xlabel="env steps per member", ylabel="validation success", ylim=(0, 1.02),
+           title=f"success during training ({rows[0]['n_serves']} validation serves)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()

@@ -111,8 +111,9 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
                        path: os.PathLike):
     """``on_chunk(chunks_done, state)`` for :func:`mjxcoach.rl.ppo.fit`: after every
     ``rl.eval.every_chunks`` chunks and after the last, every member of the training population
-    (``state`` stacked family-major, ``member_aims``) on the final evaluation's held-out serves
-    and key, one line per member appended to ``path`` (jsonl: chunk, env_steps per member,
+    (``state`` stacked family-major, ``member_aims``) on validation serves (as many as the final
+    evaluation's, drawn with ``rl.eval.curve_seed``: a budget read off the curve is not chosen on
+    the serves that report the final success), one line per member appended to ``path`` (jsonl: chunk, env_steps per member,
     member, family, seed, success_rate, max_violation, goal_rate, n_serves). ``evaluate_all``:
     :func:`make_evaluate_population`'s function with ``first_trajectory`` (the final
     evaluation's: ``(EvalResult, Trajectory)``, the trajectory not used here), called once per
@@ -121,8 +122,8 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
     every = int(config.rl.eval.every_chunks)
     seeds = int(config.rl.ppo.num_seeds)
     aims = jax.numpy.asarray([aim_index(f) for f in families], jax.numpy.int32)
-    serves = evaluate.held_out_serves(config)
-    key = jax.random.PRNGKey(config.rl.eval.seed + 1)
+    serves = evaluate.held_out_serves(config, seed=config.rl.eval.curve_seed)
+    key = jax.random.PRNGKey(config.rl.eval.curve_seed + 1)
     tolerance = float(config.rl.constraints.tolerance)
 
     def on_chunk(done: int, state) -> None:

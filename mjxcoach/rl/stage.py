@@ -206,12 +206,13 @@ def curve_line(curve: list[dict], tolerance: float) -> str | None:
     bar = f"{population_lib.SUCCESS_BAR:.0%}"
     if budget is None:
         held = (f"at the last point ({last} env steps per member) some family has no member at "
-                f">= {bar} held-out success with no violation")
+                f">= {bar} validation success with no violation")
     else:
-        held = (f"every family has a member at >= {bar} held-out success with no violation "
+        held = (f"every family has a member at >= {bar} validation success with no violation "
                 f"from {budget} env steps per member on ({budget / last:.0%} of the budget)")
-    return (f"Held-out success during training ({points} points, [heldout.jsonl]"
-            f"(heldout.jsonl), figure `heldout_curve`): {held}.")
+    return (f"Held-out success during training on validation serves (`rl.eval.curve_seed`, not "
+            f"the final evaluation's; {points} points, [heldout.jsonl](heldout.jsonl), figure "
+            f"`heldout_curve`): {held}.")
 
 
 def _figures(config, run, members, result, first, records, names) -> dict:
