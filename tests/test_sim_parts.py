@@ -211,11 +211,13 @@ def test_batched_together_keeps_values_and_batches_every_leaf_under_vmap():
         jax.vmap(lambda x: batched_together((x, jnp.zeros(3))), out_axes=(0, None))(xs)
 
 
-def test_frozen_scan_equals_the_early_stopping_loop_under_vmap():
-    """scan_until's fixed-length form (taken for a carry holding Warp data) gives the
-    while-loop's carry and outputs, members stopping at different steps, even for a body that
-    would go on changing a stopped carry."""
-    from mjxcoach.sim.env import _frozen_scan, scan_until
+def test_warp_loop_equals_the_early_stopping_loop_under_nested_vmap():
+    """scan_until's form for a carry holding Warp data (an unbatched predicate, stopped members
+    frozen) gives the batched while-loop's carry and outputs and a fixed-length scan's, members
+    stopping at different steps under two nested vmaps, even for a body that would go on
+    changing a stopped carry; and its loop predicate and counter stay unbatched (what keeps
+    Warp's shared buffers free of a batch axis), where the batched loop's do not."""
+    from mjxcoach.sim.env import _frozen_loop, scan_until
 
     def body(carry, _):  # counts up by its rate; stops past 10; keeps moving if not stopped
         x, rate = carry
@@ -224,19 +226,40 @@ def test_frozen_scan_equals_the_early_stopping_loop_under_vmap():
     def stop(carry):
         return carry[0] > 10
 
-    rates = jnp.array([1.0, 3.0, 0.5, 20.0])
-    for outputs in (True, False):
-        def run(rate, loop, outputs=outputs):
-            b = body if outputs else (lambda c, _: (body(c, _)[0], None))
-            if loop:
-                return scan_until(b, (jnp.float32(0.0), rate), 16, stop, outputs=outputs)
-            return _frozen_scan(b, (jnp.float32(0.0), rate), 16, stop)
+    def fixed(rate):  # brute force: every step of the time limit, stopped members frozen
+        def step(c, _):
+            new, out = body(c, None)
+            done = stop(c)
+            return (jax.tree.map(lambda a, b: jnp.where(done, a, b), c, new),
+                    jax.tree.map(lambda o: jnp.where(done, 0 * o, o), out))
+        return jax.lax.scan(step, (jnp.float32(0.0), rate), None, length=16)
 
-        want = jax.vmap(lambda r: run(r, True))(rates)
-        got = jax.vmap(lambda r: run(r, False))(rates)
-        chex.assert_trees_all_close(got, want)
+    def warp_form(rate, outputs=True):
+        b = body if outputs else (lambda c, _: (body(c, _)[0], None))
+        carry = (jnp.float32(0.0), rate)
+        shapes = jax.eval_shape(b, carry, None)[1]
+        buffers = jax.tree.map(lambda s: jnp.zeros((16, *s.shape), s.dtype), shapes)
+        return _frozen_loop(b, carry, buffers, 16, stop)
+
+    rates = jnp.array([[1.0, 3.0, 0.5], [20.0, 2.0, 4.0]])
+    nested = lambda f: jax.vmap(jax.vmap(f))  # noqa: E731
+    want = nested(lambda r: scan_until(body, (jnp.float32(0.0), r), 16, stop))(rates)
+    chex.assert_trees_all_close(nested(warp_form)(rates), want)
+    chex.assert_trees_all_close(nested(fixed)(rates), want)
+    carry, none = nested(lambda r: warp_form(r, outputs=False))(rates)
+    chex.assert_trees_all_close(carry, want[0])
+    assert none is None
     # stopped once past 10, or at the time limit (16 steps of 0.5)
-    np.testing.assert_array_equal(want[0][0], [11.0, 12.0, 8.0, 20.0])
+    np.testing.assert_array_equal(want[0][0], [[11.0, 12.0, 8.0], [20.0, 12.0, 12.0]])
+
+    def loop_shapes(f):  # the while loop's predicate and counter shapes under the vmaps
+        (eqn,) = [e for e in jax.make_jaxpr(nested(f))(rates).eqns
+                  if e.primitive.name == "while"]
+        return eqn.params["cond_jaxpr"].out_avals[0].shape, eqn.invars[
+            eqn.params["cond_nconsts"] + eqn.params["body_nconsts"]].aval.shape
+
+    assert loop_shapes(warp_form) == ((), ())
+    assert loop_shapes(lambda r: scan_until(body, (jnp.float32(0.0), r), 16, stop)) != ((), ())
 
 
 def _farthest_past_a_rim(c, speed, angles, seconds=0.25):

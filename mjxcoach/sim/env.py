@@ -98,10 +98,10 @@ def scan_until(body: Callable[[Any], tuple[Any, Any]], carry: Any, length: int,
     episodes costs its longest one, not the time limit. ``outputs=False``: ``body`` returns
     no outputs (None), and is traced once instead of twice (the buffers' shapes need a trace).
     """
-    if holds_warp_data(carry):
-        return _frozen_scan(body, carry, length, stop)
     shapes = jax.eval_shape(body, carry, None)[1] if outputs else None
     buffers = jax.tree.map(lambda s: jnp.zeros((length, *s.shape), s.dtype), shapes)
+    if holds_warp_data(carry):
+        return _frozen_loop(body, carry, buffers, length, stop)
 
     def cond(state):
         i, carry, _ = state
@@ -110,27 +110,52 @@ def scan_until(body: Callable[[Any], tuple[Any, Any]], carry: Any, length: int,
     def step(state):
         i, carry, buffers = state
         carry, out = body(carry, None)
-        buffers = jax.tree.map(lambda b, o: lax.dynamic_update_index_in_dim(b, o, i, 0),
-                               buffers, out)
-        return i + 1, carry, buffers
+        return i + 1, carry, _write(buffers, out, i)
 
     init = batched_together((jnp.zeros((), jnp.int32), carry, buffers))
     _, carry, buffers = lax.while_loop(cond, step, init)
     return carry, buffers
 
 
-def _frozen_scan(body, carry, length, stop):
-    """:func:`scan_until` as a ``lax.scan`` of ``length`` steps in which a member that has
-    stopped keeps its carry and outputs zeros: the same results, at the cost of the time limit.
-    For a carry holding MuJoCo Warp data, whose shared buffers a batched ``while_loop`` (which
-    batches all of its carry) would give a batch axis they must not have."""
-    def step(carry, _):
+def _write(buffers, out, i):
+    return jax.tree.map(lambda b, o: lax.dynamic_update_index_in_dim(b, o, i, 0), buffers, out)
+
+
+@jax.custom_batching.custom_vmap
+def _any_running(running: jax.Array) -> jax.Array:
+    """``running`` (a bool); under ``vmap``, whether any member's is True, as one unbatched
+    bool (at every level of nested vmaps): a loop predicate that does not batch the loop."""
+    return running
+
+
+@_any_running.def_vmap
+def _any_running_rule(axis_size, in_batched, running):
+    del axis_size
+    return _any_running(jnp.any(running, axis=0) if in_batched[0] else running), False
+
+
+def _frozen_loop(body, carry, buffers, length, stop):
+    """:func:`scan_until` for a carry holding MuJoCo Warp data: a batched ``while_loop`` would
+    batch all of its carry, Warp's shared buffers too, which must keep no batch axis. Here the
+    loop's predicate is unbatched (any member still running, :func:`_any_running`), so the loop
+    batches only what its body does; every member steps until the last one stops, and a member
+    that has stopped keeps its carry and writes zero outputs: the same results as the batched
+    loop, at the cost of the batch's longest member."""
+    def cond(state):
+        i, carry, _ = state
+        return (i < length) & _any_running(~stop(carry))
+
+    def step(state):
+        i, carry, buffers = state
         new, out = body(carry, None)
         done = stop(carry)
         out = jax.tree.map(lambda o: jnp.where(done, jnp.zeros_like(o), o), out)
-        return where_tree(done, carry, new), out
+        return i + 1, where_tree(done, carry, new), _write(buffers, out, i)
 
-    return lax.scan(step, carry, None, length=length)
+    # the counter stays unbatched (the predicate needs it so); the rest batched together
+    init = (jnp.zeros((), jnp.int32), *batched_together((carry, buffers)))
+    _, carry, buffers = lax.while_loop(cond, step, init)
+    return carry, buffers
 
 
 def batched_together(tree):
