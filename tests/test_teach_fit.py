@@ -235,19 +235,24 @@ def test_the_learners_doc_is_what_its_generator_writes():
 
 @pytest.mark.slow
 def test_recovery_of_a_small_cohort_with_strikes(setup, tmp_path):
-    """Simulate 20 participants per theory (a short protocol), fit with strikes: the strike
-    speed's parameters, observed in every round, are recovered (r >= 0.8), and the held-out
-    log-likelihood picks the true theory for most participants of each."""
+    """Simulate 32 participants per theory (a short protocol), fit every theory with strikes:
+    the strike speed's parameters, observed in every round, are recovered (r >= 0.8), and the
+    held-out log-likelihood picks the true theory for at least 70 % of each theory's
+    participants (it picks it for about 85 % on this protocol; with 32 participants the share's
+    binomial sd, about 0.06, leaves the bar two and a half sd below; with 20 it was one)."""
     config, library = setup
     settings = fit.FitSettings(steps=40, restarts=1)
-    rows, _ = fit.parameter_recovery(config, library, jax.random.PRNGKey(0), 5, True, settings)
+    rows, models, fits = fit.recovery(config, library, jax.random.PRNGKey(0), 8, True, settings)
     r = rows.set_index(["theory", "parameter"])["r"]
     for theory, name in (("strategy", "preferred_speed"), ("strategy", "speed_noise"),
                          ("motor", "preferred_speed")):
         assert r[(theory, name)] >= 0.8, (theory, name, r[(theory, name)])
-    models = fit.model_recovery(config, library, jax.random.PRNGKey(1), 5, True, settings)
     right = models[models["true_theory"] == models["chosen_theory"]]
     assert (right["share"] >= 0.7).all(), right
+    # every participant is given one theory; the parameter rows are the true theory's fit
+    assert np.allclose(models.groupby("true_theory")["share"].sum(), 1.0)
+    for truth, (true_z, fitted) in fits.items():
+        assert set(fitted) == set(fit.THEORIES) and true_z.shape == fitted[truth].z.shape
     # the report section and figure `study --fit` writes from these tables
     from mjxcoach.teach import report
 

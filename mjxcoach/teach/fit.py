@@ -36,10 +36,10 @@ kept. Every ``held_out_every``-th round is left out of the objective (the state 
 through it: the data are observed) and scores the fit: the held-out log-likelihood, by which
 theories are compared (:func:`compare_theories`).
 
-**Recovery** (:func:`parameter_recovery`, :func:`model_recovery`): simulate participants of
-the paper's protocol from known parameters with each theory, fit, and report per parameter the
-correlation of true and fitted values (on the fitting coordinates ``z``), and which theory
-wins on held-out rounds. A parameter is *identifiable* on a protocol when r >= ``IDENTIFIABLE``.
+**Recovery** (:func:`recovery`; :func:`parameter_recovery`, :func:`model_recovery` each half
+of it): simulate participants of the paper's protocol from known parameters with each theory,
+fit every theory, and report per parameter the correlation of true and fitted values of the
+true theory (on the fitting coordinates ``z``), and which theory wins on held-out rounds. A parameter is *identifiable* on a protocol when r >= ``IDENTIFIABLE``.
 """
 
 from __future__ import annotations
@@ -358,31 +358,46 @@ def _theory_population(config, theory):
     return learners_lib.population_from_config(config.teach.learner[theory])
 
 
+def _parameter_rows(theory, population, true_z, fit, logs, strikes: bool) -> list[dict]:
+    """Rows (theory, parameter, identifiable, r, n, data) of true-vs-fitted correlations of one
+    theory's simulated participants; a field of :data:`INSTRUCTION_FIELDS` over the
+    participants who were shown an instruction (``n`` says how many)."""
+    rows = []
+    instructed = np.asarray(logs.instruction).any(1)
+    for j, name in enumerate(type(population.median)._fields):
+        if float(getattr(population.spread, name)) == 0:
+            continue
+        who = instructed if name in INSTRUCTION_FIELDS else np.ones_like(instructed)
+        a, b = np.asarray(true_z[who, j]), np.asarray(fit.z[who, j])
+        r = float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else math.nan
+        rows.append({"theory": theory, "parameter": name,
+                     "identifiable": bool(r >= IDENTIFIABLE), "r": round(r, 4),
+                     "n": len(a), "data": "strikes" if strikes else "outcomes"})
+    return rows
+
+
+def _simulated(config, library, theory, per_group, strikes, key):
+    """(population, true z, logs, rounds) of ``4 * per_group`` simulated participants."""
+    population = _theory_population(config, theory)
+    params, logs = simulate_participants(config, library, theory, per_group, key)
+    rounds = rounds_from_logs(logs, library, int(config.teach.fit.held_out_every), strikes)
+    return population, learners_lib.z_from_params(population, params), logs, rounds
+
+
 def parameter_recovery(config, library, key, per_group: int, strikes: bool = True,
                        settings: FitSettings = DEFAULT_SETTINGS, theories=tuple(THEORIES)):
     """Rows (theory, parameter, identifiable, r, n, data) of true-vs-fitted correlations, and
-    the fits ({theory: (true z, Fit)}). A field of :data:`INSTRUCTION_FIELDS` is scored over
-    the participants who were shown an instruction (``n`` says how many)."""
+    the fits ({theory: (true z, Fit)}), each theory fitted to its own simulated participants
+    only (:func:`recovery` also fits every other theory to them, for model recovery)."""
     rows, fits = [], {}
     for i, theory in enumerate(theories):
         k_sim, k_fit = jax.random.split(jax.random.fold_in(key, i))
-        population = _theory_population(config, theory)
-        params, logs = simulate_participants(config, library, theory, per_group, k_sim)
-        rounds = rounds_from_logs(logs, library, int(config.teach.fit.held_out_every), strikes)
+        population, true_z, logs, rounds = _simulated(config, library, theory, per_group,
+                                                      strikes, k_sim)
         learner = learners_lib.make_learner(config, logs.outcome.shape[1], theory)
         fit = fit_participants(learner, population, rounds, k_fit, round_model(config), settings)
-        true_z = learners_lib.z_from_params(population, params)
         fits[theory] = (true_z, fit)
-        instructed = np.asarray(logs.instruction).any(1)
-        for j, name in enumerate(type(population.median)._fields):
-            if float(getattr(population.spread, name)) == 0:
-                continue
-            who = instructed if name in INSTRUCTION_FIELDS else np.ones_like(instructed)
-            a, b = np.asarray(true_z[who, j]), np.asarray(fit.z[who, j])
-            r = float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else math.nan
-            rows.append({"theory": theory, "parameter": name,
-                         "identifiable": bool(r >= IDENTIFIABLE), "r": round(r, 4),
-                         "n": len(a), "data": "strikes" if strikes else "outcomes"})
+        rows += _parameter_rows(theory, population, true_z, fit, logs, strikes)
     return pd.DataFrame(rows), fits
 
 
@@ -398,23 +413,36 @@ def compare_theories(config, rounds: Rounds, key, settings: FitSettings = DEFAUL
     return out
 
 
+def recovery(config, library, key, per_group: int, strikes: bool = True,
+             settings: FitSettings = DEFAULT_SETTINGS, theories=tuple(THEORIES)):
+    """Parameter and model recovery from one simulation per theory: ``4 * per_group``
+    participants of each true theory, every theory fitted to them (:func:`compare_theories`).
+    -> (parameter rows as :func:`parameter_recovery`'s, from the true theory's fit; model rows
+    (true theory, chosen theory, share, n, data), each participant's theory chosen by the
+    held-out log-likelihood; the fits {true theory: (true z, {theory: Fit})})."""
+    rows, models, fits = [], [], {}
+    for i, truth in enumerate(theories):
+        k_sim, k_fit = jax.random.split(jax.random.fold_in(key, i))
+        population, true_z, logs, rounds = _simulated(config, library, truth, per_group,
+                                                      strikes, k_sim)
+        fitted = compare_theories(config, rounds, k_fit, settings, theories)
+        fits[truth] = (true_z, fitted)
+        rows += _parameter_rows(truth, population, true_z, fitted[truth], logs, strikes)
+        held = np.stack([np.asarray(fitted[t].held_out_log_lik) for t in theories])
+        chosen = np.argmax(held, 0)
+        for j, name in enumerate(theories):
+            models.append({"true_theory": truth, "chosen_theory": name,
+                           "share": round(float(np.mean(chosen == j)), 4), "n": held.shape[1],
+                           "data": "strikes" if strikes else "outcomes"})
+    return pd.DataFrame(rows), pd.DataFrame(models), fits
+
+
 def model_recovery(config, library, key, per_group: int, strikes: bool = True,
                    settings: FitSettings = DEFAULT_SETTINGS, theories=tuple(THEORIES)):
     """Rows (true theory, chosen theory, share, n, data): simulate participants of each
-    theory, fit every theory, choose per participant by the held-out log-likelihood."""
-    rows = []
-    for i, truth in enumerate(theories):
-        k_sim, k_fit = jax.random.split(jax.random.fold_in(key, 100 + i))
-        _, logs = simulate_participants(config, library, truth, per_group, k_sim)
-        rounds = rounds_from_logs(logs, library, int(config.teach.fit.held_out_every), strikes)
-        fits = compare_theories(config, rounds, k_fit, settings, theories)
-        held = np.stack([np.asarray(fits[t].held_out_log_lik) for t in theories])
-        chosen = np.argmax(held, 0)
-        for j, name in enumerate(theories):
-            rows.append({"true_theory": truth, "chosen_theory": name,
-                         "share": round(float(np.mean(chosen == j)), 4), "n": held.shape[1],
-                         "data": "strikes" if strikes else "outcomes"})
-    return pd.DataFrame(rows)
+    theory, fit every theory, choose per participant by the held-out log-likelihood
+    (:func:`recovery`'s model rows)."""
+    return recovery(config, library, key, per_group, strikes, settings, theories)[1]
 
 
 def groups_of(frame: pd.DataFrame, ids) -> np.ndarray:
@@ -431,11 +459,11 @@ def recovery_tables(config, library, key, strikes_options=(True, False), per_gro
     per_group = int(config.teach.fit.recovery_per_group) if per_group is None else per_group
     settings = settings_from_config(config.teach.fit) if settings is None else settings
     recov, models = [], []
-    for strikes in strikes_options:
-        k = jax.random.fold_in(key, int(strikes))
-        rows, _ = parameter_recovery(config, library, k, per_group, strikes, settings)
+    for strikes in strikes_options:  # one simulation per theory gives both tables
+        rows, model_rows, _ = recovery(config, library, jax.random.fold_in(key, int(strikes)),
+                                       per_group, strikes, settings)
         recov.append(rows)
-        models.append(model_recovery(config, library, k, per_group, strikes, settings))
+        models.append(model_rows)
     return pd.concat(recov, ignore_index=True), pd.concat(models, ignore_index=True)
 
 
