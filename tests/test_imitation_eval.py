@@ -19,6 +19,13 @@ from mjxcoach import config as config_lib
 from mjxcoach.imitation import data, evaluate, features, triad
 
 
+# the indirect model's cross-validated planning grid, smaller than the preset's (4 x 4 x 2 x 5
+# settings, 4 EM restarts) so the 37 nested fits run in the suite's budget; every test here
+# asserts relations that hold for any grid
+GRID = {"cv_priors": (0.0, 10.0), "cv_costs": (0.0, 0.05), "cv_gammas": (0.9,),
+        "cv_temperatures": (0.0, 0.01)}
+
+
 @pytest.fixture(scope="module")
 def staged(tmp_path_factory):
     """`train.py imitation --data coded.csv` on a simulated cohort (seed 11) whose teacher we
@@ -29,7 +36,8 @@ def staged(tmp_path_factory):
 
     config = config_lib.get_config("quick", [
         "imitation.loop.iterations=1", "imitation.loop.models=('direct',)",
-        "imitation.direct.ridges=(1.0,)", "imitation.evaluate.rhythm_samples=8"])
+        "imitation.direct.ridges=(1.0,)", "imitation.evaluate.rhythm_samples=8",
+        "imitation.indirect.restarts=2", *(f"imitation.indirect.{k}={v}" for k, v in GRID.items())])
     sessions, truth = triad.simulate_cohort(config.imitation, jax.random.key(11))
     tmp = tmp_path_factory.mktemp("imitation")
     csv = data.write_sessions(tmp / "coded.csv", sessions)
@@ -128,7 +136,7 @@ def test_indirect_report_states_the_acting_rate_and_degenerate_policies(staged):
     degenerate = int(folds.verdict.str.startswith("degenerate").sum())
     assert f"{degenerate} fold policies are degenerate" in section
     cv = pd.read_csv(run.path / "indirect_cv.csv")
-    assert cv.plain_mdp.sum() == 1 and len(cv) == 4 * 4 * 2 * 5 + 1
+    assert cv.plain_mdp.sum() == 1 and len(cv) == np.prod([len(v) for v in GRID.values()]) + 1
     assert cv[cv.plain_mdp].temperature.item() == 0.0  # the paper's MDP stays deterministic
     chosen = diag["setting"]
     # the deployable setting is the LOCO score's best (the first of the ties)
