@@ -18,7 +18,6 @@ from linkcheck import broken_links
 from mjxcoach import config as config_lib
 from mjxcoach.imitation import data, evaluate, features, triad
 
-
 # the indirect model's cross-validated planning grid, smaller than the preset's (4 x 4 x 2 x 5
 # settings, 4 EM restarts) so the 37 nested fits run in the suite's budget; every test here
 # asserts relations that hold for any grid

@@ -39,7 +39,8 @@ theories are compared (:func:`compare_theories`).
 **Recovery** (:func:`recovery`; :func:`parameter_recovery`, :func:`model_recovery` each half
 of it): simulate participants of the paper's protocol from known parameters with each theory,
 fit every theory, and report per parameter the correlation of true and fitted values of the
-true theory (on the fitting coordinates ``z``), and which theory wins on held-out rounds. A parameter is *identifiable* on a protocol when r >= ``IDENTIFIABLE``.
+true theory (on the fitting coordinates ``z``), and which theory wins on held-out rounds. A
+parameter is *identifiable* on a protocol when r >= ``IDENTIFIABLE``.
 """
 
 from __future__ import annotations
