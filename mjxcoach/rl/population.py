@@ -117,8 +117,8 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
     (jsonl: chunk, env_steps per member, member, family, seed, success_rate, max_violation,
     goal_rate, n_serves). ``evaluate_all``: :func:`make_evaluate_population`'s function with
     ``first_trajectory`` (the final evaluation's: ``(EvalResult, Trajectory)``, the trajectory
-    not used here), called once per seed with one member per family (the final evaluation's shapes, so its compiled program
-    serves both)."""
+    not used here), called once per seed with one member per family (the final evaluation's
+    shapes, so its compiled program serves both)."""
     every = int(config.rl.eval.every_chunks)
     seeds = int(config.rl.ppo.num_seeds)
     aims = jax.numpy.asarray([aim_index(f) for f in families], jax.numpy.int32)
