@@ -27,7 +27,7 @@ import sys
 import tempfile
 import time
 
-from suite import TOLERANCE, write_rows  # beside this script
+from suite import TOLERANCE, heldout_curve, write_rows  # beside this script
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TARGET_S = 300.0  # the whole pipeline on one GPU
@@ -53,18 +53,6 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
     per_family = collections.Counter(s["family"] for s in skills)
     config = json.loads((run_dir / "config.json").read_text())
     replications = config["teach"]["power"]["replications"]
-    curve_path = run_dir / "expert" / "heldout.jsonl"  # rl.eval.every_chunks
-    curve = _jsonl(curve_path) if curve_path.exists() else []
-    best = collections.defaultdict(dict)  # env steps -> family -> its best member's success
-    for r in curve:
-        best[r["env_steps"]][r["family"]] = max(best[r["env_steps"]].get(r["family"], 0.0),
-                                                r["success_rate"])
-    if curve:
-        from mjxcoach.rl.population import sufficient_budget
-
-        sufficient = sufficient_budget(curve, TOLERANCE)
-    else:
-        sufficient = None
     quality = (all(h["success_rate"] >= MIN_SUCCESS and h["max_violation"] <= TOLERANCE
                    and h["n_serves"] >= MIN_SERVES for h in held_out.values())
                and all(per_family.get(f, 0) >= 1 for f in FAMILIES))
@@ -72,8 +60,7 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
             "population_train_wall_s": population["training"]["wall_s"],
             "members": population["training"]["members"], "held_out": held_out,
             "skills_per_family": dict(per_family), "study_replications": replications,
-            "heldout_curve": {str(k): v for k, v in sorted(best.items())},
-            "sufficient_env_steps": sufficient,
+            **heldout_curve(run_dir / "expert"),
             "quality_met": quality, "met": quality and wall_s <= TARGET_S}
 
 

@@ -21,6 +21,27 @@ CLASSES = ("cpu", "gpu", "multi")
 TOLERANCE = 0.01  # rl.constraints.tolerance: a violation above it counts
 
 
+def heldout_curve(expert_dir: pathlib.Path) -> dict:
+    """The validation curve an expert run wrote (``heldout.jsonl``, ``rl.eval.every_chunks``):
+    {"heldout_curve": {env steps per member: {family: its best member's success}},
+    "sufficient_env_steps": the fewest env steps from which every family holds 95 % with no
+    violation (``rl.population.sufficient_budget``)}; empty values without a curve."""
+    path = pathlib.Path(expert_dir) / "heldout.jsonl"
+    curve = ([json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+             if path.exists() else [])
+    best: dict = {}  # env steps -> family -> its best member's success
+    for r in curve:
+        at = best.setdefault(r["env_steps"], {})
+        at[r["family"]] = max(at.get(r["family"], 0.0), r["success_rate"])
+    sufficient = None
+    if curve:
+        from mjxcoach.rl.population import sufficient_budget
+
+        sufficient = sufficient_budget(curve, TOLERANCE)
+    return {"heldout_curve": {str(k): v for k, v in sorted(best.items())},
+            "sufficient_env_steps": sufficient}
+
+
 def write_rows(out: str | pathlib.Path, payload: dict):
     """Write a script's ``--out`` JSON whole (through a temporary file, never half-written).
 
@@ -207,6 +228,9 @@ def expert_line(rows, cls):
     ok = all(h["success_rate"] >= 0.95 for h in held.values()) and worst <= TOLERANCE
     quality = (f"held-out success {' / '.join(held)}: **{success}** of {serves:,} serves, "
                f"max violation {worst:.3g}")
+    if r.get("sufficient_env_steps"):
+        quality += (f"; the validation curve holds the bar from "
+                    f"{si(r['sufficient_env_steps'])} env steps per member")
     if cls == "cpu":
         return Line(quality, met=ok)
     return Line(f"{r['members']} experts, {si(r['env_steps_per_member'])} env steps each: "

@@ -5,8 +5,10 @@ The row: the population's training wall time (compile + every chunk, as the stag
 the whole stage's wall time, the training env steps/s over all members after the compiling
 chunk (median), for each kept expert the first update whose training success reached 95 % and
 the largest training violation, and the held-out evaluation of each shot family
-(``eval_details.json``). There is no competitor in this run: it is a quality and time figure;
-the loop's share of the raw env is ``ppo_share``.
+(``eval_details.json``), with the validation curve during training where the run wrote one
+(``heldout.jsonl``: each family's best member per evaluated step count, and the fewest env steps
+per member from which every family holds the bar). There is no competitor in this run: it is a
+quality and time figure; the loop's share of the raw env is ``ppo_share``.
 
     python benchmarks/train_expert.py --preset paper --json --out expert.json
 """
@@ -22,7 +24,7 @@ import sys
 import tempfile
 import time
 
-from suite import write_rows  # beside this script
+from suite import heldout_curve, write_rows  # beside this script
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -36,7 +38,8 @@ def summarise(run_dir: pathlib.Path, stage_wall_s: float) -> dict:
     after_compile = [r["steps_per_s"] for r in records if r.get("chunk", 0) > 0]
     per_member = []
     for e in index["experts"]:
-        mine = [r for r in records if r.get("seed", 0) == e["member"]]
+        mine = [r for r in records  # training lines (the stage's eval/ lines have no chunk)
+                if "chunk" in r and r.get("seed", 0) == e["member"]]
         first = next((i for i, r in enumerate(mine) if r["success_rate"] >= 0.95), None)
         per_member.append({"family": e["family"], "member": e["member"],
                            "first_update_success_ge_0.95": first,
@@ -47,7 +50,7 @@ def summarise(run_dir: pathlib.Path, stage_wall_s: float) -> dict:
             "population_train_wall_s": training["wall_s"], "stage_wall_s": round(stage_wall_s, 1),
             "train_env_steps_per_s_after_compile": (statistics.median(after_compile)
                                                     if after_compile else None),
-            "per_member": per_member,
+            "per_member": per_member, **heldout_curve(run_dir),
             "held_out": {family: {k: d[k] for k in ("success_rate", "max_violation",
                                                      "mean_time_to_goal_s", "n_serves",
                                                      "goal_rate")}
