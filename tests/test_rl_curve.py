@@ -2,6 +2,7 @@
 evaluates, when, and the budget read off the curve, against brute force on small cases."""
 
 import itertools
+import types
 
 import jax.numpy as jnp
 import numpy as np
@@ -62,12 +63,12 @@ def test_the_curve_evaluates_every_member_by_seed_group_at_its_chunks(tmp_path):
         assert r["success_rate"] == pytest.approx((r["member"] + 1) / 10)
         assert r["max_violation"] == pytest.approx(0.5 * r["member"])
         assert r["env_steps"] == 100 * r["chunk"] and r["n_serves"] == 10
-    on_chunk(4, State)  # a chunk evaluated again (after a resume) counts once
+    on_chunk(4, State)  # a chunk on the curve (a resumed run asks again) is not re-evaluated
     assert len(population.read_curve(path)) == len(rows)
     # validation serves: drawn with rl.eval.curve_seed, none of them a final-evaluation serve
     validation = evaluate.held_out_serves(config, seed=config.rl.eval.curve_seed)
     final = np.asarray(evaluate.held_out_serves(config))
-    assert all(np.array_equal(s, validation) for s in served) and len(served) == 2 * 4
+    assert all(np.array_equal(s, validation) for s in served) and len(served) == 2 * 3
     assert not (np.abs(validation[:, None, :] - final[None, :, :]).max(-1) < 1e-9).any()
 
 
@@ -88,6 +89,20 @@ def brute_budget(rows, tolerance):
     return None
 
 
+def brute_stop(rows, tolerance, k):
+    """Whether each of the last k evaluated step counts has a good member in every family."""
+    steps = sorted({r["env_steps"] for r in rows})
+    families = {r["family"] for r in rows}
+
+    def good_at(s):
+        return all(any(r["success_rate"] >= 0.95 and r["max_violation"] is not None
+                       and r["max_violation"] <= tolerance
+                       for r in rows if r["env_steps"] == s and r["family"] == f)
+                   for f in families)
+
+    return k > 0 and len(steps) >= k and all(good_at(s) for s in steps[-k:])
+
+
 def test_sufficient_budget_is_the_brute_force_one():
     rng = np.random.default_rng(0)
     for _ in range(200):
@@ -96,14 +111,40 @@ def test_sufficient_budget_is_the_brute_force_one():
                  "max_violation": [None, 0.0, 0.02][int(rng.integers(3))]}
                 for c, (m, f) in itertools.product(range(4), enumerate(FAMILIES[:2] * 2))]
         assert population.sufficient_budget(rows, 0.01) == brute_budget(rows, 0.01)
+        for k in range(4):
+            assert population.should_stop(rows, 0.01, k) == brute_stop(rows, 0.01, k)
     line = rl_stage.curve_line([{**rows[0], "success_rate": 0.5}], 0.01)
     assert "some family has no member at >= 95%" in line
+
+
+def test_the_curve_says_stop_once_its_last_points_hold(tmp_path):
+    """rl.eval.stop_after = 2, a point per chunk: the curve asks to stop at the second chunk in
+    a row at which every family holds the bar, never before; a chunk already on the curve (a
+    resumed run's) is read back, not evaluated again. The stand-in evaluation: marker 9
+    succeeds on every serve (violation 4.5, under this test's tolerance), markers 0-2 on 10-30 %."""
+    config = get_config("quick", {"rl.population.aims": FAMILIES, "rl.ppo.num_seeds": 1,
+                                  "rl.eval.every_chunks": 1, "rl.eval.stop_after": 2,
+                                  "rl.eval.num_serves": 20, "rl.constraints.tolerance": 5.0})
+    calls = []
+    on_chunk = population.make_heldout_curve(config, fake_evaluate(calls), FAMILIES, 6, 100,
+                                             tmp_path / population.CURVE)
+    low = types.SimpleNamespace(params=None, obs_stats=jnp.arange(3))
+    high = types.SimpleNamespace(params=None, obs_stats=jnp.full(3, 9))
+    asked = [on_chunk(c, s) for c, s in enumerate([low, high, low, high, high, high], 1)]
+    assert asked == [False, False, False, False, True, True] and len(calls) == 6
+    assert on_chunk(6, low) and len(calls) == 6  # chunk 6 is on the curve: read, not re-run
 
 
 def test_the_curve_seed_must_not_be_the_final_evaluations():
     with pytest.raises(ConfigError, match=r"rl\.eval\.curve_seed=12345 is invalid: must be an "
                                           r"integer other than rl\.eval\.seed = 12345"):
         get_config("quick", {"rl.eval.curve_seed": 12345})
+
+
+def test_stop_after_needs_the_curve():
+    with pytest.raises(ConfigError, match=r"rl\.eval\.stop_after=2 is invalid: .*0 unless "
+                                          r"rl\.eval\.every_chunks > 0"):
+        get_config("quick", {"rl.eval.stop_after": 2})
 
 
 def test_every_chunks_must_be_a_whole_number():

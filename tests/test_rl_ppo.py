@@ -240,11 +240,23 @@ def test_resume_after_one_chunk_equals_uninterrupted(tmp_path):
                              on_chunk=lambda done, state: seen.append((done, state)))
     assert len(rec_2) == 2
     chex.assert_trees_all_equal(full, resumed)  # same structure, every leaf bit-equal
-    # after each chunk, the state that chunk ended with, in the run and in its resumed halves
-    assert [done for done, _ in seen] == [1, 2, 1, 2]
+    # after each chunk, the state that chunk ended with, in the run and in its resumed halves;
+    # the resumed half is first asked about the chunk it resumes from, with the restored state
+    assert [done for done, _ in seen] == [1, 2, 1, 1, 2]
     chex.assert_trees_all_equal(seen[1][1], full)
     chex.assert_trees_all_equal(seen[2][1].params, seen[0][1].params)
-    chex.assert_trees_all_equal(seen[3][1], full)
+    chex.assert_trees_all_equal(seen[3][1].params, seen[0][1].params)
+    chex.assert_trees_all_equal(seen[4][1], full)
+    # on_chunk True (rl.eval.stop_after: the curve held): training stops after that chunk,
+    # and a resumed stopped run trains no further
+    stop = lambda done, state: done >= 1  # noqa: E731
+    run = open_run_dir(tmp_path / "c", config)
+    half, rec_s = ppo.fit(trainer, key, run, progress=False, on_chunk=stop)
+    assert [r["chunk"] for r in rec_s] == [0, 0]
+    chex.assert_trees_all_equal(half.params, seen[0][1].params)
+    still, rec_r = ppo.fit(trainer, key, run, resume=True, progress=False, on_chunk=stop)
+    assert rec_r == []
+    chex.assert_trees_all_equal(still.params, half.params)
     assert [r["episode_return"] for r in rec_full] == [
         r["episode_return"] for r in rec_1 + rec_2]
     # the last checkpoint cut to nothing (a killed write): the resume names it, starts from the

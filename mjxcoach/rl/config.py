@@ -92,6 +92,11 @@ def default_config() -> ml_collections.ConfigDict:
     # the final evaluation's (rl.eval.seed), so a budget read off the curve is chosen on other
     # serves than the ones that report the experts' success.
     c.eval.curve_seed = 54321
+    # Stop training once this many evaluated curve points in a row have, for every family, a
+    # member at >= 95 % validation success with no violation (rl.population.SUCCESS_BAR): the
+    # budget the validation curve says suffices; the final evaluation then reports the experts
+    # on the held-out serves. 0: train the whole ppo.total_env_steps. Needs every_chunks > 0.
+    c.eval.stop_after = 0
 
     # "auto": the quick preset on a machine without a GPU starts from the shipped
     # mjxcoach/checkpoints/experts/ when it exists; "never": always train; "always":
@@ -114,7 +119,7 @@ PRESETS: dict[str, dict] = {
               "ppo.total_env_steps": 4096 * 32 * 450, "ppo.updates_per_chunk": 25,
               "ppo.num_minibatches": 16, "ppo.num_epochs": 4, "ppo.learning_rate": 3e-4,
               "network.policy_hidden": (128, 128), "network.value_hidden": (256, 256),
-              "eval.num_serves": 1000, "eval.every_chunks": 3},
+              "eval.num_serves": 1000, "eval.every_chunks": 1, "eval.stop_after": 2},
     # GPU scale.
     "full": {"population.aims": ("direct", "bank_left", "bank_right"),
              "population.spawn": "opposite_half", "ppo.num_seeds": 2,
@@ -156,6 +161,10 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require(isinstance(c.eval.every_chunks, int) and c.eval.every_chunks >= 0,
             "rl.eval.every_chunks", c.eval.every_chunks,
             "must be an integer >= 0 (0: no held-out evaluation during training)")
+    require(isinstance(c.eval.stop_after, int) and c.eval.stop_after >= 0
+            and (c.eval.stop_after == 0 or c.eval.every_chunks > 0), "rl.eval.stop_after",
+            c.eval.stop_after, "must be an integer >= 0, and 0 unless rl.eval.every_chunks > 0 "
+            "(the stop reads the validation curve)")
     require(isinstance(c.eval.curve_seed, int) and c.eval.curve_seed != c.eval.seed,
             "rl.eval.curve_seed", c.eval.curve_seed,
             f"must be an integer other than rl.eval.seed = {c.eval.seed} (the curve's "

@@ -118,17 +118,25 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
     goal_rate, n_serves). ``evaluate_all``: :func:`make_evaluate_population`'s function with
     ``first_trajectory`` (the final evaluation's: ``(EvalResult, Trajectory)``, the trajectory
     not used here), called once per seed with one member per family (the final evaluation's
-    shapes, so its compiled program serves both)."""
+    shapes, so its compiled program serves both). A chunk already on the curve (a resumed run's)
+    is not evaluated again. Returns whether to stop training there (:func:`should_stop`, with
+    ``rl.eval.stop_after``: its last points all hold the bar)."""
     every = int(config.rl.eval.every_chunks)
+    stop_after = int(config.rl.eval.stop_after)
     seeds = int(config.rl.ppo.num_seeds)
     aims = jax.numpy.asarray([aim_index(f) for f in families], jax.numpy.int32)
     serves = evaluate.held_out_serves(config, seed=config.rl.eval.curve_seed)
     key = jax.random.PRNGKey(config.rl.eval.curve_seed + 1)
     tolerance = float(config.rl.constraints.tolerance)
 
-    def on_chunk(done: int, state) -> None:
-        if every <= 0 or (done % every and done != num_chunks):
-            return
+    def on_chunk(done: int, state) -> bool:
+        evaluated = every > 0 and (done % every == 0 or done == num_chunks)
+        if evaluated and not any(r["chunk"] == done for r in read_curve(path)):
+            _evaluate(done, state)
+        return should_stop([r for r in read_curve(path) if r["chunk"] <= done], tolerance,
+                           stop_after)
+
+    def _evaluate(done: int, state) -> None:
         experts = ppo.expert_of(state)
         lines = []
         for s in range(seeds):
@@ -158,22 +166,36 @@ def read_curve(path: os.PathLike) -> list[dict]:
     return [rows[k] for k in sorted(rows)]
 
 
-def sufficient_budget(rows: list[dict], tolerance: float) -> int | None:
-    """The fewest env steps per member from which on every evaluated point has, for every
-    family, a member at >= :data:`SUCCESS_BAR` held-out success with no violation (max
-    violation <= ``tolerance``); None if the last point does not."""
-    ok_at = {}
+def _holding(rows: list[dict], tolerance: float) -> dict[int, bool]:
+    """env steps -> whether every family has, at that evaluated point, a member at >=
+    :data:`SUCCESS_BAR` success with no violation (max violation <= ``tolerance``)."""
+    ok_at: dict = {}
     for r in rows:
         good = (r["success_rate"] >= SUCCESS_BAR and r["max_violation"] is not None
                 and r["max_violation"] <= tolerance)
         ok_at.setdefault(r["env_steps"], {}).setdefault(r["family"], False)
         ok_at[r["env_steps"]][r["family"]] |= good
-    budget = None
-    for steps in sorted(ok_at, reverse=True):  # back from the end while every family holds
-        if not all(ok_at[steps].values()):
+    return {steps: all(families.values()) for steps, families in ok_at.items()}
+
+
+def sufficient_budget(rows: list[dict], tolerance: float) -> int | None:
+    """The fewest env steps per member from which on every evaluated point has, for every
+    family, a member at >= :data:`SUCCESS_BAR` held-out success with no violation (max
+    violation <= ``tolerance``); None if the last point does not."""
+    held, budget = _holding(rows, tolerance), None
+    for steps in sorted(held, reverse=True):  # back from the end while every family holds
+        if not held[steps]:
             break
         budget = steps
     return budget
+
+
+def should_stop(rows: list[dict], tolerance: float, stop_after: int) -> bool:
+    """Whether the last ``stop_after`` evaluated points of the curve ``rows`` all hold (every
+    family a member at the bar, no violation): ``rl.eval.stop_after``'s rule; False for 0."""
+    held = _holding(rows, tolerance)
+    last = [held[steps] for steps in sorted(held)][-stop_after:] if stop_after > 0 else []
+    return stop_after > 0 and len(last) == stop_after and all(last)
 
 
 def save(directory: os.PathLike, members: list[Member], evals: list[tuple[dict, dict]],

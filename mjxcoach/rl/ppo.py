@@ -376,7 +376,7 @@ def fit(trainer: Trainer, key: jax.Array, run: RunDir | None = None, num_seeds: 
         resume: bool = False,
         stop_after_chunks: int | None = None, progress: bool = True,
         devices: int | None = None, aims: jax.Array | None = None,
-        on_chunk: Callable[[int, TrainState], None] | None = None):
+        on_chunk: Callable[[int, TrainState], bool | None] | None = None):
     """Run the compiled chunks: progress bar, ``run.log`` per update, a checkpoint per chunk.
 
     ``num_seeds > 1`` trains seeds side by side (vmap); metrics are logged for each seed with a
@@ -394,6 +394,8 @@ def fit(trainer: Trainer, key: jax.Array, run: RunDir | None = None, num_seeds: 
 
     ``on_chunk(chunks_done, state)`` is called after each chunk is checkpointed (e.g. a held-out
     evaluation during training, ``rl.eval.every_chunks``); it reads ``state``, never changes it.
+    When it returns True, training stops there (``rl.eval.stop_after``); a resumed run asks it
+    first about the chunk it resumes from, so a run that had stopped stays stopped.
     """
     from tqdm.auto import tqdm
 
@@ -442,8 +444,9 @@ def fit(trainer: Trainer, key: jax.Array, run: RunDir | None = None, num_seeds: 
                unit="step", unit_scale=True, disable=not progress, desc="expert")
     try:  # the bar is closed before an error (a diverged chunk) reaches the caller
         done = 0
+        stopped = start > 0 and on_chunk is not None and bool(on_chunk(start, state))
         for c in range(start, trainer.num_chunks):
-            if stop_after_chunks is not None and done >= stop_after_chunks:
+            if stopped or (stop_after_chunks is not None and done >= stop_after_chunks):
                 break
             t0 = time.perf_counter()
             state, metrics = chunk(state)
@@ -467,8 +470,7 @@ def fit(trainer: Trainer, key: jax.Array, run: RunDir | None = None, num_seeds: 
             check_finite_chunk(metrics, state.params, c, trainer.updates_per_chunk)
             if ckpt is not None:
                 ckpt.save(c + 1, state)
-            if on_chunk is not None:
-                on_chunk(c + 1, state)
+            stopped = on_chunk is not None and bool(on_chunk(c + 1, state))
             last = records[-1]
             bar.update(trainer.updates_per_chunk * trainer.steps_per_update * num_seeds)
             bar.set_postfix(ret=f"{last['episode_return']:.2f}",

@@ -30,7 +30,6 @@ from mjxcoach.io import figures as figures_lib
 from mjxcoach.io.figures import save_figure
 from mjxcoach.io.rundir import atomic_write_text, json_text, read_jsonl
 from mjxcoach.rl import atacom, evaluate, ppo, report
-from mjxcoach.rl import config as rl_config_lib
 from mjxcoach.rl import population as population_lib
 from mjxcoach.sim import env as env_lib
 from mjxcoach.sim.env import FAMILIES, aim_index
@@ -81,13 +80,22 @@ def train_population(config, run, options, trainer=None, evaluate_all=None):
                        resume=options.resume, devices=options.devices, on_chunk=on_chunk)
     wall = time.perf_counter() - t0
     records = _dedupe(read_jsonl(run.metrics_path))
+    updates = (max(r["chunk"] for r in records if "chunk" in r) + 1) * trainer.updates_per_chunk
+    stopped = updates < trainer.num_updates  # rl.eval.stop_after: the curve held the bar
+    if stopped:
+        log.info("[expert] stopped after %d of %d PPO updates (%d env steps per member): the "
+                 "last %d validation points held the bar for every family (rl.eval.stop_after)",
+                 updates, trainer.num_updates, updates * trainer.steps_per_update,
+                 int(config.rl.eval.stop_after))
     chosen = population_lib.best_members(records, config.rl)
     members = [population_lib.Member(
         family, ppo.expert_of(ppo.select(state, i)),
         population_lib.member_config(config, family), trainer.network)
         for family, i in zip(families, chosen)]
-    training = {"members": len(aims), "env_steps_per_member": trainer.num_updates
-                * trainer.steps_per_update, "wall_s": round(wall, 1),
+    training = {"members": len(aims), "updates": updates,
+                "env_steps_per_member": updates * trainer.steps_per_update,
+                "budget_env_steps_per_member": trainer.num_updates * trainer.steps_per_update,
+                "stopped_by_validation": stopped, "wall_s": round(wall, 1),
                 "device": jax.devices()[0].device_kind, "resumed": bool(options.resume)}
     return members, records, chosen, training
 
@@ -164,7 +172,7 @@ def run(config, run, options) -> str:
         evaluate_all = make_evaluator(config, trainer.network)
         members, records, chosen, training = train_population(config, run, options, trainer,
                                                               evaluate_all)
-        updates = rl_config_lib.schedule(config.rl)[0]
+        updates = training["updates"]
 
     result, evals, first = evaluate_members(config, members, evaluate_all)
     violations = [e[0]["max_violation"] for e in evals]
