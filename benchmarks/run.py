@@ -15,8 +15,8 @@ that did not finish keeps the rows its script wrote before it stopped). Then
 ``--time-limit`` runs the benchmarks in the suite's order and leaves for the next call each
 whose own limit would not fit in the time left; it prints the command that runs the rest.
 ``--ref`` runs a candidate: the git ref checked out in a temporary worktree, never files copied
-over the package. Where the tree is not a git checkout (a copy), ``--commit`` names the commit
-it is, and the dirty flag is recorded as unknown.
+over the package. ``--commit`` names the commit the tree is, where git cannot say (a copy, or a
+copy carrying a ``.git`` of another state), and the dirty flag is recorded as unknown.
 """
 
 from __future__ import annotations
@@ -72,14 +72,17 @@ def device_name(found: dict) -> str:
 
 
 def git_state(tree: pathlib.Path, commit: str | None) -> tuple[str | None, bool | None]:
-    """(commit, dirty) of ``tree``; (``commit``, None) where it is not a git checkout."""
+    """(commit, dirty) of ``tree``; a given ``commit`` names it (a copy, or a tree whose
+    ``.git`` is not its own state), with the dirty flag unknown (None)."""
+    if commit is not None:
+        return commit, None
     try:
         head = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=tree,
                               capture_output=True, text=True, check=True).stdout.strip()
         status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
                                 cwd=tree, capture_output=True, text=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
-        return commit, None
+        return None, None
     return head, bool(status.strip())
 
 
@@ -166,7 +169,7 @@ def main(argv=None):
                     help="seconds for the whole call: benchmarks that would not fit are left")
     ap.add_argument("--ref", default=None, help="a git ref to run instead of this tree")
     ap.add_argument("--commit", default=None,
-                    help="the commit this tree is, where it is not a git checkout")
+                    help="the commit this tree is (overrides git: for a copy)")
     ap.add_argument("--results", default=str(ROOT / "benchmarks" / "results"),
                     help="where the <benchmark>.jsonl files are")
     ap.add_argument("--note", default=None, help="words kept with each record (what differs)")

@@ -208,6 +208,9 @@ def test_a_run_past_its_limit_is_kept_as_a_timeout_with_the_rows_it_wrote():
 
 def test_a_tree_that_is_not_a_checkout_keeps_the_given_commit(tmp_path):
     assert run.git_state(tmp_path, "abc123") == ("abc123", None)
+    assert run.git_state(tmp_path, None) == (None, None)
+    # a given commit also wins over a .git that is not the tree's own state (a copy of one)
+    assert run.git_state(ROOT, "abc123") == ("abc123", None)
 
 
 def test_a_ref_runs_in_its_own_worktree():
