@@ -26,18 +26,14 @@ def heldout_curve(expert_dir: pathlib.Path) -> dict:
     {"heldout_curve": {env steps per member: {family: its best member's success}},
     "sufficient_env_steps": the fewest env steps from which every family holds 95 % with no
     violation (``rl.population.sufficient_budget``)}; empty values without a curve."""
-    path = pathlib.Path(expert_dir) / "heldout.jsonl"
-    curve = ([json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-             if path.exists() else [])
+    from mjxcoach.rl import population
+
+    curve = population.read_curve(pathlib.Path(expert_dir) / population.CURVE)
     best: dict = {}  # env steps -> family -> its best member's success
     for r in curve:
         at = best.setdefault(r["env_steps"], {})
         at[r["family"]] = max(at.get(r["family"], 0.0), r["success_rate"])
-    sufficient = None
-    if curve:
-        from mjxcoach.rl.population import sufficient_budget
-
-        sufficient = sufficient_budget(curve, TOLERANCE)
+    sufficient = population.sufficient_budget(curve, TOLERANCE) if curve else None
     return {"heldout_curve": {str(k): v for k, v in sorted(best.items())},
             "sufficient_env_steps": sufficient}
 

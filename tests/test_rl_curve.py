@@ -72,19 +72,21 @@ def test_the_curve_evaluates_every_member_by_seed_group_at_its_chunks(tmp_path):
     assert not (np.abs(validation[:, None, :] - final[None, :, :]).max(-1) < 1e-9).any()
 
 
+def good_at(rows, s, tolerance):
+    """Whether at evaluated step count s every family has a member at >= 95 % with no
+    violation."""
+    return all(any(r["success_rate"] >= 0.95 and r["max_violation"] is not None
+                   and r["max_violation"] <= tolerance
+                   for r in rows if r["env_steps"] == s and r["family"] == f)
+               for f in {r["family"] for r in rows})
+
+
 def brute_budget(rows, tolerance):
     """The smallest evaluated step count s such that at every point >= s every family has a
     good member; None if none."""
     steps = sorted({r["env_steps"] for r in rows})
-
-    def good_at(s):
-        return all(any(r["success_rate"] >= 0.95 and r["max_violation"] is not None
-                       and r["max_violation"] <= tolerance
-                       for r in rows if r["env_steps"] == s and r["family"] == f)
-                   for f in {r["family"] for r in rows})
-
     for s in steps:
-        if all(good_at(t) for t in steps if t >= s):
+        if all(good_at(rows, t, tolerance) for t in steps if t >= s):
             return s
     return None
 
@@ -92,15 +94,7 @@ def brute_budget(rows, tolerance):
 def brute_stop(rows, tolerance, k):
     """Whether each of the last k evaluated step counts has a good member in every family."""
     steps = sorted({r["env_steps"] for r in rows})
-    families = {r["family"] for r in rows}
-
-    def good_at(s):
-        return all(any(r["success_rate"] >= 0.95 and r["max_violation"] is not None
-                       and r["max_violation"] <= tolerance
-                       for r in rows if r["env_steps"] == s and r["family"] == f)
-                   for f in families)
-
-    return k > 0 and len(steps) >= k and all(good_at(s) for s in steps[-k:])
+    return k > 0 and len(steps) >= k and all(good_at(rows, s, tolerance) for s in steps[-k:])
 
 
 def test_sufficient_budget_is_the_brute_force_one():

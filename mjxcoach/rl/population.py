@@ -130,13 +130,13 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
     tolerance = float(config.rl.constraints.tolerance)
 
     def on_chunk(done: int, state) -> bool:
+        rows = [r for r in read_curve(path) if r["chunk"] <= done]
         evaluated = every > 0 and (done % every == 0 or done == num_chunks)
-        if evaluated and not any(r["chunk"] == done for r in read_curve(path)):
-            _evaluate(done, state)
-        return should_stop([r for r in read_curve(path) if r["chunk"] <= done], tolerance,
-                           stop_after)
+        if evaluated and not any(r["chunk"] == done for r in rows):
+            rows += _evaluate(done, state)
+        return should_stop(rows, tolerance, stop_after)
 
-    def _evaluate(done: int, state) -> None:
+    def _evaluate(done: int, state) -> list[dict]:
         experts = ppo.expert_of(state)
         lines = []
         for s in range(seeds):
@@ -152,6 +152,7 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
                               "goal_rate": details["goal_rate"], "n_serves": main["n_serves"]})
         for line in lines:
             append_jsonl(path, line)
+        return lines
 
     return on_chunk
 
