@@ -237,7 +237,9 @@ def expert_line(rows, cls):
 
 def pipeline_line(rows, cls):
     r = rows[-1]
-    stages = ", ".join(f"{k} {v:.0f}" for k, v in r["stages_s"].items())
+    compiles = r.get("stages_compile_s", {})  # of each stage's seconds, JAX's compiling
+    stages = ", ".join(f"{k} {v:.0f}" + (f" [compile {compiles[k]:.0f}]" if k in compiles else "")
+                       for k, v in r["stages_s"].items())
     if not r["finished"]:  # stopped at its limit: the stages that ended before it
         return Line(f"`{r['impl']}`: did not finish (stages done: {stages or 'none'})",
                     met=False)

@@ -35,6 +35,30 @@ from mjxcoach.io.rundir import (
 
 log = logging.getLogger(__name__)
 
+# the events JAX records while it turns a function into an executable: tracing to a jaxpr,
+# lowering to MLIR and the backend's compile (a persistent-cache hit records none of the last)
+_COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
+                   "/jax/core/compile/jaxpr_to_mlir_module_duration",
+                   "/jax/core/compile/backend_compile_duration")
+_compile = {"seconds": 0.0, "listening": False}  # this process's, from the first stage on
+
+
+def _on_duration(event: str, duration: float, **_) -> None:
+    if event in _COMPILE_EVENTS:
+        _compile["seconds"] += duration
+
+
+def compile_seconds() -> float:
+    """Seconds this process has spent tracing, lowering and compiling JAX programs since the
+    first call (which registers the listener); a stage's share is the difference across it."""
+    if not _compile["listening"]:
+        import jax
+
+        jax.monitoring.register_event_duration_secs_listener(_on_duration)
+        _compile["listening"] = True
+    return _compile["seconds"]
+
+
 # stage -> (module, one sentence for --help: what it does and what it writes)
 STAGES = {
     "sim": ("mjxcoach.sim.stage",
@@ -214,7 +238,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
         stage_run = open_run_dir(sub, config, resume=options.resume)
         stage_options = dataclasses.replace(options, inputs=dict(inputs))
         log.info("[%s] %s -> %s", stage, STAGES[stage][1], sub)
-        t0 = time.time()
+        t0, c0 = time.time(), compile_seconds()
         try:
             section = module.run(config, stage_run, stage_options)
         except BaseException as e:  # the record of a stage that did not finish, then re-raise
@@ -228,7 +252,8 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
         elapsed = time.time() - t0
         _write_report(stage_run, [f"# {stage}", section], config, elapsed)
         atomic_write_text(sub / SECTION_FILE, section)  # what a resumed `all` reuses
-        top.log(stage=stage, status="done", elapsed_s=round(elapsed, 3), run_dir=str(sub))
+        top.log(stage=stage, status="done", elapsed_s=round(elapsed, 3),
+                compile_s=round(compile_seconds() - c0, 3), run_dir=str(sub))
         sections.append(f"## {stage} ([folder]({stage}/))\n\n"
                         f"{rebase_links(_demote(section), stage)}")
         inputs[stage] = sub

@@ -258,7 +258,7 @@ def _pipeline_run(tmp_path, success, families):
     """The files of a finished ``train.py all`` run that ``pipeline_paper`` reads."""
     (tmp_path / "expert" / "experts").mkdir(parents=True)
     (tmp_path / "skills").mkdir()
-    lines = [{"stage": s, "status": "done", "elapsed_s": 10.0 * (i + 1)}
+    lines = [{"stage": s, "status": "done", "elapsed_s": 10.0 * (i + 1), "compile_s": 1.0 * i}
              for i, s in enumerate(("sim", "expert", "skills", "study", "imitation"))]
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
     (tmp_path / "expert" / "experts" / "population.json").write_text(json.dumps(
@@ -285,6 +285,8 @@ def test_pipeline_row_holds_the_quality_bars(tmp_path, success, families, qualit
     row = pipeline.summarise(_pipeline_run(tmp_path, success, families), 299.0)
     assert row["stages_s"] == {"sim": 10.0, "expert": 20.0, "skills": 30.0, "study": 40.0,
                                "imitation": 50.0}
+    assert row["stages_compile_s"] == {"sim": 0.0, "expert": 1.0, "skills": 2.0, "study": 3.0,
+                                       "imitation": 4.0}
     assert row["quality_met"] is quality and row["met"] is quality
     assert row["study_replications"] == 7 and row["population_train_wall_s"] == 12.0
     slow = pipeline.summarise(tmp_path, 301.0)

@@ -7,6 +7,7 @@ import stat
 import subprocess
 import sys
 
+import jax
 import numpy as np
 import pandas as pd
 import pytest
@@ -397,6 +398,8 @@ def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
     def ok_run(config, run, options):
         seen[run.path.name] = dict(options.inputs)
         run.log(step=1)
+        if run.path.name == "one":  # a program of its own: traced, lowered and compiled here
+            jax.jit(lambda x: x * 3 + 1)(np.float32(2))
         return "fine"
 
     def bad_run(config, run, options):
@@ -417,6 +420,9 @@ def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
     assert [r["run_dir"] for r in records] == [str(top / "one"), str(top / "two"),
                                                str(top / "three")]
     assert all(isinstance(r["elapsed_s"], float) and r["elapsed_s"] >= 0 for r in records)
+    # the compile seconds are the stage's own: one compiled a program, two none
+    assert 0 < records[0]["compile_s"] <= records[0]["elapsed_s"] + 1e-3
+    assert records[1]["compile_s"] == 0
     assert records[2]["error"] == "InputError: bad file"
     # each stage keeps its own metrics; the second got the first's folder as its input
     assert read_jsonl(top / "one" / "metrics.jsonl") == [{"step": 1}]
