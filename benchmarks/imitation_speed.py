@@ -91,7 +91,8 @@ def em_iterations(c, keys, cohort_batch: int):
             weight = (s.child != child).astype(jnp.float32)
             _, traces, _ = iohmm.fit_em(k, s.observations, s.action, s.mask, weight,
                                         int(ind.num_states), NUM_ACTIONS, int(ind.em_iters),
-                                        int(ind.restarts), ind.emission)
+                                        int(ind.restarts), ind.emission,
+                                        parallel=iohmm.parallel_scan(ind.scan))
             return iohmm.em_iterations(traces)
 
         return jax.vmap(fold)((jnp.arange(C + 1), jax.random.split(k_ind, C + 1)))

@@ -91,44 +91,85 @@ def _brute_force(init, trans, emis, obs, act):
     return np.log(probs.sum()), np.array(paths[int(np.argmax(probs))]), marg / probs.sum()
 
 
-@jax.jit
-def _infer(log_init, log_trans, log_emis, obs, act, mask):
+@functools.partial(jax.jit, static_argnames="parallel")
+def _infer(log_init, log_trans, log_emis, obs, act, mask, parallel=False):
     ll = log_emis[:, obs].T
     lt = iohmm.step_transitions(log_trans, act, mask)
-    return iohmm.hmm_smoother(log_init, lt, ll, mask), iohmm.hmm_viterbi(log_init, lt, ll, mask)
+    return (iohmm.hmm_smoother(log_init, lt, ll, mask, parallel),
+            iohmm.hmm_viterbi(log_init, lt, ll, mask),
+            iohmm.hmm_filter(log_init, lt, ll, mask, parallel))
 
 
-def _ours(init, trans, emis, obs, act, mask=None):
+def _ours(init, trans, emis, obs, act, mask=None, parallel=False, with_filter=False):
     mask = jnp.ones(len(obs), bool) if mask is None else mask
-    post, path = _infer(jnp.log(jnp.asarray(init, jnp.float32)),
-                        jnp.log(jnp.asarray(trans, jnp.float32)),
-                        jnp.log(jnp.asarray(emis, jnp.float32)), jnp.asarray(obs),
-                        jnp.asarray(act), mask)
-    return post, np.asarray(path)
+    post, path, filt = _infer(jnp.log(jnp.asarray(init, jnp.float32)),
+                              jnp.log(jnp.asarray(trans, jnp.float32)),
+                              jnp.log(jnp.asarray(emis, jnp.float32)), jnp.asarray(obs),
+                              jnp.asarray(act), mask, parallel)
+    return (post, np.asarray(path)) + ((filt,) if with_filter else ())
 
 
+@pytest.mark.parametrize("parallel", [False, True])
 @pytest.mark.parametrize("seed, A", [(0, 1), (1, 1), (2, 3)])
-def test_inference_matches_brute_force(seed, A):
+def test_inference_matches_brute_force(seed, A, parallel):
+    """Both passes, sequential and associative, against all K^T paths enumerated."""
     init, trans, emis, obs, act = _tiny_hmm(seed, A=A)
     log_p, best, marg = _brute_force(init, trans, emis, obs, act)
-    post, path = _ours(init, trans, emis, obs, act)
+    post, path, (log_p_filter, filtered, norms) = _ours(init, trans, emis, obs, act,
+                                                        parallel=parallel, with_filter=True)
     np.testing.assert_allclose(float(post.log_marginal), log_p, rtol=1e-5)
+    np.testing.assert_allclose(float(log_p_filter), log_p, rtol=1e-5)
     np.testing.assert_array_equal(path, best)
     np.testing.assert_allclose(np.exp(np.asarray(post.smoothed)), marg, atol=1e-5)
     # pair marginals sum to the smoothed marginals
     xi = np.asarray(post.transitions)
     np.testing.assert_allclose(xi[1:].sum(-1), marg[:-1], atol=1e-5)
+    # the last filtered marginal is the last smoothed one; the normalisers sum to log p(x)
+    np.testing.assert_allclose(np.exp(np.asarray(filtered[-1])), marg[-1], atol=1e-5)
+    np.testing.assert_allclose(float(np.sum(norms)), log_p, rtol=1e-5)
 
 
-def test_padding_changes_nothing():
+@pytest.mark.parametrize("parallel", [False, True])
+def test_padding_changes_nothing(parallel):
     init, trans, emis, obs, act = _tiny_hmm(3, A=2, T=6)
-    post, path = _ours(init, trans, emis, obs, act)
+    post, path = _ours(init, trans, emis, obs, act, parallel=parallel)
     obs_p = np.concatenate([obs, [0, 1, 2]])
     act_p = np.concatenate([act, [1, 0, 1]])
     mask = jnp.arange(9) < 6
-    post_p, path_p = _ours(init, trans, emis, obs_p, act_p, mask)
+    post_p, path_p = _ours(init, trans, emis, obs_p, act_p, mask, parallel=parallel)
     np.testing.assert_allclose(float(post_p.log_marginal), float(post.log_marginal), rtol=1e-6)
     np.testing.assert_array_equal(path_p[:6], path)
+    np.testing.assert_allclose(np.asarray(post_p.smoothed[:6]), np.asarray(post.smoothed),
+                               atol=1e-5)
+    assert np.all(np.asarray(post_p.transitions[6:]) == 0)
+
+
+def test_parallel_em_equals_the_sequential_em():
+    """A session as long as the paper's: EM with associative-scan E-steps takes the sequential
+    EM's steps (the same log-likelihood trace and fit to float32 rounding), and the associative
+    filter gives its beliefs."""
+    rng = np.random.default_rng(11)
+    N, T, K, A = 3, 240, 3, 2
+    bits = (rng.random((N, T, 4)) < [0.3, 0.1, 0.2, 0.05]).astype(np.float32)
+    act = rng.integers(0, A, (N, T)).astype(np.int32)
+    mask = np.arange(T)[None] < np.array([[240], [200], [170]])
+    fit = jax.jit(iohmm.fit_em, static_argnums=(5, 6, 7, 8), static_argnames="parallel")
+    args = (jax.random.key(3), bits, act, mask, jnp.ones(N), K, A, 12, 2)
+    (p_seq, tr_seq, b_seq), (p_par, tr_par, b_par) = (fit(*args, parallel=v)
+                                                      for v in (False, True))
+    np.testing.assert_allclose(np.asarray(tr_par), np.asarray(tr_seq), rtol=1e-5)
+    assert int(b_par) == int(b_seq)
+    for a, b in zip(p_par, p_seq):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
+    beliefs = [iohmm.prior_beliefs(p_seq, bits, act, mask, parallel=v) for v in (False, True)]
+    np.testing.assert_allclose(np.asarray(beliefs[1]), np.asarray(beliefs[0]), atol=1e-5)
+
+
+def test_scan_choice_resolves_by_backend_and_names_its_field():
+    assert iohmm.parallel_scan("parallel") and not iohmm.parallel_scan("sequential")
+    assert iohmm.parallel_scan("auto") == (jax.default_backend() != "cpu")
+    with pytest.raises(ValueError, match="imitation.indirect.scan='fast'.*auto, sequential"):
+        iohmm.parallel_scan("fast")
 
 
 def test_one_action_equals_hmmlearn():

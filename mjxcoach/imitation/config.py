@@ -66,6 +66,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.indirect.emission = "bernoulli"  # bernoulli: independent per child channel; categorical: 2^4
     c.indirect.em_iters = 60  # EM iterations per restart
     c.indirect.restarts = 4  # EM restarts from random parameters (best likelihood kept)
+    # the forward-backward passes: sequential (lax.scan over seconds), parallel (associative
+    # scans, log-depth: faster on a GPU), auto (parallel unless JAX runs on the CPU)
+    c.indirect.scan = "auto"
     c.indirect.gamma = 0.9  # discount of the plain MDP and of planning = fixed (cv: cv_gammas)
     # eq. 2's reading: no_intervention (the text's: high reward where the teacher did nothing)
     # or as_printed (1 - that: high reward where she acted)
@@ -193,6 +196,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_range(c, p, "sweep.num_cohorts", 0, None)
     require_range(c, p, "sweep.cohort_batch", 0, None)
     require_choice(c, p, "indirect.emission", ("bernoulli", "categorical"))
+    require_choice(c, p, "indirect.scan", ("auto", "sequential", "parallel"))
     require_choice(c, p, "indirect.reward", ("no_intervention", "as_printed"))
     require_choice(c, p, "indirect.pairing", ("same_second", "before"))
     require_range(c, p, "indirect.transition_prior", 0.0, None)

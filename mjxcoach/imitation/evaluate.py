@@ -251,11 +251,12 @@ class IndirectSpec(NamedTuple):
     emission: str
     reward: str
     pairing: str
+    parallel: bool = False  # the forward-backward passes as associative scans (``scan``)
 
     @classmethod
     def from_config(cls, ind) -> IndirectSpec:
         return cls(int(ind.num_states), int(ind.em_iters), int(ind.restarts), ind.emission,
-                   ind.reward, ind.pairing)
+                   ind.reward, ind.pairing, iohmm.parallel_scan(ind.scan))
 
 
 def fit_indirect(key: jax.Array, obs: jax.Array, action: jax.Array, teacher_action: jax.Array,
@@ -267,13 +268,13 @@ def fit_indirect(key: jax.Array, obs: jax.Array, action: jax.Array, teacher_acti
     at ``plan.temperature``.
     Returns (HMM params, deterministic policy (K,), reward (K,), the deployed policy's action
     probabilities (K, A); at temperature 0 the policy's one-hot)."""
-    K, kind = spec.num_states, spec.emission
+    K, kind, par = spec.num_states, spec.emission, spec.parallel
     params, _, _ = iohmm.fit_em(key, obs, action, mask, weight, K, NUM_ACTIONS, spec.em_iters,
-                                spec.restarts, kind)
+                                spec.restarts, kind, parallel=par)
     path = iohmm.viterbi_paths(params, obs, action, mask, kind)
     r = planning.reward_eq2(path, teacher_action, mask * weight[:, None], K, spec.reward,
                             spec.pairing)
-    counts = iohmm.expected_counts(params, obs, action, mask, weight, kind)
+    counts = iohmm.expected_counts(params, obs, action, mask, weight, kind, par)
     policy, probs = planning.plan_soft(params.transitions, counts, r, plan)
     return params, policy, r, probs
 
@@ -289,7 +290,8 @@ def _indirect_loco_fn(C: int, spec: IndirectSpec, batch_size: int):
             weight = (child != c).astype(jnp.float32)
             params, policy, r, soft = fit_indirect(k, obs, action, teacher_action, mask, weight,
                                                    plan, spec)
-            probs = iohmm.prior_beliefs(params, obs, action, mask, spec.emission) @ soft
+            probs = iohmm.prior_beliefs(params, obs, action, mask, spec.emission,
+                                        spec.parallel) @ soft
             return probs, params, policy, r
 
         keys = jax.random.split(key, C + 1)

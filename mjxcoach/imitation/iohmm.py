@@ -15,10 +15,17 @@ matrices ``[T, K, K]`` (row ``t`` moves ``z_{t-1}`` to ``z_t``; row 0 unused) an
 (padding) seconds get an identity transition and zero log-likelihood, so they change nothing.
 EM (Baum-Welch) runs in log space; restarts are vmapped, each stopped on convergence
 (:data:`EM_TOL`).
+
+The forward and backward passes run either as ``lax.scan`` over the seconds (T sequential
+steps) or, with ``parallel=True``, as ``lax.associative_scan`` over the per-second transition
+matrices in log space (log2 T steps, K times the arithmetic): the same posteriors to float32
+rounding. On a GPU the sequential steps' latency, not arithmetic, bounds EM; on a CPU the
+sequential pass does less work. ``imitation.indirect.scan`` chooses (:func:`parallel_scan`).
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -76,11 +83,16 @@ def pattern_index(observations):
     return (observations.astype(jnp.int32) * (2 ** jnp.arange(C))).sum(-1)
 
 
-def hmm_filter(log_initial, log_trans_t, log_likelihoods, mask=None):
-    """Forward pass -> (log_marginal, filtered [T, K] log probs, log normalisers [T])."""
+def hmm_filter(log_initial, log_trans_t, log_likelihoods, mask=None, parallel: bool = False):
+    """Forward pass -> (log_marginal, filtered [T, K] log probs, log normalisers [T]).
+    ``parallel``: the same quantities from :func:`jax.lax.associative_scan` (log-depth in T;
+    see :func:`_forward_products`)."""
     T = log_likelihoods.shape[0]
     mask = jnp.ones(T, bool) if mask is None else mask
     ll = jnp.where(mask[:, None], log_likelihoods, 0.0)
+    if parallel:
+        log_p, filtered = _forward_parallel(log_initial, log_trans_t, ll)
+        return log_p[-1], filtered, jnp.diff(log_p, prepend=0.0)
     a0 = log_initial + ll[0]
     c0 = logsumexp(a0)
 
@@ -95,11 +107,16 @@ def hmm_filter(log_initial, log_trans_t, log_likelihoods, mask=None):
     return jnp.sum(norms), filtered, norms
 
 
-def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None) -> Posterior:
-    """Forward-backward (log space) -> Posterior with smoothed marginals and pair marginals."""
+def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None,
+                 parallel: bool = False) -> Posterior:
+    """Forward-backward (log space) -> Posterior with smoothed marginals and pair marginals.
+    ``parallel``: both passes by :func:`jax.lax.associative_scan` (log-depth in T), the same
+    posterior to float32 rounding."""
     T, K = log_likelihoods.shape
     mask = jnp.ones(T, bool) if mask is None else mask
     ll = jnp.where(mask[:, None], log_likelihoods, 0.0)
+    if parallel:
+        return _smoother_parallel(log_initial, log_trans_t, ll, mask)
     log_marginal, filtered, norms = hmm_filter(log_initial, log_trans_t, ll, mask)
 
     def _step(beta_next, t):  # t = T-2 .. 0; beta_t from beta_{t+1}
@@ -116,6 +133,69 @@ def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None) -> Poster
     xi = jnp.exp(xi) * mask[1:, None, None]
     xi = jnp.concatenate([jnp.zeros((1, K, K)), xi], 0)
     return Posterior(log_marginal, filtered, smoothed, xi)
+
+
+# ------------------------------------------------ the passes as products of log matrices
+#
+# With E_0[i, j] = log initial[j] + ll_0[j] (every row alike) and, for t >= 1,
+# E_t[i, j] = log transitions_t[i, j] + ll_t[j], the forward variable is
+# log alpha_t = row 0 of E_0 (x) ... (x) E_t and the backward one
+# log beta_t[i] = logsumexp_k (E_{t+1} (x) ... (x) E_{T-1})[i, k], where (x) is the matrix
+# product in log space (associative). An element keeps its log matrix shifted to a maximum of 0
+# and the shift apart, so the matrices stay O(1) however long the session; the posteriors are
+# then normalised per second from the shifted matrices alone, and only the log marginal carries
+# the accumulated shifts (as the sequential pass's sum of normalisers does).
+
+
+def _compose(x, y):
+    """(x) of two shifted elements ((log matrices [..., K, K], shifts [...]))."""
+    m = logsumexp(x[0][..., :, :, None] + y[0][..., None, :, :], axis=-2)
+    top = jnp.max(m, axis=(-2, -1))
+    return m - top[..., None, None], x[1] + y[1] + top
+
+
+def _shifted(elems):
+    top = jnp.max(elems, axis=(-2, -1))
+    return elems - top[:, None, None], top
+
+
+def _forward_elements(log_initial, log_trans_t, ll):
+    K = ll.shape[-1]
+    first = jnp.broadcast_to(log_initial + ll[0], (K, K))
+    return jnp.concatenate([first[None], log_trans_t[1:] + ll[1:, None, :]], 0)
+
+
+def _forward_products(elems):
+    """Prefix products E_0 (x) ... (x) E_t as shifted elements ([T, K, K], [T])."""
+    return jax.lax.associative_scan(_compose, _shifted(elems))
+
+
+def _forward_parallel(log_initial, log_trans_t, ll):
+    """-> (log p(x_0..x_t) [T], filtered [T, K])."""
+    mats, shift = _forward_products(_forward_elements(log_initial, log_trans_t, ll))
+    rows = mats[:, 0]
+    norm = logsumexp(rows, axis=-1)
+    return shift + norm, rows - norm[:, None]
+
+
+def _smoother_parallel(log_initial, log_trans_t, ll, mask) -> Posterior:
+    T, K = ll.shape
+    elems = _forward_elements(log_initial, log_trans_t, ll)
+    mats, shift = _forward_products(elems)
+    rows = mats[:, 0]
+    norm = logsumexp(rows, axis=-1)
+    filtered = rows - norm[:, None]
+    # suffix products E_{t+1} (x) ... (x) E_{T-1}, t = 0..T-2: a prefix scan of the reversed
+    # elements with the arguments swapped
+    suffix, _ = jax.lax.associative_scan(lambda a, b: _compose(b, a), _shifted(elems[1:][::-1]))
+    beta = jnp.concatenate([logsumexp(suffix[::-1], axis=-1), jnp.zeros((1, K))], 0)  # shifted
+    smoothed = filtered + beta
+    smoothed = smoothed - logsumexp(smoothed, axis=1, keepdims=True)
+    xi = filtered[:-1, :, None] + elems[1:] + beta[1:, None, :]
+    xi = xi - logsumexp(xi, axis=(1, 2), keepdims=True)
+    xi = jnp.exp(xi) * mask[1:, None, None]
+    xi = jnp.concatenate([jnp.zeros((1, K, K)), xi], 0)
+    return Posterior(shift[-1] + norm[-1], filtered, smoothed, xi)
 
 
 def hmm_viterbi(log_initial, log_trans_t, log_likelihoods, mask=None):
@@ -151,9 +231,12 @@ def _over_sessions(inference, params: HMMParams, observations, action, mask, kin
     return jax.vmap(one)(observations, action, mask)
 
 
-def posteriors(params: HMMParams, observations, action, mask, kind: str = "bernoulli"):
-    """Batched over sessions: observations [N, T, C], action [N, T], mask [N, T] -> Posterior."""
-    return _over_sessions(hmm_smoother, params, observations, action, mask, kind)
+def posteriors(params: HMMParams, observations, action, mask, kind: str = "bernoulli",
+               parallel: bool = False):
+    """Batched over sessions: observations [N, T, C], action [N, T], mask [N, T] -> Posterior
+    (``parallel``: :func:`hmm_smoother`'s associative scans)."""
+    return _over_sessions(functools.partial(hmm_smoother, parallel=parallel), params,
+                          observations, action, mask, kind)
 
 
 def viterbi_paths(params: HMMParams, observations: jax.Array, action: jax.Array,
@@ -169,19 +252,21 @@ def _transition_counts(post: Posterior, action, weight, num_actions: int):
 
 
 def expected_counts(params: HMMParams, observations, action, mask, weight,
-                    kind: str = "bernoulli"):
+                    kind: str = "bernoulli", parallel: bool = False):
     """Expected number of seconds of each (action, state before, state after) under the
     posterior, over the sessions weighted by ``weight`` [N] -> [A, K, K] (the E-step's counts,
     whose normalised rows are the next EM estimate of the transitions)."""
-    post = posteriors(params, observations, action, mask, kind)
+    post = posteriors(params, observations, action, mask, kind, parallel)
     return _transition_counts(post, action, weight, params.transitions.shape[0])
 
 
-def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "bernoulli"):
+def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "bernoulli",
+            parallel: bool = False):
     """One Baum-Welch step. weight [N] (0/1: the fold's training sessions) -> (params, loglik
-    of the *input* params). Rows of actions never taken keep their previous values."""
+    of the *input* params). Rows of actions never taken keep their previous values.
+    ``parallel``: the E-step by associative scans (:func:`hmm_smoother`)."""
     A, K, _ = params.transitions.shape
-    post = posteriors(params, observations, action, mask, kind)
+    post = posteriors(params, observations, action, mask, kind, parallel)
     w = weight[:, None] * mask  # [N, T]
     loglik = jnp.sum(weight * post.log_marginal)
     gamma = jnp.exp(post.smoothed) * w[..., None]  # [N, T, K]
@@ -228,6 +313,17 @@ def random_params(key, num_states: int, num_actions: int, num_channels: int,
     return HMMParams(init, trans, emission)
 
 
+SCANS = ("auto", "sequential", "parallel")
+
+
+def parallel_scan(scan: str) -> bool:
+    """``imitation.indirect.scan`` -> whether the forward-backward passes are associative scans:
+    ``parallel`` yes, ``sequential`` no, ``auto`` where JAX's default backend is not the CPU."""
+    if scan not in SCANS:
+        raise ValueError(f"imitation.indirect.scan={scan!r}: must be one of {', '.join(SCANS)}")
+    return scan == "parallel" or (scan == "auto" and jax.default_backend() != "cpu")
+
+
 EM_TOL = 1e-5
 """Default stopping tolerance of :func:`fit_em`: a restart stops once one EM step gains less than
 this much log-likelihood per fitted second (coded second of a session with weight 1).
@@ -242,7 +338,7 @@ within of the unstopped EM's (same starts, same iteration cap)."""
 def fit_em(key: jax.Array, observations: jax.Array, action: jax.Array, mask: jax.Array,
            weight: jax.Array, num_states: int, num_actions: int,
            num_iters: int, num_restarts: int, kind: str = "bernoulli",
-           init: HMMParams | None = None, tol: float = EM_TOL):
+           init: HMMParams | None = None, tol: float = EM_TOL, parallel: bool = False):
     """EM from ``num_restarts`` random starts (vmapped), at most ``num_iters`` steps each;
     returns (best params, log-likelihood traces [restarts, iters + 1], index of the best
     restart).
@@ -261,7 +357,8 @@ def fit_em(key: jax.Array, observations: jax.Array, action: jax.Array, mask: jax
     over whatever its caller vmaps), it runs until the last lane stops, the stopped lanes kept
     as they are (JAX's batching of a while loop selects the old carry where a lane's condition
     is false), so every restart's result is the one it would have alone, and the time is that
-    of the slowest lane."""
+    of the slowest lane. ``parallel``: each E-step's forward-backward by associative scans
+    (:func:`hmm_smoother`), the same steps to float32 rounding."""
     if not isinstance(tol, jax.core.Tracer) and not (np.all(np.isfinite(tol))
                                                      and np.all(np.asarray(tol) >= 0)):
         raise ValueError(f"fit_em tol={tol!r}: must be a finite number >= 0 (log-likelihood "
@@ -282,7 +379,7 @@ def fit_em(key: jax.Array, observations: jax.Array, action: jax.Array, mask: jax
 
         def body(carry):
             i, p, trace, _ = carry
-            p, ll = em_step(p, observations, action, mask, weight, kind)
+            p, ll = em_step(p, observations, action, mask, weight, kind, parallel)
             gain = ll - trace[jnp.maximum(i - 1, 0)]
             stop = (i > 0) & (gain < threshold)
             return i + 1, p, trace.at[i].set(ll), stop
@@ -290,7 +387,7 @@ def fit_em(key: jax.Array, observations: jax.Array, action: jax.Array, mask: jax
         trace0 = jnp.full(num_iters + 1, jnp.nan, jnp.float32)
         _, p, trace, _ = jax.lax.while_loop(cond, body, (jnp.int32(0), p0, trace0,
                                                          jnp.bool_(False)))
-        post = posteriors(p, observations, action, mask, kind)
+        post = posteriors(p, observations, action, mask, kind, parallel)
         return p, trace.at[num_iters].set(jnp.sum(weight * post.log_marginal))
 
     params, traces = jax.vmap(run)(starts)
@@ -318,21 +415,23 @@ def _check_init(init: HMMParams, K: int, A: int, C: int, kind: str) -> HMMParams
     return jax.tree.map(lambda x: jnp.asarray(x)[None], init) if single else init
 
 
-def prior_beliefs(params: HMMParams, observations, action, mask, kind: str = "bernoulli"):
+def prior_beliefs(params: HMMParams, observations, action, mask, kind: str = "bernoulli",
+                  parallel: bool = False):
     """p(z_{t-1} = s | history before t) (the initial distribution at t = 0), the belief a
-    robot acts on at t, batched over sessions -> [N, T, K]."""
+    robot acts on at t, batched over sessions -> [N, T, K] (``parallel``: :func:`hmm_filter`'s
+    associative scan)."""
 
     def one(log_initial, transitions, ll, m):
-        _, filt, _ = hmm_filter(log_initial, transitions, ll, m)
+        _, filt, _ = hmm_filter(log_initial, transitions, ll, m, parallel)
         return jnp.concatenate([jnp.exp(log_initial)[None], jnp.exp(filt[:-1])], 0)
 
     return _over_sessions(one, params, observations, action, mask, kind)
 
 
 def action_probabilities(params: HMMParams, policy, observations, action, mask,
-                         kind: str = "bernoulli"):
+                         kind: str = "bernoulli", parallel: bool = False):
     """P(model picks a at t) = sum_s p(z_{t-1} = s | history) [policy(s) = a] (initial
     distribution at t = 0), batched over sessions -> [N, T, A]."""
     A = params.log_transitions.shape[0]
-    beliefs = prior_beliefs(params, observations, action, mask, kind)
+    beliefs = prior_beliefs(params, observations, action, mask, kind, parallel)
     return beliefs @ jax.nn.one_hot(policy, A)  # [K, A]

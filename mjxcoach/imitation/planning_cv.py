@@ -137,12 +137,13 @@ def _fits_fn(spec, batch_size: int):
         def one(args):
             key, w = args
             params, _, _ = iohmm.fit_em(key, obs, action, mask, w, K, NUM_ACTIONS,
-                                        spec.em_iters, spec.restarts, kind)
+                                        spec.em_iters, spec.restarts, kind,
+                                        parallel=spec.parallel)
             path = iohmm.viterbi_paths(params, obs, action, mask, kind)
             r = planning.reward_eq2(path, teacher_action, mask * w[:, None], K, spec.reward,
                                     spec.pairing)
-            counts = iohmm.expected_counts(params, obs, action, mask, w, kind)
-            beliefs = iohmm.prior_beliefs(params, obs, action, mask, kind)
+            counts = iohmm.expected_counts(params, obs, action, mask, w, kind, spec.parallel)
+            beliefs = iohmm.prior_beliefs(params, obs, action, mask, kind, spec.parallel)
             policies, soft = jax.vmap(
                 lambda p: planning.plan_soft(params.transitions, counts, r, p))(plans)
             ll, eps, marg = soft_loglik(beliefs, soft, teacher_action, mask, w)
