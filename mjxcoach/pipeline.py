@@ -40,23 +40,35 @@ log = logging.getLogger(__name__)
 _COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
                    "/jax/core/compile/jaxpr_to_mlir_module_duration",
                    "/jax/core/compile/backend_compile_duration")
-_compile = {"seconds": 0.0, "listening": False}  # this process's, from the first stage on
+_compile: dict = {"listening": False, "programs": {}}  # this process's, from the first stage on
 
 
-def _on_duration(event: str, duration: float, **_) -> None:
-    if event in _COMPILE_EVENTS:
-        _compile["seconds"] += duration
+def _on_duration(event: str, duration: float, fun_name: str = "?", **_) -> None:
+    if event in _COMPILE_EVENTS:  # tracing names the function f, lowering and compiling jit(f)
+        fun_name = re.sub(r"^(jit|pjit)\((.*)\)$", r"\2", fun_name)
+        _compile["programs"][fun_name] = _compile["programs"].get(fun_name, 0.0) + duration
 
 
-def compile_seconds() -> float:
-    """Seconds this process has spent tracing, lowering and compiling JAX programs since the
-    first call (which registers the listener); a stage's share is the difference across it."""
+def compile_seconds() -> dict[str, float]:
+    """Seconds this process has spent tracing, lowering and compiling each JAX program (by its
+    function's name) since the first call, which registers the listener; a stage's share is the
+    difference across it (:func:`compile_since`)."""
     if not _compile["listening"]:
         import jax
 
         jax.monitoring.register_event_duration_secs_listener(_on_duration)
         _compile["listening"] = True
-    return _compile["seconds"]
+    return dict(_compile["programs"])
+
+
+def compile_since(before: dict[str, float], top: int = 5) -> dict:
+    """What compiled since ``before`` (a :func:`compile_seconds`): ``compile_s``, the total,
+    and ``compile_top``, the ``top`` programs that took the most ([name, seconds])."""
+    now = compile_seconds()
+    spent = {k: v - before.get(k, 0.0) for k, v in now.items() if v > before.get(k, 0.0)}
+    ranked = sorted(spent.items(), key=lambda kv: -kv[1])[:top]
+    return {"compile_s": round(sum(spent.values()), 3),
+            "compile_top": [[k, round(v, 3)] for k, v in ranked]}
 
 
 # stage -> (module, one sentence for --help: what it does and what it writes)
@@ -252,8 +264,8 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
         elapsed = time.time() - t0
         _write_report(stage_run, [f"# {stage}", section], config, elapsed)
         atomic_write_text(sub / SECTION_FILE, section)  # what a resumed `all` reuses
-        top.log(stage=stage, status="done", elapsed_s=round(elapsed, 3),
-                compile_s=round(compile_seconds() - c0, 3), run_dir=str(sub))
+        top.log(stage=stage, status="done", elapsed_s=round(elapsed, 3), **compile_since(c0),
+                run_dir=str(sub))
         sections.append(f"## {stage} ([folder]({stage}/))\n\n"
                         f"{rebase_links(_demote(section), stage)}")
         inputs[stage] = sub

@@ -258,7 +258,8 @@ def _pipeline_run(tmp_path, success, families):
     """The files of a finished ``train.py all`` run that ``pipeline_paper`` reads."""
     (tmp_path / "expert" / "experts").mkdir(parents=True)
     (tmp_path / "skills").mkdir()
-    lines = [{"stage": s, "status": "done", "elapsed_s": 10.0 * (i + 1), "compile_s": 1.0 * i}
+    lines = [{"stage": s, "status": "done", "elapsed_s": 10.0 * (i + 1), "compile_s": 1.0 * i,
+              "compile_top": [["f", 1.0 * i]]}
              for i, s in enumerate(("sim", "expert", "skills", "study", "imitation"))]
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
     (tmp_path / "expert" / "experts" / "population.json").write_text(json.dumps(

@@ -399,7 +399,7 @@ def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
         seen[run.path.name] = dict(options.inputs)
         run.log(step=1)
         if run.path.name == "one":  # a program of its own: traced, lowered and compiled here
-            jax.jit(lambda x: x * 3 + 1)(np.float32(2))
+            jax.jit(lambda x: x * 3 + 1)(np.float32(2))  # "<lambda>"
         return "fine"
 
     def bad_run(config, run, options):
@@ -422,7 +422,8 @@ def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
     assert all(isinstance(r["elapsed_s"], float) and r["elapsed_s"] >= 0 for r in records)
     # the compile seconds are the stage's own: one compiled a program, two none
     assert 0 < records[0]["compile_s"] <= records[0]["elapsed_s"] + 1e-3
-    assert records[1]["compile_s"] == 0
+    assert records[1]["compile_s"] == 0 and records[1]["compile_top"] == []
+    assert [name for name, _ in records[0]["compile_top"]] == ["<lambda>"]
     assert records[2]["error"] == "InputError: bad file"
     # each stage keeps its own metrics; the second got the first's folder as its input
     assert read_jsonl(top / "one" / "metrics.jsonl") == [{"step": 1}]
