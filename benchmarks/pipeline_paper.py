@@ -3,8 +3,8 @@ empty compilation cache (every stage compiles what it runs), timed from the comm
 combined report, then the run's own records read back as one row per implementation.
 
 The row: the command's wall time, each stage's seconds (the run's top-level ``metrics.jsonl``,
-compile included) and of those the seconds JAX spent tracing, lowering and compiling, the
-population's training seconds (``experts/population.json``) and the
+compile included) and of those the seconds JAX spent tracing, lowering and compiling (with
+the programs that took the most), the population's training seconds (``experts/population.json``) and the
 quality figures of that same run: each shot family's held-out success and largest violation
 (``expert/eval_details.json``), the held-out curve during training (``expert/heldout.jsonl``: per
 evaluated step count, each family's best member; ``sufficient_env_steps``, the fewest env steps per
@@ -46,6 +46,7 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
     done = [r for r in _jsonl(run_dir / "metrics.jsonl") if r.get("status") == "done"]
     stages = {r["stage"]: r["elapsed_s"] for r in done}
     compiles = {r["stage"]: r["compile_s"] for r in done if "compile_s" in r}
+    programs = {r["stage"]: r["compile_top"] for r in done if "compile_top" in r}
     population = json.loads((run_dir / "expert" / "experts" / "population.json").read_text())
     details = json.loads((run_dir / "expert" / "eval_details.json").read_text())
     held_out = {family: {k: d[k] for k in ("success_rate", "max_violation", "n_serves")}
@@ -59,6 +60,7 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
                    and h["n_serves"] >= MIN_SERVES for h in held_out.values())
                and all(per_family.get(f, 0) >= 1 for f in FAMILIES))
     return {"wall_s": round(wall_s, 1), "stages_s": stages, "stages_compile_s": compiles,
+            "stages_compile_top": programs,
             "population_train_wall_s": population["training"]["wall_s"],
             "members": population["training"]["members"], "held_out": held_out,
             "skills_per_family": dict(per_family), "study_replications": replications,
