@@ -305,6 +305,37 @@ def test_warp_implementation_steps_the_table_as_jax_does(sim, hand_policy):
         np.testing.assert_array_equal(np.asarray(x.obs), np.asarray(merged.obs))
 
 
+def test_reset_by_positions_plays_the_episodes_of_a_full_forward_reset(sim, hand_policy,
+                                                                       monkeypatch):
+    """A round starts from the position stage (``reset_positions``), not ``mjx.forward``: the
+    same observations, rewards and books, bit for bit, through bounces and hits; the reset data's
+    positions are the full forward's."""
+    from mujoco import mjx
+
+    from mjxcoach.sim import env as env_lib
+
+    env, reset, step = sim
+    sv = np.array(serves.serve_grid(4, 2, env.config))
+    sv[0] = [-0.6, 0.35]  # meets the +y rim, then the hand hits it
+    keys = jax.random.split(jax.random.PRNGKey(0), B)
+    ours = reset(keys, jnp.asarray(sv))
+    monkeypatch.setattr(env_lib, "reset_positions", lambda m, d, impl="jax": mjx.forward(m, d))
+    full = jax.jit(jax.vmap(env.reset_with_serve))(keys, jnp.asarray(sv))
+    for name in ("qpos", "qvel", "xpos", "xquat", "geom_xpos", "subtree_com"):
+        np.testing.assert_array_equal(np.asarray(getattr(ours.pipeline_state, name)),
+                                      np.asarray(getattr(full.pipeline_state, name)))
+    hit = False
+    for _ in range(70):
+        action = hand_policy(ours)
+        ours, full = step(ours, action), step(full, action)
+        for a, b in ((ours.obs, full.obs), (ours.reward, full.reward), (ours.done, full.done)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        hit = hit or bool(np.asarray(ours.info["hit"]).any())
+    for key in ("hit", "n_touches", "goal", "bank", "hitting_state"):
+        np.testing.assert_array_equal(np.asarray(ours.info[key]), np.asarray(full.info[key]))
+    assert hit
+
+
 def test_long_random_rollout_has_no_nans(sim):
     env, _, step = sim
     state = _reset(sim, np.asarray(serves.sample_serves(jax.random.PRNGKey(5), B, env.config)))

@@ -158,6 +158,22 @@ def _frozen_loop(body, carry, buffers, length, stop):
     return carry, buffers
 
 
+def reset_positions(model, data, impl: str = "jax"):
+    """The data a round starts from: on ``jax`` the position stage only (``mjx.kinematics`` and
+    the centre-of-mass frames, ``mjx.com_pos``), on ``warp`` ``mjx.forward``.
+
+    Nothing a reset reads needs more (observations and books come from ``qpos`` and ``qvel``),
+    and every ``mjx.step`` runs its own forward pass from ``qpos``, ``qvel`` and the warm start
+    (zero at a reset either way), so episodes are bit for bit those of a reset by
+    ``mjx.forward`` (``tests/test_sim_parts.py``). What it saves is compile time: a program
+    that resets (an auto-resetting rollout, an evaluation) carries one constraint solver, the
+    step's, not two. The velocity, force and constraint fields of the reset data stay as
+    ``mjx.make_data`` leaves them, until the first step."""
+    if impl == "warp":  # Warp's kernels compile outside XLA: nothing to save
+        return mjx.forward(model, data)
+    return mjx.com_pos(model, mjx.kinematics(model, data))
+
+
 def batched_together(tree):
     """``tree`` with the same values, each array leaf made to depend on all of them (plus an
     exact zero): under ``vmap``, a loop carry batched in one leaf is then batched in every leaf
@@ -400,7 +416,7 @@ class AirHockeyEnv(Env):
         else:
             data = mjx.make_data(self.mjx_model)
         data = data.replace(qpos=qpos, qvel=qvel, time=jnp.zeros((), jnp.float32))
-        data = jax.tree.map(_strong, mjx.forward(self.mjx_model, data))
+        data = jax.tree.map(_strong, reset_positions(self.mjx_model, data, self.impl))
         info = self._fresh_info(data, rng)
         obs = self._obs(data, info)
         zero = jnp.zeros((), jnp.float32)
