@@ -144,25 +144,44 @@ def test_padding_changes_nothing(parallel):
     assert np.all(np.asarray(post_p.transitions[6:]) == 0)
 
 
-def test_parallel_em_equals_the_sequential_em():
-    """A session as long as the paper's: EM with associative-scan E-steps takes the sequential
-    EM's steps (the same log-likelihood trace and fit to float32 rounding), and the associative
-    filter gives its beliefs."""
+def test_parallel_passes_equal_the_sequential_ones_on_a_long_session():
+    """A session as long as the paper's, padded: the associative passes give the sequential
+    ones' log-likelihood, filtered, smoothed and pair marginals (their shifted matrices keep
+    the precision the sequential pass's per-second normalisers keep)."""
     rng = np.random.default_rng(11)
-    N, T, K, A = 3, 240, 3, 2
+    T, K, A = 270, 4, 3
+    init, trans = rng.dirichlet(np.ones(K)), rng.dirichlet(np.ones(K), size=(A, K))
+    ll = np.log(rng.uniform(0.01, 0.3, (T, K))).astype(np.float32)
+    mask = jnp.arange(T) < 240
+    lt = iohmm.step_transitions(jnp.log(jnp.asarray(trans, jnp.float32)),
+                                jnp.asarray(rng.integers(0, A, T)), mask)
+    args = (jnp.log(jnp.asarray(init, jnp.float32)), lt, jnp.asarray(ll), mask)
+    smooth = jax.jit(iohmm.hmm_smoother, static_argnames="parallel")
+    seq, par = (smooth(*args, parallel=v) for v in (False, True))
+    np.testing.assert_allclose(float(par.log_marginal), float(seq.log_marginal), rtol=1e-6)
+    for name in ("filtered", "smoothed"):
+        np.testing.assert_allclose(np.exp(np.asarray(getattr(par, name))),
+                                   np.exp(np.asarray(getattr(seq, name))), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(par.transitions), np.asarray(seq.transitions),
+                               atol=1e-5)
+
+
+def test_parallel_em_equals_the_sequential_em():
+    """EM with associative-scan E-steps takes the sequential EM's steps (the same
+    log-likelihood trace, restart and fit to float32 rounding)."""
+    rng = np.random.default_rng(12)
+    N, T, K, A = 2, 30, 3, 2
     bits = (rng.random((N, T, 4)) < [0.3, 0.1, 0.2, 0.05]).astype(np.float32)
     act = rng.integers(0, A, (N, T)).astype(np.int32)
-    mask = np.arange(T)[None] < np.array([[240], [200], [170]])
+    mask = np.arange(T)[None] < np.array([[30], [24]])
     fit = jax.jit(iohmm.fit_em, static_argnums=(5, 6, 7, 8), static_argnames="parallel")
-    args = (jax.random.key(3), bits, act, mask, jnp.ones(N), K, A, 12, 2)
+    args = (jax.random.key(3), bits, act, mask, jnp.ones(N), K, A, 6, 2)
     (p_seq, tr_seq, b_seq), (p_par, tr_par, b_par) = (fit(*args, parallel=v)
                                                       for v in (False, True))
     np.testing.assert_allclose(np.asarray(tr_par), np.asarray(tr_seq), rtol=1e-5)
     assert int(b_par) == int(b_seq)
     for a, b in zip(p_par, p_seq):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
-    beliefs = [iohmm.prior_beliefs(p_seq, bits, act, mask, parallel=v) for v in (False, True)]
-    np.testing.assert_allclose(np.asarray(beliefs[1]), np.asarray(beliefs[0]), atol=1e-5)
 
 
 def test_scan_choice_resolves_by_backend_and_names_its_field():
