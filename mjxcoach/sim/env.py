@@ -165,7 +165,7 @@ def reset_positions(model, data, impl: str = "jax"):
     Nothing a reset reads needs more (observations and books come from ``qpos`` and ``qvel``),
     and every ``mjx.step`` runs its own forward pass from ``qpos``, ``qvel`` and the warm start
     (zero at a reset either way), so episodes are bit for bit those of a reset by
-    ``mjx.forward`` (``tests/test_sim_parts.py``). What it saves is compile time: a program
+    ``mjx.forward`` (``tests/test_sim_env.py``). What it saves is compile time: a program
     that resets (an auto-resetting rollout, an evaluation) carries one constraint solver, the
     step's, not two. The velocity, force and constraint fields of the reset data stay as
     ``mjx.make_data`` leaves them, until the first step."""
