@@ -91,9 +91,9 @@ class AutoResetEnv(Wrapper):
     that ends now restarts from (a new serve, from the state's ``autoreset_key``); ``step``
     draws it each step unless it is given. The PPO rollout draws it once every
     ``rl.ppo.reset_every`` steps and passes it to those steps, which saves that many resets
-    less one (each a reset's physics pass, ``sim.env.reset_positions``). The key moves on only when an episode ends, so no fresh
-    state is used twice, except by an env that ends two episodes within those steps (the share
-    of envs that did is the metric ``reset_reuse``).
+    less one (each a reset's physics pass, ``sim.env.reset_positions``). The key moves on
+    only when an episode ends, so no fresh state is used twice, except by an env that ends two
+    episodes within those steps (the share of envs that did is the metric ``reset_reuse``).
     """
 
     def reset(self, rng: jax.Array) -> State:
