@@ -86,12 +86,12 @@ def pattern_index(observations):
 def hmm_filter(log_initial, log_trans_t, log_likelihoods, mask=None, parallel: bool = False):
     """Forward pass -> (log_marginal, filtered [T, K] log probs, log normalisers [T]).
     ``parallel``: the same quantities from :func:`jax.lax.associative_scan` (log-depth in T;
-    see :func:`_forward_products`)."""
+    see :func:`_forward_parallel`)."""
     T = log_likelihoods.shape[0]
     mask = jnp.ones(T, bool) if mask is None else mask
     ll = jnp.where(mask[:, None], log_likelihoods, 0.0)
     if parallel:
-        log_p, filtered = _forward_parallel(log_initial, log_trans_t, ll)
+        log_p, filtered = _forward_parallel(_forward_elements(log_initial, log_trans_t, ll))
         return log_p[-1], filtered, jnp.diff(log_p, prepend=0.0)
     a0 = log_initial + ll[0]
     c0 = logsumexp(a0)
@@ -165,26 +165,19 @@ def _forward_elements(log_initial, log_trans_t, ll):
     return jnp.concatenate([first[None], log_trans_t[1:] + ll[1:, None, :]], 0)
 
 
-def _forward_products(elems):
-    """Prefix products E_0 (x) ... (x) E_t as shifted elements ([T, K, K], [T])."""
-    return jax.lax.associative_scan(_compose, _shifted(elems))
-
-
-def _forward_parallel(log_initial, log_trans_t, ll):
-    """-> (log p(x_0..x_t) [T], filtered [T, K])."""
-    mats, shift = _forward_products(_forward_elements(log_initial, log_trans_t, ll))
+def _forward_parallel(elems):
+    """Forward elements [T, K, K] -> (log p(x_0..x_t) [T], filtered [T, K]) from the prefix
+    products E_0 (x) ... (x) E_t."""
+    mats, shift = jax.lax.associative_scan(_compose, _shifted(elems))
     rows = mats[:, 0]
     norm = logsumexp(rows, axis=-1)
     return shift + norm, rows - norm[:, None]
 
 
 def _smoother_parallel(log_initial, log_trans_t, ll, mask) -> Posterior:
-    T, K = ll.shape
+    K = ll.shape[-1]
     elems = _forward_elements(log_initial, log_trans_t, ll)
-    mats, shift = _forward_products(elems)
-    rows = mats[:, 0]
-    norm = logsumexp(rows, axis=-1)
-    filtered = rows - norm[:, None]
+    log_p, filtered = _forward_parallel(elems)
     # suffix products E_{t+1} (x) ... (x) E_{T-1}, t = 0..T-2: a prefix scan of the reversed
     # elements with the arguments swapped
     suffix, _ = jax.lax.associative_scan(lambda a, b: _compose(b, a), _shifted(elems[1:][::-1]))
@@ -195,7 +188,7 @@ def _smoother_parallel(log_initial, log_trans_t, ll, mask) -> Posterior:
     xi = xi - logsumexp(xi, axis=(1, 2), keepdims=True)
     xi = jnp.exp(xi) * mask[1:, None, None]
     xi = jnp.concatenate([jnp.zeros((1, K, K)), xi], 0)
-    return Posterior(shift[-1] + norm[-1], filtered, smoothed, xi)
+    return Posterior(log_p[-1], filtered, smoothed, xi)
 
 
 def hmm_viterbi(log_initial, log_trans_t, log_likelihoods, mask=None):
