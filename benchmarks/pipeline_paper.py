@@ -3,9 +3,9 @@ empty compilation cache (every stage compiles what it runs), timed from the comm
 combined report, then the run's own records read back as one row per implementation.
 
 The row: the command's wall time, each stage's seconds (the run's top-level ``metrics.jsonl``,
-compile included) and of those the seconds JAX spent tracing, lowering and compiling (with
-the programs that took the most), the population's training seconds (``experts/population.json``) and the
-quality figures of that same run: each shot family's held-out success and largest violation
+compile included) and of those the seconds JAX spent tracing, lowering and compiling (with the
+programs that took the most), the population's training seconds (``experts/population.json``) and
+the quality figures of that same run: each shot family's held-out success and largest violation
 (``expert/eval_details.json``), the held-out curve during training (``expert/heldout.jsonl``: per
 evaluated step count, each family's best member; ``sufficient_env_steps``, the fewest env steps per
 member from which every family holds the bar), the library's skills per family

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import functools
 import hashlib
 import importlib
 import json
@@ -40,25 +41,28 @@ log = logging.getLogger(__name__)
 _COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
                    "/jax/core/compile/jaxpr_to_mlir_module_duration",
                    "/jax/core/compile/backend_compile_duration")
-_compile: dict = {"listening": False, "programs": {}}  # this process's, from the first stage on
+_compile_programs: dict[str, float] = {}  # this process's, since the listener was registered
 
 
 def _on_duration(event: str, duration: float, fun_name: str = "?", **_) -> None:
     if event in _COMPILE_EVENTS:  # tracing names the function f, lowering and compiling jit(f)
         fun_name = re.sub(r"^(jit|pjit)\((.*)\)$", r"\2", fun_name)
-        _compile["programs"][fun_name] = _compile["programs"].get(fun_name, 0.0) + duration
+        _compile_programs[fun_name] = _compile_programs.get(fun_name, 0.0) + duration
+
+
+@functools.cache
+def _listen() -> None:
+    import jax
+
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
 
 
 def compile_seconds() -> dict[str, float]:
     """Seconds this process has spent tracing, lowering and compiling each JAX program (by its
     function's name) since the first call, which registers the listener; a stage's share is the
     difference across it (:func:`compile_since`)."""
-    if not _compile["listening"]:
-        import jax
-
-        jax.monitoring.register_event_duration_secs_listener(_on_duration)
-        _compile["listening"] = True
-    return dict(_compile["programs"])
+    _listen()
+    return dict(_compile_programs)
 
 
 def compile_since(before: dict[str, float], top: int = 5) -> dict:
