@@ -145,7 +145,8 @@ VARIABLE_LENGTH = ("direct.ridges", "loop.models", "indirect.cv_priors", "indire
 PRESETS: dict[str, dict] = {
     # two fresh cohorts on a CPU (each repeats the whole evaluation); five from the paper preset
     "quick": {"evaluate.fresh_cohorts": 2},
-    "paper": {"loop.iterations": 5},
+    # one GPU: every fold's fit in one vmap (in batches, each batch's EM loops wait on the last)
+    "paper": {"loop.iterations": 5, "evaluate.batch_size": 0},
     "full": {"loop.iterations": 8, "indirect.restarts": 16, "indirect.em_iters": 200},
 }
 
