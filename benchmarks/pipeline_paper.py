@@ -4,15 +4,16 @@ combined report, then the run's own records read back as one row per implementat
 
 The row: the command's wall time, each stage's seconds (the run's top-level ``metrics.jsonl``,
 compile included) and of those the seconds JAX spent tracing, lowering and compiling (with the
-programs that took the most), the population's training seconds (``experts/population.json``) and
-the quality figures of that same run: each shot family's held-out success and largest violation
-(``expert/eval_details.json``), the held-out curve during training (``expert/heldout.jsonl``: per
-evaluated step count, each family's best member; ``sufficient_env_steps``, the fewest env steps per
-member from which every family holds the bar), the library's skills per family
-(``skills/skills.json``) and the study's replications (``teach.power.replications`` of the run's
-config). ``met`` is the time target with every quality bar held. There is no competitor in the
-process: the two physics implementations (``--impls jax,warp``) run one after the other, each in
-its own fresh process, so their rows sit side by side.
+programs that took the most), the stages that ran beside the others (``stages_beside``: their
+seconds overlap the others', so the stages' sum exceeds the wall time), the population's training
+seconds (``experts/population.json``) and the quality figures of that same run: each shot family's
+held-out success and largest violation (``expert/eval_details.json``), the held-out curve during
+training (``expert/heldout.jsonl``: per evaluated step count, each family's best member;
+``sufficient_env_steps``, the fewest env steps per member from which every family holds the bar),
+the library's skills per family (``skills/skills.json``) and the study's replications
+(``teach.power.replications`` of the run's config). ``met`` is the time target with every quality
+bar held. There is no competitor in the process: the two physics implementations (``--impls
+jax,warp``) run one after the other, each in its own fresh process, so their rows sit side by side.
 
     python benchmarks/pipeline_paper.py --impls jax,warp --out pipeline.json
 """
@@ -47,6 +48,7 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
     stages = {r["stage"]: r["elapsed_s"] for r in done}
     compiles = {r["stage"]: r["compile_s"] for r in done if "compile_s" in r}
     programs = {r["stage"]: r["compile_top"] for r in done if "compile_top" in r}
+    beside = [r["stage"] for r in done if r.get("beside")]  # its seconds overlap the others'
     population = json.loads((run_dir / "expert" / "experts" / "population.json").read_text())
     details = json.loads((run_dir / "expert" / "eval_details.json").read_text())
     held_out = {family: {k: d[k] for k in ("success_rate", "max_violation", "n_serves")}
@@ -60,7 +62,7 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
                    and h["n_serves"] >= MIN_SERVES for h in held_out.values())
                and all(per_family.get(f, 0) >= 1 for f in FAMILIES))
     return {"wall_s": round(wall_s, 1), "stages_s": stages, "stages_compile_s": compiles,
-            "stages_compile_top": programs,
+            "stages_compile_top": programs, "stages_beside": beside,
             "population_train_wall_s": population["training"]["wall_s"],
             "members": population["training"]["members"], "held_out": held_out,
             "skills_per_family": dict(per_family), "study_replications": replications,

@@ -238,8 +238,9 @@ def expert_line(rows, cls):
 def pipeline_line(rows, cls):
     r = rows[-1]
     compiles = r.get("stages_compile_s", {})  # of each stage's seconds, JAX's compiling
+    beside = r.get("stages_beside", [])  # ran beside the others: its seconds overlap theirs
     stages = ", ".join(f"{k} {v:.0f}" + (f" [compile {compiles[k]:.0f}]" if k in compiles else "")
-                       for k, v in r["stages_s"].items())
+                       + (" beside" if k in beside else "") for k, v in r["stages_s"].items())
     if not r["finished"]:  # stopped at its limit: the stages that ended before it
         return Line(f"`{r['impl']}`: did not finish (stages done: {stages or 'none'})",
                     met=False)

@@ -67,6 +67,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="study --data only: keep participants whose status is aborted or "
                    "incomplete (left out by default, each named in one line)")
     p.add_argument("--devices", type=int, default=None, help="number of devices (default all)")
+    p.add_argument("--in-sequence", action="store_true",
+                   help="all only: run the stages one after another (by default the imitation "
+                   "stage, which reads no other stage's output, runs beside the others)")
     return p
 
 
@@ -241,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         resume=args.resume, from_checkpoint=args.from_checkpoint, data=args.data,
         questionnaires=args.questionnaires, library=args.library, devices=args.devices,
         fit=args.fit,
-        keep_incomplete=args.keep_incomplete,
+        keep_incomplete=args.keep_incomplete, in_sequence=args.in_sequence,
     )
     try:
         pipeline.check_options(args.stage, options)

@@ -4,7 +4,10 @@ Each stage lives in its package as ``<package>/stage.py`` with
 ``run(config, run: RunDir, options: StageOptions) -> str`` that writes its files into ``run``
 and returns the markdown section it adds to ``report.md``. ``all`` runs the stages in data-flow
 order (sim -> expert -> skills -> study; imitation beside them), each in a sub-folder of the run
-directory, and gives each stage the folders of the stages before it as inputs.
+directory, and gives each stage the folders of the stages before it as inputs. The imitation stage
+reads no other stage's output, so ``all`` runs it in a thread beside the chain (:data:`BESIDE`):
+its compiling and host work overlap the chain's, and on a GPU its device work fills the chain's
+gaps (``StageOptions.in_sequence``: one stage after another).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import pathlib
 import posixpath
 import re
 import shutil
+import threading
 import time
 
 import ml_collections
@@ -41,13 +45,20 @@ log = logging.getLogger(__name__)
 _COMPILE_EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
                    "/jax/core/compile/jaxpr_to_mlir_module_duration",
                    "/jax/core/compile/backend_compile_duration")
-_compile_programs: dict[str, float] = {}  # this process's, since the listener was registered
+# owner -> program -> seconds, this process's since the listener was registered; the owner is
+# the stage a thread of :func:`run_all` runs beside the chain (:data:`BESIDE`), else None (the
+# main thread and any other thread, those a stage starts included)
+_compile_programs: dict[str | None, dict[str, float]] = {}
+_owner = threading.local()
+_compile_lock = threading.Lock()
 
 
 def _on_duration(event: str, duration: float, fun_name: str = "?", **_) -> None:
     if event in _COMPILE_EVENTS:  # tracing names the function f, lowering and compiling jit(f)
         fun_name = re.sub(r"^(jit|pjit)\((.*)\)$", r"\2", fun_name)
-        _compile_programs[fun_name] = _compile_programs.get(fun_name, 0.0) + duration
+        with _compile_lock:
+            programs = _compile_programs.setdefault(getattr(_owner, "stage", None), {})
+            programs[fun_name] = programs.get(fun_name, 0.0) + duration
 
 
 @functools.cache
@@ -60,9 +71,12 @@ def _listen() -> None:
 def compile_seconds() -> dict[str, float]:
     """Seconds this process has spent tracing, lowering and compiling each JAX program (by its
     function's name) since the first call, which registers the listener; a stage's share is the
-    difference across it (:func:`compile_since`)."""
+    difference across it (:func:`compile_since`). A stage that :func:`run_all` runs beside the
+    chain has its own count: called in its thread, this returns that stage's, elsewhere the
+    rest's. Programs compiled at the same time in two threads each count their own seconds."""
     _listen()
-    return dict(_compile_programs)
+    with _compile_lock:
+        return dict(_compile_programs.get(getattr(_owner, "stage", None), {}))
 
 
 def compile_since(before: dict[str, float], top: int = 5) -> dict:
@@ -93,6 +107,9 @@ STAGES = {
                   "coded sessions: table1.csv, table2.csv, rhythm.json, figures"),
 }
 ALL_ORDER = ("sim", "expert", "skills", "study", "imitation")
+# stages of ALL_ORDER that read no other stage's output: `all` runs each in a thread of its own
+# beside the others (StageOptions.in_sequence: in order instead)
+BESIDE = ("imitation",)
 # stage -> the config sections it reads (`train.py STAGE --help` lists their keys)
 SECTIONS_READ = {"sim": ("sim", "io"), "expert": ("rl", "sim", "io"),
                  "skills": ("skills", "sim", "io"), "study": ("teach", "sim", "io"),
@@ -124,6 +141,9 @@ class StageOptions:
     keep_incomplete: bool = False
     # stage name -> run directory of an earlier stage of this run (for `all`)
     inputs: dict = dataclasses.field(default_factory=dict)
+    # all: run the stages one after another, BESIDE ones included (its stage times are then each
+    # stage's alone)
+    in_sequence: bool = False
 
 
 def check_options(stage: str, options: StageOptions) -> None:
@@ -147,6 +167,9 @@ def check_options(stage: str, options: StageOptions) -> None:
         raise InputError("--keep-incomplete (keep aborted and incomplete participants of real "
                          "data) is read only by the study stage with --data: run `python "
                          "train.py study --data FILE --keep-incomplete`")
+    if options.in_sequence and stage != "all":
+        raise InputError(f"--in-sequence (run all's stages one after another) is read only by "
+                         f"all, not by {stage}: one stage runs alone anyway")
     if options.from_checkpoint and stage not in (*FROM_CHECKPOINT, "all"):
         raise InputError(f"--from-checkpoint (start from the shipped mjxcoach/checkpoints/) is "
                          f"read only by the {' and '.join(FROM_CHECKPOINT)} stages (and all), "
@@ -229,53 +252,121 @@ def _finished_stages(top) -> set[str]:
 
 
 def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> str:
-    """Every stage in order, each in ``path/<stage>``; one combined report.
+    """Every stage, each in ``path/<stage>``; one combined report.
 
-    The top-level ``metrics.jsonl`` gets one line per stage as it ends: ``stage``, ``status``
-    (done, failed, interrupted, or kept: with ``options.resume``, a stage that had
-    finished is not run again), ``elapsed_s``, ``run_dir`` (and ``error``).
+    The stages of :data:`ALL_ORDER` run in order, each given the folders of the ones before it,
+    except those of :data:`BESIDE`, which start first, each in a thread, and run beside the
+    others (``options.in_sequence``: in order too). The top-level ``metrics.jsonl`` gets one
+    line per stage as it ends: ``stage``, ``status`` (done, failed, interrupted, or kept: with
+    ``options.resume``, a stage that had finished is not run again), ``elapsed_s``, ``run_dir``
+    (and ``error``; a finished stage's ``compile_s`` and ``compile_top``, and ``beside`` for
+    one that ran beside the others, whose seconds overlap theirs). A stage that fails
+    does not stop one running beside it: its results are kept, then the first failure is raised
+    (an interruption stops at once).
     """
     check_options("all", options)
     top, _ = _open(path, config, options, "all")
-    sections, inputs = [], {}
     start = time.time()
     finished = _finished_stages(top) if options.resume else set()
-    for stage in ALL_ORDER:
-        module = _module(stage)
-        sub = top.path / stage
-        if stage in finished:  # --resume: a stage that finished keeps its results
-            section = (sub / SECTION_FILE).read_text()
-            log.info("[%s] finished earlier: kept %s", stage, sub)
-            top.log(stage=stage, status="kept", elapsed_s=0.0, run_dir=str(sub))
-            sections.append(f"## {stage} ([folder]({stage}/))\n\n"
-                            f"{rebase_links(_demote(section), stage)}")
+    lock = threading.Lock()
+
+    def record(**row):
+        with lock:
+            top.log(**row)
+
+    sections, inputs, failures = {}, {}, []
+    beside = {} if options.in_sequence else {
+        stage: _Beside(stage, config, top.path, options, record)
+        for stage in ALL_ORDER if stage in BESIDE and stage not in finished}
+    try:
+        for stage in ALL_ORDER:
+            sub = top.path / stage
+            if stage in finished:  # --resume: a stage that finished keeps its results
+                log.info("[%s] finished earlier: kept %s", stage, sub)
+                record(stage=stage, status="kept", elapsed_s=0.0, run_dir=str(sub))
+                sections[stage] = (sub / SECTION_FILE).read_text()
+            elif stage in beside:
+                continue  # reads no stage's folder, and no later stage reads its
+            else:
+                stage_options = dataclasses.replace(options, inputs=dict(inputs))
+                try:
+                    sections[stage] = _run_in_all(stage, config, sub, stage_options, record)
+                except KeyboardInterrupt:
+                    raise
+                except BaseException as e:  # recorded; the stages beside it still finish
+                    failures.append(e)
+                    break
             inputs[stage] = sub
-            continue
-        stage_run = open_run_dir(sub, config, resume=options.resume)
-        stage_options = dataclasses.replace(options, inputs=dict(inputs))
-        log.info("[%s] %s -> %s", stage, STAGES[stage][1], sub)
-        t0, c0 = time.time(), compile_seconds()
+        for stage, thread in beside.items():
+            if failures and thread.is_alive():
+                log.info("[%s] running beside the failed stage: waiting for it (its results "
+                         "are kept)", stage)
+            sections.update(thread.wait())
+            failures += thread.failure
+    except KeyboardInterrupt as e:
+        for stage, thread in beside.items():  # a daemon thread: it stops with the process
+            if thread.is_alive():
+                record(stage=stage, status="interrupted", elapsed_s=thread.elapsed(),
+                       run_dir=str(top.path / stage), error=f"{type(e).__name__}: {e}")
+        raise
+    finally:
+        top.close()
+    if failures:
+        raise failures[0]
+    parts = [f"## {stage} ([folder]({stage}/))\n\n{rebase_links(_demote(sections[stage]), stage)}"
+             for stage in ALL_ORDER]
+    _write_report(top, ["# mjxcoach run", *parts], config, time.time() - start)
+    return "\n\n".join(parts)
+
+
+def _run_in_all(stage: str, config, sub: pathlib.Path, options: StageOptions, record) -> str:
+    """One stage of :func:`run_all` into ``sub``, its top-level line written by ``record``."""
+    module = _module(stage)
+    stage_run = open_run_dir(sub, config, resume=options.resume)
+    log.info("[%s] %s -> %s", stage, STAGES[stage][1], sub)
+    t0, c0 = time.time(), compile_seconds()
+    try:
+        section = module.run(config, stage_run, options)
+    except BaseException as e:  # the record of a stage that did not finish, then re-raise
+        status = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
+        record(stage=stage, status=status, elapsed_s=round(time.time() - t0, 3),
+               run_dir=str(sub), error=f"{type(e).__name__}: {e}")
+        raise
+    finally:
+        stage_run.close()  # its TensorBoard writer
+    elapsed = time.time() - t0
+    _write_report(stage_run, [f"# {stage}", section], config, elapsed)
+    atomic_write_text(sub / SECTION_FILE, section)  # what a resumed `all` reuses
+    record(stage=stage, status="done", elapsed_s=round(elapsed, 3), **compile_since(c0),
+           run_dir=str(sub), **({"beside": True} if getattr(_owner, "stage", None) else {}))
+    return section
+
+
+class _Beside(threading.Thread):
+    """A stage of :data:`BESIDE` running in its own thread from construction; its compile
+    records are its own (:func:`compile_seconds`). A daemon: an interrupted run stops it."""
+
+    def __init__(self, stage, config, top: pathlib.Path, options: StageOptions, record):
+        super().__init__(name=f"mjxcoach-{stage}", daemon=True)
+        self.stage, self.failure, self._section = stage, [], None
+        self._args = (stage, config, top / stage, dataclasses.replace(options, inputs={}), record)
+        self._t0 = time.time()
+        self.start()
+
+    def run(self):
+        _owner.stage = self.stage
         try:
-            section = module.run(config, stage_run, stage_options)
-        except BaseException as e:  # the record of a stage that did not finish, then re-raise
-            status = "interrupted" if isinstance(e, KeyboardInterrupt) else "failed"
-            top.log(stage=stage, status=status, elapsed_s=round(time.time() - t0, 3),
-                    run_dir=str(sub), error=f"{type(e).__name__}: {e}")
-            top.close()
-            raise
-        finally:
-            stage_run.close()  # its TensorBoard writer
-        elapsed = time.time() - t0
-        _write_report(stage_run, [f"# {stage}", section], config, elapsed)
-        atomic_write_text(sub / SECTION_FILE, section)  # what a resumed `all` reuses
-        top.log(stage=stage, status="done", elapsed_s=round(elapsed, 3), **compile_since(c0),
-                run_dir=str(sub))
-        sections.append(f"## {stage} ([folder]({stage}/))\n\n"
-                        f"{rebase_links(_demote(section), stage)}")
-        inputs[stage] = sub
-    top.close()
-    _write_report(top, ["# mjxcoach run", *sections], config, time.time() - start)
-    return "\n\n".join(sections)
+            self._section = _run_in_all(*self._args)
+        except BaseException as e:  # recorded by _run_in_all; raised by run_all
+            self.failure.append(e)
+
+    def elapsed(self) -> float:
+        return round(time.time() - self._t0, 3)
+
+    def wait(self) -> dict:
+        """Join; -> {stage: section} when it finished, else {}."""
+        self.join()
+        return {} if self.failure else {self.stage: self._section}
 
 
 # a markdown link or image: [text](target) / ![alt](target), target without spaces

@@ -259,7 +259,7 @@ def _pipeline_run(tmp_path, success, families):
     (tmp_path / "expert" / "experts").mkdir(parents=True)
     (tmp_path / "skills").mkdir()
     lines = [{"stage": s, "status": "done", "elapsed_s": 10.0 * (i + 1), "compile_s": 1.0 * i,
-              "compile_top": [["f", 1.0 * i]]}
+              "compile_top": [["f", 1.0 * i]], **({"beside": True} if s == "imitation" else {})}
              for i, s in enumerate(("sim", "expert", "skills", "study", "imitation"))]
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
     (tmp_path / "expert" / "experts" / "population.json").write_text(json.dumps(
@@ -288,12 +288,14 @@ def test_pipeline_row_holds_the_quality_bars(tmp_path, success, families, qualit
                                "imitation": 50.0}
     assert row["stages_compile_s"] == {"sim": 0.0, "expert": 1.0, "skills": 2.0, "study": 3.0,
                                        "imitation": 4.0}
+    assert row["stages_beside"] == ["imitation"]  # its seconds overlap the others'
     assert row["quality_met"] is quality and row["met"] is quality
     assert row["study_replications"] == 7 and row["population_train_wall_s"] == 12.0
     slow = pipeline.summarise(tmp_path, 301.0)
     assert slow["met"] is False and slow["quality_met"] is quality
     line = suite.pipeline_line([dict(row, impl="jax", finished=True)], "gpu")
     assert line.met is quality and "**299 s**" in line.ours
+    assert "imitation 50 [compile 4] beside" in line.ours and "study 40 [compile 3]," in line.ours
     assert suite.pipeline_line([dict(row, impl="jax", finished=True)], "cpu").met is quality
     stopped = suite.pipeline_line([{"impl": "jax", "finished": False, "stages_s": {"sim": 3}}],
                                   "gpu")

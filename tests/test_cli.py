@@ -439,6 +439,90 @@ def test_all_logs_one_top_level_metrics_line_per_stage(tmp_path, monkeypatch):
     assert (top / "report.md").read_text().count("fine") == 3
 
 
+def test_all_runs_a_stage_that_reads_no_other_beside_the_chain(tmp_path, monkeypatch):
+    """A BESIDE stage runs in its thread while the chain runs (it sees an event the chain's
+    last stage sets, which it would wait for in vain if it ran in order), counts its own
+    compiling, gets no input and is no one's; a failure beside the chain lets the chain finish,
+    then is raised, and --resume runs only it. --in-sequence runs it in order."""
+    import threading
+    import types
+
+    from mjxcoach.io.rundir import read_jsonl
+
+    seen, reached = {}, threading.Event()
+
+    def side(config, run, options):
+        seen["side"] = dict(options.inputs)
+        seen["side_saw_the_chain"] = reached.wait(timeout=0.5 if options.in_sequence else 60)
+
+        def side_program(x):
+            return x * 5 - 2
+
+        jax.jit(side_program)(np.float32(1))
+        if seen.get("fail"):
+            raise RuntimeError("side broke")
+        return "side done"
+
+    def chain(config, run, options):
+        seen[run.path.name] = dict(options.inputs)
+        if run.path.name == "two":  # compiled while the side stage runs, then let it go on
+
+            def chain_program(x):
+                return x * 7 + 3
+
+            jax.jit(chain_program)(np.float32(1))
+            reached.set()
+        return f"{run.path.name} done"
+
+    for name, fn in (("fake_side", side), ("fake_chain", chain)):
+        monkeypatch.setitem(sys.modules, name, types.SimpleNamespace(run=fn))
+    monkeypatch.setattr(pipeline, "STAGES", {"one": ("fake_chain", ""), "side": ("fake_side", ""),
+                                             "two": ("fake_chain", "")})
+    monkeypatch.setattr(pipeline, "ALL_ORDER", ("one", "side", "two"))
+    monkeypatch.setattr(pipeline, "BESIDE", ("side",))
+    config = config_lib.get_config("quick")
+    top = tmp_path / "run"
+    pipeline.run_all(config, top, pipeline.StageOptions())
+    assert seen["side_saw_the_chain"]
+    assert seen["side"] == {} and seen["two"] == {"one": top / "one"}
+    records = {r["stage"]: r for r in read_jsonl(top / "metrics.jsonl")}
+    assert {k: r["status"] for k, r in records.items()} == dict.fromkeys(("one", "side", "two"),
+                                                                         "done")
+    # each counts its own program, though the chain's compiled while the side stage ran
+    assert [n for n, _ in records["side"]["compile_top"]] == ["side_program"]
+    assert [n for n, _ in records["two"]["compile_top"]] == ["chain_program"]
+    assert records["one"]["compile_top"] == []
+    assert records["side"]["beside"] and not any("beside" in records[k] for k in ("one", "two"))
+    report = (top / "report.md").read_text()
+    assert report.index("one done") < report.index("side done") < report.index("two done")
+
+    # a failure beside the chain: the chain finishes, then the error comes; --resume runs it
+    seen.clear()
+    reached.clear()
+    seen["fail"] = True
+    top2 = tmp_path / "run2"
+    with pytest.raises(RuntimeError, match="side broke"):
+        pipeline.run_all(config, top2, pipeline.StageOptions())
+    statuses = {r["stage"]: r["status"] for r in read_jsonl(top2 / "metrics.jsonl")}
+    assert statuses == {"one": "done", "side": "failed", "two": "done"}
+    assert not (top2 / "report.md").exists()
+    seen.clear()
+    reached.set()  # the chain's stages are kept, not run
+    pipeline.run_all(config, top2, pipeline.StageOptions(resume=True))
+    assert list(seen) == ["side", "side_saw_the_chain"]
+    assert (top2 / "report.md").read_text().count("done") == 3
+
+    # in sequence: in order, given the folders before it like any other
+    seen.clear()
+    reached.clear()
+    top3 = tmp_path / "run3"
+    pipeline.run_all(config, top3, pipeline.StageOptions(in_sequence=True))
+    assert not seen["side_saw_the_chain"] and seen["side"] == {"one": top3 / "one"}
+    assert [r["stage"] for r in read_jsonl(top3 / "metrics.jsonl")] == ["one", "side", "two"]
+    with pytest.raises(config_lib.InputError, match="--in-sequence"):
+        pipeline.check_options("imitation", pipeline.StageOptions(in_sequence=True))
+
+
 def test_every_link_of_the_combined_report_resolves(tmp_path, monkeypatch):
     import types
 

@@ -46,26 +46,29 @@ def fig4_kernels(sessions, path, channel: int = 4, num_scales: int = 16, seconds
                  kernel: str = "box"):
     """One channel's binary series (stem plot) and its 16 kernel features (the paper's Fig. 4;
     default channel: teacher or robot said the name)."""
-    import matplotlib.pyplot as plt
+    import matplotlib
+    from matplotlib.figure import Figure
 
     s = data_lib.Sessions(*map(jnp.asarray, sessions))
     x = np.asarray(features_lib.channels(s.observations, s.action))[0, :seconds, channel]
     seconds = x.shape[0]  # sessions shorter than the requested window (tiny test configs)
     f = np.asarray(features_lib.history_features(jnp.asarray(x)[:, None], num_scales, kernel))
-    fig, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
+    fig = Figure(figsize=(9, 5))
+    axes = fig.subplots(2, 1, sharex=True)
     axes[0].stem(np.arange(seconds), x, basefmt=" ")
     axes[0].set_ylabel(features_lib.GROUP_LABELS[channel], fontsize=8)
     for w in range(num_scales):
-        axes[1].plot(f[:, w], color=plt.cm.viridis(w / num_scales), lw=1)
+        axes[1].plot(f[:, w], color=matplotlib.colormaps["viridis"](w / num_scales), lw=1)
     axes[1].set_ylabel(f"{kernel} kernels 1..{num_scales} s")
     axes[1].set_xlabel("second")
     return save_figure(fig, path)
 
 
 def fig5_relationships(rel: dict, path):
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
-    fig, axes = plt.subplots(1, len(rel), figsize=(4 * len(rel), 3.2))
+    fig = Figure(figsize=(4 * len(rel), 3.2))
+    axes = fig.subplots(1, len(rel))
     for ax, (_, r) in zip(np.atleast_1d(axes), rel.items()):
         ax.plot(r["seconds"], r["model"], "o-", label="direct model (LOCO)")
         ax.plot(r["seconds"], r["coded"], "s--", alpha=0.7, label="coded rate (target)")
@@ -77,10 +80,11 @@ def fig5_relationships(rel: dict, path):
 
 
 def fig_spectra(spectra: dict, window: int, path):
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     freq = np.fft.rfftfreq(window, d=1.0)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.2))
+    fig = Figure(figsize=(10, 3.2))
+    axes = fig.subplots(1, 2)
     for ax, sfx in zip(axes, ("", "_demeaned")):
         for name in ("demonstrations", "direct", "indirect", "plain_mdp", "baseline",
                      "coin_flip"):
@@ -94,10 +98,11 @@ def fig_spectra(spectra: dict, window: int, path):
 
 def fig_timing(timing: dict, path):
     """The lag profiles of the rhythm's timing comparison, one panel per child channel."""
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     events = timing["events"]
-    fig, axes = plt.subplots(1, len(events), figsize=(3.2 * len(events), 3), sharey=True)
+    fig = Figure(figsize=(3.2 * len(events), 3))
+    axes = fig.subplots(1, len(events), sharey=True)
     for e, ax in enumerate(np.atleast_1d(axes)):
         ax.plot(timing["lags"], np.asarray(timing["demonstrations"], float)[e], "ko-",
                 label="demonstrations")
@@ -113,9 +118,10 @@ def fig_timing(timing: dict, path):
 
 
 def fig_loop(df: pd.DataFrame, path):
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    fig = Figure(figsize=(9, 3.2))
+    axes = fig.subplots(1, 2)
     for model, g in df.groupby("model"):
         axes[0].plot(g.iteration, g.intervention_rate, "o-", label=model)
         axes[1].plot(g.iteration, g.rhythm_cosine_demeaned, "o-", label=model)

@@ -19,11 +19,14 @@ if TYPE_CHECKING:  # for annotations only
 
 
 def save_figure(fig: Figure, path: os.PathLike, dpi: int = 120) -> pathlib.Path:
-    """Save a matplotlib figure to ``path`` (folders made), close it, return the path."""
+    """Save a matplotlib figure to ``path`` (folders made), close it, return the path. A
+    ``matplotlib.figure.Figure`` made without pyplot is not in pyplot's global state, so a
+    thread beside pyplot's may save it."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
+    if fig.canvas.manager is not None:  # pyplot's
+        plt.close(fig)
     return path
 
 
