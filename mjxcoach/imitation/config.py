@@ -67,8 +67,9 @@ def default_config() -> ml_collections.ConfigDict:
     c.indirect.em_iters = 60  # EM iterations per restart
     c.indirect.restarts = 4  # EM restarts from random parameters (best likelihood kept)
     # the forward-backward passes: sequential (lax.scan over seconds), parallel (associative
-    # scans, log-depth: faster on a GPU), auto (parallel unless JAX runs on the CPU)
-    c.indirect.scan = "auto"
+    # scans, log-depth for K times the arithmetic: for small batches on a GPU), auto (parallel
+    # unless JAX runs on the CPU)
+    c.indirect.scan = "sequential"
     c.indirect.gamma = 0.9  # discount of the plain MDP and of planning = fixed (cv: cv_gammas)
     # eq. 2's reading: no_intervention (the text's: high reward where the teacher did nothing)
     # or as_printed (1 - that: high reward where she acted)

@@ -19,8 +19,10 @@ EM (Baum-Welch) runs in log space; restarts are vmapped, each stopped on converg
 The forward and backward passes run either as ``lax.scan`` over the seconds (T sequential
 steps) or, with ``parallel=True``, as ``lax.associative_scan`` over the per-second transition
 matrices in log space (log2 T steps, K times the arithmetic): the same posteriors to float32
-rounding. On a GPU the sequential steps' latency, not arithmetic, bounds EM; on a CPU the
-sequential pass does less work. ``imitation.indirect.scan`` chooses (:func:`parallel_scan`).
+rounding. The parallel form pays where the sequential steps' latency bounds EM (a small batch on
+a GPU); where the batch's arithmetic does (a CPU, or a GPU running many cohorts at once) the
+sequential pass, doing less work, is faster. ``imitation.indirect.scan`` chooses
+(:func:`parallel_scan`).
 """
 
 from __future__ import annotations
