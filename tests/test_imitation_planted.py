@@ -16,12 +16,23 @@ from mjxcoach.imitation import data, evaluate, features, planning_cv
 pytestmark = pytest.mark.slow  # the direct LOCO and the indirect nested cross-validation
 
 
+# the indirect model's cross-validated planning grid and restarts of test_imitation_eval's
+# fixture (2 x 2 x 1 x 2 settings, 2 EM restarts; the preset's 4 x 4 x 2 x 5 with 4 restarts
+# took about twice as long). The acting-rate test keeps its power on it: on this cohort half of
+# these settings' deployable policies (every one without an action cost) act 7-10x as often as
+# the teacher, outside the test's 0.5-2x, so a cross-validation that chose badly would fail.
+GRID = {"cv_priors": (0.0, 10.0), "cv_costs": (0.0, 0.05), "cv_gammas": (0.9,),
+        "cv_temperatures": (0.0, 0.01)}
+
+
 class Planted:
     """The held-out fits of ``evaluate.evaluate`` these tests read (``evaluate.held_out_models``:
-    the same programs as test_imitation_eval's cohort, 8 children, 300 s)."""
+    the same programs as test_imitation_eval's cohort, 8 children, 300 s, and its grid)."""
 
     def __init__(self, seed: int = 0):
-        config = config_lib.get_config("quick", ["imitation.direct.ridges=(1.0,)"])
+        config = config_lib.get_config("quick", [
+            "imitation.direct.ridges=(1.0,)", "imitation.indirect.restarts=2",
+            *(f"imitation.indirect.{k}={v}" for k, v in GRID.items())])
         c = self.config = config.imitation
         self.sessions, self.probs = planted_cohort(seed)
         _, probs, full, self.cv = evaluate.held_out_models(c, self.sessions, jax.random.key(0))
