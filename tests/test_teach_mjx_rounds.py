@@ -61,12 +61,21 @@ def test_mjx_and_analytic_rounds_agree_and_shipped_skills_score_in_mjx(rounds):
 @pytest.mark.slow
 def test_mjx_rounds_on_warp_end_as_on_jax(rounds):
     """The MJX round model under sim.physics.impl="warp" (MuJoCo Warp, here its CPU build): the
-    same rounds end the same as under "jax", the striker's correction rollout included (the
-    first 8 random rounds, whose "jax" outcomes the shared fixture played in its batch)."""
+    same rounds end the same as under "jax", the striker's correction rollout included (8 of
+    the shared fixture's rounds, whose "jax" outcomes it played in its batch).
+
+    On the CPU a Warp step costs the same for 1 or 8 worlds (its kernels are launched from
+    Python) and the batch plays until its longest round ends, so the cost is the steps played:
+    the 84-step correction rollout, then the longest round. The rounds are those of the fixture
+    whose "jax" episodes end soonest: 3 misses (123-125 steps, novices' strikes of the motor
+    theory) and 5 goals (66-73 steps: a random round, strategy and motor learners' strikes),
+    209 steps in all; the first 8 random rounds include misses that run to the 250-step time
+    limit (334 steps, 1.6 times as long)."""
     pytest.importorskip("warp")
-    n = 8
+    pick = np.array([52, 54, 57, 12, 26, 34, 50, 69])
+    n = len(pick)
     _, serve, strike, _, _, _, physics = rounds
     config = get_config("quick", ["sim.physics.impl=warp", f"sim.physics.warp_worlds={n}"])
-    warp = np.asarray(mjx_rounds.agreement(config, serve[:n], strike[:n])[2])
-    assert 0 < physics[:n].sum() < n  # goals and misses both
-    np.testing.assert_array_equal(warp, physics[:n])
+    warp = np.asarray(mjx_rounds.agreement(config, serve[pick], strike[pick])[2])
+    assert 0 < physics[pick].sum() < n  # goals and misses both
+    np.testing.assert_array_equal(warp, physics[pick])
