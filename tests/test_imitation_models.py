@@ -144,18 +144,31 @@ def test_padding_changes_nothing(parallel):
     assert np.all(np.asarray(post_p.transitions[6:]) == 0)
 
 
-def test_parallel_passes_equal_the_sequential_ones_on_a_long_session():
-    """A session as long as the paper's, padded: the associative passes give the sequential
-    ones' log-likelihood, filtered, smoothed and pair marginals (their shifted matrices keep
-    the precision the sequential pass's per-second normalisers keep)."""
+@pytest.mark.parametrize("extreme", [False, True])
+def test_parallel_passes_equal_the_sequential_ones_on_a_long_session(extreme):
+    """A session as long as the paper's, padded: the associative passes (log space) give the
+    sequential ones' (probabilities, scaled per second) log-likelihood, filtered, smoothed and
+    pair marginals. ``extreme``: 2,000 s, near-deterministic transitions with exact zeros, a
+    certain first state, and per-second likelihoods spread over 80 nats (8 channels at the
+    emission clip) and all below exp(-120), where a pass without each second's shift would
+    underflow to 0."""
     rng = np.random.default_rng(11)
-    T, K, A = 270, 4, 3
+    T, K, A = (2000, 4, 5) if extreme else (270, 4, 3)
     init, trans = rng.dirichlet(np.ones(K)), rng.dirichlet(np.ones(K), size=(A, K))
-    ll = np.log(rng.uniform(0.01, 0.3, (T, K))).astype(np.float32)
-    mask = jnp.arange(T) < 240
-    lt = iohmm.step_transitions(jnp.log(jnp.asarray(trans, jnp.float32)),
+    ll = np.log(rng.uniform(0.01, 0.3, (T, K)))
+    if extreme:
+        init = np.eye(K)[0]
+        trans = rng.dirichlet(np.full(K, 0.05), size=(A, K))
+        trans[0, 0] = np.eye(K)[0]
+        p = rng.choice([1e-6, 0.5, 1 - 1e-6], size=(K, 8))
+        bits = rng.integers(0, 2, (T, 8))
+        # and every state's likelihood far below 1 (as over many channels): exp(ll) is 0
+        ll = bits @ np.log(p).T + (1 - bits) @ np.log1p(-p).T - 120.0
+    mask = jnp.arange(T) < T - 30
+    lt = iohmm.step_transitions(jnp.log(jnp.maximum(jnp.asarray(trans, jnp.float32), 1e-30)),
                                 jnp.asarray(rng.integers(0, A, T)), mask)
-    args = (jnp.log(jnp.asarray(init, jnp.float32)), lt, jnp.asarray(ll), mask)
+    args = (jnp.log(jnp.maximum(jnp.asarray(init, jnp.float32), 1e-30)), lt,
+            jnp.asarray(ll, jnp.float32), mask)
     smooth = jax.jit(iohmm.hmm_smoother, static_argnames="parallel")
     seq, par = (smooth(*args, parallel=v) for v in (False, True))
     np.testing.assert_allclose(float(par.log_marginal), float(seq.log_marginal), rtol=1e-6)
@@ -163,7 +176,7 @@ def test_parallel_passes_equal_the_sequential_ones_on_a_long_session():
         np.testing.assert_allclose(np.exp(np.asarray(getattr(par, name))),
                                    np.exp(np.asarray(getattr(seq, name))), atol=1e-5)
     np.testing.assert_allclose(np.asarray(par.transitions), np.asarray(seq.transitions),
-                               atol=1e-5)
+                               atol=1e-3 if extreme else 1e-5)
 
 
 def test_parallel_em_equals_the_sequential_em():

@@ -13,11 +13,13 @@ Inference functions are dynamax-style free functions over log-likelihoods, scans
 :func:`hmm_filter`, :func:`hmm_smoother`, :func:`hmm_viterbi`. They take per-step log transition
 matrices ``[T, K, K]`` (row ``t`` moves ``z_{t-1}`` to ``z_t``; row 0 unused) and a mask: masked
 (padding) seconds get an identity transition and zero log-likelihood, so they change nothing.
-EM (Baum-Welch) runs in log space; restarts are vmapped, each stopped on convergence
-(:data:`EM_TOL`).
+EM (Baum-Welch) takes log-likelihoods and returns log posteriors; restarts are vmapped, each
+stopped on convergence (:data:`EM_TOL`).
 
 The forward and backward passes run either as ``lax.scan`` over the seconds (T sequential
-steps) or, with ``parallel=True``, as ``lax.associative_scan`` over the per-second transition
+steps, in probabilities normalised each second, Rabiner's scaling, with each second's
+likelihoods taken relative to their largest: a step is a [K] x [K, K] product, no exp or log)
+or, with ``parallel=True``, as ``lax.associative_scan`` over the per-second transition
 matrices in log space (log2 T steps, K times the arithmetic): the same posteriors to float32
 rounding. The parallel form pays where the sequential steps' latency bounds EM (a small batch on
 a GPU); where the batch's arithmetic does (a CPU, or a GPU running many cohorts at once) the
@@ -95,18 +97,38 @@ def hmm_filter(log_initial, log_trans_t, log_likelihoods, mask=None, parallel: b
     if parallel:
         log_p, filtered = _forward_parallel(_forward_elements(log_initial, log_trans_t, ll))
         return log_p[-1], filtered, jnp.diff(log_p, prepend=0.0)
-    a0 = log_initial + ll[0]
-    c0 = logsumexp(a0)
+    alpha, _, norms, _, _ = _forward_scaled(log_initial, log_trans_t, ll)
+    return jnp.sum(norms), _log(alpha), norms
+
+
+def _log(p):
+    """log of probabilities, floored as :attr:`HMMParams.log_transitions` is."""
+    return jnp.log(jnp.maximum(p, 1e-30))
+
+
+def _forward_scaled(log_initial, log_trans_t, ll):
+    """The forward pass in probabilities, normalised each second (Rabiner's scaling): the
+    scan's step is a [K] x [K, K] product with no exp or log in it. Each second's likelihoods
+    are taken relative to their largest (``b``), the shift kept in that second's log
+    normaliser. -> (filtered [T, K] probabilities, normalisers of the shifted likelihoods [T],
+    log normalisers [T] (their sum is the log marginal), b [T, K], transition probabilities
+    [T, K, K])."""
+    top = jnp.max(ll, axis=1) + jnp.zeros(len(ll)).at[0].set(jnp.max(log_initial))
+    b = jnp.exp(ll - jnp.max(ll, axis=1, keepdims=True))
+    trans = jnp.exp(log_trans_t)
+    a0 = jnp.exp(log_initial - jnp.max(log_initial)) * b[0]
+    c0 = jnp.sum(a0)
 
     def _step(prev, t):
-        a = logsumexp(prev[:, None] + log_trans_t[t], axis=0) + ll[t]
-        c = logsumexp(a)
-        return a - c, (a - c, c)
+        a = (prev @ trans[t]) * b[t]
+        c = jnp.sum(a)
+        a = a / c
+        return a, (a, c)
 
-    _, (filt, cs) = jax.lax.scan(_step, a0 - c0, jnp.arange(1, T))
-    filtered = jnp.concatenate([(a0 - c0)[None], filt], 0)
-    norms = jnp.concatenate([c0[None], cs], 0)
-    return jnp.sum(norms), filtered, norms
+    _, (alpha, cs) = jax.lax.scan(_step, a0 / c0, jnp.arange(1, len(ll)))
+    alpha = jnp.concatenate([(a0 / c0)[None], alpha], 0)
+    cs = jnp.concatenate([c0[None], cs], 0)
+    return alpha, cs, jnp.log(cs) + top, b, trans
 
 
 def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None,
@@ -119,22 +141,20 @@ def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None,
     ll = jnp.where(mask[:, None], log_likelihoods, 0.0)
     if parallel:
         return _smoother_parallel(log_initial, log_trans_t, ll, mask)
-    log_marginal, filtered, norms = hmm_filter(log_initial, log_trans_t, ll, mask)
+    alpha, cs, norms, b, trans = _forward_scaled(log_initial, log_trans_t, ll)
 
-    def _step(beta_next, t):  # t = T-2 .. 0; beta_t from beta_{t+1}
-        m = log_trans_t[t + 1] + (ll[t + 1] + beta_next)[None, :]
-        beta = logsumexp(m, axis=1) - norms[t + 1]
+    def _step(beta_next, t):  # t = T-2 .. 0; beta_t from beta_{t+1}, scaled as alpha is
+        beta = trans[t + 1] @ (b[t + 1] * beta_next) / cs[t + 1]
         return beta, beta
 
-    _, betas = jax.lax.scan(_step, jnp.zeros(K), jnp.arange(T - 2, -1, -1))
-    beta = jnp.concatenate([betas[::-1], jnp.zeros((1, K))], 0)
-    smoothed = filtered + beta
-    smoothed = smoothed - logsumexp(smoothed, axis=1, keepdims=True)
-    xi = (filtered[:-1, :, None] + log_trans_t[1:] + (ll[1:] + beta[1:])[:, None, :]
-          - norms[1:, None, None])
-    xi = jnp.exp(xi) * mask[1:, None, None]
+    _, betas = jax.lax.scan(_step, jnp.ones(K), jnp.arange(T - 2, -1, -1))
+    beta = jnp.concatenate([betas[::-1], jnp.ones((1, K))], 0)
+    gamma = alpha * beta
+    smoothed = _log(gamma / jnp.sum(gamma, axis=1, keepdims=True))
+    xi = alpha[:-1, :, None] * trans[1:] * (b[1:] * beta[1:])[:, None, :] / cs[1:, None, None]
+    xi = xi * mask[1:, None, None]
     xi = jnp.concatenate([jnp.zeros((1, K, K)), xi], 0)
-    return Posterior(log_marginal, filtered, smoothed, xi)
+    return Posterior(jnp.sum(norms), _log(alpha), smoothed, xi)
 
 
 # ------------------------------------------------ the passes as products of log matrices
