@@ -35,13 +35,14 @@ def test_strike_log_prob_is_the_density_act_samples_from(setup, theory):
     state = learner.init(params, jax.random.PRNGKey(0))
     serve = library.s0[1, 2:4]
     shown = learners.Instruction(jnp.bool_(True), library.s_h[1], library.family[1])
-    draws = jax.vmap(learner.act, (None, None, None, 0))(
+    # jitted: run op by op, the two vmapped functions compile each of their primitives alone
+    draws = jax.jit(jax.vmap(learner.act, (None, None, None, 0)))(
         state, serve, shown, jax.random.split(jax.random.PRNGKey(1), 20_000))
     angle = jnp.linspace(-learners.ANGLE_CLIP, learners.ANGLE_CLIP, 1201)
     speed = jnp.exp(jnp.linspace(np.log(0.2), np.log(10.0), 801))
     grid = learners.Strike(*jnp.meshgrid(angle, speed, indexing="ij"))
-    density = jnp.exp(jax.vmap(jax.vmap(
-        lambda a, s: learner.log_prob(state, serve, shown, learners.Strike(a, s))))(*grid[:2]))
+    density = jnp.exp(jax.jit(jax.vmap(jax.vmap(
+        lambda a, s: learner.log_prob(state, serve, shown, learners.Strike(a, s)))))(*grid[:2]))
     da, ds = angle[1] - angle[0], jnp.diff(speed)
     by_angle = jnp.sum(0.5 * (density[:, 1:] + density[:, :-1]) * ds, 1)  # over speed
     hit_mass = float(jnp.sum(by_angle) * da)
