@@ -67,9 +67,13 @@ def _parser() -> argparse.ArgumentParser:
                    help="study --data only: keep participants whose status is aborted or "
                    "incomplete (left out by default, each named in one line)")
     p.add_argument("--devices", type=int, default=None, help="number of devices (default all)")
-    p.add_argument("--in-sequence", action="store_true",
-                   help="all only: run the stages one after another (by default the imitation "
-                   "stage, which reads no other stage's output, runs beside the others)")
+    order = p.add_mutually_exclusive_group()
+    order.add_argument("--in-sequence", dest="in_sequence", action="store_true", default=None,
+                       help="all only: run the stages one after another (the default when JAX "
+                       "runs on the CPU)")
+    order.add_argument("--beside", dest="in_sequence", action="store_false",
+                       help="all only: run the imitation stage, which reads no other stage's "
+                       "output, in a thread beside the others (the default off the CPU)")
     return p
 
 

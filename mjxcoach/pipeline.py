@@ -5,9 +5,10 @@ Each stage lives in its package as ``<package>/stage.py`` with
 and returns the markdown section it adds to ``report.md``. ``all`` runs the stages in data-flow
 order (sim -> expert -> skills -> study; imitation beside them), each in a sub-folder of the run
 directory, and gives each stage the folders of the stages before it as inputs. The imitation stage
-reads no other stage's output, so ``all`` runs it in a thread beside the chain (:data:`BESIDE`):
-its compiling and host work overlap the chain's, and on a GPU its device work fills the chain's
-gaps (``StageOptions.in_sequence``: one stage after another).
+reads no other stage's output, so off the CPU ``all`` runs it in a thread beside the chain
+(:data:`BESIDE`): its compiling and host work overlap the chain's, and its device work fills the
+chain's gaps. On the CPU, where the stages would share the cores that run them, and with
+``StageOptions.in_sequence``, one stage runs after another.
 """
 
 from __future__ import annotations
@@ -108,7 +109,7 @@ STAGES = {
 }
 ALL_ORDER = ("sim", "expert", "skills", "study", "imitation")
 # stages of ALL_ORDER that read no other stage's output: `all` runs each in a thread of its own
-# beside the others (StageOptions.in_sequence: in order instead)
+# beside the others off the CPU (StageOptions.in_sequence, in_sequence)
 BESIDE = ("imitation",)
 # stage -> the config sections it reads (`train.py STAGE --help` lists their keys)
 SECTIONS_READ = {"sim": ("sim", "io"), "expert": ("rl", "sim", "io"),
@@ -141,9 +142,10 @@ class StageOptions:
     keep_incomplete: bool = False
     # stage name -> run directory of an earlier stage of this run (for `all`)
     inputs: dict = dataclasses.field(default_factory=dict)
-    # all: run the stages one after another, BESIDE ones included (its stage times are then each
-    # stage's alone)
-    in_sequence: bool = False
+    # all: True runs the stages one after another, BESIDE ones included (each stage's time is
+    # then its own alone); False runs the BESIDE ones beside the others; None (the default):
+    # beside unless JAX runs on the CPU, where the stages would share the cores that run them
+    in_sequence: bool | None = None
 
 
 def check_options(stage: str, options: StageOptions) -> None:
@@ -167,9 +169,10 @@ def check_options(stage: str, options: StageOptions) -> None:
         raise InputError("--keep-incomplete (keep aborted and incomplete participants of real "
                          "data) is read only by the study stage with --data: run `python "
                          "train.py study --data FILE --keep-incomplete`")
-    if options.in_sequence and stage != "all":
-        raise InputError(f"--in-sequence (run all's stages one after another) is read only by "
-                         f"all, not by {stage}: one stage runs alone anyway")
+    if options.in_sequence is not None and stage != "all":
+        flag = "--in-sequence" if options.in_sequence else "--beside"
+        raise InputError(f"{flag} (how all runs its stages) is read only by all, not by "
+                         f"{stage}: one stage runs alone anyway")
     if options.from_checkpoint and stage not in (*FROM_CHECKPOINT, "all"):
         raise InputError(f"--from-checkpoint (start from the shipped mjxcoach/checkpoints/) is "
                          f"read only by the {' and '.join(FROM_CHECKPOINT)} stages (and all), "
@@ -256,13 +259,13 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
 
     The stages of :data:`ALL_ORDER` run in order, each given the folders of the ones before it,
     except those of :data:`BESIDE`, which start first, each in a thread, and run beside the
-    others (``options.in_sequence``: in order too). The top-level ``metrics.jsonl`` gets one
-    line per stage as it ends: ``stage``, ``status`` (done, failed, interrupted, or kept: with
-    ``options.resume``, a stage that had finished is not run again), ``elapsed_s``, ``run_dir``
-    (and ``error``; a finished stage's ``compile_s`` and ``compile_top``, and ``beside`` for
-    one that ran beside the others, whose seconds overlap theirs). A stage that fails
-    does not stop one running beside it: its results are kept, then the first failure is raised
-    (an interruption stops at once).
+    others (unless :func:`in_sequence`: on the CPU, or with ``options.in_sequence``). The
+    top-level ``metrics.jsonl`` gets one line per stage as it ends: ``stage``, ``status`` (done,
+    failed, interrupted, or kept: with ``options.resume``, a stage that had finished is not run
+    again), ``elapsed_s``, ``run_dir`` (and ``error``; a finished stage's ``compile_s`` and
+    ``compile_top``, and ``beside`` for one that ran beside the others, whose seconds overlap
+    theirs). A stage that fails does not stop one running beside it: its results are kept, then
+    the first failure is raised (an interruption stops at once).
     """
     check_options("all", options)
     top, _ = _open(path, config, options, "all")
@@ -275,7 +278,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
             top.log(**row)
 
     sections, inputs, failures = {}, {}, []
-    beside = {} if options.in_sequence else {
+    beside = {} if in_sequence(options) else {
         stage: _Beside(stage, config, top.path, options, record)
         for stage in ALL_ORDER if stage in BESIDE and stage not in finished}
     try:
@@ -317,6 +320,16 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
              for stage in ALL_ORDER]
     _write_report(top, ["# mjxcoach run", *parts], config, time.time() - start)
     return "\n\n".join(parts)
+
+
+def in_sequence(options: StageOptions) -> bool:
+    """Whether :func:`run_all` runs every stage in order (``options.in_sequence``; None: when
+    JAX's backend is the CPU)."""
+    if options.in_sequence is not None:
+        return bool(options.in_sequence)
+    import jax
+
+    return jax.default_backend() == "cpu"
 
 
 def _run_in_all(stage: str, config, sub: pathlib.Path, options: StageOptions, record) -> str:

@@ -443,7 +443,8 @@ def test_all_runs_a_stage_that_reads_no_other_beside_the_chain(tmp_path, monkeyp
     """A BESIDE stage runs in its thread while the chain runs (it sees an event the chain's
     last stage sets, which it would wait for in vain if it ran in order), counts its own
     compiling, gets no input and is no one's; a failure beside the chain lets the chain finish,
-    then is raised, and --resume runs only it. --in-sequence runs it in order."""
+    then is raised, and --resume runs only it. --in-sequence runs it in order (the default on
+    the CPU)."""
     import threading
     import types
 
@@ -482,7 +483,9 @@ def test_all_runs_a_stage_that_reads_no_other_beside_the_chain(tmp_path, monkeyp
     monkeypatch.setattr(pipeline, "BESIDE", ("side",))
     config = config_lib.get_config("quick")
     top = tmp_path / "run"
-    pipeline.run_all(config, top, pipeline.StageOptions())
+    beside = pipeline.StageOptions(in_sequence=False)  # the default off the CPU
+    assert pipeline.in_sequence(pipeline.StageOptions()) == (jax.default_backend() == "cpu")
+    pipeline.run_all(config, top, beside)
     assert seen["side_saw_the_chain"]
     assert seen["side"] == {} and seen["two"] == {"one": top / "one"}
     records = {r["stage"]: r for r in read_jsonl(top / "metrics.jsonl")}
@@ -502,13 +505,13 @@ def test_all_runs_a_stage_that_reads_no_other_beside_the_chain(tmp_path, monkeyp
     seen["fail"] = True
     top2 = tmp_path / "run2"
     with pytest.raises(RuntimeError, match="side broke"):
-        pipeline.run_all(config, top2, pipeline.StageOptions())
+        pipeline.run_all(config, top2, beside)
     statuses = {r["stage"]: r["status"] for r in read_jsonl(top2 / "metrics.jsonl")}
     assert statuses == {"one": "done", "side": "failed", "two": "done"}
     assert not (top2 / "report.md").exists()
     seen.clear()
     reached.set()  # the chain's stages are kept, not run
-    pipeline.run_all(config, top2, pipeline.StageOptions(resume=True))
+    pipeline.run_all(config, top2, pipeline.StageOptions(resume=True, in_sequence=False))
     assert list(seen) == ["side", "side_saw_the_chain"]
     assert (top2 / "report.md").read_text().count("done") == 3
 
@@ -519,8 +522,9 @@ def test_all_runs_a_stage_that_reads_no_other_beside_the_chain(tmp_path, monkeyp
     pipeline.run_all(config, top3, pipeline.StageOptions(in_sequence=True))
     assert not seen["side_saw_the_chain"] and seen["side"] == {"one": top3 / "one"}
     assert [r["stage"] for r in read_jsonl(top3 / "metrics.jsonl")] == ["one", "side", "two"]
-    with pytest.raises(config_lib.InputError, match="--in-sequence"):
-        pipeline.check_options("imitation", pipeline.StageOptions(in_sequence=True))
+    for flag, value in (("--in-sequence", True), ("--beside", False)):
+        with pytest.raises(config_lib.InputError, match=flag):
+            pipeline.check_options("imitation", pipeline.StageOptions(in_sequence=value))
 
 
 def test_every_link_of_the_combined_report_resolves(tmp_path, monkeypatch):
