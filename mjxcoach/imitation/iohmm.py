@@ -40,6 +40,11 @@ from jax.scipy.special import logsumexp
 _NEG = -1e30  # log(0) that keeps arithmetic finite
 
 
+def _log(p):
+    """log of probabilities floored at 1e-30, so that arithmetic stays finite."""
+    return jnp.log(jnp.maximum(p, 1e-30))
+
+
 class HMMParams(NamedTuple):
     """All three in probabilities, as hmmlearn's ``startprob_``, ``transmat_`` (one per action)
     and ``emissionprob_``; inference works with their logs (:attr:`log_initial`,
@@ -51,11 +56,11 @@ class HMMParams(NamedTuple):
 
     @property
     def log_initial(self) -> jax.Array:
-        return jnp.log(jnp.maximum(self.initial, 1e-30))
+        return _log(self.initial)
 
     @property
     def log_transitions(self) -> jax.Array:
-        return jnp.log(jnp.maximum(self.transitions, 1e-30))
+        return _log(self.transitions)
 
 
 class Posterior(NamedTuple):
@@ -78,7 +83,7 @@ def emission_log_likelihoods(emission, observations, kind: str = "bernoulli"):
         p = jnp.clip(emission, 1e-6, 1 - 1e-6)
         return observations @ jnp.log(p).T + (1 - observations) @ jnp.log1p(-p).T
     pattern = pattern_index(observations)
-    return jnp.log(jnp.maximum(emission, 1e-30))[:, pattern].T
+    return _log(emission)[:, pattern].T
 
 
 def pattern_index(observations):
@@ -101,11 +106,6 @@ def hmm_filter(log_initial, log_trans_t, log_likelihoods, mask=None, parallel: b
     return jnp.sum(norms), _log(alpha), norms
 
 
-def _log(p):
-    """log of probabilities, floored as :attr:`HMMParams.log_transitions` is."""
-    return jnp.log(jnp.maximum(p, 1e-30))
-
-
 def _forward_scaled(log_initial, log_trans_t, ll):
     """The forward pass in probabilities, normalised each second (Rabiner's scaling): the
     scan's step is a [K] x [K, K] product with no exp or log in it. Each second's likelihoods
@@ -113,8 +113,8 @@ def _forward_scaled(log_initial, log_trans_t, ll):
     normaliser. -> (filtered [T, K] probabilities, normalisers of the shifted likelihoods [T],
     log normalisers [T] (their sum is the log marginal), b [T, K], transition probabilities
     [T, K, K])."""
-    top = jnp.max(ll, axis=1) + jnp.zeros(len(ll)).at[0].set(jnp.max(log_initial))
-    b = jnp.exp(ll - jnp.max(ll, axis=1, keepdims=True))
+    peak = jnp.max(ll, axis=1)
+    b = jnp.exp(ll - peak[:, None])
     trans = jnp.exp(log_trans_t)
     a0 = jnp.exp(log_initial - jnp.max(log_initial)) * b[0]
     c0 = jnp.sum(a0)
@@ -128,7 +128,7 @@ def _forward_scaled(log_initial, log_trans_t, ll):
     _, (alpha, cs) = jax.lax.scan(_step, a0 / c0, jnp.arange(1, len(ll)))
     alpha = jnp.concatenate([(a0 / c0)[None], alpha], 0)
     cs = jnp.concatenate([c0[None], cs], 0)
-    return alpha, cs, jnp.log(cs) + top, b, trans
+    return alpha, cs, (jnp.log(cs) + peak).at[0].add(jnp.max(log_initial)), b, trans
 
 
 def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None,
