@@ -201,12 +201,12 @@ def _selection_fn(C: int, S: int, newton_iters: int, batch_size: int, sigma: flo
         smooth = jax.vmap(lambda a: gaussian_smooth(targets[..., a], mask, sigma))(
             jnp.arange(NUM_ACTIONS))  # [5, N, T]
 
-        def score(a, g1, g2):
-            """LOCO correlation of the binary model for action a on groups g1 (+ g2 if >= 0)."""
-            x2 = jnp.where(g2 >= 0, groups[:, :, jnp.maximum(g2, 0)], 0.0)
-            x = jnp.concatenate([groups[:, :, g1], x2], -1)  # [N, T, 2S]
+        def score(a, g1, g2=None):
+            """LOCO correlation of the binary model for action a on group g1 (and g2)."""
+            x = groups[:, :, g1] if g2 is None else jnp.concatenate(
+                [groups[:, :, g1], groups[:, :, g2]], -1)  # [N, T, S or 2S]
             y = (action == a).astype(jnp.int32).reshape(-1)
-            xf = x.reshape(N * T, 2 * S)
+            xf = x.reshape(N * T, x.shape[-1])
 
             def fold(c):
                 w = (mask & (child[:, None] != c)).reshape(-1).astype(xf.dtype)
@@ -220,11 +220,9 @@ def _selection_fn(C: int, S: int, newton_iters: int, batch_size: int, sigma: flo
         def round_scores(first):
             a_idx = jnp.repeat(jnp.arange(NUM_ACTIONS), G)
             g_idx = jnp.tile(jnp.arange(G), NUM_ACTIONS)
-            if first is None:
-                g1, g2 = g_idx, jnp.full_like(g_idx, -1)
-            else:
-                g1, g2 = first[a_idx], g_idx
-            out = _batched_map(lambda t: score(*t), (a_idx, g1, g2), batch_size)
+            # the first round fits S features (a group alone), the second 2 S (a pair)
+            groups_of = (g_idx,) if first is None else (first[a_idx], g_idx)
+            out = _batched_map(lambda t: score(*t), (a_idx, *groups_of), batch_size)
             return out.reshape(NUM_ACTIONS, G)
 
         def pick(scores):  # -1 where no group has a defined score (e.g. the action never occurs)
