@@ -144,6 +144,45 @@ def test_padding_changes_nothing(parallel):
     assert np.all(np.asarray(post_p.transitions[6:]) == 0)
 
 
+def _brute_force_counts(init, trans, emis, obs, act):
+    """Enumerate all K^T paths: the expected seconds of each (action, state before, after)."""
+    K, T, A = len(init), len(obs), trans.shape[0]
+    counts, total = np.zeros((A, K, K)), 0.0
+    for z in itertools.product(range(K), repeat=T):
+        p = init[z[0]] * emis[z[0], obs[0]]
+        for t in range(1, T):
+            p *= trans[act[t], z[t - 1], z[t]] * emis[z[t], obs[t]]
+        for t in range(1, T):
+            counts[act[t], z[t - 1], z[t]] += p
+        total += p
+    return counts / total
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_e_step_statistics_match_brute_force(parallel):
+    """The E-step's expected transition counts and log-likelihood (the sequential one sums the
+    counts without per-second arrays) against all K^T paths enumerated, over two sessions: the
+    same one twice, the second padded and weighted one half."""
+    init, trans, emis, obs, act = _tiny_hmm(4, A=3, T=6)
+    log_p, _, _ = _brute_force(init, trans, emis, obs, act)
+    counts = _brute_force_counts(init, trans, emis, obs, act)
+    bits = np.stack([obs % 2, obs // 2], -1).astype(np.float32)  # pattern = bit 0 + 2 bit 1
+    pad = np.zeros((3, 2), np.float32)
+    observations = jnp.asarray(np.stack([np.concatenate([bits, pad]),
+                                         np.concatenate([bits, pad + 1])]))
+    action = jnp.asarray(np.stack([np.concatenate([act, [0, 0, 0]]),
+                                   np.concatenate([act, [2, 1, 2]])]))
+    mask = jnp.asarray(np.stack([np.arange(9) < 6] * 2))
+    params = iohmm.HMMParams(*(jnp.asarray(x, jnp.float32) for x in (init, trans, emis)))
+    weight = jnp.asarray([1.0, 0.5])
+    ours = iohmm.expected_counts(params, observations, action, mask, weight, "categorical",
+                                 parallel)
+    np.testing.assert_allclose(np.asarray(ours), 1.5 * counts, atol=1e-5)
+    _, loglik = iohmm.em_step(params, observations, action, mask, weight, "categorical",
+                              parallel)
+    np.testing.assert_allclose(float(loglik), 1.5 * log_p, rtol=1e-5)
+
+
 @pytest.mark.parametrize("extreme", [False, True])
 def test_parallel_passes_equal_the_sequential_ones_on_a_long_session(extreme):
     """A session as long as the paper's, padded: the associative passes (log space) give the

@@ -102,33 +102,56 @@ def hmm_filter(log_initial, log_trans_t, log_likelihoods, mask=None, parallel: b
     if parallel:
         log_p, filtered = _forward_parallel(_forward_elements(log_initial, log_trans_t, ll))
         return log_p[-1], filtered, jnp.diff(log_p, prepend=0.0)
-    alpha, _, norms, _, _ = _forward_scaled(log_initial, log_trans_t, ll)
+    b, peak = _shifted_likelihoods(ll)
+    trans = jnp.exp(log_trans_t)
+    alpha, cs = _forward_scaled(log_initial, lambda t: trans[t], b)
+    norms = _log_normalisers(cs, peak, log_initial)
     return jnp.sum(norms), _log(alpha), norms
 
 
-def _forward_scaled(log_initial, log_trans_t, ll):
-    """The forward pass in probabilities, normalised each second (Rabiner's scaling): the
-    scan's step is a [K] x [K, K] product with no exp or log in it. Each second's likelihoods
-    are taken relative to their largest (``b``), the shift kept in that second's log
-    normaliser. -> (filtered [T, K] probabilities, normalisers of the shifted likelihoods [T],
-    log normalisers [T] (their sum is the log marginal), b [T, K], transition probabilities
-    [T, K, K])."""
+def _shifted_likelihoods(ll):
+    """[T, K] log-likelihoods -> (likelihoods relative to each second's largest [T, K], that
+    largest [T]), so that no second's likelihoods underflow."""
     peak = jnp.max(ll, axis=1)
-    b = jnp.exp(ll - peak[:, None])
-    trans = jnp.exp(log_trans_t)
+    return jnp.exp(ll - peak[:, None]), peak
+
+
+def _log_normalisers(cs, peak, log_initial):
+    """Each second's log normaliser (their sum is the log marginal) from the scaled passes'
+    normalisers ``cs`` of the shifted likelihoods."""
+    return (jnp.log(cs) + peak).at[0].add(jnp.max(log_initial))
+
+
+def _forward_scaled(log_initial, moves, b):
+    """The forward pass in probabilities, normalised each second (Rabiner's scaling): the
+    scan's step is a [K] x [K, K] product with no exp or log in it. ``moves(t)``: the [K, K]
+    transition probabilities into second ``t``; ``b``: the shifted likelihoods
+    (:func:`_shifted_likelihoods`). -> (filtered [T, K] probabilities, normalisers [T])."""
     a0 = jnp.exp(log_initial - jnp.max(log_initial)) * b[0]
     c0 = jnp.sum(a0)
 
     def _step(prev, t):
-        a = (prev @ trans[t]) * b[t]
+        a = (prev @ moves(t)) * b[t]
         c = jnp.sum(a)
         a = a / c
         return a, (a, c)
 
-    _, (alpha, cs) = jax.lax.scan(_step, a0 / c0, jnp.arange(1, len(ll)))
+    _, (alpha, cs) = jax.lax.scan(_step, a0 / c0, jnp.arange(1, len(b)))
     alpha = jnp.concatenate([(a0 / c0)[None], alpha], 0)
     cs = jnp.concatenate([c0[None], cs], 0)
-    return alpha, cs, (jnp.log(cs) + peak).at[0].add(jnp.max(log_initial)), b, trans
+    return alpha, cs
+
+
+def _backward_scaled(moves, b, cs):
+    """The backward pass scaled as :func:`_forward_scaled`'s -> beta [T, K]."""
+
+    def _step(beta_next, t):  # t = T-2 .. 0; beta_t from beta_{t+1}
+        beta = moves(t + 1) @ (b[t + 1] * beta_next) / cs[t + 1]
+        return beta, beta
+
+    T, K = b.shape
+    _, betas = jax.lax.scan(_step, jnp.ones(K, b.dtype), jnp.arange(T - 2, -1, -1))
+    return jnp.concatenate([betas[::-1], jnp.ones((1, K), b.dtype)], 0)
 
 
 def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None,
@@ -141,19 +164,16 @@ def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None,
     ll = jnp.where(mask[:, None], log_likelihoods, 0.0)
     if parallel:
         return _smoother_parallel(log_initial, log_trans_t, ll, mask)
-    alpha, cs, norms, b, trans = _forward_scaled(log_initial, log_trans_t, ll)
-
-    def _step(beta_next, t):  # t = T-2 .. 0; beta_t from beta_{t+1}, scaled as alpha is
-        beta = trans[t + 1] @ (b[t + 1] * beta_next) / cs[t + 1]
-        return beta, beta
-
-    _, betas = jax.lax.scan(_step, jnp.ones(K), jnp.arange(T - 2, -1, -1))
-    beta = jnp.concatenate([betas[::-1], jnp.ones((1, K))], 0)
+    b, peak = _shifted_likelihoods(ll)
+    trans = jnp.exp(log_trans_t)
+    alpha, cs = _forward_scaled(log_initial, lambda t: trans[t], b)
+    beta = _backward_scaled(lambda t: trans[t], b, cs)
     gamma = alpha * beta
     smoothed = _log(gamma / jnp.sum(gamma, axis=1, keepdims=True))
     xi = alpha[:-1, :, None] * trans[1:] * (b[1:] * beta[1:])[:, None, :] / cs[1:, None, None]
     xi = xi * mask[1:, None, None]
     xi = jnp.concatenate([jnp.zeros((1, K, K)), xi], 0)
+    norms = _log_normalisers(cs, peak, log_initial)
     return Posterior(jnp.sum(norms), _log(alpha), smoothed, xi)
 
 
@@ -266,13 +286,52 @@ def _transition_counts(post: Posterior, action, weight, num_actions: int):
     return jnp.einsum("nta,ntij->aij", onehot, post.transitions)
 
 
+def _session_statistics(params: HMMParams, obs, act, m, kind: str):
+    """The E-step of one session by the scaled sequential passes, without the per-second
+    [T, K, K] transition and pair-marginal arrays: each step picks its action's matrix from
+    the [A, K, K] transitions, and the expected transition counts are summed as
+    ``P[a, i, j] * sum_t [a_t = a] alpha_{t-1}[i] (b_t beta_t / c_t)[j]``, the pair marginal's
+    factors. -> (log marginal, smoothed marginals [T, K] (probabilities), counts [A, K, K]);
+    the same quantities as :func:`hmm_smoother`'s to float32 rounding."""
+    A, K, _ = params.transitions.shape
+    ll = jnp.where(m[:, None], emission_log_likelihoods(params.emission, obs, kind), 0.0)
+    b, peak = _shifted_likelihoods(ll)
+    trans = jnp.exp(params.log_transitions)  # [A, K, K], floored as the log-space passes are
+    eye = jnp.eye(K, dtype=trans.dtype)
+
+    def moves(t):  # the transitions into second t; the identity on padding
+        return jnp.where(m[t], trans[act[t]], eye)
+
+    alpha, cs = _forward_scaled(params.log_initial, moves, b)
+    beta = _backward_scaled(moves, b, cs)
+    gamma = alpha * beta
+    gamma = gamma / jnp.sum(gamma, axis=1, keepdims=True)
+    u = b[1:] * beta[1:] / cs[1:, None]  # [T-1, K]
+    onehot = jax.nn.one_hot(act[1:], A, dtype=alpha.dtype) * m[1:, None]  # [T-1, A]
+    pairs = jnp.einsum("ta,ti,tj->aij", onehot, alpha[:-1], u)
+    log_marginal = jnp.sum(_log_normalisers(cs, peak, params.log_initial))
+    return log_marginal, gamma, trans * pairs
+
+
+def _statistics(params: HMMParams, observations, action, mask, weight, kind: str,
+                parallel: bool):
+    """The E-step over sessions -> (log marginal [N], smoothed marginals [N, T, K]
+    (probabilities), expected transition counts [A, K, K] summed with ``weight``)."""
+    if parallel:
+        post = posteriors(params, observations, action, mask, kind, parallel)
+        counts = _transition_counts(post, action, weight, params.transitions.shape[0])
+        return post.log_marginal, jnp.exp(post.smoothed), counts
+    log_marginal, gamma, counts = jax.vmap(
+        lambda o, a, m: _session_statistics(params, o, a, m, kind))(observations, action, mask)
+    return log_marginal, gamma, jnp.einsum("n,naij->aij", weight, counts)
+
+
 def expected_counts(params: HMMParams, observations, action, mask, weight,
                     kind: str = "bernoulli", parallel: bool = False):
     """Expected number of seconds of each (action, state before, state after) under the
     posterior, over the sessions weighted by ``weight`` [N] -> [A, K, K] (the E-step's counts,
     whose normalised rows are the next EM estimate of the transitions)."""
-    post = posteriors(params, observations, action, mask, kind, parallel)
-    return _transition_counts(post, action, weight, params.transitions.shape[0])
+    return _statistics(params, observations, action, mask, weight, kind, parallel)[2]
 
 
 def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "bernoulli",
@@ -280,15 +339,14 @@ def em_step(params: HMMParams, observations, action, mask, weight, kind: str = "
     """One Baum-Welch step. weight [N] (0/1: the fold's training sessions) -> (params, loglik
     of the *input* params). Rows of actions never taken keep their previous values.
     ``parallel``: the E-step by associative scans (:func:`hmm_smoother`)."""
-    A, K, _ = params.transitions.shape
-    post = posteriors(params, observations, action, mask, kind, parallel)
+    log_marginal, gamma, counts = _statistics(params, observations, action, mask, weight, kind,
+                                              parallel)
     w = weight[:, None] * mask  # [N, T]
-    loglik = jnp.sum(weight * post.log_marginal)
-    gamma = jnp.exp(post.smoothed) * w[..., None]  # [N, T, K]
+    loglik = jnp.sum(weight * log_marginal)
+    gamma = gamma * w[..., None]  # [N, T, K]
 
     init = jnp.sum(gamma[:, 0], 0)
     initial = init / jnp.maximum(init.sum(), 1e-30)
-    counts = _transition_counts(post, action, weight, A)
     rows = counts.sum(-1, keepdims=True)
     trans = jnp.where(rows > 0, counts / jnp.maximum(rows, 1e-30),
                       jnp.exp(params.log_transitions))
