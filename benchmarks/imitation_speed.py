@@ -95,7 +95,8 @@ def em_iterations(c, keys, cohort_batch: int):
                                         parallel=iohmm.parallel_scan(ind.scan))
             return iohmm.em_iterations(traces)
 
-        return jax.vmap(fold)((jnp.arange(C + 1), jax.random.split(k_ind, C + 1)))
+        # the sweep's folds: the held-out ones (fold keys split as for C + 1 folds)
+        return jax.vmap(fold)((jnp.arange(C), jax.random.split(k_ind, C + 1)[:C]))
 
     batch = cohort_batch if cohort_batch > 0 else len(keys)
     return np.asarray(jax.jit(lambda k: sharding_lib.padded_map(one, k, batch))(keys))

@@ -162,8 +162,11 @@ def _held_out(per_fold, child):
 
 
 @functools.cache
-def _direct_loco_fn(C: int, max_iter: int, tol: float, batch_size: int):
-    """Folds 0..C-1 hold out that child; fold C holds out none (the deployable model)."""
+def _direct_loco_fn(C: int, max_iter: int, tol: float, batch_size: int, full: bool = True):
+    """Folds 0..C-1 hold out that child; fold C holds out none (the deployable model).
+    ``full=False``: the held-out folds alone (the deployable model and its slot in the
+    returned iterations are left out, as None and absent)."""
+    F = C + 1 if full else C
 
     @jax.jit
     def run(feats, action, mask, child, ridges):
@@ -178,12 +181,14 @@ def _direct_loco_fn(C: int, max_iter: int, tol: float, batch_size: int):
             return logistic.predict_proba(params, feats), params, info.num_iter
 
         R = ridges.shape[0]
-        folds = jnp.tile(jnp.arange(C + 1), R)
-        rs = jnp.repeat(ridges, C + 1)
+        folds = jnp.tile(jnp.arange(F), R)
+        rs = jnp.repeat(ridges, F)
         probs, params, iters = _batched_map(one, (folds, rs), batch_size)
-        probs = probs.reshape(R, C + 1, N, T, NUM_ACTIONS)[:, :C]
-        full = jax.tree.map(lambda a: a.reshape(R, C + 1, *a.shape[1:])[:, C], params)
-        return jax.vmap(lambda p: _held_out(p, child))(probs), full, iters.reshape(R, C + 1)
+        probs = probs.reshape(R, F, N, T, NUM_ACTIONS)[:, :C]
+        deployable = (jax.tree.map(lambda a: a.reshape(R, F, *a.shape[1:])[:, C], params)
+                      if full else None)
+        return (jax.vmap(lambda p: _held_out(p, child))(probs), deployable,
+                iters.reshape(R, F))
 
     return run
 
@@ -278,8 +283,11 @@ def fit_indirect(key: jax.Array, obs: jax.Array, action: jax.Array, teacher_acti
 
 
 @functools.cache
-def _indirect_loco_fn(C: int, spec: IndirectSpec, batch_size: int):
-    """Folds 0..C-1 hold out that child; fold C holds out none (the deployable model)."""
+def _indirect_loco_fn(C: int, spec: IndirectSpec, batch_size: int, full: bool = True):
+    """Folds 0..C-1 hold out that child; fold C holds out none (the deployable model).
+    ``full=False``: the held-out folds alone (the deployable model returned as None); each
+    fold's key is the same either way."""
+    F = C + 1 if full else C
 
     @jax.jit
     def run(key, obs, action, teacher_action, mask, child, plan):
@@ -292,11 +300,11 @@ def _indirect_loco_fn(C: int, spec: IndirectSpec, batch_size: int):
                                         spec.parallel) @ soft
             return probs, params, policy, r
 
-        keys = jax.random.split(key, C + 1)
-        probs, params, policies, rewards = _batched_map(fold, (jnp.arange(C + 1), keys),
+        keys = jax.random.split(key, C + 1)[:F]
+        probs, params, policies, rewards = _batched_map(fold, (jnp.arange(F), keys),
                                                         batch_size)
-        full = jax.tree.map(lambda a: a[C], (params, policies))
-        return _held_out(probs[:C], child), policies[:C], rewards[:C], full
+        deployable = jax.tree.map(lambda a: a[C], (params, policies)) if full else None
+        return _held_out(probs[:C], child), policies[:C], rewards[:C], deployable
 
     return run
 

@@ -57,8 +57,10 @@ def make_cohort_eval(imitation):
     bs = int(ev.batch_size)
     sigma = evaluate_lib.config_sigma(ev)
     simulate = triad.make_simulate(imitation, triad.fixed_frequency_robot())
-    direct = evaluate_lib._direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)
-    indirect = evaluate_lib._indirect_loco_fn(C, evaluate_lib.IndirectSpec.from_config(ind), bs)
+    # the held-out folds alone: the sweep scores no deployable (all-children) model
+    direct = evaluate_lib._direct_loco_fn(C, int(d.max_iter), float(d.tol), bs, full=False)
+    indirect = evaluate_lib._indirect_loco_fn(C, evaluate_lib.IndirectSpec.from_config(ind), bs,
+                                              full=False)
     select = evaluate_lib._selection_fn(C, S, int(ev.selection_newton_iters), bs, sigma)
     period = jnp.float32(imitation.robot.reminder_period_s)
     ridge = jnp.asarray([d.ridge], jnp.float32)
