@@ -181,6 +181,8 @@ def test_e_step_statistics_match_brute_force(parallel):
     _, loglik = iohmm.em_step(params, observations, action, mask, weight, "categorical",
                               parallel)
     np.testing.assert_allclose(float(loglik), 1.5 * log_p, rtol=1e-5)
+    marginals = iohmm.log_marginals(params, observations, action, mask, "categorical", parallel)
+    np.testing.assert_allclose(np.asarray(marginals), [log_p, log_p], rtol=1e-5)
 
 
 @pytest.mark.parametrize("extreme", [False, True])

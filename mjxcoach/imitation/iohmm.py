@@ -286,6 +286,38 @@ def _transition_counts(post: Posterior, action, weight, num_actions: int):
     return jnp.einsum("nta,ntij->aij", onehot, post.transitions)
 
 
+def _session_forward(params: HMMParams, obs, act, m, kind: str):
+    """The scaled forward pass of one session, each second's matrix picked from the
+    [A, K, K] transitions -> (transition probabilities [A, K, K], ``moves(t)`` (the
+    transitions into second ``t``; the identity on padding), shifted likelihoods, their
+    shifts, filtered [T, K] probabilities, normalisers [T])."""
+    K = params.transitions.shape[-1]
+    ll = jnp.where(m[:, None], emission_log_likelihoods(params.emission, obs, kind), 0.0)
+    b, peak = _shifted_likelihoods(ll)
+    trans = jnp.exp(params.log_transitions)  # floored as the log-space passes' are
+    eye = jnp.eye(K, dtype=trans.dtype)
+
+    def moves(t):
+        return jnp.where(m[t], trans[act[t]], eye)
+
+    alpha, cs = _forward_scaled(params.log_initial, moves, b)
+    return trans, moves, b, peak, alpha, cs
+
+
+def log_marginals(params: HMMParams, observations, action, mask, kind: str = "bernoulli",
+                  parallel: bool = False):
+    """log p(x_{0:T-1} | a) of each session [N] (a forward pass; ``parallel``: by
+    associative scans)."""
+    if parallel:
+        return posteriors(params, observations, action, mask, kind, parallel).log_marginal
+
+    def one(o, a, m):
+        _, _, _, peak, _, cs = _session_forward(params, o, a, m, kind)
+        return jnp.sum(_log_normalisers(cs, peak, params.log_initial))
+
+    return jax.vmap(one)(observations, action, mask)
+
+
 def _session_statistics(params: HMMParams, obs, act, m, kind: str):
     """The E-step of one session by the scaled sequential passes, without the per-second
     [T, K, K] transition and pair-marginal arrays: each step picks its action's matrix from
@@ -293,16 +325,8 @@ def _session_statistics(params: HMMParams, obs, act, m, kind: str):
     ``P[a, i, j] * sum_t [a_t = a] alpha_{t-1}[i] (b_t beta_t / c_t)[j]``, the pair marginal's
     factors. -> (log marginal, smoothed marginals [T, K] (probabilities), counts [A, K, K]);
     the same quantities as :func:`hmm_smoother`'s to float32 rounding."""
-    A, K, _ = params.transitions.shape
-    ll = jnp.where(m[:, None], emission_log_likelihoods(params.emission, obs, kind), 0.0)
-    b, peak = _shifted_likelihoods(ll)
-    trans = jnp.exp(params.log_transitions)  # [A, K, K], floored as the log-space passes are
-    eye = jnp.eye(K, dtype=trans.dtype)
-
-    def moves(t):  # the transitions into second t; the identity on padding
-        return jnp.where(m[t], trans[act[t]], eye)
-
-    alpha, cs = _forward_scaled(params.log_initial, moves, b)
+    A = params.transitions.shape[0]
+    trans, moves, b, peak, alpha, cs = _session_forward(params, obs, act, m, kind)
     beta = _backward_scaled(moves, b, cs)
     gamma = alpha * beta
     gamma = gamma / jnp.sum(gamma, axis=1, keepdims=True)
@@ -460,8 +484,8 @@ def fit_em(key: jax.Array, observations: jax.Array, action: jax.Array, mask: jax
         trace0 = jnp.full(num_iters + 1, jnp.nan, jnp.float32)
         _, p, trace, _ = jax.lax.while_loop(cond, body, (jnp.int32(0), p0, trace0,
                                                          jnp.bool_(False)))
-        post = posteriors(p, observations, action, mask, kind, parallel)
-        return p, trace.at[num_iters].set(jnp.sum(weight * post.log_marginal))
+        final = jnp.sum(weight * log_marginals(p, observations, action, mask, kind, parallel))
+        return p, trace.at[num_iters].set(final)
 
     params, traces = jax.vmap(run)(starts)
     best = jnp.argmax(traces[:, -1])
