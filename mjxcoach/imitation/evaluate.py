@@ -223,12 +223,18 @@ def _selection_fn(C: int, S: int, newton_iters: int, batch_size: int, sigma: flo
             return weighted_corr(p, smooth[a], mask.astype(p.dtype))
 
         def round_scores(first):
-            a_idx = jnp.repeat(jnp.arange(NUM_ACTIONS), G)
-            g_idx = jnp.tile(jnp.arange(G), NUM_ACTIONS)
-            # the first round fits S features (a group alone), the second 2 S (a pair)
-            groups_of = (g_idx,) if first is None else (first[a_idx], g_idx)
-            out = _batched_map(lambda t: score(*t), (a_idx, *groups_of), batch_size)
-            return out.reshape(NUM_ACTIONS, G)
+            """The first round fits each group alone (S features); the second pairs each
+            action's first group with each of the G - 1 others (2 S features), the first
+            group's own cell NaN."""
+            if first is None:
+                a_idx = jnp.repeat(jnp.arange(NUM_ACTIONS), G)
+                g_idx = jnp.tile(jnp.arange(G), NUM_ACTIONS)
+                out = _batched_map(lambda t: score(*t), (a_idx, g_idx), batch_size)
+                return out.reshape(NUM_ACTIONS, G)
+            a_idx = jnp.repeat(jnp.arange(NUM_ACTIONS), G - 1)
+            g_idx = (first[a_idx] + 1 + jnp.tile(jnp.arange(G - 1), NUM_ACTIONS)) % G
+            out = _batched_map(lambda t: score(*t), (a_idx, first[a_idx], g_idx), batch_size)
+            return jnp.full((NUM_ACTIONS, G), jnp.nan).at[a_idx, g_idx].set(out)
 
         def pick(scores):  # -1 where no group has a defined score (e.g. the action never occurs)
             best = jnp.argmax(jnp.nan_to_num(scores, nan=-2.0), -1)
@@ -237,7 +243,7 @@ def _selection_fn(C: int, S: int, newton_iters: int, batch_size: int, sigma: flo
         s1 = round_scores(None)
         first = pick(s1)
         s2 = round_scores(jnp.maximum(first, 0))
-        s2 = jnp.where((jax.nn.one_hot(first, G) > 0) | (first[:, None] < 0), jnp.nan, s2)
+        s2 = jnp.where(first[:, None] < 0, jnp.nan, s2)
         second = pick(s2)
         return first, second, jnp.stack([s1, s2], 1)
 
