@@ -78,7 +78,7 @@ def em_iterations(c, keys, cohort_batch: int):
     fits) -> [cohorts, folds, restarts] int."""
     ind = c.indirect
     C = int(c.cohort.num_children)
-    simulate = triad.make_simulate(c, triad.fixed_frequency_robot())
+    simulate = triad.make_simulate(c, triad.fixed_frequency_robot(), tight=True)  # as the sweep
     period = jnp.float32(c.robot.reminder_period_s)
 
     def one(key):

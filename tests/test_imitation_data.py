@@ -170,6 +170,23 @@ def test_triad_rules(cohort):
     assert lengths.min() >= 210 and lengths.max() <= 270
 
 
+def test_tight_padding_simulates_the_same_sessions(cohort):
+    """A cohort padded to its longest allowed session (the sweep's) is the one padded to a
+    multiple of 60 s, cut: every coded second and the truth alike."""
+    c, s, truth = cohort
+    sim = triad.make_simulate(c, triad.fixed_frequency_robot(), tight=True)
+    t_s, t_truth = sim(jax.random.key(3), jnp.float32(c.robot.reminder_period_s))
+    T = int(c.cohort.session_seconds[1])
+    assert t_s.mask.shape[1] == T < s.mask.shape[1]
+    for short, full in zip((*t_s, *t_truth), (*s, *truth)):
+        short, full = np.asarray(short), np.asarray(full)
+        if short.ndim > 1 and short.shape[1] == T:
+            np.testing.assert_array_equal(short, full[:, :T])
+        else:
+            np.testing.assert_array_equal(short, full)
+    assert not np.asarray(s.mask)[:, T:].any()
+
+
 def test_direct_robot_reproduces_a_policy(cohort):
     """Deploying the logistic model with zero weights and a bias is an i.i.d. robot whose
     action frequencies are softmax(bias)."""

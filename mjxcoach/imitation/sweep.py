@@ -9,7 +9,9 @@ all against the target ``evaluate.target``.
 The indirect LOCO plans with the configured settings (``indirect.transition_prior``,
 ``action_cost``, ``gamma``), not a cross-validated choice. The key splits exactly as ``evaluate``
 splits it, so with ``indirect.planning = fixed`` one cohort of the sweep equals
-``evaluate(imitation, simulate_cohort(imitation, k_sim), k_eval)``.
+``evaluate(imitation, simulate_cohort(imitation, k_sim), k_eval)`` to float rounding (the sweep
+pads its sessions to the longest allowed, not to a multiple of 60 s: the same sessions, less
+padding to compute over).
 
 The cohort axis runs ``lax.map`` in vmapped batches of ``cohort_batch`` on each device (padded to a
 whole number of batches, so the cohort program is traced and compiled once), and is
@@ -56,7 +58,8 @@ def make_cohort_eval(imitation):
     S = int(d.num_scales)
     bs = int(ev.batch_size)
     sigma = evaluate_lib.config_sigma(ev)
-    simulate = triad.make_simulate(imitation, triad.fixed_frequency_robot())
+    # padded to the longest session allowed, not to a multiple of 60 s: the same sessions
+    simulate = triad.make_simulate(imitation, triad.fixed_frequency_robot(), tight=True)
     # the held-out folds alone: the sweep scores no deployable (all-children) model
     direct = evaluate_lib._direct_loco_fn(C, int(d.max_iter), float(d.tol), bs, full=False)
     indirect = evaluate_lib._indirect_loco_fn(C, evaluate_lib.IndirectSpec.from_config(ind), bs,

@@ -197,16 +197,19 @@ def teacher_params(imitation) -> TeacherParams:
     return TeacherParams(*(jnp.float32(getattr(t, name)) for name in TeacherParams._fields))
 
 
-def make_simulate(imitation, robot: Robot, num_children: int | None = None):
+def make_simulate(imitation, robot: Robot, num_children: int | None = None,
+                  tight: bool = False):
     """``simulate(key, robot_params, teacher=None) -> (Sessions, Truth)`` for a cohort of
     ``num_children`` (default ``cohort.num_children``), one session each, each of a length drawn
-    in ``cohort.session_seconds`` and padded to a multiple of 60 s. ``imitation`` is the imitation
-    section; the teacher's parameters default to ``imitation.teacher`` and are traced."""
+    in ``cohort.session_seconds`` and padded to a multiple of 60 s (``tight``: to the longest
+    length allowed, the same sessions with less padding; each second's draws do not depend on
+    the padding). ``imitation`` is the imitation section; the teacher's parameters default to
+    ``imitation.teacher`` and are traced."""
     from mjxcoach.imitation.data import padded_length
 
     C = int(num_children or imitation.cohort.num_children)
     lo, hi = (int(x) for x in imitation.cohort.session_seconds)
-    T = padded_length(hi)
+    T = hi if tight else padded_length(hi)
     k_lo, k_hi = (float(x) for x in imitation.child.knowledge)
     default_teacher = teacher_params(imitation)
     base_child = imitation
