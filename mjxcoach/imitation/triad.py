@@ -80,7 +80,28 @@ class _Carry(NamedTuple):
     prev_obs: jax.Array  # [4]
     prev_action: jax.Array  # joint action at t - 1
     robot_state: Any
-    key: jax.Array
+
+
+class _Draws(NamedTuple):
+    """One second's randomness: the robot's and the teacher's keys, and the child's uniforms
+    (going far or coming back, touching, being right)."""
+
+    k_robot: jax.Array
+    k_teacher: jax.Array
+    uniforms: jax.Array  # [3]
+
+
+def _draws(key, num_seconds: int) -> _Draws:
+    """Every second's randomness of a session at once ([T] leading axis): the key chain each
+    second splits into six (the next second's key and five draws), then the uniforms, which
+    depend on no state, drawn outside the seconds' loop."""
+
+    def chain(k, _):
+        k, k_robot, k_teacher, k_far, k_touch, k_right = jax.random.split(k, 6)
+        return k, (k_robot, k_teacher, jnp.stack([k_far, k_touch, k_right]))
+
+    _, (k_robot, k_teacher, k_child) = jax.lax.scan(chain, key, None, length=num_seconds)
+    return _Draws(k_robot, k_teacher, jax.vmap(jax.vmap(jax.random.uniform))(k_child))
 
 
 def fixed_frequency_robot() -> Robot:
@@ -127,11 +148,12 @@ def teacher_policy(tp: TeacherParams, prev_obs, prev_action, since_right, since_
     return probs.at[NONE].add(left)
 
 
-def _step(child: ChildParams, tp: TeacherParams, robot: Robot, robot_params, c: _Carry, _):
-    key, k_robot, k_teacher, k_far, k_touch, k_right = jax.random.split(c.key, 6)
-    robot_action = robot.act(robot_params, c.robot_state, k_robot)
+def _step(child: ChildParams, tp: TeacherParams, robot: Robot, robot_params, c: _Carry,
+          draws: _Draws):
+    u_far, u_touch, u_right = draws.uniforms
+    robot_action = robot.act(robot_params, c.robot_state, draws.k_robot)
     probs = teacher_policy(tp, c.prev_obs, c.prev_action, c.since_right, c.since_hint)
-    desired = jax.random.categorical(k_teacher, jnp.log(probs + 1e-30)).astype(jnp.int32)
+    desired = jax.random.categorical(draws.k_teacher, jnp.log(probs + 1e-30)).astype(jnp.int32)
     intervene = (desired != NONE) & (desired != robot_action)
     teacher_action = jnp.where(intervene, desired, NONE).astype(jnp.int32)
     action = jnp.where(desired != NONE, desired, robot_action).astype(jnp.int32)
@@ -146,13 +168,12 @@ def _step(child: ChildParams, tp: TeacherParams, robot: Robot, robot_params, c: 
     answered = c.answered & ~prompt
     knowledge = jnp.where(action == FEEDBACK, c.knowledge + child.learn * (1 - c.knowledge),
                           c.knowledge)
-    u_far = jax.random.uniform(k_far)
     far = jnp.where(c.far, u_far >= child.come_back, u_far < child.wander)
     p_touch = jnp.where(answered, child.after_right,
                         child.touch_rate + child.prompt_boost * jnp.exp(-since_prompt / 3.0))
-    touch = ~far & (jax.random.uniform(k_touch) < jnp.clip(p_touch, 0.0, 1.0))
+    touch = ~far & (u_touch < jnp.clip(p_touch, 0.0, 1.0))
     p_right = jnp.clip(knowledge + child.hint_boost * jnp.exp(-since_hint / 5.0), 0.0, 1.0)
-    is_right = jax.random.uniform(k_right) < p_right
+    is_right = u_right < p_right
     right = touch & ~answered & is_right
     wrong = touch & ~answered & ~is_right
     after = touch & answered
@@ -162,7 +183,7 @@ def _step(child: ChildParams, tp: TeacherParams, robot: Robot, robot_params, c: 
         knowledge=knowledge, far=far, answered=answered | right,
         since_prompt=since_prompt + 1, since_hint=since_hint + 1,
         since_right=jnp.where(right, 0.0, c.since_right + 1), prev_obs=obs, prev_action=action,
-        robot_state=robot.update(robot_params, c.robot_state, action, obs), key=key,
+        robot_state=robot.update(robot_params, c.robot_state, action, obs),
     )
     return carry, (obs, action, teacher_action, robot_action, desired, truth, own)
 
@@ -177,10 +198,10 @@ def simulate_child(key, child: ChildParams, tp: TeacherParams, robot: Robot, rob
         answered=jnp.bool_(False), since_prompt=jnp.float32(100.0),
         since_hint=jnp.float32(100.0), since_right=jnp.float32(0.0),
         prev_obs=jnp.zeros(4), prev_action=jnp.int32(NONE),
-        robot_state=robot.init(robot_params, k_robot), key=k_run,
+        robot_state=robot.init(robot_params, k_robot),
     )
     step = lambda c, x: _step(child, tp, robot, robot_params, c, x)
-    _, out = jax.lax.scan(step, c0, None, length=num_seconds)
+    _, out = jax.lax.scan(step, c0, _draws(k_run, num_seconds))
     return out
 
 
