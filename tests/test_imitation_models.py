@@ -220,6 +220,32 @@ def test_parallel_passes_equal_the_sequential_ones_on_a_long_session(extreme):
                                atol=1e-3 if extreme else 1e-5)
 
 
+def test_e_step_statistics_hold_on_a_long_extreme_session():
+    """The E-step with both passes in one scan (the backward one normalised by its own sum)
+    against the log-space associative passes on 2,000 s with exact-zero transitions, a
+    certain first state and 8 channels at the emission clip (per-second likelihoods spread
+    over 110 nats), padded: the same counts, smoothed marginals and log-likelihood."""
+    rng = np.random.default_rng(5)
+    T, K, A, C = 2000, 4, 5, 8
+    trans = rng.dirichlet(np.full(K, 0.05), size=(A, K))
+    trans[0, 0] = np.eye(K)[0]
+    params = iohmm.HMMParams(jnp.asarray(np.eye(K)[0], jnp.float32),
+                             jnp.asarray(trans, jnp.float32),
+                             jnp.asarray(rng.choice([1e-6, 0.5, 1 - 1e-6], size=(K, C)),
+                                         jnp.float32))
+    obs = jnp.asarray(rng.integers(0, 2, (1, T, C)), jnp.float32)
+    act = jnp.asarray(rng.integers(0, A, (1, T)))
+    mask = jnp.arange(T)[None] < T - 30
+    stats = jax.jit(iohmm._statistics, static_argnums=(5, 6))
+    (lm_s, g_s, n_s), (lm_p, g_p, n_p) = (stats(params, obs, act, mask, jnp.ones(1),
+                                                "bernoulli", v) for v in (False, True))
+    assert np.all(np.isfinite(np.asarray(n_s))) and np.all(np.isfinite(np.asarray(g_s)))
+    np.testing.assert_allclose(np.asarray(lm_s), np.asarray(lm_p), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(g_s), np.asarray(g_p), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(n_s), np.asarray(n_p), rtol=1e-3, atol=1e-2)
+    np.testing.assert_allclose(np.asarray(n_s).sum(), float(mask.sum()) - 1, rtol=1e-5)
+
+
 def test_parallel_em_equals_the_sequential_em():
     """EM with associative-scan E-steps takes the sequential EM's steps (the same
     log-likelihood trace, restart and fit to float32 rounding)."""

@@ -286,11 +286,38 @@ def _transition_counts(post: Posterior, action, weight, num_actions: int):
     return jnp.einsum("nta,ntij->aij", onehot, post.transitions)
 
 
-def _session_forward(params: HMMParams, obs, act, m, kind: str):
-    """The scaled forward pass of one session, each second's matrix picked from the
-    [A, K, K] transitions -> (transition probabilities [A, K, K], ``moves(t)`` (the
-    transitions into second ``t``; the identity on padding), shifted likelihoods, their
-    shifts, filtered [T, K] probabilities, normalisers [T])."""
+def _forward_backward_scaled(log_initial, moves, b):
+    """Both scaled passes in one scan of T - 1 steps: step ``i`` moves the forward pass to
+    second ``i`` and the backward pass to second ``T - 1 - i``, each normalised by its own sum
+    (the backward's scale is then not Rabiner's, so the smoothed marginals and pair marginals
+    are normalised per second by the caller). -> (filtered [T, K], normalisers [T], backward
+    [T, K] up to a positive factor per second)."""
+    T, K = b.shape
+    a0 = jnp.exp(log_initial - jnp.max(log_initial)) * b[0]
+    c0 = jnp.sum(a0)
+
+    def _step(carry, i):
+        prev, beta_next = carry
+        a = (prev @ moves(i)) * b[i]
+        c = jnp.sum(a)
+        a = a / c
+        t = T - 1 - i  # beta_t from beta_{t+1}
+        beta = moves(t + 1) @ (b[t + 1] * beta_next)
+        beta = beta / jnp.sum(beta)
+        return (a, beta), (a, c, beta)
+
+    ones = jnp.full(K, 1.0 / K, b.dtype)
+    _, (alpha, cs, betas) = jax.lax.scan(_step, (a0 / c0, ones), jnp.arange(1, T))
+    alpha = jnp.concatenate([(a0 / c0)[None], alpha], 0)
+    cs = jnp.concatenate([c0[None], cs], 0)
+    beta = jnp.concatenate([betas[::-1], ones[None]], 0)
+    return alpha, cs, beta
+
+
+def _session_inputs(params: HMMParams, obs, act, m, kind: str):
+    """What one session's scaled passes take -> (transition probabilities [A, K, K],
+    ``moves(t)``: the [K, K] transitions into second ``t``, picked by its action (the identity
+    on padding), shifted likelihoods [T, K], their shifts [T])."""
     K = params.transitions.shape[-1]
     ll = jnp.where(m[:, None], emission_log_likelihoods(params.emission, obs, kind), 0.0)
     b, peak = _shifted_likelihoods(ll)
@@ -300,8 +327,7 @@ def _session_forward(params: HMMParams, obs, act, m, kind: str):
     def moves(t):
         return jnp.where(m[t], trans[act[t]], eye)
 
-    alpha, cs = _forward_scaled(params.log_initial, moves, b)
-    return trans, moves, b, peak, alpha, cs
+    return trans, moves, b, peak
 
 
 def log_marginals(params: HMMParams, observations, action, mask, kind: str = "bernoulli",
@@ -312,25 +338,30 @@ def log_marginals(params: HMMParams, observations, action, mask, kind: str = "be
         return posteriors(params, observations, action, mask, kind, parallel).log_marginal
 
     def one(o, a, m):
-        _, _, _, peak, _, cs = _session_forward(params, o, a, m, kind)
+        _, moves, b, peak = _session_inputs(params, o, a, m, kind)
+        _, cs = _forward_scaled(params.log_initial, moves, b)
         return jnp.sum(_log_normalisers(cs, peak, params.log_initial))
 
     return jax.vmap(one)(observations, action, mask)
 
 
 def _session_statistics(params: HMMParams, obs, act, m, kind: str):
-    """The E-step of one session by the scaled sequential passes, without the per-second
-    [T, K, K] transition and pair-marginal arrays: each step picks its action's matrix from
-    the [A, K, K] transitions, and the expected transition counts are summed as
-    ``P[a, i, j] * sum_t [a_t = a] alpha_{t-1}[i] (b_t beta_t / c_t)[j]``, the pair marginal's
-    factors. -> (log marginal, smoothed marginals [T, K] (probabilities), counts [A, K, K]);
-    the same quantities as :func:`hmm_smoother`'s to float32 rounding."""
+    """The E-step of one session by the scaled sequential passes, run side by side in one
+    scan (:func:`_forward_backward_scaled`: T - 1 steps in sequence, not 2 (T - 1)), without
+    the per-second [T, K, K] transition and pair-marginal arrays: each step picks its action's
+    matrix from the [A, K, K] transitions, and the expected transition counts are summed from
+    the pair marginal's factors, ``P[a, i, j] * sum_t [a_t = a] alpha_{t-1}[i] u_t[j]`` with
+    ``u_t = b_t beta_t / (c_t alpha_t . beta_t)``. -> (log marginal, smoothed marginals
+    [T, K] (probabilities), counts [A, K, K]); the same quantities as :func:`hmm_smoother`'s to
+    float32 rounding."""
     A = params.transitions.shape[0]
-    trans, moves, b, peak, alpha, cs = _session_forward(params, obs, act, m, kind)
-    beta = _backward_scaled(moves, b, cs)
-    gamma = alpha * beta
-    gamma = gamma / jnp.sum(gamma, axis=1, keepdims=True)
-    u = b[1:] * beta[1:] / cs[1:, None]  # [T-1, K]
+    trans, moves, b, peak = _session_inputs(params, obs, act, m, kind)
+    alpha, cs, beta = _forward_backward_scaled(params.log_initial, moves, b)
+    norm = jnp.sum(alpha * beta, axis=1, keepdims=True)  # [T, 1]
+    gamma = alpha * beta / norm
+    # the pair marginal of (t - 1, t) is alpha_{t-1} P_t (b_t beta_t) over its total,
+    # c_t (alpha_t . beta_t)
+    u = b[1:] * beta[1:] / (cs[1:, None] * norm[1:])  # [T-1, K]
     onehot = jax.nn.one_hot(act[1:], A, dtype=alpha.dtype) * m[1:, None]  # [T-1, A]
     pairs = jnp.einsum("ta,ti,tj->aij", onehot, alpha[:-1], u)
     log_marginal = jnp.sum(_log_normalisers(cs, peak, params.log_initial))
