@@ -232,8 +232,9 @@ def _selection_fn(C: int, S: int, newton_iters: int, batch_size: int, sigma: flo
                 out = _batched_map(lambda t: score(*t), (a_idx, g_idx), batch_size)
                 return out.reshape(NUM_ACTIONS, G)
             a_idx = jnp.repeat(jnp.arange(NUM_ACTIONS), G - 1)
-            g_idx = (first[a_idx] + 1 + jnp.tile(jnp.arange(G - 1), NUM_ACTIONS)) % G
-            out = _batched_map(lambda t: score(*t), (a_idx, first[a_idx], g_idx), batch_size)
+            g1 = first[a_idx]
+            g_idx = (g1 + 1 + jnp.tile(jnp.arange(G - 1), NUM_ACTIONS)) % G
+            out = _batched_map(lambda t: score(*t), (a_idx, g1, g_idx), batch_size)
             return jnp.full((NUM_ACTIONS, G), jnp.nan).at[a_idx, g_idx].set(out)
 
         def pick(scores):  # -1 where no group has a defined score (e.g. the action never occurs)

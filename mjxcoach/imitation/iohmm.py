@@ -122,42 +122,73 @@ def _log_normalisers(cs, peak, log_initial):
     return (jnp.log(cs) + peak).at[0].add(jnp.max(log_initial))
 
 
-def _forward_scaled(log_initial, moves, b):
-    """The forward pass in probabilities, normalised each second (Rabiner's scaling): the
-    scan's step is a [K] x [K, K] product with no exp or log in it. ``moves(t)``: the [K, K]
-    transition probabilities into second ``t``; ``b``: the shifted likelihoods
-    (:func:`_shifted_likelihoods`). -> (filtered [T, K] probabilities, normalisers [T])."""
+def _forward_start(log_initial, b):
+    """The scaled forward pass at second 0 -> (filtered [K], normaliser)."""
     a0 = jnp.exp(log_initial - jnp.max(log_initial)) * b[0]
     c0 = jnp.sum(a0)
+    return a0 / c0, c0
+
+
+def _forward_step(prev, M, bt):
+    """One scaled forward step: filtered [K] at t - 1, transitions [K, K] into t, shifted
+    likelihoods [K] at t -> (filtered [K] at t, normaliser). A [K] x [K, K] product, no exp
+    or log."""
+    a = (prev @ M) * bt
+    c = jnp.sum(a)
+    return a / c, c
+
+
+def _forward_scaled(log_initial, moves, b):
+    """The forward pass in probabilities, normalised each second (Rabiner's scaling).
+    ``moves(t)``: the [K, K] transition probabilities into second ``t``; ``b``: the shifted
+    likelihoods (:func:`_shifted_likelihoods`). -> (filtered [T, K] probabilities,
+    normalisers [T])."""
+    a0, c0 = _forward_start(log_initial, b)
 
     def _step(prev, t):
-        a = (prev @ moves(t)) * b[t]
-        c = jnp.sum(a)
-        a = a / c
+        a, c = _forward_step(prev, moves(t), b[t])
         return a, (a, c)
 
-    _, (alpha, cs) = jax.lax.scan(_step, a0 / c0, jnp.arange(1, len(b)))
-    alpha = jnp.concatenate([(a0 / c0)[None], alpha], 0)
-    cs = jnp.concatenate([c0[None], cs], 0)
-    return alpha, cs
+    _, (alpha, cs) = jax.lax.scan(_step, a0, jnp.arange(1, len(b)))
+    return jnp.concatenate([a0[None], alpha], 0), jnp.concatenate([c0[None], cs], 0)
 
 
-def _backward_scaled(moves, b, cs):
-    """The backward pass scaled as :func:`_forward_scaled`'s -> beta [T, K]."""
-
-    def _step(beta_next, t):  # t = T-2 .. 0; beta_t from beta_{t+1}
-        beta = moves(t + 1) @ (b[t + 1] * beta_next) / cs[t + 1]
-        return beta, beta
-
+def _forward_backward_scaled(log_initial, moves, b):
+    """Both scaled passes in one scan of T - 1 steps: step ``i`` moves the forward pass to
+    second ``i`` (as :func:`_forward_scaled`) and the backward pass to second ``T - 1 - i``,
+    normalised by its own sum (not Rabiner's scale, so the callers normalise the smoothed and
+    pair marginals per second). -> (filtered [T, K], normalisers [T], backward [T, K] up to a
+    positive factor per second)."""
     T, K = b.shape
-    _, betas = jax.lax.scan(_step, jnp.ones(K, b.dtype), jnp.arange(T - 2, -1, -1))
-    return jnp.concatenate([betas[::-1], jnp.ones((1, K), b.dtype)], 0)
+    a0, c0 = _forward_start(log_initial, b)
+
+    def _step(carry, i):
+        prev, beta_next = carry
+        a, c = _forward_step(prev, moves(i), b[i])
+        t = T - 1 - i  # beta_t from beta_{t+1}
+        beta = moves(t + 1) @ (b[t + 1] * beta_next)
+        beta = beta / jnp.sum(beta)
+        return (a, beta), (a, c, beta)
+
+    ones = jnp.full(K, 1.0 / K, b.dtype)
+    _, (alpha, cs, betas) = jax.lax.scan(_step, (a0, ones), jnp.arange(1, T))
+    return (jnp.concatenate([a0[None], alpha], 0), jnp.concatenate([c0[None], cs], 0),
+            jnp.concatenate([betas[::-1], ones[None]], 0))
+
+
+def _marginal_factors(alpha, cs, beta, b):
+    """From :func:`_forward_backward_scaled`'s passes -> (smoothed marginals [T, K], ``u``
+    [T-1, K]): the pair marginal of seconds (t - 1, t) is ``alpha_{t-1}[i] P_t[i, j] u_t[j]``,
+    alpha_{t-1} P_t (b_t beta_t) over its total, c_t (alpha_t . beta_t)."""
+    norm = jnp.sum(alpha * beta, axis=1, keepdims=True)  # [T, 1]
+    return alpha * beta / norm, b[1:] * beta[1:] / (cs[1:, None] * norm[1:])
 
 
 def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None,
                  parallel: bool = False) -> Posterior:
-    """Forward-backward (log space) -> Posterior with smoothed marginals and pair marginals.
-    ``parallel``: both passes by :func:`jax.lax.associative_scan` (log-depth in T), the same
+    """Forward-backward -> Posterior with smoothed marginals and pair marginals: the scaled
+    passes side by side in one scan (:func:`_forward_backward_scaled`), or, with ``parallel``,
+    both passes by :func:`jax.lax.associative_scan` (log-depth in T), the same
     posterior to float32 rounding."""
     T, K = log_likelihoods.shape
     mask = jnp.ones(T, bool) if mask is None else mask
@@ -166,12 +197,10 @@ def hmm_smoother(log_initial, log_trans_t, log_likelihoods, mask=None,
         return _smoother_parallel(log_initial, log_trans_t, ll, mask)
     b, peak = _shifted_likelihoods(ll)
     trans = jnp.exp(log_trans_t)
-    alpha, cs = _forward_scaled(log_initial, lambda t: trans[t], b)
-    beta = _backward_scaled(lambda t: trans[t], b, cs)
-    gamma = alpha * beta
-    smoothed = _log(gamma / jnp.sum(gamma, axis=1, keepdims=True))
-    xi = alpha[:-1, :, None] * trans[1:] * (b[1:] * beta[1:])[:, None, :] / cs[1:, None, None]
-    xi = xi * mask[1:, None, None]
+    alpha, cs, beta = _forward_backward_scaled(log_initial, lambda t: trans[t], b)
+    gamma, u = _marginal_factors(alpha, cs, beta, b)
+    smoothed = _log(gamma)
+    xi = alpha[:-1, :, None] * trans[1:] * u[:, None, :] * mask[1:, None, None]
     xi = jnp.concatenate([jnp.zeros((1, K, K)), xi], 0)
     norms = _log_normalisers(cs, peak, log_initial)
     return Posterior(jnp.sum(norms), _log(alpha), smoothed, xi)
@@ -286,34 +315,6 @@ def _transition_counts(post: Posterior, action, weight, num_actions: int):
     return jnp.einsum("nta,ntij->aij", onehot, post.transitions)
 
 
-def _forward_backward_scaled(log_initial, moves, b):
-    """Both scaled passes in one scan of T - 1 steps: step ``i`` moves the forward pass to
-    second ``i`` and the backward pass to second ``T - 1 - i``, each normalised by its own sum
-    (the backward's scale is then not Rabiner's, so the smoothed marginals and pair marginals
-    are normalised per second by the caller). -> (filtered [T, K], normalisers [T], backward
-    [T, K] up to a positive factor per second)."""
-    T, K = b.shape
-    a0 = jnp.exp(log_initial - jnp.max(log_initial)) * b[0]
-    c0 = jnp.sum(a0)
-
-    def _step(carry, i):
-        prev, beta_next = carry
-        a = (prev @ moves(i)) * b[i]
-        c = jnp.sum(a)
-        a = a / c
-        t = T - 1 - i  # beta_t from beta_{t+1}
-        beta = moves(t + 1) @ (b[t + 1] * beta_next)
-        beta = beta / jnp.sum(beta)
-        return (a, beta), (a, c, beta)
-
-    ones = jnp.full(K, 1.0 / K, b.dtype)
-    _, (alpha, cs, betas) = jax.lax.scan(_step, (a0 / c0, ones), jnp.arange(1, T))
-    alpha = jnp.concatenate([(a0 / c0)[None], alpha], 0)
-    cs = jnp.concatenate([c0[None], cs], 0)
-    beta = jnp.concatenate([betas[::-1], ones[None]], 0)
-    return alpha, cs, beta
-
-
 def _session_inputs(params: HMMParams, obs, act, m, kind: str):
     """What one session's scaled passes take -> (transition probabilities [A, K, K],
     ``moves(t)``: the [K, K] transitions into second ``t``, picked by its action (the identity
@@ -357,11 +358,7 @@ def _session_statistics(params: HMMParams, obs, act, m, kind: str):
     A = params.transitions.shape[0]
     trans, moves, b, peak = _session_inputs(params, obs, act, m, kind)
     alpha, cs, beta = _forward_backward_scaled(params.log_initial, moves, b)
-    norm = jnp.sum(alpha * beta, axis=1, keepdims=True)  # [T, 1]
-    gamma = alpha * beta / norm
-    # the pair marginal of (t - 1, t) is alpha_{t-1} P_t (b_t beta_t) over its total,
-    # c_t (alpha_t . beta_t)
-    u = b[1:] * beta[1:] / (cs[1:, None] * norm[1:])  # [T-1, K]
+    gamma, u = _marginal_factors(alpha, cs, beta, b)
     onehot = jax.nn.one_hot(act[1:], A, dtype=alpha.dtype) * m[1:, None]  # [T-1, A]
     pairs = jnp.einsum("ta,ti,tj->aij", onehot, alpha[:-1], u)
     log_marginal = jnp.sum(_log_normalisers(cs, peak, params.log_initial))
