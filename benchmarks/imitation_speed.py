@@ -46,7 +46,7 @@ from mjxcoach import config as config_lib
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.imitation import evaluate as E
 from mjxcoach.imitation import features as F
-from mjxcoach.imitation import iohmm, planning, triad
+from mjxcoach.imitation import iohmm, logistic, planning, triad
 from mjxcoach.imitation import sweep as sweep_lib
 from mjxcoach.imitation.data import NUM_ACTIONS, Sessions
 from mjxcoach.io.rundir import json_safe
@@ -55,7 +55,7 @@ from mjxcoach.io.rundir import json_safe
 def _jax_fns(c, C):
     d, ind, ev = c.direct, c.indirect, c.evaluate
     bs = int(ev.batch_size)
-    direct = E._direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)
+    direct = E._direct_loco_fn(C, logistic.Solver.from_config(d), bs)
     indirect = E._indirect_loco_fn(C, E.IndirectSpec.from_config(ind), bs)
     select = E._selection_fn(C, int(d.num_scales), int(ev.selection_newton_iters), bs,
                              E.config_sigma(ev))
@@ -384,6 +384,7 @@ def main(argv=None):
                          cohorts_per_s=args.cohorts / sweep_s, devices=n_devices,
                          cohort_batch=args.cohort_batch,
                          fold_batch=int(c.evaluate.batch_size),
+                         direct_solver=str(c.direct.solver),
                          em_cap=int(c.indirect.em_iters), em_tol=iohmm.EM_TOL, **em,
                          table1_direct_mean=summary["table1_direct"]["mean"],
                          table1_direct_sd=summary["table1_direct"]["std"],

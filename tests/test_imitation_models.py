@@ -27,9 +27,11 @@ def logistic_problem():
     return x, y
 
 
-@pytest.fixture(scope="module")
-def fit_jit():
-    return jax.jit(logistic.fit, static_argnames=("num_classes", "max_iter", "tol"))
+@pytest.fixture(scope="module", params=["lbfgs", "newton"])
+def fit_jit(request):
+    """Both solvers of the direct model, to a tight tolerance (L-BFGS) or enough steps."""
+    solver = logistic.Solver(request.param, max_iter=1000, tol=1e-7, newton_iters=20)
+    return jax.jit(lambda x, y, w, ridge: solver.fit(x, y, w, ridge, 5))
 
 
 def test_logistic_matches_sklearn(logistic_problem, fit_jit):
@@ -37,7 +39,7 @@ def test_logistic_matches_sklearn(logistic_problem, fit_jit):
 
     x, y = logistic_problem
     ridge = 2.0
-    params, info = fit_jit(x, y, jnp.ones(len(y)), ridge, num_classes=5, max_iter=1000, tol=1e-7)
+    params, info = fit_jit(x, y, jnp.ones(len(y)), ridge)
     sk = LogisticRegression(C=1.0 / ridge, tol=1e-10, max_iter=10_000).fit(x, y)
     # sklearn: sum CE + 1/(2C) |W|^2, intercept free; ours: same with lambda = 1/C
     np.testing.assert_allclose(np.asarray(params.weights), sk.coef_.T, atol=2e-3)
@@ -54,11 +56,11 @@ def test_logistic_sample_weights_and_ridge(logistic_problem, fit_jit):
 
     x, y = logistic_problem
     w = (np.arange(len(y)) % 3 != 0).astype(np.float32)
-    ours, _ = fit_jit(x, y, w, 0.5, num_classes=5, max_iter=1000, tol=1e-7)
+    ours, _ = fit_jit(x, y, w, 0.5)
     sk = LogisticRegression(C=2.0, tol=1e-10, max_iter=10_000).fit(x, y, sample_weight=w)
     np.testing.assert_allclose(np.asarray(logistic.predict_proba(ours, x)), sk.predict_proba(x),
                                atol=2e-4)
-    big, _ = fit_jit(x, y, w, 50.0, num_classes=5, max_iter=1000, tol=1e-7)
+    big, _ = fit_jit(x, y, w, 50.0)
     assert np.abs(big.weights).sum() < 0.5 * np.abs(ours.weights).sum()
 
 

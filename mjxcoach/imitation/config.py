@@ -58,8 +58,12 @@ def default_config() -> ml_collections.ConfigDict:
     c.direct.kernel = "box"
     c.direct.ridge = 1.0  # lambda of sum(cross-entropy) + lambda/2 |W|^2 (sklearn C = 1/lambda)
     c.direct.ridges = (0.1, 1.0, 10.0, 100.0)  # ridge sweep reported beside Table I
+    # the fit: lbfgs (optax L-BFGS to tol, at most max_iter iterations) or newton (newton_iters
+    # Newton steps; the same minimiser, a few large matrix products instead of many small steps)
+    c.direct.solver = "lbfgs"
     c.direct.max_iter = 300  # L-BFGS iterations (stops earlier at tol)
     c.direct.tol = 1e-5  # gradient-norm tolerance of the per-sample objective
+    c.direct.newton_iters = 12  # Newton steps (the gradient norm is below 1e-6 after 9 here)
 
     c.indirect = ml_collections.ConfigDict()
     c.indirect.num_states = 4  # hidden states of the action-conditioned HMM
@@ -163,7 +167,8 @@ def _numbers(value, length: int | None = None, whole: bool = False) -> bool:
 def validate(c: ml_collections.ConfigDict) -> None:
     p = "imitation"
     require_positive(c, p, "cohort.num_children", "child.touch_rate", "direct.num_scales",
-                     "direct.max_iter", "direct.tol", "indirect.num_states", "indirect.em_iters",
+                     "direct.max_iter", "direct.tol", "direct.newton_iters",
+                     "indirect.num_states", "indirect.em_iters",
                      "indirect.restarts", "evaluate.smooth_width_s", "evaluate.rhythm_window_s",
                      "evaluate.rhythm_samples", "evaluate.selection_ridge",
                      "evaluate.selection_newton_iters", "loop.iterations",
@@ -197,6 +202,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_range(c, p, "evaluate.batch_size", 0, None)
     require_range(c, p, "sweep.num_cohorts", 0, None)
     require_range(c, p, "sweep.cohort_batch", 0, None)
+    require_choice(c, p, "direct.solver", ("lbfgs", "newton"))
     require_choice(c, p, "indirect.emission", ("bernoulli", "categorical"))
     require_choice(c, p, "indirect.scan", ("auto", "sequential", "parallel"))
     require_choice(c, p, "indirect.reward", ("no_intervention", "as_printed"))

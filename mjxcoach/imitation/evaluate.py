@@ -162,8 +162,9 @@ def _held_out(per_fold, child):
 
 
 @functools.cache
-def _direct_loco_fn(C: int, max_iter: int, tol: float, batch_size: int, full: bool = True):
-    """Folds 0..C-1 hold out that child; fold C holds out none (the deployable model).
+def _direct_loco_fn(C: int, solver: logistic.Solver, batch_size: int, full: bool = True):
+    """Folds 0..C-1 hold out that child; fold C holds out none (the deployable model), each
+    fitted by ``solver``.
     ``full=False``: the held-out folds alone (the deployable model and its slot in the
     returned iterations are left out, as None and absent)."""
     F = C + 1 if full else C
@@ -177,7 +178,7 @@ def _direct_loco_fn(C: int, max_iter: int, tol: float, batch_size: int, full: bo
         def one(args):
             fold, ridge = args
             w = (mask & (child[:, None] != fold)).reshape(-1).astype(x.dtype)
-            params, info = logistic.fit(x, y, w, ridge, NUM_ACTIONS, max_iter, tol)
+            params, info = solver.fit(x, y, w, ridge, NUM_ACTIONS)
             return logistic.predict_proba(params, feats), params, info.num_iter
 
         R = ridges.shape[0]
@@ -681,7 +682,7 @@ def held_out_models(imitation: ml_collections.ConfigDict, sessions: Sessions, ke
     feats = features_lib.session_features(s, int(d.num_scales), d.kernel)
     ridges = tuple(sorted({float(r) for r in ((*d.ridges, d.ridge) if ridges is None
                                               else ridges)}))
-    probs, full, _ = _direct_loco_fn(C, int(d.max_iter), float(d.tol), bs)(
+    probs, full, _ = _direct_loco_fn(C, logistic.Solver.from_config(d), bs)(
         feats, jnp.asarray(target_action(s, ev.target)), s.mask, s.child,
         jnp.asarray(ridges, jnp.float32))
     k_ind, _ = jax.random.split(key)

@@ -1,4 +1,5 @@
-"""Multinomial ridge logistic regression (the direct approach), fitted by L-BFGS in JAX.
+"""Multinomial ridge logistic regression (the direct approach), fitted in JAX by L-BFGS
+(:func:`fit`) or Newton's method (:func:`fit_newton`); :class:`Solver` picks one from the config.
 
 Objective (the same minimiser as scikit-learn's ``LogisticRegression(C=1/ridge)`` with the
 multinomial loss; the intercept is not penalised)::
@@ -15,6 +16,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 import optax.tree_utils as otu
 
@@ -115,3 +117,100 @@ def fit_binary(x, y, sample_weight, ridge, num_iter: int = 10):
 
     theta, _ = jax.lax.scan(step, jnp.zeros(D + 1, x.dtype), None, length=num_iter)
     return theta[:D], theta[D]
+
+
+_HIGHEST = jax.lax.Precision.HIGHEST
+_STEPS = (1.0, 0.5, 0.25, 0.125, 0.0)  # Newton step lengths tried; 0 keeps the objective monotone
+
+
+def fit_newton(x: jax.Array, y: jax.Array, sample_weight: jax.Array, ridge: float | jax.Array,
+               num_classes: int, num_iter: int = 12) -> tuple[LogisticParams, FitInfo]:
+    """Newton's method from zero, ``num_iter`` steps, the same minimiser as :func:`fit`.
+
+    x [N, D] float, y [N] int in 0..K-1, sample_weight [N], ridge scalar -> (params, FitInfo).
+
+    The objective is flat along adding one vector to every class's weights and bias, so the
+    steps are taken in the sum-zero class subspace, ``theta = Q^T phi`` (``Q`` an orthonormal
+    basis of the K-vectors that sum to zero): the ridge minimiser lies there (stationarity makes
+    the weights sum to zero over classes) and the probabilities do not see the bias's shift.
+    Each step solves with the (K-1)(D+1) Hessian, damped by 1e-5 of its mean diagonal (a
+    float32 guard that changes the steps, not the minimiser), and moves by the length of
+    1, 1/2, 1/4, 1/8 or 0 that gives the lowest objective. The logits and gradient are taken at
+    full float32 precision (they set the minimiser), the Hessian at the default (it sets only
+    the rate). Every fit runs the same steps: ``jax.vmap`` over folds and ridges runs them
+    without a while loop and without copying ``x`` per fold. ``FitInfo.grad_norm`` is the
+    per-sample objective's gradient norm at the end, in the subspace.
+    """
+    N, D = x.shape
+    K = num_classes
+    dtype = x.dtype
+    total = jnp.maximum(jnp.sum(sample_weight), 1e-12)
+    xa = jnp.concatenate([x, jnp.ones((N, 1), dtype)], 1)  # [N, D+1]
+    onehot = jax.nn.one_hot(y, K, dtype=dtype)
+    pen = ridge * jnp.concatenate([jnp.ones(D, dtype), jnp.zeros(1, dtype)])  # no bias penalty
+    q = jnp.asarray(_sum_zero_basis(K), dtype)  # [K-1, K]
+    M = (K - 1) * (D + 1)
+
+    def probs(theta):  # theta [K, D+1] -> [N, K]
+        return jax.nn.softmax(jnp.matmul(xa, theta.T, precision=_HIGHEST), -1)
+
+    def loss(theta):
+        logp = jax.nn.log_softmax(jnp.matmul(xa, theta.T, precision=_HIGHEST), -1)
+        ce = -jnp.sum(onehot * logp, -1)
+        return (jnp.sum(sample_weight * ce) + 0.5 * jnp.sum(pen * theta**2)) / total
+
+    def gradient(theta, p):  # [K-1, D+1]
+        r = sample_weight[:, None] * (p - onehot)
+        return q @ ((jnp.matmul(r.T, xa, precision=_HIGHEST) + pen * theta) / total)
+
+    def hessian(p):  # [M, M]: sum_n w (Q (diag p - p p^T) Q^T) kron x x^T + ridge, over total
+        wp = sample_weight[:, None] * p
+        diag = jnp.einsum("nk,nd,ne->kde", wp, xa, xa)
+        u = p @ q.T  # [N, K-1]
+        z = u[:, :, None] * xa[:, None, :]
+        h = (jnp.einsum("ak,bk,kde->adbe", q, q, diag)
+             - jnp.einsum("nad,nbe->adbe", sample_weight[:, None, None] * z, z))
+        h = h.reshape(M, M) / total + jnp.diag(jnp.tile(pen, K - 1)) / total
+        return h + (1e-5 * jnp.trace(h) / M) * jnp.eye(M, dtype=dtype)
+
+    def step(phi, _):
+        theta = q.T @ phi
+        p = probs(theta)
+        g = gradient(theta, p)
+        delta = jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(hessian(p)),
+                                           g.reshape(-1)).reshape(K - 1, D + 1)
+        trials = jnp.stack([phi - t * delta for t in _STEPS])
+        values = jax.vmap(lambda f: loss(q.T @ f))(trials)
+        return trials[jnp.argmin(values)], None
+
+    phi, _ = jax.lax.scan(step, jnp.zeros((K - 1, D + 1), dtype), None, length=num_iter)
+    theta = q.T @ phi
+    grad_norm = jnp.linalg.norm(gradient(theta, probs(theta)))
+    params = LogisticParams(theta[:, :D].T, theta[:, D])
+    return params, FitInfo(jnp.asarray(num_iter, jnp.int32), grad_norm, loss(theta))
+
+
+def _sum_zero_basis(k: int):
+    """[k-1, k] orthonormal rows spanning the k-vectors that sum to zero."""
+    return np.linalg.qr(np.eye(k) - 1.0 / k)[0][:, : k - 1].T
+
+
+class Solver(NamedTuple):
+    """How the direct model is fitted (``imitation.direct``): ``lbfgs`` (:func:`fit`, to
+    ``|grad| < tol`` or ``max_iter`` iterations) or ``newton`` (:func:`fit_newton`,
+    ``newton_iters`` steps). Hashable, so compiled fits are cached per solver."""
+
+    name: str = "lbfgs"
+    max_iter: int = 300
+    tol: float = 1e-5
+    newton_iters: int = 12
+
+    @classmethod
+    def from_config(cls, direct) -> Solver:
+        return cls(str(direct.solver), int(direct.max_iter), float(direct.tol),
+                   int(direct.newton_iters))
+
+    def fit(self, x, y, sample_weight, ridge, num_classes) -> tuple[LogisticParams, FitInfo]:
+        if self.name == "newton":
+            return fit_newton(x, y, sample_weight, ridge, num_classes, self.newton_iters)
+        return fit(x, y, sample_weight, ridge, num_classes, self.max_iter, self.tol)

@@ -81,12 +81,12 @@ def indirect_robot(kind: str = "bernoulli") -> triad.Robot:
 
 
 @functools.cache
-def _fit_direct_fn(max_iter: int, tol: float):
+def _fit_direct_fn(solver: logistic.Solver):
     @jax.jit
     def fit(feats, action, weight, ridge):
         N, T, D = feats.shape
-        params, _ = logistic.fit(feats.reshape(N * T, D), action.reshape(-1),
-                                 weight.reshape(-1), ridge, NUM_ACTIONS, max_iter, tol)
+        params, _ = solver.fit(feats.reshape(N * T, D), action.reshape(-1), weight.reshape(-1),
+                               ridge, NUM_ACTIONS)
         return params
 
     return fit
@@ -169,7 +169,7 @@ def close_the_loop(imitation: ml_collections.ConfigDict, key: jax.Array, model: 
         if model == "direct":
             feats = features_lib.session_features(Sessions(*map(jnp.asarray, full)), S,
                                                   d.kernel)
-            params = _fit_direct_fn(int(d.max_iter), float(d.tol))(
+            params = _fit_direct_fn(logistic.Solver.from_config(d))(
                 feats, jnp.asarray(evaluate_lib.target_action(full, imitation.evaluate.target)),
                 jnp.asarray(weight, jnp.float32),
                 jnp.float32(d.ridge))

@@ -34,7 +34,7 @@ from jax.sharding import PartitionSpec
 from mjxcoach import sharding as sharding_lib
 from mjxcoach.imitation import evaluate as evaluate_lib
 from mjxcoach.imitation import features as features_lib
-from mjxcoach.imitation import planning, triad
+from mjxcoach.imitation import logistic, planning, triad
 from mjxcoach.io.rundir import json_safe
 
 FIELD = "imitation.sweep.num_cohorts"
@@ -61,7 +61,7 @@ def make_cohort_eval(imitation):
     # padded to the longest session allowed, not to a multiple of 60 s: the same sessions
     simulate = triad.make_simulate(imitation, triad.fixed_frequency_robot(), tight=True)
     # the held-out folds alone: the sweep scores no deployable (all-children) model
-    direct = evaluate_lib._direct_loco_fn(C, int(d.max_iter), float(d.tol), bs, full=False)
+    direct = evaluate_lib._direct_loco_fn(C, logistic.Solver.from_config(d), bs, full=False)
     indirect = evaluate_lib._indirect_loco_fn(C, evaluate_lib.IndirectSpec.from_config(ind), bs,
                                               full=False)
     select = evaluate_lib._selection_fn(C, S, int(ev.selection_newton_iters), bs, sigma)
