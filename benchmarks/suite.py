@@ -314,9 +314,10 @@ def imitation_sweep_line(rows, cls):
         em = (f"; EM steps per restart mean {sweep['em_iters_mean']:.1f}, max "
               f"{sweep['em_iters_max']} of {sweep['em_cap']}, "
               f"{sweep['em_loop_steps_mean']:.1f} per vmapped loop")
+    solver = f"; direct fits by {sweep['direct_solver']}" if "direct_solver" in sweep else ""
     return Line(f"{n:,} cohorts in one batched call: **{sweep['seconds']:.1f} s** "
                 f"({sweep['cohorts_per_s']:.1f} cohorts/s) after a {sweep['compile_s']:.1f} s "
-                f"compile{em}", met=n >= 1000 and sweep["seconds"] <= 30)
+                f"compile{solver}{em}", met=n >= 1000 and sweep["seconds"] <= 30)
 
 
 def loaders_line(rows, cls):
@@ -465,6 +466,16 @@ SUITE: tuple[Benchmark, ...] = (
         "benchmarks/imitation_speed.py",
         {"gpu": ("--no-reference", "--cohorts", "1000", "--cohort-batch", "100", "--set",
                  "imitation.evaluate.batch_size=0", "--repeats", "1")},
+        {"gpu": 300},
+        "the 1,000-cohort sweep in one batched call in ≤ 30 s (its compile apart)",
+        imitation_sweep_line),
+    Benchmark(
+        "imitation_sweep_newton", "imitation: simulated cohorts in one batched call, the direct "
+        "model fitted by Newton's method (imitation.direct.solver=newton)",
+        "benchmarks/imitation_speed.py",
+        {"gpu": ("--no-reference", "--cohorts", "1000", "--cohort-batch", "100", "--set",
+                 "imitation.evaluate.batch_size=0", "--set", "imitation.direct.solver=newton",
+                 "--repeats", "1")},
         {"gpu": 300},
         "the 1,000-cohort sweep in one batched call in ≤ 30 s (its compile apart)",
         imitation_sweep_line),
