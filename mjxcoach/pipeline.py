@@ -7,7 +7,9 @@ order (sim -> expert -> skills -> study; imitation beside them), each in a sub-f
 directory, and gives each stage the folders of the stages before it as inputs. The imitation stage
 reads no other stage's output, so off the CPU ``all`` runs it in a thread beside the chain
 (:data:`BESIDE`): its compiling and host work overlap the chain's, and its device work fills the
-chain's gaps. On the CPU, where the stages would share the cores that run them, and with
+chain's gaps. On the CPU, where the stages would share the cores that run them, on MuJoCo Warp
+(``sim.physics.impl=warp``), whose kernels are captured as CUDA graphs that device work from
+another thread breaks (CUDA error 904, "capturing stream has unjoined work"), and with
 ``StageOptions.in_sequence``, one stage runs after another.
 """
 
@@ -144,7 +146,8 @@ class StageOptions:
     inputs: dict = dataclasses.field(default_factory=dict)
     # all: True runs the stages one after another, BESIDE ones included (each stage's time is
     # then its own alone); False runs the BESIDE ones beside the others; None (the default):
-    # beside unless JAX runs on the CPU, where the stages would share the cores that run them
+    # beside unless JAX runs on the CPU, where the stages would share the cores that run them,
+    # or the physics is MuJoCo Warp, whose CUDA graph captures another thread's work breaks
     in_sequence: bool | None = None
 
 
@@ -278,7 +281,7 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
             top.log(**row)
 
     sections, inputs, failures = {}, {}, []
-    beside = {} if in_sequence(options) else {
+    beside = {} if in_sequence(options, config) else {
         stage: _Beside(stage, config, top.path, options, record)
         for stage in ALL_ORDER if stage in BESIDE and stage not in finished}
     try:
@@ -322,11 +325,13 @@ def run_all(config: ml_collections.ConfigDict, path, options: StageOptions) -> s
     return "\n\n".join(parts)
 
 
-def in_sequence(options: StageOptions) -> bool:
+def in_sequence(options: StageOptions, config=None) -> bool:
     """Whether :func:`run_all` runs every stage in order (``options.in_sequence``; None: when
-    JAX's backend is the CPU)."""
+    JAX's backend is the CPU or ``config`` steps the physics on MuJoCo Warp)."""
     if options.in_sequence is not None:
         return bool(options.in_sequence)
+    if config is not None and str(config.sim.physics.impl) == "warp":
+        return True
     import jax
 
     return jax.default_backend() == "cpu"

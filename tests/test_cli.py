@@ -485,6 +485,9 @@ def test_all_runs_a_stage_that_reads_no_other_beside_the_chain(tmp_path, monkeyp
     top = tmp_path / "run"
     beside = pipeline.StageOptions(in_sequence=False)  # the default off the CPU
     assert pipeline.in_sequence(pipeline.StageOptions()) == (jax.default_backend() == "cpu")
+    warp = config_lib.get_config("quick", ["sim.physics.impl=warp"])
+    assert pipeline.in_sequence(pipeline.StageOptions(), warp)  # Warp's graphs: in order
+    assert not pipeline.in_sequence(beside, warp)  # unless asked
     pipeline.run_all(config, top, beside)
     assert seen["side_saw_the_chain"]
     assert seen["side"] == {} and seen["two"] == {"one": top / "one"}
