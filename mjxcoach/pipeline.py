@@ -8,8 +8,8 @@ directory, and gives each stage the folders of the stages before it as inputs. T
 reads no other stage's output, so off the CPU ``all`` runs it in a thread beside the chain
 (:data:`BESIDE`): its compiling and host work overlap the chain's, and its device work fills the
 chain's gaps. On the CPU, where the stages would share the cores that run them, on MuJoCo Warp
-(``sim.physics.impl=warp``), whose kernels are captured as CUDA graphs that device work from
-another thread breaks (CUDA error 904, "capturing stream has unjoined work"), and with
+(``sim.physics.impl=warp``), whose CUDA graph capture failed in the expert stage while the
+imitation stage ran beside it (CUDA error 904, "capturing stream has unjoined work"), and with
 ``StageOptions.in_sequence``, one stage runs after another.
 """
 
@@ -147,7 +147,7 @@ class StageOptions:
     # all: True runs the stages one after another, BESIDE ones included (each stage's time is
     # then its own alone); False runs the BESIDE ones beside the others; None (the default):
     # beside unless JAX runs on the CPU, where the stages would share the cores that run them,
-    # or the physics is MuJoCo Warp, whose CUDA graph captures another thread's work breaks
+    # or the physics is MuJoCo Warp, whose CUDA graph capture failed with a stage beside it
     in_sequence: bool | None = None
 
 
