@@ -137,23 +137,33 @@ def sim_line(rows, cls):
                 f"**{ratio:.1f}×**", rate >= 50e6 and ratio >= 15)
 
 
+_SOLVER_SETTINGS = ("solver_iterations", "ls_iterations")  # fields of a sim_throughput row
+
+
 def sim_profile(rows, cls):
     """The kernel profile of a ``--kernels`` run, a row per implementation and batch: where the
     device's time goes as the batch grows. Kernel time per world-step (kernel time per batched
     physics step over the batch) stays flat while the work scales with the batch; where it
-    grows, the top kernels say which work stopped scaling. [] where no row has a profile."""
+    grows, the top kernels say which work stopped scaling. A solver setting that differs
+    between the rows is named beside the implementation. [] where no row has a profile."""
     profiled = [r for r in rows if r.get("kernels")]
     if cls == "cpu" or not profiled:
         return []
+    varied = [s for s in _SOLVER_SETTINGS if len({r.get(s) for r in profiled}) > 1]
+
+    def impl(r):
+        return " ".join([r.get("impl", "jax"), *(f"({s} {r.get(s)})" for s in varied)])
+
     out = ["| impl | batch | physics steps/s | of roofline | bytes / world-step | "
            "kernels / physics step | device busy | kernel ns / world-step | top kernels |",
            "|---|---|---|---|---|---|---|---|---|"]
-    for r in sorted(profiled, key=lambda r: (r.get("impl", "jax"), r["batch"])):
+    for r in sorted(profiled, key=lambda r: (r.get("impl", "jax"), r["batch"],
+                                             *(str(r.get(s)) for s in varied))):
         k = r["kernels"]
         roof = f"{r['roofline_fraction']:.0%}" if r.get("roofline_fraction") else ""
         nbytes = f"{si(r['bytes_per_physics_step'])}B" if r.get("bytes_per_physics_step") else ""
         top = ", ".join(f"`{t['name'][:40]}` {t['share']:.0%}" for t in k["top"][:3])
-        out.append(f"| {r.get('impl', 'jax')} | {r['batch']:,} | {si(r['physics_steps_per_s'])} "
+        out.append(f"| {impl(r)} | {r['batch']:,} | {si(r['physics_steps_per_s'])} "
                    f"| {roof} | {nbytes} | {k['kernels_per_physics_step']:.0f} | "
                    f"{k['device_busy_fraction']:.0%} | "
                    f"{1e3 * k['kernel_us_per_physics_step'] / r['batch']:.3g} | {top} |")

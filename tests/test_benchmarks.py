@@ -148,6 +148,10 @@ def test_the_kernel_profile_is_per_world_step_and_shown_under_profiles():
     profiles = text.split("## Profiles", 1)[1]
     assert table[2] in profiles and table[3] in profiles
     assert "## Profiles" not in report.render([dict(record, rows=rows[2:])])
+    # rows that differ in a solver setting are told apart by it
+    ls = [dict(row("warp", 4096, 50.0, 40e6), ls_iterations=n) for n in (3, 1)]
+    cells = [line.split(" | ")[0] for line in suite.sim_profile(ls, "gpu")[2:]]
+    assert cells == ["| warp (ls_iterations 1)", "| warp (ls_iterations 3)"]
 
 
 def test_latest_finished_run_wins_and_a_later_failure_is_listed():
