@@ -154,11 +154,6 @@ def fit_newton(x: jax.Array, y: jax.Array, sample_weight: jax.Array, ridge: floa
     def probs(theta):  # theta [K, D+1] -> [N, K]
         return jax.nn.softmax(jnp.matmul(xa, theta.T, precision=_HIGHEST), -1)
 
-    def loss(theta):
-        logp = jax.nn.log_softmax(jnp.matmul(xa, theta.T, precision=_HIGHEST), -1)
-        ce = -jnp.sum(onehot * logp, -1)
-        return (jnp.sum(sample_weight * ce) + 0.5 * jnp.sum(pen * theta**2)) / total
-
     def gradient(theta, p):  # [K-1, D+1]
         r = sample_weight[:, None] * (p - onehot)
         return q @ ((jnp.matmul(r.T, xa, precision=_HIGHEST) + pen * theta) / total)
@@ -185,7 +180,8 @@ def fit_newton(x: jax.Array, y: jax.Array, sample_weight: jax.Array, ridge: floa
     theta = q.T @ phi
     grad_norm = jnp.linalg.norm(gradient(theta, probs(theta)))
     params = LogisticParams(theta[:, :D].T, theta[:, D])
-    return params, FitInfo(jnp.asarray(num_iter, jnp.int32), grad_norm, loss(theta))
+    loss = objective(params, x, y, sample_weight, ridge)
+    return params, FitInfo(jnp.asarray(num_iter, jnp.int32), grad_norm, loss)
 
 
 def _sum_zero_basis(k: int):
