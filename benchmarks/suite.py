@@ -388,6 +388,9 @@ _SIM_LIMITS = ("Warp: its constraint solver's kernels (line search, JᵀDJ, Chol
                "65,536 envs: XLA's slice and transpose fusions around the batched Cholesky, "
                "whose time per world grows with the batch while cuBLAS's stays flat")
 
+_SWEEP_GPU = ("--no-reference", "--cohorts", "1000", "--cohort-batch", "100", "--set",
+              "imitation.evaluate.batch_size=0", "--repeats", "1")
+
 _PIPELINE_TARGET = ("≤ 300 s on one GPU, with each shot family ≥ 95 % of ≥ 1,000 held-out serves "
                     "and no violation above tolerance, every family in the library")
 
@@ -474,8 +477,7 @@ SUITE: tuple[Benchmark, ...] = (
     Benchmark(
         "imitation_sweep", "imitation: simulated cohorts in one batched call",
         "benchmarks/imitation_speed.py",
-        {"gpu": ("--no-reference", "--cohorts", "1000", "--cohort-batch", "100", "--set",
-                 "imitation.evaluate.batch_size=0", "--repeats", "1")},
+        {"gpu": _SWEEP_GPU},
         {"gpu": 300},
         "the 1,000-cohort sweep in one batched call in ≤ 30 s (its compile apart)",
         imitation_sweep_line),
@@ -483,9 +485,7 @@ SUITE: tuple[Benchmark, ...] = (
         "imitation_sweep_newton", "imitation: simulated cohorts in one batched call, the direct "
         "model fitted by Newton's method (imitation.direct.solver=newton)",
         "benchmarks/imitation_speed.py",
-        {"gpu": ("--no-reference", "--cohorts", "1000", "--cohort-batch", "100", "--set",
-                 "imitation.evaluate.batch_size=0", "--set", "imitation.direct.solver=newton",
-                 "--repeats", "1")},
+        {"gpu": (*_SWEEP_GPU, "--set", "imitation.direct.solver=newton")},
         {"gpu": 300},
         "the 1,000-cohort sweep in one batched call in ≤ 30 s (its compile apart)",
         imitation_sweep_line),
