@@ -42,6 +42,7 @@ def test_named_subsection_expands():
         ("sim.table.rim_restitution=1.5", "sim.table.rim_restitution"),
         ("sim.physics.impl=cuda", "sim.physics.impl"),
         ("sim.physics.warp_worlds=0", "sim.physics.warp_worlds"),
+        ("sim.physics.warp_graph_mode=cuda", "sim.physics.warp_graph_mode"),
         ("imitation.cohort.session_seconds=(300,)", "imitation.cohort.session_seconds"),
         ("imitation.cohort.session_seconds=(200.5, 300)", "imitation.cohort.session_seconds"),
         ("imitation.child.knowledge=(0.2, 0.5, 0.9)", "imitation.child.knowledge"),

@@ -116,6 +116,11 @@ def default_config() -> ml_collections.ConfigDict:
     # Warp only: the most worlds (envs) one batched call steps at once. Warp keeps one contact
     # buffer for all of them: contacts per world (from the MJCF) x this many.
     c.physics.warp_worlds = 65536
+    # Warp only: who captures the CUDA graph of each Warp call (warp.JaxCallableGraphMode):
+    # "auto" (MJX's choice: "warp" on a GPU), "warp", "warp_staged" (through staging buffers,
+    # with the copies inside the graph), "warp_staged_ex" (copies outside it), "jax" (JAX's
+    # capture) or "none" (no graph: every kernel launched on its own).
+    c.physics.warp_graph_mode = "auto"
     c.physics.max_time_s = 5.0  # episode time limit
     c.physics.stall_speed = 0.02  # m/s: a puck slower than this for stall_time_s has stalled
     c.physics.stall_time_s = 0.5  # s a puck slower than stall_speed takes to count as stalled
@@ -180,6 +185,7 @@ NAMED = {
 
 SPAWNS = ("fixed", "opposite_half")
 IMPLS = ("jax", "warp")  # sim.physics.impl
+WARP_GRAPH_MODES = ("auto", "warp", "warp_staged", "warp_staged_ex", "jax", "none")
 FAMILIES = ("direct", "bank_left", "bank_right")  # bank_left: off the +y rim, the learner's left
 AIMS = ("any",) + FAMILIES
 
@@ -335,6 +341,8 @@ def validate(c: ml_collections.ConfigDict) -> None:
         require(importlib.util.find_spec("warp") is not None, "sim.physics.impl", "warp",
                 "needs warp-lang: pip install 'mjxcoach[warp]'")
     require_positive(c, p, "physics.warp_worlds")
+    require(c.physics.warp_graph_mode in WARP_GRAPH_MODES, "sim.physics.warp_graph_mode",
+            c.physics.warp_graph_mode, f"must be one of {', '.join(WARP_GRAPH_MODES)}")
     require_positive(c, p, "expert.velocity_gain", "hand.velocity_gain", "expert.armature")
     require(len(c.expert.joint_vel_limits) == 3 and min(c.expert.joint_vel_limits) > 0,
             "sim.expert.joint_vel_limits", c.expert.joint_vel_limits, "must be 3 values > 0")

@@ -266,6 +266,17 @@ def where_tree(pred: jax.Array, on_true, on_false):
     return jax.tree.map(pick, on_true, on_false, is_leaf=lambda n: isinstance(n, mjx.Data))
 
 
+def warp_graph_mode(physics: ml_collections.ConfigDict):
+    """``mjx.put_model``'s ``graph_mode`` for ``sim.physics.warp_graph_mode``: None (MJX's own
+    choice) for "auto" or off Warp, else that member of ``warp.JaxCallableGraphMode``."""
+    name = str(physics.warp_graph_mode)
+    if physics.impl != "warp" or name == "auto":
+        return None
+    import warp  # noqa: PLC0415  (the `warp` extra; sim.config.validate checks it is there)
+
+    return warp.JaxCallableGraphMode[name.upper()]
+
+
 def warp_sizes(mj_model: mujoco.MjModel, worlds: int) -> tuple[int, int]:
     """(naconmax, njmax) for MuJoCo Warp: every contact pair of the MJCF (``<pair>``, the only
     contacts it has) touching at once in each of ``worlds`` worlds, and per world the rows of
@@ -315,7 +326,8 @@ class AirHockeyEnv(Env):
         self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
         ph = sim.physics
         self.impl = str(ph.impl)
-        self.mjx_model = mjx.put_model(self.mj_model, impl=self.impl)
+        self.mjx_model = mjx.put_model(self.mj_model, impl=self.impl,
+                                       graph_mode=warp_graph_mode(ph))
         if self.impl == "warp":
             from mujoco.mjx.third_party.mujoco_warp import OverflowType  # noqa: PLC0415
 
