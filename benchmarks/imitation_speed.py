@@ -384,7 +384,7 @@ def main(argv=None):
                          cohorts_per_s=args.cohorts / sweep_s, devices=n_devices,
                          cohort_batch=args.cohort_batch,
                          fold_batch=int(c.evaluate.batch_size),
-                         direct_solver=str(c.direct.solver),
+                         direct_solver=logistic.Solver.from_config(c.direct).name,
                          em_cap=int(c.indirect.em_iters), em_tol=iohmm.EM_TOL, **em,
                          table1_direct_mean=summary["table1_direct"]["mean"],
                          table1_direct_sd=summary["table1_direct"]["std"],

@@ -475,17 +475,18 @@ SUITE: tuple[Benchmark, ...] = (
         "≥ 10× the scikit-learn + NumPy-loop reference, the same feature selection",
         imitation_reference_line),
     Benchmark(
-        "imitation_sweep", "imitation: simulated cohorts in one batched call",
+        "imitation_sweep", "imitation: simulated cohorts in one batched call (the default "
+        "direct solver, imitation.direct.solver=auto: Newton's method on a GPU)",
         "benchmarks/imitation_speed.py",
         {"gpu": _SWEEP_GPU},
         {"gpu": 300},
         "the 1,000-cohort sweep in one batched call in ≤ 30 s (its compile apart)",
         imitation_sweep_line),
     Benchmark(
-        "imitation_sweep_newton", "imitation: simulated cohorts in one batched call, the direct "
-        "model fitted by Newton's method (imitation.direct.solver=newton)",
+        "imitation_sweep_lbfgs", "imitation: simulated cohorts in one batched call, the direct "
+        "model fitted by L-BFGS (imitation.direct.solver=lbfgs, the CPU's choice)",
         "benchmarks/imitation_speed.py",
-        {"gpu": (*_SWEEP_GPU, "--set", "imitation.direct.solver=newton")},
+        {"gpu": (*_SWEEP_GPU, "--set", "imitation.direct.solver=lbfgs")},
         {"gpu": 300},
         "the 1,000-cohort sweep in one batched call in ≤ 30 s (its compile apart)",
         imitation_sweep_line),

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjxcoach import config as config_lib
 from mjxcoach.imitation import iohmm, logistic, planning
 
 # ---------------------------------------------------------------- logistic (direct approach)
@@ -271,6 +272,18 @@ def test_scan_choice_resolves_by_backend_and_names_its_field():
     assert iohmm.parallel_scan("auto") == (jax.default_backend() != "cpu")
     with pytest.raises(ValueError, match="imitation.indirect.scan='fast'.*auto, sequential"):
         iohmm.parallel_scan("fast")
+
+
+@pytest.mark.parametrize("backend, auto", [("cpu", "lbfgs"), ("gpu", "newton"), ("tpu", "newton")])
+def test_solver_choice_resolves_by_backend_and_names_its_field(monkeypatch, backend, auto):
+    monkeypatch.setattr(jax, "default_backend", lambda: backend)
+    direct = config_lib.get_config("quick").imitation.direct
+    assert direct.solver == "auto"
+    assert logistic.Solver.from_config(direct).name == auto
+    direct.solver = "newton"
+    assert logistic.Solver.from_config(direct).name == "newton"
+    with pytest.raises(ValueError, match="imitation.direct.solver='sgd'.*auto, lbfgs, newton"):
+        logistic.solver_name("sgd")
 
 
 def test_one_action_equals_hmmlearn():

@@ -58,9 +58,11 @@ def default_config() -> ml_collections.ConfigDict:
     c.direct.kernel = "box"
     c.direct.ridge = 1.0  # lambda of sum(cross-entropy) + lambda/2 |W|^2 (sklearn C = 1/lambda)
     c.direct.ridges = (0.1, 1.0, 10.0, 100.0)  # ridge sweep reported beside Table I
-    # the fit: lbfgs (optax L-BFGS to tol, at most max_iter iterations) or newton (newton_iters
+    # the fit: lbfgs (optax L-BFGS to tol, at most max_iter iterations), newton (newton_iters
     # Newton steps; the same minimiser, a few large matrix products instead of many small steps)
-    c.direct.solver = "lbfgs"
+    # or auto (newton where JAX's default backend is not the CPU, lbfgs on the CPU: the faster
+    # of the two on each, measured by the imitation_sweep benchmarks)
+    c.direct.solver = "auto"
     c.direct.max_iter = 300  # L-BFGS iterations (stops earlier at tol)
     c.direct.tol = 1e-5  # gradient-norm tolerance of the per-sample objective
     c.direct.newton_iters = 10  # Newton steps (the sweep's gradient norms are near 1e-7 after 8)
@@ -202,7 +204,7 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_range(c, p, "evaluate.batch_size", 0, None)
     require_range(c, p, "sweep.num_cohorts", 0, None)
     require_range(c, p, "sweep.cohort_batch", 0, None)
-    require_choice(c, p, "direct.solver", ("lbfgs", "newton"))
+    require_choice(c, p, "direct.solver", ("auto", "lbfgs", "newton"))
     require_choice(c, p, "indirect.emission", ("bernoulli", "categorical"))
     require_choice(c, p, "indirect.scan", ("auto", "sequential", "parallel"))
     require_choice(c, p, "indirect.reward", ("no_intervention", "as_printed"))

@@ -189,6 +189,21 @@ def _sum_zero_basis(k: int):
     return np.linalg.qr(np.eye(k) - 1.0 / k)[0][:, : k - 1].T
 
 
+SOLVERS = ("auto", "lbfgs", "newton")
+
+
+def solver_name(solver: str) -> str:
+    """``imitation.direct.solver`` -> the solver that runs: ``auto`` is ``newton`` where JAX's
+    default backend is not the CPU (batched Hessians are large matrix products there) and
+    ``lbfgs`` on the CPU; ``lbfgs`` and ``newton`` are themselves."""
+    if solver not in SOLVERS:
+        raise ValueError(f"imitation.direct.solver={solver!r}: must be one of "
+                         f"{', '.join(SOLVERS)}")
+    if solver == "auto":
+        return "lbfgs" if jax.default_backend() == "cpu" else "newton"
+    return solver
+
+
 class Solver(NamedTuple):
     """How the direct model is fitted (``imitation.direct``): ``lbfgs`` (:func:`fit`, to
     ``|grad| < tol`` or ``max_iter`` iterations) or ``newton`` (:func:`fit_newton`,
@@ -201,7 +216,8 @@ class Solver(NamedTuple):
 
     @classmethod
     def from_config(cls, direct) -> Solver:
-        return cls(str(direct.solver), int(direct.max_iter), float(direct.tol),
+        """The solver ``imitation.direct`` names, ``auto`` resolved (:func:`solver_name`)."""
+        return cls(solver_name(str(direct.solver)), int(direct.max_iter), float(direct.tol),
                    int(direct.newton_iters))
 
     def fit(self, x, y, sample_weight, ridge, num_classes) -> tuple[LogisticParams, FitInfo]:
