@@ -57,6 +57,9 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
     skills = skills["skills"] if isinstance(skills, dict) else skills
     per_family = collections.Counter(s["family"] for s in skills)
     config = json.loads((run_dir / "config.json").read_text())
+    imitation = run_dir / "imitation" / "metrics.jsonl"  # which fits its "auto" choices ran
+    fits = next((r for r in _jsonl(imitation) if "direct_solver" in r), {}) if imitation.exists() \
+        else {}
     replications = config["teach"]["power"]["replications"]
     quality = (all(h["success_rate"] >= MIN_SUCCESS and h["max_violation"] <= TOLERANCE
                    and h["n_serves"] >= MIN_SERVES for h in held_out.values())
@@ -66,6 +69,7 @@ def summarise(run_dir: pathlib.Path, wall_s: float) -> dict:
             "population_train_wall_s": population["training"]["wall_s"],
             "members": population["training"]["members"], "held_out": held_out,
             "skills_per_family": dict(per_family), "study_replications": replications,
+            **{k: fits[k] for k in ("direct_solver", "indirect_scan") if k in fits},
             **heldout_curve(run_dir / "expert"),
             "quality_met": quality, "met": quality and wall_s <= TARGET_S}
 

@@ -274,6 +274,10 @@ def _pipeline_run(tmp_path, success, families):
     (tmp_path / "skills" / "skills.json").write_text(json.dumps([{"family": f}
                                                                  for f in families]))
     (tmp_path / "config.json").write_text(json.dumps({"teach": {"power": {"replications": 7}}}))
+    (tmp_path / "imitation").mkdir()
+    (tmp_path / "imitation" / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in (
+        {"step": 0}, {"stage": "imitation", "direct_solver": "newton",
+                      "indirect_scan": "sequential"})))
     return tmp_path
 
 
@@ -295,6 +299,7 @@ def test_pipeline_row_holds_the_quality_bars(tmp_path, success, families, qualit
     assert row["stages_beside"] == ["imitation"]  # its seconds overlap the others'
     assert row["quality_met"] is quality and row["met"] is quality
     assert row["study_replications"] == 7 and row["population_train_wall_s"] == 12.0
+    assert (row["direct_solver"], row["indirect_scan"]) == ("newton", "sequential")
     slow = pipeline.summarise(tmp_path, 301.0)
     assert slow["met"] is False and slow["quality_met"] is quality
     line = suite.pipeline_line([dict(row, impl="jax", finished=True)], "gpu")

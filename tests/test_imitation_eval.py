@@ -70,6 +70,12 @@ def test_stage_writes_the_public_files(staged):
     assert list(loop.iteration) == [0, 1]
     assert "Table I" in section and "coded sessions" in section
     assert (run.path / "models" / "direct").exists()
+    # the stage's record names the fits that "auto" chose on this device
+    lines = (run.path / "metrics.jsonl").read_text().splitlines()
+    record = next(r for r in map(json.loads, lines) if "direct_solver" in r)
+    cpu = jax.default_backend() == "cpu"
+    assert (record["direct_solver"], record["indirect_scan"]) == (
+        ("lbfgs", "sequential") if cpu else ("newton", "sequential"))
 
 
 def test_direct_model_recovers_the_teacher(staged):

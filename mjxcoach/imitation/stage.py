@@ -34,8 +34,8 @@ from mjxcoach.config import ConfigError
 from mjxcoach.imitation import data as data_lib
 from mjxcoach.imitation import evaluate as evaluate_lib
 from mjxcoach.imitation import features as features_lib
+from mjxcoach.imitation import iohmm, logistic, planning_cv, report, triad
 from mjxcoach.imitation import loop as loop_lib
-from mjxcoach.imitation import planning_cv, report, triad
 from mjxcoach.imitation import sweep as sweep_lib
 from mjxcoach.io.checkpoints import save_pytree
 from mjxcoach.io.figures import save_figure
@@ -312,7 +312,10 @@ def run(config, run, options) -> str:
             **{f"timing_skill_{k}": v for k, v in rhythm["timing"]["skill"].items()},
             indirect_acting_share=diag["acting_share"],
             plain_mdp_acting_share=diag["plain_acting_share"],
-            demonstrations_action_rate=diag["demonstrations_rate"])
+            demonstrations_action_rate=diag["demonstrations_rate"],
+            # the choices "auto" resolved by device: which fits made the numbers above
+            direct_solver=logistic.Solver.from_config(c.direct).name,
+            indirect_scan="parallel" if iohmm.parallel_scan(c.indirect.scan) else "sequential")
 
     fig4_kernels(sessions, run.figures / "fig4_kernels.png", num_scales=int(c.direct.num_scales),
                  kernel=c.direct.kernel)
