@@ -323,3 +323,31 @@ def test_a_diverged_training_exits_2_with_its_error_last(tmp_path, capsys, monke
     assert lines[-1].startswith("train.py: error: expert training diverged at update "), err
     assert lines[-1].endswith(f"finished work is kept in {tmp_path / 'run'}"), err
     assert (tmp_path / "run" / "metrics.jsonl").read_text()  # what was measured is kept
+
+
+def test_member_bookkeeping_compiles_nothing():
+    """Stacking members and checking a chunk's parameters run on the host: an eager jnp op
+    compiles once per leaf shape, and a population's state has hundreds of leaves (on a GPU
+    each compile takes tens of milliseconds). Odd shapes, so nothing is cached from before."""
+    from mjxcoach.rl import population
+
+    members = [{"w": jnp.full((7, 13), float(i)), "b": jnp.full((11,), -float(i))}
+               for i in range(3)]
+    jax.block_until_ready(members)
+    compiles, active = [], [True]
+
+    def listen(event, duration, **_):
+        if active[0] and event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(duration)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        stacked = population.stack_experts(members)
+        ppo.check_finite_chunk({"grad_norm": np.ones(2)}, stacked, chunk=0, updates_per_chunk=2)
+        jax.block_until_ready(stacked)
+    finally:
+        active[0] = False
+    assert compiles == []
+    assert isinstance(stacked["w"], jax.Array)
+    np.testing.assert_array_equal(stacked["w"], np.stack([np.asarray(m["w"]) for m in members]))
+    np.testing.assert_array_equal(stacked["b"][:, 0], [0.0, -1.0, -2.0])

@@ -247,7 +247,7 @@ def _to_numpy(tree: Any) -> Any:
 
 
 def _abstract(tree: Any) -> Any:
-    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype), tree)
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct(*_spec(x)), tree)
 
 
 def save_pytree(path: os.PathLike, tree: Any) -> None:

@@ -158,8 +158,10 @@ def load_expert(directory: os.PathLike):
     sizes = json.loads((directory / "sizes.json").read_text())
     obs_size = sizes["obs_size"]
     network = make_network(config.rl, sizes["action_size"])
-    like_params = network.init(jax.random.PRNGKey(0), jnp.zeros((obs_size,)))
-    like = {"params": like_params, "obs_stats": stats_init(obs_size)._asdict()}
+    # shapes only: an eager init would compile each layer's initialiser
+    like = jax.eval_shape(lambda: {
+        "params": network.init(jax.random.PRNGKey(0), jnp.zeros((obs_size,))),
+        "obs_stats": stats_init(obs_size)._asdict()})
     tree = load_pytree(directory / "params", like=like)
     stats = RunningStats(**{k: jnp.asarray(v) for k, v in tree["obs_stats"].items()})
     params = jax.tree.map(jnp.asarray, tree["params"])

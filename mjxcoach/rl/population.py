@@ -85,7 +85,9 @@ def best_members(records: list[dict], rl_config) -> list[int]:
 
 
 def stack_experts(experts: list[networks.Expert]) -> networks.Expert:
-    return jax.tree.map(lambda *xs: jax.numpy.stack(xs), *experts)
+    """Concrete experts stacked over a leading member axis, on the device. Stacked on the host
+    (they are small): an eager ``jnp.stack`` compiles once per leaf shape."""
+    return jax.device_put(jax.tree.map(lambda *xs: np.stack(xs), *jax.device_get(experts)))
 
 
 def make_evaluate_population(config, env, network, first_trajectory: bool = False):
@@ -137,12 +139,13 @@ def make_heldout_curve(config, evaluate_all, families, num_chunks: int, env_step
         return should_stop(rows, tolerance, stop_after)
 
     def _evaluate(done: int, state) -> list[dict]:
-        experts = ppo.expert_of(state)
+        experts = jax.device_get(ppo.expert_of(state))  # host copies: indexing compiles nothing
         lines = []
         for s in range(seeds):
             index = np.arange(len(families)) * seeds + s  # seed s of every family
             group = jax.tree.map(lambda x, i=index: x[i], experts)
             result, _ = evaluate_all(group, aims, serves, key)  # the trajectory unused
+            result = jax.device_get(result)
             for j, family in enumerate(families):
                 main, details = evaluate.summary(ppo.select(result, j), tolerance)
                 lines.append({"chunk": done, "env_steps": done * env_steps_per_chunk,

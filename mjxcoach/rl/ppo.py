@@ -334,7 +334,8 @@ def check_finite_chunk(metrics: dict, params, chunk: int, updates_per_chunk: int
     from mjxcoach.rl.evaluate import NonFiniteError
 
     bad = {k: np.asarray(v) for k, v in metrics.items() if not np.isfinite(np.asarray(v)).all()}
-    params_ok = all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(params))
+    # on the host: the parameters are small, and an eager jnp check compiles once per shape
+    params_ok = all(np.isfinite(x).all() for x in jax.tree.leaves(jax.device_get(params)))
     if not bad and params_ok:
         return
     first = min((int(np.argmax(~np.isfinite(v).reshape(-1, v.shape[-1]).all(0)))
@@ -406,12 +407,12 @@ def fit(trainer: Trainer, key: jax.Array, run: RunDir | None = None, num_seeds: 
     batched = num_seeds > 1 or aims is not None
     keys = jax.random.split(key, num_seeds) if batched else key
     if batched:
-        # member by member, then stacked: a vmapped init batches the networks' orthogonal
-        # initialisers (QR), and on a CPU jaxlib 0.10's batched LAPACK QR can deadlock
-        init = jax.jit(trainer.init)
-        member_aims = [None] * num_seeds if aims is None else [jnp.int32(a) for a in aims]
-        state = jax.tree.map(lambda *xs: jnp.stack(xs),
-                             *[init(k, a) for k, a in zip(keys, member_aims)])
+        # member by member (lax.map: a vmapped init batches the networks' orthogonal
+        # initialisers (QR), and on a CPU jaxlib 0.10's batched LAPACK QR can deadlock), in one
+        # program that returns them stacked: one compile, none per leaf
+        member_aims = None if aims is None else jnp.asarray(aims, jnp.int32)
+        state = jax.jit(lambda ks, a: jax.lax.map(lambda ka: trainer.init(*ka), (ks, a)))(
+            keys, member_aims)
     else:
         state = jax.jit(trainer.init)(keys)
     warp = holds_warp_data(state.env_state)

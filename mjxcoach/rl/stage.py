@@ -88,8 +88,9 @@ def train_population(config, run, options, trainer=None, evaluate_all=None):
                  updates, trainer.num_updates, updates * trainer.steps_per_update,
                  int(config.rl.eval.stop_after))
     chosen = population_lib.best_members(records, config.rl)
+    experts = jax.device_get(ppo.expert_of(state))  # host copies: indexing compiles nothing
     members = [population_lib.Member(
-        family, ppo.expert_of(ppo.select(state, i)),
+        family, jax.device_put(ppo.select(experts, i)),
         population_lib.member_config(config, family), trainer.network)
         for family, i in zip(families, chosen)]
     training = {"members": len(aims), "updates": updates,
@@ -153,6 +154,7 @@ def evaluate_members(config, members, evaluate_all=None):
     aims = jax.numpy.asarray([aim_index(m.family) for m in members], jax.numpy.int32)
     result, first = evaluate_all(experts, aims, serves,
                                  jax.random.PRNGKey(config.rl.eval.seed + 1))
+    result = jax.device_get(result)  # read per member on the host (indexing compiles nothing)
     tolerance = float(config.rl.constraints.tolerance)
     evals = [evaluate.summary(ppo.select(result, i), tolerance)
              for i in range(len(members))]

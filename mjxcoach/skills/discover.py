@@ -89,6 +89,7 @@ def snap_to_members(states, assigned, points, family, code_family, spec, normali
     by the nearest of their own successful repels of that family (``points``: the normalised
     data, ``assigned``: each row's candidate)."""
     decoded = np.asarray(normalizer.denormalize(states))
+    points = np.asarray(points)  # indexed below with row sets of every size: on the host
     ok = np.asarray(path_families(spec, decoded[:, STATE_DIM:])) == code_family
     states = np.array(states, copy=True)
     for i in np.flatnonzero(~ok):

@@ -66,10 +66,17 @@ class LibraryError(InputError):
     """A skills.json file is malformed; the message names the skill and field."""
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _trace_all(spec: analytic.TableSpec, position, velocity) -> analytic.Path:
+    """:func:`~mjxcoach.sim.analytic.trace` of each row, compiled once per table and shape
+    (vmapped eagerly, each of its operations would compile on its own)."""
+    return jax.vmap(analytic.trace, (None, 0, 0))(spec, position, velocity)
+
+
 def skill_paths(spec: analytic.TableSpec, library: SkillLibrary) -> list[list[list[float]]]:
     """Per skill, its expected path from ``s_h``: the hitting position, each event (rim bounce)
     before the goal, the goal entry (:func:`mjxcoach.sim.analytic.trace`)."""
-    paths = jax.vmap(analytic.trace, (None, 0, 0))(spec, library.s_h[:, :2], library.s_h[:, 2:])
+    paths = _trace_all(spec, library.s_h[:, :2], library.s_h[:, 2:])
     out = []
     for k in range(library.num_skills):
         pts = [np.asarray(library.s_h[k, :2])]
@@ -85,7 +92,7 @@ def skill_paths(spec: analytic.TableSpec, library: SkillLibrary) -> list[list[li
 def path_families(spec: analytic.TableSpec, s_h) -> jax.Array:
     """(K,) family index of the path from each hitting state (K, 4); -1 where it misses."""
     s_h = jnp.asarray(s_h, jnp.float32)
-    return jax.vmap(analytic.trace, (None, 0, 0))(spec, s_h[:, :2], s_h[:, 2:]).family
+    return _trace_all(spec, s_h[:, :2], s_h[:, 2:]).family
 
 
 def learner_hitting_states(spec: analytic.TableSpec, library: SkillLibrary,

@@ -18,6 +18,7 @@ encoder outputs of the current batch).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -224,12 +225,14 @@ def make_train(vqvae, data_dim: int):
     return model, init, train_chunk
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def assign(model: VQVAE, params, x) -> jax.Array:
     """Code index of each normalised sample x (N, data_dim)."""
     z = model.apply(params, x, method=VQVAE.encode)
     return quantize(z, _codebook(params), 0.0).indices
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def decode_codes(model: VQVAE, params) -> jax.Array:
     """Decoder output (normalised units) of every code, (K, data_dim)."""
     return model.apply(params, _codebook(params), method=VQVAE.decode)
@@ -254,7 +257,7 @@ def fit(vqvae: ml_collections.ConfigDict, data: np.ndarray | jax.Array, key: jax
     normalizer = fit_normalizer(data, float(vqvae.min_std))
     x = normalizer.normalize(jnp.asarray(data))
     model, init, train_chunk = make_train(vqvae, data.shape[1])
-    state = init(key)
+    state = jax.jit(init)(key)  # one program, not an eager op per layer
     ckpt = Checkpoints(run.sub("vqvae_checkpoints")) if run is not None else None
     if ckpt is not None and resume and ckpt.latest_step() is not None:
         state = ckpt.restore_latest(like=state)[1]
