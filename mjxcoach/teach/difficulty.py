@@ -19,6 +19,7 @@ the learning. The study report therefore gives:
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -42,14 +43,18 @@ NO_LEARNING = {"strategy": ("learning_rate", "imitation", "trust_gain", "trust_l
 def random_strike_success(config, key, n: int = 8192) -> float:
     """Share of ``n`` random strikes on random serves that score (analytic round model)."""
     table = analytic.RoundModel.from_config(config.sim, config.teach.rounds.max_bounces)
-    serves = curricula.serve_range(config.sim)
+    return float(_random_strikes(table, curricula.serve_range(config.sim), key, n))
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 3))  # one program, not an eager op per step
+def _random_strikes(table, serves, key, n: int) -> jax.Array:
     k_serve, k_angle, k_speed = jax.random.split(key, 3)
     serve = jax.vmap(lambda k: curricula.random_serve(k, serves))(jax.random.split(k_serve, n))
     angle = jax.random.uniform(k_angle, (n,), minval=-RANDOM_SPREAD, maxval=RANDOM_SPREAD)
     speed = jax.random.uniform(k_speed, (n,), minval=RANDOM_SPEED[0], maxval=RANDOM_SPEED[1])
     velocity = speed[:, None] * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1)
     scored = jax.vmap(table.outcome)(serve, velocity)
-    return float(jnp.mean(scored))
+    return jnp.mean(scored)
 
 
 def no_learning_success(config, library, theory: str, key, replications: int = 4) -> float:

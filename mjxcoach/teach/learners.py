@@ -95,6 +95,7 @@ the model (``mjxcoach.teach.compare``).
 
 from __future__ import annotations
 
+import functools
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
@@ -437,6 +438,17 @@ def _round_model(table) -> analytic.RoundModel:
     return table if isinstance(table, analytic.RoundModel) else analytic.RoundModel(table)
 
 
+@functools.partial(jax.jit, static_argnums=0)  # one program, not an eager op per step
+def _centre_angles(table: analytic.RoundModel, centre_serves: jax.Array):
+    """At each kernel centre's serve: the family angles from its hit (G, S), the strike back
+    along the serve's path (G,), and the bank angles as if the rim were elastic (G, S-1): how
+    novices bank."""
+    hits = jax.vmap(table.hit)(centre_serves)
+    ideal = table.family_angles(hits.position)
+    aim_back = jnp.arctan2(-hits.velocity[:, 1], -hits.velocity[:, 0])
+    return ideal, aim_back, table.family_angles(hits.position, elastic=True)[:, 1:]
+
+
 def make_strategy_learner(table: analytic.RoundModel | analytic.TableSpec,
                           serves: curricula.ServeRange, kernel_grid: int = 5,
                           total_rounds: int = 185,
@@ -450,11 +462,7 @@ def make_strategy_learner(table: analytic.RoundModel | analytic.TableSpec,
     (lo, hi), (ylo, yhi) = serves.speed_x, serves.vy
     centre_serves = np.stack([-(lo + (hi - lo) * centres[:, 0]),
                               ylo + (yhi - ylo) * centres[:, 1]], -1)
-    hits = jax.vmap(table.hit)(jnp.asarray(centre_serves))
-    ideal = table.family_angles(hits.position)  # (G, S)
-    aim_back = jnp.arctan2(-hits.velocity[:, 1], -hits.velocity[:, 0])  # back along its path
-    # novices bank as if the rim were elastic
-    naive_bank = table.family_angles(hits.position, elastic=True)[:, 1:]
+    ideal, aim_back, naive_bank = _centre_angles(table, jnp.asarray(centre_serves))
     ref_speed = float(np.mean(np.linalg.norm(centre_serves, axis=-1)))
     centres = jnp.asarray(centres)
     num_strategies = len(STRATEGIES)
