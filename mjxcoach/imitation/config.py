@@ -18,6 +18,9 @@ import ml_collections
 
 from mjxcoach.config import require, require_choice, require_positive, require_range
 
+SOLVERS = ("auto", "lbfgs", "newton")  # direct.solver (logistic.solver_name resolves auto)
+SCANS = ("auto", "sequential", "parallel")  # indirect.scan (iohmm.parallel_scan resolves auto)
+
 
 def default_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
@@ -204,9 +207,9 @@ def validate(c: ml_collections.ConfigDict) -> None:
     require_range(c, p, "evaluate.batch_size", 0, None)
     require_range(c, p, "sweep.num_cohorts", 0, None)
     require_range(c, p, "sweep.cohort_batch", 0, None)
-    require_choice(c, p, "direct.solver", ("auto", "lbfgs", "newton"))
+    require_choice(c, p, "direct.solver", SOLVERS)
     require_choice(c, p, "indirect.emission", ("bernoulli", "categorical"))
-    require_choice(c, p, "indirect.scan", ("auto", "sequential", "parallel"))
+    require_choice(c, p, "indirect.scan", SCANS)
     require_choice(c, p, "indirect.reward", ("no_intervention", "as_printed"))
     require_choice(c, p, "indirect.pairing", ("same_second", "before"))
     require_range(c, p, "indirect.transition_prior", 0.0, None)

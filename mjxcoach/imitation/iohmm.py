@@ -37,6 +37,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import logsumexp
 
+from mjxcoach.imitation.config import SCANS
+
 _NEG = -1e30  # log(0) that keeps arithmetic finite
 
 
@@ -436,9 +438,6 @@ def random_params(key, num_states: int, num_actions: int, num_channels: int,
     else:
         emission = _dirichlet_ones(k3, (num_states, 2**num_channels))
     return HMMParams(init, trans, emission)
-
-
-SCANS = ("auto", "sequential", "parallel")
 
 
 def parallel_scan(scan: str) -> bool:

@@ -20,6 +20,8 @@ import numpy as np
 import optax
 import optax.tree_utils as otu
 
+from mjxcoach.imitation.config import SOLVERS
+
 
 class LogisticParams(NamedTuple):
     weights: jax.Array  # [D, K]
@@ -187,9 +189,6 @@ def fit_newton(x: jax.Array, y: jax.Array, sample_weight: jax.Array, ridge: floa
 def _sum_zero_basis(k: int):
     """[k-1, k] orthonormal rows spanning the k-vectors that sum to zero."""
     return np.linalg.qr(np.eye(k) - 1.0 / k)[0][:, : k - 1].T
-
-
-SOLVERS = ("auto", "lbfgs", "newton")
 
 
 def solver_name(solver: str) -> str:
