@@ -334,6 +334,14 @@ class RoundModel:
     def __repr__(self) -> str:
         return f"RoundModel({self.spec!r})"
 
+    # equal (and hashed) by table: a static argument of a compiled function is then compiled
+    # once per table, not once per RoundModel built for it
+    def __eq__(self, other) -> bool:
+        return type(other) is type(self) and other.spec == self.spec
+
+    def __hash__(self) -> int:
+        return hash((type(self), self.spec))
+
     def hit(self, serve_velocity) -> Hit:
         """Where and when the served puck crosses the hitting line (:func:`serve_to_hit`)."""
         return serve_to_hit(self.spec, serve_velocity)
