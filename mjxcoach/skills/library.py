@@ -95,6 +95,7 @@ def path_families(spec: analytic.TableSpec, s_h) -> jax.Array:
     return _trace_all(spec, s_h[:, :2], s_h[:, 2:]).family
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def learner_hitting_states(spec: analytic.TableSpec, library: SkillLibrary,
                            copying: float = 0.0) -> jax.Array:
     """(K, 4) each skill as a player who meets its serve on ``spec.hit_x`` reads it off the
@@ -115,10 +116,15 @@ def missed_when_read(spec: analytic.TableSpec, library: SkillLibrary,
     player on the learner's hitting line reads their picture with ``copying``
     (:func:`learner_hitting_states`): 0 plays the drawn family from there, 1 copies the arrow
     as drawn."""
+    return np.flatnonzero(~np.asarray(_read_scores(spec, library, copying)))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _read_scores(spec: analytic.TableSpec, library: SkillLibrary, copying) -> jax.Array:
+    """(K,) whether each skill scores when read with ``copying`` (one program per table)."""
     executed = learner_hitting_states(spec, library, copying)
-    scores = jax.vmap(analytic.round_outcome, (None, 0, 0))(spec, library.s0[:, 2:],
-                                                           executed[:, 2:])
-    return np.flatnonzero(~np.asarray(scores))
+    return jax.vmap(analytic.round_outcome, (None, 0, 0))(spec, library.s0[:, 2:],
+                                                          executed[:, 2:])
 
 
 def reading_misses(spec: analytic.TableSpec, library: SkillLibrary) -> dict:
