@@ -368,6 +368,26 @@ def map_members(fn, sequential: bool = False):
     return lambda *args: jax.lax.map(lambda member: fn(*member), args)
 
 
+def init_members(trainer: Trainer, keys: jax.Array, aims=None) -> TrainState:
+    """The initial states of ``len(keys)`` members (member ``i`` from ``keys[i]`` and
+    ``aims[i]``), stacked over a leading member axis, one member at a time: a vmapped init
+    batches the networks' orthogonal initialisers (QR), and on a CPU jaxlib 0.10's batched
+    LAPACK QR can deadlock. One program maps the init over the members (``lax.map``), except
+    on MuJoCo Warp: on a GPU, states initialised inside that loop trained to NaN at the first
+    update, so there each member is one call of the compiled init and one compiled program
+    stacks them (no compile per leaf either way)."""
+    member_aims = None if aims is None else jnp.asarray(aims, jnp.int32)
+    one = (keys[0], None if member_aims is None else member_aims[0])
+    if not holds_warp_data(jax.eval_shape(trainer.init, *one).env_state):
+        return jax.jit(lambda ks, a: jax.lax.map(lambda ka: trainer.init(*ka), (ks, a)))(
+            keys, member_aims)
+    init = jax.jit(trainer.init)
+    host_keys, host_aims = np.asarray(keys), None if aims is None else np.asarray(member_aims)
+    members = [init(host_keys[i], None if host_aims is None else host_aims[i])
+               for i in range(len(host_keys))]
+    return jax.jit(lambda ms: jax.tree.map(lambda *xs: jnp.stack(xs), *ms))(members)
+
+
 def select(tree, i):
     """Member ``i`` of a pytree stacked over seeds or population members (may be traced)."""
     return jax.tree.map(lambda x: x[i], tree)
@@ -407,12 +427,7 @@ def fit(trainer: Trainer, key: jax.Array, run: RunDir | None = None, num_seeds: 
     batched = num_seeds > 1 or aims is not None
     keys = jax.random.split(key, num_seeds) if batched else key
     if batched:
-        # member by member (lax.map: a vmapped init batches the networks' orthogonal
-        # initialisers (QR), and on a CPU jaxlib 0.10's batched LAPACK QR can deadlock), in one
-        # program that returns them stacked: one compile, none per leaf
-        member_aims = None if aims is None else jnp.asarray(aims, jnp.int32)
-        state = jax.jit(lambda ks, a: jax.lax.map(lambda ka: trainer.init(*ka), (ks, a)))(
-            keys, member_aims)
+        state = init_members(trainer, keys, aims)
     else:
         state = jax.jit(trainer.init)(keys)
     warp = holds_warp_data(state.env_state)
