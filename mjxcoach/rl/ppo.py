@@ -376,15 +376,16 @@ def init_members(trainer: Trainer, keys: jax.Array, aims=None) -> TrainState:
     on MuJoCo Warp: on a GPU, states initialised inside that loop trained to NaN at the first
     update, so there each member is one call of the compiled init and one compiled program
     stacks them (no compile per leaf either way)."""
-    member_aims = None if aims is None else jnp.asarray(aims, jnp.int32)
-    one = (keys[0], None if member_aims is None else member_aims[0])
-    if not holds_warp_data(jax.eval_shape(trainer.init, *one).env_state):
+    aims = None if aims is None else np.asarray(aims, np.int32)
+
+    def member(ks, i):  # member i's arguments of trainer.init
+        return ks[i], None if aims is None else aims[i]
+
+    if not holds_warp_data(jax.eval_shape(lambda: trainer.init(*member(keys, 0))).env_state):
         return jax.jit(lambda ks, a: jax.lax.map(lambda ka: trainer.init(*ka), (ks, a)))(
-            keys, member_aims)
-    init = jax.jit(trainer.init)
-    host_keys, host_aims = np.asarray(keys), None if aims is None else np.asarray(member_aims)
-    members = [init(host_keys[i], None if host_aims is None else host_aims[i])
-               for i in range(len(host_keys))]
+            keys, aims)
+    init, host_keys = jax.jit(trainer.init), np.asarray(keys)  # indexed on the host
+    members = [init(*member(host_keys, i)) for i in range(len(host_keys))]
     return jax.jit(lambda ms: jax.tree.map(lambda *xs: jnp.stack(xs), *ms))(members)
 
 
