@@ -10,11 +10,14 @@ import pathlib
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # The suite's time goes to XLA compiling (MJX steps, EM loops), not to running: LLVM at -O0
-# compiles about a third faster and runs the small test shapes about half as fast, a net gain.
-# Subprocesses and notebook kernels inherit it; MJXCOACH_TEST_XLA_OPT=1 compiles as usual.
+# compiles about a third faster and runs the small test shapes about half as fast, a net gain;
+# XLA's CPU elemental emitter in place of its MLIR fusion emitters compiles the large programs
+# (a study's scan, PPO's training epoch) about a third faster again. Subprocesses and notebook
+# kernels inherit both; MJXCOACH_TEST_XLA_OPT=1 compiles as usual.
 if os.environ.get("MJXCOACH_TEST_XLA_OPT") != "1":
     os.environ["XLA_FLAGS"] = " ".join(
-        [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]).strip()
+        [os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0",
+         "--xla_cpu_use_fusion_emitters=false"]).strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -77,10 +77,20 @@ def test_library_skills_are_true_skills_covering_the_serves_and_families(repels,
     serve_gap = np.linalg.norm(true[:, None, 2:4] - lib.s0[None, :, 2:4], axis=-1).min(1)
     assert serve_gap.max() < 0.1
     np.testing.assert_allclose(lib.s0[:, :2], np.tile([spec.serve_x, 0.0], (15, 1)), atol=1e-6)
-    # expert success follows the rule that made the data: ~0.5 for vy > 0 serves, 1 otherwise
+    # expert success is the success share of the 16 serves nearest each skill's serve (in the
+    # normaliser's coordinates), by brute force; it follows the rule that made the data: 1 for
+    # vy < 0 serves, 0.5 for vy > 0 ones. Pooled over the skills: each one's share is
+    # Binomial(16, 0.5) / 16 (sd 0.125), so one of seven falls outside 0.5 +- 0.35 in about one
+    # study in 35; their mean (five serves, sd about 0.06) is held to 0.5 +- 0.2
+    _, _, norm = fitted
+    mean, std = np.asarray(norm.mean)[2:4], np.asarray(norm.std)[2:4]
+    serves = (episodes.s0[:, 2:4] - mean) / std
+    for serve, rate in zip((lib.s0[:, 2:4] - mean) / std, lib.expert_success):
+        nearest = np.argsort(np.linalg.norm(serves - serve, axis=1))[:16]
+        assert rate == pytest.approx(episodes.success[nearest].mean())
     pos = lib.s0[:, 3] > 0
-    assert np.all(lib.expert_success[~pos] == 1.0)
-    assert np.all(np.abs(lib.expert_success[pos] - 0.5) < 0.35)
+    assert pos.sum() >= 5 and np.all(lib.expert_success[~pos] == 1.0)
+    assert abs(lib.expert_success[pos].mean() - 0.5) < 0.2
     assert lib.support.sum() <= episodes.success.sum() and np.all(lib.support > 0)
 
 
