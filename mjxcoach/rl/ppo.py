@@ -375,17 +375,16 @@ def init_members(trainer: Trainer, keys: jax.Array, aims=None) -> TrainState:
     LAPACK QR can deadlock. One program maps the init over the members (``lax.map``), except
     on MuJoCo Warp: on a GPU, states initialised inside that loop trained to NaN at the first
     update, so there each member is one call of the compiled init and one compiled program
-    stacks them (no compile per leaf either way)."""
+    stacks them (no compile per leaf either way). The loop's own trace says which, so on JAX
+    the init is traced once."""
     aims = None if aims is None else np.asarray(aims, np.int32)
-
-    def member(ks, i):  # member i's arguments of trainer.init
-        return ks[i], None if aims is None else aims[i]
-
-    if not holds_warp_data(jax.eval_shape(lambda: trainer.init(*member(keys, 0))).env_state):
-        return jax.jit(lambda ks, a: jax.lax.map(lambda ka: trainer.init(*ka), (ks, a)))(
-            keys, aims)
+    mapped = jax.jit(lambda ks, a: jax.lax.map(lambda ka: trainer.init(*ka), (ks, a))).trace(
+        keys, aims)
+    if not holds_warp_data(mapped.out_info.env_state):
+        return mapped.lower().compile()(keys, aims)
     init, host_keys = jax.jit(trainer.init), np.asarray(keys)  # indexed on the host
-    members = [init(*member(host_keys, i)) for i in range(len(host_keys))]
+    members = [init(host_keys[i], None if aims is None else aims[i])
+               for i in range(len(host_keys))]
     return jax.jit(lambda ms: jax.tree.map(lambda *xs: jnp.stack(xs), *ms))(members)
 
 
